@@ -1,0 +1,177 @@
+"""The one internal model type: a factored MOMDP shared by every format, the solver,
+the executor and the graph tools.
+
+State s = (x, y): x is the joint fully observable part, y the joint hidden part.
+Joint indices are mixed radix over variables in declaration order, last fastest
+(APPL's convention), so a policy written by `pomdpsol` indexes the same way.
+Transitions are sparse (COO per action) so that models of 10^6 states fit.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from .errors import ModelError
+
+
+@dataclass(frozen=True)
+class Var:
+    """A discrete variable; `prev`/`curr` keep POMDPX's two slice names."""
+
+    name: str
+    values: tuple[str, ...]
+    prev: str | None = None
+    curr: str | None = None
+
+    @property
+    def size(self) -> int:
+        return len(self.values)
+
+
+@dataclass
+class Transition:
+    """P(x2, y2 | x, y, a) for one action as sorted COO arrays."""
+
+    x: np.ndarray
+    y: np.ndarray
+    x2: np.ndarray
+    y2: np.ndarray
+    p: np.ndarray
+
+    @classmethod
+    def from_arrays(cls, x, y, x2, y2, p, n_y: int, n_x: int) -> "Transition":
+        """Sort by (x, y, x2, y2), sum duplicates and drop zeros."""
+        x, y, x2, y2 = (np.asarray(v, dtype=np.int64) for v in (x, y, x2, y2))
+        p = np.asarray(p, dtype=np.float64)
+        key = ((x * n_y + y) * n_x + x2) * n_y + y2
+        uniq, inv = np.unique(key, return_inverse=True)
+        ps = np.bincount(inv, weights=p, minlength=len(uniq))
+        keep = ps != 0.0
+        uniq, ps = uniq[keep], ps[keep]
+        y2 = uniq % n_y
+        rest = uniq // n_y
+        x2 = rest % n_x
+        rest //= n_x
+        y = rest % n_y
+        x = rest // n_y
+        return cls(x, y, x2, y2, ps)
+
+
+def joint_names(variables: tuple[Var, ...]) -> list[str]:
+    """Names of joint values; a single variable keeps its own value names."""
+    if not variables:
+        return ["-"]
+    names = [""]
+    for k, v in enumerate(variables):
+        sep = "" if k == 0 else "_"
+        names = [n + sep + val for n in names for val in v.values]
+    return names
+
+
+@dataclass
+class Model:
+    """A factored MOMDP. Arrays:
+
+    - initial (nX, nY): joint initial distribution over (x, y);
+    - transitions[a]: Transition;
+    - reward (nA, nX, nY): expected immediate reward R(x, y, a);
+    - obs (nA, nX, nY, nO) or None: P(o | a, x', y'); None means no ObsVar.
+    """
+
+    x_vars: tuple[Var, ...]
+    y_vars: tuple[Var, ...]
+    action_vars: tuple[Var, ...]
+    obs_vars: tuple[Var, ...]
+    discount: float
+    initial: np.ndarray
+    transitions: list[Transition]
+    reward: np.ndarray
+    obs: np.ndarray | None = None
+    name: str = "model"
+    reward_names: tuple[str, ...] = ("reward",)
+    meta: dict = field(default_factory=dict)
+
+    # --- sizes -----------------------------------------------------------
+    @cached_property
+    def n_x(self) -> int:
+        return int(np.prod([v.size for v in self.x_vars])) if self.x_vars else 1
+
+    @cached_property
+    def n_y(self) -> int:
+        return int(np.prod([v.size for v in self.y_vars])) if self.y_vars else 1
+
+    @cached_property
+    def n_a(self) -> int:
+        return int(np.prod([v.size for v in self.action_vars]))
+
+    @cached_property
+    def n_o(self) -> int:
+        return int(np.prod([v.size for v in self.obs_vars])) if self.obs_vars else 1
+
+    @cached_property
+    def x_names(self) -> list[str]:
+        return joint_names(self.x_vars)
+
+    @cached_property
+    def y_names(self) -> list[str]:
+        return joint_names(self.y_vars)
+
+    @cached_property
+    def action_names(self) -> list[str]:
+        return joint_names(self.action_vars)
+
+    @cached_property
+    def obs_names(self) -> list[str]:
+        return joint_names(self.obs_vars)
+
+    @property
+    def n_states(self) -> int:
+        return self.n_x * self.n_y
+
+    def y_index_values(self, j: int) -> tuple[int, ...]:
+        """The per-variable value indices of joint hidden index j."""
+        out = []
+        for v in reversed(self.y_vars):
+            out.append(j % v.size)
+            j //= v.size
+        return tuple(reversed(out))
+
+    def hidden_marginals(self, belief: np.ndarray) -> dict[str, np.ndarray]:
+        """Belief over joint Y -> one marginal per hidden variable."""
+        shape = tuple(v.size for v in self.y_vars) or (1,)
+        b = np.asarray(belief).reshape(shape)
+        out = {}
+        for k, v in enumerate(self.y_vars):
+            axes = tuple(i for i in range(len(shape)) if i != k)
+            out[v.name] = b.sum(axis=axes)
+        return out
+
+    # --- checks ----------------------------------------------------------
+    def check(self, tol: float = 1e-6) -> None:
+        """Raise ModelError when a distribution does not sum to 1."""
+        if not 0.0 <= self.discount < 1.0:
+            raise ModelError(f"discount {self.discount} must be in [0, 1)")
+        if abs(self.initial.sum() - 1.0) > tol:
+            raise ModelError(f"initial belief sums to {self.initial.sum():.9g}, not 1")
+        for a, t in enumerate(self.transitions):
+            if np.any(t.p < 0):
+                raise ModelError(f"action {self.action_names[a]}: negative transition probability")
+            rows = np.zeros(self.n_states)
+            np.add.at(rows, t.x * self.n_y + t.y, t.p)
+            bad = np.flatnonzero(np.abs(rows - 1.0) > tol)
+            if len(bad):
+                s = int(bad[0])
+                raise ModelError(
+                    f"action {self.action_names[a]}, state "
+                    f"({self.x_names[s // self.n_y]}, {self.y_names[s % self.n_y]}): "
+                    f"transition row sums to {rows[s]:.9g}, not 1")
+        if self.obs is not None:
+            sums = self.obs.sum(axis=3)
+            bad = np.argwhere(np.abs(sums - 1.0) > tol)
+            if len(bad):
+                a, x, y = (int(v) for v in bad[0])
+                raise ModelError(
+                    f"action {self.action_names[a]}, state ({self.x_names[x]}, {self.y_names[y]}): "
+                    f"observation row sums to {sums[a, x, y]:.9g}, not 1")

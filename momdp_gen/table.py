@@ -1,0 +1,261 @@
+"""The table-carrying MOMDP of the paper, exactly as MODEL.md specifies it.
+
+`TableTask` holds the observable states and the human model; `build_model`
+turns it into the shared `Model`. The executor and the simulated humans use the
+same `TableTask`, so the robot plans against exactly the human it is tested on.
+"""
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from .config import uses_compliance, uses_say_state
+from .model import Model, Transition, Var
+
+CW, CCW, NONE = "cw", "ccw", "none"
+MODES = (CW, CCW)
+TERMINALS = ("goal1", "goal2", "done")
+ACTIONS_BY_VARIANT = {
+    "baseline": ("rotate_cw", "rotate_ccw"),
+    "compliance": ("rotate_cw", "rotate_ccw", "say_cw", "say_ccw"),
+    "state_conveying": ("rotate_cw", "rotate_ccw", "say_state"),
+    "full": ("rotate_cw", "rotate_ccw", "say_cw", "say_ccw", "say_state"),
+}
+VERBAL = ("say_cw", "say_ccw", "say_state")
+UTTERANCES = {
+    "rotate_cw": "(rotates the table clockwise)",
+    "rotate_ccw": "(rotates the table counter-clockwise)",
+    "say_cw": "Let's rotate the table clockwise.",
+    "say_ccw": "Let's rotate the table counter-clockwise.",
+    "say_state": "I know the best way of doing the task.",
+}
+
+
+def majority(seq) -> str | None:
+    """Most frequent non-`none` mode; a tie goes to the most recent tied entry."""
+    entries = [m for m in seq if m != NONE]
+    if not entries:
+        return None
+    counts = Counter(entries)
+    top = max(counts.values())
+    for m in reversed(entries):
+        if counts[m] == top:
+            return m
+    return None  # unreachable
+
+
+def level_name(prefix: str, level: float) -> str:
+    """`a0_25` for alpha = 0.25: a token valid in POMDPX and Cassandra files."""
+    return prefix + f"{level:g}".replace(".", "_").replace("-", "m")
+
+
+def state_name(s) -> str:
+    if isinstance(s, str):
+        return s
+    theta, h, r, b = s
+    return f"t{theta}_h-{'-'.join(h)}_r-{'-'.join(r)}_b{b}"
+
+
+def angle(cfg, theta: int) -> float:
+    """Table angle in degrees: index 0 is -90, the last +90 (20 degrees apart by default)."""
+    return -90.0 + 180.0 * theta / (cfg["positions"] - 1)
+
+
+@dataclass
+class TableTask:
+    cfg: dict
+
+    @cached_property
+    def actions(self) -> tuple[str, ...]:
+        return ACTIONS_BY_VARIANT[self.cfg["variant"]]
+
+    @cached_property
+    def levels(self) -> np.ndarray:
+        return np.array(self.cfg["levels"])
+
+    @cached_property
+    def n_c(self) -> int:
+        return len(self.levels) if uses_compliance(self.cfg["variant"]) else 1
+
+    @cached_property
+    def alpha_of_y(self) -> np.ndarray:
+        """alpha per joint hidden index (compliance varies fastest)."""
+        return np.repeat(self.levels, self.n_c)
+
+    @cached_property
+    def c_of_y(self) -> np.ndarray:
+        if self.n_c == 1:
+            return np.ones(len(self.levels))  # unused: no command action exists
+        return np.tile(self.levels, len(self.levels))
+
+    @property
+    def start_state(self):
+        k = self.cfg["history"]
+        return (self.cfg["start"], (NONE,) * k, (NONE,) * k, 0)
+
+    def p_ccw(self, s) -> np.ndarray:
+        """P(human plays ccw | x = s, y) for every joint y (MODEL.md's human model)."""
+        theta, h, r, b = s
+        cfg = self.cfg
+        n_y = len(self.alpha_of_y)
+        if all(m == NONE for m in h):
+            p = np.full(n_y, cfg["p_start_suboptimal"])
+        else:
+            m_h = majority(h)
+            if b == 1:
+                m_o, weight = r[-1], self.c_of_y
+            else:
+                m_o, weight = majority(r), self.alpha_of_y
+            if m_o is None or m_o == m_h:
+                p = np.full(n_y, 1.0 if m_h == CCW else 0.0)
+            else:  # P(play m_o) = weight, P(play m_h) = 1 - weight
+                p = weight if m_o == CCW else 1.0 - weight
+        return (1.0 - cfg["noise"]) * p + cfg["noise"] * 0.5
+
+    def step(self, s, action: str, human: str):
+        """Next observable state from (x, robot action, human move)."""
+        if isinstance(s, str):
+            return "done"
+        theta, h, r, _ = s
+        if action in ("rotate_cw", "rotate_ccw"):
+            mode = CW if action == "rotate_cw" else CCW
+            if human == mode:
+                theta += -1 if mode == CW else 1
+            entry, b2 = mode, 0
+        elif action in ("say_cw", "say_ccw"):
+            entry, b2 = (CW if action == "say_cw" else CCW), 1
+        else:  # say_state
+            entry, b2 = r[-1], 0
+        if theta == 0:
+            return "goal1"
+        if theta == self.cfg["positions"] - 1:
+            return "goal2"
+        return (theta, h[1:] + (human,), r[1:] + (entry,), b2)
+
+    @cached_property
+    def states(self) -> list:
+        """Reachable observable states in breadth-first order, then the three terminals."""
+        start = self.start_state
+        order, seen, frontier = [start], {start}, [start]
+        while frontier:
+            nxt = []
+            for s in frontier:
+                pc = self.p_ccw(s)
+                moves = [m for m, p in ((CW, 1 - pc), (CCW, pc)) if p.max() > 0]
+                for a in self.actions:
+                    for m in moves:
+                        s2 = self.step(s, a, m)
+                        if not isinstance(s2, str) and s2 not in seen:
+                            seen.add(s2)
+                            order.append(s2)
+                            nxt.append(s2)
+            frontier = nxt
+        return order + list(TERMINALS)
+
+    @cached_property
+    def index(self) -> dict:
+        return {s: i for i, s in enumerate(self.states)}
+
+    @cached_property
+    def hidden_vars(self) -> tuple[Var, ...]:
+        alpha = Var("alpha", tuple(level_name("a", v) for v in self.levels), "alpha_0", "alpha_1")
+        if self.n_c == 1:
+            return (alpha,)
+        comp = Var("compliance", tuple(level_name("c", v) for v in self.levels),
+                   "compliance_0", "compliance_1")
+        return (alpha, comp)
+
+    def hidden_factor_matrices(self) -> list[np.ndarray]:
+        """Per hidden variable, P(v' | a, v) as (nA, n, n): identity but for say_state."""
+        n = len(self.levels)
+        mats = []
+        keys = ["t_alpha"] + (["t_compliance"] if self.n_c > 1 else [])
+        for key in keys:
+            m = np.repeat(np.eye(n)[None], len(self.actions), axis=0)
+            if "say_state" in self.actions and self.cfg.get(key) is not None:
+                m[self.actions.index("say_state")] = np.array(self.cfg[key])
+            mats.append(m)
+        return mats
+
+
+def build_model(cfg: dict) -> Model:
+    """The shared Model of the table-carrying MOMDP for a validated configuration."""
+    task = TableTask(cfg)
+    states, index = task.states, task.index
+    n_x, n_y, actions = len(states), len(task.alpha_of_y), task.actions
+    ys = np.arange(n_y)
+
+    # x' | x, y, a as COO (kept factored for the POMDPX writer)
+    fx = {k: [] for k in ("a", "x", "y", "x2", "p")}
+
+    def add(a, x, x2, p):
+        nz = p > 0
+        cnt = int(nz.sum())
+        fx["a"].append(np.full(cnt, a)); fx["x"].append(np.full(cnt, x))
+        fx["y"].append(ys[nz]); fx["x2"].append(np.full(cnt, x2)); fx["p"].append(p[nz])
+
+    for xi, s in enumerate(states):
+        if isinstance(s, str):
+            for ai in range(len(actions)):
+                add(ai, xi, index["done"], np.ones(n_y))
+            continue
+        pc = task.p_ccw(s)
+        for ai, a in enumerate(actions):
+            dest: dict[int, np.ndarray] = {}
+            for m, p in ((CW, 1.0 - pc), (CCW, pc)):
+                if p.max() <= 0:
+                    continue
+                x2 = index[task.step(s, a, m)]
+                dest[x2] = dest.get(x2, 0.0) + p
+            for x2, p in dest.items():
+                add(ai, xi, x2, p)
+    fx = {k: np.concatenate(v) for k, v in fx.items()}
+
+    y_mats = task.hidden_factor_matrices()
+    transitions = [combine_factors(fx, a, y_mats, n_y, n_x) for a in range(len(actions))]
+
+    reward = np.zeros((len(actions), n_x, n_y))
+    for ai, a in enumerate(actions):
+        if a in VERBAL:
+            reward[ai] += cfg["verbal_cost"]
+    for name, value in (("goal1", cfg["reward_optimal"]), ("goal2", cfg["reward_suboptimal"]), ("done", 0.0)):
+        reward[:, index[name], :] = value
+
+    prior = np.array(cfg["prior_alpha"])
+    if task.n_c > 1:
+        prior = np.outer(prior, np.array(cfg["prior_compliance"])).ravel()
+    initial = np.zeros((n_x, n_y))
+    initial[index[task.start_state]] = prior
+
+    x_var = Var("x", tuple(state_name(s) for s in states), "x_0", "x_1")
+    return Model(
+        x_vars=(x_var,), y_vars=task.hidden_vars,
+        action_vars=(Var("action_robot", actions),), obs_vars=(),
+        discount=cfg["discount"], initial=initial, transitions=transitions,
+        reward=reward, name=f"table_{cfg['variant']}",
+        reward_names=("reward_robot",),
+        meta={"kind": "table", "config": cfg,
+              "factors": {"x": fx, "y": y_mats}},
+    )
+
+
+def combine_factors(fx: dict, a: int, y_mats: list[np.ndarray], n_y: int, n_x: int) -> Transition:
+    """Joint P(x', y' | x, y, a) = P(x' | x, y, a) * prod_k P(y'_k | a, y_k)."""
+    sel = fx["a"] == a
+    x, y, x2, p = fx["x"][sel], fx["y"][sel], fx["x2"][sel], fx["p"][sel]
+    joint = np.ones((1, 1))
+    for m in y_mats:  # kron over variables in declaration order: last fastest
+        joint = np.kron(joint, m[a])
+    rows, cols = np.nonzero(joint)
+    # for each entry (x, y, x2, p), one output per nonzero y2 of joint[y]
+    starts = np.searchsorted(rows, np.arange(n_y))
+    ends = np.searchsorted(rows, np.arange(n_y), side="right")
+    counts = (ends - starts)[y]
+    rep = np.repeat(np.arange(len(y)), counts)
+    offs = np.arange(len(rep)) - np.repeat(np.cumsum(counts) - counts, counts)
+    k = starts[y][rep] + offs
+    return Transition.from_arrays(x[rep], y[rep], x2[rep], cols[k],
+                                  p[rep] * joint[rows[k], cols[k]], n_y, n_x)
