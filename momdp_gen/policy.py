@@ -1,0 +1,132 @@
+"""APPL's `.policy` format (alpha vectors grouped by observable state), read and
+written here for both solvers, the executor and the graph tools."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from lxml import etree
+
+from .atomic import write_text
+from .errors import ParseError
+from .pomdpx_write import fmt
+
+
+@dataclass
+class Policy:
+    """Alpha vectors: `vectors` (N, nY), `actions` (N,), `obs_values` (N,) = the x index."""
+
+    vectors: np.ndarray
+    actions: np.ndarray
+    obs_values: np.ndarray
+    n_x: int
+    model_name: str = "model"
+
+    def __post_init__(self):
+        order = np.argsort(self.obs_values, kind="stable")
+        self.vectors = np.ascontiguousarray(self.vectors[order], dtype=np.float64)
+        self.actions = np.asarray(self.actions, dtype=np.int64)[order]
+        self.obs_values = np.asarray(self.obs_values, dtype=np.int64)[order]
+        self._bounds = np.searchsorted(self.obs_values, np.arange(self.n_x + 1))
+
+    @property
+    def n_y(self) -> int:
+        return self.vectors.shape[1]
+
+    def pool(self, x: int) -> slice:
+        return slice(int(self._bounds[x]), int(self._bounds[x + 1]))
+
+    def best(self, x: int, belief) -> tuple[int, float]:
+        """(vector index, value) of the best vector at x; first strict maximum wins."""
+        sl = self.pool(x)
+        if sl.start == sl.stop:
+            raise ValueError(f"the policy has no vector for observable state {x}")
+        vals = self.vectors[sl] @ np.asarray(belief)
+        k = int(np.argmax(vals))
+        return sl.start + k, float(vals[k])
+
+    def action(self, x: int, belief) -> int:
+        return int(self.actions[self.best(x, belief)[0]])
+
+    def value(self, x: int, belief) -> float:
+        return self.best(x, belief)[1]
+
+    def check_against(self, model, path="policy") -> None:
+        """Raise ParseError when the policy cannot belong to the model."""
+        if self.n_y != model.n_y:
+            raise ParseError(path, None, f"vectorLength {self.n_y} but the model has {model.n_y} hidden states")
+        if self.n_x != model.n_x:
+            raise ParseError(path, None, f"numObsValue {self.n_x} but the model has {model.n_x} observable states")
+        if len(self.actions) and (self.actions.max() >= model.n_a or self.actions.min() < 0):
+            raise ParseError(path, None, f"action {int(self.actions.max())} out of range (the model has {model.n_a})")
+
+
+def to_text(p: Policy) -> str:
+    lines = ['<?xml version="1.0" encoding="ISO-8859-1"?>',
+             f'<Policy version="0.1" type="value" model="{p.model_name}" '
+             'xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" xsi:noNamespaceSchemaLocation="policyx.xsd">',
+             f'<AlphaVector vectorLength="{p.n_y}" numObsValue="{p.n_x}" numVectors="{len(p.actions)}">']
+    for vec, a, x in zip(p.vectors, p.actions, p.obs_values):
+        lines.append(f'<Vector action="{a}" obsValue="{x}">' + "".join(fmt(v) + " " for v in vec) + "</Vector>")
+    lines.append("</AlphaVector> </Policy>")
+    return "\n".join(lines) + "\n"
+
+
+def write(p: Policy, path) -> None:
+    write_text(path, to_text(p))
+
+
+def read(path) -> Policy:
+    """Read `Vector` and `SparseVector` entries; errors name the file and line."""
+    path = Path(path)
+    try:
+        tree = etree.parse(str(path), etree.XMLParser(huge_tree=True, remove_comments=True))
+    except OSError:
+        raise ParseError(path, None, "cannot read the file") from None
+    except etree.XMLSyntaxError as err:
+        raise ParseError(path, err.lineno, f"not well-formed XML: {err.msg}") from None
+    av = tree.getroot().find("AlphaVector")
+    if av is None:
+        raise ParseError(path, tree.getroot().sourceline, "no <AlphaVector> element: not an APPL policy")
+    try:
+        n_y = int(av.get("vectorLength"))
+        n_x = int(av.get("numObsValue", "1"))
+    except (TypeError, ValueError):
+        raise ParseError(path, av.sourceline, "vectorLength and numObsValue must be integers") from None
+    vecs, acts, xs = [], [], []
+    for e in av:
+        if not isinstance(e.tag, str):
+            continue
+        try:
+            a, x = int(e.get("action")), int(e.get("obsValue", "0"))
+        except (TypeError, ValueError):
+            raise ParseError(path, e.sourceline, "action and obsValue must be integers") from None
+        if e.tag == "Vector":
+            try:
+                v = np.array((e.text or "").split(), dtype=float)
+            except ValueError:
+                raise ParseError(path, e.sourceline, "a vector entry is not a number") from None
+            if len(v) != n_y:
+                raise ParseError(path, e.sourceline, f"vector has {len(v)} entries, vectorLength is {n_y}")
+        elif e.tag == "SparseVector":
+            v = np.zeros(n_y)
+            for ent in e.iter("Entry"):
+                parts = (ent.text or "").split()
+                try:
+                    i, val = int(parts[0]), float(parts[1])
+                    v[i] = val
+                except (ValueError, IndexError):
+                    raise ParseError(path, ent.sourceline, "an Entry must be 'index value' with index < vectorLength") from None
+        else:
+            raise ParseError(path, e.sourceline, f"unexpected element <{e.tag}>")
+        if not 0 <= x < n_x:
+            raise ParseError(path, e.sourceline, f"obsValue {x} out of range (numObsValue is {n_x})")
+        if a < 0:
+            raise ParseError(path, e.sourceline, f"action {a} is negative")
+        vecs.append(v); acts.append(a); xs.append(x)
+    declared = av.get("numVectors")
+    if declared is not None and declared.isdigit() and int(declared) != len(vecs):
+        raise ParseError(path, av.sourceline, f"numVectors is {declared} but {len(vecs)} vectors follow")
+    vectors = np.array(vecs).reshape(len(vecs), n_y)
+    return Policy(vectors, np.array(acts), np.array(xs), n_x, tree.getroot().get("model", "model"))

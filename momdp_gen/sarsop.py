@@ -1,0 +1,373 @@
+"""The embedded SARSOP solver (Kurniawati, Hsu and Lee 2008) on the MOMDP structure.
+
+Beliefs are over Y only, at a known x (as APPL does). The lower bound is a set of
+alpha vectors per x, started from blind policies; the upper bound is the sawtooth
+over belief points per x, started from the fully observable MDP. Trials descend
+the belief tree toward optimally reachable beliefs (upper-bound action, largest
+weighted excess gap) and stop with SARSOP's targets L and U; the nodes of the path
+are backed up on the way back. It stops when the gap at the initial belief is
+below the precision, or at the timeout.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from .model import Model
+from .policy import Policy
+
+DENSE_LIMIT = 64  # hidden sizes up to this use dense per-branch matrices
+
+
+@dataclass
+class Branch:
+    """One successor (x2, o) of (x, a): M[y, y2] = T(x, y, a, x2, y2) O(a, x2, y2, o)."""
+
+    x2: int
+    o: int
+    m: object  # dense (nY, nY) array, or CSR
+    mt: object = None  # CSR transpose for the sparse case
+
+    def forward(self, b):
+        return b @ self.m if self.mt is None else self.mt @ b
+
+    def back(self, alpha):
+        return self.m @ alpha
+
+
+class Dynamics:
+    """Per-(a, x) successor branches, built on first use from the model's COO arrays."""
+
+    def __init__(self, model: Model):
+        self.m = model
+        self.starts = []
+        for t in model.transitions:
+            self.starts.append(np.searchsorted(t.x, np.arange(model.n_x + 1)))
+        self.cache: dict[tuple[int, int], list[Branch]] = {}
+
+    def branches(self, a: int, x: int) -> list[Branch]:
+        key = (a, x)
+        got = self.cache.get(key)
+        if got is not None:
+            return got
+        m, t = self.m, self.m.transitions[a]
+        lo, hi = self.starts[a][x], self.starts[a][x + 1]
+        ys, x2s, y2s, ps = t.y[lo:hi], t.x2[lo:hi], t.y2[lo:hi], t.p[lo:hi]
+        out = []
+        for x2 in np.unique(x2s):
+            sel = x2s == x2
+            for o in range(m.n_o):
+                w = ps[sel] if m.obs is None else ps[sel] * m.obs[a, x2, y2s[sel], o]
+                nz = w > 0
+                if not nz.any():
+                    continue
+                if m.n_y <= DENSE_LIMIT:
+                    mat = np.zeros((m.n_y, m.n_y))
+                    np.add.at(mat, (ys[sel][nz], y2s[sel][nz]), w[nz])
+                    out.append(Branch(int(x2), o, mat))
+                else:
+                    mat = sp.csr_matrix((w[nz], (ys[sel][nz], y2s[sel][nz])), shape=(m.n_y, m.n_y))
+                    out.append(Branch(int(x2), o, mat, mat.T.tocsr()))
+        self.cache[key] = out
+        return out
+
+    def flat_matrix(self, a: int):
+        """P_a over flat states s = x * nY + y, for bound initialisation."""
+        m, t = self.m, self.m.transitions[a]
+        n = m.n_states
+        return sp.csr_matrix((t.p, (t.x * m.n_y + t.y, t.x2 * m.n_y + t.y2)), shape=(n, n))
+
+
+@dataclass
+class Node:
+    x: int
+    b: np.ndarray
+    children: list | None = None  # per action: list of (branch, prob, Node)
+
+
+@dataclass
+class Result:
+    policy: Policy
+    lower: float
+    upper: float
+    reason: str
+    seconds: float
+    trials: int
+    backups: int
+    stats: dict = field(default_factory=dict)
+
+
+HEADER = (" Time   |#Trial |#Backup |LBound    |UBound    |Precision  |#Alphas |#Beliefs  ")
+RULE = "-" * 79
+
+
+def _row(t, trials, backups, lb, ub, n_alpha, n_bel) -> str:
+    return (f" {t:<7.3g} {trials:<7d} {backups:<8d} {lb:<10.6g} {ub:<10.6g} "
+            f"{ub - lb:<11.6g} {n_alpha:<8d} {n_bel:<10d}")
+
+
+class Sarsop:
+    def __init__(self, model: Model, precision: float = 1e-3, timeout: float | None = None,
+                 progress=None, seed: int = 0, max_depth: int = 500):
+        self.m = model
+        self.g = model.discount
+        self.eps = precision
+        self.timeout = timeout
+        self.progress = progress  # callable(str) or None
+        self.rng = np.random.default_rng(seed)
+        self.max_depth = max_depth
+        self.dyn = Dynamics(model)
+        self.backups = 0
+        self.trials = 0
+        self.nodes: dict[tuple, Node] = {}
+        self.nodes_at: dict[int, list[Node]] = {}
+
+    # --- bounds initialisation ------------------------------------------------
+    def _init_bounds(self):
+        m = self.m
+        n_a, n_x, n_y = m.n_a, m.n_x, m.n_y
+        mats = [self.dyn.flat_matrix(a) for a in range(n_a)]
+        r = m.reward.reshape(n_a, -1)
+        g = self.g
+        # iterations until gamma^k * span < tol
+        span = max(float(r.max() - r.min()), 1e-12) / (1 - g)
+        iters = int(math.ceil(math.log(1e-6 / span) / math.log(g))) if g > 0 else 1
+        iters = max(1, min(iters, 5000))
+        # lower: blind policies, iterated up from a valid lower bound
+        lows = []
+        for a in range(n_a):
+            v = np.full(r.shape[1], r[a].min() / (1 - g))
+            for _ in range(iters):
+                v_new = r[a] + g * (mats[a] @ v)
+                if np.max(np.abs(v_new - v)) < 1e-10:
+                    v = v_new
+                    break
+                v = v_new
+            lows.append(v.reshape(n_x, n_y))
+        self.alphas, self.alpha_act = [], []
+        for x in range(n_x):
+            vecs = np.array([lows[a][x] for a in range(n_a)])
+            keep = _undominated(vecs)
+            self.alphas.append(vecs[keep])
+            self.alpha_act.append(np.flatnonzero(keep))
+        # upper: fully observable MDP value, iterated down from a valid upper bound
+        v = np.full(r.shape[1], r.max() / (1 - g))
+        for _ in range(iters):
+            v_new = np.max(np.stack([r[a] + g * (mats[a] @ v) for a in range(n_a)]), axis=0)
+            if np.max(np.abs(v_new - v)) < 1e-10:
+                v = v_new
+                break
+            v = v_new
+        self.corner = v.reshape(n_x, n_y).copy()
+        self.pts = [np.zeros((0, n_y)) for _ in range(n_x)]
+        self.pt_val = [np.zeros(0) for _ in range(n_x)]
+
+    # --- bound evaluation -------------------------------------------------------
+    def lower(self, x, b) -> float:
+        return float(np.max(self.alphas[x] @ b))
+
+    def upper(self, x, b) -> float:
+        c = self.corner[x]
+        cb = float(c @ b)
+        pts = self.pts[x]
+        if len(pts) == 0:
+            return cb
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(pts > 0, b[None, :] / pts, np.inf).min(axis=1)
+        delta = self.pt_val[x] - pts @ c
+        return cb + min(0.0, float(np.min(delta * ratio)))
+
+    # --- tree -------------------------------------------------------------------
+    def node(self, x, b) -> Node:
+        key = (x, np.round(b, 12).tobytes())
+        n = self.nodes.get(key)
+        if n is None:
+            n = Node(x, b)
+            self.nodes[key] = n
+            self.nodes_at.setdefault(x, []).append(n)
+        return n
+
+    def expand(self, n: Node):
+        if n.children is not None:
+            return
+        n.children = []
+        for a in range(self.m.n_a):
+            kids = []
+            for br in self.dyn.branches(a, n.x):
+                bu = br.forward(n.b)
+                p = float(bu.sum())
+                if p > 1e-300:
+                    kids.append((br, p, self.node(br.x2, bu / p)))
+            n.children.append(kids)
+
+    def q_values(self, n: Node):
+        """Upper and lower Q per action from the children's current bounds."""
+        self.expand(n)
+        r = self.m.reward[:, n.x, :] @ n.b
+        qu = r.copy()
+        ql = r.copy()
+        for a, kids in enumerate(n.children):
+            for br, p, c in kids:
+                qu[a] += self.g * p * self.upper(c.x, c.b)
+                ql[a] += self.g * p * self.lower(c.x, c.b)
+        return qu, ql
+
+    def backup(self, n: Node):
+        """Point-based backup of both bounds at n."""
+        self.expand(n)
+        m, x, b = self.m, n.x, n.b
+        best_val, best_vec, best_a = -np.inf, None, 0
+        qu = np.empty(m.n_a)
+        for a, kids in enumerate(n.children):
+            vec = m.reward[a, x, :].copy()
+            u = float(vec @ b)
+            for br, p, c in kids:
+                pool = self.alphas[c.x]
+                k = int(np.argmax(pool @ c.b))
+                vec += self.g * br.back(pool[k])
+                u += self.g * p * self.upper(c.x, c.b)
+            qu[a] = u
+            val = float(vec @ b)
+            if val > best_val + 1e-12:
+                best_val, best_vec, best_a = val, vec, a
+        if best_val > self.lower(x, b) + 1e-10:
+            self.alphas[x] = np.vstack([self.alphas[x], best_vec])
+            self.alpha_act[x] = np.append(self.alpha_act[x], best_a)
+        new_u = float(qu.max())
+        if new_u < self.upper(x, b) - 1e-10:
+            supp = np.flatnonzero(b > 0)
+            if len(supp) == 1:
+                self.corner[x, supp[0]] = min(self.corner[x, supp[0]], new_u)
+            else:
+                self.pts[x] = np.vstack([self.pts[x], b])
+                self.pt_val[x] = np.append(self.pt_val[x], new_u)
+        self.backups += 1
+
+    def prune(self):
+        """Keep, per x with tree nodes, the vectors that are best at some node belief."""
+        for x, ns in self.nodes_at.items():
+            pool = self.alphas[x]
+            if len(pool) <= 1:
+                continue
+            beliefs = np.array([n.b for n in ns])
+            keep = np.unique(np.argmax(beliefs @ pool.T, axis=1))
+            if len(keep) < len(pool):
+                self.alphas[x] = pool[keep]
+                self.alpha_act[x] = self.alpha_act[x][keep]
+
+    # --- search -------------------------------------------------------------------
+    def root_bounds(self):
+        lb = sum(p * self.lower(n.x, n.b) for p, n in self.roots)
+        ub = sum(p * self.upper(n.x, n.b) for p, n in self.roots)
+        return lb, ub
+
+    def trial(self):
+        """One SARSOP sample from the initial belief, then backups along the path."""
+        g, eps = self.g, self.eps
+        lb, ub = self.root_bounds()
+        L, U = lb, lb + eps
+        # the initial x is a chance node without reward or discount
+        if len(self.roots) == 1:
+            p0, n = self.roots[0]
+        else:
+            gaps = [p * (self.upper(n.x, n.b) - self.lower(n.x, n.b) - eps) for p, n in self.roots]
+            k = int(np.argmax(gaps))
+            p0, n = self.roots[k]
+            rest_l = sum(p * self.lower(q.x, q.b) for i, (p, q) in enumerate(self.roots) if i != k)
+            rest_u = sum(p * self.upper(q.x, q.b) for i, (p, q) in enumerate(self.roots) if i != k)
+            L, U = (L - rest_l) / p0, (U - rest_u) / p0
+        path = []
+        t = 0
+        while t < self.max_depth:
+            u_n, l_n = self.upper(n.x, n.b), self.lower(n.x, n.b)
+            thresh = eps * g ** (-t)
+            if u_n <= max(U, l_n + thresh) or u_n - l_n <= 1e-12:
+                break
+            qu, ql = self.q_values(n)
+            qlmax = float(ql.max())
+            L2 = max(L, qlmax)
+            U2 = max(U, qlmax + thresh)
+            a = int(np.argmax(qu))
+            kids = n.children[a]
+            if not kids:
+                break
+            next_thresh = eps * g ** (-(t + 1))
+            scores = [p * (self.upper(c.x, c.b) - self.lower(c.x, c.b) - next_thresh) for _, p, c in kids]
+            k = int(np.argmax(scores))
+            _, pk, child = kids[k]
+            r = float(self.m.reward[a, n.x, :] @ n.b)
+            sl = sum(p * self.lower(c.x, c.b) for i, (_, p, c) in enumerate(kids) if i != k)
+            su = sum(p * self.upper(c.x, c.b) for i, (_, p, c) in enumerate(kids) if i != k)
+            L = (L2 - r - g * sl) / (g * pk)
+            U = (U2 - r - g * su) / (g * pk)
+            path.append(n)
+            n = child
+            t += 1
+        path.append(n)
+        for node in reversed(path):
+            self.backup(node)
+        self.trials += 1
+
+    def solve(self) -> Result:
+        t0 = time.process_time()
+        self._init_bounds()
+        m = self.m
+        px = m.initial.sum(axis=1)
+        self.roots = []
+        for x in np.flatnonzero(px > 0):
+            self.roots.append((float(px[x]), self.node(int(x), m.initial[x] / px[x])))
+        say = self.progress or (lambda s: None)
+        say(RULE); say(HEADER); say(RULE)
+        lb, ub = self.root_bounds()
+        say(_row(time.process_time() - t0, 0, 0, lb, ub, self.n_alphas(), len(self.nodes)))
+        last_row = 0
+        reason = "target precision reached"
+        while ub - lb > self.eps:
+            if self.timeout is not None and time.process_time() - t0 >= self.timeout:
+                reason = "Preset timeout reached"
+                break
+            self.trial()
+            if self.trials % 20 == 0:
+                self.prune()
+            lb, ub = self.root_bounds()
+            if self.backups - last_row >= 50:
+                last_row = self.backups
+                say(_row(time.process_time() - t0, self.trials, self.backups, lb, ub,
+                         self.n_alphas(), len(self.nodes)))
+        self.prune()
+        lb, ub = self.root_bounds()
+        elapsed = time.process_time() - t0
+        say(RULE)
+        say(_row(elapsed, self.trials, self.backups, lb, ub, self.n_alphas(), len(self.nodes)))
+        say(RULE)
+        return Result(self.policy(), lb, ub, reason, elapsed, self.trials, self.backups)
+
+    def n_alphas(self) -> int:
+        return int(sum(len(a) for a in self.alphas))
+
+    def policy(self) -> Policy:
+        vecs = np.vstack(self.alphas)
+        acts = np.concatenate(self.alpha_act)
+        xs = np.concatenate([np.full(len(a), x) for x, a in enumerate(self.alphas)])
+        return Policy(vecs, acts, xs, self.m.n_x, self.m.name)
+
+
+def _undominated(vecs: np.ndarray) -> np.ndarray:
+    """Mask of vectors not pointwise dominated by another (first of equals kept)."""
+    n = len(vecs)
+    keep = np.ones(n, dtype=bool)
+    for i in range(n):
+        for j in range(n):
+            if i != j and keep[j] and np.all(vecs[j] >= vecs[i]) and (np.any(vecs[j] > vecs[i]) or j < i):
+                keep[i] = False
+                break
+    return keep
+
+
+def solve(model: Model, precision: float = 1e-3, timeout: float | None = None,
+          progress=None, seed: int = 0) -> Result:
+    return Sarsop(model, precision, timeout, progress, seed).solve()
