@@ -1,0 +1,526 @@
+"""POMDPX reader into the shared Model, with APPL's semantics (APPL.md) and stricter
+checks where APPL is silently wrong. Tables are kept sparse (specified cells
+only), so large generated models read without dense blow-up."""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+from lxml import etree
+
+from .errors import ParseError
+from .model import Model, Transition, Var
+
+TOL = 1e-6
+
+
+class PomdpxWarning(UserWarning):
+    pass
+
+
+@dataclass
+class _Var:
+    prev: str
+    curr: str
+    values: tuple[str, ...]
+    observed: bool
+    kind: str  # state | obs | action | reward
+    line: int
+
+    @property
+    def size(self):
+        return len(self.values)
+
+    @cached_property
+    def index(self) -> dict:
+        return {n: i for i, n in enumerate(self.values)}
+
+
+@dataclass
+class _Table:
+    """Specified cells of one CondProb/Func: parent names, keys (flat over parents), var index, value."""
+
+    var: str
+    parents: list[str]
+    sizes: list[int]
+    keys: np.ndarray
+    vals_idx: np.ndarray
+    vals: np.ndarray
+    line: int
+
+
+class _Reader:
+    def __init__(self, path):
+        self.path = Path(path)
+
+    def err(self, line, what):
+        return ParseError(self.path, line, what)
+
+    def read(self) -> Model:
+        try:
+            raw = self.path.read_bytes()
+        except OSError as e:
+            raise ParseError(self.path, None, f"cannot read: {e.strerror}") from None
+        if not raw.lstrip(b"\xef\xbb\xbf").startswith(b"<?xml"):
+            raise self.err(1, "the first line must be the XML declaration '<?xml ...?>' "
+                              "(APPL reads anything else as a Cassandra .pomdp file)")
+        try:
+            root = etree.fromstring(raw, etree.XMLParser(huge_tree=True, remove_comments=True))
+        except etree.XMLSyntaxError as e:
+            raise self.err(e.lineno, f"not well-formed XML: {e.msg}") from None
+        if root.tag != "pomdpx":
+            raise self.err(root.sourceline, f"root element is <{root.tag}>, expected <pomdpx>")
+        disc = root.find("Discount")
+        if disc is None:
+            raise self.err(root.sourceline, "no <Discount>")
+        try:
+            discount = float(disc.text)
+        except (TypeError, ValueError):
+            raise self.err(disc.sourceline, f"discount {disc.text!r} is not a number") from None
+        if not 0 <= discount < 1:
+            raise self.err(disc.sourceline, f"discount {discount} must be in [0, 1) (APPL aborts on 1)")
+        self.read_variables(root)
+        init = self.section(root, "InitialStateBelief", "CondProb", required=True)
+        trans = self.section(root, "StateTransitionFunction", "CondProb", required=True)
+        obsf = self.section(root, "ObsFunction", "CondProb", required=bool(self.obs))
+        rewf = self.section(root, "RewardFunction", "Func", required=False)
+        return self.build(root, discount, init, trans, obsf, rewf)
+
+    # --- variables ------------------------------------------------------------
+    def read_variables(self, root):
+        var = root.find("Variable")
+        if var is None:
+            raise self.err(root.sourceline, "no <Variable> section")
+        self.vars: dict[str, _Var] = {}
+        self.states, self.obs, self.actions, self.rewards = [], [], [], []
+        for e in var:
+            if not isinstance(e.tag, str):
+                continue
+            if e.tag == "StateVar":
+                prev, curr = e.get("vnamePrev"), e.get("vnameCurr")
+                if not prev or not curr:
+                    raise self.err(e.sourceline, "StateVar needs vnamePrev and vnameCurr")
+                fo = e.get("fullyObs", "false")
+                if fo not in ("true", "false"):
+                    warnings.warn(PomdpxWarning(
+                        f"{self.path}:{e.sourceline}: fullyObs={fo!r} is not 'true': APPL treats "
+                        f"{curr} as hidden, and so does this reader"))
+                v = _Var(prev, curr, self.values(e, "s"), fo == "true", "state", e.sourceline)
+                self.states.append(v)
+                self.add_name(prev, v, e); self.add_name(curr, v, e)
+            elif e.tag in ("ObsVar", "ActionVar"):
+                name = e.get("vname")
+                if not name:
+                    raise self.err(e.sourceline, f"{e.tag} needs vname")
+                kind = "obs" if e.tag == "ObsVar" else "action"
+                v = _Var(name, name, self.values(e, "o" if kind == "obs" else "a"), True, kind, e.sourceline)
+                (self.obs if kind == "obs" else self.actions).append(v)
+                self.add_name(name, v, e)
+            elif e.tag == "RewardVar":
+                name = e.get("vname")
+                if not name:
+                    raise self.err(e.sourceline, "RewardVar needs vname")
+                v = _Var(name, name, (), True, "reward", e.sourceline)
+                self.rewards.append(v)
+                self.add_name(name, v, e)
+            else:
+                raise self.err(e.sourceline, f"unexpected <{e.tag}> in <Variable>")
+        if not self.states:
+            raise self.err(var.sourceline, "no StateVar")
+        if not self.actions:
+            raise self.err(var.sourceline, "no ActionVar")
+
+    def add_name(self, name, v, e):
+        if name in self.vars:
+            raise self.err(e.sourceline, f"variable name {name!r} declared twice")
+        self.vars[name] = v
+
+    def values(self, e, prefix) -> tuple[str, ...]:
+        enum, num = e.find("ValueEnum"), e.find("NumValues")
+        if enum is not None:
+            vals = tuple((enum.text or "").split())
+            if not vals:
+                raise self.err(enum.sourceline, "empty ValueEnum")
+            if len(set(vals)) != len(vals):
+                raise self.err(enum.sourceline, "a value name appears twice in ValueEnum")
+            return vals
+        if num is not None:
+            try:
+                n = int(num.text)
+            except (TypeError, ValueError):
+                raise self.err(num.sourceline, f"NumValues {num.text!r} is not an integer") from None
+            if n < 1:
+                raise self.err(num.sourceline, "NumValues must be positive")
+            return tuple(f"{prefix}{i}" for i in range(n))
+        raise self.err(e.sourceline, "a variable needs <ValueEnum> or <NumValues>")
+
+    # --- tables ---------------------------------------------------------------
+    def section(self, root, tag, child, required):
+        secs = root.findall(tag)
+        if not secs:
+            if required:
+                raise self.err(root.sourceline, f"no <{tag}>")
+            return []
+        out = []
+        for sec in secs:
+            for e in sec:
+                if not isinstance(e.tag, str):
+                    continue
+                if e.tag != child:
+                    raise self.err(e.sourceline, f"unexpected <{e.tag}> in <{tag}>")
+                out.append(self.table(e, child == "Func"))
+        return out
+
+    def table(self, e, is_func) -> _Table:
+        var_e, par_e, param = e.find("Var"), e.find("Parent"), e.find("Parameter")
+        if var_e is None or par_e is None or param is None:
+            raise self.err(e.sourceline, f"<{e.tag}> needs <Var>, <Parent> and <Parameter>")
+        names = (var_e.text or "").split()
+        if len(names) != 1:
+            raise self.err(var_e.sourceline, "<Var> must name exactly one variable")
+        vname = names[0]
+        if vname not in self.vars:
+            raise self.err(var_e.sourceline, f"unknown variable {vname!r}")
+        ptxt = (par_e.text or "").split()
+        parents = [] if ptxt == ["null"] else ptxt
+        for p in parents:
+            if p not in self.vars or self.vars[p].kind == "reward":
+                raise self.err(par_e.sourceline, f"unknown parent variable {p!r}")
+        ptype = param.get("type", "TBL")
+        if ptype != "TBL":
+            raise self.err(param.sourceline, f"Parameter type {ptype!r}: only TBL is supported (APPL rejects DD)")
+        target = self.vars[vname]
+        dims = [self.vars[p] for p in parents] + ([] if is_func else [target])
+        sizes = [d.size for d in dims]
+        keys, idx_v, vals = [], [], []
+        for ent in param:
+            if not isinstance(ent.tag, str):
+                continue
+            if ent.tag != "Entry":
+                raise self.err(ent.sourceline, f"unexpected <{ent.tag}> in <Parameter>")
+            inst = ent.find("Instance")
+            tab = ent.find("ValueTable" if is_func else "ProbTable")
+            if inst is None or tab is None:
+                want = "ValueTable" if is_func else "ProbTable"
+                raise self.err(ent.sourceline, f"an Entry needs <Instance> and <{want}>")
+            toks = (inst.text or "").split()
+            if len(toks) != len(dims):
+                raise self.err(inst.sourceline, f"Instance has {len(toks)} tokens, expected {len(dims)} "
+                                                f"({' '.join(parents + ([] if is_func else [vname]))})")
+            sets = []
+            for tok, d in zip(toks, dims):
+                if tok in ("*", "-"):
+                    sets.append(np.arange(d.size))
+                elif tok in d.index:
+                    sets.append(np.array([d.index[tok]]))
+                else:
+                    raise self.err(inst.sourceline, f"{tok!r} is not a value of {d.curr}")
+            dash = [i for i, t in enumerate(toks) if t == "-"]
+            n_dash = int(np.prod([sizes[i] for i in dash])) if dash else 1
+            text = (tab.text or "").split()
+            if text == ["identity"]:
+                if is_func or len(dash) < 2 or dash[-1] != len(dims) - 1 or dash[-2] != len(dims) - 2 \
+                        or sizes[-1] != sizes[-2]:
+                    raise self.err(tab.sourceline, "'identity' needs the last parent and the Var as '-' of equal sizes")
+                n = sizes[-1]
+                table = np.tile(np.eye(n).ravel(), n_dash // (n * n))
+            elif text == ["uniform"]:
+                if is_func:
+                    raise self.err(tab.sourceline, "'uniform' is not a reward value")
+                n = sizes[-1]
+                if toks[-1] == "-":
+                    table = np.full(n_dash, 1.0 / n)
+                else:
+                    table = np.array([1.0 / n])
+            else:
+                try:
+                    table = np.array([float(t) for t in text])
+                except ValueError:
+                    raise self.err(tab.sourceline, "a table entry is not a number") from None
+                if not np.all(np.isfinite(table)):
+                    raise self.err(tab.sourceline, "a table entry is not finite")
+                if len(table) not in (n_dash, 1) or (len(table) == 1 and dash and n_dash != 1):
+                    raise self.err(tab.sourceline, f"table has {len(table)} numbers, expected {n_dash}")
+                if not is_func and np.any(table < 0):
+                    raise self.err(tab.sourceline, "a probability is negative")
+            # cells: cartesian product of the sets, flat over (parents..., var); '-' row-major
+            cell = np.zeros(1, dtype=np.int64)
+            pos = np.zeros(1, dtype=np.int64)
+            for i, (st, size) in enumerate(zip(sets, sizes)):
+                cell = (cell[:, None] * size + st[None, :]).ravel()
+                step = st if i in dash else np.zeros(len(st), dtype=np.int64)
+                mult = size if i in dash else 1
+                pos = (pos[:, None] * mult + step[None, :]).ravel()
+            cell_vals = np.full(len(cell), table[0]) if len(table) == 1 else table[pos]
+            if is_func:
+                keys.append(cell)
+                idx_v.append(np.zeros(len(cell), dtype=np.int64))
+            else:
+                keys.append(cell // sizes[-1])
+                idx_v.append(cell % sizes[-1])
+            vals.append(cell_vals)
+        if not keys:
+            raise self.err(param.sourceline, f"no Entry for {vname}")
+        keys, idx_v, vals = np.concatenate(keys), np.concatenate(idx_v), np.concatenate(vals)
+        # later entries override: keep the last occurrence of each cell
+        vsize = 1 if is_func else target.size
+        cell = keys * vsize + idx_v
+        rev = cell[::-1]
+        _, first = np.unique(rev, return_index=True)
+        keep = len(cell) - 1 - first
+        keep.sort()
+        return _Table(vname, parents, [self.vars[p].size for p in parents],
+                      keys[keep], idx_v[keep], vals[keep], e.sourceline)
+
+    def check_rows(self, t: _Table, what: str):
+        total = int(np.prod(t.sizes)) if t.sizes else 1
+        sums = np.bincount(t.keys, weights=t.vals, minlength=total)
+        present = np.bincount(t.keys, minlength=total) > 0
+        missing = np.flatnonzero(~present)
+        if len(missing):
+            raise self.err(t.line, f"{what} of {t.var}: missing entries for parents "
+                                   f"({self.describe(t, int(missing[0]))})")
+        bad = np.flatnonzero(np.abs(sums - 1.0) > TOL)
+        if len(bad):
+            k = int(bad[0])
+            raise self.err(t.line, f"{what} of {t.var}: row ({self.describe(t, k)}) sums to "
+                                   f"{sums[k]:.9g}, not 1")
+
+    def describe(self, t: _Table, key: int) -> str:
+        parts = []
+        for p, s in zip(reversed(t.parents), reversed(t.sizes)):
+            key, i = divmod(key, s)
+            parts.append(f"{p}={self.vars[p].values[i]}")
+        return ", ".join(reversed(parts)) or "no parents"
+
+    # --- assembly ---------------------------------------------------------------
+    def build(self, root, discount, init, trans, obsf, rewf) -> Model:
+        xs = [v for v in self.states if v.observed]
+        ys = [v for v in self.states if not v.observed]
+        order = xs + ys  # APPL: observed variables first, declaration order kept
+        n_x = int(np.prod([v.size for v in xs])) if xs else 1
+        n_y = int(np.prod([v.size for v in ys])) if ys else 1
+        n_a = int(np.prod([v.size for v in self.actions]))
+        by_var = {}
+        for t, what in [(t, "initial belief") for t in init] + [(t, "transition") for t in trans]:
+            self.check_rows(t, what)
+        for t in init:
+            v = self.vars[t.var]
+            if v.kind != "state" or t.var != v.prev:
+                raise self.err(t.line, f"initial belief must be over a previous-slice state variable, not {t.var}")
+            if t.parents:
+                raise self.err(t.line, "an initial belief must have Parent null")
+            if ("init", t.var) in by_var:
+                raise self.err(t.line, f"two initial beliefs for {t.var}")
+            by_var[("init", t.var)] = t
+        for t in trans:
+            v = self.vars[t.var]
+            if v.kind != "state" or t.var != v.curr:
+                raise self.err(t.line, f"a transition must be over a current-slice state variable, not {t.var}")
+            if ("trans", t.var) in by_var:
+                raise self.err(t.line, f"two transitions for {t.var}")
+            by_var[("trans", t.var)] = t
+        for v in order:
+            if ("init", v.prev) not in by_var:
+                raise self.err(v.line, f"no initial belief for {v.prev}")
+            if ("trans", v.curr) not in by_var:
+                raise self.err(v.line, f"no transition for {v.curr}")
+
+        # joint rows: (a, prev state vars..., curr state vars so far...)
+        cols = {}
+        a_idx, s_idx = np.divmod(np.arange(n_a * n_x * n_y), n_x * n_y)
+        self.split(cols, self.actions, a_idx, "prev")
+        self.split(cols, order, s_idx, "prev")
+        prob = np.ones(len(a_idx))
+        done = set()
+        for v in order:
+            t = by_var[("trans", v.curr)]
+            for p in t.parents:
+                pv = self.vars[p]
+                if pv.kind == "obs":
+                    raise self.err(t.line, f"{v.curr} depends on the observation {p}")
+                if pv.kind == "state" and p == pv.curr and p not in done:
+                    raise self.err(t.line, f"{v.curr} depends on {p} of the current slice, "
+                                           f"which is not determined before it")
+            cols, prob = self.join(cols, prob, t, v.curr)
+            done.add(v.curr)
+        s2 = np.zeros(len(prob), dtype=np.int64)
+        for v in order:
+            s2 = s2 * v.size + cols[v.curr]
+        a_col = self.merge(cols, self.actions, "prev")
+        s_col = self.merge(cols, order, "prev")
+        x, y = np.divmod(s_col, n_y)
+        x2, y2 = np.divmod(s2, n_y)
+        transitions = []
+        for a in range(n_a):
+            sel = a_col == a
+            transitions.append(Transition.from_arrays(x[sel], y[sel], x2[sel], y2[sel], prob[sel], n_y, n_x))
+
+        initial = np.ones(1)
+        for v in order:
+            t = by_var[("init", v.prev)]
+            dist = np.zeros(v.size)
+            dist[t.vals_idx] = t.vals
+            initial = np.kron(initial, dist)
+        initial = initial.reshape(n_x, n_y)
+
+        obs = None
+        if self.obs:
+            obs = self.observations(obsf, order, n_x, n_y, n_a)
+        reward = self.reward(rewf, order, n_x, n_y, n_a)
+
+        def mk(v):
+            return Var(_stem(v.prev, v.curr), v.values, v.prev, v.curr)
+        model = Model(
+            x_vars=tuple(mk(v) for v in xs), y_vars=tuple(mk(v) for v in ys),
+            action_vars=tuple(Var(v.prev, v.values) for v in self.actions),
+            obs_vars=tuple(Var(v.prev, v.values) for v in self.obs),
+            discount=discount, initial=initial, transitions=transitions, reward=reward, obs=obs,
+            name=root.get("id") or self.path.stem,
+            reward_names=tuple(v.prev for v in self.rewards) or ("reward",),
+            meta={"source": str(self.path)})
+        factors = self.factors(by_var, xs, ys, model)
+        if factors is not None:
+            model.meta["factors"] = factors
+        return model
+
+    def split(self, cols, variables, joint, slot):
+        for v in reversed(variables):
+            joint, cols[getattr(v, slot)] = np.divmod(joint, v.size)
+
+    def merge(self, cols, variables, slot):
+        out = np.zeros(len(next(iter(cols.values()))), dtype=np.int64)
+        for v in variables:
+            out = out * v.size + cols[getattr(v, slot)]
+        return out
+
+    def join(self, cols, prob, t: _Table, name):
+        """Extend every row by the values of `name` that t gives it (sparse join)."""
+        key = np.zeros(len(prob), dtype=np.int64)
+        for p, s in zip(t.parents, t.sizes):
+            key = key * s + cols[self.col(p)]
+        order = np.argsort(t.keys, kind="stable")
+        tk, tv, tp = t.keys[order], t.vals_idx[order], t.vals[order]
+        lo = np.searchsorted(tk, key, "left")
+        hi = np.searchsorted(tk, key, "right")
+        cnt = hi - lo
+        rows = np.repeat(np.arange(len(prob)), cnt)
+        offs = np.arange(len(rows)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        cell = lo[rows] + offs
+        new = {k: v[rows] for k, v in cols.items()}
+        new[name] = tv[cell]
+        p = prob[rows] * tp[cell]
+        nz = p != 0
+        return {k: v[nz] for k, v in new.items()}, p[nz]
+
+    def col(self, p):
+        v = self.vars[p]
+        return v.prev if v.kind != "state" else p
+
+    def observations(self, obsf, order, n_x, n_y, n_a):
+        tables = {}
+        for t in obsf:
+            v = self.vars[t.var]
+            if v.kind != "obs":
+                raise self.err(t.line, f"ObsFunction is over {t.var}, which is not an ObsVar")
+            for p in t.parents:
+                pv = self.vars[p]
+                if pv.kind == "state" and p != pv.curr:
+                    raise self.err(t.line, f"observation {t.var} depends on {p} of the previous slice")
+                if pv.kind == "obs":
+                    raise self.err(t.line, f"observation {t.var} depends on another observation {p}")
+            self.check_rows(t, "observation function")
+            tables[t.var] = t
+        for v in self.obs:
+            if v.prev not in tables:
+                raise self.err(v.line, f"no observation function for {v.prev}")
+        cols = {}
+        a_idx, s_idx = np.divmod(np.arange(n_a * n_x * n_y), n_x * n_y)
+        self.split(cols, self.actions, a_idx, "prev")
+        self.split(cols, order, s_idx, "curr")
+        prob = np.ones(len(a_idx))
+        for v in self.obs:
+            cols, prob = self.join(cols, prob, tables[v.prev], v.prev)
+        n_o = int(np.prod([v.size for v in self.obs]))
+        o = self.merge(cols, self.obs, "prev")
+        a = self.merge(cols, self.actions, "prev")
+        s = self.merge(cols, order, "curr")
+        out = np.zeros((n_a, n_x * n_y, n_o))
+        np.add.at(out, (a, s, o), prob)
+        return out.reshape(n_a, n_x, n_y, n_o)
+
+    def reward(self, rewf, order, n_x, n_y, n_a):
+        cols = {}
+        a_idx, s_idx = np.divmod(np.arange(n_a * n_x * n_y), n_x * n_y)
+        self.split(cols, self.actions, a_idx, "prev")
+        self.split(cols, order, s_idx, "prev")
+        total = np.zeros(n_a * n_x * n_y)
+        seen = set()
+        for t in rewf:
+            v = self.vars[t.var]
+            if v.kind != "reward":
+                raise self.err(t.line, f"RewardFunction is over {t.var}, which is not a RewardVar")
+            for p in t.parents:
+                pv = self.vars[p]
+                if pv.kind == "state" and p == pv.curr:
+                    raise self.err(t.line, f"reward depends on {p} of the current slice: not supported")
+                if pv.kind == "obs":
+                    raise self.err(t.line, f"reward depends on the observation {p}: not supported")
+            key = np.zeros(n_a * n_x * n_y, dtype=np.int64)
+            for p, s in zip(t.parents, t.sizes):
+                key = key * s + cols[self.col(p)]
+            full = np.zeros(int(np.prod(t.sizes)) if t.sizes else 1)
+            full[t.keys] = t.vals
+            total += full[key]
+            seen.add(t.var)
+        for v in self.rewards:
+            if v.prev not in seen:
+                raise self.err(v.line, f"no reward function for {v.prev}")
+        return total.reshape(n_a, n_x, n_y)
+
+    def factors(self, by_var, xs, ys, model):
+        """Per hidden variable P(v'|a[,x],v) when its parents allow it (for the writer)."""
+        from .pomdpx_write import x_factor_from_joint
+        if len(self.actions) != 1:
+            return None
+        aname = self.actions[0].prev
+        xprev = {v.prev for v in xs}
+        mats = []
+        for v in ys:
+            t = by_var[("trans", v.curr)]
+            extra = [p for p in t.parents if p not in (aname, v.prev)]
+            if v.prev not in t.parents or any(p not in xprev for p in extra) or len(t.parents) != len(set(t.parents)):
+                return None
+            n_a = self.actions[0].size
+            cols = {}
+            # rows (a, x_prev..., v_prev)
+            n_x = model.n_x
+            a_idx, rest = np.divmod(np.arange(n_a * n_x * v.size), n_x * v.size)
+            x_idx, v_idx = np.divmod(rest, v.size)
+            cols[aname] = a_idx
+            self.split(cols, xs, x_idx, "prev")
+            cols[v.prev] = v_idx
+            cols2, prob = self.join(cols, np.ones(len(a_idx)), t, v.curr)
+            a2 = cols2[aname]
+            x2 = self.merge(cols2, xs, "prev") if xs else np.zeros(len(prob), dtype=np.int64)
+            mat = np.zeros((n_a, n_x, v.size, v.size))
+            np.add.at(mat, (a2, x2, cols2[v.prev], cols2[v.curr]), prob)
+            if not extra:
+                mat = mat[:, 0]
+            mats.append(mat)
+        return {"x": x_factor_from_joint(model) if xs else None, "y": mats}
+
+
+def _stem(prev: str, curr: str) -> str:
+    """`alpha` from `alpha_0`/`alpha_1`; otherwise the previous-slice name."""
+    for a, b in (("_0", "_1"), ("0", "1"), ("_prev", "_curr")):
+        if prev.endswith(a) and curr.endswith(b) and prev[: -len(a)] == curr[: -len(b)]:
+            return prev[: -len(a)]
+    return prev
+
+
+def read(path) -> Model:
+    return _Reader(path).read()
