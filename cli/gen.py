@@ -1,0 +1,154 @@
+"""`momdp-gen`: generate, inspect, convert, validate and solve models."""
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import click
+
+from momdp_gen import io, pomdpx_write
+from momdp_gen.config import build_config
+from momdp_gen.errors import MomdpError, SolverError
+
+from .common import friendly, model_options
+
+
+@click.group()
+@click.version_option(package_name="momdp-gen")
+def main():
+    """The table-carrying MOMDP of the paper: generate, solve, audit."""
+
+
+@main.command()
+@click.option("--preset", default="paper", show_default=True, help="Built-in preset.")
+@click.option("--config", "configs", multiple=True, type=click.Path(), help="TOML configuration (repeatable).")
+@model_options
+@click.option("--format", "fmt", type=click.Choice(io.FORMATS), help="Output format (default: from -o).")
+@click.option("-o", "--output", required=True, type=click.Path(), help="Output file.")
+@friendly
+def generate(preset, configs, variant, overrides, fmt, output):
+    """Generate the table-carrying MOMDP as POMDPX or Cassandra .pomdp."""
+    from momdp_gen.table import build_model
+    model = build_model(build_config(preset, configs, overrides, variant))
+    written = io.write_model(model, output, fmt)
+    click.echo(f"{output}: {written}, {model.n_x} observable states x {model.n_y} hidden values, "
+               f"{model.n_a} actions, {os.path.getsize(output)} bytes")
+
+
+@main.command()
+@click.argument("model", default="paper")
+@click.option("--config", "configs", multiple=True, type=click.Path(), help="TOML configuration.")
+@model_options
+@friendly
+def info(model, configs, variant, overrides):
+    """Counts of a model: a file, a TOML configuration, or `paper`."""
+    if configs:
+        from momdp_gen.table import build_model
+        m = build_model(build_config("paper", configs, overrides, variant))
+        size = None
+    else:
+        m = io.load_model(model, overrides, variant)
+        size = os.path.getsize(model) if os.path.isfile(model) else None
+    if size is None:
+        size = len(pomdpx_write.to_bytes(m))
+    click.echo(f"name: {m.name}")
+    click.echo(f"observable states: {m.n_x}")
+    for v in m.y_vars:
+        click.echo(f"hidden variable {v.name}: {v.size} values ({' '.join(v.values)})")
+    click.echo(f"hidden states: {m.n_y}")
+    click.echo(f"states (x, y): {m.n_states}")
+    click.echo(f"actions: {m.n_a} ({' '.join(m.action_names)})")
+    click.echo(f"observations: {m.n_o if m.obs_vars else 0}")
+    click.echo(f"discount: {m.discount}")
+    click.echo(f"file size (POMDPX): {size} bytes")
+
+
+@main.command()
+@click.argument("source")
+@click.option("--format", "fmt", type=click.Choice(io.FORMATS), help="Output format (default: from -o).")
+@click.option("-o", "--output", required=True, type=click.Path())
+@friendly
+def convert(source, fmt, output):
+    """Convert between POMDPX and .pomdp (or from a TOML configuration)."""
+    m = io.load_model(source)
+    written = io.write_model(m, output, fmt)
+    click.echo(f"{output}: {written}, {m.n_states} states, {m.n_a} actions")
+
+
+@main.command()
+@click.argument("path", type=click.Path())
+@friendly
+def validate(path):
+    """Check a model file strictly; exit 2 with the file and line when it is wrong."""
+    m = io.load_model(path)
+    m.check()
+    click.echo(f"{path}: valid ({m.n_x} observable x {m.n_y} hidden states, {m.n_a} actions)")
+
+
+@main.command()
+@click.argument("model")
+@model_options
+@click.option("--solver", type=click.Choice(["auto", "native", "appl"]), default="auto", show_default=True)
+@click.option("--pomdpsol", type=click.Path(), help="Path of APPL's pomdpsol.")
+@click.option("--precision", type=float, default=1e-3, show_default=True)
+@click.option("--timeout", type=float, help="Seconds of solver time.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--quiet", is_flag=True, help="No progress display.")
+@click.option("-o", "--output", required=True, type=click.Path())
+@friendly
+def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed, quiet, output):
+    """Solve a model with SARSOP: APPL's pomdpsol when found, else the embedded solver."""
+    from external import appl
+    binary = None
+    if solver in ("auto", "appl"):
+        binary = appl.find_pomdpsol(pomdpsol)
+        if binary is None and solver == "appl":
+            raise SolverError(f"pomdpsol not found (give --pomdpsol PATH, set {appl.ENV}, or put it on PATH)")
+    say = (lambda s: None) if quiet else (lambda s: click.echo(s, err=True))
+    if binary:
+        say(f"solver: APPL pomdpsol ({binary})")
+        src = model
+        with _model_file(model, variant, overrides) as path:
+            def show(row):
+                say(f"  {row.time:8.2f}s  LB {row.lower:<10.6g} UB {row.upper:<10.6g} "
+                    f"gap {row.gap:<10.4g} vectors {row.alphas}")
+            run = appl.solve(binary, path, output, precision, timeout, on_row=show)
+        click.echo(f"{output}: APPL, {run.reason or 'finished'}, value in "
+                   f"[{run.lower:.6g}, {run.upper:.6g}] at the initial belief ({src})")
+        return
+    from momdp_gen import policy as pol, sarsop
+    say("solver: native SARSOP (momdp-gen)")
+    m = io.load_model(model, overrides, variant)
+    res = sarsop.solve(m, precision, timeout, progress=say, seed=seed)
+    pol.write(res.policy, output)
+    click.echo(f"{output}: native, {res.reason}, value in [{res.lower:.6g}, {res.upper:.6g}] "
+               f"at the initial belief, {len(res.policy.actions)} vectors, {res.seconds:.2f}s")
+
+
+class _model_file:
+    """A model path APPL can read: the file itself, or a temporary POMDPX of a configuration."""
+
+    def __init__(self, model, variant, overrides):
+        self.model, self.variant, self.overrides, self.tmp = model, variant, overrides, None
+
+    def __enter__(self):
+        p = Path(self.model)
+        if p.suffix in (".pomdpx", ".pomdp") and not (self.variant or self.overrides):
+            if not p.exists():
+                raise MomdpError(f"{p}: no such file")
+            return str(p)
+        import tempfile
+        m = io.load_model(self.model, self.overrides, self.variant)
+        fd, self.tmp = tempfile.mkstemp(suffix=".pomdpx")
+        os.close(fd)
+        pomdpx_write.write(m, self.tmp)
+        return self.tmp
+
+    def __exit__(self, *exc):
+        if self.tmp and os.path.exists(self.tmp):
+            os.unlink(self.tmp)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,77 @@
+"""Online policy execution: hold (x, belief over Y), choose the action, update the
+belief by the MOMDP update b'(y') = eta * sum_y T(x, y, a, x', y') O(a, x', y', o) b(y)
+(the paper's equations with adaptability, compliance and the state-conveying
+transition are this formula on the table-carrying model)."""
+from __future__ import annotations
+
+import numpy as np
+
+from .model import Model
+from .policy import Policy
+from .sarsop import Dynamics
+
+
+class Executor:
+    def __init__(self, model: Model, policy: Policy, lookahead: bool = False):
+        policy.check_against(model)
+        self.m, self.policy, self.lookahead = model, policy, lookahead
+        self.dyn = Dynamics(model)
+        self.reset()
+
+    def reset(self, x: int | None = None, belief=None):
+        """Start from the model's initial belief (its most likely x), or from the given pair."""
+        px = self.m.initial.sum(axis=1)
+        self.x = int(np.argmax(px)) if x is None else int(x)
+        if belief is None:
+            row = self.m.initial[self.x]
+            belief = row / row.sum() if row.sum() > 0 else np.full(self.m.n_y, 1.0 / self.m.n_y)
+        self.b = np.asarray(belief, dtype=float).copy()
+        self.last_action = None
+        self.surprise = False
+
+    def act(self) -> int:
+        a = self._lookahead() if self.lookahead else self.policy.action(self.x, self.b)
+        self.last_action = a
+        return a
+
+    def _lookahead(self) -> int:
+        """One-step lookahead on the policy's value, as APPL's simulator does."""
+        best, best_a = -np.inf, 0
+        for a in range(self.m.n_a):
+            q = float(self.m.reward[a, self.x] @ self.b)
+            for br in self.dyn.branches(a, self.x):
+                bu = br.forward(self.b)
+                p = bu.sum()
+                if p > 0:
+                    q += self.m.discount * p * self.policy.value(br.x2, bu / p)
+            if q > best + 1e-12:
+                best, best_a = q, a
+        return best_a
+
+    def predict(self, action: int | None = None) -> dict[tuple[int, int], float]:
+        """P(x', o) for the action (default: the last one)."""
+        a = self.last_action if action is None else action
+        out = {}
+        for br in self.dyn.branches(a, self.x):
+            out[(br.x2, br.o)] = float(br.forward(self.b).sum())
+        return out
+
+    def observe(self, next_x: int, obs: int = 0, action: int | None = None) -> float:
+        """Update with the next x (and observation); returns its probability.
+
+        A zero-probability observation leaves the belief unchanged, sets
+        `surprise`, and moves x so that execution can go on."""
+        a = self.last_action if action is None else action
+        if a is None:
+            raise ValueError("observe() before act(): no action to update with")
+        bu = None
+        for br in self.dyn.branches(a, self.x):
+            if br.x2 == next_x and br.o == obs:
+                bu = br.forward(self.b)
+                break
+        p = 0.0 if bu is None else float(bu.sum())
+        self.surprise = p <= 0
+        if not self.surprise:
+            self.b = bu / p
+        self.x = int(next_x)
+        return p

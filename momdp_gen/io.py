@@ -1,0 +1,43 @@
+"""Load a model from any of the forms the tools accept, and write it in either format."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from . import pomdp_write, pomdpx_write
+from .config import build_config
+from .errors import MomdpError
+from .model import Model
+
+FORMATS = ("pomdpx", "pomdp")
+
+
+def load_model(path, overrides=(), variant=None) -> Model:
+    """A POMDPX, a Cassandra .pomdp, a TOML configuration, or `paper` (the preset)."""
+    p = Path(str(path))
+    if str(path) == "paper" or p.suffix == ".toml":
+        from .table import build_model
+        files = () if str(path) == "paper" else (p,)
+        return build_model(build_config("paper", files, overrides, variant))
+    if overrides or variant:
+        raise MomdpError(f"{path}: --set and --variant apply to configurations, not to model files")
+    if not p.exists():
+        raise MomdpError(f"{path}: no such file")
+    if p.suffix == ".pomdp":
+        from . import pomdp_read
+        return pomdp_read.read(p)
+    if p.suffix == ".pomdpx" or p.read_bytes()[:5] == b"<?xml":
+        from . import pomdpx_read
+        return pomdpx_read.read(p)
+    raise MomdpError(f"{path}: unknown model format (expected .pomdpx, .pomdp or .toml)")
+
+
+def format_for(path, fmt: str | None) -> str:
+    if fmt:
+        return fmt
+    return "pomdp" if Path(path).suffix == ".pomdp" else "pomdpx"
+
+
+def write_model(model: Model, path, fmt: str | None = None) -> str:
+    fmt = format_for(path, fmt)
+    (pomdp_write if fmt == "pomdp" else pomdpx_write).write(model, path)
+    return fmt

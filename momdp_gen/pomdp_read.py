@@ -1,0 +1,355 @@
+"""Cassandra `.pomdp` reader (the grammar of APPL.md: preamble, `start:` forms,
+T/O/R in entry, row and matrix forms, `*` wildcards, `values: cost`). The model
+is flat: one hidden state variable, one observation variable, no observable x."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ParseError
+from .model import Model, Transition, Var
+
+TOL = 1e-5  # Cassandra's own tolerance
+TOKEN = re.compile(r":|[^\s:]+")
+KEYWORDS = {"discount", "values", "states", "actions", "observations", "start", "T", "O", "R"}
+NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*$")
+
+
+def _is_number(tok: str) -> bool:
+    try:
+        float(tok)
+        return True
+    except ValueError:
+        return False
+
+
+class _Reader:
+    def __init__(self, path):
+        self.path = Path(path)
+
+    def err(self, line, what):
+        return ParseError(self.path, line, what)
+
+    def tokens(self, text):
+        out = []
+        for ln, line in enumerate(text.splitlines(), 1):
+            line = line.split("#", 1)[0]
+            out.extend((m.group(0), ln) for m in TOKEN.finditer(line))
+        return out
+
+    def read(self) -> Model:
+        try:
+            text = self.path.read_text(encoding="utf-8", errors="replace")
+        except OSError as e:
+            raise ParseError(self.path, None, f"cannot read: {e.strerror}") from None
+        if text.lstrip().startswith("<?xml"):
+            raise self.err(1, "this is an XML (POMDPX) file, not a Cassandra .pomdp file")
+        self.toks = self.tokens(text)
+        self.i = 0
+        self.discount = None
+        self.cost = False
+        self.states = self.actions = self.obs = None
+        self.start = None
+        t_cells, o_cells, r_cells = [], [], []
+        while self.i < len(self.toks):
+            tok, ln = self.toks[self.i]
+            if tok not in KEYWORDS:
+                raise self.err(ln, f"unexpected {tok!r}: expected a keyword "
+                                   "(discount, values, states, actions, observations, start, T, O, R)")
+            self.i += 1
+            if tok == "start":
+                self.read_start(ln)
+                continue
+            self.expect(":", ln)
+            if tok == "discount":
+                self.discount = self.number(ln, "discount")
+            elif tok == "values":
+                v, _ = self.next(ln)
+                if v not in ("reward", "cost"):
+                    raise self.err(ln, f"values must be 'reward' or 'cost', not {v!r}")
+                self.cost = v == "cost"
+            elif tok in ("states", "actions", "observations"):
+                setattr(self, {"states": "states", "actions": "actions", "observations": "obs"}[tok],
+                        self.read_names(ln, tok))
+            else:
+                self.need_preamble(ln)
+                {"T": t_cells, "O": o_cells, "R": r_cells}[tok].append(self.read_function(tok, ln))
+        if self.discount is None:
+            raise self.err(1, "no 'discount:' line")
+        if not 0 <= self.discount < 1:
+            raise self.err(1, f"discount {self.discount} must be in [0, 1)")
+        self.need_preamble(len(text.splitlines()))
+        return self.build(t_cells, o_cells, r_cells)
+
+    # --- tokens ---------------------------------------------------------------
+    def next(self, ln):
+        if self.i >= len(self.toks):
+            raise self.err(ln, "unexpected end of file")
+        tok = self.toks[self.i]
+        self.i += 1
+        return tok
+
+    def expect(self, what, ln):
+        tok, l2 = self.next(ln)
+        if tok != what:
+            raise self.err(l2, f"expected {what!r}, found {tok!r}")
+
+    def number(self, ln, what):
+        tok, l2 = self.next(ln)
+        try:
+            return float(tok)
+        except ValueError:
+            raise self.err(l2, f"{what}: {tok!r} is not a number") from None
+
+    def peek(self):
+        return self.toks[self.i] if self.i < len(self.toks) else (None, None)
+
+    def read_names(self, ln, what):
+        names = []
+        while True:
+            tok, l2 = self.peek()
+            if tok is None or (tok in KEYWORDS and self.i + 1 < len(self.toks)
+                               and self.toks[self.i + 1][0] in (":", "include", "exclude")):
+                break
+            if tok == ":":
+                raise self.err(l2, f"unexpected ':' in the {what} list")
+            names.append(tok)
+            self.i += 1
+        if len(names) == 1 and names[0].isdigit():
+            n = int(names[0])
+            if n < 1:
+                raise self.err(ln, f"{what}: count must be positive")
+            return [str(i) for i in range(n)]
+        if not names:
+            raise self.err(ln, f"{what}: no names given")
+        for nm in names:
+            if not NAME.match(nm):
+                raise self.err(ln, f"{what}: {nm!r} is not a valid name ([A-Za-z][A-Za-z0-9_-]*)")
+        if len(set(names)) != len(names):
+            raise self.err(ln, f"{what}: a name appears twice")
+        return names
+
+    def need_preamble(self, ln):
+        for attr, what in (("states", "states"), ("actions", "actions"), ("obs", "observations")):
+            if getattr(self, attr) is None:
+                raise self.err(ln, f"'{what}:' must come before the first T, O or R line")
+
+    def numbers(self, ln):
+        vals = []
+        while True:
+            tok, l2 = self.peek()
+            if tok is None or not _is_number(tok):
+                break
+            vals.append(float(tok))
+            self.i += 1
+        return vals
+
+    def index_set(self, tok, names, ln, what):
+        if tok == "*":
+            return np.arange(len(names))
+        if tok in self.lookup[what]:
+            return np.array([self.lookup[what][tok]])
+        if tok.isdigit() and int(tok) < len(names):
+            return np.array([int(tok)])
+        raise self.err(ln, f"{tok!r} is not a known {what}")
+
+    @property
+    def lookup(self):
+        if not hasattr(self, "_lookup"):
+            self._lookup = {w: {n: i for i, n in enumerate(ns)} for w, ns in
+                            (("state", self.states), ("action", self.actions), ("observation", self.obs))}
+        return self._lookup
+
+    # --- start ------------------------------------------------------------------
+    def read_start(self, ln):
+        tok, _ = self.peek()
+        mode = None
+        if tok in ("include", "exclude"):
+            mode = tok
+            self.i += 1
+        self.expect(":", ln)
+        self.need_preamble(ln)
+        n = len(self.states)
+        if mode:
+            idx = []
+            while True:
+                tok, l2 = self.peek()
+                if tok is None or (tok in KEYWORDS and self.i + 1 < len(self.toks)
+                                   and self.toks[self.i + 1][0] in (":", "include", "exclude")):
+                    break
+                idx.extend(self.index_set(tok, self.states, l2, "state"))
+                self.i += 1
+            mask = np.zeros(n, dtype=bool)
+            mask[idx] = True
+            if mode == "exclude":
+                mask = ~mask
+            if not mask.any():
+                raise self.err(ln, "start: no state left")
+            self.start = mask / mask.sum()
+            return
+        tok, l2 = self.peek()
+        if tok == "uniform":
+            self.i += 1
+            self.start = np.full(n, 1.0 / n)
+            return
+        vals = self.numbers(ln)
+        if len(vals) == 1 and n != 1 and tok.isdigit():
+            self.start = np.eye(n)[int(tok)]
+            return
+        if not vals:
+            tok, l2 = self.next(ln)
+            self.start = np.eye(n)[self.index_set(tok, self.states, l2, "state")[0]]
+            return
+        if len(vals) != n:
+            raise self.err(ln, f"start: {len(vals)} probabilities, expected {n}")
+        start = np.array(vals)
+        if np.any(start < 0) or abs(start.sum() - 1) > TOL:
+            raise self.err(ln, f"start: probabilities sum to {start.sum():.9g}, not 1")
+        self.start = start
+
+    # --- T, O, R ------------------------------------------------------------------
+    def read_function(self, kind, ln):
+        """Cells (index arrays per slot, values) of one T/O/R statement, in order."""
+        slots_names = {"T": ["action", "state", "state"], "O": ["action", "state", "observation"],
+                       "R": ["action", "state", "state", "observation"]}[kind]
+        lists = {"action": self.actions, "state": self.states, "observation": self.obs}
+        sets = []
+        while len(sets) < len(slots_names):
+            tok, l2 = self.next(ln)
+            sets.append(self.index_set(tok, lists[slots_names[len(sets)]], l2, slots_names[len(sets)]))
+            nxt, _ = self.peek()
+            if nxt == ":":
+                self.i += 1
+            else:
+                break
+        given = len(sets)
+        if kind == "R" and given == 4 and all(len(st) == len(lists[n]) for st, n in zip(sets[2:], slots_names[2:])):
+            # R: a : s : * : * v -- a reward of (a, s) alone, kept compact
+            vals = self.numbers(ln)
+            if len(vals) != 1:
+                raise self.err(ln, f"R: {len(vals)} numbers, expected 1")
+            cell = (sets[0][:, None] * len(self.states) + sets[1][None, :]).ravel()
+            return cell, np.full(len(cell), vals[0]), ln, "as"
+        rest = slots_names[given:]
+        shape = [len(lists[s]) for s in rest]
+        tok, l2 = self.peek()
+        if tok in ("identity", "uniform"):
+            self.i += 1
+            if kind == "R" or (tok == "identity" and (kind != "T" or given != 1)):
+                raise self.err(ln, f"'{tok}' is not allowed in this {kind} statement")
+            if tok == "identity":
+                table = np.eye(len(self.states)).ravel()
+            else:
+                table = np.full(int(np.prod(shape)), 1.0 / shape[-1])
+        else:
+            vals = self.numbers(ln)
+            need = int(np.prod(shape)) if shape else 1
+            if len(vals) != need:
+                raise self.err(ln, f"{kind}: {len(vals)} numbers, expected {need}")
+            table = np.array(vals)
+        for s in rest:
+            sets.append(np.arange(len(lists[s])))
+        n_rest = len(rest)
+        # cartesian product of the given sets times the full trailing table
+        cell = np.zeros(1, dtype=np.int64)
+        pos = np.zeros(1, dtype=np.int64)
+        for k, (st, sl) in enumerate(zip(sets, slots_names)):
+            size = len(lists[sl])
+            cell = (cell[:, None] * size + st[None, :]).ravel()
+            trailing = k >= len(slots_names) - n_rest
+            pos = (pos[:, None] * (size if trailing else 1) + (st if trailing else 0 * st)[None, :]).ravel()
+        return cell, table[pos], ln, "full"
+
+    def build(self, t_cells, o_cells, r_cells) -> Model:
+        S, A, O = len(self.states), len(self.actions), len(self.obs)
+        T = self.last_wins(t_cells)
+        if T is None:
+            raise self.err(1, "no T: statement")
+        cell, p = T
+        if np.any(p < 0):
+            raise self.err(1, "a transition probability is negative")
+        a, rest = np.divmod(cell, S * S)
+        s, s2 = np.divmod(rest, S)
+        sums = np.bincount(a * S + s, weights=p, minlength=A * S)
+        bad = np.flatnonzero(np.abs(sums - 1) > TOL)
+        if len(bad):
+            k = int(bad[0])
+            raise self.err(self.line_of(t_cells), f"T: row for action {self.actions[k // S]}, state "
+                                                  f"{self.states[k % S]} sums to {sums[k]:.9g}, not 1")
+        transitions = []
+        for ai in range(A):
+            sel = (a == ai) & (p != 0)
+            z = np.zeros(sel.sum(), dtype=np.int64)
+            transitions.append(Transition.from_arrays(z, s[sel], z, s2[sel], p[sel], S, 1))
+        Ocells = self.last_wins(o_cells)
+        if Ocells is None:
+            raise self.err(1, "no O: statement")
+        obs = np.zeros(A * S * O)
+        obs[Ocells[0]] = Ocells[1]
+        obs = obs.reshape(A, 1, S, O)
+        sums = obs.sum(axis=3)
+        bad = np.argwhere(np.abs(sums - 1) > TOL)
+        if len(bad):
+            ai, _, si = (int(v) for v in bad[0])
+            raise self.err(self.line_of(o_cells), f"O: row for action {self.actions[ai]}, state "
+                                                  f"{self.states[si]} sums to {sums[ai, 0, si]:.9g}, not 1")
+        reward = self.rewards(r_cells, transitions, obs, S, A, O)
+        if self.cost:
+            reward = -reward
+        start = self.start if self.start is not None else np.full(S, 1.0 / S)
+        return Model(x_vars=(), y_vars=(Var("state", tuple(self.states)),),
+                     action_vars=(Var("action", tuple(self.actions)),),
+                     obs_vars=(Var("obs", tuple(self.obs)),), discount=self.discount,
+                     initial=start.reshape(1, S), transitions=transitions,
+                     reward=reward.reshape(A, 1, S), obs=obs, name=self.path.stem,
+                     meta={"source": str(self.path)})
+
+    @staticmethod
+    def line_of(cells):
+        return cells[-1][2] if cells else None
+
+    @staticmethod
+    def last_wins(cells):
+        if not cells:
+            return None
+        idx = np.concatenate([c[0] for c in cells])
+        val = np.concatenate([c[1] for c in cells])
+        _, first = np.unique(idx[::-1], return_index=True)
+        keep = np.sort(len(idx) - 1 - first)
+        return idx[keep], val[keep]
+
+    @staticmethod
+    def expand_as(c, S, O):
+        cell, val, ln, _ = c
+        full = (cell[:, None] * (S * O) + np.arange(S * O)[None, :]).ravel()
+        return full, np.repeat(val, S * O), ln, "full"
+
+    def rewards(self, r_cells, transitions, obs, S, A, O):
+        """Expected R(s, a) = sum over s', o of T O R(a, s, s', o)."""
+        out = np.zeros((A, S))
+        if not r_cells:
+            return out
+        if all(c[3] == "as" for c in r_cells):
+            idx, val = self.last_wins(r_cells)
+            out.ravel()[idx] = val
+            return out
+        if A * S * S * O > 5e7:
+            raise self.err(r_cells[0][2], "rewards that depend on the next state or observation "
+                                          "are supported only for models under 5e7 (a, s, s', o) cells")
+        r_cells = [c if c[3] == "full" else self.expand_as(c, S, O) for c in r_cells]
+        idx, val = self.last_wins(r_cells)
+        a, rest = np.divmod(idx, S * S * O)
+        s, rest = np.divmod(rest, S * O)
+        s2, o = np.divmod(rest, O)
+        T = np.zeros((A, S, S))
+        for ai, t in enumerate(transitions):
+            T[ai, t.y, t.y2] = t.p
+        w = T[a, s, s2] * obs[a, 0, s2, o]
+        np.add.at(out, (a, s), w * val)
+        return out
+
+
+def read(path) -> Model:
+    return _Reader(path).read()
