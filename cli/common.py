@@ -22,6 +22,8 @@ def friendly(fn):
         except MomdpError as err:
             click.echo(f"error: {err}", err=True)
             sys.exit(err.exit_code)
+        except BrokenPipeError:
+            sys.exit(0)
         except OSError as err:
             click.echo(f"error: {err.filename or ''}: {err.strerror}", err=True)
             sys.exit(2)

@@ -382,6 +382,7 @@ class _Reader:
             name=root.get("id") or self.path.stem,
             reward_names=tuple(v.prev for v in self.rewards) or ("reward",),
             meta={"source": str(self.path)})
+        self.restore_table(root, model)
         factors = self.factors(by_var, xs, ys, model)
         if factors is not None:
             model.meta["factors"] = factors
@@ -480,6 +481,21 @@ class _Reader:
             if v.prev not in seen:
                 raise self.err(v.line, f"no reward function for {v.prev}")
         return total.reshape(n_a, n_x, n_y)
+
+    def restore_table(self, root, model):
+        """A file momdp-gen generated carries its configuration: restore the table meta."""
+        from .errors import ConfigError
+        from .table import TableTask, config_from_description
+        desc = root.find("Description")
+        try:
+            cfg = config_from_description(desc.text if desc is not None else None)
+        except ConfigError:
+            cfg = None
+        if cfg is None:
+            return
+        task = TableTask(cfg)
+        if len(task.states) == model.n_x and model.action_names == list(task.actions):
+            model.meta.update(kind="table", config=cfg, description=desc.text)
 
     def factors(self, by_var, xs, ys, model):
         """Per hidden variable P(v'|a[,x],v) when its parents allow it (for the writer)."""

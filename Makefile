@@ -1,0 +1,36 @@
+# Everything a fresh machine needs: `make demo` (the main job) and `make test`.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+OUT := out
+VARIANTS := baseline compliance state_conveying full
+
+.PHONY: demo test bench policies check-policies clean
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --disable-pip-version-check -e '.[test]'
+	touch $(STAMP)
+
+## demo: generate the paper's compliance model, solve it with the embedded solver, run a simulated user
+demo: $(STAMP)
+	mkdir -p $(OUT)
+	$(BIN)/momdp-gen generate --preset paper --variant compliance -o $(OUT)/compliance.pomdpx
+	$(BIN)/momdp-gen solve $(OUT)/compliance.pomdpx --solver native -o $(OUT)/compliance.policy
+	$(BIN)/momdp-run simulate $(OUT)/compliance.pomdpx $(OUT)/compliance.policy --hidden alpha=0,compliance=1 --human-script ccw
+
+## test: the whole test suite
+test: $(STAMP)
+	$(BIN)/python -m pytest -q tests
+
+## bench: performance figures (printed, never asserted)
+bench: $(STAMP)
+	$(BIN)/python benchmarks/run.py
+
+## policies: rebuild policies/ (models, policies, graphs, audits of the paper's variants)
+policies: $(STAMP)
+	$(BIN)/python -m momdp_gen.rebuild policies
+
+clean:
+	rm -rf $(OUT) .pytest_cache

@@ -1,0 +1,194 @@
+"""`momdp-run`: execute a policy online: simulated humans, a study, a person at the
+terminal, or JSON lines for a robot controller."""
+from __future__ import annotations
+
+import json
+import sys
+
+import click
+import numpy as np
+
+from momdp_gen import io, policy as pol
+from momdp_gen.errors import MomdpError
+
+from .common import friendly
+
+
+def _load(model_path, policy_path):
+    m = io.load_model(model_path)
+    p = pol.read(policy_path)
+    p.check_against(m, policy_path)
+    return m, p
+
+
+def _table_only(m, what):
+    if m.meta.get("kind") != "table":
+        raise MomdpError(f"{what} needs a table-carrying model given as a TOML configuration or `paper`")
+
+
+def _hidden(text: str) -> dict:
+    out = {}
+    for part in filter(None, (text or "").split(",")):
+        if "=" not in part:
+            raise MomdpError(f"--hidden {text!r}: expected NAME=VALUE[,NAME=VALUE]")
+        k, v = part.split("=", 1)
+        if k.strip() not in ("alpha", "compliance"):
+            raise MomdpError(f"--hidden: unknown hidden variable {k.strip()!r} (alpha, compliance)")
+        try:
+            out[k.strip()] = float(v)
+        except ValueError:
+            raise MomdpError(f"--hidden: {v!r} is not a number") from None
+    return out
+
+
+@click.group()
+def main():
+    """Run a policy: simulate, study, interactive, serve, figure."""
+
+
+@main.command()
+@click.argument("model")
+@click.argument("policy", type=click.Path())
+@click.option("--hidden", default="alpha=0,compliance=1", show_default=True,
+              help="True hidden values, e.g. alpha=0,compliance=1.")
+@click.option("--after-say-state", default="", help="True values after a say_state (e.g. alpha=1); "
+              "default: drawn from t_alpha / t_compliance.")
+@click.option("--human-script", default="", help="The human's first moves, e.g. ccw,ccw.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--steps", type=int, default=100, show_default=True, help="Step limit.")
+@click.option("--lookahead", is_flag=True, help="One-step lookahead instead of the argmax vector.")
+@click.option("--jsonl", is_flag=True, help="One JSON object per step.")
+@friendly
+def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, lookahead, jsonl):
+    """Simulate one episode with a human of fixed true alpha and compliance."""
+    from momdp_gen.simulate import run_episode, symbols
+    from momdp_gen.table import UTTERANCES
+    m, p = _load(model, policy)
+    _table_only(m, "simulate")
+    h = _hidden(hidden)
+    script = [s.strip() for s in human_script.split(",") if s.strip()]
+    for s in script:
+        if s not in ("cw", "ccw"):
+            raise MomdpError(f"--human-script: {s!r} is not cw or ccw")
+    try:
+        run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,
+                          np.random.default_rng(seed), steps, _hidden(after_say_state) or None, lookahead)
+    except ValueError as e:
+        raise MomdpError(f"--hidden: {e}") from None
+    if jsonl:
+        for st in run:
+            click.echo(json.dumps(st.as_dict()))
+        return
+    names = list(run[0].belief) if run else []
+    click.echo(f"{'step':>4}  {'angle':>6}  {'human':>5}  {'robot':<11} " +
+               "  ".join(f"mean {n}" for n in names) + "  utterance")
+    for st in run:
+        means = "  ".join(f"{np.dot(m.meta['config']['levels'], st.belief[n]):>{5 + len(n)}.3f}" for n in names)
+        say = UTTERANCES[st.action] if st.action.startswith("say") else ""
+        click.echo(f"{st.step:>4}  {st.angle:>6.0f}  {st.human:>5}  {st.action:<11} {means}  {say}")
+    end = run[-1].next_x if run else "start"
+    click.echo(f"end: {end} after {len(run)} steps; {symbols(run)}")
+
+
+@main.command()
+@click.argument("model")
+@click.argument("policy", type=click.Path())
+@click.option("--lookahead", is_flag=True)
+@friendly
+def serve(model, policy, lookahead):
+    """JSON lines on stdin/stdout for a robot controller: reset, act, observe."""
+    from momdp_gen.serve import Session
+    m, p = _load(model, policy)
+    session = Session(m, p, lookahead)
+    for line in sys.stdin:
+        if not line.strip():
+            continue
+        click.echo(json.dumps(session.handle(line)))
+        sys.stdout.flush()
+
+
+@main.command()
+@click.argument("model")
+@click.argument("policy", type=click.Path())
+@friendly
+def interactive(model, policy):
+    """Play the human at the terminal: type cw or ccw each step."""
+    from momdp_gen.executor import Executor
+    from momdp_gen.table import TableTask, UTTERANCES, angle
+    m, p = _load(model, policy)
+    _table_only(m, "interactive")
+    task = TableTask(m.meta["config"])
+    ex = Executor(m, p)
+    s = task.states[ex.x]
+    click.echo("You and the robot carry a table. Goal 1 (the robot faces the door) is at -90 degrees.")
+    while not isinstance(s, str):
+        a = task.actions[ex.act()]
+        click.echo(f"table at {angle(task.cfg, s[0]):.0f} degrees.")
+        move = click.prompt("your move", type=click.Choice(["cw", "ccw", "quit"]))
+        if move == "quit":
+            return
+        s2 = task.step(s, a, move)
+        if a.startswith("say"):
+            click.echo(f'robot: "{UTTERANCES[a]}"')
+        else:
+            click.echo(f"robot: {UTTERANCES[a]}")
+        ex.observe(task.index[s2])
+        s = s2
+    click.echo(f"the table reached {s}.")
+
+
+@main.command()
+@click.argument("models", nargs=-1, required=True)
+@click.option("--policy", "policies", multiple=True, type=click.Path(), required=True,
+              help="Policy for each model, in order.")
+@click.option("--episodes", type=int, default=1000, show_default=True)
+@click.option("--population", default="prior", show_default=True,
+              help="`prior` (the model's priors) or a TOML file with prior_alpha, prior_compliance.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--png", type=click.Path(), help="Bar chart of the optimal-goal rates.")
+@friendly
+def study(models, policies, episodes, population, seed, png):
+    """A simulated user study: humans drawn from a population, per policy the goal-1 rate."""
+    from momdp_gen.study import run_study, bar_chart
+    if len(models) != len(policies):
+        raise MomdpError(f"{len(models)} models but {len(policies)} --policy options")
+    rows = []
+    for mp, pp in zip(models, policies):
+        m, p = _load(mp, pp)
+        _table_only(m, "study")
+        rows.append(run_study(m, p, episodes, population, seed, label=f"{m.meta['config']['variant']}"))
+    click.echo(f"{'policy':<16} {'episodes':>8} {'goal 1 rate':>12} {'95% interval':>18} "
+               f"{'mean return':>12} {'verbal/ep':>10}")
+    for r in rows:
+        click.echo(f"{r['label']:<16} {r['episodes']:>8} {r['rate']:>12.3f} "
+                   f"{'(%.3f, %.3f)' % tuple(r['interval']):>18} {r['mean_return']:>12.3f} {r['verbal']:>10.3f}")
+    if png:
+        bar_chart(rows, png)
+        click.echo(f"{png}: bar chart written")
+
+
+@main.command()
+@click.argument("model")
+@click.argument("policy", type=click.Path())
+@click.option("--hidden", default="alpha=0,compliance=1", show_default=True)
+@click.option("--after-say-state", default="")
+@click.option("--human-script", default="ccw")
+@click.option("--seed", type=int, default=0)
+@click.option("-o", "--output", required=True, type=click.Path())
+@friendly
+def figure(model, policy, hidden, after_say_state, human_script, seed, output):
+    """The paper's figure of a sample run: beliefs over alpha and c and the moves (PNG)."""
+    from momdp_gen.simulate import run_episode
+    from momdp_gen.study import sample_run_figure
+    m, p = _load(model, policy)
+    _table_only(m, "figure")
+    h = _hidden(hidden)
+    script = [s.strip() for s in human_script.split(",") if s.strip()]
+    run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,
+                      np.random.default_rng(seed), 100, _hidden(after_say_state) or None)
+    sample_run_figure(m, run, output)
+    click.echo(f"{output}: {len(run)} steps")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,139 @@
+"""Simulated user studies and the figures of the paper (bar chart, sample run)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .config import parse_toml
+from .errors import ConfigError
+from .executor import Executor
+from .table import CCW, CW, VERBAL, TableTask
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a rate k/n."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+class FastTable:
+    """Tables for many episodes: P(ccw | x, y) and next x per (x, a, move), precomputed."""
+
+    def __init__(self, task: TableTask):
+        n_x = len(task.states)
+        self.p_ccw = np.zeros((n_x, len(task.alpha_of_y)))
+        self.next = np.zeros((n_x, len(task.actions), 2), dtype=np.int64)
+        for i, s in enumerate(task.states):
+            if isinstance(s, str):
+                self.next[i] = task.index["done"]
+                continue
+            self.p_ccw[i] = task.p_ccw(s)
+            for a, name in enumerate(task.actions):
+                for h, move in enumerate((CW, CCW)):
+                    nxt = task.step(s, name, move)
+                    self.next[i, a, h] = task.index.get(nxt, -1)
+        self.goal1, self.goal2 = task.index["goal1"], task.index["goal2"]
+
+
+def population(model, spec: str):
+    cfg = model.meta["config"]
+    if spec == "prior":
+        return np.array(cfg["prior_alpha"]), np.array(cfg["prior_compliance"])
+    data = parse_toml(spec)
+    n = len(cfg["levels"])
+    pa = np.array(data.get("prior_alpha", cfg["prior_alpha"]), dtype=float)
+    pc = np.array(data.get("prior_compliance", cfg["prior_compliance"]), dtype=float)
+    for key, v in (("prior_alpha", pa), ("prior_compliance", pc)):
+        if v.shape != (n,) or abs(v.sum() - 1) > 1e-9 or np.any(v < 0):
+            raise ConfigError(f"{spec}: key {key!r} must be {n} probabilities summing to 1")
+    return pa, pc
+
+
+def run_study(model, policy, episodes: int, spec: str = "prior", seed: int = 0, label="policy",
+              max_steps: int = 100) -> dict:
+    task = TableTask(model.meta["config"])
+    fast = FastTable(task)
+    pa, pc = population(model, spec)
+    rng = np.random.default_rng(seed)
+    ex = Executor(model, policy)
+    verbal_ids = {i for i, a in enumerate(task.actions) if a in VERBAL}
+    mats = task.hidden_factor_matrices()
+    say = task.actions.index("say_state") if "say_state" in task.actions else -1
+    n = len(task.levels)
+    g = model.discount
+    wins, returns, verbal = 0, [], 0
+    for _ in range(episodes):
+        ai = rng.choice(n, p=pa)
+        ci = rng.choice(n, p=pc) if task.n_c > 1 else 0
+        ex.reset()
+        ret = 0.0
+        for t in range(max_steps):
+            x = ex.x
+            a = ex.act()
+            ret += g ** t * model.reward[a, x, 0]
+            if x in (fast.goal1, fast.goal2) or task.states[x] == "done":
+                break
+            h = int(rng.random() < fast.p_ccw[x, ai * task.n_c + ci])
+            if a in verbal_ids:
+                verbal += 1
+            if a == say:
+                ai = rng.choice(n, p=mats[0][a][ai])
+                if task.n_c > 1:
+                    ci = rng.choice(n, p=mats[1][a][ci])
+            ex.observe(int(fast.next[x, a, h]))
+        wins += ex.x == fast.goal1
+        returns.append(ret)
+    return {"label": label, "episodes": episodes, "rate": wins / episodes,
+            "interval": wilson(wins, episodes), "mean_return": float(np.mean(returns)),
+            "verbal": verbal / episodes}
+
+
+def bar_chart(rows, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from .atomic import atomic_path
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    rates = [r["rate"] for r in rows]
+    lo = [r["rate"] - r["interval"][0] for r in rows]
+    hi = [r["interval"][1] - r["rate"] for r in rows]
+    ax.bar([r["label"] for r in rows], rates, yerr=[lo, hi], capsize=4, color="#4c72b0")
+    ax.set_ylabel("rate of humans at goal 1")
+    ax.set_ylim(0, 1)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=120, metadata={"Software": None})
+    plt.close(fig)
+
+
+def sample_run_figure(model, steps, path):
+    """Per step: the belief over alpha (and c) as columns, the human and robot moves."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from .atomic import atomic_path
+    from .simulate import SYMBOL
+    names = list(steps[0].belief) if steps else ["alpha"]
+    levels = model.meta["config"]["levels"]
+    fig, axes = plt.subplots(len(names), 1, figsize=(max(4, 0.8 * len(steps) + 2), 1.6 * len(names) + 0.8),
+                             squeeze=False)
+    for ax, name in zip(axes[:, 0], names):
+        grid = np.array([st.belief[name] for st in steps]).T
+        ax.imshow(grid, aspect="auto", cmap="Greys", vmin=0, vmax=1, origin="lower")
+        ax.set_yticks(range(len(levels)), [f"{v:g}" for v in levels])
+        ax.set_ylabel(name)
+        ax.set_xticks(range(len(steps)), ["" for _ in steps])
+    ax = axes[-1, 0]
+    ax.set_xticks(range(len(steps)),
+                  [("+" if st.human == CCW else "-") + SYMBOL[st.action] for st in steps])
+    ax.set_xlabel("human, robot per step")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=120, metadata={"Software": None})
+    plt.close(fig)
