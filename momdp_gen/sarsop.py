@@ -162,9 +162,38 @@ class Sarsop:
                 v = v_new
                 break
             v = v_new
-        self.corner = v.reshape(n_x, n_y).copy()
+        self.corner = self._fib(v, r, iters).reshape(n_x, n_y).copy()
         self.pts = [np.zeros((0, n_y)) for _ in range(n_x)]
         self.pt_val = [np.zeros(0) for _ in range(n_x)]
+
+    def _fib(self, v_mdp, r, iters, budget=2e8):
+        """Fast informed bound, started from the MDP value: every iterate is a valid upper bound,
+        so the iteration may stop early on large models (work capped by `budget`)."""
+        m, g = self.m, self.g
+        n_a = m.n_a
+        q = np.stack([r[a] + g * (self.dyn.flat_matrix(a) @ v_mdp) for a in range(n_a)])
+        groups = []
+        for a, t in enumerate(m.transitions):
+            for o in range(m.n_o):
+                w = t.p if m.obs is None else t.p * m.obs[a, t.x2, t.y2, o]
+                nz = w > 0
+                key = (t.x[nz] * m.n_y + t.y[nz]) * m.n_x + t.x2[nz]
+                uniq, inv = np.unique(key, return_inverse=True)
+                groups.append((a, w[nz], t.x2[nz] * m.n_y + t.y2[nz], inv, uniq // m.n_x, len(uniq)))
+        work = sum(len(gr[1]) for gr in groups) * n_a
+        max_iter = int(min(iters, max(5, budget // max(work, 1))))
+        for _ in range(max_iter):
+            new = r.copy()
+            for a, w, dst, inv, src, n in groups:
+                best = np.max(np.stack([np.bincount(inv, weights=w * q[b][dst], minlength=n)
+                                        for b in range(n_a)]), axis=0)
+                new[a] += g * np.bincount(src, weights=best, minlength=r.shape[1])
+            new = np.minimum(new, q)
+            done = np.max(np.abs(new - q)) < 1e-10
+            q = new
+            if done:
+                break
+        return q.max(axis=0)
 
     # --- bound evaluation -------------------------------------------------------
     def lower(self, x, b) -> float:
@@ -281,8 +310,12 @@ class Sarsop:
             rest_u = sum(p * self.upper(q.x, q.b) for i, (p, q) in enumerate(self.roots) if i != k)
             L, U = (L - rest_l) / p0, (U - rest_u) / p0
         path = []
+        on_path = set()
         t = 0
         while t < self.max_depth:
+            if id(n) in on_path:  # a belief met again in this trial adds nothing new
+                break
+            on_path.add(id(n))
             u_n, l_n = self.upper(n.x, n.b), self.lower(n.x, n.b)
             thresh = eps * g ** (-t)
             if u_n <= max(U, l_n + thresh) or u_n - l_n <= 1e-12:

@@ -1,0 +1,35 @@
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+APPL_MODELS = SHARED / "appl" / "models"
+APPL_OUT = SHARED / "appl" / "outputs"
+VARIANTS = ("baseline", "compliance", "state_conveying", "full")
+# MODEL.md's table: observable states and APPL's value at precision 1e-3
+EXPECTED = {"baseline": (34, 5, 10.485), "compliance": (66, 25, 10.565),
+            "state_conveying": (38, 5, 10.486), "full": (70, 25, 10.565)}
+
+
+def real_pomdpsol():
+    cand = os.environ.get("MOMDP_POMDPSOL") or shutil.which("pomdpsol")
+    return cand if cand and os.access(cand, os.X_OK) else None
+
+
+needs_appl = pytest.mark.skipif(real_pomdpsol() is None,
+                                reason="no real APPL pomdpsol (set MOMDP_POMDPSOL or put it on PATH)")
+
+
+@pytest.fixture(scope="session")
+def paper_models():
+    from momdp_gen.config import build_config
+    from momdp_gen.table import build_model
+    return {v: build_model(build_config(variant=v)) for v in VARIANTS}
+
+
+@pytest.fixture(scope="session")
+def paper_policies(paper_models):
+    from momdp_gen import sarsop
+    return {v: sarsop.solve(m) for v, m in paper_models.items()}

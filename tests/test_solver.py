@@ -1,0 +1,102 @@
+import subprocess
+
+import numpy as np
+import pytest
+
+from conftest import APPL_MODELS, EXPECTED, VARIANTS, needs_appl, real_pomdpsol
+from momdp_gen import policy as pol, pomdpx_read, pomdpx_write, sarsop
+from momdp_gen.executor import Executor
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_native_reaches_model_md_values(paper_policies, variant):
+    r = paper_policies[variant]
+    assert r.reason == "target precision reached"
+    assert r.upper - r.lower <= 1e-3
+    assert abs(r.lower - EXPECTED[variant][2]) < 1.5e-3
+
+
+def test_tiger_value():
+    m = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")
+    r = sarsop.solve(m, 1e-3)
+    assert abs(r.lower - 19.3711) < 0.01
+    assert r.lower <= 19.3711 + 1e-3 <= r.upper + 2e-3
+
+
+def test_bounds_are_valid_throughout():
+    """Lower bound below upper bound at every progress row; the policy's value is the lower bound."""
+    m = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")
+    rows = []
+    r = sarsop.solve(m, 1e-2, progress=rows.append)
+    vals = [line.split() for line in rows if line.strip() and line.strip()[0].isdigit()]
+    for v in vals:
+        assert float(v[3]) <= float(v[4]) + 1e-9
+    b0 = m.initial[0]
+    assert abs(r.policy.value(0, b0) - r.lower) < 1e-9
+
+
+def test_timeout_stops(paper_models):
+    m = pomdpx_read.read(APPL_MODELS / "RockSample_7_8.pomdpx")
+    r = sarsop.solve(m, 1e-6, timeout=1.0)
+    assert r.reason == "Preset timeout reached"
+    assert r.lower < r.upper
+
+
+def test_policy_evaluates_to_its_bound(paper_models, paper_policies):
+    """Monte Carlo return of the argmax policy agrees with the lower bound (compliance model)."""
+    m, p = paper_models["compliance"], paper_policies["compliance"].policy
+    ex = Executor(m, p)
+    rng = np.random.default_rng(1)
+    total = []
+    for _ in range(3000):
+        ex.reset()
+        ret, g = 0.0, 1.0
+        # sample y from the prior, x' from the model
+        y = rng.choice(m.n_y, p=m.initial[ex.x] / m.initial[ex.x].sum())
+        for _ in range(60):
+            a = ex.act()
+            ret += g * m.reward[a, ex.x, y]
+            t = m.transitions[a]
+            sel = np.flatnonzero((t.x == ex.x) & (t.y == y))
+            k = rng.choice(sel, p=t.p[sel] / t.p[sel].sum())
+            ex.observe(int(t.x2[k]))
+            y = int(t.y2[k])
+            g *= m.discount
+        total.append(ret)
+    assert abs(np.mean(total) - paper_policies["compliance"].lower) < 3 * np.std(total) / np.sqrt(len(total)) + 0.01
+
+
+def test_policy_file_round_trip(tmp_path, paper_policies):
+    p = paper_policies["full"].policy
+    pol.write(p, tmp_path / "p.policy")
+    q = pol.read(tmp_path / "p.policy")
+    assert np.array_equal(p.vectors, q.vectors) and np.array_equal(p.actions, q.actions)
+    assert np.array_equal(p.obs_values, q.obs_values)
+
+
+@needs_appl
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_appl_on_generated_models(tmp_path, paper_models, variant):
+    f = tmp_path / f"{variant}.pomdpx"
+    pomdpx_write.write(paper_models[variant], f)
+    out = subprocess.run([real_pomdpsol(), str(f), "--precision", "1e-3", "-o", str(tmp_path / "a.policy")],
+                         capture_output=True, text=True, cwd=tmp_path)
+    assert out.returncode == 0, out.stdout[-500:]
+    from external.appl import parse_output
+    run = parse_output(out.stdout)
+    assert abs(run.lower - EXPECTED[variant][2]) < 1.5e-3
+
+
+@needs_appl
+def test_appl_simulator_accepts_native_policy(tmp_path, paper_models, paper_policies):
+    import os
+    f = tmp_path / "c.pomdpx"
+    pomdpx_write.write(paper_models["compliance"], f)
+    pol.write(paper_policies["compliance"].policy, tmp_path / "c.policy")
+    sim = os.path.join(os.path.dirname(real_pomdpsol()), "pomdpsim")
+    if not os.access(sim, os.X_OK):
+        pytest.skip("no pomdpsim beside pomdpsol")
+    out = subprocess.run([sim, str(f), "--policy-file", str(tmp_path / "c.policy"), "--simLen", "30",
+                          "--simNum", "200"], capture_output=True, text=True, cwd=tmp_path)
+    assert out.returncode == 0, out.stdout[-800:] + out.stderr[-800:]
+    assert "Exp Total Reward" in out.stdout
