@@ -121,7 +121,7 @@ class _Reader:
             n = int(names[0])
             if n < 1:
                 raise self.err(ln, f"{what}: count must be positive")
-            return [str(i) for i in range(n)]
+            return [f"{what[0]}{i}" for i in range(n)]  # s0.., a0.., o0.. as POMDPX names them
         if not names:
             raise self.err(ln, f"{what}: no names given")
         for nm in names:

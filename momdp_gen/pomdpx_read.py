@@ -211,13 +211,13 @@ class _Reader:
                 raise self.err(inst.sourceline, f"Instance has {len(toks)} tokens, expected {len(dims)} "
                                                 f"({' '.join(parents + ([] if is_func else [vname]))})")
             sets = []
-            for tok, d in zip(toks, dims):
+            for tok, d, dname in zip(toks, dims, parents + [vname]):
                 if tok in ("*", "-"):
                     sets.append(np.arange(d.size))
                 elif tok in d.index:
                     sets.append(np.array([d.index[tok]]))
                 else:
-                    raise self.err(inst.sourceline, f"{tok!r} is not a value of {d.curr}")
+                    raise self.err(inst.sourceline, f"{tok!r} is not a value of {dname}")
             dash = [i for i, t in enumerate(toks) if t == "-"]
             n_dash = int(np.prod([sizes[i] for i in dash])) if dash else 1
             text = (tab.text or "").split()

@@ -1,0 +1,188 @@
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from conftest import APPL_MODELS, APPL_OUT, VARIANTS, needs_appl, real_pomdpsol
+from momdp_gen import io, pomdp_read, pomdp_write, pomdpx_read, pomdpx_write
+from momdp_gen.errors import MomdpError, ParseError
+
+BROKEN = Path(__file__).parent / "broken"
+CASES = [line.rstrip("\n").split("\t") for line in open(BROKEN / "EXPECTED.tsv")]
+
+
+def flat(m):
+    """(S, A, S') transition, (A, S', O') observation of the flat view, rewards, start."""
+    S = m.n_states
+    T = np.zeros((m.n_a, S, S))
+    for a, t in enumerate(m.transitions):
+        T[a, t.x * m.n_y + t.y, t.x2 * m.n_y + t.y2] = t.p
+    n_o = m.n_o if m.obs is not None else 1
+    O = np.zeros((m.n_a, S, m.n_x * n_o))
+    for a in range(m.n_a):
+        for s in range(S):
+            x2, y2 = divmod(s, m.n_y)
+            row = m.obs[a, x2, y2] if m.obs is not None else np.ones(1)
+            O[a, s, x2 * n_o:(x2 + 1) * n_o] = row
+    return T, O, m.reward.reshape(m.n_a, -1), m.initial.ravel(), m.discount
+
+
+def assert_same_flat(a, b):
+    for u, v in zip(flat(a), flat(b)):
+        assert np.allclose(u, v, atol=1e-12)
+
+
+MODELS = [APPL_MODELS / "Tiger.pomdpx", APPL_MODELS / "Tiger.pomdp", APPL_MODELS / "Hallway.pomdp",
+          APPL_MODELS / "RockSample_7_8.pomdpx", APPL_OUT / "rs13.pomdpx"]
+
+
+@pytest.mark.parametrize("path", MODELS, ids=lambda p: p.name)
+def test_round_trip_through_both_formats(tmp_path, path):
+    m = io.load_model(path)
+    m.check()
+    if m.n_states > 5000:
+        pytest.skip("flat .pomdp of a large model")
+    pomdp_write.write(m, tmp_path / "a.pomdp")
+    m2 = pomdp_read.read(tmp_path / "a.pomdp")
+    pomdpx_write.write(m2, tmp_path / "b.pomdpx")
+    m3 = pomdpx_read.read(tmp_path / "b.pomdpx")
+    assert_same_flat(m, m2)
+    assert_same_flat(m, m3)
+
+
+def test_rocksample_pomdpx_round_trip_keeps_factors(tmp_path):
+    m = pomdpx_read.read(APPL_MODELS / "RockSample_7_8.pomdpx")
+    assert (m.n_x, m.n_y, m.n_a, m.n_o) == (50, 256, 13, 2)
+    pomdpx_write.write(m, tmp_path / "r.pomdpx")
+    m2 = pomdpx_read.read(tmp_path / "r.pomdpx")
+    assert [v.name for v in m2.y_vars] == [f"rock{i}" for i in range(8)]
+    for t, u in zip(m.transitions, m2.transitions):
+        assert np.array_equal(t.x2, u.x2) and np.allclose(t.p, u.p)
+    assert np.allclose(m.obs, m2.obs) and np.allclose(m.reward, m2.reward)
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_generated_models_read_back_exactly(tmp_path, paper_models, variant):
+    m = paper_models[variant]
+    pomdpx_write.write(m, tmp_path / "m.pomdpx")
+    r = pomdpx_read.read(tmp_path / "m.pomdpx")
+    assert r.meta["kind"] == "table" and r.meta["config"]["variant"] == variant
+    assert_same_flat(m, r)
+    pomdp_write.write(m, tmp_path / "m.pomdp")
+    f = pomdp_read.read(tmp_path / "m.pomdp")
+    assert_same_flat(m, f)
+
+
+def test_joint_indices_follow_appl_order():
+    m = pomdpx_read.read(APPL_MODELS / "RockSample_7_8.pomdpx")
+    assert m.x_vars[0].name == "robot"
+    assert m.y_names[1] == "bad_bad_bad_bad_bad_bad_bad_good"  # last declared varies fastest
+
+
+def test_corpus_has_25_distinct_faults():
+    assert len(CASES) >= 25
+    assert len({msg for _, msg in CASES}) >= 25
+
+
+@pytest.mark.parametrize("name, message", CASES, ids=[c[0] for c in CASES])
+def test_broken_file_rejected_with_specific_message(name, message):
+    with pytest.raises(MomdpError) as err:
+        m = io.load_model(BROKEN / name)
+        m.check()
+    text = str(err.value)
+    assert message in text
+    assert "\n" not in text and name in text
+
+
+def test_validate_cli_exit_status_and_line(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "cli.gen", "validate", str(BROKEN / "row_not_one.pomdpx")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    assert r.stderr.startswith("error: ") and "row_not_one.pomdpx:" in r.stderr
+    assert "Traceback" not in r.stderr and r.stderr.count("\n") == 1
+    r = subprocess.run([sys.executable, "-m", "cli.gen", "validate", str(APPL_MODELS / "Tiger.pomdpx")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0 and "valid" in r.stdout
+
+
+def test_fullyobs_capitalised_warns_and_is_hidden(tmp_path):
+    text = (APPL_OUT / "rs13.pomdpx").read_text().replace('fullyObs="true"', 'fullyObs="True"')
+    f = tmp_path / "w.pomdpx"
+    f.write_text(text)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        m = pomdpx_read.read(f)
+    assert any("fullyObs='True'" in str(x.message) for x in w)
+    assert m.n_x == 1 and m.n_y == 6
+
+
+def test_later_entries_override_and_numvalues():
+    m = pomdpx_read.read(APPL_OUT / "rs13.pomdpx")
+    assert m.x_names == ["s0", "s1", "s2"]
+    # 'as s0 * -' overrides the identity: sampling at s0 makes the rock bad
+    a = m.action_names.index("as")
+    t = m.transitions[a]
+    sel = (t.x == 0) & (t.y == 0)
+    assert list(t.y2[sel]) == [1]
+
+
+def test_cost_values_negate(tmp_path):
+    text = (APPL_MODELS / "Tiger.pomdp").read_text().replace("values: reward", "values: cost")
+    f = tmp_path / "c.pomdp"
+    f.write_text(text)
+    assert np.allclose(pomdp_read.read(f).reward, -pomdp_read.read(APPL_MODELS / "Tiger.pomdp").reward)
+
+
+@pytest.mark.parametrize("start, expected", [
+    ("start: uniform", [0.5, 0.5]), ("start: tiger-right", [0, 1]), ("start: 0.25 0.75", [0.25, 0.75]),
+    ("start include: tiger-left", [1, 0]), ("start exclude: tiger-left", [0, 1])])
+def test_start_forms(tmp_path, start, expected):
+    text = (APPL_MODELS / "Tiger.pomdp").read_text().replace(
+        "observations: obs-left obs-right", "observations: obs-left obs-right\n" + start)
+    f = tmp_path / "s.pomdp"
+    f.write_text(text)
+    assert np.allclose(pomdp_read.read(f).initial.ravel(), expected)
+
+
+TIGER_X = (APPL_MODELS / "Tiger.pomdpx").read_bytes()
+TIGER_P = (APPL_MODELS / "Tiger.pomdp").read_bytes()
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_random_corruptions_give_clean_errors(tmp_path, data):
+    src, suffix = data.draw(st.sampled_from([(TIGER_X, ".pomdpx"), (TIGER_P, ".pomdp")]))
+    buf = bytearray(src)
+    for _ in range(data.draw(st.integers(1, 4))):
+        op = data.draw(st.sampled_from(["flip", "delete", "insert"]))
+        i = data.draw(st.integers(0, len(buf) - 1))
+        if op == "flip":
+            buf[i] = data.draw(st.sampled_from(list(b"<>/ \n:*-01.9aZ\"=")))
+        elif op == "delete":
+            del buf[i:i + data.draw(st.integers(1, 40))]
+        else:
+            buf[i:i] = data.draw(st.sampled_from([b"<", b"</Entry>", b" 0.5", b"-", b"*", b"\n", b"T:", b"nan"]))
+    f = tmp_path / ("c" + suffix)
+    f.write_bytes(bytes(buf))
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            io.load_model(f).check()
+    except MomdpError as e:
+        assert "\n" not in str(e)
+
+
+@needs_appl
+def test_appl_solves_converted_tiger(tmp_path):
+    m = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")
+    pomdp_write.write(m, tmp_path / "t.pomdp")
+    pomdpx_write.write(pomdp_read.read(tmp_path / "t.pomdp"), tmp_path / "t.pomdpx")
+    from external.appl import parse_output
+    for f in ("t.pomdp", "t.pomdpx"):
+        out = subprocess.run([real_pomdpsol(), f, "-o", "t.policy"], capture_output=True, text=True, cwd=tmp_path)
+        assert out.returncode == 0
+        assert abs(parse_output(out.stdout).lower - 19.3711) < 2e-3
