@@ -1,0 +1,103 @@
+"""Contract tests of the pomdpsol adapter: a fake binary replays real APPL output."""
+import os
+import stat
+import subprocess
+import sys
+
+import pytest
+
+from conftest import APPL_MODELS, APPL_OUT, needs_appl, real_pomdpsol
+from external import appl
+from momdp_gen import policy as pol
+from momdp_gen.errors import SolverError
+
+FAKE = """#!{python}
+import shutil, sys
+args = sys.argv[1:]
+out = args[args.index("-o") + 1] if "-o" in args else "out.policy"
+sys.stdout.write(open({log!r}).read())
+if {policy!r}:
+    shutil.copy({policy!r}, out)
+sys.stderr.write({err!r})
+sys.exit({code})
+"""
+
+
+def fake(tmp_path, log, policy=None, code=0, err=""):
+    path = tmp_path / "pomdpsol"
+    path.write_text(FAKE.format(python=sys.executable, log=str(log), policy=str(policy) if policy else "",
+                                code=code, err=err))
+    path.chmod(path.stat().st_mode | stat.S_IEXEC)
+    return str(path)
+
+
+def test_parses_recorded_tables():
+    run = appl.parse_output((APPL_OUT / "tiger.sol.out").read_text())
+    assert run.reason == "target precision reached"
+    assert abs(run.lower - 19.3711) < 1e-4 and abs(run.upper - 19.3721) < 1e-4
+    assert run.rows[0].lower == -20 and run.load_seconds == 0.0
+    run = appl.parse_output((APPL_OUT / "tag_sigint.out").read_text())
+    assert run.interrupted and run.reason == "interrupted (SIGINT)"
+    assert abs(run.lower - -6.0022) < 1e-4
+    run = appl.parse_output((APPL_OUT / "hallway.sol.out").read_text())
+    assert run.rows[-1].time == 30.02
+
+
+def test_solve_with_fake_binary_moves_policy(tmp_path):
+    binary = fake(tmp_path, APPL_OUT / "tiger.sol.out", APPL_OUT / "tiger.policy")
+    rows = []
+    out = tmp_path / "res" / "t.policy"
+    run = appl.solve(binary, APPL_MODELS / "Tiger.pomdpx", out, precision=1e-3, on_row=rows.append)
+    assert out.exists() and len(rows) == len(run.rows) == 21
+    p = pol.read(out)
+    assert len(p.actions) == 5
+    assert [f.name for f in out.parent.iterdir()] == ["t.policy"]  # nothing stale or temporary
+
+
+@pytest.mark.parametrize("code, err, text", [
+    (1, "ERROR\n  Could not load pomdpX file\n  Line2:Error reading end tag.\n", "malformed XML"),
+    (255, "ERROR: line 12 instance 'a b' missing transitions\n", "exit code 255"),
+])
+def test_errors_map_to_one_line_and_no_policy(tmp_path, code, err, text):
+    binary = fake(tmp_path, APPL_OUT / "tiger.sol.out", None, code, err)
+    out = tmp_path / "t.policy"
+    out.write_text("old")  # a previous policy must not be replaced by a partial one
+    with pytest.raises(SolverError) as e:
+        appl.solve(binary, APPL_MODELS / "Tiger.pomdpx", out)
+    assert text in str(e.value) and "\n" not in str(e.value)
+    assert out.read_text() == "old"
+
+
+def test_find_pomdpsol_order(tmp_path, monkeypatch):
+    binary = fake(tmp_path, APPL_OUT / "tiger.sol.out")
+    monkeypatch.setenv("MOMDP_POMDPSOL", binary)
+    assert appl.find_pomdpsol() == binary
+    with pytest.raises(SolverError, match="--pomdpsol"):
+        appl.find_pomdpsol(str(tmp_path / "missing"))
+    monkeypatch.delenv("MOMDP_POMDPSOL")
+    monkeypatch.setenv("PATH", str(tmp_path))
+    assert appl.find_pomdpsol() == binary
+
+
+def test_cli_auto_says_which_solver(tmp_path):
+    binary = fake(tmp_path, APPL_OUT / "tiger.sol.out", APPL_OUT / "tiger.policy")
+    env = dict(os.environ, MOMDP_POMDPSOL=binary)
+    r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", str(APPL_MODELS / "Tiger.pomdpx"),
+                        "-o", str(tmp_path / "a.policy")], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    assert "solver: APPL pomdpsol" in r.stderr and "19.3711" in r.stdout
+    env.pop("MOMDP_POMDPSOL")
+    env["PATH"] = os.path.dirname(sys.executable)
+    r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", str(APPL_MODELS / "Tiger.pomdpx"),
+                        "-o", str(tmp_path / "b.policy")], capture_output=True, text=True, env=env)
+    assert r.returncode == 0 and "solver: native SARSOP" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", "--solver", "appl", str(APPL_MODELS / "Tiger.pomdpx"),
+                        "-o", str(tmp_path / "c.policy")], capture_output=True, text=True, env=env)
+    assert r.returncode == 2 and "pomdpsol not found" in r.stderr
+
+
+@needs_appl
+def test_real_pomdpsol_through_adapter(tmp_path):
+    run = appl.solve(real_pomdpsol(), APPL_MODELS / "Tiger.pomdpx", tmp_path / "t.policy", precision=1e-3)
+    assert abs(run.lower - 19.3711) < 2e-3
+    assert pol.read(tmp_path / "t.policy").n_y == 2
