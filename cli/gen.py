@@ -126,6 +126,46 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
                f"at the initial belief, {len(res.policy.actions)} vectors, {res.seconds:.2f}s")
 
 
+@main.command()
+@click.argument("model")
+@click.argument("policy", type=click.Path())
+@click.option("--format", "fmt", type=click.Choice(["dot", "json", "graphml"]), help="Default: from -o.")
+@click.option("--max-depth", type=int, default=50, show_default=True)
+@click.option("--min-prob", type=float, default=0.0, show_default=True)
+@click.option("--lookahead", is_flag=True, help="One-step lookahead (as pomdpsim) instead of argmax.")
+@click.option("-o", "--output", required=True, type=click.Path())
+@friendly
+def graph(model, policy, fmt, max_depth, min_prob, lookahead, output):
+    """The policy graph from the initial belief, every observation edge kept."""
+    from momdp_gen import graph as gr, policy as pol
+    m = io.load_model(model)
+    p = pol.read(policy)
+    p.check_against(m, policy)
+    fmt = fmt or {".json": "json", ".graphml": "graphml"}.get(Path(output).suffix, "dot")
+    g = gr.build(m, p, max_depth, min_prob, lookahead)
+    gr.write(m, g, output, fmt)
+    click.echo(f"{output}: {fmt}, {g.number_of_nodes()} nodes, {g.number_of_edges()} edges")
+
+
+@main.command()
+@click.argument("model")
+@click.argument("policy", type=click.Path())
+@click.option("--max-depth", type=int, default=60, show_default=True)
+@click.option("--json", "as_json", is_flag=True)
+@friendly
+def audit(model, policy, max_depth, as_json):
+    """What the policy does: graph, action use, terminal reachability, outcomes per human type."""
+    import json as js
+    from momdp_gen import audit as au, policy as pol
+    m = io.load_model(model)
+    p = pol.read(policy)
+    p.check_against(m, policy)
+    report = au.audit(m, p, max_depth)
+    click.echo(js.dumps(report, indent=1) if as_json else au.to_text(m, report), nl=not as_json)
+    if not report["ok"]:
+        sys.exit(1)
+
+
 class _model_file:
     """A model path APPL can read: the file itself, or a temporary POMDPX of a configuration."""
 

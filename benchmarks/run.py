@@ -1,0 +1,119 @@
+"""Performance figures, printed (never asserted). Each measurement runs in a fresh
+process so its peak memory is its own. `make bench` runs this."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+BIG = ["variant=full", "history=4", "positions=19", "start=10"]
+
+CHILD = r"""
+import json, resource, sys, time
+sys.path.insert(0, {root!r})
+t0 = time.perf_counter()
+{body}
+print(json.dumps(dict(seconds=time.perf_counter() - t0,
+                      peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, **extra)))
+"""
+
+
+def child(body: str) -> dict:
+    code = CHILD.format(root=str(ROOT), body=body)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def gen(overrides, path):
+    return child(f"""
+from momdp_gen.config import build_config
+from momdp_gen.table import build_model
+from momdp_gen import pomdpx_write
+m = build_model(build_config(overrides={overrides!r}))
+pomdpx_write.write(m, {str(path)!r})
+extra = dict(states=m.n_states)
+""")
+
+
+def read(path):
+    return child(f"""
+from momdp_gen import io
+m = io.load_model({str(path)!r})
+extra = dict(states=m.n_states)
+""")
+
+
+def native_solve(model, overrides=(), timeout=None):
+    return child(f"""
+from momdp_gen import io, sarsop
+m = io.load_model({str(model)!r}, {list(overrides)!r})
+r = sarsop.solve(m, 1e-3, {timeout!r})
+extra = dict(lower=r.lower, upper=r.upper)
+""")
+
+
+def appl_solve(binary, model, timeout=None):
+    cmd = [binary, str(model), "--precision", "1e-3", "-o", "b.policy"]
+    if timeout:
+        cmd += ["--timeout", str(timeout)]
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        out = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
+        secs = time.perf_counter() - t0
+    sys.path.insert(0, str(ROOT))
+    from external.appl import parse_output
+    run = parse_output(out.stdout)
+    return {"seconds": secs, "lower": run.lower, "load": run.load_seconds}
+
+
+def main():
+    sys.path.insert(0, str(ROOT))
+    from external.appl import find_pomdpsol
+    binary = find_pomdpsol()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        print("== generation (issue 2; target: the large model in < 10 s and < 20 MB)")
+        for label, ov in (("paper compliance", []), ("paper full", ["variant=full"]), ("full k=4 p=19", BIG)):
+            f = tmp / (label.replace(" ", "_") + ".pomdpx")
+            r = gen(ov, f)
+            print(f"  {label:<18} {r['states']:>7} states  {r['seconds']:6.2f} s  peak {r['peak_mb']:6.0f} MB  "
+                  f"file {f.stat().st_size / 1e6:6.2f} MB")
+        print("== reading (issue 3; target: faster than APPL's loading)")
+        for label, f in (("RockSample_7_8", SHARED / "appl/models/RockSample_7_8.pomdpx"),
+                         ("full k=4 p=19", tmp / "full_k=4_p=19.pomdpx")):
+            r = read(f)
+            line = f"  {label:<18} read {r['seconds']:6.2f} s  peak {r['peak_mb']:6.0f} MB"
+            if binary:
+                a = appl_solve(binary, f, timeout=1)
+                line += f"   APPL loading {a['load']:.2f} s  ratio {r['seconds'] / max(a['load'], 1e-9):.2f}"
+            print(line)
+        print("== solving, whole process from the model to the policy (issue 4)")
+        for label, ov in (("paper k=1", ["variant=compliance"]), ("paper k=3", ["variant=compliance", "history=3"]),
+                          ("full k=4 p=19", BIG)):
+            r = native_solve("paper", ov)
+            line = f"  {label:<18} native {r['seconds']:7.2f} s  LB {r['lower']:.4f}"
+            if binary:
+                f = tmp / "m.pomdpx"
+                gen(ov, f)
+                a = appl_solve(binary, f)
+                line += f"   APPL {a['seconds']:7.2f} s  LB {a['lower']:.4f}  ratio native/APPL {r['seconds'] / a['seconds']:.2f}"
+            print(line)
+        rs = SHARED / "appl/models/RockSample_7_8.pomdpx"
+        r = native_solve(rs, timeout=60)
+        line = f"  RockSample_7_8 60 s  native LB {r['lower']:.3f}"
+        if binary:
+            a = appl_solve(binary, rs, timeout=60)
+            line += f"   APPL LB {a['lower']:.3f}  ratio {r['lower'] / a['lower']:.3f}"
+        print(line)
+        if not binary:
+            print("  (no pomdpsol found: APPL columns left out; set MOMDP_POMDPSOL to compare)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,112 @@
+"""What a policy does, before any human meets it: the reachable graph, action use,
+whether every node can reach a terminal state, and, for the table-carrying models,
+exact outcomes per human type (each grid value of alpha and c), propagated through
+the policy graph with the type's true moves."""
+from __future__ import annotations
+
+import networkx as nx
+import numpy as np
+
+from . import graph as gr
+
+
+def terminal_nodes(model, g):
+    if model.meta.get("kind") == "table":
+        names = {"goal1", "goal2", "done"}
+        return {n for n, d in g.nodes(data=True) if model.x_names[d["x"]] in names}
+    return {n for n in g.nodes if all(v == n for _, v in g.out_edges(n))}
+
+
+def audit(model, policy, max_depth: int = 60) -> dict:
+    g = gr.build(model, policy, max_depth=max_depth)
+    counts = {}
+    for _, d in g.nodes(data=True):
+        a = model.action_names[d["action"]]
+        counts[a] = counts.get(a, 0) + 1
+    term = terminal_nodes(model, g)
+    truncated = {n for n, d in g.nodes(data=True) if d["depth"] >= max_depth}
+    reach = term | truncated  # nodes cut by the depth limit are not judged, nor what leads to them
+    for t in term | truncated:
+        reach |= nx.ancestors(g, t)
+    stuck = sorted(set(g.nodes) - reach)
+    used = set()
+    for _, d in g.nodes(data=True):
+        used.add(policy.best(d["x"], d["belief"])[0])
+    report = {"nodes": g.number_of_nodes(), "edges": g.number_of_edges(), "actions": counts,
+              "nodes_not_reaching_terminal": len(stuck), "truncated_nodes": len(truncated), "vectors": len(policy.actions),
+              "vectors_used": len(used), "value_bound": float(sum(
+                  model.initial[x].sum() * policy.value(x, model.initial[x] / model.initial[x].sum())
+                  for x in np.flatnonzero(model.initial.sum(axis=1) > 0)))}
+    if model.meta.get("kind") == "table":
+        report["human_types"] = human_types(model, g, max_depth)
+    report["ok"] = not stuck
+    return report
+
+
+def human_types(model, g, horizon):
+    from .table import CCW, CW, VERBAL, TableTask
+    task = TableTask(model.meta["config"])
+    mats = task.hidden_factor_matrices()
+    ty = mats[0] if task.n_c == 1 else np.stack([np.kron(mats[0][a], mats[1][a]) for a in range(len(task.actions))])
+    by_next = {n: {d["next_x"]: v for _, v, d in g.out_edges(n, data=True)} for n in g.nodes}
+    root = g.graph["roots"][0]
+    goal1, goal2 = task.index["goal1"], task.index["goal2"]
+    rows = []
+    for yi in range(len(task.alpha_of_y)):
+        dist = {(root, yi): 1.0}
+        out = {"alpha": float(task.alpha_of_y[yi]),
+               "compliance": float(task.c_of_y[yi]) if task.n_c > 1 else None,
+               "p_goal1": 0.0, "p_goal2": 0.0, "steps": 0.0, "verbal": 0.0, "return": 0.0}
+        for t in range(horizon):
+            nxt = {}
+            for (n, y), p in dist.items():
+                d = g.nodes[n]
+                x, a = d["x"], d["action"]
+                s = task.states[x]
+                if isinstance(s, str):
+                    continue
+                out["steps"] += p
+                if task.actions[a] in VERBAL:
+                    out["verbal"] += p
+                out["return"] += p * model.discount ** t * model.reward[a, x, y]
+                pc = task.p_ccw(s)[y]
+                for move, ph in ((CW, 1 - pc), (CCW, pc)):
+                    if ph <= 0:
+                        continue
+                    x2 = task.index[task.step(s, task.actions[a], move)]
+                    child = by_next[n].get(x2)
+                    if child is None:
+                        continue
+                    if x2 in (goal1, goal2):
+                        key = "p_goal1" if x2 == goal1 else "p_goal2"
+                        out[key] += p * ph
+                        goal = model.reward[0, x2, 0]
+                        out["return"] += p * ph * model.discount ** (t + 1) * goal
+                        continue
+                    for y2 in np.flatnonzero(ty[a][y] > 0):
+                        k = (child, int(y2))
+                        nxt[k] = nxt.get(k, 0.0) + p * ph * ty[a][y, y2]
+            dist = nxt
+            if not dist:
+                break
+        rows.append(out)
+    return rows
+
+
+def to_text(model, report) -> str:
+    lines = [f"policy graph: {report['nodes']} nodes, {report['edges']} edges",
+             f"vectors: {report['vectors']} ({report['vectors_used']} used by reachable nodes)",
+             f"value bound at the initial belief: {report['value_bound']:.6g}",
+             "actions at reachable nodes: " + ", ".join(f"{a} {n}" for a, n in sorted(report["actions"].items())),
+             f"nodes that cannot reach a terminal state: {report['nodes_not_reaching_terminal']} "
+             f"({report['truncated_nodes']} nodes cut by the depth limit)"]
+    if "human_types" in report:
+        lines.append("")
+        lines.append(f"{'alpha':>6} {'c':>6} {'P(goal 1)':>10} {'P(goal 2)':>10} {'steps':>7} {'verbal':>7} {'return':>8}")
+        for r in report["human_types"]:
+            c = "-" if r["compliance"] is None else f"{r['compliance']:.2f}"
+            lines.append(f"{r['alpha']:>6.2f} {c:>6} {r['p_goal1']:>10.3f} {r['p_goal2']:>10.3f} "
+                         f"{r['steps']:>7.2f} {r['verbal']:>7.2f} {r['return']:>8.3f}")
+    lines.append("")
+    lines.append("checks: " + ("passed" if report["ok"] else "FAILED"))
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,89 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import APPL_MODELS, APPL_OUT, VARIANTS
+from momdp_gen import audit, graph, policy as pol, pomdpx_read
+from momdp_gen.errors import ParseError
+from momdp_gen.rebuild import build_variant
+
+POLICIES = Path(__file__).resolve().parents[1] / "policies"
+
+
+@pytest.mark.parametrize("name", ["tiger.policy", "rs13.policy"])
+def test_reads_real_appl_policies(name):
+    p = pol.read(APPL_OUT / name)
+    assert len(p.actions) == {"tiger.policy": 5, "rs13.policy": 6}[name]
+
+
+def test_policy_checked_against_model(tmp_path):
+    m = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")
+    with pytest.raises(ParseError, match="vectorLength 2 but the model has 256"):
+        pol.read(APPL_OUT / "tiger.policy").check_against(pomdpx_read.read(APPL_MODELS / "RockSample_7_8.pomdpx"))
+    bad = tmp_path / "b.policy"
+    bad.write_text((APPL_OUT / "tiger.policy").read_text().replace('obsValue="0">3.01448', 'obsValue="4">3.01448'))
+    with pytest.raises(ParseError, match="obsValue 4 out of range"):
+        pol.read(bad)
+    sparse = tmp_path / "s.policy"
+    sparse.write_text('<?xml version="1.0"?>\n<Policy><AlphaVector vectorLength="2" numObsValue="1" numVectors="1">'
+                      '<SparseVector action="1" obsValue="0"><Entry>1 5.5</Entry></SparseVector></AlphaVector></Policy>')
+    p = pol.read(sparse)
+    assert list(p.vectors[0]) == [0.0, 5.5]
+    assert p.action(0, [0.2, 0.8]) == 1 and m.n_a == 3
+
+
+def test_tiger_graph_keeps_both_observation_edges():
+    m = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")
+    p = pol.read(APPL_OUT / "tiger.policy")
+    g = graph.build(m, p, lookahead=True)
+    assert g.number_of_nodes() == 5  # as polgraph's DOT
+    opens = [n for n, d in g.nodes(data=True) if m.action_names[d["action"]] == "open-right"]
+    root = g.graph["roots"][0]
+    edges = [d for _, v, d in g.out_edges(opens[0], data=True) if v == root]
+    assert sorted(m.obs_names[d["obs"]] for d in edges) == ["obs-left", "obs-right"]  # polgraph drew one
+    doc = json.loads(graph.to_json(m, g))
+    assert set(doc["nodes"][0]) >= {"id", "x", "action", "belief"}
+    assert doc["nodes"][0]["x"] is None and doc["nodes"][0]["belief"] == {"state": [0.5, 0.5]}
+    assert set(doc["edges"][0]) >= {"source", "target", "next_x", "observation", "probability"}
+
+
+def test_compliance_graph_shows_insist_insist_command(paper_models, paper_policies):
+    m, p = paper_models["compliance"], paper_policies["compliance"].policy
+    g = graph.build(m, p)
+    n = g.graph["roots"][0]
+    seen = []
+    for _ in range(3):  # follow a human who keeps playing ccw
+        seen.append(m.action_names[g.nodes[n]["action"]])
+        nxt = [v for _, v, d in g.out_edges(n, data=True) if "h-ccw" in m.x_names[d["next_x"]]]
+        n = nxt[0]
+    assert seen == ["rotate_cw", "rotate_cw", "say_cw"]
+
+
+def test_audit_per_human_type(paper_models, paper_policies):
+    m = paper_models["compliance"]
+    r = audit.audit(m, paper_policies["compliance"].policy)
+    assert r["ok"] and len(r["human_types"]) == 25
+    full = [t for t in r["human_types"] if t["alpha"] == 0 and t["compliance"] == 1][0]
+    assert full["p_goal1"] == pytest.approx(1.0)
+    none = [t for t in r["human_types"] if t["alpha"] == 0 and t["compliance"] == 0][0]
+    assert none["p_goal1"] == pytest.approx(0.5)  # only a human who starts cw gets there
+
+
+def test_cli_graph_and_audit(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "cli.gen", "graph", str(POLICIES / "compliance.pomdpx"),
+                        str(POLICIES / "compliance.policy"), "-o", str(tmp_path / "g.json")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "g.json").read_text())["nodes"]
+    r = subprocess.run([sys.executable, "-m", "cli.gen", "audit", str(POLICIES / "compliance.pomdpx"),
+                        str(POLICIES / "compliance.policy")], capture_output=True, text=True)
+    assert r.returncode == 0 and "checks: passed" in r.stdout
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_policies_folder_is_not_stale(variant):
+    for name, data in build_variant(variant).items():
+        assert (POLICIES / name).read_bytes() == data, f"policies/{name} is stale: run `make policies`"
