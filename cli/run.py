@@ -168,6 +168,37 @@ def study(models, policies, episodes, population, seed, png):
 
 
 @main.command()
+@click.option("--users", type=int, default=300, show_default=True)
+@click.option("--population", default="paper", show_default=True,
+              help="`paper` or a TOML with prior_alpha, prior_compliance, t_alpha (and levels).")
+@click.option("--steps", type=int, default=200, show_default=True, help="Steps per round.")
+@click.option("--conditions", default="action,verbal,state", show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("-o", "--output", required=True, type=click.Path())
+@friendly
+def collect(users, population, steps, conditions, seed, output):
+    """Simulated data collection: interaction logs in `momdp-gen learn`'s format."""
+    from momdp_gen import learn as ln
+    from momdp_gen.config import PAPER, build_config, parse_toml
+    if population == "paper":
+        cfg = dict(PAPER)
+    else:
+        data = parse_toml(population)
+        cfg = build_config("paper", overrides=[], variant="full") | {
+            k: v for k, v in data.items() if k in ("levels", "prior_alpha", "prior_compliance", "t_alpha")}
+        from momdp_gen.config import validate
+        cfg = validate(cfg | {"variant": "full"})
+    conds = tuple(c.strip() for c in conditions.split(",") if c.strip())
+    for c in conds:
+        if c not in ln.CONDITIONS:
+            raise MomdpError(f"--conditions: unknown condition {c!r} (action, verbal, state)")
+    df = ln.simulate_logs(users, cfg["prior_alpha"], cfg["prior_compliance"], cfg["t_alpha"], cfg["levels"],
+                          steps, seed, conds)
+    ln.write_logs(df, output)
+    click.echo(f"{output}: {len(df)} rows, {users} simulated users")
+
+
+@main.command()
 @click.argument("model")
 @click.argument("policy", type=click.Path())
 @click.option("--hidden", default="alpha=0,compliance=1", show_default=True)
