@@ -3,6 +3,7 @@ checks where APPL is silently wrong. Tables are kept sparse (specified cells
 only), so large generated models read without dense blow-up."""
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from functools import cached_property
@@ -195,7 +196,16 @@ class _Reader:
         target = self.vars[vname]
         dims = [self.vars[p] for p in parents] + ([] if is_func else [target])
         sizes = [d.size for d in dims]
-        keys, idx_v, vals = [], [], []
+        cells, vals = [], []  # flat cell over (parents..., var) and its value, in entry order
+        small_c, small_v = [], []
+
+        def flush():  # move the plain-Python run into the arrays, keeping entry order
+            if small_c:
+                cells.append(np.array(small_c, dtype=np.int64))
+                vals.append(np.array(small_v, dtype=float))
+                small_c.clear()
+                small_v.clear()
+        strides = [int(np.prod(sizes[i + 1:])) for i in range(len(sizes))]
         for ent in param:
             if not isinstance(ent.tag, str):
                 continue
@@ -210,64 +220,72 @@ class _Reader:
             if len(toks) != len(dims):
                 raise self.err(inst.sourceline, f"Instance has {len(toks)} tokens, expected {len(dims)} "
                                                 f"({' '.join(parents + ([] if is_func else [vname]))})")
-            sets = []
-            for tok, d, dname in zip(toks, dims, parents + [vname]):
-                if tok in ("*", "-"):
-                    sets.append(np.arange(d.size))
-                elif tok in d.index:
-                    sets.append(np.array([d.index[tok]]))
+            base, free, dash = 0, [], []
+            for i, (tok, d) in enumerate(zip(toks, dims)):
+                if tok == "*" or tok == "-":
+                    free.append(i)
+                    if tok == "-":
+                        dash.append(i)
                 else:
-                    raise self.err(inst.sourceline, f"{tok!r} is not a value of {dname}")
-            dash = [i for i, t in enumerate(toks) if t == "-"]
-            n_dash = int(np.prod([sizes[i] for i in dash])) if dash else 1
+                    k = d.index.get(tok)
+                    if k is None:
+                        raise self.err(inst.sourceline, f"{tok!r} is not a value of {(parents + [vname])[i]}")
+                    base += k * strides[i]
+            n_dash = 1
+            for i in dash:
+                n_dash *= sizes[i]
             text = (tab.text or "").split()
             if text == ["identity"]:
                 if is_func or len(dash) < 2 or dash[-1] != len(dims) - 1 or dash[-2] != len(dims) - 2 \
                         or sizes[-1] != sizes[-2]:
                     raise self.err(tab.sourceline, "'identity' needs the last parent and the Var as '-' of equal sizes")
                 n = sizes[-1]
-                table = np.tile(np.eye(n).ravel(), n_dash // (n * n))
+                table = np.tile(np.eye(n).ravel(), n_dash // (n * n)).tolist()
             elif text == ["uniform"]:
                 if is_func:
                     raise self.err(tab.sourceline, "'uniform' is not a reward value")
-                n = sizes[-1]
-                if toks[-1] == "-":
-                    table = np.full(n_dash, 1.0 / n)
-                else:
-                    table = np.array([1.0 / n])
+                table = [1.0 / sizes[-1]] * (n_dash if toks[-1] == "-" else 1)
             else:
                 try:
-                    table = np.array([float(t) for t in text])
+                    table = [float(t) for t in text]
                 except ValueError:
                     raise self.err(tab.sourceline, "a table entry is not a number") from None
-                if not np.all(np.isfinite(table)):
+                if not all(math.isfinite(v) for v in table):
                     raise self.err(tab.sourceline, "a table entry is not finite")
-                if len(table) not in (n_dash, 1) or (len(table) == 1 and dash and n_dash != 1):
+                if len(table) != n_dash and not (len(table) == 1 and not dash):
                     raise self.err(tab.sourceline, f"table has {len(table)} numbers, expected {n_dash}")
-                if not is_func and np.any(table < 0):
+                if not is_func and min(table) < 0:
                     raise self.err(tab.sourceline, "a probability is negative")
-            # cells: cartesian product of the sets, flat over (parents..., var); '-' row-major
-            cell = np.zeros(1, dtype=np.int64)
+            count = 1
+            for i in free:
+                count *= sizes[i]
+            if count <= 512:  # small products in plain Python: most entries are like this
+                cs, ps = [base], [0]
+                for i in free:
+                    st, n = strides[i], sizes[i]
+                    cs = [c + k * st for c in cs for k in range(n)]
+                    ps = [q * n + k for q in ps for k in range(n)] if i in dash else [q for q in ps for _ in range(n)]
+                small_c.extend(cs)
+                small_v.extend([table[0]] * len(cs) if len(table) == 1 else [table[q] for q in ps])
+                continue
+            # a large product: numpy; the table runs over the '-' dims, row-major
+            flush()
+            cell = np.array([base], dtype=np.int64)
             pos = np.zeros(1, dtype=np.int64)
-            for i, (st, size) in enumerate(zip(sets, sizes)):
-                cell = (cell[:, None] * size + st[None, :]).ravel()
-                step = st if i in dash else np.zeros(len(st), dtype=np.int64)
-                mult = size if i in dash else 1
-                pos = (pos[:, None] * mult + step[None, :]).ravel()
-            cell_vals = np.full(len(cell), table[0]) if len(table) == 1 else table[pos]
-            if is_func:
-                keys.append(cell)
-                idx_v.append(np.zeros(len(cell), dtype=np.int64))
-            else:
-                keys.append(cell // sizes[-1])
-                idx_v.append(cell % sizes[-1])
-            vals.append(cell_vals)
-        if not keys:
+            for i in free:
+                r = np.arange(sizes[i], dtype=np.int64)
+                cell = (cell[:, None] + r[None, :] * strides[i]).ravel()
+                pos = (pos[:, None] * sizes[i] + r[None, :]).ravel() if i in dash else np.repeat(pos, sizes[i])
+            cells.append(cell)
+            vals.append(np.full(len(cell), table[0]) if len(table) == 1 else np.asarray(table)[pos])
+        flush()
+        if not cells:
             raise self.err(param.sourceline, f"no Entry for {vname}")
-        keys, idx_v, vals = np.concatenate(keys), np.concatenate(idx_v), np.concatenate(vals)
-        # later entries override: keep the last occurrence of each cell
+        cell = np.concatenate(cells).astype(np.int64)
+        vals = np.concatenate(vals).astype(float)
         vsize = 1 if is_func else target.size
-        cell = keys * vsize + idx_v
+        keys, idx_v = np.divmod(cell, vsize)
+        # later entries override: keep the last occurrence of each cell
         rev = cell[::-1]
         _, first = np.unique(rev, return_index=True)
         keep = len(cell) - 1 - first

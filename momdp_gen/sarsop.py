@@ -15,7 +15,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 
 from .model import Model
 from .policy import Policy
@@ -25,18 +24,26 @@ DENSE_LIMIT = 64  # hidden sizes up to this use dense per-branch matrices
 
 @dataclass
 class Branch:
-    """One successor (x2, o) of (x, a): M[y, y2] = T(x, y, a, x2, y2) O(a, x2, y2, o)."""
+    """One successor (x2, o) of (x, a): M[y, y2] = T(x, y, a, x2, y2) O(a, x2, y2, o),
+    dense for small hidden parts, else as (y, y2, w) triples."""
 
     x2: int
     o: int
-    m: object  # dense (nY, nY) array, or CSR
-    mt: object = None  # CSR transpose for the sparse case
+    m: np.ndarray | None = None
+    ys: np.ndarray | None = None
+    y2s: np.ndarray | None = None
+    w: np.ndarray | None = None
+    n_y: int = 0
 
     def forward(self, b):
-        return b @ self.m if self.mt is None else self.mt @ b
+        if self.m is not None:
+            return b @ self.m
+        return np.bincount(self.y2s, weights=self.w * b[self.ys], minlength=self.n_y)
 
     def back(self, alpha):
-        return self.m @ alpha
+        if self.m is not None:
+            return self.m @ alpha
+        return np.bincount(self.ys, weights=self.w * alpha[self.y2s], minlength=self.n_y)
 
 
 class Dynamics:
@@ -68,18 +75,29 @@ class Dynamics:
                 if m.n_y <= DENSE_LIMIT:
                     mat = np.zeros((m.n_y, m.n_y))
                     np.add.at(mat, (ys[sel][nz], y2s[sel][nz]), w[nz])
-                    out.append(Branch(int(x2), o, mat))
+                    out.append(Branch(int(x2), o, m=mat))
                 else:
-                    mat = sp.csr_matrix((w[nz], (ys[sel][nz], y2s[sel][nz])), shape=(m.n_y, m.n_y))
-                    out.append(Branch(int(x2), o, mat, mat.T.tocsr()))
+                    out.append(Branch(int(x2), o, ys=ys[sel][nz], y2s=y2s[sel][nz], w=w[nz], n_y=m.n_y))
         self.cache[key] = out
         return out
 
-    def flat_matrix(self, a: int):
+    def flat_matrix(self, a: int) -> "FlatMatrix":
         """P_a over flat states s = x * nY + y, for bound initialisation."""
         m, t = self.m, self.m.transitions[a]
-        n = m.n_states
-        return sp.csr_matrix((t.p, (t.x * m.n_y + t.y, t.x2 * m.n_y + t.y2)), shape=(n, n))
+        return FlatMatrix(t.x * m.n_y + t.y, t.x2 * m.n_y + t.y2, t.p, m.n_states)
+
+
+@dataclass
+class FlatMatrix:
+    """A sparse transition matrix; `P @ v` sums over successors with bincount."""
+
+    src: np.ndarray
+    dst: np.ndarray
+    p: np.ndarray
+    n: int
+
+    def __matmul__(self, v):
+        return np.bincount(self.src, weights=self.p * v[self.dst], minlength=self.n)
 
 
 @dataclass
@@ -359,18 +377,21 @@ class Sarsop:
         say(_row(time.process_time() - t0, 0, 0, lb, ub, self.n_alphas(), len(self.nodes)))
         last_row = 0
         reason = "target precision reached"
-        while ub - lb > self.eps:
-            if self.timeout is not None and time.process_time() - t0 >= self.timeout:
-                reason = "Preset timeout reached"
-                break
-            self.trial()
-            if self.trials % 20 == 0:
-                self.prune()
-            lb, ub = self.root_bounds()
-            if self.backups - last_row >= 50:
-                last_row = self.backups
-                say(_row(time.process_time() - t0, self.trials, self.backups, lb, ub,
-                         self.n_alphas(), len(self.nodes)))
+        try:
+            while ub - lb > self.eps:
+                if self.timeout is not None and time.process_time() - t0 >= self.timeout:
+                    reason = "Preset timeout reached"
+                    break
+                self.trial()
+                if self.trials % 20 == 0:
+                    self.prune()
+                lb, ub = self.root_bounds()
+                if self.backups - last_row >= 50:
+                    last_row = self.backups
+                    say(_row(time.process_time() - t0, self.trials, self.backups, lb, ub,
+                             self.n_alphas(), len(self.nodes)))
+        except KeyboardInterrupt:  # as APPL on SIGINT: stop, and still give the policy
+            reason = "interrupted (SIGINT)"
         self.prune()
         lb, ub = self.root_bounds()
         elapsed = time.process_time() - t0

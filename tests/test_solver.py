@@ -100,3 +100,20 @@ def test_appl_simulator_accepts_native_policy(tmp_path, paper_models, paper_poli
                           "--simNum", "200"], capture_output=True, text=True, cwd=tmp_path)
     assert out.returncode == 0, out.stdout[-800:] + out.stderr[-800:]
     assert "Exp Total Reward" in out.stdout
+
+
+def test_ctrl_c_still_writes_a_policy(tmp_path):
+    """SIGINT to a long native solve: the policy is written, the reason says so."""
+    import signal
+    import sys
+    import time
+    out = tmp_path / "r.policy"
+    proc = subprocess.Popen([sys.executable, "-m", "cli.gen", "solve", str(APPL_MODELS / "RockSample_7_8.pomdpx"),
+                             "--solver", "native", "--precision", "1e-9", "-o", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(6)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 0, stderr
+    assert "interrupted (SIGINT)" in stdout
+    assert pol.read(out).n_y == 256
