@@ -129,7 +129,8 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
 @main.command()
 @click.argument("model")
 @click.argument("policy", type=click.Path())
-@click.option("--format", "fmt", type=click.Choice(["dot", "json", "graphml"]), help="Default: from -o.")
+@click.option("--format", "fmt", type=click.Choice(["dot", "json", "graphml", "svg", "png"]),
+              help="Default: from -o.")
 @click.option("--max-depth", type=int, default=50, show_default=True)
 @click.option("--min-prob", type=float, default=0.0, show_default=True)
 @click.option("--lookahead", is_flag=True, help="One-step lookahead (as pomdpsim) instead of argmax.")
@@ -141,9 +142,13 @@ def graph(model, policy, fmt, max_depth, min_prob, lookahead, output):
     m = io.load_model(model)
     p = pol.read(policy)
     p.check_against(m, policy)
-    fmt = fmt or {".json": "json", ".graphml": "graphml"}.get(Path(output).suffix, "dot")
+    fmt = fmt or {".json": "json", ".graphml": "graphml", ".svg": "svg", ".png": "png"}.get(
+        Path(output).suffix, "dot")
     g = gr.build(m, p, max_depth, min_prob, lookahead)
-    gr.write(m, g, output, fmt)
+    if fmt in ("svg", "png"):
+        gr.render(m, g, output, fmt)
+    else:
+        gr.write(m, g, output, fmt)
     click.echo(f"{output}: {fmt}, {g.number_of_nodes()} nodes, {g.number_of_edges()} edges")
 
 
@@ -151,16 +156,21 @@ def graph(model, policy, fmt, max_depth, min_prob, lookahead, output):
 @click.argument("model")
 @click.argument("policy", type=click.Path())
 @click.option("--max-depth", type=int, default=60, show_default=True)
+@click.option("--compare", "other", type=click.Path(), help="Another policy: where do the two act differently?")
 @click.option("--json", "as_json", is_flag=True)
 @friendly
-def audit(model, policy, max_depth, as_json):
+def audit(model, policy, max_depth, other, as_json):
     """What the policy does: graph, action use, terminal reachability, outcomes per human type."""
     import json as js
     from momdp_gen import audit as au, policy as pol
     m = io.load_model(model)
     p = pol.read(policy)
     p.check_against(m, policy)
-    report = au.audit(m, p, max_depth)
+    q = None
+    if other:
+        q = pol.read(other)
+        q.check_against(m, other)
+    report = au.audit(m, p, max_depth, q)
     click.echo(js.dumps(report, indent=1) if as_json else au.to_text(m, report), nl=not as_json)
     if not report["ok"]:
         sys.exit(1)
@@ -202,6 +212,25 @@ def learn(logs, levels, delta, report_dir, output):
         for p in ln.report_plots(res, report_dir):
             click.echo(f"{p}: written")
     click.echo(f"{output}: written")
+
+
+@main.command("polgraph-import")
+@click.argument("dot", type=click.Path())
+@click.option("-o", "--output", type=click.Path(), help="Write the graph as JSON.")
+@friendly
+def polgraph_import(dot, output):
+    """Read APPL polgraph's DOT into the same graph form (JSON), e.g. to compare with ours."""
+    import json as js
+    from momdp_gen import graph as gr
+    from momdp_gen.atomic import write_text
+    g = gr.import_polgraph_dot(dot)
+    click.echo(f"{dot}: {g.number_of_nodes()} nodes, {g.number_of_edges()} edges (polgraph keeps one edge "
+               "per node pair)")
+    if output:
+        doc = {"nodes": [{"id": n, "x": d["x"], "action": d["action"], "belief_label": d["belief_label"],
+                          "root": n in g.graph["roots"]} for n, d in g.nodes(data=True)],
+               "edges": [{"source": u, "target": v, **d} for u, v, d in g.edges(data=True)]}
+        write_text(output, js.dumps(doc, indent=1) + "\n")
 
 
 class _model_file:

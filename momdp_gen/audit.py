@@ -17,7 +17,7 @@ def terminal_nodes(model, g):
     return {n for n in g.nodes if all(v == n for _, v in g.out_edges(n))}
 
 
-def audit(model, policy, max_depth: int = 60) -> dict:
+def audit(model, policy, max_depth: int = 60, other=None) -> dict:
     g = gr.build(model, policy, max_depth=max_depth)
     counts = {}
     for _, d in g.nodes(data=True):
@@ -37,8 +37,13 @@ def audit(model, policy, max_depth: int = 60) -> dict:
               "vectors_used": len(used), "value_bound": float(sum(
                   model.initial[x].sum() * policy.value(x, model.initial[x] / model.initial[x].sum())
                   for x in np.flatnonzero(model.initial.sum(axis=1) > 0)))}
+    fsc = gr.controller(model, policy, g)
+    report["controller_nodes"] = fsc["nodes"]
+    report["controller_value"] = fsc["value"]
     if model.meta.get("kind") == "table":
         report["human_types"] = human_types(model, g, max_depth)
+    if other is not None:
+        report["differences"] = gr.compare(model, policy, other, g)
     report["ok"] = not stuck
     return report
 
@@ -97,6 +102,8 @@ def to_text(model, report) -> str:
     lines = [f"policy graph: {report['nodes']} nodes, {report['edges']} edges",
              f"vectors: {report['vectors']} ({report['vectors_used']} used by reachable nodes)",
              f"value bound at the initial belief: {report['value_bound']:.6g}",
+             f"finite-state controller: {report['controller_nodes']} nodes (one per vector used), "
+             f"value by policy evaluation {report['controller_value']:.6g}",
              "actions at reachable nodes: " + ", ".join(f"{a} {n}" for a, n in sorted(report["actions"].items())),
              f"nodes that cannot reach a terminal state: {report['nodes_not_reaching_terminal']} "
              f"({report['truncated_nodes']} nodes cut by the depth limit)"]
@@ -107,6 +114,15 @@ def to_text(model, report) -> str:
             c = "-" if r["compliance"] is None else f"{r['compliance']:.2f}"
             lines.append(f"{r['alpha']:>6.2f} {c:>6} {r['p_goal1']:>10.3f} {r['p_goal2']:>10.3f} "
                          f"{r['steps']:>7.2f} {r['verbal']:>7.2f} {r['return']:>8.3f}")
+    if "differences" in report:
+        diffs = report["differences"]
+        lines.append("")
+        lines.append(f"the other policy acts differently at {len(diffs)} of {report['nodes']} reachable nodes")
+        for d in diffs[:40]:
+            summary = " ".join(f"{k} {[round(p, 2) for p in v]}" for k, v in d["belief"].items())
+            lines.append(f"  {d['x']}: {d['action']} vs {d['other']} ({summary})")
+        if len(diffs) > 40:
+            lines.append(f"  ... {len(diffs) - 40} more (see --json)")
     lines.append("")
     lines.append("checks: " + ("passed" if report["ok"] else "FAILED"))
     return "\n".join(lines) + "\n"

@@ -125,3 +125,181 @@ def write(model, g, path, fmt: str) -> None:
         write_text(path, "\n".join(nx.generate_graphml(h)) + "\n")
     else:
         raise ValueError(fmt)
+
+
+def render(model, g, path, fmt: str) -> None:
+    """SVG or PNG drawn with matplotlib (no Graphviz needed): one column per depth."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from .atomic import atomic_path
+    layers = {}
+    for n, d in g.nodes(data=True):
+        layers.setdefault(d["depth"] or 0, []).append(n)
+    pos = {}
+    for depth, ns in layers.items():
+        for i, n in enumerate(sorted(ns)):
+            pos[n] = (depth, -(i - (len(ns) - 1) / 2))
+    width = max(6.0, 1.6 * len(layers))
+    height = max(4.0, 0.6 * max(len(v) for v in layers.values()))
+    fig, ax = plt.subplots(figsize=(min(width, 60), min(height, 60)))
+    for u, v, d in g.edges(data=True):
+        (x1, y1), (x2, y2) = pos[u], pos[v]
+        ax.annotate("", (x2, y2), (x1, y1), arrowprops=dict(arrowstyle="->", color="#999999", lw=0.6,
+                                                              connectionstyle="arc3,rad=0.15"))
+    for n, d in g.nodes(data=True):
+        text = label(model, d).replace("\\l", "\n").strip()
+        ax.text(*pos[n], text, ha="center", va="center", fontsize=6,
+                bbox=dict(boxstyle="round", fc="#e8eef8" if n not in g.graph["roots"] else "#f8e8c8", lw=0.5))
+    xs = [p[0] for p in pos.values()]
+    ys = [p[1] for p in pos.values()]
+    ax.set_xlim(min(xs) - 0.7, max(xs) + 0.7)
+    ax.set_ylim(min(ys) - 0.7, max(ys) + 0.7)
+    ax.set_axis_off()
+    fig.subplots_adjust(0.01, 0.01, 0.99, 0.99)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format=fmt, dpi=100, metadata={"Date": None} if fmt == "svg" else {"Software": None})
+    plt.close(fig)
+
+
+def import_polgraph_dot(path) -> nx.MultiDiGraph:
+    """APPL polgraph's DOT into a graph with the same attribute names we use where they
+    exist: per node `x` and `action` (names), `belief_label`, and per edge `next_x`,
+    `observation` and `probability`."""
+    import re
+    from pathlib import Path
+    from .errors import ParseError
+    text = Path(path).read_text()
+    node_re = re.compile(r'^\s*(\w+)\s*\[label="(.*?)"(.*)\];\s*$')
+    edge_re = re.compile(r'^\s*(\w+)\s*->\s*(\w+)\s*\[label="(.*?)"\];\s*$')
+    field_re = re.compile(r"([XYAo]) \((.*?)\)\s*([-\d.e]*)", re.S)
+    g = nx.MultiDiGraph()
+    g.graph["roots"] = []
+
+    def fields(lbl):
+        out = {}
+        for part in lbl.replace("\\n", "").split("\\l"):
+            m = field_re.match(part.strip())
+            if m:
+                out[m[1]] = (m[2], float(m[3]) if m[3] else None)
+        return out
+
+    for ln, line in enumerate(text.splitlines(), 1):
+        if "->" in line:
+            m = edge_re.match(line)
+            if not m:
+                raise ParseError(path, ln, "cannot read this edge")
+            f = fields(m[3])
+            prob = (f.get("o") or f.get("X") or (None, None))[1]
+            g.add_edge(m[1], m[2], next_x=f.get("X", (None,))[0], observation=f.get("o", (None,))[0],
+                       probability=prob)
+        elif "[label=" in line:
+            m = node_re.match(line)
+            if not m:
+                raise ParseError(path, ln, "cannot read this node")
+            f = fields(m[2])
+            g.add_node(m[1], x=f.get("X", (None,))[0], action=f.get("A", (None,))[0],
+                       belief_label=f.get("Y", (None, None)))
+            if "doublecircle" in m[3]:
+                g.graph["roots"].append(m[1])
+    if not g.graph["roots"]:
+        raise ParseError(path, None, "no root node (shape=doublecircle): not a polgraph DOT file")
+    return g
+
+
+def controller(model, policy, g):
+    """The finite-state-controller view: graph nodes merged by the alpha vector they use.
+    Each controller node k keeps one successor per (x', o), taken at its first graph
+    belief; its value is computed by policy evaluation (a linear solve over (k, y))."""
+    from .sarsop import Dynamics
+    dyn = Dynamics(model)
+    vec_of = {n: policy.best(d["x"], d["belief"])[0] for n, d in g.nodes(data=True)}
+    rep = {}
+    for n in sorted(g.nodes):
+        rep.setdefault(vec_of[n], n)
+    ks = sorted(rep)
+    index = {k: i for i, k in enumerate(ks)}
+    edges = {}
+    for k in ks:
+        d = g.nodes[rep[k]]
+        x, a, b = d["x"], int(policy.actions[k]), d["belief"]
+        for br in dyn.branches(a, x):
+            bu = br.forward(b)
+            p = bu.sum()
+            succ = policy.best(br.x2, bu / p if p > 0 else np.full(model.n_y, 1.0 / model.n_y))[0]
+            if succ not in index:
+                index[succ] = len(ks)
+                ks.append(succ)
+                rep[succ] = None
+            edges[(k, br.x2, br.o)] = (br, succ)
+    # successors of nodes added above (never a graph node): follow their own vectors' beliefs
+    # at the uniform belief, so the controller is closed
+    i = 0
+    while i < len(ks):
+        k = ks[i]
+        i += 1
+        if rep[k] is not None:
+            continue
+        x, a = int(policy.obs_values[k]), int(policy.actions[k])
+        for br in dyn.branches(a, x):
+            bu = br.forward(np.full(model.n_y, 1.0 / model.n_y))
+            p = bu.sum()
+            succ = policy.best(br.x2, bu / p if p > 0 else np.full(model.n_y, 1.0 / model.n_y))[0]
+            if succ not in index:
+                index[succ] = len(ks)
+                ks.append(succ)
+                rep[succ] = None
+            edges[(k, br.x2, br.o)] = (br, succ)
+    n_y, K = model.n_y, len(ks)
+    A = np.eye(K * n_y)
+    r = np.zeros(K * n_y)
+    for k in ks:
+        i = index[k]
+        x, a = int(policy.obs_values[k]), int(policy.actions[k])
+        r[i * n_y:(i + 1) * n_y] = model.reward[a, x]
+    for (k, _, _), (br, succ) in edges.items():
+        i, j = index[k], index[succ]
+        mat = _mat(br, n_y)
+        A[i * n_y:(i + 1) * n_y, j * n_y:(j + 1) * n_y] -= model.discount * mat
+    v = np.linalg.solve(A, r).reshape(K, n_y)
+    roots = g.graph["roots"]
+    value = 0.0
+    px = model.initial.sum(axis=1)
+    for n in roots:
+        d = g.nodes[n]
+        value += px[d["x"]] * float(v[index[vec_of[n]]] @ d["belief"])
+    return {"nodes": K, "edges": len(edges), "value": value, "values": v, "index": index}
+
+
+def _mat(br, n_y):
+    return br.m if br.m is not None else _dense(br, n_y)
+
+
+def _dense(br, n_y):
+    m = np.zeros((n_y, n_y))
+    np.add.at(m, (br.ys, br.y2s), br.w)
+    return m
+
+
+def compare(model, policy, other, g):
+    """Graph nodes (beliefs this policy reaches) where the other policy acts differently,
+    leaving out states where the two actions do exactly the same (a goal, say)."""
+    from .sarsop import Dynamics
+    dyn = Dynamics(model)
+
+    def same(a1, a2, x):
+        if not np.array_equal(model.reward[a1, x], model.reward[a2, x]):
+            return False
+        b1, b2 = dyn.branches(a1, x), dyn.branches(a2, x)
+        return len(b1) == len(b2) and all(
+            u.x2 == v.x2 and u.o == v.o and np.array_equal(_mat(u, model.n_y), _mat(v, model.n_y))
+            for u, v in zip(b1, b2))
+
+    rows = []
+    for n, d in sorted(g.nodes(data=True)):
+        a2 = other.action(d["x"], d["belief"])
+        if a2 != d["action"] and not same(d["action"], a2, d["x"]):
+            rows.append({"node": n, "x": model.x_names[d["x"]] if model.x_vars else None,
+                         "belief": _belief(model, d["belief"]),
+                         "action": model.action_names[d["action"]], "other": model.action_names[a2]})
+    return rows

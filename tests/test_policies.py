@@ -87,3 +87,44 @@ def test_cli_graph_and_audit(tmp_path):
 def test_policies_folder_is_not_stale(variant):
     for name, data in build_variant(variant).items():
         assert (POLICIES / name).read_bytes() == data, f"policies/{name} is stale: run `make policies`"
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_controller_value_matches_bound(paper_models, paper_policies, variant):
+    m, r = paper_models[variant], paper_policies[variant]
+    g = graph.build(m, r.policy)
+    fsc = graph.controller(m, r.policy, g)
+    assert fsc["nodes"] <= len(r.policy.actions)
+    assert abs(fsc["value"] - r.lower) < 1e-3
+
+
+def test_polgraph_import_loses_edges_ours_keeps():
+    ours = graph.build(pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx"), pol.read(APPL_OUT / "tiger.policy"),
+                       lookahead=True)
+    theirs = graph.import_polgraph_dot(APPL_OUT / "tiger.dot")
+    assert theirs.number_of_nodes() == ours.number_of_nodes() == 5
+    assert theirs.number_of_edges() == 8 and ours.number_of_edges() == 10
+    assert theirs.nodes["root"]["action"] == "listen" and theirs.graph["roots"] == ["root"]
+    with pytest.raises(ParseError):
+        graph.import_polgraph_dot(APPL_OUT / "tiger.sol.out")
+
+
+@pytest.mark.parametrize("fmt, magic", [("png", b"\x89PNG"), ("svg", b"<?xml")])
+def test_graph_pictures(tmp_path, fmt, magic):
+    out = tmp_path / f"g.{fmt}"
+    r = subprocess.run([sys.executable, "-m", "cli.gen", "graph", str(POLICIES / "state_conveying.pomdpx"),
+                        str(POLICIES / "state_conveying.policy"), "--max-depth", "5", "-o", str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert out.read_bytes()[:len(magic)] == magic
+
+
+def test_compare_native_and_other_policy(paper_models, paper_policies):
+    m = paper_models["compliance"]
+    p = paper_policies["compliance"].policy
+    g = graph.build(m, p)
+    assert graph.compare(m, p, p, g) == []
+    baseline_like = pol.Policy(p.vectors.copy(), p.actions.copy(), p.obs_values.copy(), p.n_x)
+    baseline_like.actions[:] = 0  # always rotate_cw
+    diffs = graph.compare(m, p, baseline_like, g)
+    assert any(d["action"] == "say_cw" and d["other"] == "rotate_cw" for d in diffs)
