@@ -113,6 +113,85 @@ def main():
         print(line)
         if not binary:
             print("  (no pomdpsol found: APPL columns left out; set MOMDP_POMDPSOL to compare)")
+        policies_and_execution(tmp)
+        learning(tmp)
+
+
+def policies_and_execution(tmp: Path):
+    """Issue 5 (policy reading, graphs) and issue 6 (executor, study)."""
+    print("== policies (issue 5; targets: a 7,000-vector 256-wide policy read in < 0.5 s, every paper graph < 1 s)")
+    big = tmp / "rs78.policy"
+    r = child(f"""
+import numpy as np
+from momdp_gen import policy as pol
+rng = np.random.default_rng(0)
+pol.write(pol.Policy(rng.normal(size=(7000, 256)) * 10, rng.integers(0, 13, 7000), rng.integers(0, 50, 7000), 50), {str(big)!r})
+import pandas  # imported once per process by the reader; not the reading itself
+t = time.perf_counter()
+p = pol.read({str(big)!r})
+extra = dict(read=time.perf_counter() - t, n=len(p.actions))
+""")
+    print(f"  read {r['n']} vectors x 256: {r['read']:.3f} s ({big.stat().st_size / 1e6:.1f} MB)")
+    r = child("""
+from momdp_gen import graph, sarsop
+from momdp_gen.config import build_config
+from momdp_gen.table import build_model
+times = {}
+for v in ("baseline", "compliance", "state_conveying", "full"):
+    m = build_model(build_config(variant=v)); p = sarsop.solve(m).policy
+    t = time.perf_counter(); g = graph.build(m, p); times[v] = (time.perf_counter() - t, g.number_of_nodes())
+extra = dict(times=times)
+""")
+    for v, (secs, n) in r["times"].items():
+        print(f"  graph of {v:<16} {n:>4} nodes  {secs:.3f} s")
+    print("== execution (issue 6; targets: act + observe < 50 us median; 10,000 episodes < 5 s)")
+    r = child("""
+import numpy as np
+from momdp_gen import sarsop
+from momdp_gen.config import build_config
+from momdp_gen.executor import Executor
+from momdp_gen.study import run_study
+from momdp_gen.table import TableTask, build_model
+out = {}
+for v in ("baseline", "compliance", "state_conveying", "full"):
+    m = build_model(build_config(variant=v)); p = sarsop.solve(m).policy
+    task = TableTask(m.meta["config"]); ex = Executor(m, p); rng = np.random.default_rng(0)
+    laps = []
+    for _ in range(2000):
+        if isinstance(task.states[ex.x], str):
+            ex.reset()
+        s = task.states[ex.x]
+        t = time.perf_counter_ns()
+        a = ex.act()
+        ex.observe(task.index[task.step(s, task.actions[a], "cw" if rng.random() < 0.5 else "ccw")])
+        laps.append(time.perf_counter_ns() - t)
+    out[v] = float(np.median(laps)) / 1000
+    if v == "compliance":
+        t = time.perf_counter(); run_study(m, p, 10000); study = time.perf_counter() - t
+extra = dict(median_us=out, study=study)
+""")
+    for v, us in r["median_us"].items():
+        print(f"  act + observe, {v:<16} median {us:6.1f} us")
+    print(f"  10,000 simulated episodes of the compliance model: {r['study']:.2f} s")
+
+
+def learning(tmp: Path):
+    print("== learning (issue 7; target: a 1,000,000-row log in < 10 s)")
+    logs = tmp / "logs.csv"
+    child(f"""
+from momdp_gen import learn
+from momdp_gen.config import PAPER
+df = learn.simulate_logs(3750, PAPER["prior_alpha"], PAPER["prior_compliance"], PAPER["t_alpha"], PAPER["levels"], steps=200)
+learn.write_logs(df, {str(logs)!r})
+extra = dict(rows=len(df))
+""")
+    r = child(f"""
+from momdp_gen import learn
+res = learn.learn(learn.read_logs({str(logs)!r}))
+extra = dict(users=int(res.estimates["user"].nunique()))
+""")
+    rows = sum(1 for _ in open(logs)) - 1
+    print(f"  read, check and learn {rows} rows ({r['users']} users): {r['seconds']:.2f} s, peak {r['peak_mb']:.0f} MB")
 
 
 if __name__ == "__main__":

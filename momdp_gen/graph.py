@@ -131,6 +131,8 @@ def render(model, g, path, fmt: str) -> None:
     """SVG or PNG drawn with matplotlib (no Graphviz needed): one column per depth."""
     import matplotlib
     matplotlib.use("Agg")
+    matplotlib.rcParams["svg.hashsalt"] = "momdp-gen"  # the same graph gives the same file
+    matplotlib.rcParams["svg.fonttype"] = "none"  # labels stay text: smaller, searchable
     import matplotlib.pyplot as plt
     from .atomic import atomic_path
     layers = {}

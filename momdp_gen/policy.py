@@ -77,6 +77,22 @@ def write(p: Policy, path) -> None:
     write_text(path, to_text(p))
 
 
+def _parse_rows(texts: list[str], n: int) -> np.ndarray | None:
+    """All vectors in one pass of pandas' C float parser; None when any row is off."""
+    import io
+
+    import pandas as pd
+    if not texts or any(not t for t in texts):
+        return None
+    try:
+        df = pd.read_csv(io.StringIO("\n".join(texts)), sep=" ", header=None, dtype=float, engine="c")
+    except (ValueError, pd.errors.ParserError):
+        return None
+    if df.shape != (len(texts), n) or df.isna().any().any():
+        return None
+    return df.to_numpy().ravel()
+
+
 def read(path) -> Policy:
     """Read `Vector` and `SparseVector` entries; errors name the file and line."""
     path = Path(path)
@@ -94,7 +110,7 @@ def read(path) -> Policy:
         n_x = int(av.get("numObsValue", "1"))
     except (TypeError, ValueError):
         raise ParseError(path, av.sourceline, "vectorLength and numObsValue must be integers") from None
-    vecs, acts, xs = [], [], []
+    dense, acts, xs, sparse = [], [], [], {}
     for e in av:
         if not isinstance(e.tag, str):
             continue
@@ -102,13 +118,12 @@ def read(path) -> Policy:
             a, x = int(e.get("action")), int(e.get("obsValue", "0"))
         except (TypeError, ValueError):
             raise ParseError(path, e.sourceline, "action and obsValue must be integers") from None
+        if not 0 <= x < n_x:
+            raise ParseError(path, e.sourceline, f"obsValue {x} out of range (numObsValue is {n_x})")
+        if a < 0:
+            raise ParseError(path, e.sourceline, f"action {a} is negative")
         if e.tag == "Vector":
-            try:
-                v = np.array((e.text or "").split(), dtype=float)
-            except ValueError:
-                raise ParseError(path, e.sourceline, "a vector entry is not a number") from None
-            if len(v) != n_y:
-                raise ParseError(path, e.sourceline, f"vector has {len(v)} entries, vectorLength is {n_y}")
+            dense.append((len(acts), e))
         elif e.tag == "SparseVector":
             v = np.zeros(n_y)
             for ent in e.iter("Entry"):
@@ -118,15 +133,30 @@ def read(path) -> Policy:
                     v[i] = val
                 except (ValueError, IndexError):
                     raise ParseError(path, ent.sourceline, "an Entry must be 'index value' with index < vectorLength") from None
+            sparse[len(acts)] = v
         else:
             raise ParseError(path, e.sourceline, f"unexpected element <{e.tag}>")
-        if not 0 <= x < n_x:
-            raise ParseError(path, e.sourceline, f"obsValue {x} out of range (numObsValue is {n_x})")
-        if a < 0:
-            raise ParseError(path, e.sourceline, f"action {a} is negative")
-        vecs.append(v); acts.append(a); xs.append(x)
+        acts.append(a); xs.append(x)
+    vectors = np.zeros((len(acts), n_y))
+    if dense:
+        # one parse of all dense vectors; on any mismatch, find the culprit vector
+        flat = _parse_rows([(e.text or "").strip() for _, e in dense], n_y)
+        if flat is None:  # irregular spacing or a bad row: one vector at a time, naming the line
+            rows = []
+            for _, e in dense:
+                try:
+                    v = np.array((e.text or "").split(), dtype=float)
+                except ValueError:
+                    raise ParseError(path, e.sourceline, "a vector entry is not a number") from None
+                if len(v) != n_y:
+                    raise ParseError(path, e.sourceline, f"vector has {len(v)} entries, vectorLength is {n_y}")
+                rows.append(v)
+            flat = np.concatenate(rows)
+        vectors[[k for k, _ in dense]] = flat.reshape(len(dense), n_y)
+    for k, v in sparse.items():
+        vectors[k] = v
+    vecs = vectors
     declared = av.get("numVectors")
     if declared is not None and declared.isdigit() and int(declared) != len(vecs):
         raise ParseError(path, av.sourceline, f"numVectors is {declared} but {len(vecs)} vectors follow")
-    vectors = np.array(vecs).reshape(len(vecs), n_y)
     return Policy(vectors, np.array(acts), np.array(xs), n_x, tree.getroot().get("model", "model"))

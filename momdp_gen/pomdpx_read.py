@@ -3,7 +3,7 @@ checks where APPL is silently wrong. Tables are kept sparse (specified cells
 only), so large generated models read without dense blow-up."""
 from __future__ import annotations
 
-import math
+import bisect
 import warnings
 from dataclasses import dataclass
 from functools import cached_property
@@ -51,6 +51,52 @@ class _Table:
     vals_idx: np.ndarray
     vals: np.ndarray
     line: int
+
+
+class _Rows:
+    """Partial joint rows while CondProbs are multiplied in: an index into a grid of
+    variables (mixed radix, last fastest) whose columns are derived on demand, plus
+    the columns added so far, and each row's probability."""
+
+    def __init__(self, grid: list[tuple[str, int]]):
+        self.sizes = {name: size for name, size in grid}
+        self.strides, stride = {}, 1
+        for name, size in reversed(grid):
+            self.strides[name] = stride
+            stride *= size
+        self.base = np.arange(stride, dtype=np.int64)
+        self.prob = np.ones(stride)
+        self.extra: dict[str, np.ndarray] = {}
+
+    def col(self, name):
+        if name in self.extra:
+            return self.extra[name]
+        return (self.base // self.strides[name]) % self.sizes[name]
+
+    def join(self, t: "_Table", name: str):
+        """Extend every row by the values of `name` that t gives it (a sparse join)."""
+        key = np.zeros(len(self.base), dtype=np.int64)
+        for p, s in zip(t.parents, t.sizes):
+            key = key * s + self.col(p)
+        order = np.argsort(t.keys, kind="stable")
+        tk, tv, tp = t.keys[order], t.vals_idx[order], t.vals[order]
+        lo = np.searchsorted(tk, key, "left")
+        cnt = np.searchsorted(tk, key, "right") - lo
+        if np.all(cnt == 1):  # one value per row: no expansion needed
+            cell = lo
+            self.extra[name] = tv[cell]
+            self.prob = self.prob * tp[cell]
+        else:
+            rows = np.repeat(np.arange(len(self.base)), cnt)
+            cell = lo[rows] + np.arange(len(rows)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+            self.base = self.base[rows]
+            self.extra = {k: v[rows] for k, v in self.extra.items()}
+            self.extra[name] = tv[cell]
+            self.prob = self.prob[rows] * tp[cell]
+        nz = self.prob != 0
+        if not nz.all():
+            self.base, self.prob = self.base[nz], self.prob[nz]
+            self.extra = {k: v[nz] for k, v in self.extra.items()}
 
 
 class _Reader:
@@ -198,6 +244,7 @@ class _Reader:
         sizes = [d.size for d in dims]
         cells, vals = [], []  # flat cell over (parents..., var) and its value, in entry order
         small_c, small_v = [], []
+        starts, entries, ncells = [], [], 0  # where each entry's cells begin, for error lines
 
         def flush():  # move the plain-Python run into the arrays, keeping entry order
             if small_c:
@@ -250,12 +297,10 @@ class _Reader:
                     table = [float(t) for t in text]
                 except ValueError:
                     raise self.err(tab.sourceline, "a table entry is not a number") from None
-                if not all(math.isfinite(v) for v in table):
-                    raise self.err(tab.sourceline, "a table entry is not finite")
                 if len(table) != n_dash and not (len(table) == 1 and not dash):
                     raise self.err(tab.sourceline, f"table has {len(table)} numbers, expected {n_dash}")
-                if not is_func and min(table) < 0:
-                    raise self.err(tab.sourceline, "a probability is negative")
+            starts.append(ncells)  # finite and non-negative values are checked at the end, at once
+            entries.append(tab)
             count = 1
             for i in free:
                 count *= sizes[i]
@@ -267,6 +312,7 @@ class _Reader:
                     ps = [q * n + k for q in ps for k in range(n)] if i in dash else [q for q in ps for _ in range(n)]
                 small_c.extend(cs)
                 small_v.extend([table[0]] * len(cs) if len(table) == 1 else [table[q] for q in ps])
+                ncells += len(cs)
                 continue
             # a large product: numpy; the table runs over the '-' dims, row-major
             flush()
@@ -278,11 +324,17 @@ class _Reader:
                 pos = (pos[:, None] * sizes[i] + r[None, :]).ravel() if i in dash else np.repeat(pos, sizes[i])
             cells.append(cell)
             vals.append(np.full(len(cell), table[0]) if len(table) == 1 else np.asarray(table)[pos])
+            ncells += len(cell)
         flush()
         if not cells:
             raise self.err(param.sourceline, f"no Entry for {vname}")
         cell = np.concatenate(cells).astype(np.int64)
         vals = np.concatenate(vals).astype(float)
+        bad = ~np.isfinite(vals) if is_func else ~(np.isfinite(vals) & (vals >= 0))
+        if bad.any():
+            ent = entries[bisect.bisect_right(starts, int(np.argmax(bad))) - 1]
+            what = "a table entry is not finite" if not np.isfinite(vals[bad][0]) else "a probability is negative"
+            raise self.err(ent.sourceline, what)
         vsize = 1 if is_func else target.size
         keys, idx_v = np.divmod(cell, vsize)
         # later entries override: keep the last occurrence of each cell
@@ -348,11 +400,7 @@ class _Reader:
                 raise self.err(v.line, f"no transition for {v.curr}")
 
         # joint rows: (a, prev state vars..., curr state vars so far...)
-        cols = {}
-        a_idx, s_idx = np.divmod(np.arange(n_a * n_x * n_y), n_x * n_y)
-        self.split(cols, self.actions, a_idx, "prev")
-        self.split(cols, order, s_idx, "prev")
-        prob = np.ones(len(a_idx))
+        rows = _Rows([(v.prev, v.size) for v in self.actions + order])
         done = set()
         for v in order:
             t = by_var[("trans", v.curr)]
@@ -363,13 +411,13 @@ class _Reader:
                 if pv.kind == "state" and p == pv.curr and p not in done:
                     raise self.err(t.line, f"{v.curr} depends on {p} of the current slice, "
                                            f"which is not determined before it")
-            cols, prob = self.join(cols, prob, t, v.curr)
+            rows.join(t, v.curr)
             done.add(v.curr)
+        prob = rows.prob
         s2 = np.zeros(len(prob), dtype=np.int64)
         for v in order:
-            s2 = s2 * v.size + cols[v.curr]
-        a_col = self.merge(cols, self.actions, "prev")
-        s_col = self.merge(cols, order, "prev")
+            s2 = s2 * v.size + rows.extra[v.curr]
+        a_col, s_col = np.divmod(rows.base, n_x * n_y)
         x, y = np.divmod(s_col, n_y)
         x2, y2 = np.divmod(s2, n_y)
         transitions = []

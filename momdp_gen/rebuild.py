@@ -7,16 +7,24 @@ import sys
 from pathlib import Path
 
 from . import audit as au, graph as gr, policy as pol, pomdpx_write, sarsop
-from .atomic import write_text
+from .atomic import write_bytes
 from .config import VARIANTS, build_config
 from .table import build_model
 
 
+SVG_DEPTH = 8  # the picture shows the first steps; the DOT and JSON hold the whole graph
+
+
 def build_variant(variant: str) -> dict[str, bytes]:
+    import tempfile
     m = build_model(build_config(variant=variant))
     res = sarsop.solve(m, 1e-3)
     g = gr.build(m, res.policy)
-    return {f"{variant}.pomdpx": pomdpx_write.to_bytes(m),
+    with tempfile.TemporaryDirectory() as tmp:
+        svg = Path(tmp) / "g.svg"
+        gr.render(m, gr.build(m, res.policy, max_depth=SVG_DEPTH), svg, "svg")
+        svg_bytes = svg.read_bytes()
+    return {f"{variant}.svg": svg_bytes,f"{variant}.pomdpx": pomdpx_write.to_bytes(m),
             f"{variant}.policy": pol.to_text(res.policy).encode(),
             f"{variant}.dot": gr.to_dot(m, g).encode(),
             f"{variant}.graph.json": gr.to_json(m, g).encode(),
@@ -27,7 +35,7 @@ def main(folder="policies"):
     out = Path(folder)
     for v in VARIANTS:
         for name, data in build_variant(v).items():
-            write_text(out / name, data.decode())
+            write_bytes(out / name, data)
             print(out / name)
 
 
