@@ -117,3 +117,36 @@ def test_ctrl_c_still_writes_a_policy(tmp_path):
     assert proc.returncode == 0, stderr
     assert "interrupted (SIGINT)" in stdout
     assert pol.read(out).n_y == 256
+
+
+def _tool(name):
+    import os
+    path = os.path.join(os.path.dirname(real_pomdpsol()), name)
+    if not os.access(path, os.X_OK):
+        pytest.skip(f"no {name} beside pomdpsol")
+    return path
+
+
+@needs_appl
+@pytest.mark.parametrize("model", ["compliance", "tiger"])
+def test_pomdpeval_scores_native_as_appl(tmp_path, paper_models, paper_policies, model):
+    """APPL's evaluator, same seed: the native policy scores as APPL's own policy does."""
+    import re
+    if model == "tiger":
+        f = APPL_MODELS / "Tiger.pomdpx"
+        native = sarsop.solve(pomdpx_read.read(f)).policy
+    else:
+        f = tmp_path / "c.pomdpx"
+        pomdpx_write.write(paper_models[model], f)
+        native = paper_policies[model].policy
+    pol.write(native, tmp_path / "n.policy")
+    subprocess.run([real_pomdpsol(), str(f), "-o", str(tmp_path / "a.policy")], check=True,
+                   capture_output=True, cwd=tmp_path)
+    scores = []
+    for p in ("n.policy", "a.policy"):
+        out = subprocess.run([_tool("pomdpeval"), str(f), "--policy-file", p, "--simLen", "80", "--simNum", "3000",
+                              "--srand", "7"], capture_output=True, text=True, cwd=tmp_path).stdout
+        m = re.findall(r"^\s*3000\s+([-\d.]+)\s+\(([-\d.]+), ([-\d.]+)\)", out, re.M)
+        scores.append(tuple(float(v) for v in m[-1]))
+    (n, nlo, nhi), (a, alo, ahi) = scores
+    assert abs(n - a) <= max(nhi - nlo, ahi - alo) / 2, scores
