@@ -22,7 +22,7 @@ demo: $(STAMP)
 
 ## test: the whole test suite
 test: $(STAMP)
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q -rs tests
 
 ## bench: performance figures (printed, never asserted)
 bench: $(STAMP)
