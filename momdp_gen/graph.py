@@ -129,12 +129,8 @@ def write(model, g, path, fmt: str) -> None:
 
 def render(model, g, path, fmt: str) -> None:
     """SVG or PNG drawn with matplotlib (no Graphviz needed): one column per depth."""
-    import matplotlib
-    matplotlib.use("Agg")
-    matplotlib.rcParams["svg.hashsalt"] = "momdp-gen"  # the same graph gives the same file
-    matplotlib.rcParams["svg.fonttype"] = "none"  # labels stay text: smaller, searchable
-    import matplotlib.pyplot as plt
-    from .atomic import atomic_path
+    from .plots import pyplot, save
+    plt = pyplot()
     layers = {}
     for n, d in g.nodes(data=True):
         layers.setdefault(d["depth"] or 0, []).append(n)
@@ -159,9 +155,7 @@ def render(model, g, path, fmt: str) -> None:
     ax.set_ylim(min(ys) - 0.7, max(ys) + 0.7)
     ax.set_axis_off()
     fig.subplots_adjust(0.01, 0.01, 0.99, 0.99)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format=fmt, dpi=100, metadata={"Date": None} if fmt == "svg" else {"Software": None})
-    plt.close(fig)
+    save(fig, path, fmt, dpi=100)
 
 
 def import_polgraph_dot(path) -> nx.MultiDiGraph:
@@ -216,41 +210,26 @@ def controller(model, policy, g):
     from .sarsop import Dynamics
     dyn = Dynamics(model)
     vec_of = {n: policy.best(d["x"], d["belief"])[0] for n, d in g.nodes(data=True)}
-    rep = {}
+    seen_at = {}  # vector -> the belief it is followed from: its first graph node's
     for n in sorted(g.nodes):
-        rep.setdefault(vec_of[n], n)
-    ks = sorted(rep)
+        seen_at.setdefault(vec_of[n], g.nodes[n]["belief"])
+    uniform = np.full(model.n_y, 1.0 / model.n_y)
+    ks = sorted(seen_at)
     index = {k: i for i, k in enumerate(ks)}
     edges = {}
-    for k in ks:
-        d = g.nodes[rep[k]]
-        x, a, b = d["x"], int(policy.actions[k]), d["belief"]
+    i = 0
+    while i < len(ks):  # successors outside the graph are followed from the uniform belief
+        k = ks[i]
+        i += 1
+        x, a = int(policy.obs_values[k]), int(policy.actions[k])
+        b = seen_at.get(k, uniform)
         for br in dyn.branches(a, x):
             bu = br.forward(b)
             p = bu.sum()
-            succ = policy.best(br.x2, bu / p if p > 0 else np.full(model.n_y, 1.0 / model.n_y))[0]
+            succ = policy.best(br.x2, bu / p if p > 0 else uniform)[0]
             if succ not in index:
                 index[succ] = len(ks)
                 ks.append(succ)
-                rep[succ] = None
-            edges[(k, br.x2, br.o)] = (br, succ)
-    # successors of nodes added above (never a graph node): follow their own vectors' beliefs
-    # at the uniform belief, so the controller is closed
-    i = 0
-    while i < len(ks):
-        k = ks[i]
-        i += 1
-        if rep[k] is not None:
-            continue
-        x, a = int(policy.obs_values[k]), int(policy.actions[k])
-        for br in dyn.branches(a, x):
-            bu = br.forward(np.full(model.n_y, 1.0 / model.n_y))
-            p = bu.sum()
-            succ = policy.best(br.x2, bu / p if p > 0 else np.full(model.n_y, 1.0 / model.n_y))[0]
-            if succ not in index:
-                index[succ] = len(ks)
-                ks.append(succ)
-                rep[succ] = None
             edges[(k, br.x2, br.o)] = (br, succ)
     n_y, K = model.n_y, len(ks)
     A = np.eye(K * n_y)

@@ -186,10 +186,8 @@ def learn(df: pd.DataFrame, levels=(0.0, 0.25, 0.5, 0.75, 1.0), delta: float = 0
 
 def report_plots(res: Learned, folder) -> list[Path]:
     """Histograms of the per-user estimates and the T_alpha matrix, as the paper's figure."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from .atomic import atomic_path
+    from .plots import pyplot, save
+    plt = pyplot()
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -200,11 +198,8 @@ def report_plots(res: Learned, folder) -> list[Path]:
         ax.set_title(name)
         ax.set_ylim(0, 1)
     fig.tight_layout()
-    p = folder / "histograms.png"
-    with atomic_path(p) as tmp:
-        fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None})
-    plt.close(fig)
-    paths.append(p)
+    paths.append(folder / "histograms.png")
+    save(fig, paths[-1])
     if res.t_alpha is not None:
         fig, ax = plt.subplots(figsize=(3.6, 3.2))
         ax.imshow(np.array(res.t_alpha), cmap="Greys", vmin=0, vmax=1)
@@ -215,11 +210,8 @@ def report_plots(res: Learned, folder) -> list[Path]:
         ax.set_ylabel("alpha")
         ax.set_title("T_alpha after say_state")
         fig.tight_layout()
-        p = folder / "t_alpha.png"
-        with atomic_path(p) as tmp:
-            fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None})
-        plt.close(fig)
-        paths.append(p)
+        paths.append(folder / "t_alpha.png")
+        save(fig, paths[-1])
     return paths
 
 

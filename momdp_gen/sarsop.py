@@ -347,8 +347,10 @@ class Sarsop:
             if not kids:
                 break
             next_thresh = eps * g ** (-(t + 1))
-            scores = [p * (self.upper(c.x, c.b) - self.lower(c.x, c.b) - next_thresh) for _, p, c in kids]
-            k = int(np.argmax(scores))
+            scores = np.array([p * (self.upper(c.x, c.b) - self.lower(c.x, c.b) - next_thresh)
+                               for _, p, c in kids])
+            ties = np.flatnonzero(scores >= scores.max() - 1e-12)
+            k = int(ties[0] if len(ties) == 1 else self.rng.choice(ties))  # the seed breaks ties
             _, pk, child = kids[k]
             r = float(self.m.reward[a, n.x, :] @ n.b)
             sl = sum(p * self.lower(c.x, c.b) for i, (_, p, c) in enumerate(kids) if i != k)

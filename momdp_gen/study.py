@@ -95,10 +95,8 @@ def run_study(model, policy, episodes: int, spec: str = "prior", seed: int = 0, 
 
 
 def bar_chart(rows, path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from .atomic import atomic_path
+    from .plots import pyplot, save
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5, 3.5))
     rates = [r["rate"] for r in rows]
     lo = [r["rate"] - r["interval"][0] for r in rows]
@@ -107,18 +105,14 @@ def bar_chart(rows, path):
     ax.set_ylabel("rate of humans at goal 1")
     ax.set_ylim(0, 1)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=120, metadata={"Software": None})
-    plt.close(fig)
+    save(fig, path, dpi=120)
 
 
 def sample_run_figure(model, steps, path):
     """Per step: the belief over alpha (and c) as columns, the human and robot moves."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from .atomic import atomic_path
+    from .plots import pyplot, save
     from .simulate import SYMBOL
+    plt = pyplot()
     names = list(steps[0].belief) if steps else ["alpha"]
     levels = model.meta["config"]["levels"]
     fig, axes = plt.subplots(len(names), 1, figsize=(max(4, 0.8 * len(steps) + 2), 1.6 * len(names) + 0.8),
@@ -134,6 +128,4 @@ def sample_run_figure(model, steps, path):
                   [("+" if st.human == CCW else "-") + SYMBOL[st.action] for st in steps])
     ax.set_xlabel("human, robot per step")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=120, metadata={"Software": None})
-    plt.close(fig)
+    save(fig, path, dpi=120)
