@@ -100,6 +100,10 @@ def validate(path):
 def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed, quiet, output):
     """Solve a model with SARSOP: APPL's pomdpsol when found, else the embedded solver."""
     from external import appl
+    if not precision > 0:
+        raise MomdpError(f"--precision {precision}: must be a positive number")
+    if timeout is not None and not timeout > 0:
+        raise MomdpError(f"--timeout {timeout}: must be a positive number of seconds")
     binary = None
     if solver in ("auto", "appl"):
         binary = appl.find_pomdpsol(pomdpsol)

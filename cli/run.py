@@ -23,7 +23,8 @@ def _load(model_path, policy_path):
 
 def _table_only(m, what):
     if m.meta.get("kind") != "table":
-        raise MomdpError(f"{what} needs a table-carrying model given as a TOML configuration or `paper`")
+        raise MomdpError(f"{what} needs a table-carrying model: a POMDPX that momdp-gen generated, "
+                         "a TOML configuration, or `paper`")
 
 
 def _hidden(text: str) -> dict:
@@ -139,8 +140,8 @@ def interactive(model, policy):
 
 @main.command()
 @click.argument("models", nargs=-1, required=True)
-@click.option("--policy", "policies", multiple=True, type=click.Path(), required=True,
-              help="Policy for each model, in order.")
+@click.option("--policy", "policies", multiple=True, type=click.Path(),
+              help="Policy for each model, in order (default: solve each with the embedded solver).")
 @click.option("--episodes", type=int, default=1000, show_default=True)
 @click.option("--population", default="prior", show_default=True,
               help="`prior` (the model's priors) or a TOML file with prior_alpha, prior_compliance.")
@@ -149,12 +150,19 @@ def interactive(model, policy):
 @friendly
 def study(models, policies, episodes, population, seed, png):
     """A simulated user study: humans drawn from a population, per policy the goal-1 rate."""
+    from momdp_gen import sarsop
     from momdp_gen.study import run_study, bar_chart
-    if len(models) != len(policies):
+    if policies and len(models) != len(policies):
         raise MomdpError(f"{len(models)} models but {len(policies)} --policy options")
     rows = []
-    for mp, pp in zip(models, policies):
-        m, p = _load(mp, pp)
+    for k, mp in enumerate(models):
+        if policies:
+            m, p = _load(mp, policies[k])
+        else:
+            m = io.load_model(mp)
+            _table_only(m, "study")
+            click.echo(f"{mp}: solving with the embedded solver (give --policy to use your own)", err=True)
+            p = sarsop.solve(m).policy
         _table_only(m, "study")
         rows.append(run_study(m, p, episodes, population, seed, label=f"{m.meta['config']['variant']}"))
     click.echo(f"{'policy':<16} {'episodes':>8} {'goal 1 rate':>12} {'95% interval':>18} "

@@ -283,9 +283,9 @@ class _Reader:
                 n_dash *= sizes[i]
             text = (tab.text or "").split()
             if text == ["identity"]:
-                if is_func or len(dash) < 2 or dash[-1] != len(dims) - 1 or dash[-2] != len(dims) - 2 \
-                        or sizes[-1] != sizes[-2]:
-                    raise self.err(tab.sourceline, "'identity' needs the last parent and the Var as '-' of equal sizes")
+                if is_func or len(dash) != 2 or dash != [len(dims) - 2, len(dims) - 1] or sizes[-1] != sizes[-2]:
+                    raise self.err(tab.sourceline, "'identity' needs exactly two '-', the last parent and "
+                                                   "the Var, of equal sizes (as APPL does)")
                 n = sizes[-1]
                 table = np.tile(np.eye(n).ravel(), n_dash // (n * n)).tolist()
             elif text == ["uniform"]:
@@ -408,6 +408,9 @@ class _Reader:
                 pv = self.vars[p]
                 if pv.kind == "obs":
                     raise self.err(t.line, f"{v.curr} depends on the observation {p}")
+                if pv.kind == "state" and p == pv.curr and v.observed:
+                    raise self.err(t.line, f"{v.curr} is fully observable, so it cannot depend on {p} "
+                                           "of the same time slice (APPL rejects this)")
                 if pv.kind == "state" and p == pv.curr and p not in done:
                     raise self.err(t.line, f"{v.curr} depends on {p} of the current slice, "
                                            f"which is not determined before it")

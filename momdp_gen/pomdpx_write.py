@@ -176,27 +176,31 @@ class _Writer:
                     self.entry(param, inst, _join(mats[a, xi].ravel()))
 
     def y_joint(self, parent):
+        """The hidden part as one variable: P(y' | a, x, x', y) = T / P(x' | a, x, y).
+        With an observed part, an identity default covers the (x, y, x') that cannot
+        happen, as APPL needs an entry for every parent combination."""
         m = self.m
         v = self.y_vars[0]
-        xp = [self.prev(self.x_var)] if self.x_var else []
-        xc = [self.curr(self.x_var)] if self.x_var else []
-        parents = [self.a_var.name] + xp + [self.prev(v)] + xc
+        xs = [self.prev(self.x_var), self.curr(self.x_var)] if self.x_var else []
+        parents = [self.a_var.name] + xs + [self.prev(v)]
         param = self.cond(parent, "CondProb", self.curr(v), parents)
         actions, ynames = self.a_var.values, v.values
         xnames = self.x_var.values if self.x_var else None
+        if xnames:
+            self.entry(param, ["*", "*", "*", "-", "-"], "identity")
         for a, t in enumerate(m.transitions):
             px = np.zeros((m.n_x, m.n_y, m.n_x))
             np.add.at(px, (t.x, t.y, t.x2), t.p)
             cond = t.p / px[t.x, t.y, t.x2]
+            diagonal = set()
             for i in range(len(t.p)):
-                inst = [actions[a]]
-                if xnames:
-                    inst.append(xnames[t.x[i]])
-                inst.append(ynames[t.y[i]])
-                if xnames:
-                    inst.append(xnames[t.x2[i]])
-                inst.append(ynames[t.y2[i]])
-                self.entry(param, inst, fmt(cond[i]))
+                head = [actions[a]] + ([xnames[t.x[i]], xnames[t.x2[i]]] if xnames else [])
+                self.entry(param, head + [ynames[t.y[i]], ynames[t.y2[i]]], fmt(cond[i]))
+                if t.y[i] == t.y2[i]:
+                    diagonal.add((t.x[i], t.x2[i], t.y[i]))
+            if xnames:  # clear the default's 1 where the row has no mass on y' = y
+                for x, x2, y in sorted({(int(i), int(j), int(k)) for i, j, k in zip(t.x, t.x2, t.y)} - diagonal):
+                    self.entry(param, [actions[a], xnames[x], xnames[x2], ynames[y], ynames[y]], "0")
 
     def observations(self, parent):
         m = self.m

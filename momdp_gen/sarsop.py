@@ -100,11 +100,22 @@ class FlatMatrix:
         return np.bincount(self.src, weights=self.p * v[self.dst], minlength=self.n)
 
 
-@dataclass
+@dataclass(eq=False)
 class Node:
+    """A belief b over Y at x. Its bounds are cached: the lower bound over the vectors
+    seen so far at x, the upper bound over the points seen so far; both are brought up
+    to date with only what was added since (a prune or a corner change resets them)."""
+
     x: int
     b: np.ndarray
     children: list | None = None  # per action: list of (branch, prob, Node)
+    l_val: float = -np.inf
+    l_idx: int = 0
+    l_seen: int = 0
+    l_ver: int = -1
+    u_val: float = np.inf
+    u_seen: int = 0
+    u_ver: int = -1
 
 
 @dataclass
@@ -181,6 +192,8 @@ class Sarsop:
                 break
             v = v_new
         self.corner = self._fib(v, r, iters).reshape(n_x, n_y).copy()
+        self.u_ver = np.zeros(n_x, dtype=np.int64)  # bumped when a corner value changes
+        self.l_ver = np.zeros(n_x, dtype=np.int64)  # bumped when vectors are pruned
         self.pts = [np.zeros((0, n_y)) for _ in range(n_x)]
         self.pt_val = [np.zeros(0) for _ in range(n_x)]
 
@@ -213,20 +226,35 @@ class Sarsop:
                 break
         return q.max(axis=0)
 
-    # --- bound evaluation -------------------------------------------------------
-    def lower(self, x, b) -> float:
-        return float(np.max(self.alphas[x] @ b))
+    # --- bound evaluation (incremental, per node) ----------------------------------
+    def lb(self, n: Node) -> float:
+        """max over the alpha vectors at x of alpha . b; `n.l_idx` is the argmax."""
+        pool = self.alphas[n.x]
+        if n.l_ver != self.l_ver[n.x]:
+            n.l_val, n.l_idx, n.l_seen, n.l_ver = -np.inf, 0, 0, self.l_ver[n.x]
+        if n.l_seen < len(pool):
+            vals = pool[n.l_seen:] @ n.b
+            k = int(np.argmax(vals))
+            if vals[k] > n.l_val:
+                n.l_val, n.l_idx = float(vals[k]), n.l_seen + k
+            n.l_seen = len(pool)
+        return n.l_val
 
-    def upper(self, x, b) -> float:
+    def ub(self, n: Node) -> float:
+        """Sawtooth over the corner values and the points at x."""
+        x, b = n.x, n.b
         c = self.corner[x]
-        cb = float(c @ b)
+        if n.u_ver != self.u_ver[x]:
+            n.u_val, n.u_seen, n.u_ver = float(c @ b), 0, self.u_ver[x]
         pts = self.pts[x]
-        if len(pts) == 0:
-            return cb
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where(pts > 0, b[None, :] / pts, np.inf).min(axis=1)
-        delta = self.pt_val[x] - pts @ c
-        return cb + min(0.0, float(np.min(delta * ratio)))
+        if n.u_seen < len(pts):
+            new = pts[n.u_seen:]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = np.where(new > 0, b[None, :] / new, np.inf).min(axis=1)
+            delta = self.pt_val[x][n.u_seen:] - new @ c
+            n.u_val = min(n.u_val, float(c @ b) + float(np.min(delta * ratio)))
+            n.u_seen = len(pts)
+        return n.u_val
 
     # --- tree -------------------------------------------------------------------
     def node(self, x, b) -> Node:
@@ -259,8 +287,8 @@ class Sarsop:
         ql = r.copy()
         for a, kids in enumerate(n.children):
             for br, p, c in kids:
-                qu[a] += self.g * p * self.upper(c.x, c.b)
-                ql[a] += self.g * p * self.lower(c.x, c.b)
+                qu[a] += self.g * p * self.ub(c)
+                ql[a] += self.g * p * self.lb(c)
         return qu, ql
 
     def backup(self, n: Node):
@@ -273,26 +301,32 @@ class Sarsop:
             vec = m.reward[a, x, :].copy()
             u = float(vec @ b)
             for br, p, c in kids:
-                pool = self.alphas[c.x]
-                k = int(np.argmax(pool @ c.b))
-                vec += self.g * br.back(pool[k])
-                u += self.g * p * self.upper(c.x, c.b)
+                self.lb(c)
+                vec += self.g * br.back(self.alphas[c.x][c.l_idx])
+                u += self.g * p * self.ub(c)
             qu[a] = u
             val = float(vec @ b)
             if val > best_val + 1e-12:
                 best_val, best_vec, best_a = val, vec, a
-        if best_val > self.lower(x, b) + 1e-10:
+        gain = 0.0
+        old_l = self.lb(n)
+        if best_val > old_l + 1e-10:
+            gain = best_val - old_l
             self.alphas[x] = np.vstack([self.alphas[x], best_vec])
             self.alpha_act[x] = np.append(self.alpha_act[x], best_a)
         new_u = float(qu.max())
-        if new_u < self.upper(x, b) - 1e-10:
+        old_u = self.ub(n)
+        if new_u < old_u - 1e-10:
+            gain = max(gain, old_u - new_u)
             supp = np.flatnonzero(b > 0)
             if len(supp) == 1:
                 self.corner[x, supp[0]] = min(self.corner[x, supp[0]], new_u)
+                self.u_ver[x] += 1
             else:
                 self.pts[x] = np.vstack([self.pts[x], b])
                 self.pt_val[x] = np.append(self.pt_val[x], new_u)
         self.backups += 1
+        return gain
 
     def prune(self):
         """Keep, per x with tree nodes, the vectors that are best at some node belief."""
@@ -305,11 +339,12 @@ class Sarsop:
             if len(keep) < len(pool):
                 self.alphas[x] = pool[keep]
                 self.alpha_act[x] = self.alpha_act[x][keep]
+                self.l_ver[x] += 1
 
     # --- search -------------------------------------------------------------------
     def root_bounds(self):
-        lb = sum(p * self.lower(n.x, n.b) for p, n in self.roots)
-        ub = sum(p * self.upper(n.x, n.b) for p, n in self.roots)
+        lb = sum(p * self.lb(n) for p, n in self.roots)
+        ub = sum(p * self.ub(n) for p, n in self.roots)
         return lb, ub
 
     def trial(self):
@@ -321,22 +356,18 @@ class Sarsop:
         if len(self.roots) == 1:
             p0, n = self.roots[0]
         else:
-            gaps = [p * (self.upper(n.x, n.b) - self.lower(n.x, n.b) - eps) for p, n in self.roots]
+            gaps = [p * (self.ub(n) - self.lb(n) - eps) for p, n in self.roots]
             k = int(np.argmax(gaps))
             p0, n = self.roots[k]
-            rest_l = sum(p * self.lower(q.x, q.b) for i, (p, q) in enumerate(self.roots) if i != k)
-            rest_u = sum(p * self.upper(q.x, q.b) for i, (p, q) in enumerate(self.roots) if i != k)
+            rest_l = sum(p * self.lb(q) for i, (p, q) in enumerate(self.roots) if i != k)
+            rest_u = sum(p * self.ub(q) for i, (p, q) in enumerate(self.roots) if i != k)
             L, U = (L - rest_l) / p0, (U - rest_u) / p0
         path = []
-        on_path = set()
         t = 0
         while t < self.max_depth:
-            if id(n) in on_path:  # a belief met again in this trial adds nothing new
-                break
-            on_path.add(id(n))
-            u_n, l_n = self.upper(n.x, n.b), self.lower(n.x, n.b)
+            u_n, l_n = self.ub(n), self.lb(n)
             thresh = eps * g ** (-t)
-            if u_n <= max(U, l_n + thresh) or u_n - l_n <= 1e-12:
+            if u_n - l_n <= thresh or u_n - l_n <= 1e-12:
                 break
             qu, ql = self.q_values(n)
             qlmax = float(ql.max())
@@ -347,22 +378,37 @@ class Sarsop:
             if not kids:
                 break
             next_thresh = eps * g ** (-(t + 1))
-            scores = np.array([p * (self.upper(c.x, c.b) - self.lower(c.x, c.b) - next_thresh)
+            scores = np.array([p * (self.ub(c) - self.lb(c) - next_thresh)
                                for _, p, c in kids])
             ties = np.flatnonzero(scores >= scores.max() - 1e-12)
             k = int(ties[0] if len(ties) == 1 else self.rng.choice(ties))  # the seed breaks ties
             _, pk, child = kids[k]
             r = float(self.m.reward[a, n.x, :] @ n.b)
-            sl = sum(p * self.lower(c.x, c.b) for i, (_, p, c) in enumerate(kids) if i != k)
-            su = sum(p * self.upper(c.x, c.b) for i, (_, p, c) in enumerate(kids) if i != k)
+            sl = sum(p * self.lb(c) for i, (_, p, c) in enumerate(kids) if i != k)
+            su = sum(p * self.ub(c) for i, (_, p, c) in enumerate(kids) if i != k)
             L = (L2 - r - g * sl) / (g * pk)
             U = (U2 - r - g * su) / (g * pk)
             path.append(n)
             n = child
             t += 1
         path.append(n)
+        # A trial may go round a cycle of beliefs (the threshold grows with depth until a
+        # branch off the cycle wins). Each belief is backed up once, deepest first; the
+        # beliefs met more than once are then backed up together until their bounds settle,
+        # which is what going round the cycle again would have done.
+        seen, order, repeated = set(), [], {}
         for node in reversed(path):
+            if id(node) in seen:
+                repeated[id(node)] = node
+                continue
+            seen.add(id(node))
+            order.append(node)
+        for node in order:
             self.backup(node)
+        settle = self.eps * (1 - g) / 10
+        for _ in range(self.max_depth if repeated else 0):
+            if max(self.backup(node) for node in repeated.values()) < settle:
+                break
         self.trials += 1
 
     def solve(self) -> Result:

@@ -186,3 +186,57 @@ def test_appl_solves_converted_tiger(tmp_path):
         out = subprocess.run([real_pomdpsol(), f, "-o", "t.policy"], capture_output=True, text=True, cwd=tmp_path)
         assert out.returncode == 0
         assert abs(parse_output(out.stdout).lower - 19.3711) < 2e-3
+
+
+MULTI = Path(__file__).parent / "models" / "multi.pomdpx"
+
+
+def test_multi_variable_model_by_hand():
+    """Two observed, two hidden, two observation, two action and two reward variables."""
+    m = pomdpx_read.read(MULTI)
+    assert m.x_names == ["p0_m0", "p0_m1", "p1_m0", "p1_m1"]
+    assert m.y_names == ["a_s0", "a_s1", "b_s0", "b_s1"]
+    assert m.action_names == ["go_a0", "go_a1", "stay_a0", "stay_a1"]
+    assert m.obs_names == ["yes_o0", "yes_o1", "no_o0", "no_o1"]
+    # initial: pos p0, mode uniform; h1 (0.6, 0.4), h2 uniform
+    assert np.allclose(m.initial[0], [0.15, 0.15, 0.1, 0.1]) and np.allclose(m.initial[1], m.initial[0])
+    assert np.allclose(m.initial[2:], 0)
+    # from x = (p0, m1), y = (a, s0), action (go, a1): pos flips to p1, mode kept (identity), h1 a->a .9 / b .1
+    t = m.transitions[m.action_names.index("go_a1")]
+    sel = (t.x == 1) & (t.y == 0)
+    got = {(m.x_names[a], m.y_names[b]): p for a, b, p in zip(t.x2[sel], t.y2[sel], t.p[sel])}
+    assert got == pytest.approx({("p1_m1", "a_s0"): 0.9, ("p1_m1", "b_s0"): 0.1})
+    # with action a0 the mode is redrawn uniformly; h2 is noisy when h1 was b
+    t = m.transitions[m.action_names.index("stay_a0")]
+    sel = (t.x == 0) & (t.y == 3)  # (p0, m0), (b, s1)
+    got = {(m.x_names[a], m.y_names[b]): p for a, b, p in zip(t.x2[sel], t.y2[sel], t.p[sel])}
+    assert got == pytest.approx({("p0_m0", "b_s0"): 0.35, ("p0_m0", "b_s1"): 0.15,
+                                 ("p0_m1", "b_s0"): 0.35, ("p0_m1", "b_s1"): 0.15})
+    # rewards summed over the two reward variables
+    assert m.reward[m.action_names.index("go_a1"), 0, 2] == -1 + 5
+    assert m.reward[m.action_names.index("stay_a0"), 3, 0] == 2
+    # observations: product of the two observation variables
+    o = m.obs[m.action_names.index("go_a0"), 3, 3]  # x' = (p1, m1), y' = (b, s1)
+    assert np.allclose(o, [0.3 * 0.5, 0.3 * 0.5, 0.7 * 0.5, 0.7 * 0.5])
+    m.check()
+
+
+def test_multi_variable_round_trip(tmp_path):
+    m = pomdpx_read.read(MULTI)
+    pomdpx_write.write(m, tmp_path / "m.pomdpx")
+    pomdp_write.write(m, tmp_path / "m.pomdp")
+    assert_same_flat(m, pomdpx_read.read(tmp_path / "m.pomdpx"))
+    assert_same_flat(m, pomdp_read.read(tmp_path / "m.pomdp"))
+
+
+@needs_appl
+def test_multi_variable_model_solves_as_appl(tmp_path):
+    from external.appl import parse_output
+    from momdp_gen import sarsop
+    out = subprocess.run([real_pomdpsol(), str(MULTI), "--precision", "0.01", "-o", "a.policy"],
+                         capture_output=True, text=True, cwd=tmp_path)
+    assert out.returncode == 0, out.stdout[-400:]
+    appl_lb = parse_output(out.stdout).lower
+    r = sarsop.solve(pomdpx_read.read(MULTI), 0.01, timeout=60)
+    assert r.lower <= appl_lb + 0.01 + 1e-6 and r.upper >= appl_lb - 1e-6
+    assert abs(r.lower - appl_lb) < 0.02
