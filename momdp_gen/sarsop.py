@@ -2,11 +2,14 @@
 
 Beliefs are over Y only, at a known x (as APPL does). The lower bound is a set of
 alpha vectors per x, started from blind policies; the upper bound is the sawtooth
-over belief points per x, started from the fully observable MDP. Trials descend
+over belief points per x, started from the fast informed bound. Trials descend
 the belief tree toward optimally reachable beliefs (upper-bound action, largest
-weighted excess gap) and stop with SARSOP's targets L and U; the nodes of the path
-are backed up on the way back. It stops when the gap at the initial belief is
-below the precision, or at the timeout.
+weighted excess gap) and stop with SARSOP's targets; the beliefs of the path are
+backed up on the way back, each once, and beliefs met more than once in a trial
+(a cycle) are backed up together until they settle. Vectors that are best at no
+belief of the tree are pruned. Each node caches its bounds and brings them up to
+date with only the vectors and points added since. It stops when the gap at the
+initial belief is below the precision, at the timeout, or on Ctrl-C.
 """
 from __future__ import annotations
 
@@ -367,7 +370,7 @@ class Sarsop:
         while t < self.max_depth:
             u_n, l_n = self.ub(n), self.lb(n)
             thresh = eps * g ** (-t)
-            if u_n - l_n <= thresh or u_n - l_n <= 1e-12:
+            if u_n <= max(U, l_n + thresh) or u_n - l_n <= 1e-12:
                 break
             qu, ql = self.q_values(n)
             qlmax = float(ql.max())
