@@ -113,11 +113,19 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
     if binary:
         say(f"solver: APPL pomdpsol ({binary})")
         src = model
-        with _model_file(model, variant, overrides) as path:
-            def show(row):
-                say(f"  {row.time:8.2f}s  LB {row.lower:<10.6g} UB {row.upper:<10.6g} "
+        live = sys.stderr.isatty() and not quiet  # one line redrawn on a terminal, lines otherwise
+
+        def show(row):
+            text = (f"  {row.time:8.2f}s  LB {row.lower:<10.6g} UB {row.upper:<10.6g} "
                     f"gap {row.gap:<10.4g} vectors {row.alphas}")
+            if live:
+                click.echo("\r" + text, err=True, nl=False)
+            else:
+                say(text)
+        with _model_file(model, variant, overrides) as path:
             run = appl.solve(binary, path, output, precision, timeout, on_row=show)
+        if live:
+            click.echo("", err=True)
         click.echo(f"{output}: APPL, {run.reason or 'finished'}, value in "
                    f"[{run.lower:.6g}, {run.upper:.6g}] at the initial belief ({src})")
         return

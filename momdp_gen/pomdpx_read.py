@@ -60,6 +60,7 @@ class _Rows:
 
     def __init__(self, grid: list[tuple[str, int]]):
         self.sizes = {name: size for name, size in grid}
+        self.names = [name for name, _ in grid]
         self.strides, stride = {}, 1
         for name, size in reversed(grid):
             self.strides[name] = stride
@@ -67,21 +68,41 @@ class _Rows:
         self.base = np.arange(stride, dtype=np.int64)
         self.prob = np.ones(stride)
         self.extra: dict[str, np.ndarray] = {}
+        self._identity = True  # base is still 0, 1, 2, ...
 
     def col(self, name):
         if name in self.extra:
             return self.extra[name]
         return (self.base // self.strides[name]) % self.sizes[name]
 
-    def join(self, t: "_Table", name: str):
-        """Extend every row by the values of `name` that t gives it (a sparse join)."""
+    def key(self, t: "_Table") -> np.ndarray:
+        """Each row's flat index over t's parents."""
+        if list(t.parents) == self.names and len(self.base) == len(self.prob) and self._identity:
+            return self.base  # the parents are the grid itself, in its order
         key = np.zeros(len(self.base), dtype=np.int64)
         for p, s in zip(t.parents, t.sizes):
             key = key * s + self.col(p)
-        order = np.argsort(t.keys, kind="stable")
-        tk, tv, tp = t.keys[order], t.vals_idx[order], t.vals[order]
-        lo = np.searchsorted(tk, key, "left")
-        cnt = np.searchsorted(tk, key, "right") - lo
+        return key
+
+    def merge(self, variables) -> np.ndarray:
+        """Each row's joint index over variables (by their previous-slice names)."""
+        out = np.zeros(len(self.base), dtype=np.int64)
+        for v in variables:
+            out = out * v.size + self.col(v.prev)
+        return out
+
+    def join(self, t: "_Table", name: str):
+        """Extend every row by the values of `name` that t gives it (a sparse join)."""
+        key = self.key(t)
+        nz = t.vals != 0  # zero cells (an identity's off-diagonal, say) add no rows
+        tk, tv, tp = t.keys[nz], t.vals_idx[nz], t.vals[nz]  # sorted by key (see _Reader.table)
+        n_keys = int(np.prod(t.sizes)) if t.sizes else 1
+        if n_keys <= 4 * len(key) + 1024:  # a lookup table of where each key's cells start
+            counts = np.bincount(tk, minlength=n_keys)
+            lo, cnt = (np.cumsum(counts) - counts)[key], counts[key]
+        else:
+            lo = np.searchsorted(tk, key, "left")
+            cnt = np.searchsorted(tk, key, "right") - lo
         if np.all(cnt == 1):  # one value per row: no expansion needed
             cell = lo
             self.extra[name] = tv[cell]
@@ -90,11 +111,13 @@ class _Rows:
             rows = np.repeat(np.arange(len(self.base)), cnt)
             cell = lo[rows] + np.arange(len(rows)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
             self.base = self.base[rows]
+            self._identity = False
             self.extra = {k: v[rows] for k, v in self.extra.items()}
             self.extra[name] = tv[cell]
             self.prob = self.prob[rows] * tp[cell]
         nz = self.prob != 0
         if not nz.all():
+            self._identity = False
             self.base, self.prob = self.base[nz], self.prob[nz]
             self.extra = {k: v[nz] for k, v in self.extra.items()}
 
@@ -337,11 +360,10 @@ class _Reader:
             raise self.err(ent.sourceline, what)
         vsize = 1 if is_func else target.size
         keys, idx_v = np.divmod(cell, vsize)
-        # later entries override: keep the last occurrence of each cell
-        rev = cell[::-1]
-        _, first = np.unique(rev, return_index=True)
+        # later entries override: keep the last occurrence of each cell (sorted by cell,
+        # so by parent key, as the joins need)
+        _, first = np.unique(cell[::-1], return_index=True)
         keep = len(cell) - 1 - first
-        keep.sort()
         return _Table(vname, parents, [self.vars[p].size for p in parents],
                       keys[keep], idx_v[keep], vals[keep], e.sourceline)
 
@@ -457,39 +479,6 @@ class _Reader:
             model.meta["factors"] = factors
         return model
 
-    def split(self, cols, variables, joint, slot):
-        for v in reversed(variables):
-            joint, cols[getattr(v, slot)] = np.divmod(joint, v.size)
-
-    def merge(self, cols, variables, slot):
-        out = np.zeros(len(next(iter(cols.values()))), dtype=np.int64)
-        for v in variables:
-            out = out * v.size + cols[getattr(v, slot)]
-        return out
-
-    def join(self, cols, prob, t: _Table, name):
-        """Extend every row by the values of `name` that t gives it (sparse join)."""
-        key = np.zeros(len(prob), dtype=np.int64)
-        for p, s in zip(t.parents, t.sizes):
-            key = key * s + cols[self.col(p)]
-        order = np.argsort(t.keys, kind="stable")
-        tk, tv, tp = t.keys[order], t.vals_idx[order], t.vals[order]
-        lo = np.searchsorted(tk, key, "left")
-        hi = np.searchsorted(tk, key, "right")
-        cnt = hi - lo
-        rows = np.repeat(np.arange(len(prob)), cnt)
-        offs = np.arange(len(rows)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        cell = lo[rows] + offs
-        new = {k: v[rows] for k, v in cols.items()}
-        new[name] = tv[cell]
-        p = prob[rows] * tp[cell]
-        nz = p != 0
-        return {k: v[nz] for k, v in new.items()}, p[nz]
-
-    def col(self, p):
-        v = self.vars[p]
-        return v.prev if v.kind != "state" else p
-
     def observations(self, obsf, order, n_x, n_y, n_a):
         tables = {}
         for t in obsf:
@@ -507,26 +496,17 @@ class _Reader:
         for v in self.obs:
             if v.prev not in tables:
                 raise self.err(v.line, f"no observation function for {v.prev}")
-        cols = {}
-        a_idx, s_idx = np.divmod(np.arange(n_a * n_x * n_y), n_x * n_y)
-        self.split(cols, self.actions, a_idx, "prev")
-        self.split(cols, order, s_idx, "curr")
-        prob = np.ones(len(a_idx))
+        rows = _Rows([(v.prev, v.size) for v in self.actions] + [(v.curr, v.size) for v in order])
         for v in self.obs:
-            cols, prob = self.join(cols, prob, tables[v.prev], v.prev)
+            rows.join(tables[v.prev], v.prev)
         n_o = int(np.prod([v.size for v in self.obs]))
-        o = self.merge(cols, self.obs, "prev")
-        a = self.merge(cols, self.actions, "prev")
-        s = self.merge(cols, order, "curr")
-        out = np.zeros((n_a, n_x * n_y, n_o))
-        np.add.at(out, (a, s, o), prob)
+        o = rows.merge(self.obs)
+        out = np.zeros((n_a * n_x * n_y, n_o))
+        np.add.at(out, (rows.base, o), rows.prob)
         return out.reshape(n_a, n_x, n_y, n_o)
 
     def reward(self, rewf, order, n_x, n_y, n_a):
-        cols = {}
-        a_idx, s_idx = np.divmod(np.arange(n_a * n_x * n_y), n_x * n_y)
-        self.split(cols, self.actions, a_idx, "prev")
-        self.split(cols, order, s_idx, "prev")
+        rows = _Rows([(v.prev, v.size) for v in self.actions + order])
         total = np.zeros(n_a * n_x * n_y)
         seen = set()
         for t in rewf:
@@ -539,9 +519,7 @@ class _Reader:
                     raise self.err(t.line, f"reward depends on {p} of the current slice: not supported")
                 if pv.kind == "obs":
                     raise self.err(t.line, f"reward depends on the observation {p}: not supported")
-            key = np.zeros(n_a * n_x * n_y, dtype=np.int64)
-            for p, s in zip(t.parents, t.sizes):
-                key = key * s + cols[self.col(p)]
+            key = rows.key(t)
             full = np.zeros(int(np.prod(t.sizes)) if t.sizes else 1)
             full[t.keys] = t.vals
             total += full[key]
@@ -579,20 +557,12 @@ class _Reader:
             extra = [p for p in t.parents if p not in (aname, v.prev)]
             if v.prev not in t.parents or any(p not in xprev for p in extra) or len(t.parents) != len(set(t.parents)):
                 return None
-            n_a = self.actions[0].size
-            cols = {}
-            # rows (a, x_prev..., v_prev)
-            n_x = model.n_x
-            a_idx, rest = np.divmod(np.arange(n_a * n_x * v.size), n_x * v.size)
-            x_idx, v_idx = np.divmod(rest, v.size)
-            cols[aname] = a_idx
-            self.split(cols, xs, x_idx, "prev")
-            cols[v.prev] = v_idx
-            cols2, prob = self.join(cols, np.ones(len(a_idx)), t, v.curr)
-            a2 = cols2[aname]
-            x2 = self.merge(cols2, xs, "prev") if xs else np.zeros(len(prob), dtype=np.int64)
+            n_a, n_x = self.actions[0].size, model.n_x
+            rows = _Rows([(aname, n_a)] + [(u.prev, u.size) for u in xs] + [(v.prev, v.size)])
+            rows.join(t, v.curr)
+            x2 = rows.merge(xs) if xs else np.zeros(len(rows.prob), dtype=np.int64)
             mat = np.zeros((n_a, n_x, v.size, v.size))
-            np.add.at(mat, (a2, x2, cols2[v.prev], cols2[v.curr]), prob)
+            np.add.at(mat, (rows.col(aname), x2, rows.col(v.prev), rows.col(v.curr)), rows.prob)
             if not extra:
                 mat = mat[:, 0]
             mats.append(mat)

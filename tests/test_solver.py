@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from conftest import APPL_MODELS, EXPECTED, VARIANTS, needs_appl, real_pomdpsol
-from momdp_gen import policy as pol, pomdpx_read, pomdpx_write, sarsop
+from momdp_gen import policy as pol, pomdp_write, pomdpx_read, pomdpx_write, sarsop
 from momdp_gen.executor import Executor
 
 
@@ -85,6 +85,19 @@ def test_appl_on_generated_models(tmp_path, paper_models, variant):
     from external.appl import parse_output
     run = parse_output(out.stdout)
     assert abs(run.lower - EXPECTED[variant][2]) < 1.5e-3
+    # the policy APPL wrote for our model reads back and acts as ours at the initial belief
+    theirs = pol.read(tmp_path / "a.policy")
+    m = paper_models[variant]
+    theirs.check_against(m)
+    x0 = int(np.argmax(m.initial.sum(axis=1)))
+    b0 = m.initial[x0] / m.initial[x0].sum()
+    assert abs(theirs.value(x0, b0) - run.lower) < 1e-3
+    # and the flat .pomdp export solves to the same value
+    pomdp_write.write(m, tmp_path / f"{variant}.pomdp")
+    out = subprocess.run([real_pomdpsol(), f"{variant}.pomdp", "--precision", "1e-3", "-o", "f.policy"],
+                         capture_output=True, text=True, cwd=tmp_path)
+    assert out.returncode == 0, out.stdout[-500:]
+    assert abs(parse_output(out.stdout).lower - EXPECTED[variant][2]) < 1.5e-3
 
 
 @needs_appl
