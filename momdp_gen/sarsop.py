@@ -160,70 +160,71 @@ class Sarsop:
 
     # --- bounds initialisation ------------------------------------------------
     def _init_bounds(self):
+        """Blind-policy vectors below, the fast informed bound above. Value iteration runs
+        from the valid side, so every iterate is a valid bound and it may stop at `tol`."""
         m = self.m
         n_a, n_x, n_y = m.n_a, m.n_x, m.n_y
         mats = [self.dyn.flat_matrix(a) for a in range(n_a)]
         r = m.reward.reshape(n_a, -1)
         g = self.g
-        # iterations until gamma^k * span < tol
+        tol = max(1e-10, self.eps * (1 - g) / 4)
         span = max(float(r.max() - r.min()), 1e-12) / (1 - g)
-        iters = int(math.ceil(math.log(1e-6 / span) / math.log(g))) if g > 0 else 1
+        iters = int(math.ceil(math.log(tol / span) / math.log(g))) if g > 0 else 1
         iters = max(1, min(iters, 5000))
-        # lower: blind policies, iterated up from a valid lower bound
-        lows = []
-        for a in range(n_a):
-            v = np.full(r.shape[1], r[a].min() / (1 - g))
-            for _ in range(iters):
-                v_new = r[a] + g * (mats[a] @ v)
-                if np.max(np.abs(v_new - v)) < 1e-10:
-                    v = v_new
-                    break
-                v = v_new
-            lows.append(v.reshape(n_x, n_y))
+        # lower: each action forever, iterated up from min R / (1 - g)
+        low = np.repeat((r.min(axis=1) / (1 - g))[:, None], r.shape[1], axis=1)
+        for _ in range(iters):
+            new = np.stack([r[a] + g * (mats[a] @ low[a]) for a in range(n_a)])
+            done = np.max(np.abs(new - low)) < tol
+            low = new
+            if done:
+                break
+        low = low.reshape(n_a, n_x, n_y)
         self.alphas, self.alpha_act = [], []
         for x in range(n_x):
-            vecs = np.array([lows[a][x] for a in range(n_a)])
-            keep = _undominated(vecs)
-            self.alphas.append(vecs[keep])
+            keep = _undominated(low[:, x])
+            self.alphas.append(low[keep, x])
             self.alpha_act.append(np.flatnonzero(keep))
-        # upper: fully observable MDP value, iterated down from a valid upper bound
+        # upper: the fully observable MDP, iterated down from max R / (1 - g), then FIB
         v = np.full(r.shape[1], r.max() / (1 - g))
         for _ in range(iters):
-            v_new = np.max(np.stack([r[a] + g * (mats[a] @ v) for a in range(n_a)]), axis=0)
-            if np.max(np.abs(v_new - v)) < 1e-10:
-                v = v_new
+            new = np.max([r[a] + g * (mats[a] @ v) for a in range(n_a)], axis=0)
+            done = np.max(np.abs(new - v)) < tol
+            v = new
+            if done:
                 break
-            v = v_new
-        self.corner = self._fib(v, r, iters).reshape(n_x, n_y).copy()
+        self.corner = self._fib(v, r, mats, iters, tol).reshape(n_x, n_y).copy()
         self.u_ver = np.zeros(n_x, dtype=np.int64)  # bumped when a corner value changes
         self.l_ver = np.zeros(n_x, dtype=np.int64)  # bumped when vectors are pruned
         self.pts = [np.zeros((0, n_y)) for _ in range(n_x)]
         self.pt_val = [np.zeros(0) for _ in range(n_x)]
 
-    def _fib(self, v_mdp, r, iters, budget=2e8):
-        """Fast informed bound, started from the MDP value: every iterate is a valid upper bound,
-        so the iteration may stop early on large models (work capped by `budget`)."""
+    def _fib(self, v_mdp, r, mats, iters, tol, budget=2e8):
+        """Fast informed bound, started from the MDP value: every iterate is a valid upper
+        bound, so the iteration may stop early on large models (work capped by `budget`)."""
         m, g = self.m, self.g
         n_a = m.n_a
-        q = np.stack([r[a] + g * (self.dyn.flat_matrix(a) @ v_mdp) for a in range(n_a)])
-        groups = []
+        q = np.stack([r[a] + g * (mats[a] @ v_mdp) for a in range(n_a)])
+        groups = []  # per (a, o): the successor weights grouped by (x, y, x')
         for a, t in enumerate(m.transitions):
             for o in range(m.n_o):
                 w = t.p if m.obs is None else t.p * m.obs[a, t.x2, t.y2, o]
                 nz = w > 0
                 key = (t.x[nz] * m.n_y + t.y[nz]) * m.n_x + t.x2[nz]
                 uniq, inv = np.unique(key, return_inverse=True)
-                groups.append((a, w[nz], t.x2[nz] * m.n_y + t.y2[nz], inv, uniq // m.n_x, len(uniq)))
+                n = len(uniq)
+                idx = (inv[None, :] + n * np.arange(n_a)[:, None]).ravel()
+                groups.append((a, w[nz], t.x2[nz] * m.n_y + t.y2[nz], idx, uniq // m.n_x, n))
         work = sum(len(gr[1]) for gr in groups) * n_a
         max_iter = int(min(iters, max(5, budget // max(work, 1))))
         for _ in range(max_iter):
             new = r.copy()
-            for a, w, dst, inv, src, n in groups:
-                best = np.max(np.stack([np.bincount(inv, weights=w * q[b][dst], minlength=n)
-                                        for b in range(n_a)]), axis=0)
+            for a, w, dst, idx, src, n in groups:
+                per_next = np.bincount(idx, weights=(w[None, :] * q[:, dst]).ravel(), minlength=n * n_a)
+                best = per_next.reshape(n_a, n).max(axis=0)
                 new[a] += g * np.bincount(src, weights=best, minlength=r.shape[1])
             new = np.minimum(new, q)
-            done = np.max(np.abs(new - q)) < 1e-10
+            done = np.max(np.abs(new - q)) < tol
             q = new
             if done:
                 break

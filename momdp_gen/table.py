@@ -186,33 +186,30 @@ def build_model(cfg: dict) -> Model:
     task = TableTask(cfg)
     states, index = task.states, task.index
     n_x, n_y, actions = len(states), len(task.alpha_of_y), task.actions
-    ys = np.arange(n_y)
-
-    # x' | x, y, a as COO (kept factored for the POMDPX writer)
-    fx = {k: [] for k in ("a", "x", "y", "x2", "p")}
-
-    def add(a, x, x2, p):
-        nz = p > 0
-        cnt = int(nz.sum())
-        fx["a"].append(np.full(cnt, a)); fx["x"].append(np.full(cnt, x))
-        fx["y"].append(ys[nz]); fx["x2"].append(np.full(cnt, x2)); fx["p"].append(p[nz])
-
+    # x' | x, y, a as COO (kept factored for the POMDPX writer): one row of P over y
+    # per (a, x, x'), turned into arrays at once at the end
+    heads, rows = [], []
+    ones = np.ones(n_y)
     for xi, s in enumerate(states):
         if isinstance(s, str):
             for ai in range(len(actions)):
-                add(ai, xi, index["done"], np.ones(n_y))
+                heads.append((ai, xi, index["done"]))
+                rows.append(ones)
             continue
         pc = task.p_ccw(s)
+        moves = [(m, p) for m, p in ((CW, 1.0 - pc), (CCW, pc)) if p.max() > 0]
         for ai, a in enumerate(actions):
             dest: dict[int, np.ndarray] = {}
-            for m, p in ((CW, 1.0 - pc), (CCW, pc)):
-                if p.max() <= 0:
-                    continue
+            for m, p in moves:
                 x2 = index[task.step(s, a, m)]
-                dest[x2] = dest.get(x2, 0.0) + p
+                dest[x2] = dest[x2] + p if x2 in dest else p
             for x2, p in dest.items():
-                add(ai, xi, x2, p)
-    fx = {k: np.concatenate(v) for k, v in fx.items()}
+                heads.append((ai, xi, x2))
+                rows.append(p)
+    heads, rows = np.array(heads, dtype=np.int64), np.array(rows)
+    r_idx, y_idx = np.nonzero(rows > 0)
+    fx = {"a": heads[r_idx, 0], "x": heads[r_idx, 1], "y": y_idx, "x2": heads[r_idx, 2],
+          "p": rows[r_idx, y_idx]}
 
     y_mats = task.hidden_factor_matrices()
     transitions = [combine_factors(fx, a, y_mats, n_y, n_x) for a in range(len(actions))]
