@@ -3,7 +3,6 @@ process so its peak memory is its own. `make bench` runs this."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import tempfile

@@ -50,6 +50,7 @@ def info(model, configs, variant, overrides):
     else:
         m = io.load_model(model, overrides, variant)
         size = os.path.getsize(model) if os.path.isfile(model) else None
+    where = f"{model}" if size is not None else "as POMDPX"
     if size is None:
         size = len(pomdpx_write.to_bytes(m))
     click.echo(f"name: {m.name}")
@@ -61,7 +62,7 @@ def info(model, configs, variant, overrides):
     click.echo(f"actions: {m.n_a} ({' '.join(m.action_names)})")
     click.echo(f"observations: {m.n_o if m.obs_vars else 0}")
     click.echo(f"discount: {m.discount}")
-    click.echo(f"file size (POMDPX): {size} bytes")
+    click.echo(f"file size ({where}): {size} bytes")
 
 
 @main.command()
@@ -129,7 +130,8 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
         click.echo(f"{output}: APPL, {run.reason or 'finished'}, value in "
                    f"[{run.lower:.6g}, {run.upper:.6g}] at the initial belief ({src})")
         return
-    from momdp_gen import policy as pol, sarsop
+    from momdp_gen import policy as pol
+    from momdp_gen import sarsop
     say("solver: native SARSOP (momdp-gen)")
     m = io.load_model(model, overrides, variant)
     res = sarsop.solve(m, precision, timeout, progress=say, seed=seed)
@@ -150,7 +152,8 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
 @friendly
 def graph(model, policy, fmt, max_depth, min_prob, lookahead, output):
     """The policy graph from the initial belief, every observation edge kept."""
-    from momdp_gen import graph as gr, policy as pol
+    from momdp_gen import graph as gr
+    from momdp_gen import policy as pol
     m = io.load_model(model)
     p = pol.read(policy)
     p.check_against(m, policy)
@@ -174,7 +177,9 @@ def graph(model, policy, fmt, max_depth, min_prob, lookahead, output):
 def audit(model, policy, max_depth, other, as_json):
     """What the policy does: graph, action use, terminal reachability, outcomes per human type."""
     import json as js
-    from momdp_gen import audit as au, policy as pol
+
+    from momdp_gen import audit as au
+    from momdp_gen import policy as pol
     m = io.load_model(model)
     p = pol.read(policy)
     p.check_against(m, policy)
@@ -233,6 +238,7 @@ def learn(logs, levels, delta, report_dir, output):
 def polgraph_import(dot, output):
     """Read APPL polgraph's DOT into the same graph form (JSON), e.g. to compare with ours."""
     import json as js
+
     from momdp_gen import graph as gr
     from momdp_gen.atomic import write_text
     g = gr.import_polgraph_dot(dot)

@@ -8,7 +8,8 @@ import sys
 import click
 import numpy as np
 
-from momdp_gen import io, policy as pol
+from momdp_gen import io
+from momdp_gen import policy as pol
 from momdp_gen.errors import MomdpError
 
 from .common import friendly
@@ -115,7 +116,7 @@ def serve(model, policy, lookahead):
 def interactive(model, policy):
     """Play the human at the terminal: type cw or ccw each step."""
     from momdp_gen.executor import Executor
-    from momdp_gen.table import TableTask, UTTERANCES, angle
+    from momdp_gen.table import UTTERANCES, TableTask, angle
     m, p = _load(model, policy)
     _table_only(m, "interactive")
     task = TableTask(m.meta["config"])
@@ -151,7 +152,7 @@ def interactive(model, policy):
 def study(models, policies, episodes, population, seed, png):
     """A simulated user study: humans drawn from a population, per policy the goal-1 rate."""
     from momdp_gen import sarsop
-    from momdp_gen.study import run_study, bar_chart
+    from momdp_gen.study import bar_chart, run_study
     if policies and len(models) != len(policies):
         raise MomdpError(f"{len(models)} models but {len(policies)} --policy options")
     rows = []

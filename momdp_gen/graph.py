@@ -74,7 +74,7 @@ def label(model, d) -> str:
     """Domain words: the action or utterance, the table angle, the belief summary."""
     parts = []
     if model.meta.get("kind") == "table":
-        from .table import UTTERANCES, angle, TableTask
+        from .table import UTTERANCES, TableTask, angle
         task = TableTask(model.meta["config"])
         s = task.states[d["x"]]
         parts.append(s if isinstance(s, str) else f"table {angle(task.cfg, s[0]):.0f} deg")
@@ -141,7 +141,7 @@ def render(model, g, path, fmt: str) -> None:
     width = max(6.0, 1.6 * len(layers))
     height = max(4.0, 0.6 * max(len(v) for v in layers.values()))
     fig, ax = plt.subplots(figsize=(min(width, 60), min(height, 60)))
-    for u, v, d in g.edges(data=True):
+    for u, v in g.edges():
         (x1, y1), (x2, y2) = pos[u], pos[v]
         ax.annotate("", (x2, y2), (x1, y1), arrowprops=dict(arrowstyle="->", color="#999999", lw=0.6,
                                                               connectionstyle="arc3,rad=0.15"))
@@ -164,6 +164,7 @@ def import_polgraph_dot(path) -> nx.MultiDiGraph:
     `observation` and `probability`."""
     import re
     from pathlib import Path
+
     from .errors import ParseError
     text = Path(path).read_text()
     node_re = re.compile(r'^\s*(\w+)\s*\[label="(.*?)"(.*)\];\s*$')

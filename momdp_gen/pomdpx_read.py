@@ -177,7 +177,7 @@ class _Reader:
                 if fo not in ("true", "false"):
                     warnings.warn(PomdpxWarning(
                         f"{self.path}:{e.sourceline}: fullyObs={fo!r} is not 'true': APPL treats "
-                        f"{curr} as hidden, and so does this reader"))
+                        f"{curr} as hidden, and so does this reader"), stacklevel=2)
                 v = _Var(prev, curr, self.values(e, "s"), fo == "true", "state", e.sourceline)
                 self.states.append(v)
                 self.add_name(prev, v, e); self.add_name(curr, v, e)

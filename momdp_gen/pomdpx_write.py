@@ -14,7 +14,8 @@ import numpy as np
 from lxml import etree
 
 from .atomic import write_bytes
-from .model import Model, Var
+from .errors import ModelError
+from .model import Model, Var, joint_names
 
 
 def fmt(p: float) -> str:
@@ -120,7 +121,6 @@ class _Writer:
         px = m.initial.sum(axis=1)
         py = m.initial.sum(axis=0)
         if not np.allclose(m.initial, np.outer(px, py), atol=1e-12):
-            from .errors import ModelError
             raise ModelError("the initial belief is not a product over x and y: POMDPX cannot hold it")
         if self.x_var:
             param = self.cond(parent, "CondProb", self.prev(self.x_var), None)
@@ -269,7 +269,6 @@ def _merged(variables, name) -> Var:
     """One variable standing for several (joint names); a single one is kept as it is."""
     if len(variables) == 1:
         return variables[0]
-    from .model import joint_names
     return Var(name, tuple(joint_names(tuple(variables))))
 
 

@@ -6,11 +6,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from . import audit as au, graph as gr, policy as pol, pomdpx_write, sarsop
+from . import audit as au
+from . import graph as gr
+from . import policy as pol
+from . import pomdpx_write, sarsop
 from .atomic import write_bytes
 from .config import VARIANTS, build_config
 from .table import build_model
-
 
 SVG_DEPTH = 8  # the picture shows the first steps; the DOT and JSON hold the whole graph
 

@@ -290,7 +290,7 @@ class Sarsop:
         qu = r.copy()
         ql = r.copy()
         for a, kids in enumerate(n.children):
-            for br, p, c in kids:
+            for _, p, c in kids:
                 qu[a] += self.g * p * self.ub(c)
                 ql[a] += self.g * p * self.lb(c)
         return qu, ql

@@ -5,8 +5,8 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import APPL_MODELS, APPL_OUT, needs_appl, real_pomdpsol
+
 from external import appl
 from momdp_gen import policy as pol
 from momdp_gen.errors import SolverError

@@ -3,9 +3,9 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import EXPECTED, SHARED, VARIANTS
 from lxml import etree
 
-from conftest import EXPECTED, SHARED, VARIANTS
 from momdp_gen import pomdp_write, pomdpx_write
 from momdp_gen.config import build_config
 from momdp_gen.errors import ConfigError

@@ -4,9 +4,10 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from conftest import APPL_MODELS, APPL_OUT, VARIANTS
-from momdp_gen import audit, graph, policy as pol, pomdpx_read
+
+from momdp_gen import audit, graph, pomdpx_read
+from momdp_gen import policy as pol
 from momdp_gen.errors import ParseError
 from momdp_gen.rebuild import build_variant
 

@@ -5,11 +5,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
-
 from conftest import APPL_MODELS, APPL_OUT, VARIANTS, needs_appl, real_pomdpsol
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
 from momdp_gen import io, pomdp_read, pomdp_write, pomdpx_read, pomdpx_write
-from momdp_gen.errors import MomdpError, ParseError
+from momdp_gen.errors import MomdpError
 
 BROKEN = Path(__file__).parent / "broken"
 CASES = [line.rstrip("\n").split("\t") for line in open(BROKEN / "EXPECTED.tsv")]

@@ -2,9 +2,10 @@ import subprocess
 
 import numpy as np
 import pytest
-
 from conftest import APPL_MODELS, EXPECTED, VARIANTS, needs_appl, real_pomdpsol
-from momdp_gen import policy as pol, pomdp_write, pomdpx_read, pomdpx_write, sarsop
+
+from momdp_gen import policy as pol
+from momdp_gen import pomdp_write, pomdpx_read, pomdpx_write, sarsop
 from momdp_gen.executor import Executor
 
 
