@@ -48,6 +48,17 @@ extra = dict(states=m.n_states)
 """)
 
 
+def native_cli(overrides, tmp: Path) -> float:
+    """Wall-clock seconds of the whole `momdp-gen solve` process, as APPL's is timed."""
+    cmd = [str(Path(sys.executable).with_name("momdp-gen")), "solve", "paper", "--solver", "native", "--quiet",
+           "-o", str(tmp / "n.policy")]
+    for o in overrides:
+        cmd += ["--set", o] if not o.startswith("variant=") else ["--variant", o.split("=", 1)[1]]
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True)
+    return time.perf_counter() - t0
+
+
 def native_solve(model, overrides=(), timeout=None):
     return child(f"""
 from momdp_gen import io, sarsop
@@ -92,10 +103,11 @@ def main():
                 a = appl_solve(binary, f, timeout=1)
                 line += f"   APPL loading {a['load']:.2f} s  ratio {r['seconds'] / max(a['load'], 1e-9):.2f}"
             print(line)
-        print("== solving, whole process from the model to the policy (issue 4)")
+        print("== solving, whole process from the model to the policy (issue 4; `momdp-gen solve` vs `pomdpsol`)")
         for label, ov in (("paper k=1", ["variant=compliance"]), ("paper k=3", ["variant=compliance", "history=3"]),
                           ("full k=4 p=19", BIG)):
             r = native_solve("paper", ov)
+            r["seconds"] = native_cli(ov, tmp)
             line = f"  {label:<18} native {r['seconds']:7.2f} s  LB {r['lower']:.4f}"
             if binary:
                 f = tmp / "m.pomdpx"
