@@ -106,13 +106,16 @@ class _Reader:
     def peek(self):
         return self.toks[self.i] if self.i < len(self.toks) else (None, None)
 
+    def list_ends(self) -> bool:
+        """True at the end of a list of names: end of file or the next statement's keyword."""
+        tok, _ = self.peek()
+        return tok is None or (tok in KEYWORDS and self.i + 1 < len(self.toks)
+                               and self.toks[self.i + 1][0] in (":", "include", "exclude"))
+
     def read_names(self, ln, what):
         names = []
-        while True:
+        while not self.list_ends():
             tok, l2 = self.peek()
-            if tok is None or (tok in KEYWORDS and self.i + 1 < len(self.toks)
-                               and self.toks[self.i + 1][0] in (":", "include", "exclude")):
-                break
             if tok == ":":
                 raise self.err(l2, f"unexpected ':' in the {what} list")
             names.append(tok)
@@ -174,11 +177,8 @@ class _Reader:
         n = len(self.states)
         if mode:
             idx = []
-            while True:
+            while not self.list_ends():
                 tok, l2 = self.peek()
-                if tok is None or (tok in KEYWORDS and self.i + 1 < len(self.toks)
-                                   and self.toks[self.i + 1][0] in (":", "include", "exclude")):
-                    break
                 idx.extend(self.index_set(tok, self.states, l2, "state"))
                 self.i += 1
             mask = np.zeros(n, dtype=bool)
