@@ -16,6 +16,7 @@ from .errors import ParseError
 from .model import Model, Transition, Var
 
 TOL = 1e-6
+FACTOR_CELLS = 5e6  # largest dense P(v' | a[, x], v) kept for the writer
 
 
 class PomdpxWarning(UserWarning):
@@ -558,6 +559,8 @@ class _Reader:
             if v.prev not in t.parents or any(p not in xprev for p in extra) or len(t.parents) != len(set(t.parents)):
                 return None
             n_a, n_x = self.actions[0].size, model.n_x
+            if n_a * (n_x if extra else 1) * v.size ** 2 > FACTOR_CELLS:
+                return None  # too large to keep dense: the writer uses the joint form
             rows = _Rows([(aname, n_a)] + [(u.prev, u.size) for u in xs] + [(v.prev, v.size)])
             rows.join(t, v.curr)
             x2 = rows.merge(xs) if xs else np.zeros(len(rows.prob), dtype=np.int64)

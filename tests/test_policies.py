@@ -139,3 +139,18 @@ def test_compare_native_and_other_policy(paper_models, paper_policies):
     baseline_like.actions[:] = 0  # always rotate_cw
     diffs = graph.compare(m, p, baseline_like, g)
     assert any(d["action"] == "say_cw" and d["other"] == "rotate_cw" for d in diffs)
+
+
+def test_audit_fails_for_a_robot_that_never_moves_the_table(tmp_path, paper_models, paper_policies):
+    """A policy that only ever says 'clockwise' never reaches a goal: the check fails, exit 1."""
+    p = paper_policies["compliance"].policy
+    stuck = pol.Policy(p.vectors.copy(), p.actions.copy(), p.obs_values.copy(), p.n_x)
+    stuck.actions[:] = paper_models["compliance"].action_names.index("say_cw")
+    pol.write(stuck, tmp_path / "stuck.policy")
+    r = subprocess.run([sys.executable, "-m", "cli.gen", "audit", str(POLICIES / "compliance.pomdpx"),
+                        str(tmp_path / "stuck.policy")], capture_output=True, text=True)
+    assert r.returncode == 1
+    assert "checks: FAILED" in r.stdout
+    report = audit.audit(paper_models["compliance"], stuck)
+    assert not report["ok"] and report["nodes_not_reaching_terminal"] > 0
+    assert all(t["p_goal1"] == 0 for t in report["human_types"])

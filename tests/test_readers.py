@@ -17,23 +17,26 @@ CASES = [line.rstrip("\n").split("\t") for line in open(BROKEN / "EXPECTED.tsv")
 
 
 def flat(m):
-    """(S, A, S') transition, (A, S', O') observation of the flat view, rewards, start."""
-    S = m.n_states
-    T = np.zeros((m.n_a, S, S))
-    for a, t in enumerate(m.transitions):
-        T[a, t.x * m.n_y + t.y, t.x2 * m.n_y + t.y2] = t.p
-    n_o = m.n_o if m.obs is not None else 1
-    O = np.zeros((m.n_a, S, m.n_x * n_o))
-    for a in range(m.n_a):
-        for s in range(S):
-            x2, y2 = divmod(s, m.n_y)
-            row = m.obs[a, x2, y2] if m.obs is not None else np.ones(1)
-            O[a, s, x2 * n_o:(x2 + 1) * n_o] = row
-    return T, O, m.reward.reshape(m.n_a, -1), m.initial.ravel(), m.discount
+    """The flat view, sparse: per action the sorted (s, s', p) triples; P(o | a, s') with the
+    observation joined to the next x; rewards per (a, s); the start; the discount."""
+    S, n_o = m.n_states, (m.n_o if m.obs is not None else 1)
+    trans = []
+    for t in m.transitions:
+        s1, s2 = t.x * m.n_y + t.y, t.x2 * m.n_y + t.y2
+        order = np.lexsort((s2, s1))
+        trans.append(np.stack([s1[order], s2[order], t.p[order]]))
+    obs = np.zeros((m.n_a, S, m.n_x * n_o))
+    for x2 in range(m.n_x):
+        block = m.obs[:, x2] if m.obs is not None else np.ones((m.n_a, m.n_y, 1))
+        obs[:, x2 * m.n_y:(x2 + 1) * m.n_y, x2 * n_o:(x2 + 1) * n_o] = block
+    return trans, obs, m.reward.reshape(m.n_a, -1), m.initial.ravel(), m.discount
 
 
 def assert_same_flat(a, b):
-    for u, v in zip(flat(a), flat(b)):
+    (ta, *ra), (tb, *rb) = flat(a), flat(b)
+    for u, v in zip(ta, tb):
+        assert u.shape == v.shape and np.allclose(u, v, atol=1e-12)
+    for u, v in zip(ra, rb):
         assert np.allclose(u, v, atol=1e-12)
 
 
@@ -45,8 +48,6 @@ MODELS = [APPL_MODELS / "Tiger.pomdpx", APPL_MODELS / "Tiger.pomdp", APPL_MODELS
 def test_round_trip_through_both_formats(tmp_path, path):
     m = io.load_model(path)
     m.check()
-    if m.n_states > 5000:
-        pytest.skip("flat .pomdp of a large model")
     pomdp_write.write(m, tmp_path / "a.pomdp")
     m2 = pomdp_read.read(tmp_path / "a.pomdp")
     pomdpx_write.write(m2, tmp_path / "b.pomdpx")
