@@ -48,14 +48,6 @@ class Executor:
                 best, best_a = q, a
         return best_a
 
-    def predict(self, action: int | None = None) -> dict[tuple[int, int], float]:
-        """P(x', o) for the action (default: the last one)."""
-        a = self.last_action if action is None else action
-        out = {}
-        for br in self.dyn.branches(a, self.x):
-            out[(br.x2, br.o)] = float(br.forward(self.b).sum())
-        return out
-
     def observe(self, next_x: int, obs: int = 0, action: int | None = None) -> float:
         """Update with the next x (and observation); returns its probability.
 

@@ -130,14 +130,6 @@ class Model:
     def n_states(self) -> int:
         return self.n_x * self.n_y
 
-    def y_index_values(self, j: int) -> tuple[int, ...]:
-        """The per-variable value indices of joint hidden index j."""
-        out = []
-        for v in reversed(self.y_vars):
-            out.append(j % v.size)
-            j //= v.size
-        return tuple(reversed(out))
-
     def hidden_marginals(self, belief: np.ndarray) -> dict[str, np.ndarray]:
         """Belief over joint Y -> one marginal per hidden variable."""
         shape = tuple(v.size for v in self.y_vars) or (1,)

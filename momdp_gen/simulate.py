@@ -87,14 +87,3 @@ def run_episode(model: Model, policy: Policy, alpha: float, compliance: float = 
 def symbols(steps: list[Step]) -> str:
     """MODEL.md's notation: per step the human's then the robot's symbol."""
     return "  ".join(("+" if st.human == CCW else "-") + SYMBOL[st.action] for st in steps)
-
-
-def discounted_return(model: Model, steps: list[Step]) -> float:
-    """Discounted return of an episode; the goal's reward is collected the step after."""
-    g = model.discount
-    total = sum(g ** k * float(model.reward[st.ai, st.xi, 0]) for k, st in enumerate(steps))
-    if steps and steps[-1].next_x in ("goal1", "goal2"):
-        cfg = model.meta["config"]
-        goal = cfg["reward_optimal"] if steps[-1].next_x == "goal1" else cfg["reward_suboptimal"]
-        total += g ** len(steps) * goal
-    return total

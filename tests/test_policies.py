@@ -154,3 +154,12 @@ def test_audit_fails_for_a_robot_that_never_moves_the_table(tmp_path, paper_mode
     report = audit.audit(paper_models["compliance"], stuck)
     assert not report["ok"] and report["nodes_not_reaching_terminal"] > 0
     assert all(t["p_goal1"] == 0 for t in report["human_types"])
+
+
+def test_cli_polgraph_import(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "cli.gen", "polgraph-import", str(APPL_OUT / "rs13.dot"),
+                        "-o", str(tmp_path / "g.json")], capture_output=True, text=True)
+    assert r.returncode == 0 and "6 nodes, 7 edges" in r.stdout
+    doc = json.loads((tmp_path / "g.json").read_text())
+    root = [n for n in doc["nodes"] if n["root"]][0]
+    assert root["x"] == "s1" and root["action"] == "amw"
