@@ -197,7 +197,9 @@ class Sarsop:
         self.u_ver = np.zeros(n_x, dtype=np.int64)  # bumped when a corner value changes
         self.l_ver = np.zeros(n_x, dtype=np.int64)  # bumped when vectors are pruned
         self.pts = [np.zeros((0, n_y)) for _ in range(n_x)]
+        self.pt_inv = [np.zeros((0, n_y)) for _ in range(n_x)]  # 1 / point, inf off its support
         self.pt_val = [np.zeros(0) for _ in range(n_x)]
+        self.pt_gap = [np.zeros(0) for _ in range(n_x)]  # value - corner . point
 
     def _fib(self, v_mdp, r, mats, iters, tol, budget=2e8):
         """Fast informed bound, started from the MDP value: every iterate is a valid upper
@@ -250,14 +252,12 @@ class Sarsop:
         c = self.corner[x]
         if n.u_ver != self.u_ver[x]:
             n.u_val, n.u_seen, n.u_ver = float(c @ b), 0, self.u_ver[x]
-        pts = self.pts[x]
-        if n.u_seen < len(pts):
-            new = pts[n.u_seen:]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                ratio = np.where(new > 0, b[None, :] / new, np.inf).min(axis=1)
-            delta = self.pt_val[x][n.u_seen:] - new @ c
-            n.u_val = min(n.u_val, float(c @ b) + float(np.min(delta * ratio)))
-            n.u_seen = len(pts)
+        k = len(self.pts[x])
+        if n.u_seen < k:
+            # min over the point's support of b / point; fmin skips the 0 * inf (off support)
+            ratio = np.fmin.reduce(self.pt_inv[x][n.u_seen:] * b, axis=1)
+            n.u_val = min(n.u_val, float(c @ b) + float(np.min(self.pt_gap[x][n.u_seen:] * ratio)))
+            n.u_seen = k
         return n.u_val
 
     # --- tree -------------------------------------------------------------------
@@ -326,9 +326,14 @@ class Sarsop:
             if len(supp) == 1:
                 self.corner[x, supp[0]] = min(self.corner[x, supp[0]], new_u)
                 self.u_ver[x] += 1
+                self.pt_gap[x] = self.pt_val[x] - self.pts[x] @ self.corner[x]
             else:
+                inv = np.full(len(b), np.inf)
+                inv[supp] = 1.0 / b[supp]
                 self.pts[x] = np.vstack([self.pts[x], b])
+                self.pt_inv[x] = np.vstack([self.pt_inv[x], inv])
                 self.pt_val[x] = np.append(self.pt_val[x], new_u)
+                self.pt_gap[x] = np.append(self.pt_gap[x], new_u - float(b @ self.corner[x]))
         self.backups += 1
         return gain
 
@@ -416,6 +421,10 @@ class Sarsop:
         self.trials += 1
 
     def solve(self) -> Result:
+        with np.errstate(invalid="ignore"):  # 0 * inf in the sawtooth: skipped by fmin
+            return self._solve()
+
+    def _solve(self) -> Result:
         t0 = time.process_time()
         self._init_bounds()
         m = self.m
