@@ -188,15 +188,9 @@ def study(models, policies, episodes, population, seed, png):
 def collect(users, population, steps, conditions, seed, output):
     """Simulated data collection: interaction logs in `momdp-gen learn`'s format."""
     from momdp_gen import learn as ln
-    from momdp_gen.config import PAPER, build_config, parse_toml
-    if population == "paper":
-        cfg = dict(PAPER)
-    else:
-        data = parse_toml(population)
-        cfg = build_config("paper", overrides=[], variant="full") | {
-            k: v for k, v in data.items() if k in ("levels", "prior_alpha", "prior_compliance", "t_alpha")}
-        from momdp_gen.config import validate
-        cfg = validate(cfg | {"variant": "full"})
+    from momdp_gen.config import build_config
+    # the population is a configuration: its priors and t_alpha, checked as for `full`
+    cfg = build_config("paper", [] if population == "paper" else [population], variant="full")
     conds = tuple(c.strip() for c in conditions.split(",") if c.strip())
     for c in conds:
         if c not in ln.CONDITIONS:
