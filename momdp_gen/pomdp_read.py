@@ -150,12 +150,14 @@ class _Reader:
         return vals
 
     def index_set(self, tok, names, ln, what):
+        """The indices a slot names: all for `*`, else one (by name or by number)."""
         if tok == "*":
-            return np.arange(len(names))
-        if tok in self.lookup[what]:
-            return np.array([self.lookup[what][tok]])
+            return range(len(names))
+        i = self.lookup[what].get(tok)
+        if i is not None:
+            return (i,)
         if tok.isdigit() and int(tok) < len(names):
-            return np.array([int(tok)])
+            return (int(tok),)
         raise self.err(ln, f"{tok!r} is not a known {what}")
 
     @property
@@ -225,6 +227,16 @@ class _Reader:
             else:
                 break
         given = len(sets)
+        if given == len(slots_names) and all(len(st) == 1 for st in sets):
+            # one cell and one number (`T: a : s : s' p`), the bulk of large files: no arrays
+            vals = self.numbers(ln)
+            if len(vals) != 1:
+                raise self.err(ln, f"{kind}: {len(vals)} numbers, expected 1")
+            cell = 0
+            for st, sl in zip(sets, slots_names):
+                cell = cell * len(lists[sl]) + st[0]
+            return cell, vals[0], ln, "one"
+        sets = [np.arange(len(st)) if isinstance(st, range) else np.array(st, dtype=np.int64) for st in sets]
         if kind == "R" and given == 4 and all(len(st) == len(lists[n]) for st, n in zip(sets[2:], slots_names[2:])):
             # R: a : s : * : * v -- a reward of (a, s) alone, kept compact
             vals = self.numbers(ln)
@@ -314,8 +326,23 @@ class _Reader:
     def last_wins(cells):
         if not cells:
             return None
-        idx = np.concatenate([c[0] for c in cells])
-        val = np.concatenate([c[1] for c in cells])
+        parts_i, parts_v, run_i, run_v = [], [], [], []
+        for c in cells:  # single cells are gathered in runs, keeping the statements' order
+            if c[3] == "one":
+                run_i.append(c[0])
+                run_v.append(c[1])
+                continue
+            if run_i:
+                parts_i.append(np.array(run_i, dtype=np.int64))
+                parts_v.append(np.array(run_v))
+                run_i, run_v = [], []
+            parts_i.append(c[0])
+            parts_v.append(c[1])
+        if run_i:
+            parts_i.append(np.array(run_i, dtype=np.int64))
+            parts_v.append(np.array(run_v))
+        idx = np.concatenate(parts_i)
+        val = np.concatenate(parts_v)
         _, first = np.unique(idx[::-1], return_index=True)
         keep = np.sort(len(idx) - 1 - first)
         return idx[keep], val[keep]
@@ -338,7 +365,7 @@ class _Reader:
         if A * S * S * O > 5e7:
             raise self.err(r_cells[0][2], "rewards that depend on the next state or observation "
                                           "are supported only for models under 5e7 (a, s, s', o) cells")
-        r_cells = [c if c[3] == "full" else self.expand_as(c, S, O) for c in r_cells]
+        r_cells = [self.expand_as(c, S, O) if c[3] == "as" else c for c in r_cells]
         idx, val = self.last_wins(r_cells)
         a, rest = np.divmod(idx, S * S * O)
         s, rest = np.divmod(rest, S * O)
