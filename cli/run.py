@@ -157,14 +157,11 @@ def study(models, policies, episodes, population, seed, png):
         raise MomdpError(f"{len(models)} models but {len(policies)} --policy options")
     rows = []
     for k, mp in enumerate(models):
-        if policies:
-            m, p = _load(mp, policies[k])
-        else:
-            m = io.load_model(mp)
-            _table_only(m, "study")
+        m, p = _load(mp, policies[k]) if policies else (io.load_model(mp), None)
+        _table_only(m, "study")
+        if p is None:
             click.echo(f"{mp}: solving with the embedded solver (give --policy to use your own)", err=True)
             p = sarsop.solve(m).policy
-        _table_only(m, "study")
         rows.append(run_study(m, p, episodes, population, seed, label=f"{m.meta['config']['variant']}"))
     click.echo(f"{'policy':<16} {'episodes':>8} {'goal 1 rate':>12} {'95% interval':>18} "
                f"{'mean return':>12} {'verbal/ep':>10}")

@@ -51,8 +51,7 @@ def audit(model, policy, max_depth: int = 60, other=None) -> dict:
 def human_types(model, g, horizon):
     from .table import CCW, CW, VERBAL, TableTask
     task = TableTask(model.meta["config"])
-    mats = task.hidden_factor_matrices()
-    ty = mats[0] if task.n_c == 1 else np.stack([np.kron(mats[0][a], mats[1][a]) for a in range(len(task.actions))])
+    ty = task.hidden_joint
     by_next = {n: {d["next_x"]: v for _, v, d in g.out_edges(n, data=True)} for n in g.nodes}
     root = g.graph["roots"][0]
     goal1, goal2 = task.index["goal1"], task.index["goal2"]

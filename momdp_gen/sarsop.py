@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -130,7 +130,6 @@ class Result:
     seconds: float
     trials: int
     backups: int
-    stats: dict = field(default_factory=dict)
 
 
 HEADER = (" Time   |#Trial |#Backup |LBound    |UBound    |Precision  |#Alphas |#Beliefs  ")

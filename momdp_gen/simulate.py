@@ -55,7 +55,6 @@ def run_episode(model: Model, policy: Policy, alpha: float, compliance: float = 
     ci = level_index(task, compliance) if task.n_c > 1 else 0
     s = task.states[ex.x]
     steps = []
-    mats = task.hidden_factor_matrices()
     for t in range(max_steps):
         if isinstance(s, str):
             break
@@ -74,9 +73,7 @@ def run_episode(model: Model, policy: Policy, alpha: float, compliance: float = 
                 if "compliance" in after_say_state and task.n_c > 1:
                     ci = level_index(task, after_say_state["compliance"])
             else:
-                ai = int(rng.choice(len(task.levels), p=mats[0][a][ai]))
-                if task.n_c > 1:
-                    ci = int(rng.choice(len(task.levels), p=mats[1][a][ci]))
+                ai, ci = task.redraw(a, ai, ci, rng)
         p = ex.observe(task.index[s2])
         steps.append(Step(t + 1, state_name(s), angle(cfg, s[0]), action, human, state_name(s2),
                           model.hidden_marginals(ex.b), p, task.index[s], a))

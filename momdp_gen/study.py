@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from .config import parse_toml
+from .config import parse_toml, validate
 from .errors import ConfigError
 from .executor import Executor
 from .table import CCW, CW, VERBAL, TableTask
@@ -46,13 +46,12 @@ def population(model, spec: str):
     if spec == "prior":
         return np.array(cfg["prior_alpha"]), np.array(cfg["prior_compliance"])
     data = parse_toml(spec)
-    n = len(cfg["levels"])
-    pa = np.array(data.get("prior_alpha", cfg["prior_alpha"]), dtype=float)
-    pc = np.array(data.get("prior_compliance", cfg["prior_compliance"]), dtype=float)
-    for key, v in (("prior_alpha", pa), ("prior_compliance", pc)):
-        if v.shape != (n,) or abs(v.sum() - 1) > 1e-9 or np.any(v < 0):
-            raise ConfigError(f"{spec}: key {key!r} must be {n} probabilities summing to 1")
-    return pa, pc
+    priors = {k: data[k] for k in ("prior_alpha", "prior_compliance") if k in data}
+    try:  # checked as the configuration's own priors are, at the model's levels
+        cfg = validate(dict(cfg, **priors))
+    except ConfigError as err:
+        raise ConfigError(f"{spec}: {err}") from None
+    return np.array(cfg["prior_alpha"]), np.array(cfg["prior_compliance"])
 
 
 def run_study(model, policy, episodes: int, spec: str = "prior", seed: int = 0, label="policy",
@@ -63,8 +62,6 @@ def run_study(model, policy, episodes: int, spec: str = "prior", seed: int = 0, 
     rng = np.random.default_rng(seed)
     ex = Executor(model, policy)
     verbal_ids = {i for i, a in enumerate(task.actions) if a in VERBAL}
-    mats = task.hidden_factor_matrices()
-    say = task.actions.index("say_state") if "say_state" in task.actions else -1
     n = len(task.levels)
     g = model.discount
     wins, returns, verbal = 0, [], 0
@@ -82,10 +79,7 @@ def run_study(model, policy, episodes: int, spec: str = "prior", seed: int = 0, 
             h = int(rng.random() < fast.p_ccw[x, ai * task.n_c + ci])
             if a in verbal_ids:
                 verbal += 1
-            if a == say:
-                ai = rng.choice(n, p=mats[0][a][ai])
-                if task.n_c > 1:
-                    ci = rng.choice(n, p=mats[1][a][ci])
+            ai, ci = task.redraw(a, ai, ci, rng)
             ex.observe(int(fast.next[x, a, h]))
         wins += ex.x == fast.goal1
         returns.append(ret)

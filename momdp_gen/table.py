@@ -171,6 +171,10 @@ class TableTask:
 
     def hidden_factor_matrices(self) -> list[np.ndarray]:
         """Per hidden variable, P(v' | a, v) as (nA, n, n): identity but for say_state."""
+        return self._factors
+
+    @cached_property
+    def _factors(self) -> list[np.ndarray]:
         n = len(self.levels)
         mats = []
         keys = ["t_alpha"] + (["t_compliance"] if self.n_c > 1 else [])
@@ -180,6 +184,29 @@ class TableTask:
                 m[self.actions.index("say_state")] = np.array(self.cfg[key])
             mats.append(m)
         return mats
+
+    @cached_property
+    def hidden_joint(self) -> np.ndarray:
+        """P(y' | a, y) over joint hidden values, (nA, nY, nY)."""
+        return np.stack([_joint(self._factors, a) for a in range(len(self.actions))])
+
+    def redraw(self, action: int, ai: int, ci: int, rng) -> tuple[int, int]:
+        """A simulated human's true levels after the robot's action: say_state draws them
+        from t_alpha (and t_compliance); every other action keeps them."""
+        if self.actions[action] != "say_state":
+            return ai, ci
+        ai = int(rng.choice(len(self.levels), p=self._factors[0][action][ai]))
+        if self.n_c > 1:
+            ci = int(rng.choice(len(self.levels), p=self._factors[1][action][ci]))
+        return ai, ci
+
+
+def _joint(mats: list[np.ndarray], a: int) -> np.ndarray:
+    """P(y' | a, y) over joint hidden values: the kron of the factors, last varying fastest."""
+    joint = np.ones((1, 1))
+    for m in mats:
+        joint = np.kron(joint, m[a])
+    return joint
 
 
 def build_model(cfg: dict) -> Model:
@@ -213,7 +240,7 @@ def build_model(cfg: dict) -> Model:
           "p": rows[r_idx, y_idx]}
 
     y_mats = task.hidden_factor_matrices()
-    transitions = [combine_factors(fx, a, y_mats, n_y, n_x) for a in range(len(actions))]
+    transitions = [combine_factors(fx, a, task.hidden_joint[a], n_y, n_x) for a in range(len(actions))]
 
     reward = np.zeros((len(actions), n_x, n_y))
     for ai, a in enumerate(actions):
@@ -263,13 +290,10 @@ def config_from_description(text: str | None) -> dict | None:
     return validate(cfg)
 
 
-def combine_factors(fx: dict, a: int, y_mats: list[np.ndarray], n_y: int, n_x: int) -> Transition:
-    """Joint P(x', y' | x, y, a) = P(x' | x, y, a) * prod_k P(y'_k | a, y_k)."""
+def combine_factors(fx: dict, a: int, joint: np.ndarray, n_y: int, n_x: int) -> Transition:
+    """Joint P(x', y' | x, y, a) = P(x' | x, y, a) * P(y' | a, y)."""
     sel = fx["a"] == a
     x, y, x2, p = fx["x"][sel], fx["y"][sel], fx["x2"][sel], fx["p"][sel]
-    joint = np.ones((1, 1))
-    for m in y_mats:  # kron over variables in declaration order: last fastest
-        joint = np.kron(joint, m[a])
     rows, cols = np.nonzero(joint)
     # for each entry (x, y, x2, p), one output per nonzero y2 of joint[y]
     starts = np.searchsorted(rows, np.arange(n_y))
