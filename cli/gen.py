@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from momdp_gen import io, pomdpx_write
+from momdp_gen import io
 from momdp_gen.config import build_config
 from momdp_gen.errors import MomdpError, SolverError
 
@@ -52,6 +52,7 @@ def info(model, configs, variant, overrides):
         size = os.path.getsize(model) if os.path.isfile(model) else None
     where = f"{model}" if size is not None else "as POMDPX"
     if size is None:
+        from momdp_gen import pomdpx_write
         size = len(pomdpx_write.to_bytes(m))
     click.echo(f"name: {m.name}")
     click.echo(f"observable states: {m.n_x}")
@@ -267,7 +268,7 @@ class _model_file:
         m = io.load_model(self.model, self.overrides, self.variant)
         fd, self.tmp = tempfile.mkstemp(suffix=".pomdpx")
         os.close(fd)
-        pomdpx_write.write(m, self.tmp)
+        io.write_model(m, self.tmp, "pomdpx")
         return self.tmp
 
     def __exit__(self, *exc):

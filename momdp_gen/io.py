@@ -3,7 +3,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from . import pomdp_write, pomdpx_write
 from .config import build_config
 from .errors import MomdpError
 from .model import Model
@@ -39,5 +38,9 @@ def format_for(path, fmt: str | None) -> str:
 
 def write_model(model: Model, path, fmt: str | None = None) -> str:
     fmt = format_for(path, fmt)
-    (pomdp_write if fmt == "pomdp" else pomdpx_write).write(model, path)
+    if fmt == "pomdp":
+        from . import pomdp_write as writer
+    else:
+        from . import pomdpx_write as writer
+    writer.write(model, path)
     return fmt

@@ -6,11 +6,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from lxml import etree
 
 from .atomic import write_text
 from .errors import ParseError
-from .pomdpx_write import fmt
+from .numtext import fmt
 
 
 @dataclass
@@ -95,6 +94,7 @@ def _parse_rows(texts: list[str], n: int) -> np.ndarray | None:
 
 def read(path) -> Policy:
     """Read `Vector` and `SparseVector` entries; errors name the file and line."""
+    from lxml import etree  # only here: writing a policy needs no XML library
     path = Path(path)
     try:
         tree = etree.parse(str(path), etree.XMLParser(huge_tree=True, remove_comments=True))

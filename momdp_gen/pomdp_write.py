@@ -7,7 +7,7 @@ import numpy as np
 
 from .atomic import write_text
 from .model import Model
-from .pomdpx_write import fmt
+from .numtext import fmt
 
 SEP = "__"
 

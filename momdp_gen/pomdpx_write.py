@@ -16,14 +16,7 @@ from lxml import etree
 from .atomic import write_bytes
 from .errors import ModelError
 from .model import Model, Var, joint_names
-
-
-def fmt(p: float) -> str:
-    """Shortest text that reads back as the same float (so rows sum to 1 within 1e-12)."""
-    s = repr(float(p))
-    if s.endswith(".0"):
-        s = s[:-2]
-    return "0" if s == "-0" else s
+from .numtext import fmt
 
 
 def _join(values) -> str:

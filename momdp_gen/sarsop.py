@@ -14,6 +14,7 @@ initial belief is below the precision, at the timeout, or on Ctrl-C.
 from __future__ import annotations
 
 import math
+import random
 import time
 from dataclasses import dataclass
 
@@ -68,7 +69,7 @@ class Dynamics:
         lo, hi = self.starts[a][x], self.starts[a][x + 1]
         ys, x2s, y2s, ps = t.y[lo:hi], t.x2[lo:hi], t.y2[lo:hi], t.p[lo:hi]
         out = []
-        for x2 in np.unique(x2s):
+        for x2 in sorted(set(x2s.tolist())):  # not np.unique: it loads numpy.ma (8 ms at start-up)
             sel = x2s == x2
             for o in range(m.n_o):
                 w = ps[sel] if m.obs is None else ps[sel] * m.obs[a, x2, y2s[sel], o]
@@ -149,7 +150,7 @@ class Sarsop:
         self.eps = precision
         self.timeout = timeout
         self.progress = progress  # callable(str) or None
-        self.rng = np.random.default_rng(seed)
+        self.rng = random.Random(seed)  # Python's: numpy.random costs 10 ms of start-up
         self.max_depth = max_depth
         self.dyn = Dynamics(model)
         self.backups = 0
@@ -343,7 +344,7 @@ class Sarsop:
             if len(pool) <= 1:
                 continue
             beliefs = np.array([n.b for n in ns])
-            keep = np.unique(np.argmax(beliefs @ pool.T, axis=1))
+            keep = np.flatnonzero(np.bincount(np.argmax(beliefs @ pool.T, axis=1), minlength=len(pool)))
             if len(keep) < len(pool):
                 self.alphas[x] = pool[keep]
                 self.alpha_act[x] = self.alpha_act[x][keep]
@@ -389,7 +390,7 @@ class Sarsop:
             scores = np.array([p * (self.ub(c) - self.lb(c) - next_thresh)
                                for _, p, c in kids])
             ties = np.flatnonzero(scores >= scores.max() - 1e-12)
-            k = int(ties[0] if len(ties) == 1 else self.rng.choice(ties))  # the seed breaks ties
+            k = int(ties[0] if len(ties) == 1 else self.rng.choice(ties.tolist()))  # the seed breaks ties
             _, pk, child = kids[k]
             r = float(self.m.reward[a, n.x, :] @ n.b)
             sl = sum(p * self.lb(c) for i, (_, p, c) in enumerate(kids) if i != k)
