@@ -59,12 +59,23 @@ def native_cli(overrides, tmp: Path) -> float:
     return time.perf_counter() - t0
 
 
+def startup_floor() -> float:
+    """Median wall-clock of a process that only imports numpy: what no native solve can go under."""
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "import numpy"], check=True)
+        times.append(time.perf_counter() - t0)
+    return sorted(times)[2]
+
+
 def native_solve(model, overrides=(), timeout=None):
     return child(f"""
 from momdp_gen import io, sarsop
+t1 = time.perf_counter()
 m = io.load_model({str(model)!r}, {list(overrides)!r})
 r = sarsop.solve(m, 1e-3, {timeout!r})
-extra = dict(lower=r.lower, upper=r.upper)
+extra = dict(lower=r.lower, upper=r.upper, work=time.perf_counter() - t1)
 """)
 
 
@@ -79,7 +90,8 @@ def appl_solve(binary, model, timeout=None):
     sys.path.insert(0, str(ROOT))
     from external.appl import parse_output
     run = parse_output(out.stdout)
-    return {"seconds": secs, "lower": run.lower, "load": run.load_seconds}
+    solve = run.rows[-1].time if run.rows else 0.0
+    return {"seconds": secs, "lower": run.lower, "load": run.load_seconds, "work": (run.load_seconds or 0) + solve}
 
 
 def main():
@@ -113,8 +125,11 @@ def main():
                 f = tmp / "m.pomdpx"
                 gen(ov, f)
                 a = appl_solve(binary, f)
-                line += f"   APPL {a['seconds']:7.2f} s  LB {a['lower']:.4f}  ratio native/APPL {r['seconds'] / a['seconds']:.2f}"
+                line += (f"   APPL {a['seconds']:7.2f} s  LB {a['lower']:.4f}  ratio native/APPL "
+                         f"{r['seconds'] / a['seconds']:.2f}   (after start-up: native build+solve "
+                         f"{r['work']:.3f} s, APPL's reported load+solve {a['work']:.2f} s)")
             print(line)
+        print(f"  start-up floor: `python -c 'import numpy'` takes {startup_floor():.2f} s here")
         rs = SHARED / "appl/models/RockSample_7_8.pomdpx"
         r = native_solve(rs, timeout=60)
         line = f"  RockSample_7_8 60 s  native LB {r['lower']:.3f}"
