@@ -24,6 +24,7 @@ from .model import Model
 from .policy import Policy
 
 DENSE_LIMIT = 64  # hidden sizes up to this use dense per-branch matrices
+TRIAL_IMPROVEMENT = 0.5  # a trial's target: this fraction of the gap at the initial belief (APPL's default)
 
 
 @dataclass
@@ -358,8 +359,11 @@ class Sarsop:
 
     def trial(self):
         """One SARSOP sample from the initial belief, then backups along the path."""
-        g, eps = self.g, self.eps
+        g = self.g
         lb, ub = self.root_bounds()
+        # Each trial aims at a fraction of the current gap, not at the final precision,
+        # as APPL does: deep trials toward a tiny target waste backups early on.
+        eps = TRIAL_IMPROVEMENT * (ub - lb)
         L, U = lb, lb + eps
         # the initial x is a chance node without reward or discount
         if len(self.roots) == 1:
