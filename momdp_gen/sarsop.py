@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import random
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -113,7 +113,7 @@ class Node:
 
     x: int
     b: np.ndarray
-    children: list | None = None  # per action: list of (branch, prob, Node)
+    children: list | None = field(default=None, repr=False)  # per action: list of (branch, prob, Node)
     l_val: float = -np.inf
     l_idx: int = 0
     l_seen: int = 0
@@ -201,6 +201,7 @@ class Sarsop:
         self.pt_inv = [np.zeros((0, n_y)) for _ in range(n_x)]  # 1 / point, inf off its support
         self.pt_val = [np.zeros(0) for _ in range(n_x)]
         self.pt_gap = [np.zeros(0) for _ in range(n_x)]  # value - corner . point
+        self.pts_next_prune = np.zeros(n_x, dtype=np.int64)  # prune points again above this many
 
     def _fib(self, v_mdp, r, mats, iters, tol, budget=2e8):
         """Fast informed bound, started from the MDP value: every iterate is a valid upper
@@ -323,23 +324,31 @@ class Sarsop:
         old_u = self.ub(n)
         if new_u < old_u - 1e-10:
             gain = max(gain, old_u - new_u)
-            supp = np.flatnonzero(b > 0)
-            if len(supp) == 1:
-                self.corner[x, supp[0]] = min(self.corner[x, supp[0]], new_u)
-                self.u_ver[x] += 1
-                self.pt_gap[x] = self.pt_val[x] - self.pts[x] @ self.corner[x]
-            else:
-                inv = np.full(len(b), np.inf)
-                inv[supp] = 1.0 / b[supp]
-                self.pts[x] = np.vstack([self.pts[x], b])
-                self.pt_inv[x] = np.vstack([self.pt_inv[x], inv])
-                self.pt_val[x] = np.append(self.pt_val[x], new_u)
-                self.pt_gap[x] = np.append(self.pt_gap[x], new_u - float(b @ self.corner[x]))
+            self.add_point(x, b, new_u)
         self.backups += 1
         return gain
 
+    def add_point(self, x: int, b: np.ndarray, value: float):
+        """A new upper-bound value at b: a corner value when b is a corner, else a point."""
+        supp = np.flatnonzero(b > 0)
+        if len(supp) == 1:
+            self.corner[x, supp[0]] = min(self.corner[x, supp[0]], value)
+            self.u_ver[x] += 1
+            self.pt_gap[x] = self.pt_val[x] - self.pts[x] @ self.corner[x]
+        else:
+            inv = np.full(len(b), np.inf)
+            inv[supp] = 1.0 / b[supp]
+            self.pts[x] = np.vstack([self.pts[x], b])
+            self.pt_inv[x] = np.vstack([self.pt_inv[x], inv])
+            self.pt_val[x] = np.append(self.pt_val[x], value)
+            self.pt_gap[x] = np.append(self.pt_gap[x], value - float(b @ self.corner[x]))
+
     def prune(self):
-        """Keep, per x with tree nodes, the vectors that are best at some node belief."""
+        """Keep, per x with tree nodes, the vectors that are best at some node belief, and
+        the upper-bound points that are below the sawtooth of the others."""
+        for x in range(self.m.n_x):
+            if len(self.pts[x]) > self.pts_next_prune[x]:
+                self.prune_points(x)
         for x, ns in self.nodes_at.items():
             pool = self.alphas[x]
             if len(pool) <= 1:
@@ -350,6 +359,28 @@ class Sarsop:
                 self.alphas[x] = pool[keep]
                 self.alpha_act[x] = self.alpha_act[x][keep]
                 self.l_ver[x] += 1
+
+    def prune_points(self, x: int):
+        """Drop, one by one, each point whose value the remaining points' sawtooth already
+        gives at its belief (as ZMDP and APPL do). Fewer points only raise the sawtooth, so
+        it stays an upper bound; nodes keep their cached values, which are no looser."""
+        pts, inv, gap, c = self.pts[x], self.pt_inv[x], self.pt_gap[x], self.corner[x]
+        keep = np.ones(len(pts), dtype=bool)
+        for i in range(len(pts)):
+            keep[i] = False
+            b = pts[i]
+            others = np.fmin.reduce(inv[keep] * b, axis=1) * gap[keep]
+            below = float(c @ b) + min(0.0, float(others.min()) if len(others) else 0.0)
+            keep[i] = self.pt_val[x][i] < below - 1e-10
+        if not keep.all():
+            # a node that had seen the first s points has now seen the kept ones among them
+            seen_map = np.concatenate([[0], np.cumsum(keep)])
+            for n in self.nodes_at.get(x, ()):
+                if n.u_ver == self.u_ver[x]:
+                    n.u_seen = int(seen_map[n.u_seen])
+            self.pts[x], self.pt_inv[x] = pts[keep], inv[keep]
+            self.pt_val[x], self.pt_gap[x] = self.pt_val[x][keep], gap[keep]
+        self.pts_next_prune[x] = max(len(self.pts[x]) + 50, int(len(self.pts[x]) * 1.5))
 
     # --- search -------------------------------------------------------------------
     def root_bounds(self):

@@ -5,7 +5,7 @@ import pytest
 from conftest import APPL_MODELS, EXPECTED, VARIANTS, needs_appl, real_pomdpsol
 
 from momdp_gen import policy as pol
-from momdp_gen import pomdp_write, pomdpx_read, pomdpx_write, sarsop
+from momdp_gen import pomdp_read, pomdp_write, pomdpx_read, pomdpx_write, sarsop
 from momdp_gen.executor import Executor
 
 
@@ -34,6 +34,47 @@ def test_bounds_are_valid_throughout():
         assert float(v[3]) <= float(v[4]) + 1e-9
     b0 = m.initial[0]
     assert abs(r.policy.value(0, b0) - r.lower) < 1e-9
+
+
+def _sawtooth(corner, pts, vals, b):
+    """The sawtooth upper bound at b, straight from its definition."""
+    best = float(corner @ b)
+    for p, v in zip(pts, vals):
+        supp = p > 0
+        ratio = float(np.min(b[supp] / p[supp]))
+        best = min(best, float(corner @ b) + (v - float(corner @ p)) * ratio)
+    return best
+
+
+def test_pruning_upper_bound_points_keeps_a_valid_bound():
+    """Points the others already imply at their belief go; the sawtooth can only rise, and
+    the nodes' cached bounds (which are no looser) still update with later points."""
+    m = pomdp_read.read(APPL_MODELS / "Hallway.pomdp")
+    s = sarsop.Sarsop(m, 1e-3, timeout=1.5)
+    s.prune_points = lambda x: None  # let points pile up during the solve
+    s.solve()
+    del s.prune_points
+    with np.errstate(invalid="ignore"):  # as in solve: 0 * inf off a point's support
+        pts, vals, c = s.pts[0].copy(), s.pt_val[0].copy(), s.corner[0]
+        nodes = s.nodes_at[0][::50]
+        before = [_sawtooth(c, pts, vals, n.b) for n in nodes]
+        cached = [s.ub(n) for n in nodes]
+        s.prune_points(0)
+        kept, kept_vals = s.pts[0], s.pt_val[0]
+        assert 0 < len(kept) < len(pts)
+        kept_rows = {p.tobytes() for p in kept}
+        for p, v in zip(pts, vals):
+            if p.tobytes() not in kept_rows:
+                assert v >= _sawtooth(c, kept, kept_vals, p) - 1e-9
+        for n, b_all, u in zip(nodes, before, cached):
+            assert abs(u - b_all) < 1e-9
+            assert _sawtooth(c, kept, kept_vals, n.b) >= b_all - 1e-9
+            assert abs(s.ub(n) - u) < 1e-12  # the cache survives the compaction
+        # a point added after the pruning reaches the cached nodes
+        for n in nodes[:3]:
+            new_u = s.ub(n) - 0.01
+            s.add_point(0, n.b, new_u)
+            assert abs(s.ub(n) - new_u) < 1e-9
 
 
 def test_timeout_stops(paper_models):
