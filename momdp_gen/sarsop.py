@@ -195,8 +195,8 @@ class Sarsop:
             if done:
                 break
         self.corner = self._fib(v, r, mats, iters, tol).reshape(n_x, n_y).copy()
-        self.u_ver = np.zeros(n_x, dtype=np.int64)  # bumped when a corner value changes
-        self.l_ver = np.zeros(n_x, dtype=np.int64)  # bumped when vectors are pruned
+        self.u_ver = [0] * n_x  # bumped when a corner value changes
+        self.l_ver = [0] * n_x  # bumped when vectors are pruned
         self.pts = [np.zeros((0, n_y)) for _ in range(n_x)]
         self.pt_inv = [np.zeros((0, n_y)) for _ in range(n_x)]  # 1 / point, inf off its support
         self.pt_val = [np.zeros(0) for _ in range(n_x)]
@@ -237,12 +237,12 @@ class Sarsop:
     # --- bound evaluation (incremental, per node) ----------------------------------
     def lb(self, n: Node) -> float:
         """max over the alpha vectors at x of alpha . b; `n.l_idx` is the argmax."""
-        pool = self.alphas[n.x]
-        if n.l_ver != self.l_ver[n.x]:
-            n.l_val, n.l_idx, n.l_seen, n.l_ver = -np.inf, 0, 0, self.l_ver[n.x]
+        pool, ver = self.alphas[n.x], self.l_ver[n.x]
+        if n.l_ver != ver:
+            n.l_val, n.l_idx, n.l_seen, n.l_ver = -np.inf, 0, 0, ver
         if n.l_seen < len(pool):
             vals = pool[n.l_seen:] @ n.b
-            k = int(np.argmax(vals))
+            k = int(vals.argmax())
             if vals[k] > n.l_val:
                 n.l_val, n.l_idx = float(vals[k]), n.l_seen + k
             n.l_seen = len(pool)
@@ -250,15 +250,16 @@ class Sarsop:
 
     def ub(self, n: Node) -> float:
         """Sawtooth over the corner values and the points at x."""
-        x, b = n.x, n.b
-        c = self.corner[x]
-        if n.u_ver != self.u_ver[x]:
-            n.u_val, n.u_seen, n.u_ver = float(c @ b), 0, self.u_ver[x]
+        x, b, ver = n.x, n.b, self.u_ver[n.x]
+        if n.u_ver != ver:
+            n.u_val, n.u_seen, n.u_ver = float(self.corner[x] @ b), 0, ver
         k = len(self.pts[x])
         if n.u_seen < k:
             # min over the point's support of b / point; fmin skips the 0 * inf (off support)
             ratio = np.fmin.reduce(self.pt_inv[x][n.u_seen:] * b, axis=1)
-            n.u_val = min(n.u_val, float(c @ b) + float(np.min(self.pt_gap[x][n.u_seen:] * ratio)))
+            best = float((self.pt_gap[x][n.u_seen:] * ratio).min())
+            if best < 0:
+                n.u_val = min(n.u_val, float(self.corner[x] @ b) + best)
             n.u_seen = k
         return n.u_val
 
