@@ -48,15 +48,19 @@ extra = dict(states=m.n_states)
 """)
 
 
-def native_cli(overrides, tmp: Path) -> float:
-    """Wall-clock seconds of the whole `momdp-gen solve` process, as APPL's is timed."""
+def native_cli(overrides, tmp: Path, repeat: int = 1) -> float:
+    """Wall-clock seconds of the whole `momdp-gen solve` process, as APPL's is timed
+    (the median of `repeat` runs)."""
     cmd = [str(Path(sys.executable).with_name("momdp-gen")), "solve", "paper", "--solver", "native", "--quiet",
            "-o", str(tmp / "n.policy")]
     for o in overrides:
         cmd += ["--set", o] if not o.startswith("variant=") else ["--variant", o.split("=", 1)[1]]
-    t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, capture_output=True)
-    return time.perf_counter() - t0
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True)
+        times.append(time.perf_counter() - t0)
+    return sorted(times)[len(times) // 2]
 
 
 def startup_floor() -> float:
@@ -79,14 +83,18 @@ extra = dict(lower=r.lower, upper=r.upper, work=time.perf_counter() - t1)
 """)
 
 
-def appl_solve(binary, model, timeout=None):
+def appl_solve(binary, model, timeout=None, repeat: int = 1):
+    """APPL's whole process (the median of `repeat` runs), its bound and its own timings."""
     cmd = [binary, str(model), "--precision", "1e-3", "-o", "b.policy"]
     if timeout:
         cmd += ["--timeout", str(timeout)]
+    times = []
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        out = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
-        secs = time.perf_counter() - t0
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            out = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
+            times.append(time.perf_counter() - t0)
+    secs = sorted(times)[len(times) // 2]
     sys.path.insert(0, str(ROOT))
     from external.appl import parse_output
     run = parse_output(out.stdout)
@@ -119,12 +127,13 @@ def main():
         for label, ov in (("paper k=1", ["variant=compliance"]), ("paper k=3", ["variant=compliance", "history=3"]),
                           ("full k=4 p=19", BIG)):
             r = native_solve("paper", ov)
-            r["seconds"] = native_cli(ov, tmp)
+            repeat = 1 if ov is BIG else 7  # short runs: the median of several
+            r["seconds"] = native_cli(ov, tmp, repeat)
             line = f"  {label:<18} native {r['seconds']:7.2f} s  LB {r['lower']:.4f}"
             if binary:
                 f = tmp / "m.pomdpx"
                 gen(ov, f)
-                a = appl_solve(binary, f)
+                a = appl_solve(binary, f, repeat=repeat)
                 line += (f"   APPL {a['seconds']:7.2f} s  LB {a['lower']:.4f}  ratio native/APPL "
                          f"{r['seconds'] / a['seconds']:.2f}   (after start-up: native build+solve "
                          f"{r['work']:.3f} s, APPL's reported load+solve {a['work']:.2f} s)")
@@ -135,6 +144,13 @@ def main():
         line = f"  RockSample_7_8 60 s  native LB {r['lower']:.3f}"
         if binary:
             a = appl_solve(binary, rs, timeout=60)
+            line += f"   APPL LB {a['lower']:.3f}  ratio {r['lower'] / a['lower']:.3f}"
+        print(line)
+        hw = SHARED / "appl/models/Hallway.pomdp"
+        r = native_solve(hw, timeout=15)
+        line = f"  Hallway 15 s (flat, 21 observations; no target)  native LB {r['lower']:.3f}"
+        if binary:
+            a = appl_solve(binary, hw, timeout=15)
             line += f"   APPL LB {a['lower']:.3f}  ratio {r['lower'] / a['lower']:.3f}"
         print(line)
         if not binary:

@@ -4,12 +4,14 @@ Beliefs are over Y only, at a known x (as APPL does). The lower bound is a set o
 alpha vectors per x, started from blind policies; the upper bound is the sawtooth
 over belief points per x, started from the fast informed bound. Trials descend
 the belief tree toward optimally reachable beliefs (upper-bound action, largest
-weighted excess gap) and stop with SARSOP's targets; the beliefs of the path are
-backed up on the way back, each once, and beliefs met more than once in a trial
-(a cycle) are backed up together until they settle. Vectors that are best at no
-belief of the tree are pruned. Each node caches its bounds and brings them up to
-date with only the vectors and points added since. It stops when the gap at the
-initial belief is below the precision, at the timeout, or on Ctrl-C.
+weighted excess gap) and stop with SARSOP's targets, each trial aiming at half the
+current gap at the initial belief (as APPL); the beliefs of the path are backed up
+on the way back, each once, and beliefs met more than once in a trial (a cycle) are
+backed up together until they settle. Vectors that are best at no belief of the
+tree are pruned, and so are points the other points already imply. Each node
+caches its bounds and brings them up to date with only the vectors and points
+added since. It stops when the gap at the initial belief is below the precision,
+at the timeout, or on Ctrl-C.
 """
 from __future__ import annotations
 
