@@ -139,20 +139,15 @@ def main():
                          f"{r['work']:.3f} s, APPL's reported load+solve {a['work']:.2f} s)")
             print(line)
         print(f"  start-up floor: `python -c 'import numpy'` takes {startup_floor():.2f} s here")
-        rs = SHARED / "appl/models/RockSample_7_8.pomdpx"
-        r = native_solve(rs, timeout=60)
-        line = f"  RockSample_7_8 60 s  native LB {r['lower']:.3f}"
-        if binary:
-            a = appl_solve(binary, rs, timeout=60)
-            line += f"   APPL LB {a['lower']:.3f}  ratio {r['lower'] / a['lower']:.3f}"
-        print(line)
-        hw = SHARED / "appl/models/Hallway.pomdp"
-        r = native_solve(hw, timeout=15)
-        line = f"  Hallway 15 s (flat, 21 observations; no target)  native LB {r['lower']:.3f}"
-        if binary:
-            a = appl_solve(binary, hw, timeout=15)
-            line += f"   APPL LB {a['lower']:.3f}  ratio {r['lower'] / a['lower']:.3f}"
-        print(line)
+        for label, name, secs in (("RockSample_7_8 60 s", "RockSample_7_8.pomdpx", 60),
+                                  ("Hallway 15 s (flat, 21 observations; no target)", "Hallway.pomdp", 15)):
+            model = SHARED / "appl/models" / name
+            r = native_solve(model, timeout=secs)
+            line = f"  {label}  native LB {r['lower']:.3f}"
+            if binary:
+                a = appl_solve(binary, model, timeout=secs)
+                line += f"   APPL LB {a['lower']:.3f}  ratio {r['lower'] / a['lower']:.3f}"
+            print(line)
         if not binary:
             print("  (no pomdpsol found: APPL columns left out; set MOMDP_POMDPSOL to compare)")
         policies_and_execution(tmp)
