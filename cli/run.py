@@ -44,6 +44,7 @@ def _hidden(text: str) -> dict:
 
 
 @click.group()
+@click.version_option(package_name="momdp-gen")
 def main():
     """Run a policy: simulate, study, interactive, serve, figure."""
 

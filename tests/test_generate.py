@@ -149,3 +149,10 @@ def test_cli_config_file_and_info(tmp_path):
     bad.write_text("variant = \n")
     r = subprocess.run([sys.executable, "-m", "cli.gen", "info", "--config", str(bad)], capture_output=True, text=True)
     assert r.returncode == 2 and str(bad) in r.stderr and "Traceback" not in r.stderr
+
+
+def test_both_commands_report_the_installed_version():
+    from importlib.metadata import version
+    for module in ("cli.gen", "cli.run"):
+        r = subprocess.run([sys.executable, "-m", module, "--version"], capture_output=True, text=True)
+        assert r.returncode == 0 and r.stdout.strip().endswith(f"version {version('momdp-gen')}")
