@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import random
+import signal
 import time
 from dataclasses import dataclass, field
 
@@ -459,10 +460,27 @@ class Sarsop:
         self.trials += 1
 
     def solve(self) -> Result:
-        with np.errstate(invalid="ignore"):  # 0 * inf in the sawtooth: skipped by fmin
-            return self._solve()
+        """Ctrl-C (SIGINT) ends the solve after the trial under way, as APPL does, and the
+        policy so far is still returned; a second Ctrl-C aborts. Deferring the signal
+        keeps it from landing half-way through an update of the bounds."""
+        interrupted = []
 
-    def _solve(self) -> Result:
+        def on_sigint(signum, frame):
+            if interrupted:
+                raise KeyboardInterrupt
+            interrupted.append(signum)
+        try:
+            previous = signal.signal(signal.SIGINT, on_sigint)
+        except ValueError:  # not the main thread: Ctrl-C belongs to the caller
+            previous = None
+        try:
+            with np.errstate(invalid="ignore"):  # 0 * inf in the sawtooth: skipped by fmin
+                return self._solve(interrupted)
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGINT, previous)
+
+    def _solve(self, interrupted: list) -> Result:
         t0 = time.process_time()
         self._init_bounds()
         m = self.m
@@ -476,21 +494,21 @@ class Sarsop:
         say(_row(time.process_time() - t0, 0, 0, lb, ub, self.n_alphas(), len(self.nodes)))
         last_row = 0
         reason = "target precision reached"
-        try:
-            while ub - lb > self.eps:
-                if self.timeout is not None and time.process_time() - t0 >= self.timeout:
-                    reason = "Preset timeout reached"
-                    break
-                self.trial()
-                if self.trials % 20 == 0:
-                    self.prune()
-                lb, ub = self.root_bounds()
-                if self.backups - last_row >= 50:
-                    last_row = self.backups
-                    say(_row(time.process_time() - t0, self.trials, self.backups, lb, ub,
-                             self.n_alphas(), len(self.nodes)))
-        except KeyboardInterrupt:  # as APPL on SIGINT: stop, and still give the policy
-            reason = "interrupted (SIGINT)"
+        while ub - lb > self.eps:
+            if interrupted:
+                reason = "interrupted (SIGINT)"
+                break
+            if self.timeout is not None and time.process_time() - t0 >= self.timeout:
+                reason = "Preset timeout reached"
+                break
+            self.trial()
+            if self.trials % 20 == 0:
+                self.prune()
+            lb, ub = self.root_bounds()
+            if self.backups - last_row >= 50:
+                last_row = self.backups
+                say(_row(time.process_time() - t0, self.trials, self.backups, lb, ub,
+                         self.n_alphas(), len(self.nodes)))
         self.prune()
         lb, ub = self.root_bounds()
         elapsed = time.process_time() - t0

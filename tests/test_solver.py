@@ -174,6 +174,32 @@ def test_ctrl_c_still_writes_a_policy(tmp_path):
     assert pol.read(out).n_y == 256
 
 
+def test_sigint_is_deferred_to_the_end_of_a_trial():
+    """In-process: one SIGINT ends the solve with a policy, two abort it; the caller's
+    handler is back afterwards either way."""
+    import os
+    import signal
+    m = pomdpx_read.read(APPL_MODELS / "RockSample_7_8.pomdpx")
+    before = signal.getsignal(signal.SIGINT)
+
+    def interrupt(times):
+        sent = []
+
+        def progress(line):  # at the first progress row, as a user's Ctrl-C
+            if line.strip()[:1].isdigit() and not sent:
+                sent.append(times)
+                for _ in range(times):
+                    os.kill(os.getpid(), signal.SIGINT)
+        return progress
+    r = sarsop.solve(m, 1e-9, progress=interrupt(1))
+    assert r.reason == "interrupted (SIGINT)" and r.lower < r.upper
+    assert len(r.policy.actions) > 0
+    assert signal.getsignal(signal.SIGINT) is before
+    with pytest.raises(KeyboardInterrupt):
+        sarsop.solve(m, 1e-9, progress=interrupt(2))
+    assert signal.getsignal(signal.SIGINT) is before
+
+
 def _tool(name):
     import os
     path = os.path.join(os.path.dirname(real_pomdpsol()), name)
