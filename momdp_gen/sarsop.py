@@ -204,7 +204,8 @@ class Sarsop:
         self.pt_inv = [np.zeros((0, n_y)) for _ in range(n_x)]  # 1 / point, inf off its support
         self.pt_val = [np.zeros(0) for _ in range(n_x)]
         self.pt_gap = [np.zeros(0) for _ in range(n_x)]  # value - corner . point
-        self.pts_next_prune = np.zeros(n_x, dtype=np.int64)  # prune points again above this many
+        self.pts_next_prune = [0] * n_x  # prune points again above this many
+        self.alphas_next_prune = [0] * n_x  # and vectors
 
     def _fib(self, v_mdp, r, mats, iters, tol, budget=2e8):
         """Fast informed bound, started from the MDP value: every iterate is a valid upper
@@ -347,15 +348,16 @@ class Sarsop:
             self.pt_val[x] = np.append(self.pt_val[x], value)
             self.pt_gap[x] = np.append(self.pt_gap[x], value - float(b @ self.corner[x]))
 
-    def prune(self):
+    def prune(self, final: bool = False):
         """Keep, per x with tree nodes, the vectors that are best at some node belief, and
-        the upper-bound points that are below the sawtooth of the others."""
+        the upper-bound points that are below the sawtooth of the others. Each set is
+        pruned when it has grown by half since its last prune, and all at the end."""
         for x in range(self.m.n_x):
             if len(self.pts[x]) > self.pts_next_prune[x]:
                 self.prune_points(x)
         for x, ns in self.nodes_at.items():
             pool = self.alphas[x]
-            if len(pool) <= 1:
+            if len(pool) <= max(1, self.alphas_next_prune[x] if not final else 0):
                 continue
             beliefs = np.array([n.b for n in ns])
             keep = np.flatnonzero(np.bincount(np.argmax(beliefs @ pool.T, axis=1), minlength=len(pool)))
@@ -363,6 +365,8 @@ class Sarsop:
                 self.alphas[x] = pool[keep]
                 self.alpha_act[x] = self.alpha_act[x][keep]
                 self.l_ver[x] += 1
+            # a prune costs every node at x its cached bound: wait for the pool to grow again
+            self.alphas_next_prune[x] = max(len(keep) + 10, int(len(keep) * 1.5))
 
     def prune_points(self, x: int):
         """Drop, one by one, each point whose value the remaining points' sawtooth already
@@ -509,7 +513,7 @@ class Sarsop:
                 last_row = self.backups
                 say(_row(time.process_time() - t0, self.trials, self.backups, lb, ub,
                          self.n_alphas(), len(self.nodes)))
-        self.prune()
+        self.prune(final=True)
         lb, ub = self.root_bounds()
         elapsed = time.process_time() - t0
         say(RULE)
