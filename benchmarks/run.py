@@ -115,8 +115,12 @@ def main():
             print(f"  {label:<18} {r['states']:>7} states  {r['seconds']:6.2f} s  peak {r['peak_mb']:6.0f} MB  "
                   f"file {f.stat().st_size / 1e6:6.2f} MB")
         print("== reading (issue 3; target: faster than APPL's loading)")
+        flat = tmp / "RockSample_7_8.pomdp"  # the same model flat, 36 MB of Cassandra text
+        child(f"from momdp_gen import io\nio.write_model(io.load_model({str(SHARED / 'appl/models/RockSample_7_8.pomdpx')!r}), "
+              f"{str(flat)!r})\nextra = {{}}")
         for label, f in (("RockSample_7_8", SHARED / "appl/models/RockSample_7_8.pomdpx"),
-                         ("full k=4 p=19", tmp / "full_k=4_p=19.pomdpx")):
+                         ("full k=4 p=19", tmp / "full_k=4_p=19.pomdpx"),
+                         ("RockSample .pomdp", flat)):
             r = read(f)
             line = f"  {label:<18} read {r['seconds']:6.2f} s  peak {r['peak_mb']:6.0f} MB"
             if binary:

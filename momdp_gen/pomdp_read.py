@@ -15,6 +15,12 @@ TOL = 1e-5  # Cassandra's own tolerance
 TOKEN = re.compile(r":|[^\s:]+")
 KEYWORDS = {"discount", "values", "states", "actions", "observations", "start", "T", "O", "R"}
 NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*$")
+# A whole one-cell statement on one line (`T: a : s : s' p`, `O: a : s' : o p`,
+# `R: a : s : s' : o r`), the bulk of large files: read in runs, without tokens.
+_SLOT = r"[ \t]*([A-Za-z0-9_\-]+)[ \t]*"
+ONE_LINE = re.compile(r"[ \t]*([TOR])[ \t]*:" + _SLOT + ":" + _SLOT + ":" + _SLOT + "(?::" + _SLOT + ")?"
+                      r"[ \t]([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)[ \t]*$")
+RUN = "\x00run"  # the token that stands for a run of such lines
 
 
 def _is_number(tok: str) -> bool:
@@ -33,11 +39,41 @@ class _Reader:
         return ParseError(self.path, line, what)
 
     def tokens(self, text):
-        out = []
+        """(token, line) pairs; each run of consecutive one-line, one-cell statements of
+        one kind is a single RUN token, its lines kept in `self.runs`."""
+        out, self.runs, run = [], [], None
         for ln, line in enumerate(text.splitlines(), 1):
+            m = ONE_LINE.match(line) if line[:1] in "TOR \t" else None
+            if m and (m.group(1) == "R") == (m.group(5) is not None):
+                if run is None or run[0] != m.group(1):
+                    run = (m.group(1), ln, [])
+                    self.runs.append(run)
+                    out.append((RUN, ln))
+                run[2].append(m.groups()[1:])
+                continue
+            run = None
             line = line.split("#", 1)[0]
             out.extend((m.group(0), ln) for m in TOKEN.finditer(line))
         return out
+
+    def read_run(self, run):
+        """Cells of a run of one-line statements, resolved together (errors name the line)."""
+        kind, first, rows = run
+        slots_names = {"T": ["action", "state", "state"], "O": ["action", "state", "observation"],
+                       "R": ["action", "state", "state", "observation"]}[kind]
+        lists = {"action": self.actions, "state": self.states, "observation": self.obs}
+        cell = np.zeros(len(rows), dtype=np.int64)
+        for k, what in enumerate(slots_names):
+            names, lookup = lists[what], self.lookup[what]
+            idx = [lookup.get(row[k], -1) for row in rows]
+            for i in (i for i, v in enumerate(idx) if v < 0):  # numbers, or an error
+                tok = rows[i][k]
+                if not (tok.isdigit() and int(tok) < len(names)):
+                    raise self.err(first + i, f"{tok!r} is not a known {what}")
+                idx[i] = int(tok)
+            cell = cell * len(names) + np.array(idx, dtype=np.int64)
+        vals = np.array([row[-1] for row in rows], dtype=float)
+        return cell, vals, first + len(rows) - 1, "full"
 
     def read(self) -> Model:
         try:
@@ -53,8 +89,15 @@ class _Reader:
         self.states = self.actions = self.obs = None
         self.start = None
         t_cells, o_cells, r_cells = [], [], []
+        runs = iter(self.runs)
         while self.i < len(self.toks):
             tok, ln = self.toks[self.i]
+            if tok == RUN:
+                self.i += 1
+                self.need_preamble(ln)
+                run = next(runs)
+                {"T": t_cells, "O": o_cells, "R": r_cells}[run[0]].append(self.read_run(run))
+                continue
             if tok not in KEYWORDS:
                 raise self.err(ln, f"unexpected {tok!r}: expected a keyword "
                                    "(discount, values, states, actions, observations, start, T, O, R)")
@@ -109,7 +152,7 @@ class _Reader:
     def list_ends(self) -> bool:
         """True at the end of a list of names: end of file or the next statement's keyword."""
         tok, _ = self.peek()
-        return tok is None or (tok in KEYWORDS and self.i + 1 < len(self.toks)
+        return tok is None or tok == RUN or (tok in KEYWORDS and self.i + 1 < len(self.toks)
                                and self.toks[self.i + 1][0] in (":", "include", "exclude"))
 
     def read_names(self, ln, what):

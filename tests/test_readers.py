@@ -139,6 +139,51 @@ def test_cost_values_negate(tmp_path):
     assert np.allclose(pomdp_read.read(f).reward, -pomdp_read.read(APPL_MODELS / "Tiger.pomdp").reward)
 
 
+ONE_LINE_MODEL = """discount: 0.9
+values: reward
+states: s0 s1
+actions: a0 a1
+observations: o0 o1
+start: uniform
+T: * : * : * 0.5
+T: a0 : s0 : s0 1.0
+T: a0 : s0 : s1 0
+T : a0:1:1 1
+T: a0 : 1 : 0 0
+T: a1 : s0 : s0 1.0
+T: a1 : s0 : s1 0.0
+O: * : * : * 0.5
+O: a1 : s1 : o0 0.9
+O: a1 : s1 : o1 0.1
+R: * : * : * : * 0
+R: a0 : s0 : s0 : o0 5
+T: a1 : s0
+0.2 0.8
+"""
+
+
+def test_one_line_statements_read_as_the_general_grammar(tmp_path):
+    """Runs of one-line statements (read without tokens) mixed with the general forms:
+    the same model as when every line goes through the general reader, later wins."""
+    fast, slow = tmp_path / "fast.pomdp", tmp_path / "slow.pomdp"
+    fast.write_text(ONE_LINE_MODEL)
+    slow.write_text("".join(line + "  # every line through the tokens\n" for line in ONE_LINE_MODEL.splitlines()))
+    a, b = pomdp_read.read(fast), pomdp_read.read(slow)
+    assert_same_flat(a, b)
+    assert np.array_equal(a.reward, b.reward) and np.array_equal(a.obs, b.obs)
+    t = {(ai, int(y), int(y2)): float(p) for ai, tr in enumerate(a.transitions) for y, y2, p in zip(tr.y, tr.y2, tr.p)}
+    assert t == {(0, 0, 0): 1.0, (0, 1, 1): 1.0, (1, 0, 0): 0.2, (1, 0, 1): 0.8, (1, 1, 0): 0.5, (1, 1, 1): 0.5}
+    assert np.allclose(a.obs[1, 0, 1], [0.9, 0.1])
+    assert a.reward[0, 0, 0] == pytest.approx(2.5)  # T 1 x O 0.5 x R 5
+
+
+def test_one_line_statement_error_names_its_line(tmp_path):
+    f = tmp_path / "bad.pomdp"
+    f.write_text(ONE_LINE_MODEL.replace("T: a0 : 1 : 0 0", "T: a0 : 1 : s7 0"))
+    with pytest.raises(MomdpError, match=r"bad.pomdp:11: 's7' is not a known state"):
+        pomdp_read.read(f)
+
+
 @pytest.mark.parametrize("start, expected", [
     ("start: uniform", [0.5, 0.5]), ("start: tiger-right", [0, 1]), ("start: 0.25 0.75", [0.25, 0.75]),
     ("start include: tiger-left", [1, 0]), ("start exclude: tiger-left", [0, 1])])
