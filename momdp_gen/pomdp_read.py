@@ -366,58 +366,74 @@ class _Reader:
         return cells[-1][2] if cells else None
 
     @staticmethod
-    def last_wins(cells):
-        if not cells:
-            return None
-        parts_i, parts_v, run_i, run_v = [], [], [], []
-        for c in cells:  # single cells are gathered in runs, keeping the statements' order
+    def stacked(cells):
+        """(index, value, statement number) arrays of all cells, in statement order."""
+        parts_i, parts_v, parts_k, run_i, run_v, run_k = [], [], [], [], [], []
+        for k, c in enumerate(cells):  # single cells are gathered in runs
             if c[3] == "one":
                 run_i.append(c[0])
                 run_v.append(c[1])
+                run_k.append(k)
                 continue
-            if run_i:
-                parts_i.append(np.array(run_i, dtype=np.int64))
-                parts_v.append(np.array(run_v))
-                run_i, run_v = [], []
             parts_i.append(c[0])
-            parts_v.append(c[1])
-        if run_i:
-            parts_i.append(np.array(run_i, dtype=np.int64))
-            parts_v.append(np.array(run_v))
-        idx = np.concatenate(parts_i)
-        val = np.concatenate(parts_v)
-        _, first = np.unique(idx[::-1], return_index=True)
-        keep = np.sort(len(idx) - 1 - first)
-        return idx[keep], val[keep]
+            parts_v.append(np.asarray(c[1], dtype=float))
+            parts_k.append(np.full(len(c[0]), k))
+        # the runs go after the arrays; order within each index is restored by the numbers
+        parts_i.append(np.array(run_i, dtype=np.int64))
+        parts_v.append(np.array(run_v, dtype=float))
+        parts_k.append(np.array(run_k, dtype=np.int64))
+        return np.concatenate(parts_i), np.concatenate(parts_v), np.concatenate(parts_k)
 
     @staticmethod
-    def expand_as(c, S, O):
-        cell, val, ln, _ = c
-        full = (cell[:, None] * (S * O) + np.arange(S * O)[None, :]).ravel()
-        return full, np.repeat(val, S * O), ln, "full"
+    def last_of(idx, val, when):
+        """For each index given, the value (and statement number) of its last statement."""
+        last = np.lexsort((when, idx))
+        keep = last[np.r_[idx[last][1:] != idx[last][:-1], True]]
+        return idx[keep], val[keep], when[keep]
+
+    def last_wins(self, cells):
+        if not cells:
+            return None
+        idx, val, _ = self.last_of(*self.stacked(cells))
+        return idx, val
 
     def rewards(self, r_cells, transitions, obs, S, A, O):
-        """Expected R(s, a) = sum over s', o of T O R(a, s, s', o)."""
+        """Expected R(a, s) = sum over s', o of T O R(a, s, s', o), where each cell's R
+        comes from the last statement that covers it. `R: a : s : * : * v` statements
+        (kind "as") set a base per (a, s); cells given after that base replace it where
+        they are, so nothing is ever expanded over (s', o)."""
         out = np.zeros((A, S))
         if not r_cells:
             return out
-        if all(c[3] == "as" for c in r_cells):
-            idx, val = self.last_wins(r_cells)
-            out.ravel()[idx] = val
+        idx, val, when = self.stacked(r_cells)
+        is_as = np.array([c[3] == "as" for c in r_cells])[when]
+        base_when = np.full(A * S, -1)
+        if is_as.any():
+            i, v, k = self.last_of(idx[is_as], val[is_as], when[is_as])
+            out.ravel()[i] = v
+            base_when[i] = k
+        if is_as.all():
             return out
-        if A * S * S * O > 5e7:
-            raise self.err(r_cells[0][2], "rewards that depend on the next state or observation "
-                                          "are supported only for models under 5e7 (a, s, s', o) cells")
-        r_cells = [self.expand_as(c, S, O) if c[3] == "as" else c for c in r_cells]
-        idx, val = self.last_wins(r_cells)
+        idx, val, when = self.last_of(idx[~is_as], val[~is_as], when[~is_as])
         a, rest = np.divmod(idx, S * S * O)
         s, rest = np.divmod(rest, S * O)
         s2, o = np.divmod(rest, O)
-        T = np.zeros((A, S, S))
-        for ai, t in enumerate(transitions):
-            T[ai, t.y, t.y2] = t.p
-        w = T[a, s, s2] * obs[a, 0, s2, o]
-        np.add.at(out, (a, s), w * val)
+        later = when > base_when[a * S + s]
+        a, s, s2, o, val = a[later], s[later], s2[later], o[later], val[later]
+        p = np.zeros(len(a))
+        for ai, t in enumerate(transitions):  # T(a, s, s'), looked up in the action's COO
+            sel = np.flatnonzero(a == ai)
+            if not len(sel) or not len(t.p):
+                continue
+            keys = t.y * S + t.y2
+            srt = np.argsort(keys, kind="stable")
+            keys, probs = keys[srt], t.p[srt]
+            want = s[sel] * S + s2[sel]
+            pos = np.minimum(np.searchsorted(keys, want), len(keys) - 1)
+            hit = keys[pos] == want
+            p[sel[hit]] = probs[pos[hit]]
+        w = p * obs[a, 0, s2, o]
+        np.add.at(out, (a, s), w * (val - out[a, s]))
         return out
 
 

@@ -184,6 +184,32 @@ def test_one_line_statement_error_names_its_line(tmp_path):
         pomdp_read.read(f)
 
 
+def test_rewards_on_next_state_and_observation_follow_statement_order(tmp_path):
+    """R(a, s) = sum T O R(a, s, s', o) with each cell's R from its last statement,
+    whether that is an (a, s) form or a single cell, given before or after it."""
+    statements = [("*", "*", "*", "*", 0), ("a1", "s1", "s1", "o1", 100), ("a0", "s0", "s1", "*", 10),
+                  ("a1", "*", "*", "*", 2), ("a1", "s0", "s0", "o0", 7), ("a0", "s1", "*", "*", 3)]
+    head = ONE_LINE_MODEL.split("R: *")[0]
+    f = tmp_path / "r.pomdp"
+    f.write_text(head + "".join(f"R: {a} : {s} : {s2} : {o} {v}\n" for a, s, s2, o, v in statements)
+                 + "T: a1 : s0\n0.2 0.8\n")
+    m = pomdp_read.read(f)
+    names = {"a": ["a0", "a1"], "s": ["s0", "s1"], "o": ["o0", "o1"]}
+    R = np.zeros((2, 2, 2, 2))  # the statements applied in order, cell by cell
+    for a, s, s2, o, v in statements:
+        pick = [range(2) if tok == "*" else [names[k].index(tok)] for tok, k in zip((a, s, s2, o), "asso")]
+        for cell in np.ndindex(2, 2, 2, 2):
+            if all(c in p for c, p in zip(cell, pick)):
+                R[cell] = v
+    T = np.zeros((2, 2, 2))
+    for ai, t in enumerate(m.transitions):
+        T[ai, t.y, t.y2] = t.p
+    O = m.obs[:, 0]  # (a, s', o)
+    expected = np.einsum("ast,ato,asto->as", T, O, R)
+    assert np.allclose(m.reward[:, 0, :], expected)
+    assert not np.allclose(expected, expected[0, 0])  # the statements do change the rewards
+
+
 @pytest.mark.parametrize("start, expected", [
     ("start: uniform", [0.5, 0.5]), ("start: tiger-right", [0, 1]), ("start: 0.25 0.75", [0.25, 0.75]),
     ("start include: tiger-left", [1, 0]), ("start exclude: tiger-left", [0, 1])])
