@@ -8,6 +8,7 @@ import networkx as nx
 import numpy as np
 
 from . import graph as gr
+from .sarsop import Dynamics
 
 
 def terminal_nodes(model, g):
@@ -18,7 +19,8 @@ def terminal_nodes(model, g):
 
 
 def audit(model, policy, max_depth: int = 60, other=None) -> dict:
-    g = gr.build(model, policy, max_depth=max_depth)
+    dyn = Dynamics(model)  # the successor branches, built once for the three views below
+    g = gr.build(model, policy, max_depth=max_depth, dyn=dyn)
     counts = {}
     for _, d in g.nodes(data=True):
         a = model.action_names[d["action"]]
@@ -37,13 +39,13 @@ def audit(model, policy, max_depth: int = 60, other=None) -> dict:
               "vectors_used": len(used), "value_bound": float(sum(
                   model.initial[x].sum() * policy.value(x, model.initial[x] / model.initial[x].sum())
                   for x in np.flatnonzero(model.initial.sum(axis=1) > 0)))}
-    fsc = gr.controller(model, policy, g)
+    fsc = gr.controller(model, policy, g, dyn)
     report["controller_nodes"] = fsc["nodes"]
     report["controller_value"] = fsc["value"]
     if model.meta.get("kind") == "table":
         report["human_types"] = human_types(model, g, max_depth)
     if other is not None:
-        report["differences"] = gr.compare(model, policy, other, g)
+        report["differences"] = gr.compare(model, policy, other, g, dyn)
     report["ok"] = not stuck
     return report
 

@@ -12,10 +12,11 @@ from .sarsop import Dynamics
 
 
 class Executor:
-    def __init__(self, model: Model, policy: Policy, lookahead: bool = False):
+    def __init__(self, model: Model, policy: Policy, lookahead: bool = False, dyn: Dynamics | None = None):
+        """`dyn`: the model's successor branches, when the caller already has them."""
         policy.check_against(model)
         self.m, self.policy, self.lookahead = model, policy, lookahead
-        self.dyn = Dynamics(model)
+        self.dyn = dyn or Dynamics(model)
         self.reset()
 
     def reset(self, x: int | None = None, belief=None):

@@ -14,8 +14,8 @@ from .executor import Executor
 
 
 def build(model, policy, max_depth: int = 50, min_prob: float = 0.0, lookahead: bool = False,
-          tol: float = 1e-9) -> nx.MultiDiGraph:
-    ex = Executor(model, policy, lookahead)
+          tol: float = 1e-9, dyn=None) -> nx.MultiDiGraph:
+    ex = Executor(model, policy, lookahead, dyn)
     g = nx.MultiDiGraph()
     keys = {}
 
@@ -204,12 +204,17 @@ def import_polgraph_dot(path) -> nx.MultiDiGraph:
     return g
 
 
-def controller(model, policy, g):
+def _dynamics(model, dyn):
+    """The model's successor branches: the caller's (built once for several views), or new."""
+    from .sarsop import Dynamics
+    return dyn or Dynamics(model)
+
+
+def controller(model, policy, g, dyn=None):
     """The finite-state-controller view: graph nodes merged by the alpha vector they use.
     Each controller node k keeps one successor per (x', o), taken at its first graph
     belief; its value is computed by policy evaluation (a linear solve over (k, y))."""
-    from .sarsop import Dynamics
-    dyn = Dynamics(model)
+    dyn = _dynamics(model, dyn)
     vec_of = {n: policy.best(d["x"], d["belief"])[0] for n, d in g.nodes(data=True)}
     seen_at = {}  # vector -> the belief it is followed from: its first graph node's
     for n in sorted(g.nodes):
@@ -263,11 +268,10 @@ def _dense(br, n_y):
     return m
 
 
-def compare(model, policy, other, g):
+def compare(model, policy, other, g, dyn=None):
     """Graph nodes (beliefs this policy reaches) where the other policy acts differently,
     leaving out states where the two actions do exactly the same (a goal, say)."""
-    from .sarsop import Dynamics
-    dyn = Dynamics(model)
+    dyn = _dynamics(model, dyn)
 
     def same(a1, a2, x):
         if not np.array_equal(model.reward[a1, x], model.reward[a2, x]):
