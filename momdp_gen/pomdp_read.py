@@ -21,6 +21,8 @@ _SLOT = r"[ \t]*([A-Za-z0-9_\-]+)[ \t]*"
 ONE_LINE = re.compile(r"[ \t]*([TOR])[ \t]*:" + _SLOT + ":" + _SLOT + ":" + _SLOT + "(?::" + _SLOT + ")?"
                       r"[ \t]([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)[ \t]*$")
 RUN = "\x00run"  # the token that stands for a run of such lines
+SLOTS = {"T": ["action", "state", "state"], "O": ["action", "state", "observation"],
+         "R": ["action", "state", "state", "observation"]}  # what each slot of a statement names
 
 
 def _is_number(tok: str) -> bool:
@@ -59,8 +61,7 @@ class _Reader:
     def read_run(self, run):
         """Cells of a run of one-line statements, resolved together (errors name the line)."""
         kind, first, rows = run
-        slots_names = {"T": ["action", "state", "state"], "O": ["action", "state", "observation"],
-                       "R": ["action", "state", "state", "observation"]}[kind]
+        slots_names = SLOTS[kind]
         lists = {"action": self.actions, "state": self.states, "observation": self.obs}
         cell = np.zeros(len(rows), dtype=np.int64)
         for k, what in enumerate(slots_names):
@@ -257,8 +258,7 @@ class _Reader:
     # --- T, O, R ------------------------------------------------------------------
     def read_function(self, kind, ln):
         """Cells (index arrays per slot, values) of one T/O/R statement, in order."""
-        slots_names = {"T": ["action", "state", "state"], "O": ["action", "state", "observation"],
-                       "R": ["action", "state", "state", "observation"]}[kind]
+        slots_names = SLOTS[kind]
         lists = {"action": self.actions, "state": self.states, "observation": self.obs}
         sets = []
         while len(sets) < len(slots_names):
