@@ -112,30 +112,35 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
         if binary is None and solver == "appl":
             raise SolverError(f"pomdpsol not found (give --pomdpsol PATH, set {appl.ENV}, or put it on PATH)")
     say = (lambda s: None) if quiet else (lambda s: click.echo(s, err=True))
+    live = sys.stderr.isatty() and not quiet  # one line redrawn on a terminal, lines otherwise
+
+    def show(row):
+        """The same progress display for both solvers, from rows of APPL's table."""
+        if quiet or row is None:
+            return
+        text = (f"  {row.time:8.2f}s  LB {row.lower:<10.6g} UB {row.upper:<10.6g} "
+                f"gap {row.gap:<10.4g} vectors {row.alphas}")
+        if live:
+            click.echo("\r" + text, err=True, nl=False)
+        else:
+            say(text)
     if binary:
         say(f"solver: APPL pomdpsol ({binary})")
-        src = model
-        live = sys.stderr.isatty() and not quiet  # one line redrawn on a terminal, lines otherwise
-
-        def show(row):
-            text = (f"  {row.time:8.2f}s  LB {row.lower:<10.6g} UB {row.upper:<10.6g} "
-                    f"gap {row.gap:<10.4g} vectors {row.alphas}")
-            if live:
-                click.echo("\r" + text, err=True, nl=False)
-            else:
-                say(text)
         with _model_file(model, variant, overrides) as path:
             run = appl.solve(binary, path, output, precision, timeout, on_row=show)
         if live:
             click.echo("", err=True)
         click.echo(f"{output}: APPL, {run.reason or 'finished'}, value in "
-                   f"[{run.lower:.6g}, {run.upper:.6g}] at the initial belief ({src})")
+                   f"[{run.lower:.6g}, {run.upper:.6g}] at the initial belief ({model})")
         return
     from momdp_gen import policy as pol
     from momdp_gen import sarsop
     say("solver: native SARSOP (momdp-gen)")
     m = io.load_model(model, overrides, variant)
-    res = sarsop.solve(m, precision, timeout, progress=say, seed=seed)
+    table = appl.ApplRun()  # the native solver prints APPL's table; it is read back the same way
+    res = sarsop.solve(m, precision, timeout, progress=lambda line: show(appl.parse_line(table, line)), seed=seed)
+    if live:
+        click.echo("", err=True)
     pol.write(res.policy, output)
     click.echo(f"{output}: native, {res.reason}, value in [{res.lower:.6g}, {res.upper:.6g}] "
                f"at the initial belief, {len(res.policy.actions)} vectors, {res.seconds:.2f}s")

@@ -96,6 +96,22 @@ def test_cli_auto_says_which_solver(tmp_path):
     assert r.returncode == 2 and "pomdpsol not found" in r.stderr
 
 
+def test_both_solvers_show_the_same_progress_display(tmp_path):
+    """Progress lines of `momdp-gen solve` have one form whichever solver runs, and the
+    last one is the bound the summary reports."""
+    import re
+    line = re.compile(r"^ +[\d.]+s  LB \S+ +UB \S+ +gap \S+ +vectors \d+$")
+    env = dict(os.environ, MOMDP_POMDPSOL=fake(tmp_path, APPL_OUT / "tiger.sol.out", APPL_OUT / "tiger.policy"))
+    for solver in ("appl", "native"):
+        r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", str(APPL_MODELS / "Tiger.pomdpx"),
+                            "--solver", solver, "-o", str(tmp_path / f"{solver}.policy")],
+                           capture_output=True, text=True, env=env)
+        assert r.returncode == 0, r.stderr
+        rows = [ln for ln in r.stderr.splitlines() if "LB" in ln]
+        assert len(rows) >= 2 and all(line.match(ln) for ln in rows), r.stderr
+        assert f"[{rows[-1].split()[2]}," in r.stdout  # the final LB, as the summary says
+
+
 @needs_appl
 def test_real_pomdpsol_through_adapter(tmp_path):
     run = appl.solve(real_pomdpsol(), APPL_MODELS / "Tiger.pomdpx", tmp_path / "t.policy", precision=1e-3)
