@@ -3,6 +3,7 @@ T/O/R in entry, row and matrix forms, `*` wildcards, `values: cost`). The model
 is flat: one hidden state variable, one observation variable, no observable x."""
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
@@ -74,6 +75,9 @@ class _Reader:
                 idx[i] = int(tok)
             cell = cell * len(names) + np.array(idx, dtype=np.int64)
         vals = np.array([row[-1] for row in rows], dtype=float)
+        bad = np.flatnonzero(~np.isfinite(vals))
+        if len(bad):
+            raise self.err(first + int(bad[0]), f"{rows[bad[0]][-1]!r} is not a finite number")
         return cell, vals, first + len(rows) - 1, "full"
 
     def read(self) -> Model:
@@ -189,7 +193,10 @@ class _Reader:
             tok, l2 = self.peek()
             if tok is None or not _is_number(tok):
                 break
-            vals.append(float(tok))
+            v = float(tok)
+            if not math.isfinite(v):
+                raise self.err(l2, f"{tok!r} is not a finite number")
+            vals.append(v)
             self.i += 1
         return vals
 
