@@ -10,6 +10,24 @@ import click
 from momdp_gen.errors import MomdpError
 
 
+class Commands(click.Group):
+    """A command group whose usage errors (a missing option, a bad value) are one line,
+    `error: ...`, as every other error of the tools, with exit status 2."""
+
+    def main(self, args=None, prog_name=None, **extra):
+        extra.pop("standalone_mode", None)
+        try:
+            return super().main(args, prog_name, standalone_mode=False, **extra)
+        except click.ClickException as err:
+            ctx = getattr(err, "ctx", None)
+            hint = f" (see {ctx.command_path} --help)" if isinstance(err, click.UsageError) and ctx else ""
+            click.echo(f"error: {err.format_message()}{hint}", err=True)
+            sys.exit(err.exit_code)
+        except click.Abort:
+            click.echo("interrupted", err=True)
+            sys.exit(130)
+
+
 def friendly(fn):
     """Turn library errors into `error: ...` on stderr and exit status 2, never a traceback."""
     @functools.wraps(fn)

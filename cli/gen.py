@@ -11,10 +11,10 @@ from momdp_gen import io
 from momdp_gen.config import build_config
 from momdp_gen.errors import MomdpError, SolverError
 
-from .common import friendly, model_options
+from .common import Commands, friendly, model_options
 
 
-@click.group()
+@click.group(cls=Commands)
 @click.version_option(package_name="momdp-gen")
 def main():
     """The table-carrying MOMDP of the paper: generate, solve, audit."""
@@ -95,7 +95,7 @@ def validate(path):
 @click.option("--pomdpsol", type=click.Path(), help="Path of APPL's pomdpsol.")
 @click.option("--precision", type=float, default=1e-3, show_default=True)
 @click.option("--timeout", type=float, help="Seconds of solver time.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--quiet", is_flag=True, help="No progress display.")
 @click.option("-o", "--output", required=True, type=click.Path())
 @friendly
@@ -151,8 +151,8 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
 @click.argument("policy", type=click.Path())
 @click.option("--format", "fmt", type=click.Choice(["dot", "json", "graphml", "svg", "png"]),
               help="Default: from -o.")
-@click.option("--max-depth", type=int, default=50, show_default=True)
-@click.option("--min-prob", type=float, default=0.0, show_default=True)
+@click.option("--max-depth", type=click.IntRange(min=0), default=50, show_default=True)
+@click.option("--min-prob", type=click.FloatRange(0, 1), default=0.0, show_default=True)
 @click.option("--lookahead", is_flag=True, help="One-step lookahead (as pomdpsim) instead of argmax.")
 @click.option("-o", "--output", required=True, type=click.Path())
 @friendly
@@ -176,7 +176,7 @@ def graph(model, policy, fmt, max_depth, min_prob, lookahead, output):
 @main.command()
 @click.argument("model")
 @click.argument("policy", type=click.Path())
-@click.option("--max-depth", type=int, default=60, show_default=True)
+@click.option("--max-depth", type=click.IntRange(min=1), default=60, show_default=True)
 @click.option("--compare", "other", type=click.Path(), help="Another policy: where do the two act differently?")
 @click.option("--json", "as_json", is_flag=True)
 @friendly
@@ -202,7 +202,7 @@ def audit(model, policy, max_depth, other, as_json):
 @main.command()
 @click.argument("logs", type=click.Path())
 @click.option("--levels", default="0,0.25,0.5,0.75,1", show_default=True, help="Comma-separated grid.")
-@click.option("--delta", type=float, default=0.25, show_default=True, help="T_alpha pooling width.")
+@click.option("--delta", type=click.FloatRange(min=0), default=0.25, show_default=True, help="T_alpha pooling width.")
 @click.option("--report", "report_dir", type=click.Path(), help="Folder for estimates.csv and the plots.")
 @click.option("-o", "--output", required=True, type=click.Path(), help="PRIORS.toml (usable as --config).")
 @friendly

@@ -12,7 +12,7 @@ from momdp_gen import io
 from momdp_gen import policy as pol
 from momdp_gen.errors import MomdpError
 
-from .common import friendly
+from .common import Commands, friendly
 
 
 def _load(model_path, policy_path):
@@ -43,7 +43,7 @@ def _hidden(text: str) -> dict:
     return out
 
 
-@click.group()
+@click.group(cls=Commands)
 @click.version_option(package_name="momdp-gen")
 def main():
     """Run a policy: simulate, study, interactive, serve, figure."""
@@ -57,8 +57,8 @@ def main():
 @click.option("--after-say-state", default="", help="True values after a say_state (e.g. alpha=1); "
               "default: drawn from t_alpha / t_compliance.")
 @click.option("--human-script", default="", help="The human's first moves, e.g. ccw,ccw.")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--steps", type=int, default=100, show_default=True, help="Step limit.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--steps", type=click.IntRange(min=1), default=100, show_default=True, help="Step limit.")
 @click.option("--lookahead", is_flag=True, help="One-step lookahead instead of the argmax vector.")
 @click.option("--jsonl", is_flag=True, help="One JSON object per step.")
 @friendly
@@ -144,10 +144,10 @@ def interactive(model, policy):
 @click.argument("models", nargs=-1, required=True)
 @click.option("--policy", "policies", multiple=True, type=click.Path(),
               help="Policy for each model, in order (default: solve each with the embedded solver).")
-@click.option("--episodes", type=int, default=1000, show_default=True)
+@click.option("--episodes", type=click.IntRange(min=1), default=1000, show_default=True)
 @click.option("--population", default="prior", show_default=True,
               help="`prior` (the model's priors) or a TOML file with prior_alpha, prior_compliance.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--png", type=click.Path(), help="Bar chart of the optimal-goal rates.")
 @friendly
 def study(models, policies, episodes, population, seed, png):
@@ -175,12 +175,12 @@ def study(models, policies, episodes, population, seed, png):
 
 
 @main.command()
-@click.option("--users", type=int, default=300, show_default=True)
+@click.option("--users", type=click.IntRange(min=1), default=300, show_default=True)
 @click.option("--population", default="paper", show_default=True,
               help="`paper` or a TOML with prior_alpha, prior_compliance, t_alpha (and levels).")
-@click.option("--steps", type=int, default=200, show_default=True, help="Steps per round.")
+@click.option("--steps", type=click.IntRange(min=1), default=200, show_default=True, help="Steps per round.")
 @click.option("--conditions", default="action,verbal,state", show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("-o", "--output", required=True, type=click.Path())
 @friendly
 def collect(users, population, steps, conditions, seed, output):
@@ -205,7 +205,7 @@ def collect(users, population, steps, conditions, seed, output):
 @click.option("--hidden", default="alpha=0,compliance=1", show_default=True)
 @click.option("--after-say-state", default="")
 @click.option("--human-script", default="ccw")
-@click.option("--seed", type=int, default=0)
+@click.option("--seed", type=click.IntRange(min=0), default=0)
 @click.option("-o", "--output", required=True, type=click.Path())
 @friendly
 def figure(model, policy, hidden, after_say_state, human_script, seed, output):

@@ -38,7 +38,7 @@ class Step:
 def level_index(task: TableTask, value: float) -> int:
     i = int(np.argmin(np.abs(task.levels - value)))
     if abs(task.levels[i] - value) > 1e-9:
-        raise ValueError(f"{value} is not one of the levels {list(task.levels)}")
+        raise ValueError(f"{value:g} is not one of the levels {', '.join(f'{v:g}' for v in task.levels)}")
     return i
 
 

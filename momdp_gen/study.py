@@ -56,6 +56,8 @@ def population(model, spec: str):
 
 def run_study(model, policy, episodes: int, spec: str = "prior", seed: int = 0, label="policy",
               max_steps: int = 100) -> dict:
+    if episodes < 1:
+        raise ConfigError(f"episodes: {episodes}; a study needs at least one")
     task = TableTask(model.meta["config"])
     fast = FastTable(task)
     pa, pc = population(model, spec)

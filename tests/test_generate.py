@@ -156,3 +156,15 @@ def test_both_commands_report_the_installed_version():
     for module in ("cli.gen", "cli.run"):
         r = subprocess.run([sys.executable, "-m", module, "--version"], capture_output=True, text=True)
         assert r.returncode == 0 and r.stdout.strip().endswith(f"version {version('momdp-gen')}")
+
+
+@pytest.mark.parametrize("args, text", [
+    (["cli.gen", "generate"], "error: Missing option '-o' / '--output'. (see "),
+    (["cli.gen", "solve", "paper", "--seed", "x", "-o", "p.policy"], "error: Invalid value for '--seed'"),
+    (["cli.run", "study", "paper", "--episodes", "0"], "error: Invalid value for '--episodes': 0 is not in the range"),
+    (["cli.gen", "bogus"], "error: No such command 'bogus'.")])
+def test_usage_errors_are_one_line(tmp_path, args, text):
+    r = subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.startswith(text) and r.stderr.count("\n") == 1
+    assert "Usage" not in r.stderr
