@@ -287,13 +287,18 @@ class _Reader:
                 cell = cell * len(lists[sl]) + st[0]
             return cell, vals[0], ln, "one"
         sets = [np.arange(len(st)) if isinstance(st, range) else np.array(st, dtype=np.int64) for st in sets]
-        if kind == "R" and given == 4 and all(len(st) == len(lists[n]) for st, n in zip(sets[2:], slots_names[2:])):
-            # R: a : s : * : * v -- a reward of (a, s) alone, kept compact
+        full_from = next((k for k in (2, 3) if all(len(st) == len(lists[n])
+                                                   for st, n in zip(sets[k:], slots_names[k:]))), None)
+        if kind == "R" and given == 4 and full_from:
+            # R: a : s : * : * v or R: a : s : s' : * v -- one reward for all the trailing
+            # cells, kept compact over (a, s) or (a, s, s')
             vals = self.numbers(ln)
             if len(vals) != 1:
                 raise self.err(ln, f"R: {len(vals)} numbers, expected 1")
-            cell = (sets[0][:, None] * len(self.states) + sets[1][None, :]).ravel()
-            return cell, np.full(len(cell), vals[0]), ln, "as"
+            cell = np.zeros(1, dtype=np.int64)
+            for st in sets[:full_from]:
+                cell = (cell[:, None] * len(self.states) + st[None, :]).ravel()
+            return cell, np.full(len(cell), vals[0]), ln, "as" if full_from == 2 else "ass"
         rest = slots_names[given:]
         shape = [len(lists[s]) for s in rest]
         tok, l2 = self.peek()
@@ -394,6 +399,8 @@ class _Reader:
     @staticmethod
     def last_of(idx, val, when):
         """For each index given, the value (and statement number) of its last statement."""
+        if not len(idx):
+            return idx, val, when
         last = np.lexsort((when, idx))
         keep = last[np.r_[idx[last][1:] != idx[last][:-1], True]]
         return idx[keep], val[keep], when[keep]
@@ -406,29 +413,46 @@ class _Reader:
 
     def rewards(self, r_cells, transitions, obs, S, A, O):
         """Expected R(a, s) = sum over s', o of T O R(a, s, s', o), where each cell's R
-        comes from the last statement that covers it. `R: a : s : * : * v` statements
-        (kind "as") set a base per (a, s); cells given after that base replace it where
-        they are, so nothing is ever expanded over (s', o)."""
-        out = np.zeros((A, S))
-        if not r_cells:
-            return out
+        comes from the last statement that covers it. Statements over (a, s) ("as") or
+        (a, s, s') ("ass", any o) are kept at that level; a later, finer statement
+        replaces the coarser value where it falls, so nothing is expanded over s' or o."""
         idx, val, when = self.stacked(r_cells)
-        is_as = np.array([c[3] == "as" for c in r_cells])[when]
-        base_when = np.full(A * S, -1)
-        if is_as.any():
-            i, v, k = self.last_of(idx[is_as], val[is_as], when[is_as])
-            out.ravel()[i] = v
-            base_when[i] = k
-        if is_as.all():
-            return out
-        idx, val, when = self.last_of(idx[~is_as], val[~is_as], when[~is_as])
-        a, rest = np.divmod(idx, S * S * O)
+        kind = np.array([c[3] for c in r_cells], dtype=object)[when]
+        v2, t2 = np.zeros(A * S), np.full(A * S, -1)  # the (a, s) level
+        sel = kind == "as"
+        i, v, t = self.last_of(idx[sel], val[sel], when[sel])
+        v2[i], t2[i] = v, t
+        out = v2.copy()
+        # the (a, s, s') level, over the (a, s) value it replaces
+        sel = kind == "ass"
+        i3, v3, t3 = self.last_of(idx[sel], val[sel], when[sel])
+        later = t3 > t2[i3 // S]
+        i3, v3, t3 = i3[later], v3[later], t3[later]
+        a, s, s2 = i3 // (S * S), (i3 // S) % S, i3 % S
+        np.add.at(out, a * S + s, self.t_of(transitions, a, s, s2, S) * (v3 - v2[a * S + s]))
+        # single cells, over whichever of the two coarser values held there
+        sel = (kind != "as") & (kind != "ass")
+        i4, v4, t4 = self.last_of(idx[sel], val[sel], when[sel])
+        a, rest = np.divmod(i4, S * S * O)
         s, rest = np.divmod(rest, S * O)
         s2, o = np.divmod(rest, O)
-        later = when > base_when[a * S + s]
-        a, s, s2, o, val = a[later], s[later], s2[later], o[later], val[later]
+        prev_v, prev_t = v2[a * S + s], t2[a * S + s]
+        at3 = np.minimum(np.searchsorted(i3, (a * S + s) * S + s2), max(len(i3) - 1, 0))
+        if len(i3):
+            hit = i3[at3] == (a * S + s) * S + s2
+            prev_v = np.where(hit, v3[at3], prev_v)
+            prev_t = np.where(hit, t3[at3], prev_t)
+        later = t4 > prev_t
+        a, s, s2, o = a[later], s[later], s2[later], o[later]
+        w = self.t_of(transitions, a, s, s2, S) * obs[a, 0, s2, o]
+        np.add.at(out, a * S + s, w * (v4[later] - prev_v[later]))
+        return out.reshape(A, S)
+
+    @staticmethod
+    def t_of(transitions, a, s, s2, S):
+        """T(a, s, s') for each triple, looked up in each action's COO (0 where absent)."""
         p = np.zeros(len(a))
-        for ai, t in enumerate(transitions):  # T(a, s, s'), looked up in the action's COO
+        for ai, t in enumerate(transitions):
             sel = np.flatnonzero(a == ai)
             if not len(sel) or not len(t.p):
                 continue
@@ -439,9 +463,7 @@ class _Reader:
             pos = np.minimum(np.searchsorted(keys, want), len(keys) - 1)
             hit = keys[pos] == want
             p[sel[hit]] = probs[pos[hit]]
-        w = p * obs[a, 0, s2, o]
-        np.add.at(out, (a, s), w * (val - out[a, s]))
-        return out
+        return p
 
 
 def read(path) -> Model:

@@ -186,9 +186,11 @@ def test_one_line_statement_error_names_its_line(tmp_path):
 
 def test_rewards_on_next_state_and_observation_follow_statement_order(tmp_path):
     """R(a, s) = sum T O R(a, s, s', o) with each cell's R from its last statement,
-    whether that is an (a, s) form or a single cell, given before or after it."""
+    whether that is an (a, s) or (a, s, s') form or a single cell, before or after it."""
     statements = [("*", "*", "*", "*", 0), ("a1", "s1", "s1", "o1", 100), ("a0", "s0", "s1", "*", 10),
-                  ("a1", "*", "*", "*", 2), ("a1", "s0", "s0", "o0", 7), ("a0", "s1", "*", "*", 3)]
+                  ("a1", "*", "*", "*", 2), ("a1", "s0", "s0", "o0", 7), ("a0", "s1", "*", "*", 3),
+                  ("a0", "s0", "s1", "o0", -4), ("*", "*", "s0", "*", 6), ("a1", "s1", "s0", "o1", 9),
+                  ("a0", "s1", "*", "o1", 1), ("a1", "s1", "*", "*", 5)]
     head = ONE_LINE_MODEL.split("R: *")[0]
     f = tmp_path / "r.pomdp"
     f.write_text(head + "".join(f"R: {a} : {s} : {s2} : {o} {v}\n" for a, s, s2, o, v in statements)
