@@ -42,6 +42,7 @@ class Branch:
     y2s: np.ndarray | None = None
     w: np.ndarray | None = None
     n_y: int = 0
+    reach: np.ndarray | None = None  # forward(1): what arrives from every y, computed on use
 
     def forward(self, b):
         if self.m is not None:
@@ -315,6 +316,14 @@ class Sarsop:
                 self.lb(c)
                 vec += self.g * br.back(self.alphas[c.x][c.l_idx])
                 u += self.g * p * self.ub(c)
+            branches = self.dyn.branches(a, x)
+            if len(kids) < len(branches):
+                # Successors impossible at b still count at the hidden values outside its
+                # support: without them the vector would not bound the value there.
+                seen = {id(br) for br, _, _ in kids}
+                for br in branches:
+                    if id(br) not in seen:
+                        vec += self.g * br.back(self.unseen_alpha(br))
             qu[a] = u
             val = float(vec @ b)
             if val > best_val + 1e-12:
@@ -332,6 +341,14 @@ class Sarsop:
             self.add_point(x, b, new_u)
         self.backups += 1
         return gain
+
+    def unseen_alpha(self, br: Branch) -> np.ndarray:
+        """A vector to follow a successor that has no belief in the tree: any vector of
+        the pool keeps the backup valid; this one is best for what arrives from all y."""
+        pool = self.alphas[br.x2]
+        if br.reach is None:
+            br.reach = br.forward(np.ones(self.m.n_y))
+        return pool[int((pool @ br.reach).argmax())]
 
     def add_point(self, x: int, b: np.ndarray, value: float):
         """A new upper-bound value at b: a corner value when b is a corner, else a point."""

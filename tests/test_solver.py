@@ -77,6 +77,25 @@ def test_pruning_upper_bound_points_keeps_a_valid_bound():
             assert abs(s.ub(n) - new_u) < 1e-9
 
 
+def test_backup_counts_successors_impossible_at_the_belief(tmp_path):
+    """A vector backed up where an observation cannot happen must still bound the value
+    at the hidden values where it can: every step costs 10 here, so no value is above
+    -10 / (1 - 0.9) = -100 anywhere."""
+    f = tmp_path / "seen.pomdp"
+    f.write_text("discount: 0.9\nvalues: reward\nstates: y0 y1\nactions: a b\nobservations: o0 o1\n"
+                 "start: 1 0\nT: * : y0 : y0 1\nT: * : y1 : y1 1\nO: * : y0 : o0 1\nO: * : y1 : o1 1\n"
+                 "R: * : * : * : * -10\n")
+    m = pomdp_read.read(f)
+    s = sarsop.Sarsop(m, 1e-3)
+    with np.errstate(invalid="ignore"):
+        s._init_bounds()
+        s.alphas[0], s.alpha_act[0] = np.array([[-1000.0, -1000.0]]), np.array([0])  # a poor pool
+        s.backup(s.node(0, np.array([1.0, 0.0])))  # o1 is impossible at this belief
+    assert len(s.alphas[0]) == 2
+    assert s.alphas[0][-1][0] == pytest.approx(-910)
+    assert s.alphas[0][-1][1] <= -100
+
+
 def test_timeout_stops(paper_models):
     m = pomdpx_read.read(APPL_MODELS / "RockSample_7_8.pomdpx")
     r = sarsop.solve(m, 1e-6, timeout=1.0)
