@@ -2,10 +2,13 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .config import build_config
 from .errors import MomdpError
-from .model import Model
+
+if TYPE_CHECKING:  # the model (and numpy) load with the first model, not with `--help`
+    from .model import Model
 
 FORMATS = ("pomdpx", "pomdp")
 
