@@ -6,6 +6,7 @@ same `TableTask`, so the robot plans against exactly the human it is tested on.
 """
 from __future__ import annotations
 
+import os
 import tomllib
 from collections import Counter
 from dataclasses import dataclass
@@ -14,11 +15,16 @@ from functools import cached_property
 import numpy as np
 
 from .config import PAPER, to_toml, uses_compliance, validate
+from .errors import ConfigError
 from .model import Model, Transition, Var
 
 CW, CCW, NONE = "cw", "ccw", "none"
 MODES = (CW, CCW)
 TERMINALS = ("goal1", "goal2", "done")
+# Observable x hidden states beyond which a model is refused before it is built: about
+# 1.3 kB each while generating (the 1.4M-state history=6 model takes 1.9 GB), and each
+# step of history multiplies them by about four. MOMDP_MAX_STATES raises it.
+MAX_STATES = 5_000_000
 ACTIONS_BY_VARIANT = {
     "baseline": ("rotate_cw", "rotate_ccw"),
     "compliance": ("rotate_cw", "rotate_ccw", "say_cw", "say_ccw"),
@@ -141,8 +147,16 @@ class TableTask:
         """Reachable observable states in breadth-first order, then the three terminals."""
         start = self.start_state
         order, seen, frontier = [start], {start}, [start]
+        cap = max_states()
         while frontier:
             nxt = []
+            if len(order) * len(self.alpha_of_y) > cap:
+                c, mb = self.cfg, cap * 1.3e-3
+                size = f"{mb / 1000:.0f} GB" if mb >= 1000 else f"{mb:.0f} MB"
+                raise ConfigError(
+                    f"key 'history': history={c['history']} with positions={c['positions']} gives more than "
+                    f"{cap:,} states (observable x hidden), over {size} to generate; lower history or "
+                    f"positions (or raise MOMDP_MAX_STATES)")
             for s in frontier:
                 pc = self.p_ccw(s)
                 moves = [m for m, p in ((CW, 1 - pc), (CCW, pc)) if p.max() > 0]
@@ -207,6 +221,17 @@ def _joint(mats: list[np.ndarray], a: int) -> np.ndarray:
     for m in mats:
         joint = np.kron(joint, m[a])
     return joint
+
+
+def max_states() -> int:
+    """The size cap: MAX_STATES, or the MOMDP_MAX_STATES environment variable."""
+    text = os.environ.get("MOMDP_MAX_STATES")
+    if text is None:
+        return MAX_STATES
+    try:
+        return int(text)
+    except ValueError:
+        raise ConfigError(f"MOMDP_MAX_STATES: {text!r} is not a whole number of states") from None
 
 
 def build_model(cfg: dict) -> Model:

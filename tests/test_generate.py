@@ -168,3 +168,19 @@ def test_usage_errors_are_one_line(tmp_path, args, text):
     assert r.returncode == 2 and r.stdout == ""
     assert r.stderr.startswith(text) and r.stderr.count("\n") == 1
     assert "Usage" not in r.stderr
+
+
+def test_a_model_too_large_to_generate_is_refused_early(tmp_path, monkeypatch):
+    """history multiplies the states by about four a step; past the cap the generator stops
+    at once with the keys to change, and writes nothing."""
+    out = tmp_path / "big.pomdpx"
+    r = subprocess.run([sys.executable, "-m", "cli.gen", "generate", "--variant", "full", "--set", "history=12",
+                        "-o", str(out)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and not out.exists()
+    assert r.stderr.startswith("error: key 'history': history=12 with positions=10 gives more than 5,000,000")
+    monkeypatch.setenv("MOMDP_MAX_STATES", "1000")  # the compliance model has 1650
+    with pytest.raises(ConfigError, match="more than 1,000 states"):
+        build_model(build_config(variant="compliance"))
+    monkeypatch.setenv("MOMDP_MAX_STATES", "lots")
+    with pytest.raises(ConfigError, match="MOMDP_MAX_STATES: .lots. is not a whole number"):
+        build_model(build_config(variant="compliance"))
