@@ -130,8 +130,9 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
             run = appl.solve(binary, path, output, precision, timeout, on_row=show)
         if live:
             click.echo("", err=True)
-        click.echo(f"{output}: APPL, {run.reason or 'finished'}, value in "
-                   f"[{run.lower:.6g}, {run.upper:.6g}] at the initial belief ({model})")
+        bounds = (f"value in [{run.lower:.6g}, {run.upper:.6g}] at the initial belief" if run.rows
+                  else "no bounds in its output")
+        click.echo(f"{output}: APPL, {run.reason or 'finished'}, {bounds} ({model})")
         return
     from momdp_gen import policy as pol
     from momdp_gen import sarsop

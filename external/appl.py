@@ -78,6 +78,8 @@ def parse_line(run: ApplRun, line: str) -> Row | None:
     s = line.strip()
     if s in END_REASONS:
         run.reason = s
+    elif s == "Generate MDP Policy":  # a fully observable model: solved exactly, no table
+        run.reason = "MDP policy (the model is fully observable)"
     elif "Received SIGINT" in s:
         run.reason, run.interrupted = "interrupted (SIGINT)", True
     elif s.startswith("loading time"):

@@ -3,6 +3,7 @@ import os
 import stat
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from conftest import APPL_MODELS, APPL_OUT, needs_appl, real_pomdpsol
@@ -117,3 +118,24 @@ def test_real_pomdpsol_through_adapter(tmp_path):
     run = appl.solve(real_pomdpsol(), APPL_MODELS / "Tiger.pomdpx", tmp_path / "t.policy", precision=1e-3)
     assert abs(run.lower - 19.3711) < 2e-3
     assert pol.read(tmp_path / "t.policy").n_y == 2
+
+
+MDP = Path(__file__).parent / "models" / "mdp.pomdpx"  # no hidden variable
+
+
+def test_native_solves_a_fully_observable_model(tmp_path):
+    """From the start state the best is to go and then stay: 0.9 / (1 - 0.9) = 9."""
+    r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", str(MDP), "--solver", "native", "--quiet",
+                        "-o", str(tmp_path / "n.policy")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert abs(float(r.stdout.split("[")[1].split(",")[0]) - 9) < 1e-3
+
+
+@needs_appl
+def test_appl_on_a_fully_observable_model(tmp_path):
+    """APPL solves it as an MDP and prints no table; the adapter says so."""
+    r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", str(MDP), "--solver", "appl",
+                        "--pomdpsol", real_pomdpsol(), "-o", str(tmp_path / "a.policy")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "MDP policy (the model is fully observable), no bounds in its output" in r.stdout
+    assert pol.read(tmp_path / "a.policy").n_x == 2
