@@ -11,6 +11,19 @@ from . import graph as gr
 from .sarsop import Dynamics
 
 
+def has_absorbing_state(model) -> bool:
+    """Whether some state (x, y) stays put under every action: a goal, an exit. Without
+    one (Tiger, say) no node can reach a terminal state, and the check says nothing."""
+    if model.meta.get("kind") == "table":
+        return True
+    stay = None
+    for t in model.transitions:
+        here = (t.x == t.x2) & (t.y == t.y2) & (t.p > 1 - 1e-9)
+        keys = np.unique(t.x[here] * model.n_y + t.y[here])
+        stay = keys if stay is None else np.intersect1d(stay, keys)
+    return stay is not None and len(stay) > 0
+
+
 def terminal_nodes(model, g):
     if model.meta.get("kind") == "table":
         names = {"goal1", "goal2", "done"}
@@ -30,12 +43,13 @@ def audit(model, policy, max_depth: int = 60, other=None) -> dict:
     reach = term | truncated  # nodes cut by the depth limit are not judged, nor what leads to them
     for t in term | truncated:
         reach |= nx.ancestors(g, t)
-    stuck = sorted(set(g.nodes) - reach)
+    checked = has_absorbing_state(model)
+    stuck = sorted(set(g.nodes) - reach) if checked else []
     used = set()
     for _, d in g.nodes(data=True):
         used.add(policy.best(d["x"], d["belief"])[0])
     report = {"nodes": g.number_of_nodes(), "edges": g.number_of_edges(), "actions": counts,
-              "nodes_not_reaching_terminal": len(stuck), "truncated_nodes": len(truncated), "vectors": len(policy.actions),
+              "nodes_not_reaching_terminal": len(stuck) if checked else None, "truncated_nodes": len(truncated), "vectors": len(policy.actions),
               "vectors_used": len(used), "value_bound": float(sum(
                   model.initial[x].sum() * policy.value(x, model.initial[x] / model.initial[x].sum())
                   for x in np.flatnonzero(model.initial.sum(axis=1) > 0)))}
@@ -106,8 +120,10 @@ def to_text(model, report) -> str:
              f"finite-state controller: {report['controller_nodes']} nodes (one per vector used), "
              f"value by policy evaluation {report['controller_value']:.6g}",
              "actions at reachable nodes: " + ", ".join(f"{a} {n}" for a, n in sorted(report["actions"].items())),
-             f"nodes that cannot reach a terminal state: {report['nodes_not_reaching_terminal']} "
-             f"({report['truncated_nodes']} nodes cut by the depth limit)"]
+             ("nodes that cannot reach a terminal state: not checked (the model has no absorbing state)"
+              if report["nodes_not_reaching_terminal"] is None else
+              f"nodes that cannot reach a terminal state: {report['nodes_not_reaching_terminal']} "
+              f"({report['truncated_nodes']} nodes cut by the depth limit)")]
     if "human_types" in report:
         lines.append("")
         lines.append(f"{'alpha':>6} {'c':>6} {'P(goal 1)':>10} {'P(goal 2)':>10} {'steps':>7} {'verbal':>7} {'return':>8}")

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 from conftest import APPL_MODELS, APPL_OUT, VARIANTS
 
-from momdp_gen import audit, graph, pomdpx_read
+from momdp_gen import audit, graph, pomdpx_read, sarsop
 from momdp_gen import policy as pol
 from momdp_gen.errors import ParseError
 from momdp_gen.rebuild import build_variant
@@ -163,3 +163,14 @@ def test_cli_polgraph_import(tmp_path):
     doc = json.loads((tmp_path / "g.json").read_text())
     root = [n for n in doc["nodes"] if n["root"]][0]
     assert root["x"] == "s1" and root["action"] == "amw"
+
+
+def test_terminal_check_needs_an_absorbing_state():
+    """Tiger never ends: the terminal check does not apply there (and does not fail);
+    RockSample's exit stays put under every action, so there it does."""
+    tiger = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")
+    assert not audit.has_absorbing_state(tiger)
+    report = audit.audit(tiger, sarsop.solve(tiger, 1e-2).policy)
+    assert report["nodes_not_reaching_terminal"] is None and report["ok"]
+    assert "not checked (the model has no absorbing state)" in audit.to_text(tiger, report)
+    assert audit.has_absorbing_state(pomdpx_read.read(APPL_OUT / "rs13.pomdpx"))
