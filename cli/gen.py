@@ -55,7 +55,7 @@ def info(model, configs, variant, overrides):
         from momdp_gen import pomdpx_write
         size = len(pomdpx_write.to_bytes(m))
     click.echo(f"name: {m.name}")
-    click.echo(f"observable states: {m.n_x}")
+    click.echo(f"observable states: {m.n_x}" if m.x_vars else "observable states: none (a flat POMDP)")
     for v in m.y_vars:
         click.echo(f"hidden variable {v.name}: {v.size} values ({' '.join(v.values)})")
     click.echo(f"hidden states: {m.n_y}")
