@@ -148,15 +148,9 @@ class TableTask:
         start = self.start_state
         order, seen, frontier = [start], {start}, [start]
         cap = max_states()
+        most = cap // len(self.alpha_of_y)  # observable states
         while frontier:
             nxt = []
-            if len(order) * len(self.alpha_of_y) > cap:
-                c, mb = self.cfg, cap * 1.3e-3
-                size = f"{mb / 1000:.0f} GB" if mb >= 1000 else f"{mb:.0f} MB"
-                raise ConfigError(
-                    f"key 'history': history={c['history']} with positions={c['positions']} gives more than "
-                    f"{cap:,} states (observable x hidden), over {size} to generate; lower history or "
-                    f"positions (or raise MOMDP_MAX_STATES)")
             for s in frontier:
                 pc = self.p_ccw(s)
                 moves = [m for m, p in ((CW, 1 - pc), (CCW, pc)) if p.max() > 0]
@@ -167,8 +161,17 @@ class TableTask:
                             seen.add(s2)
                             order.append(s2)
                             nxt.append(s2)
+                            if len(order) > most:
+                                raise self.too_large(cap)
             frontier = nxt
         return order + list(TERMINALS)
+
+    def too_large(self, cap: int) -> ConfigError:
+        c, mb = self.cfg, cap * 1.3e-3
+        size = f"{mb / 1000:.0f} GB" if mb >= 1000 else f"{mb:.0f} MB"
+        return ConfigError(f"key 'history': history={c['history']} with positions={c['positions']} gives more "
+                           f"than {cap:,} states (observable x hidden), over {size} to generate; lower history "
+                           f"or positions (or raise MOMDP_MAX_STATES)")
 
     @cached_property
     def index(self) -> dict:
