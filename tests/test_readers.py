@@ -225,12 +225,13 @@ def test_start_forms(tmp_path, start, expected):
 
 TIGER_X = (APPL_MODELS / "Tiger.pomdpx").read_bytes()
 TIGER_P = (APPL_MODELS / "Tiger.pomdp").read_bytes()
+TIGER_ONE_LINE = pomdp_write.to_text(pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")).encode()  # our export's form
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_random_corruptions_give_clean_errors(tmp_path, data):
-    src, suffix = data.draw(st.sampled_from([(TIGER_X, ".pomdpx"), (TIGER_P, ".pomdp")]))
+    src, suffix = data.draw(st.sampled_from([(TIGER_X, ".pomdpx"), (TIGER_P, ".pomdp"), (TIGER_ONE_LINE, ".pomdp")]))
     buf = bytearray(src)
     for _ in range(data.draw(st.integers(1, 4))):
         op = data.draw(st.sampled_from(["flip", "delete", "insert"]))
@@ -240,7 +241,8 @@ def test_random_corruptions_give_clean_errors(tmp_path, data):
         elif op == "delete":
             del buf[i:i + data.draw(st.integers(1, 40))]
         else:
-            buf[i:i] = data.draw(st.sampled_from([b"<", b"</Entry>", b" 0.5", b"-", b"*", b"\n", b"T:", b"nan"]))
+            buf[i:i] = data.draw(st.sampled_from([b"<", b"</Entry>", b" 0.5", b"-", b"*", b"\n", b"T:", b"nan",
+                                                  b"1e999", b" : s9"]))
     f = tmp_path / ("c" + suffix)
     f.write_bytes(bytes(buf))
     try:
