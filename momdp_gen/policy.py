@@ -110,7 +110,7 @@ def read(path) -> Policy:
         n_x = int(av.get("numObsValue", "1"))
     except (TypeError, ValueError):
         raise ParseError(path, av.sourceline, "vectorLength and numObsValue must be integers") from None
-    dense, acts, xs, sparse = [], [], [], {}
+    dense, acts, xs, sparse, elements = [], [], [], {}, []
     for e in av:
         if not isinstance(e.tag, str):
             continue
@@ -136,7 +136,7 @@ def read(path) -> Policy:
             sparse[len(acts)] = v
         else:
             raise ParseError(path, e.sourceline, f"unexpected element <{e.tag}>")
-        acts.append(a); xs.append(x)
+        acts.append(a); xs.append(x); elements.append(e)
     vectors = np.zeros((len(acts), n_y))
     if dense:
         # one parse of all dense vectors; on any mismatch, find the culprit vector
@@ -155,6 +155,9 @@ def read(path) -> Policy:
         vectors[[k for k, _ in dense]] = flat.reshape(len(dense), n_y)
     for k, v in sparse.items():
         vectors[k] = v
+    bad = np.flatnonzero(~np.isfinite(vectors).all(axis=1))
+    if len(bad):
+        raise ParseError(path, elements[bad[0]].sourceline, "a vector entry is not a finite number")
     vecs = vectors
     declared = av.get("numVectors")
     if declared is not None and declared.isdigit() and int(declared) != len(vecs):

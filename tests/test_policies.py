@@ -1,14 +1,17 @@
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 from conftest import APPL_MODELS, APPL_OUT, VARIANTS
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from momdp_gen import audit, graph, pomdpx_read, sarsop
 from momdp_gen import policy as pol
-from momdp_gen.errors import ParseError
+from momdp_gen.errors import MomdpError, ParseError
 from momdp_gen.rebuild import build_variant
 
 POLICIES = Path(__file__).resolve().parents[1] / "policies"
@@ -174,3 +177,38 @@ def test_terminal_check_needs_an_absorbing_state():
     assert report["nodes_not_reaching_terminal"] is None and report["ok"]
     assert "not checked (the model has no absorbing state)" in audit.to_text(tiger, report)
     assert audit.has_absorbing_state(pomdpx_read.read(APPL_OUT / "rs13.pomdpx"))
+
+
+TIGER_POLICY = (APPL_OUT / "tiger.policy").read_bytes()
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_random_policy_corruptions_give_clean_errors(tmp_path, data):
+    """A damaged APPL policy is read, or refused with one line naming the file."""
+    buf = bytearray(TIGER_POLICY)
+    for _ in range(data.draw(st.integers(1, 3))):
+        i = data.draw(st.integers(0, len(buf) - 1))
+        op = data.draw(st.sampled_from(["flip", "delete", "insert"]))
+        if op == "flip":
+            buf[i] = data.draw(st.sampled_from(list(b'<>/ "=01.9-eaZ')))
+        elif op == "delete":
+            del buf[i:i + data.draw(st.integers(1, 30))]
+        else:
+            buf[i:i] = data.draw(st.sampled_from([b"<Vector>", b" nan", b' action="7"', b" 1e999", b"</AlphaVector>"]))
+    f = tmp_path / "c.policy"
+    f.write_bytes(bytes(buf))
+    try:
+        pol.read(f).check_against(pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx"))
+    except MomdpError as e:
+        assert "\n" not in str(e) and "c.policy" in str(e)
+
+
+def test_non_finite_policy_entry_is_refused_with_its_line(tmp_path):
+    text = (APPL_OUT / "tiger.policy").read_text().splitlines(keepends=True)
+    k = next(i for i, line in enumerate(text) if "<Vector" in line)
+    text[k] = re.sub(r">\S+ ", ">nan ", text[k], count=1)  # the vector's first entry
+    f = tmp_path / "nan.policy"
+    f.write_text("".join(text))
+    with pytest.raises(ParseError, match=rf"nan.policy:{k + 1}: a vector entry is not a finite number"):
+        pol.read(f)
