@@ -91,6 +91,8 @@ def _number(cfg, key, lo=-math.inf, hi=math.inf, integer=False):
     if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not isinstance(v, int)):
         kind = "an integer" if integer else "a number"
         raise ConfigError(f"key {key!r}: {v!r} is not {kind}")
+    if not math.isfinite(v):
+        raise ConfigError(f"key {key!r}: {v!r} is not a finite number")
     if not lo <= v <= hi:
         raise ConfigError(f"key {key!r}: {v!r} is outside [{lo}, {hi}]")
     return v
@@ -102,6 +104,8 @@ def _distribution(key, row, n, what="") -> list[float]:
         raise ConfigError(f"key {key!r}{what}: expected a list of numbers, got {row!r}")
     if len(row) != n:
         raise ConfigError(f"key {key!r}{what}: has {len(row)} entries, expected {n} (one per level)")
+    if not all(math.isfinite(p) for p in row):
+        raise ConfigError(f"key {key!r}{what}: has an entry that is not a finite number")
     if any(p < 0 for p in row):
         raise ConfigError(f"key {key!r}{what}: has a negative probability")
     if abs(sum(row) - 1.0) > TOL:

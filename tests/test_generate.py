@@ -114,6 +114,10 @@ def test_levels_change_requires_matching_sizes():
     ("discount=1.0", "discount"),
     ("verbal_cost=2", "verbal_cost"),
     ("variant=bogus", "variant"),
+    ("reward_optimal=inf", "'reward_optimal': inf is not a finite number"),
+    ("verbal_cost=-inf", "'verbal_cost': -inf is not a finite number"),
+    ("noise=nan", "'noise': nan is not a finite number"),
+    ("prior_alpha=[nan, 0.25, 0.25, 0.25, 0.25]", "'prior_alpha': has an entry that is not a finite number"),
 ])
 def test_configuration_errors_name_the_key(override, key):
     variant = "full" if "t_alpha" in override else None
