@@ -57,6 +57,10 @@ class Executor:
         a = self.last_action if action is None else action
         if a is None:
             raise ValueError("observe() before act(): no action to update with")
+        if not 0 <= next_x < self.m.n_x:
+            raise ValueError(f"next_x {next_x} out of range (the model has {self.m.n_x} observable states)")
+        if not 0 <= obs < self.m.n_o:
+            raise ValueError(f"obs {obs} out of range (the model has {self.m.n_o} observations)")
         bu = None
         for br in self.dyn.branches(a, self.x):
             if br.x2 == next_x and br.o == obs:

@@ -73,6 +73,16 @@ def test_zero_probability_observation_leaves_belief(paper_models, paper_policies
     assert not np.isnan(ex.b).any()
 
 
+def test_observe_outside_the_model_is_an_error(paper_models, paper_policies):
+    m, p = paper_models["compliance"], paper_policies["compliance"].policy
+    ex = Executor(m, p)
+    ex.act()
+    for x2, o in ((m.n_x, 0), (-1, 0), (0, 1)):
+        with pytest.raises(ValueError, match="out of range"):
+            ex.observe(x2, o)
+    assert ex.observe(1) > 0  # the executor is still usable
+
+
 def test_serve_session_handles_bad_lines(paper_models, paper_policies):
     s = Session(paper_models["compliance"], paper_policies["compliance"].policy)
     assert "error" in s.handle("{not json")
