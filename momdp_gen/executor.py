@@ -23,10 +23,15 @@ class Executor:
         """Start from the model's initial belief (its most likely x), or from the given pair."""
         px = self.m.initial.sum(axis=1)
         self.x = int(np.argmax(px)) if x is None else int(x)
+        if not 0 <= self.x < self.m.n_x:
+            raise ValueError(f"x {x} out of range (the model has {self.m.n_x} observable states)")
         if belief is None:
             row = self.m.initial[self.x]
             belief = row / row.sum() if row.sum() > 0 else np.full(self.m.n_y, 1.0 / self.m.n_y)
-        self.b = np.asarray(belief, dtype=float).copy()
+        b = np.asarray(belief, dtype=float)
+        if b.shape != (self.m.n_y,) or not np.isfinite(b).all() or (b < 0).any() or abs(b.sum() - 1) > 1e-6:
+            raise ValueError(f"belief must be {self.m.n_y} non-negative numbers that sum to 1")
+        self.b = b.copy()
         self.last_action = None
         self.surprise = False
 

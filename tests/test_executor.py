@@ -81,6 +81,9 @@ def test_observe_outside_the_model_is_an_error(paper_models, paper_policies):
         with pytest.raises(ValueError, match="out of range"):
             ex.observe(x2, o)
     assert ex.observe(1) > 0  # the executor is still usable
+    for x, belief in ((m.n_x, None), (0, [1.0, 0.0]), (0, [0.0] * m.n_y), (0, [float("nan")] * m.n_y)):
+        with pytest.raises(ValueError, match="out of range|belief must be"):
+            ex.reset(x, belief)
 
 
 def test_serve_session_handles_bad_lines(paper_models, paper_policies):
