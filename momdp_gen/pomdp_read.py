@@ -62,17 +62,12 @@ class _Reader:
     def read_run(self, run):
         """Cells of a run of one-line statements, resolved together (errors name the line)."""
         kind, first, rows = run
-        slots_names = SLOTS[kind]
-        lists = {"action": self.actions, "state": self.states, "observation": self.obs}
         cell = np.zeros(len(rows), dtype=np.int64)
-        for k, what in enumerate(slots_names):
-            names, lookup = lists[what], self.lookup[what]
+        for k, what in enumerate(SLOTS[kind]):
+            names, lookup = self.lists[what], self.lookup[what]
             idx = [lookup.get(row[k], -1) for row in rows]
             for i in (i for i, v in enumerate(idx) if v < 0):  # numbers, or an error
-                tok = rows[i][k]
-                if not (tok.isdigit() and int(tok) < len(names)):
-                    raise self.err(first + i, f"{tok!r} is not a known {what}")
-                idx[i] = int(tok)
+                idx[i] = self.index_set(rows[i][k], names, first + i, what)[0]
             cell = cell * len(names) + np.array(idx, dtype=np.int64)
         vals = np.array([row[-1] for row in rows], dtype=float)
         bad = np.flatnonzero(~np.isfinite(vals))
@@ -212,6 +207,10 @@ class _Reader:
         raise self.err(ln, f"{tok!r} is not a known {what}")
 
     @property
+    def lists(self):
+        return {"action": self.actions, "state": self.states, "observation": self.obs}
+
+    @property
     def lookup(self):
         if not hasattr(self, "_lookup"):
             self._lookup = {w: {n: i for i, n in enumerate(ns)} for w, ns in
@@ -265,8 +264,7 @@ class _Reader:
     # --- T, O, R ------------------------------------------------------------------
     def read_function(self, kind, ln):
         """Cells (index arrays per slot, values) of one T/O/R statement, in order."""
-        slots_names = SLOTS[kind]
-        lists = {"action": self.actions, "state": self.states, "observation": self.obs}
+        slots_names, lists = SLOTS[kind], self.lists
         sets = []
         while len(sets) < len(slots_names):
             tok, l2 = self.next(ln)
@@ -429,7 +427,8 @@ class _Reader:
         later = t3 > t2[i3 // S]
         i3, v3, t3 = i3[later], v3[later], t3[later]
         a, s, s2 = i3 // (S * S), (i3 // S) % S, i3 % S
-        np.add.at(out, a * S + s, self.t_of(transitions, a, s, s2, S) * (v3 - v2[a * S + s]))
+        t_of = self.t_lookup(transitions, S)
+        np.add.at(out, a * S + s, t_of(a, s, s2) * (v3 - v2[a * S + s]))
         # single cells, over whichever of the two coarser values held there
         sel = (kind != "as") & (kind != "ass")
         i4, v4, t4 = self.last_of(idx[sel], val[sel], when[sel])
@@ -444,26 +443,32 @@ class _Reader:
             prev_t = np.where(hit, t3[at3], prev_t)
         later = t4 > prev_t
         a, s, s2, o = a[later], s[later], s2[later], o[later]
-        w = self.t_of(transitions, a, s, s2, S) * obs[a, 0, s2, o]
+        w = t_of(a, s, s2) * obs[a, 0, s2, o]
         np.add.at(out, a * S + s, w * (v4[later] - prev_v[later]))
         return out.reshape(A, S)
 
     @staticmethod
-    def t_of(transitions, a, s, s2, S):
-        """T(a, s, s') for each triple, looked up in each action's COO (0 where absent)."""
-        p = np.zeros(len(a))
-        for ai, t in enumerate(transitions):
-            sel = np.flatnonzero(a == ai)
-            if not len(sel) or not len(t.p):
-                continue
+    def t_lookup(transitions, S):
+        """T(a, s, s') for arrays of triples (0 where absent), from each action's COO
+        sorted once."""
+        tables = []
+        for t in transitions:
             keys = t.y * S + t.y2
             srt = np.argsort(keys, kind="stable")
-            keys, probs = keys[srt], t.p[srt]
-            want = s[sel] * S + s2[sel]
-            pos = np.minimum(np.searchsorted(keys, want), len(keys) - 1)
-            hit = keys[pos] == want
-            p[sel[hit]] = probs[pos[hit]]
-        return p
+            tables.append((keys[srt], t.p[srt]))
+
+        def t_of(a, s, s2):
+            p = np.zeros(len(a))
+            for ai, (keys, probs) in enumerate(tables):
+                sel = np.flatnonzero(a == ai)
+                if not len(sel) or not len(keys):
+                    continue
+                want = s[sel] * S + s2[sel]
+                pos = np.minimum(np.searchsorted(keys, want), len(keys) - 1)
+                hit = keys[pos] == want
+                p[sel[hit]] = probs[pos[hit]]
+            return p
+        return t_of
 
 
 def read(path) -> Model:
