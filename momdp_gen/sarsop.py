@@ -15,7 +15,7 @@ at the timeout, or on Ctrl-C.
 """
 from __future__ import annotations
 
-import math
+import hashlib
 import random
 import signal
 import time
@@ -23,10 +23,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import initial_bounds
 from .model import Model
 from .policy import Policy
 
 DENSE_LIMIT = 64  # hidden sizes up to this use dense per-branch matrices
+PRUNE_CHUNK = 2048  # beliefs per product when pruning vectors: bounds the transient memory
 TRIAL_IMPROVEMENT = 0.5  # a trial's target: this fraction of the gap at the initial belief (APPL's default)
 
 
@@ -90,26 +92,8 @@ class Dynamics:
         self.cache[key] = out
         return out
 
-    def flat_matrix(self, a: int) -> "FlatMatrix":
-        """P_a over flat states s = x * nY + y, for bound initialisation."""
-        m, t = self.m, self.m.transitions[a]
-        return FlatMatrix(t.x * m.n_y + t.y, t.x2 * m.n_y + t.y2, t.p, m.n_states)
 
-
-@dataclass
-class FlatMatrix:
-    """A sparse transition matrix; `P @ v` sums over successors with bincount."""
-
-    src: np.ndarray
-    dst: np.ndarray
-    p: np.ndarray
-    n: int
-
-    def __matmul__(self, v):
-        return np.bincount(self.src, weights=self.p * v[self.dst], minlength=self.n)
-
-
-@dataclass(eq=False)
+@dataclass(eq=False, slots=True)
 class Node:
     """A belief b over Y at x. Its bounds are cached: the lower bound over the vectors
     seen so far at x, the upper bound over the points seen so far; both are brought up
@@ -125,6 +109,7 @@ class Node:
     u_val: float = np.inf
     u_seen: int = 0
     u_ver: int = -1
+    listed: bool = False  # in Sarsop.nodes_at
 
 
 @dataclass
@@ -160,45 +145,31 @@ class Sarsop:
         self.dyn = Dynamics(model)
         self.backups = 0
         self.trials = 0
-        self.nodes: dict[tuple, Node] = {}
-        self.nodes_at: dict[int, list[Node]] = {}
+        self.nodes: dict[tuple, Node] = {}  # the beliefs trials have reached (APPL's #Beliefs)
+        self.nodes_at: dict[int, list[Node]] = {}  # every belief at x, children included
+        self.t0 = time.process_time()  # set again when the solve starts
 
     # --- bounds initialisation ------------------------------------------------
-    def _init_bounds(self):
-        """Blind-policy vectors below, the fast informed bound above. Value iteration runs
-        from the valid side, so every iterate is a valid bound and it may stop at `tol`."""
+    def _init_bounds(self, stop=lambda: False):
+        """Blind-policy vectors below, the fast informed bound above (initial_bounds.py).
+        Each is valid whenever `stop()` cuts it short."""
         m = self.m
-        n_a, n_x, n_y = m.n_a, m.n_x, m.n_y
-        mats = [self.dyn.flat_matrix(a) for a in range(n_a)]
-        r = m.reward.reshape(n_a, -1)
-        g = self.g
-        tol = max(1e-10, self.eps * (1 - g) / 4)
-        span = max(float(r.max() - r.min()), 1e-12) / (1 - g)
-        iters = int(math.ceil(math.log(tol / span) / math.log(g))) if g > 0 else 1
-        iters = max(1, min(iters, 5000))
-        # lower: each action forever, iterated up from min R / (1 - g)
-        low = np.repeat((r.min(axis=1) / (1 - g))[:, None], r.shape[1], axis=1)
-        for _ in range(iters):
-            new = np.stack([r[a] + g * (mats[a] @ low[a]) for a in range(n_a)])
-            done = np.max(np.abs(new - low)) < tol
-            low = new
-            if done:
-                break
-        low = low.reshape(n_a, n_x, n_y)
+        n_x, n_y = m.n_x, m.n_y
+        tol = max(1e-10, self.eps * (1 - self.g) / 4)
+        fd = initial_bounds.FlatDynamics(m)
+        low = initial_bounds.blind_lower(fd, tol, stop)
+        self.setup_note("lower bound (blind policies)")
+        v = initial_bounds.mdp_upper(fd, low.max(axis=0), tol, stop)
+        self.setup_note("upper bound (fully observable MDP)")
+        up = initial_bounds.fib_upper(m, fd, v, tol, stop)
+        self.setup_note("upper bound (fast informed bound)")
+        low = low.reshape(m.n_a, n_x, n_y)
         self.alphas, self.alpha_act = [], []
         for x in range(n_x):
             keep = _undominated(low[:, x])
             self.alphas.append(low[keep, x])
             self.alpha_act.append(np.flatnonzero(keep))
-        # upper: the fully observable MDP, iterated down from max R / (1 - g), then FIB
-        v = np.full(r.shape[1], r.max() / (1 - g))
-        for _ in range(iters):
-            new = np.max([r[a] + g * (mats[a] @ v) for a in range(n_a)], axis=0)
-            done = np.max(np.abs(new - v)) < tol
-            v = new
-            if done:
-                break
-        self.corner = self._fib(v, r, mats, iters, tol).reshape(n_x, n_y).copy()
+        self.corner = up.reshape(n_x, n_y).copy()
         self.u_ver = [0] * n_x  # bumped when a corner value changes
         self.l_ver = [0] * n_x  # bumped when vectors are pruned
         self.pts = [np.zeros((0, n_y)) for _ in range(n_x)]
@@ -208,36 +179,10 @@ class Sarsop:
         self.pts_next_prune = [0] * n_x  # prune points again above this many
         self.alphas_next_prune = [0] * n_x  # and vectors
 
-    def _fib(self, v_mdp, r, mats, iters, tol, budget=2e8):
-        """Fast informed bound, started from the MDP value: every iterate is a valid upper
-        bound, so the iteration may stop early on large models (work capped by `budget`)."""
-        m, g = self.m, self.g
-        n_a = m.n_a
-        q = np.stack([r[a] + g * (mats[a] @ v_mdp) for a in range(n_a)])
-        groups = []  # per (a, o): the successor weights grouped by (x, y, x')
-        for a, t in enumerate(m.transitions):
-            for o in range(m.n_o):
-                w = t.p if m.obs is None else t.p * m.obs[a, t.x2, t.y2, o]
-                nz = w > 0
-                key = (t.x[nz] * m.n_y + t.y[nz]) * m.n_x + t.x2[nz]
-                uniq, inv = np.unique(key, return_inverse=True)
-                n = len(uniq)
-                idx = (inv[None, :] + n * np.arange(n_a)[:, None]).ravel()
-                groups.append((a, w[nz], t.x2[nz] * m.n_y + t.y2[nz], idx, uniq // m.n_x, n))
-        work = sum(len(gr[1]) for gr in groups) * n_a
-        max_iter = int(min(iters, max(5, budget // max(work, 1))))
-        for _ in range(max_iter):
-            new = r.copy()
-            for a, w, dst, idx, src, n in groups:
-                per_next = np.bincount(idx, weights=(w[None, :] * q[:, dst]).ravel(), minlength=n * n_a)
-                best = per_next.reshape(n_a, n).max(axis=0)
-                new[a] += g * np.bincount(src, weights=best, minlength=r.shape[1])
-            new = np.minimum(new, q)
-            done = np.max(np.abs(new - q)) < tol
-            q = new
-            if done:
-                break
-        return q.max(axis=0)
+    def setup_note(self, what: str):
+        """A progress line while set-up runs (large models spend seconds there)."""
+        if self.progress:
+            self.progress(f"  {what} : {time.process_time() - self.t0:.2f}s")
 
     # --- bound evaluation (incremental, per node) ----------------------------------
     def lb(self, n: Node) -> float:
@@ -270,15 +215,24 @@ class Sarsop:
 
     # --- tree -------------------------------------------------------------------
     def node(self, x, b) -> Node:
-        key = (x, np.round(b, 12).tobytes())
-        n = self.nodes.get(key)
-        if n is None:
-            n = Node(x, b)
-            self.nodes[key] = n
-            self.nodes_at.setdefault(x, []).append(n)
+        """The belief a trial reaches: one node per distinct belief (beliefs are
+        rounded to 12 digits and keyed by a 16-byte digest, not by their bytes)."""
+        return self.reach(Node(x, b))
+
+    def reach(self, n: Node) -> Node:
+        key = (n.x, hashlib.blake2b(np.round(n.b, 12).tobytes(), digest_size=16).digest())
+        got = self.nodes.get(key)
+        if got is not None:
+            return got
+        self.nodes[key] = n
+        if not n.listed:
+            self.nodes_at.setdefault(n.x, []).append(n)
+            n.listed = True
         return n
 
     def expand(self, n: Node):
+        """Children are plain nodes, not looked up or kept in `nodes` until a trial
+        goes to them: most are never visited, and the digest and index cost memory."""
         if n.children is not None:
             return
         n.children = []
@@ -288,7 +242,9 @@ class Sarsop:
                 bu = br.forward(n.b)
                 p = float(bu.sum())
                 if p > 1e-300:
-                    kids.append((br, p, self.node(br.x2, bu / p)))
+                    c = Node(br.x2, bu / p, listed=True)
+                    self.nodes_at.setdefault(br.x2, []).append(c)
+                    kids.append((br, p, c))
             n.children.append(kids)
 
     def q_values(self, n: Node):
@@ -376,8 +332,11 @@ class Sarsop:
             pool = self.alphas[x]
             if len(pool) <= max(1, self.alphas_next_prune[x] if not final else 0):
                 continue
-            beliefs = np.array([n.b for n in ns])
-            keep = np.flatnonzero(np.bincount(np.argmax(beliefs @ pool.T, axis=1), minlength=len(pool)))
+            used = np.zeros(len(pool), dtype=bool)
+            for i in range(0, len(ns), PRUNE_CHUNK):  # in chunks: beliefs x vectors is the peak otherwise
+                beliefs = np.array([n.b for n in ns[i:i + PRUNE_CHUNK]])
+                used[np.argmax(beliefs @ pool.T, axis=1)] = True
+            keep = np.flatnonzero(used)
             if len(keep) < len(pool):
                 self.alphas[x] = pool[keep]
                 self.alpha_act[x] = self.alpha_act[x][keep]
@@ -451,7 +410,11 @@ class Sarsop:
                                for _, p, c in kids])
             ties = np.flatnonzero(scores >= scores.max() - 1e-12)
             k = int(ties[0] if len(ties) == 1 else self.rng.choice(ties.tolist()))  # the seed breaks ties
-            _, pk, child = kids[k]
+            br_k, pk, child = kids[k]
+            reached = self.reach(child)
+            if reached is not child:  # the same belief was reached another way: share its node
+                kids[k] = (br_k, pk, reached)
+                child = reached
             r = float(self.m.reward[a, n.x, :] @ n.b)
             sl = sum(p * self.lb(c) for i, (_, p, c) in enumerate(kids) if i != k)
             su = sum(p * self.ub(c) for i, (_, p, c) in enumerate(kids) if i != k)
@@ -502,14 +465,25 @@ class Sarsop:
                 signal.signal(signal.SIGINT, previous)
 
     def _solve(self, interrupted: list) -> Result:
-        t0 = time.process_time()
-        self._init_bounds()
+        t0 = self.t0 = time.process_time()
+        say = self.progress or (lambda s: None)
+
+        cut = []
+
+        def stop() -> bool:
+            """Polled by set-up: a timeout or Ctrl-C there leaves valid, looser bounds."""
+            if interrupted or (self.timeout is not None and time.process_time() - t0 >= self.timeout):
+                cut.append(True)
+            return bool(cut)
+        say("SARSOP initializing ...")
+        self._init_bounds(stop)
+        say(f"  initialization time : {time.process_time() - t0:.2f}s"
+            + ("  (cut short: initial bounds incomplete, still valid)" if cut else ""))
         m = self.m
         px = m.initial.sum(axis=1)
         self.roots = []
         for x in np.flatnonzero(px > 0):
             self.roots.append((float(px[x]), self.node(int(x), m.initial[x] / px[x])))
-        say = self.progress or (lambda s: None)
         say(RULE); say(HEADER); say(RULE)
         lb, ub = self.root_bounds()
         say(_row(time.process_time() - t0, 0, 0, lb, ub, self.n_alphas(), len(self.nodes)))
@@ -520,7 +494,7 @@ class Sarsop:
                 reason = "interrupted (SIGINT)"
                 break
             if self.timeout is not None and time.process_time() - t0 >= self.timeout:
-                reason = "Preset timeout reached"
+                reason = "Preset timeout reached" + (" during set-up (initial bounds incomplete)" if cut else "")
                 break
             self.trial()
             if self.trials % 20 == 0:

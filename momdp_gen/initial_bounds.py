@@ -1,0 +1,199 @@
+"""The solver's initial bounds over flat states s = x * nY + y, fast on large models.
+
+- Below: the value of each blind policy (one action forever). An action whose every
+  state has one successor is evaluated exactly by doubling (log2 of the horizon
+  steps, not the horizon); the others by iteration.
+- Above: the fully observable MDP by modified policy iteration, then the fast
+  informed bound (FIB) started from it.
+
+Every result is a valid bound whenever it stops, which is what lets set-up obey a
+timeout or Ctrl-C: an approximate value V is made valid with the Bellman residual.
+If T V <= V + d everywhere (d >= 0), then V + d / (1 - g) is above the optimum (it is
+a super-solution); if T_a V >= V - d, then V - d / (1 - g) is below the value of a.
+`stop()` is polled between sweeps; when it says so, the bounds so far are returned.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .model import Model
+
+EVAL_SWEEPS = 20  # policy-evaluation sweeps per round of policy iteration (stochastic actions)
+MAX_ROUNDS = 200  # rounds of policy iteration at most (it usually settles in under 20)
+
+
+class FlatDynamics:
+    """All actions' transitions as one COO over (a, s) rows, sorted by row."""
+
+    def __init__(self, m: Model):
+        n = m.n_states
+        self.n, self.n_a, self.g = n, m.n_a, m.discount
+        self.src, self.dst, self.p, self.det = [], [], [], []
+        for t in m.transitions:
+            src = t.x * m.n_y + t.y
+            self.src.append(src)
+            self.dst.append(t.x2 * m.n_y + t.y2)
+            self.p.append(t.p)
+            # one successor per state: the rows are sorted, so src is then 0..n-1
+            self.det.append(len(src) == n and bool(np.array_equal(src, np.arange(n))))
+        self.row = np.concatenate([a * n + s for a, s in enumerate(self.src)])
+        self.col = np.concatenate(self.dst)
+        self.pp = np.concatenate(self.p)
+        self.r = m.reward.reshape(m.n_a, -1)
+
+    def q(self, v: np.ndarray) -> np.ndarray:
+        """(nA, n): R + g P_a v for every action, in one pass."""
+        if all(self.det):  # one successor per row: the rows are the entries
+            return self.r + self.g * (self.pp * v[self.col]).reshape(self.n_a, self.n)
+        return self.r + self.g * np.bincount(self.row, weights=self.pp * v[self.col],
+                                             minlength=self.n_a * self.n).reshape(self.n_a, self.n)
+
+    def apply(self, a: int, v: np.ndarray) -> np.ndarray:
+        return self.r[a] + self.g * np.bincount(self.src[a], weights=self.p[a] * v[self.dst[a]], minlength=self.n)
+
+
+def _evaluate_deterministic(c: np.ndarray, m: np.ndarray, f: np.ndarray, span: float, tol: float) -> np.ndarray:
+    """v = c + m * v[f] (m = g p, one successor f per state) by doubling: each step
+    composes the map with itself, so 2^k steps of the horizon cost k steps here."""
+    c, m, f = c.copy(), m.copy(), f.copy()
+    while float(m.max(initial=0.0)) * span > tol:
+        c += m * c[f]
+        m = m * m[f]
+        f = f[f]
+    return c
+
+
+def blind_lower(fd: FlatDynamics, tol: float, stop=lambda: False) -> np.ndarray:
+    """(nA, n): a lower bound on the value of each blind policy."""
+    g, n = fd.g, fd.n
+    r = fd.r
+    span = max(float(r.max() - r.min()), 1e-12) / (1 - g)
+    out = np.repeat((r.min(axis=1) / (1 - g))[:, None], n, axis=1)  # valid from the start
+    iters = _horizon(g, tol, span)
+    for a in range(fd.n_a):
+        if stop():
+            break
+        if fd.det[a]:
+            v = _evaluate_deterministic(r[a], g * fd.p[a], fd.dst[a], span, tol)
+        else:
+            v = out[a].copy()
+            for _ in range(iters):
+                new = fd.apply(a, v)
+                done = np.max(np.abs(new - v)) < tol
+                v = new
+                if done or stop():
+                    break
+        tv = fd.apply(a, v)
+        d = float(np.min(tv - v))  # T_a v >= v + d: the value of a is at least T_a v + g d / (1 - g)
+        out[a] = np.maximum(out[a], tv + g * min(d, 0.0) / (1 - g))
+    return out
+
+
+def mdp_upper(fd: FlatDynamics, v0: np.ndarray, tol: float, stop=lambda: False) -> np.ndarray:
+    """(n,): an upper bound on the optimal value of the fully observable MDP, by
+    modified policy iteration from v0 (any guess: the best blind policy's value is a
+    good one); each round's bound is made valid by its residual."""
+    g, n = fd.g, fd.n
+    r = fd.r
+    best = np.full(n, float(r.max()) / (1 - g))  # valid from the start
+    span = max(float(r.max() - r.min()), 1e-12) / (1 - g)
+    v = v0
+    policy = None
+    for _ in range(MAX_ROUNDS):
+        q = fd.q(v)
+        tv = q.max(axis=0)
+        d = float(np.max(tv - v))
+        # T v <= v + d: v + d / (1 - g) is a super-solution, hence so is its image T v + g d / (1 - g)
+        best = np.minimum(best, tv + g * max(d, 0.0) / (1 - g))
+        new_policy = q.argmax(axis=0)
+        if (policy is not None and np.array_equal(new_policy, policy) and abs(d) < tol) or stop():
+            break
+        policy = new_policy
+        v = _evaluate(fd, policy, tv, span, tol)
+    return best
+
+
+def _evaluate(fd: FlatDynamics, policy: np.ndarray, v: np.ndarray, span: float, tol: float) -> np.ndarray:
+    """The value of a policy (per state), approximately: exactly by doubling when its
+    actions are all deterministic, else a few sweeps from v."""
+    g, n = fd.g, fd.n
+    idx = np.arange(n)
+    if all(fd.det[a] for a in np.unique(policy)):
+        f = np.empty(n, dtype=np.int64)
+        p = np.empty(n)
+        for a in np.unique(policy):
+            sel = policy == a
+            f[sel], p[sel] = fd.dst[a][sel], fd.p[a][sel]
+        return _evaluate_deterministic(fd.r[policy, idx], g * p, f, span, tol)
+    # the entries of the chosen action in each row
+    take = np.concatenate([policy[s] == a for a, s in enumerate(fd.src)])
+    src, dst, p = fd.row[take] % n, fd.col[take], fd.pp[take]
+    r = fd.r[policy, idx]
+    for _ in range(EVAL_SWEEPS):
+        v = r + g * np.bincount(src, weights=p * v[dst], minlength=n)
+    return v
+
+
+def _horizon(g: float, tol: float, span: float) -> int:
+    iters = int(math.ceil(math.log(tol / span) / math.log(g))) if g > 0 else 1
+    return max(1, min(iters, 5000))
+
+
+def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=lambda: False,
+              budget: float = 2e8) -> np.ndarray:
+    """(n,): the fast informed bound, started from a valid MDP upper bound: every
+    iterate is a valid upper bound, so it may stop early on large models (work capped
+    by `budget` multiply-adds). Where (x, y, a, o) leads to one successor only, the
+    FIB term is the MDP's (w * max_a' Q), so it costs one gather instead of nA."""
+    g, n_a = fd.g, fd.n_a
+    r = fd.r
+    q = fd.q(v_mdp)
+    single, multi = [], []  # per (a, o): successor weights; multi grouped by (x, y, x')
+    for a, t in enumerate(m.transitions):
+        key_all = (t.x * m.n_y + t.y) * m.n_x + t.x2  # sorted: the rows are sorted by (x, y, x2, y2)
+        dst_all = t.x2 * m.n_y + t.y2
+        for o in range(m.n_o):
+            w = t.p if m.obs is None else t.p * m.obs[a, t.x2, t.y2, o]
+            nz = np.flatnonzero(w > 0)
+            key = key_all[nz]
+            new_key = np.ones(len(key), dtype=bool)
+            new_key[1:] = key[1:] != key[:-1]
+            last = np.ones(len(key), dtype=bool)
+            last[:-1] = new_key[1:]
+            alone = new_key & last
+            one = nz[alone]
+            if len(one):
+                single.append((a, w[one], dst_all[one], t.x[one] * m.n_y + t.y[one]))
+            many = nz[~alone]
+            if len(many):
+                starts = new_key[~alone]
+                inv = np.cumsum(starts) - 1
+                k = int(starts.sum())
+                idx = (inv[None, :] + k * np.arange(n_a)[:, None]).ravel()
+                src = (key[~alone][starts]) // m.n_x
+                multi.append((a, w[many], dst_all[many], idx, src, k))
+        if stop():
+            return q.max(axis=0)
+    work = sum(len(gr[1]) for gr in multi) * n_a + sum(len(gr[1]) for gr in single)
+    span = max(float(r.max() - r.min()), 1e-12) / (1 - g)
+    max_iter = int(min(_horizon(g, tol, span), max(5, budget // max(work, 1))))
+    n = r.shape[1]
+    for _ in range(max_iter):
+        if stop():
+            break
+        new = r.copy()
+        qmax = q.max(axis=0)
+        for a, w, dst, src in single:
+            new[a] += g * np.bincount(src, weights=w * qmax[dst], minlength=n)
+        for a, w, dst, idx, src, k in multi:
+            per_next = np.bincount(idx, weights=(w[None, :] * q[:, dst]).ravel(), minlength=k * n_a)
+            best = per_next.reshape(n_a, k).max(axis=0)
+            new[a] += g * np.bincount(src, weights=best, minlength=n)
+        new = np.minimum(new, q)
+        done = np.max(np.abs(new - q)) < tol
+        q = new
+        if done:
+            break
+    return q.max(axis=0)
