@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from pathlib import Path
 
 import click
@@ -118,7 +119,7 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
         """The same progress display for both solvers, from rows of APPL's table."""
         if quiet or row is None:
             return
-        text = (f"  {row.time:8.2f}s  LB {row.lower:<10.6g} UB {row.upper:<10.6g} "
+        text = (f"  {row.time:8.2f}s  backups {row.backups:<8d} LB {row.lower:<10.6g} UB {row.upper:<10.6g} "
                 f"gap {row.gap:<10.4g} vectors {row.alphas}")
         if live:
             click.echo("\r" + text, err=True, nl=False)
@@ -137,9 +138,19 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
     from momdp_gen import policy as pol
     from momdp_gen import sarsop
     say("solver: native SARSOP (momdp-gen)")
+    t0 = time.process_time()
     m = io.load_model(model, overrides, variant)
+    say(f"loaded {model}: {m.n_states} states ({m.n_x} observed x {m.n_y} hidden), {m.n_a} actions, "
+        f"{m.n_o} observations in {time.process_time() - t0:.2f}s")
     table = appl.ApplRun()  # the native solver prints APPL's table; it is read back the same way
-    res = sarsop.solve(m, precision, timeout, progress=lambda line: show(appl.parse_line(table, line)), seed=seed)
+
+    def progress(line):
+        row = appl.parse_line(table, line)
+        if row is not None:
+            show(row)
+        elif line.strip() and not line.startswith("-") and "|" not in line:
+            say(line.rstrip())  # set-up: what is done and when, before the first row
+    res = sarsop.solve(m, precision, timeout, progress=progress, seed=seed)
     if live:
         click.echo("", err=True)
     pol.write(res.policy, output)

@@ -109,7 +109,7 @@ class Node:
     u_val: float = np.inf
     u_seen: int = 0
     u_ver: int = -1
-    listed: bool = False  # in Sarsop.nodes_at
+    reached: bool = False  # a trial has been here
 
 
 @dataclass
@@ -145,7 +145,8 @@ class Sarsop:
         self.dyn = Dynamics(model)
         self.backups = 0
         self.trials = 0
-        self.nodes: dict[tuple, Node] = {}  # the beliefs trials have reached (APPL's #Beliefs)
+        self.nodes: dict[tuple, Node] = {}  # every belief in the tree, children included
+        self.n_reached = 0  # those trials went to (APPL's #Beliefs)
         self.nodes_at: dict[int, list[Node]] = {}  # every belief at x, children included
         self.t0 = time.process_time()  # set again when the solve starts
 
@@ -215,24 +216,25 @@ class Sarsop:
 
     # --- tree -------------------------------------------------------------------
     def node(self, x, b) -> Node:
-        """The belief a trial reaches: one node per distinct belief (beliefs are
-        rounded to 12 digits and keyed by a 16-byte digest, not by their bytes)."""
-        return self.reach(Node(x, b))
+        """One node per distinct belief, children included, so that a belief reached
+        from several parents caches its bounds once. Beliefs are rounded to 12 digits
+        and keyed by a 16-byte digest, not by their bytes."""
+        key = (x, hashlib.blake2b(np.round(b, 12).tobytes(), digest_size=16).digest())
+        n = self.nodes.get(key)
+        if n is None:
+            n = Node(x, b)
+            self.nodes[key] = n
+            self.nodes_at.setdefault(x, []).append(n)
+        return n
 
     def reach(self, n: Node) -> Node:
-        key = (n.x, hashlib.blake2b(np.round(n.b, 12).tobytes(), digest_size=16).digest())
-        got = self.nodes.get(key)
-        if got is not None:
-            return got
-        self.nodes[key] = n
-        if not n.listed:
-            self.nodes_at.setdefault(n.x, []).append(n)
-            n.listed = True
+        """A trial goes to n: count it among the beliefs sampled (APPL's #Beliefs)."""
+        if not n.reached:
+            n.reached = True
+            self.n_reached += 1
         return n
 
     def expand(self, n: Node):
-        """Children are plain nodes, not looked up or kept in `nodes` until a trial
-        goes to them: most are never visited, and the digest and index cost memory."""
         if n.children is not None:
             return
         n.children = []
@@ -242,9 +244,7 @@ class Sarsop:
                 bu = br.forward(n.b)
                 p = float(bu.sum())
                 if p > 1e-300:
-                    c = Node(br.x2, bu / p, listed=True)
-                    self.nodes_at.setdefault(br.x2, []).append(c)
-                    kids.append((br, p, c))
+                    kids.append((br, p, self.node(br.x2, bu / p)))
             n.children.append(kids)
 
     def q_values(self, n: Node):
@@ -410,11 +410,8 @@ class Sarsop:
                                for _, p, c in kids])
             ties = np.flatnonzero(scores >= scores.max() - 1e-12)
             k = int(ties[0] if len(ties) == 1 else self.rng.choice(ties.tolist()))  # the seed breaks ties
-            br_k, pk, child = kids[k]
-            reached = self.reach(child)
-            if reached is not child:  # the same belief was reached another way: share its node
-                kids[k] = (br_k, pk, reached)
-                child = reached
+            _, pk, child = kids[k]
+            self.reach(child)
             r = float(self.m.reward[a, n.x, :] @ n.b)
             sl = sum(p * self.lb(c) for i, (_, p, c) in enumerate(kids) if i != k)
             su = sum(p * self.ub(c) for i, (_, p, c) in enumerate(kids) if i != k)
@@ -483,10 +480,10 @@ class Sarsop:
         px = m.initial.sum(axis=1)
         self.roots = []
         for x in np.flatnonzero(px > 0):
-            self.roots.append((float(px[x]), self.node(int(x), m.initial[x] / px[x])))
+            self.roots.append((float(px[x]), self.reach(self.node(int(x), m.initial[x] / px[x]))))
         say(RULE); say(HEADER); say(RULE)
         lb, ub = self.root_bounds()
-        say(_row(time.process_time() - t0, 0, 0, lb, ub, self.n_alphas(), len(self.nodes)))
+        say(_row(time.process_time() - t0, 0, 0, lb, ub, self.n_alphas(), self.n_reached))
         last_row = 0
         reason = "target precision reached"
         while ub - lb > self.eps:
@@ -503,12 +500,12 @@ class Sarsop:
             if self.backups - last_row >= 50:
                 last_row = self.backups
                 say(_row(time.process_time() - t0, self.trials, self.backups, lb, ub,
-                         self.n_alphas(), len(self.nodes)))
+                         self.n_alphas(), self.n_reached))
         self.prune(final=True)
         lb, ub = self.root_bounds()
         elapsed = time.process_time() - t0
         say(RULE)
-        say(_row(elapsed, self.trials, self.backups, lb, ub, self.n_alphas(), len(self.nodes)))
+        say(_row(elapsed, self.trials, self.backups, lb, ub, self.n_alphas(), self.n_reached))
         say(RULE)
         return Result(self.policy(), lb, ub, reason, elapsed, self.trials, self.backups)
 

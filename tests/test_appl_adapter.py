@@ -101,7 +101,7 @@ def test_both_solvers_show_the_same_progress_display(tmp_path):
     """Progress lines of `momdp-gen solve` have one form whichever solver runs, and the
     last one is the bound the summary reports."""
     import re
-    line = re.compile(r"^ +[\d.]+s  LB \S+ +UB \S+ +gap \S+ +vectors \d+$")
+    line = re.compile(r"^ +[\d.]+s  backups \d+ +LB \S+ +UB \S+ +gap \S+ +vectors \d+$")
     env = dict(os.environ, MOMDP_POMDPSOL=fake(tmp_path, APPL_OUT / "tiger.sol.out", APPL_OUT / "tiger.policy"))
     for solver in ("appl", "native"):
         r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", str(APPL_MODELS / "Tiger.pomdpx"),
