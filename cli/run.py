@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import click
 import numpy as np
@@ -220,6 +221,61 @@ def figure(model, policy, hidden, after_say_state, human_script, seed, output):
                       np.random.default_rng(seed), 100, _hidden(after_say_state) or None)
     sample_run_figure(m, run, output)
     click.echo(f"{output}: {len(run)} steps")
+
+
+@main.command()
+@click.argument("conditions", type=click.Path())
+@click.option("--db", "db_url", default="sqlite:///study.db", show_default=True,
+              help="sqlite:///FILE or postgresql://USER@HOST/DB.")
+@click.option("--host", default="127.0.0.1", show_default=True, help="Address to bind (localhost unless told).")
+@click.option("--port", type=click.IntRange(0, 65535), default=8000, show_default=True, help="0: any free port.")
+@click.option("--admin-secret", envvar="MOMDP_WEB_SECRET",
+              help="Password of /admin and its exports (or $MOMDP_WEB_SECRET); default: a random one, printed.")
+@click.option("--threads", type=click.IntRange(1, 64), default=8, show_default=True)
+@click.option("--secure-cookies", is_flag=True, help="Send the session cookie over HTTPS only (behind a TLS proxy).")
+@friendly
+def web(conditions, db_url, host, port, admin_secret, threads, secure_cookies):
+    """The online study: participants play in a browser; every step goes to the database."""
+    from momdp_gen.web.server import run
+    run(conditions, db_url, host, port, admin_secret, threads, secure_cookies, echo=click.echo)
+
+
+@main.command("web-export")
+@click.option("--db", "db_url", required=True, help="The study's database URL.")
+@click.option("-o", "--output", required=True, type=click.Path(), help="The step log, in learn's CSV format.")
+@click.option("--participants", type=click.Path(), help="The participants table (default: OUTPUT's stem + "
+              ".participants.csv).")
+@click.option("--complete-only", is_flag=True, help="Only participants who finished the study.")
+@friendly
+def web_export(db_url, output, participants, complete_only):
+    """The study's steps as learn's CSV log, and a participants table."""
+    from momdp_gen.web import export
+    from momdp_gen.web.db import Store
+    store = Store(db_url, create=False)
+    try:
+        logs, people, n_steps, n_people = export.export(store, output, participants, complete_only)
+    finally:
+        store.close()
+    click.echo(f"{logs}: {n_steps} steps; {people}: {n_people} participants")
+
+
+@main.command("web-report")
+@click.option("--db", "db_url", required=True, help="The study's database URL.")
+@click.option("-o", "--output", required=True, type=click.Path(), help="Folder for report.json, report.md, plots.")
+@click.option("--include-incomplete", is_flag=True, help="Count unfinished sessions too (default: complete only).")
+@friendly
+def web_report(db_url, output, include_incomplete):
+    """The paper's measures per condition: goal-1 share with 95% intervals, trust ratings, plots."""
+    from momdp_gen.web import export
+    from momdp_gen.web.db import Store
+    store = Store(db_url, create=False)
+    try:
+        paths = export.report(store, output, include_incomplete)
+        text = (Path(output) / "report.md").read_text()
+    finally:
+        store.close()
+    click.echo(text, nl=False)
+    click.echo(f"{output}: " + ", ".join(p.name for p in paths))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,294 @@
+"""The study's database, through SQLAlchemy Core: SQLite (the default) or PostgreSQL
+(psycopg). The tool creates the schema and migrates it (a version row in
+`momdp_meta`, migrations applied in order in one transaction); every step is
+committed before the page or API answers."""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import secrets
+import threading
+import time
+
+from sqlalchemy import (Column, Float, ForeignKey, Integer, MetaData, String, Table, Text, UniqueConstraint,
+                        create_engine, event, func, insert, select, update)
+from sqlalchemy.engine import make_url
+from sqlalchemy.exc import ArgumentError, IntegrityError, SQLAlchemyError
+
+from ..errors import MomdpError
+
+SCHEMA_VERSION = 1
+metadata = MetaData()
+meta_t = Table("momdp_meta", metadata,
+               Column("key", String(64), primary_key=True),
+               Column("value", Text, nullable=False))
+participants = Table(
+    "participants", metadata,
+    Column("id", Integer, primary_key=True, autoincrement=True),
+    Column("public_id", String(24), unique=True, nullable=False),   # in exports; never a credential
+    Column("token_hash", String(64), unique=True, nullable=False),  # sha256 of the bearer token
+    Column("condition", String(32), nullable=False),
+    Column("log", String(8), nullable=False),                       # learn's label: action, verbal, state
+    Column("external_id", String(64)),                              # a crowd-work platform's worker id
+    Column("goal_pref", String(8)),
+    Column("phase", String(16), nullable=False),
+    Column("round", Integer, nullable=False),
+    Column("completion_code", String(64), nullable=False),
+    Column("created_at", Float, nullable=False),
+    Column("finished_at", Float))
+rounds = Table(
+    "rounds", metadata,
+    Column("participant_id", Integer, ForeignKey("participants.id"), primary_key=True),
+    Column("round", Integer, primary_key=True),
+    Column("outcome", String(8), nullable=False),                   # goal1, goal2, none (step limit)
+    Column("steps", Integer, nullable=False),
+    Column("ended_at", Float, nullable=False))
+steps = Table(
+    "steps", metadata,
+    Column("id", Integer, primary_key=True, autoincrement=True),
+    Column("participant_id", Integer, ForeignKey("participants.id"), nullable=False),
+    Column("round", Integer, nullable=False),
+    Column("step", Integer, nullable=False),
+    Column("x", String(200), nullable=False),
+    Column("action", String(16), nullable=False),
+    Column("human", String(4), nullable=False),
+    Column("next_x", String(200), nullable=False),
+    Column("probability", Float),
+    Column("belief", Text),
+    Column("created_at", Float, nullable=False),
+    UniqueConstraint("participant_id", "round", "step", name="one_step"))
+answers = Table(
+    "answers", metadata,
+    Column("participant_id", Integer, ForeignKey("participants.id"), primary_key=True),
+    Column("round", Integer, primary_key=True),                     # 0: the end questionnaire
+    Column("item", String(32), primary_key=True),
+    Column("value", Text, nullable=False),
+    Column("created_at", Float, nullable=False))
+
+
+def _v1(conn):
+    metadata.create_all(conn, tables=[participants, rounds, steps, answers])
+
+
+# version -> migration; a new schema version appends its own DDL here
+MIGRATIONS = {1: _v1}
+
+
+def token_hash(token: str) -> str:
+    return hashlib.sha256(token.encode()).hexdigest()
+
+
+def engine_url(url: str):
+    """Check a --db URL; PostgreSQL goes through psycopg."""
+    try:
+        u = make_url(url)
+    except ArgumentError:
+        raise MomdpError(f"--db {url!r}: not a database URL (sqlite:///study.db or postgresql://user@host/db)") from None
+    backend = u.get_backend_name()
+    if backend == "sqlite":
+        if not u.database or u.database == ":memory:":
+            raise MomdpError("--db: give an SQLite file (sqlite:///study.db); an in-memory database loses the study")
+        return u.set(drivername="sqlite+pysqlite")
+    if backend in ("postgresql", "postgres"):
+        return u.set(drivername="postgresql+psycopg")
+    raise MomdpError(f"--db: {backend!r} databases are not supported (sqlite or postgresql)")
+
+
+class Store:
+    def __init__(self, url: str, create: bool = True):
+        u = engine_url(url)
+        self.shown = u.render_as_string(hide_password=True)
+        self.sqlite = u.get_backend_name() == "sqlite"
+        if self.sqlite and not create and not os.path.isfile(u.database):
+            raise MomdpError(f"--db {self.shown}: no such file")
+        if self.sqlite:
+            self.engine = create_engine(u, connect_args={"check_same_thread": False, "timeout": 30},
+                                        pool_size=8, max_overflow=8)
+            event.listen(self.engine, "connect", _sqlite_pragmas)
+        else:
+            self.engine = create_engine(u, pool_size=8, max_overflow=8, pool_pre_ping=True)
+        self._cache_lock = threading.Lock()
+        self._by_id: dict = {}
+        self._by_hash: dict = {}
+        self._insert_step = insert(steps)
+        # SQLite has one writer: one lock per process keeps threads from waiting on its file lock
+        self._write = threading.Lock() if self.sqlite else contextlib.nullcontext()
+        try:
+            self.migrate(create)
+        except SQLAlchemyError as err:
+            raise MomdpError(f"--db {self.shown}: {_short(err)}") from None
+
+    def migrate(self, create: bool = True) -> int:
+        """Bring the schema to SCHEMA_VERSION; refuse a database from a newer tool."""
+        with self._write, self.engine.begin() as conn:
+            if create:
+                metadata.create_all(conn, tables=[meta_t])
+            try:
+                row = conn.execute(select(meta_t.c.value).where(meta_t.c.key == "schema_version")).first()
+            except SQLAlchemyError:
+                raise MomdpError(f"--db {self.shown}: not a study database (no momdp_meta table)") from None
+            have = int(row[0]) if row else 0
+            if have > SCHEMA_VERSION:
+                raise MomdpError(f"--db {self.shown}: schema version {have} is newer than this tool's "
+                                 f"({SCHEMA_VERSION}); upgrade momdp-gen")
+            if have == 0 and not create:
+                raise MomdpError(f"--db {self.shown}: not a study database (no schema version)")
+            for v in range(have + 1, SCHEMA_VERSION + 1):
+                MIGRATIONS[v](conn)
+            if have == 0:
+                conn.execute(insert(meta_t).values(key="schema_version", value=str(SCHEMA_VERSION)))
+            elif have < SCHEMA_VERSION:
+                conn.execute(update(meta_t).where(meta_t.c.key == "schema_version").values(value=str(SCHEMA_VERSION)))
+            return SCHEMA_VERSION
+
+    def close(self):
+        self.engine.dispose()
+
+    # --- participants ---------------------------------------------------------
+    # One server process owns a study database: it keeps the participants it has seen
+    # in memory, written through on every change (the rows stay the truth on restart).
+    def _cache(self, row: dict) -> dict:
+        with self._cache_lock:
+            self._by_id[row["id"]] = row
+            self._by_hash[row["token_hash"]] = row
+        return row
+
+    def create_participant(self, conditions: dict, external_id: str | None, code: str | None) -> tuple[str, dict]:
+        """A new participant in one of the least-filled conditions (balanced, ties at random)."""
+        token = secrets.token_urlsafe(24)
+        rng = secrets.SystemRandom()
+        with self._write, self.engine.begin() as conn:
+            counts = dict(conn.execute(select(participants.c.condition, func.count())
+                                       .group_by(participants.c.condition)).all())
+            low = min(counts.get(c, 0) for c in conditions)
+            cond = rng.choice([c for c in conditions if counts.get(c, 0) == low])
+            row = {"public_id": "p" + secrets.token_hex(6), "token_hash": token_hash(token), "condition": cond,
+                   "log": conditions[cond], "external_id": external_id, "goal_pref": None, "phase": "instructions",
+                   "round": 1, "completion_code": code or ("C" + secrets.token_hex(5).upper()),
+                   "created_at": time.time(), "finished_at": None}
+            row["id"] = conn.execute(insert(participants).values(**row)).inserted_primary_key[0]
+        return token, dict(self._cache(row))
+
+    def participant(self, token: str) -> dict | None:
+        h = token_hash(token)
+        row = self._by_hash.get(h)
+        if row is None:
+            with self.engine.connect() as conn:
+                r = conn.execute(select(participants).where(participants.c.token_hash == h)).first()
+            if r is None:
+                return None
+            row = self._cache(dict(r._mapping))
+        return dict(row)
+
+    def participant_by_id(self, pid: int) -> dict:
+        row = self._by_id.get(pid)
+        if row is None:
+            with self.engine.connect() as conn:
+                row = self._cache(dict(conn.execute(select(participants).where(participants.c.id == pid)).one()._mapping))
+        return dict(row)
+
+    def _changed(self, pid: int, fields: dict) -> None:
+        with self._cache_lock:
+            row = self._by_id.get(pid)
+            if row is not None:
+                row.update(fields)
+
+    def set_participant(self, pid: int, **fields) -> None:
+        with self._write, self.engine.begin() as conn:
+            conn.execute(update(participants).where(participants.c.id == pid).values(**fields))
+        self._changed(pid, fields)
+
+    # --- steps ----------------------------------------------------------------
+    def steps(self, pid: int, rnd: int | None = None) -> list[dict]:
+        q = select(steps).where(steps.c.participant_id == pid)
+        if rnd is not None:
+            q = q.where(steps.c.round == rnd)
+        with self.engine.connect() as conn:
+            return [dict(r._mapping) for r in conn.execute(q.order_by(steps.c.round, steps.c.step))]
+
+    def outcomes(self, pid: int) -> dict[int, str]:
+        with self.engine.connect() as conn:
+            return dict(conn.execute(select(rounds.c.round, rounds.c.outcome).where(rounds.c.participant_id == pid)).all())
+
+    def add_step(self, pid: int, rnd: int, rec: dict, after: dict | None) -> bool:
+        """Commit one step (and, when it ends the round, the round and the next phase).
+        False when that step is already recorded (a retried request)."""
+        now = time.time()
+        row = {"participant_id": pid, "round": rnd, "step": rec["step"], "x": rec["x"], "action": rec["action"],
+               "human": rec["human"], "next_x": rec["next_x"], "probability": rec["probability"],
+               "belief": json.dumps(rec["belief"]) if rec["belief"] is not None else None, "created_at": now}
+        try:
+            with self._write, self.engine.begin() as conn:
+                conn.execute(self._insert_step, row)
+                if rec["outcome"] is not None:
+                    conn.execute(insert(rounds).values(participant_id=pid, round=rnd, outcome=rec["outcome"],
+                                                       steps=rec["step"], ended_at=now))
+                    conn.execute(update(participants).where(participants.c.id == pid).values(**after))
+        except IntegrityError:
+            return False
+        if rec["outcome"] is not None:
+            self._changed(pid, after)
+        return True
+
+    def add_answers(self, pid: int, rnd: int, values: dict, fields: dict) -> None:
+        now = time.time()
+        with self._write, self.engine.begin() as conn:
+            for item, value in values.items():
+                conn.execute(insert(answers).values(participant_id=pid, round=rnd, item=item, value=value,
+                                                    created_at=now))
+            conn.execute(update(participants).where(participants.c.id == pid).values(**fields))
+        self._changed(pid, fields)
+
+    def set_meta(self, key: str, value: str) -> None:
+        with self._write, self.engine.begin() as conn:
+            if conn.execute(select(meta_t.c.key).where(meta_t.c.key == key)).first():
+                conn.execute(update(meta_t).where(meta_t.c.key == key).values(value=value))
+            else:
+                conn.execute(insert(meta_t).values(key=key, value=value))
+
+    def meta(self, key: str) -> str | None:
+        with self.engine.connect() as conn:
+            row = conn.execute(select(meta_t.c.value).where(meta_t.c.key == key)).first()
+        return row[0] if row else None
+
+    # --- export ---------------------------------------------------------------
+    def all(self, table: Table, order) -> list[dict]:
+        with self.engine.connect() as conn:
+            return [dict(r._mapping) for r in conn.execute(select(table).order_by(*order))]
+
+    def recent_texts(self, items: list[str], limit: int = 20) -> list[dict]:
+        """The latest free-text answers (shown escaped on the admin page)."""
+        if not items:
+            return []
+        q = (select(participants.c.public_id, participants.c.condition, answers.c.item, answers.c.value)
+             .join(participants, participants.c.id == answers.c.participant_id)
+             .where(answers.c.item.in_(items)).order_by(answers.c.created_at.desc()).limit(limit))
+        with self.engine.connect() as conn:
+            return [dict(r._mapping) for r in conn.execute(q)]
+
+    def counts(self) -> dict:
+        with self.engine.connect() as conn:
+            rows = conn.execute(select(participants.c.condition, participants.c.phase, func.count())
+                                .group_by(participants.c.condition, participants.c.phase)).all()
+            n_steps = conn.execute(select(func.count()).select_from(steps)).scalar_one()
+        out: dict = {}
+        for cond, phase, n in rows:
+            out.setdefault(cond, {})[phase] = n
+        return {"conditions": out, "steps": n_steps}
+
+
+def _sqlite_pragmas(dbapi_conn, _record):
+    cur = dbapi_conn.cursor()
+    cur.execute("PRAGMA journal_mode=WAL")   # readers do not block the writer
+    cur.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: a killed process loses no committed step
+    cur.execute("PRAGMA foreign_keys=ON")
+    cur.close()
+
+
+def _short(err: Exception) -> str:
+    """The database's message without SQL or parameters (never shown to participants)."""
+    orig = getattr(err, "orig", None)
+    text = str(orig if orig is not None else err).strip().splitlines()
+    return text[0] if text else type(err).__name__

@@ -1,0 +1,228 @@
+"""From the study database to `learn`'s CSV log, a participants table and the
+paper's measures per condition (the share who reached goal 1 with 95% Wilson
+intervals, the trust ratings) with their plots."""
+from __future__ import annotations
+
+import io
+import json
+import math
+from pathlib import Path
+
+import pandas as pd
+
+from ..atomic import write_text
+from ..learn import COLUMNS
+from ..study import wilson
+from . import db
+
+FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+
+
+def study_meta(store) -> dict:
+    """The study as the server last described it (rounds, questions), kept in the database."""
+    text = store.meta("study")
+    return json.loads(text) if text else {"rounds": None, "questions": []}
+
+
+def logs_frame(store, only_done: bool = False) -> pd.DataFrame:
+    """Every committed step in `learn`'s columns, by participant, round and step."""
+    people = {p["id"]: p for p in store.all(db.participants, [db.participants.c.id])}
+    keep = {i for i, p in people.items() if not only_done or p["phase"] == "done"}
+    rows = [(people[s["participant_id"]]["public_id"], people[s["participant_id"]]["log"], s["round"], s["step"],
+             s["action"], s["human"])
+            for s in store.all(db.steps, [db.steps.c.participant_id, db.steps.c.round, db.steps.c.step])
+            if s["participant_id"] in keep]
+    return pd.DataFrame(rows, columns=list(COLUMNS))
+
+
+def logs_csv(store, only_done: bool = False) -> str:
+    return logs_frame(store, only_done).to_csv(index=False, lineterminator="\n")
+
+
+def _cell(v):
+    """Free text as a spreadsheet shows it, never as a formula."""
+    if isinstance(v, str) and v.startswith(FORMULA_START):
+        return "'" + v
+    return v
+
+
+def participants_frame(store, study_info: dict | None = None) -> pd.DataFrame:
+    info = study_info or study_meta(store)
+    people = store.all(db.participants, [db.participants.c.id])
+    outcomes: dict = {}
+    for r in store.all(db.rounds, [db.rounds.c.participant_id, db.rounds.c.round]):
+        outcomes.setdefault(r["participant_id"], {})[r["round"]] = (r["outcome"], r["steps"])
+    given: dict = {}
+    for a in store.all(db.answers, [db.answers.c.participant_id, db.answers.c.round, db.answers.c.item]):
+        given.setdefault(a["participant_id"], {})[(a["item"], a["round"])] = a["value"]
+    n_rounds = info.get("rounds") or max([r for o in outcomes.values() for r in o] or [1])
+    items = info.get("questions", [])
+    rows = []
+    for p in people:
+        row = {"user": p["public_id"], "condition": p["condition"], "log_condition": p["log"],
+               "external_id": p["external_id"] or "", "completion_code": p["completion_code"],
+               "goal_preferred": p["goal_pref"] or "", "phase": p["phase"],
+               "complete": p["phase"] == "done"}
+        o = outcomes.get(p["id"], {})
+        for r in range(1, n_rounds + 1):
+            row[f"round{r}_goal"] = o.get(r, ("", ""))[0]
+            row[f"round{r}_steps"] = o.get(r, ("", ""))[1]
+        a = given.get(p["id"], {})
+        for q in items:
+            if q["after"] == "round":
+                for r in range(1, n_rounds + 1):
+                    row[f"{q['id']}_round{r}"] = _cell(a.get((q["id"], r), ""))
+            else:
+                row[q["id"]] = _cell(a.get((q["id"], 0), ""))
+        rows.append(row)
+    cols = ["user", "condition", "log_condition", "external_id", "completion_code", "goal_preferred", "phase",
+            "complete"]
+    return pd.DataFrame(rows, columns=cols + [k for k in (rows[0] if rows else {}) if k not in cols])
+
+
+def participants_csv(store, study_info: dict | None = None) -> str:
+    return participants_frame(store, study_info).to_csv(index=False, lineterminator="\n")
+
+
+def export(store, output, participants_path=None, only_done: bool = False) -> tuple[Path, Path, int, int]:
+    output = Path(output)
+    ppath = Path(participants_path) if participants_path else output.with_name(output.stem + ".participants.csv")
+    logs = logs_frame(store, only_done)
+    people = participants_frame(store)
+    if only_done:
+        people = people[people["complete"]]
+    write_text(output, logs.to_csv(index=False, lineterminator="\n"))
+    write_text(ppath, people.to_csv(index=False, lineterminator="\n"))
+    return output, ppath, len(logs), len(people)
+
+
+# --- the paper's measures ------------------------------------------------------
+
+def measures(store, include_incomplete: bool = False) -> dict:
+    """Per condition and round: goal-1 share with its Wilson interval; per rating item
+    and round: n, mean, sd, a normal 95% interval of the mean and the counts."""
+    info = study_meta(store)
+    people = participants_frame(store, info)
+    if not include_incomplete:
+        people = people[people["complete"]]
+    n_rounds = info.get("rounds") or 1
+    likert = [q for q in info.get("questions", []) if q["kind"] == "likert"]
+    out = {"participants": int(len(people)), "included": "all" if include_incomplete else "complete sessions",
+           "conditions": {}}
+    for cond in sorted(set(people["condition"])):
+        g = people[people["condition"] == cond]
+        c = {"participants": int(len(g)), "rounds": {}}
+        for r in range(1, n_rounds + 1):
+            goals = g[f"round{r}_goal"]
+            played = goals[goals != ""]
+            k, n = int((played == "goal1").sum()), int(len(played))
+            lo, hi = wilson(k, n)
+            rd = {"played": n, "goal1": k, "goal2": int((played == "goal2").sum()),
+                  "share_goal1": round(k / n, 4) if n else None, "interval": [round(lo, 4), round(hi, 4)],
+                  "ratings": {}}
+            for q in likert:
+                col = f"{q['id']}_round{r}" if q["after"] == "round" else (q["id"] if r == n_rounds else None)
+                if col is None or col not in g:
+                    continue
+                vals = pd.to_numeric(g[col], errors="coerce").dropna()
+                rd["ratings"][q["id"]] = _rating(vals, q.get("scale", 5))
+            c["rounds"][str(r)] = rd
+        out["conditions"][cond] = c
+    return out
+
+
+def _rating(vals, scale: int) -> dict:
+    n = int(len(vals))
+    if n == 0:
+        return {"n": 0, "mean": None, "sd": None, "interval": None, "counts": [0] * scale}
+    mean = float(vals.mean())
+    sd = float(vals.std(ddof=1)) if n > 1 else 0.0
+    h = 1.96 * sd / math.sqrt(n) if n > 1 else 0.0
+    counts = [int((vals == v).sum()) for v in range(1, scale + 1)]
+    return {"n": n, "mean": round(mean, 4), "sd": round(sd, 4),
+            "interval": [round(mean - h, 4), round(mean + h, 4)], "counts": counts}
+
+
+def report(store, folder, include_incomplete: bool = False) -> list[Path]:
+    """report.json, report.md and the two plots of the paper's figure."""
+    folder = Path(folder)
+    res = measures(store, include_incomplete)
+    paths = [folder / "report.json", folder / "report.md"]
+    write_text(paths[0], json.dumps(res, indent=2) + "\n")
+    write_text(paths[1], _markdown(res))
+    if res["conditions"]:
+        paths += _plots(res, folder)
+    return paths
+
+
+def _markdown(res: dict) -> str:
+    out = io.StringIO()
+    out.write(f"# Study report\n\n{res['participants']} participants ({res['included']}).\n\n")
+    out.write("| condition | round | played | goal 1 | share | 95% interval |\n|---|---|---|---|---|---|\n")
+    for cond, c in res["conditions"].items():
+        for r, rd in c["rounds"].items():
+            share = "-" if rd["share_goal1"] is None else f"{rd['share_goal1']:.3f}"
+            out.write(f"| {cond} | {r} | {rd['played']} | {rd['goal1']} | {share} | "
+                      f"{rd['interval'][0]:.3f} - {rd['interval'][1]:.3f} |\n")
+    items = sorted({i for c in res["conditions"].values() for rd in c["rounds"].values() for i in rd["ratings"]})
+    for item in items:
+        out.write(f"\n## Rating `{item}`\n\n| condition | round | n | mean | sd | 95% interval | counts 1.. |\n"
+                  "|---|---|---|---|---|---|---|\n")
+        for cond, c in res["conditions"].items():
+            for r, rd in c["rounds"].items():
+                q = rd["ratings"].get(item)
+                if q is None:
+                    continue
+                if q["n"] == 0:
+                    out.write(f"| {cond} | {r} | 0 | - | - | - | - |\n")
+                    continue
+                out.write(f"| {cond} | {r} | {q['n']} | {q['mean']:.2f} | {q['sd']:.2f} | "
+                          f"{q['interval'][0]:.2f} - {q['interval'][1]:.2f} | {' '.join(map(str, q['counts']))} |\n")
+    return out.getvalue()
+
+
+def _plots(res: dict, folder: Path) -> list[Path]:
+    import numpy as np
+
+    from ..plots import pyplot, save
+    plt = pyplot()
+    conds = list(res["conditions"])
+    n_rounds = max(len(c["rounds"]) for c in res["conditions"].values())
+    width = 0.8 / n_rounds
+    x = np.arange(len(conds))
+    paths = []
+    fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(conds), 3.4))
+    for r in range(1, n_rounds + 1):
+        share = [res["conditions"][c]["rounds"][str(r)]["share_goal1"] or 0.0 for c in conds]
+        iv = [res["conditions"][c]["rounds"][str(r)]["interval"] for c in conds]
+        err = np.array([[s - i[0] for s, i in zip(share, iv)], [i[1] - s for s, i in zip(share, iv)]])
+        ax.bar(x + (r - 1 - (n_rounds - 1) / 2) * width, share, width, yerr=np.clip(err, 0, None), capsize=3,
+               label=f"round {r}", color=["#4c72b0", "#dd8452", "#55a868", "#c44e52"][(r - 1) % 4])
+    ax.set_xticks(x, conds)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("share who reached goal 1")
+    ax.set_title("Goal 1 (95% Wilson intervals)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    paths.append(folder / "goal1.png")
+    save(fig, paths[-1])
+    items = sorted({i for c in res["conditions"].values() for rd in c["rounds"].values() for i in rd["ratings"]})
+    for item in items:
+        fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(conds), 3.4))
+        for r in range(1, n_rounds + 1):
+            qs = [res["conditions"][c]["rounds"][str(r)]["ratings"].get(item) for c in conds]
+            mean = [q["mean"] if q and q["n"] else 0.0 for q in qs]
+            err = [(q["interval"][1] - q["mean"]) if q and q["n"] else 0.0 for q in qs]
+            ax.bar(x + (r - 1 - (n_rounds - 1) / 2) * width, mean, width, yerr=err, capsize=3, label=f"round {r}",
+                   color=["#4c72b0", "#dd8452", "#55a868", "#c44e52"][(r - 1) % 4])
+        ax.set_xticks(x, conds)
+        scale = max(len(q["counts"]) for c in res["conditions"].values() for rd in c["rounds"].values()
+                    for k, q in rd["ratings"].items() if k == item)
+        ax.set_ylim(0, scale + 0.3)
+        ax.set_ylabel(f"mean rating (1-{scale})")
+        ax.set_title(f"{item} (mean, 95% interval)")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        paths.append(folder / f"rating_{item}.png")
+        save(fig, paths[-1])
+    return paths

@@ -1,0 +1,58 @@
+"""Run the study with waitress (a production WSGI server, pure Python)."""
+from __future__ import annotations
+
+import ipaddress
+import secrets
+import signal
+import sys
+
+from ..errors import MomdpError
+from . import conditions
+from .app import create_app
+from .db import Store
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def run(conditions_path, db_url: str, host: str = "127.0.0.1", port: int = 8000, admin_secret: str | None = None,
+        threads: int = 8, secure_cookies: bool = False, echo=print) -> None:
+    study = conditions.load(conditions_path)
+    if admin_secret is not None and len(admin_secret) < 12:
+        raise MomdpError("--admin-secret: at least 12 characters")
+    if admin_secret is None:
+        admin_secret = secrets.token_urlsafe(18)
+        echo(f"admin secret (for /admin and its exports, user any): {admin_secret}", err=True)
+    store = Store(db_url)
+    app = create_app(study, store, admin_secret, secure_cookies)
+    from waitress import create_server
+    try:
+        server = create_server(app, host=host, port=port, threads=threads, ident="momdp-web",
+                               max_request_body_size=64 * 1024, max_request_header_size=16 * 1024,
+                               channel_timeout=60, connection_limit=1000, clear_untrusted_proxy_headers=True)
+    except OSError as err:
+        store.close()
+        raise MomdpError(f"--host {host} --port {port}: {err.strerror}") from None
+    if not is_loopback(host):
+        echo(f"warning: {host} is reachable from other machines; put an HTTPS proxy in front "
+             "(and pass --secure-cookies)", err=True)
+    names = ", ".join(c.name for c in study.conditions)
+    echo(f"listening on http://{host}:{server.effective_port}/ ({names}; database {store.shown})")
+    sys.stdout.flush()
+
+    def stop(*_):
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        server.run()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.close()
+        store.close()
