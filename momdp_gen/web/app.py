@@ -236,7 +236,7 @@ def geometry(angle_deg: float) -> dict:
 
 
 GOAL_TEXT = {"goal1": "Goal 1 (the robot faces the door)", "goal2": "Goal 2 (you face the door)",
-             "none": "no goal (the step limit)"}
+             "none": "the step limit, before either goal"}
 
 
 def csrf_of(token: str) -> str:
