@@ -51,6 +51,11 @@ def friendly(fn):
     return wrapper
 
 
+def done(output, text: str) -> None:
+    """A command's summary line: on stderr when the output itself went to stdout (`-`)."""
+    click.echo(text, err=str(output) == "-")
+
+
 def model_options(fn):
     fn = click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
                       help="Override a configuration key (TOML value).")(fn)

@@ -7,11 +7,11 @@ from pathlib import Path
 
 import click
 
-from momdp_gen import io
+from momdp_gen import io, outputs
 from momdp_gen.config import build_config
 from momdp_gen.errors import MomdpError, SolverError
 
-from .common import Commands, friendly, model_options
+from .common import Commands, done, friendly, model_options
 
 
 @click.group(cls=Commands)
@@ -30,10 +30,13 @@ def main():
 def generate(preset, configs, variant, overrides, fmt, output):
     """Generate the table-carrying MOMDP as POMDPX or Cassandra .pomdp."""
     from momdp_gen.table import build_model
+    fmt = io.format_for(output, fmt)
+    outputs.check([output], configs)
     model = build_model(build_config(preset, configs, overrides, variant))
     written = io.write_model(model, output, fmt)
-    click.echo(f"{output}: {written}, {model.n_x} observable states x {model.n_y} hidden values, "
-               f"{model.n_a} actions, {os.path.getsize(output)} bytes")
+    size = "" if output == "-" else f", {os.path.getsize(output)} bytes"
+    done(output, f"{output}: {written}, {model.n_x} observable states x {model.n_y} hidden values, "
+                 f"{model.n_a} actions{size}")
 
 
 @main.command()
@@ -73,9 +76,11 @@ def info(model, configs, variant, overrides):
 @friendly
 def convert(source, fmt, output):
     """Convert between POMDPX and .pomdp (or from a TOML configuration)."""
+    fmt = io.format_for(output, fmt)
+    outputs.check([output], [source])
     m = io.load_model(source)
     written = io.write_model(m, output, fmt)
-    click.echo(f"{output}: {written}, {m.n_states} states, {m.n_a} actions")
+    done(output, f"{output}: {written}, {m.n_states} states, {m.n_a} actions")
 
 
 @main.command()
@@ -106,6 +111,7 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
         raise MomdpError(f"--precision {precision}: must be a positive number")
     if timeout is not None and not timeout > 0:
         raise MomdpError(f"--timeout {timeout}: must be a positive number of seconds")
+    outputs.check([output], [model])
     binary = None
     if solver in ("auto", "appl"):
         binary = appl.find_pomdpsol(pomdpsol)
@@ -132,7 +138,7 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
             click.echo("", err=True)
         bounds = (f"value in [{run.lower:.6g}, {run.upper:.6g}] at the initial belief" if run.rows
                   else "no bounds in its output")
-        click.echo(f"{output}: APPL, {run.reason or 'finished'}, {bounds} ({model})")
+        done(output, f"{output}: APPL, {run.reason or 'finished'}, {bounds} ({model})")
         return
     from momdp_gen import policy as pol
     from momdp_gen import sarsop
@@ -143,8 +149,8 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
     if live:
         click.echo("", err=True)
     pol.write(res.policy, output)
-    click.echo(f"{output}: native, {res.reason}, value in [{res.lower:.6g}, {res.upper:.6g}] "
-               f"at the initial belief, {len(res.policy.actions)} vectors, {res.seconds:.2f}s")
+    done(output, f"{output}: native, {res.reason}, value in [{res.lower:.6g}, {res.upper:.6g}] "
+                 f"at the initial belief, {len(res.policy.actions)} vectors, {res.seconds:.2f}s")
 
 
 @main.command()
@@ -161,17 +167,21 @@ def graph(model, policy, fmt, max_depth, min_prob, lookahead, output):
     """The policy graph from the initial belief, every observation edge kept."""
     from momdp_gen import graph as gr
     from momdp_gen import policy as pol
+    fmt = outputs.format_for(output, fmt, GRAPH_EXTENSIONS, text=("dot", "json", "graphml", "svg"), default="dot")
+    outputs.check([output], [model, policy])
     m = io.load_model(model)
     p = pol.read(policy)
     p.check_against(m, policy)
-    fmt = fmt or {".json": "json", ".graphml": "graphml", ".svg": "svg", ".png": "png"}.get(
-        Path(output).suffix, "dot")
     g = gr.build(m, p, max_depth, min_prob, lookahead)
     if fmt in ("svg", "png"):
         gr.render(m, g, output, fmt)
     else:
         gr.write(m, g, output, fmt)
-    click.echo(f"{output}: {fmt}, {g.number_of_nodes()} nodes, {g.number_of_edges()} edges")
+    done(output, f"{output}: {fmt}, {g.number_of_nodes()} nodes, {g.number_of_edges()} edges")
+
+
+GRAPH_EXTENSIONS = {".dot": "dot", ".gv": "dot", ".json": "json", ".graphml": "graphml", ".svg": "svg",
+                    ".png": "png"}
 
 
 @main.command()
@@ -210,32 +220,37 @@ def audit(model, policy, max_depth, other, as_json):
 def learn(logs, levels, delta, report_dir, output):
     """Learn prior_alpha, prior_compliance and t_alpha from interaction logs (CSV)."""
     from momdp_gen import learn as ln
-    from momdp_gen.atomic import write_text
+    from momdp_gen.atomic import outputs as all_or_none
+    from momdp_gen.config import check_levels
     try:
         grid = [float(v) for v in levels.split(",")]
     except ValueError:
         raise MomdpError(f"--levels {levels!r}: expected comma-separated numbers") from None
-    if sorted(set(grid)) != grid:
-        raise MomdpError("--levels must be strictly increasing")
+    grid = check_levels(grid, f"--levels {levels}")
+    report = ([Path(report_dir) / "estimates.csv"] + ln.report_paths(None, report_dir)) if report_dir else []
+    outputs.check([output, *report], [logs])
     res = ln.learn(ln.read_logs(logs), grid, delta)
-    write_text(output, res.to_toml())
     est = res.estimates
+    with all_or_none() as out:  # the configuration and the report: all of them or none
+        out.write_text(output, res.to_toml())
+        if report_dir:
+            out.write_text(report[0], est.to_csv(index=False))
+            plots = ln.report_plots(res, report_dir, out)
     for name, key in (("alpha", "alpha"), ("compliance", "compliance"), ("alpha round 1", "alpha_round1"),
                       ("alpha round 2", "alpha_round2")):
         n = int((est["estimate"] == key).sum())
         if n or res.left_out.get(key):
-            click.echo(f"{name}: {n} users estimated, {res.left_out.get(key, 0)} left out (nothing to estimate from)")
+            done(output, f"{name}: {n} users estimated, {res.left_out.get(key, 0)} left out (nothing to estimate from)")
     for key in ("prior_alpha", "prior_compliance", "t_alpha"):
         if getattr(res, key) is None:
-            click.echo(f"{key}: no data in the log; not written (the paper preset's value applies)")
+            done(output, f"{key}: no data in the log; not written (the paper preset's value applies)")
     if res.empty_rows:
-        click.echo("t_alpha rows with no user (identity written): " +
+        done(output, "t_alpha rows with no user (identity written): " +
                    ", ".join(f"{grid[i]:g}" for i in res.empty_rows))
     if report_dir:
-        write_text(Path(report_dir) / "estimates.csv", est.to_csv(index=False))
-        for p in ln.report_plots(res, report_dir):
-            click.echo(f"{p}: written")
-    click.echo(f"{output}: written")
+        for p in [report[0], *plots]:
+            done(output, f"{p}: written")
+    done(output, f"{output}: written")
 
 
 @main.command("polgraph-import")
@@ -248,9 +263,12 @@ def polgraph_import(dot, output):
 
     from momdp_gen import graph as gr
     from momdp_gen.atomic import write_text
+    if output:
+        outputs.format_for(output, None, {".json": "json"}, text=("json",), default="json", option=None)
+        outputs.check([output], [dot])
     g = gr.import_polgraph_dot(dot)
-    click.echo(f"{dot}: {g.number_of_nodes()} nodes, {g.number_of_edges()} edges (polgraph keeps one edge "
-               "per node pair)")
+    done(output, f"{dot}: {g.number_of_nodes()} nodes, {g.number_of_edges()} edges (polgraph keeps one edge "
+                 "per node pair)")
     if output:
         doc = {"nodes": [{"id": n, "x": d["x"], "action": d["action"], "belief_label": d["belief_label"],
                           "root": n in g.graph["roots"]} for n, d in g.nodes(data=True)],

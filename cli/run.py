@@ -8,11 +8,11 @@ import sys
 import click
 import numpy as np
 
-from momdp_gen import io
+from momdp_gen import io, outputs
 from momdp_gen import policy as pol
 from momdp_gen.errors import MomdpError
 
-from .common import Commands, friendly
+from .common import Commands, done, friendly
 
 
 def _load(model_path, policy_path):
@@ -156,6 +156,9 @@ def study(models, policies, episodes, population, seed, png):
     from momdp_gen.study import bar_chart, run_study
     if policies and len(models) != len(policies):
         raise MomdpError(f"{len(models)} models but {len(policies)} --policy options")
+    if png:
+        fmt = outputs.format_for(png, None, FIGURE_EXTENSIONS, text=("svg",), default="svg", option=None)
+        outputs.check([png], [*models, *policies, population])
     rows = []
     for k, mp in enumerate(models):
         m, p = _load(mp, policies[k]) if policies else (io.load_model(mp), None)
@@ -170,7 +173,7 @@ def study(models, policies, episodes, population, seed, png):
         click.echo(f"{r['label']:<16} {r['episodes']:>8} {r['rate']:>12.3f} "
                    f"{'(%.3f, %.3f)' % tuple(r['interval']):>18} {r['mean_return']:>12.3f} {r['verbal']:>10.3f}")
     if png:
-        bar_chart(rows, png)
+        bar_chart(rows, png, fmt)
         click.echo(f"{png}: bar chart written")
 
 
@@ -188,6 +191,7 @@ def collect(users, population, steps, conditions, seed, output):
     from momdp_gen import learn as ln
     from momdp_gen.config import build_config
     # the population is a configuration: its priors and t_alpha, checked as for `full`
+    outputs.check([output], [population])
     cfg = build_config("paper", [] if population == "paper" else [population], variant="full")
     conds = tuple(c.strip() for c in conditions.split(",") if c.strip())
     for c in conds:
@@ -196,7 +200,7 @@ def collect(users, population, steps, conditions, seed, output):
     df = ln.simulate_logs(users, cfg["prior_alpha"], cfg["prior_compliance"], cfg["t_alpha"], cfg["levels"],
                           steps, seed, conds)
     ln.write_logs(df, output)
-    click.echo(f"{output}: {len(df)} rows, {users} simulated users")
+    done(output, f"{output}: {len(df)} rows, {users} simulated users")
 
 
 @main.command()
@@ -212,14 +216,19 @@ def figure(model, policy, hidden, after_say_state, human_script, seed, output):
     """The paper's figure of a sample run: beliefs over alpha and c and the moves (PNG)."""
     from momdp_gen.simulate import run_episode
     from momdp_gen.study import sample_run_figure
+    fmt = outputs.format_for(output, None, FIGURE_EXTENSIONS, text=("svg",), default="svg", option=None)
+    outputs.check([output], [model, policy])
     m, p = _load(model, policy)
     _table_only(m, "figure")
     h = _hidden(hidden)
     script = [s.strip() for s in human_script.split(",") if s.strip()]
     run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,
                       np.random.default_rng(seed), 100, _hidden(after_say_state) or None)
-    sample_run_figure(m, run, output)
-    click.echo(f"{output}: {len(run)} steps")
+    sample_run_figure(m, run, output, fmt)
+    done(output, f"{output}: {fmt}, {len(run)} steps")
+
+
+FIGURE_EXTENSIONS = {".png": "png", ".svg": "svg"}
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from momdp_gen.atomic import install
 from momdp_gen.errors import SolverError
 
 ENV = "MOMDP_POMDPSOL"
@@ -150,9 +151,5 @@ def solve(binary: str, model_path, out_path, precision=None, timeout=None, memor
             raise SolverError(error_message(code, "\n".join(run.lines), err, str(model_path)))
         if not policy.exists():
             raise SolverError(f"{model_path}: pomdpsol exited 0 but wrote no policy")
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_target = tempfile.mkstemp(prefix=f".{out_path.name}.", dir=out_path.parent)
-        os.close(fd)
-        shutil.move(str(policy), tmp_target)
-        os.replace(tmp_target, out_path)
+        install(policy, out_path)
     return run

@@ -119,6 +119,17 @@ def _matrix(key, m, n) -> list[list[float]]:
     return [_distribution(key, row, n, f" row {i}") for i, row in enumerate(m)]
 
 
+def check_levels(levels, where="key 'levels'") -> list[float]:
+    """The grid of alpha and c values: numbers in [0, 1], strictly increasing (also what
+    `learn --levels` must give, so that its output is a configuration `generate` takes)."""
+    if not isinstance(levels, list) or len(levels) < 1 or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v <= 1 for v in levels):
+        raise ConfigError(f"{where}: expected a list of numbers in [0, 1], got {levels!r}")
+    if sorted(set(levels)) != list(levels):
+        raise ConfigError(f"{where}: must be strictly increasing")
+    return [float(v) for v in levels]
+
+
 def validate(cfg: dict) -> dict:
     """Check every key the variant uses; return a normalised copy."""
     cfg = dict(cfg)
@@ -127,13 +138,7 @@ def validate(cfg: dict) -> dict:
     positions = _number(cfg, "positions", 3, 10_000, integer=True)
     _number(cfg, "start", 1, positions - 2, integer=True)
     _number(cfg, "history", 1, 64, integer=True)
-    levels = cfg["levels"]
-    if not isinstance(levels, list) or len(levels) < 1 or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v <= 1 for v in levels):
-        raise ConfigError(f"key 'levels': expected a list of numbers in [0, 1], got {levels!r}")
-    if sorted(set(levels)) != list(levels):
-        raise ConfigError("key 'levels': must be strictly increasing")
-    cfg["levels"] = [float(v) for v in levels]
+    levels = cfg["levels"] = check_levels(cfg["levels"])
     n = len(levels)
     variant = cfg["variant"]
     cfg["prior_alpha"] = _distribution("prior_alpha", cfg["prior_alpha"], n)

@@ -33,10 +33,13 @@ def load_model(path, overrides=(), variant=None) -> Model:
     raise MomdpError(f"{path}: unknown model format (expected .pomdpx, .pomdp or .toml)")
 
 
+MODEL_EXTENSIONS = {".pomdpx": "pomdpx", ".xml": "pomdpx", ".pomdp": "pomdp"}
+
+
 def format_for(path, fmt: str | None) -> str:
-    if fmt:
-        return fmt
-    return "pomdp" if Path(path).suffix == ".pomdp" else "pomdpx"
+    """The model format to write: --format, else the extension (`-`: POMDPX on stdout)."""
+    from .outputs import format_for as choose
+    return choose(path, fmt, MODEL_EXTENSIONS, text=FORMATS, default="pomdpx")
 
 
 def write_model(model: Model, path, fmt: str | None = None) -> str:

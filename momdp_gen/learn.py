@@ -184,12 +184,18 @@ def learn(df: pd.DataFrame, levels=(0.0, 0.25, 0.5, 0.75, 1.0), delta: float = 0
     return Learned(levels, prior_alpha, prior_c, t_alpha, est, left, empty)
 
 
-def report_plots(res: Learned, folder) -> list[Path]:
-    """Histograms of the per-user estimates and the T_alpha matrix, as the paper's figure."""
+def report_paths(res: Learned, folder) -> list[Path]:
+    """The files report_plots writes (known before learning, for the output checks)."""
+    folder = Path(folder)
+    return [folder / "histograms.png"] + ([folder / "t_alpha.png"] if res is None or res.t_alpha is not None else [])
+
+
+def report_plots(res: Learned, folder, out=None) -> list[Path]:
+    """Histograms of the per-user estimates and the T_alpha matrix, as the paper's figure;
+    `out`: the command's atomic.Outputs, so that they are written with its other outputs."""
     from .plots import pyplot, save
     plt = pyplot()
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
     paths = []
     fig, axes = plt.subplots(1, 2, figsize=(8, 3))
     for ax, (name, prior) in zip(axes, (("adaptability", res.prior_alpha), ("compliance", res.prior_compliance))):
@@ -199,7 +205,7 @@ def report_plots(res: Learned, folder) -> list[Path]:
         ax.set_ylim(0, 1)
     fig.tight_layout()
     paths.append(folder / "histograms.png")
-    save(fig, paths[-1])
+    save(fig, paths[-1], out=out)
     if res.t_alpha is not None:
         fig, ax = plt.subplots(figsize=(3.6, 3.2))
         ax.imshow(np.array(res.t_alpha), cmap="Greys", vmin=0, vmax=1)
@@ -211,7 +217,7 @@ def report_plots(res: Learned, folder) -> list[Path]:
         ax.set_title("T_alpha after say_state")
         fig.tight_layout()
         paths.append(folder / "t_alpha.png")
-        save(fig, paths[-1])
+        save(fig, paths[-1], out=out)
     return paths
 
 

@@ -11,10 +11,14 @@ def pyplot():
     return plt
 
 
-def save(fig, path, fmt: str = "png", dpi: int = 110) -> None:
-    """Write the figure through a temporary file, without a date or version stamp."""
+def save(fig, path, fmt: str = "png", dpi: int = 110, out=None) -> None:
+    """Write the figure through a temporary file, without a date or version stamp; with
+    `out` (an atomic.Outputs), as one of a command's outputs, renamed with the others."""
     from .atomic import atomic_path
     meta = {"Date": None} if fmt == "svg" else {"Software": None}
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format=fmt, dpi=dpi, metadata=meta)
+    if out is not None:
+        fig.savefig(out.path(path), format=fmt, dpi=dpi, metadata=meta)
+    else:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format=fmt, dpi=dpi, metadata=meta)
     pyplot().close(fig)

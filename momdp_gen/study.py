@@ -90,7 +90,7 @@ def run_study(model, policy, episodes: int, spec: str = "prior", seed: int = 0, 
             "verbal": verbal / episodes}
 
 
-def bar_chart(rows, path):
+def bar_chart(rows, path, fmt: str = "png"):
     from .plots import pyplot, save
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5, 3.5))
@@ -101,10 +101,10 @@ def bar_chart(rows, path):
     ax.set_ylabel("rate of humans at goal 1")
     ax.set_ylim(0, 1)
     fig.tight_layout()
-    save(fig, path, dpi=120)
+    save(fig, path, fmt, dpi=120)
 
 
-def sample_run_figure(model, steps, path):
+def sample_run_figure(model, steps, path, fmt: str = "png"):
     """Per step: the belief over alpha (and c) as columns, the human and robot moves."""
     from .plots import pyplot, save
     from .simulate import SYMBOL
@@ -124,4 +124,4 @@ def sample_run_figure(model, steps, path):
                   [("+" if st.human == CCW else "-") + SYMBOL[st.action] for st in steps])
     ax.set_xlabel("human, robot per step")
     fig.tight_layout()
-    save(fig, path, dpi=120)
+    save(fig, path, fmt, dpi=120)
