@@ -100,14 +100,9 @@ def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, 
 @friendly
 def serve(model, policy, lookahead):
     """JSON lines on stdin/stdout for a robot controller: reset, act, observe."""
-    from momdp_gen.serve import Session
+    from momdp_gen.serve import Session, run
     m, p = _load(model, policy)
-    session = Session(m, p, lookahead)
-    for line in sys.stdin:
-        if not line.strip():
-            continue
-        click.echo(json.dumps(session.handle(line)))
-        sys.stdout.flush()
+    run(Session(m, p, lookahead), sys.stdin.buffer, sys.stdout)
 
 
 @main.command()
