@@ -27,6 +27,7 @@ test: $(STAMP)
 ## bench: performance figures (printed, never asserted)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
+	$(BIN)/python benchmarks/web_load.py
 
 ## policies: rebuild policies/ (models, policies, graphs, audits of the paper's variants)
 policies: $(STAMP)

@@ -20,6 +20,15 @@ from momdp_gen.web import loadtest  # noqa: E402
 from momdp_gen.web.db import Store  # noqa: E402
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process (Linux /proc), for the cost of a request."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--participants", type=int, default=200)
@@ -33,6 +42,7 @@ def main(argv=None) -> int:
         proc, port = loadtest.start_server(args.conditions, url, "--threads", os.environ.get("WEB_THREADS", "8"))
         try:
             res = loadtest.run("127.0.0.1", port, args.participants, args.think, args.seconds)
+            cpu = cpu_seconds(proc.pid)
         finally:
             proc.terminate()
             proc.wait(timeout=30)
@@ -45,6 +55,8 @@ def main(argv=None) -> int:
     print(f"  step latency p50 {1000 * loadtest.percentile(lat, 50):.1f} ms, "
           f"p99 {1000 * loadtest.percentile(lat, 99):.1f} ms (target < 50 ms); "
           f"{res.requests / res.elapsed:.0f} requests/s")
+    print(f"  server CPU {1000 * cpu / max(res.requests, 1):.2f} ms per request "
+          f"({cpu:.1f} s in all; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
     print(f"  database check: {'every acknowledged step once' if not problems else '; '.join(problems[:5])}; "
           f"{len(res.errors)} request errors{': ' + res.errors[0] if res.errors else ''}")
     return 1 if problems or res.errors else 0

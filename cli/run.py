@@ -254,7 +254,9 @@ def web(conditions, db_url, host, port, admin_secret, threads, secure_cookies):
 def web_export(db_url, output, participants, complete_only):
     """The study's steps as learn's CSV log, and a participants table."""
     from momdp_gen.web import export
-    from momdp_gen.web.db import Store
+    from momdp_gen.web.db import Store, sqlite_file
+    participants = participants or export.participants_path(output)
+    outputs.check([output, participants], [sqlite_file(db_url)])
     store = Store(db_url, create=False)
     try:
         logs, people, n_steps, n_people = export.export(store, output, participants, complete_only)
@@ -271,7 +273,8 @@ def web_export(db_url, output, participants, complete_only):
 def web_report(db_url, output, include_incomplete):
     """The paper's measures per condition: goal-1 share with 95% intervals, trust ratings, plots."""
     from momdp_gen.web import export
-    from momdp_gen.web.db import Store
+    from momdp_gen.web.db import Store, sqlite_file
+    outputs.check([Path(output) / n for n in export.REPORT_FILES], [sqlite_file(db_url)])
     store = Store(db_url, create=False)
     try:
         paths = export.report(store, output, include_incomplete)

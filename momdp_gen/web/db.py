@@ -96,6 +96,12 @@ def engine_url(url: str):
     raise MomdpError(f"--db: {backend!r} databases are not supported (sqlite or postgresql)")
 
 
+def sqlite_file(url: str) -> str | None:
+    """The file behind an SQLite URL (an input the outputs must not replace), or None."""
+    u = engine_url(url)
+    return u.database if u.get_backend_name() == "sqlite" else None
+
+
 class Store:
     def __init__(self, url: str, create: bool = True):
         u = engine_url(url)

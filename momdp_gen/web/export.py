@@ -84,9 +84,14 @@ def participants_csv(store, study_info: dict | None = None) -> str:
     return participants_frame(store, study_info).to_csv(index=False, lineterminator="\n")
 
 
-def export(store, output, participants_path=None, only_done: bool = False) -> tuple[Path, Path, int, int]:
+def participants_path(output) -> Path:
     output = Path(output)
-    ppath = Path(participants_path) if participants_path else output.with_name(output.stem + ".participants.csv")
+    return output.with_name(output.stem + ".participants.csv")
+
+
+def export(store, output, people_path=None, only_done: bool = False) -> tuple[Path, Path, int, int]:
+    output = Path(output)
+    ppath = Path(people_path) if people_path else participants_path(output)
     logs = logs_frame(store, only_done)
     people = participants_frame(store)
     if only_done:
@@ -141,6 +146,9 @@ def _rating(vals, scale: int) -> dict:
     counts = [int((vals == v).sum()) for v in range(1, scale + 1)]
     return {"n": n, "mean": round(mean, 4), "sd": round(sd, 4),
             "interval": [round(mean - h, 4), round(mean + h, 4)], "counts": counts}
+
+
+REPORT_FILES = ("report.json", "report.md", "goal1.png")
 
 
 def report(store, folder, include_incomplete: bool = False) -> list[Path]:

@@ -174,16 +174,20 @@ def check_against_db(store, res: Result) -> list[str]:
 
 
 def start_server(conditions, db_url: str, *extra, timeout: float = 60.0):
-    """`momdp-run web` in a child process on a free loopback port: (process, port)."""
+    """`momdp-run web` in a child process on a free loopback port: (process, port).
+    Its stderr goes to a file (a pipe nobody reads would fill and stall the server)."""
     import os
     import re
     import subprocess
     import sys
+    import tempfile
     cmd = [sys.executable, "-m", "cli.run", "web", str(conditions), "--db", db_url, "--port", "0",
            "--admin-secret", "bench-secret-123", *extra]
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=root)
+    err = tempfile.TemporaryFile(mode="w+")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, env=env, cwd=root)
+    proc.stderr_file = err
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         line = proc.stdout.readline()
@@ -193,5 +197,6 @@ def start_server(conditions, db_url: str, *extra, timeout: float = 60.0):
         if m:
             return proc, int(m.group(1))
     proc.kill()
-    err = proc.stderr.read()
-    raise RuntimeError(f"the server did not start: {err.strip()[-400:]}")
+    proc.wait()
+    err.seek(0)
+    raise RuntimeError(f"the server did not start: {err.read().strip()[-400:]}")

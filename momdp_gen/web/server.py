@@ -1,7 +1,9 @@
 """Run the study with waitress (a production WSGI server, pure Python)."""
 from __future__ import annotations
 
+import faulthandler
 import ipaddress
+import logging
 import secrets
 import signal
 import sys
@@ -32,6 +34,8 @@ def run(conditions_path, db_url: str, host: str = "127.0.0.1", port: int = 8000,
     store = Store(db_url)
     app = create_app(study, store, admin_secret, secure_cookies)
     from waitress import create_server
+    # waitress warns at every queued task under load: one line per request, not news to an operator
+    logging.getLogger("waitress.queue").setLevel(logging.ERROR)
     try:
         server = create_server(app, host=host, port=port, threads=threads, ident="momdp-web",
                                max_request_body_size=64 * 1024, max_request_header_size=16 * 1024,
@@ -49,6 +53,7 @@ def run(conditions_path, db_url: str, host: str = "127.0.0.1", port: int = 8000,
     def stop(*_):
         raise KeyboardInterrupt
     signal.signal(signal.SIGTERM, stop)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: every thread's stack
     try:
         server.run()
     except KeyboardInterrupt:
