@@ -339,6 +339,13 @@ def test_cli_export_and_report(server, tmp_path):
     assert r.exit_code == 2 and "not supported" in r.output
     r = CliRunner().invoke(main, ["web", str(tmp_path / "missing.toml")])
     assert r.exit_code == 2 and "no such file" in r.output
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[[condition]]\nname = 'a'\nrobot = 'probe'\nlog = 'sometimes'\n")
+    r = CliRunner().invoke(main, ["web", str(bad), "--db", url])
+    assert r.exit_code == 2 and "condition[0].log" in r.output and "Traceback" not in r.output
+    db_file = store.engine.url.database
+    r = CliRunner().invoke(main, ["web-export", "--db", url, "-o", db_file])
+    assert r.exit_code == 2 and "never replaces an input" in r.output
 
 
 def test_http_export_needs_the_secret_and_matches_the_cli(server):

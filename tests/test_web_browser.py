@@ -88,17 +88,7 @@ max_steps = 30
 name = "compliance"
 model = "{POL / 'compliance.pomdpx'}"
 policy = "{POL / 'compliance.policy'}"
-[[question]]
-id = "trust"
-kind = "likert"
-text = "The robot is trustworthy."
-[[question]]
-id = "comments"
-kind = "text"
-after = "end"
-required = false
-text = "Please comment on the robot's behaviour."
-""")
+""")  # the default questionnaire: the paper's trust rating after each round, a comment at the end
     url = f"sqlite:///{tmp_path / 'study.db'}"
     proc, port = loadtest.start_server(study, url)
     base = f"http://127.0.0.1:{port}"

@@ -105,19 +105,8 @@ def load(path) -> Study:
     raw = data.get("condition")
     if not isinstance(raw, list) or not raw:
         raise ConfigError(f"{_where(path, 'condition')}: a study needs at least one [[condition]] table")
-    conds, seen = [], set()
-    for i, c in enumerate(raw):
-        pre = f"condition[{i}]."
-        if not isinstance(c, dict):
-            raise ConfigError(f"{_where(path, pre[:-1])}: expected a table")
-        _unknown(path, c, COND_KEYS, pre)
-        name = c.get("name")
-        if not isinstance(name, str) or not NAME.match(name):
-            raise ConfigError(f"{_where(path, pre + 'name')}: a name of letters, digits, _ or - "
-                              "(at most 32, starting with a letter) is required")
-        if name in seen:
-            raise ConfigError(f"{_where(path, pre + 'name')}: condition {name!r} is named twice")
-        seen.add(name)
+    conds = []
+    for pre, name, c in _tables(path, raw, "condition", COND_KEYS, "name"):
         robot = c.get("robot", "policy")
         if robot not in ("policy", "probe"):
             raise ConfigError(f"{_where(path, pre + 'robot')}: {robot!r} is not policy or probe")
@@ -159,6 +148,24 @@ def load(path) -> Study:
     return Study(title, rounds, max_steps, conds, questions, consent, code, path)
 
 
+def _tables(path, raw: list, key: str, allowed: set, id_key: str):
+    """Each [[key]] table with its key prefix and id: only known keys, ids unique."""
+    seen = set()
+    for i, t in enumerate(raw):
+        pre = f"{key}[{i}]."
+        if not isinstance(t, dict):
+            raise ConfigError(f"{_where(path, pre[:-1])}: expected a table")
+        _unknown(path, t, allowed, pre)
+        ident = t.get(id_key)
+        if not isinstance(ident, str) or not NAME.match(ident):
+            raise ConfigError(f"{_where(path, pre + id_key)}: a {id_key} of letters, digits, _ or - "
+                              "(at most 32, starting with a letter) is required")
+        if ident in seen:
+            raise ConfigError(f"{_where(path, pre + id_key)}: {key} {ident!r} is given twice")
+        seen.add(ident)
+        yield pre, ident, t
+
+
 def _resolve(path: Path, value: str) -> str:
     if value == "paper":
         return value
@@ -169,18 +176,8 @@ def _resolve(path: Path, value: str) -> str:
 def _questions(path, raw) -> list[Question]:
     if not isinstance(raw, list):
         raise ConfigError(f"{_where(path, 'question')}: expected [[question]] tables")
-    out, seen = [], set()
-    for i, q in enumerate(raw):
-        pre = f"question[{i}]."
-        if not isinstance(q, dict):
-            raise ConfigError(f"{_where(path, pre[:-1])}: expected a table")
-        _unknown(path, q, QUESTION_KEYS, pre)
-        qid = q.get("id")
-        if not isinstance(qid, str) or not NAME.match(qid):
-            raise ConfigError(f"{_where(path, pre + 'id')}: an id of letters, digits, _ or - is required")
-        if qid in seen:
-            raise ConfigError(f"{_where(path, pre + 'id')}: question {qid!r} is defined twice")
-        seen.add(qid)
+    out = []
+    for pre, qid, q in _tables(path, raw, "question", QUESTION_KEYS, "id"):
         kind = q.get("kind", "likert")
         if kind not in KINDS:
             raise ConfigError(f"{_where(path, pre + 'kind')}: {kind!r} is not one of {', '.join(KINDS)}")
