@@ -192,19 +192,19 @@ from momdp_gen import sarsop
 from momdp_gen.config import build_config
 from momdp_gen.executor import Executor
 from momdp_gen.study import run_study
-from momdp_gen.table import TableTask, build_model
+from momdp_gen.table import build_model
 out = {}
 for v in ("baseline", "compliance", "state_conveying", "full"):
     m = build_model(build_config(variant=v)); p = sarsop.solve(m).policy
-    task = TableTask(m.meta["config"]); ex = Executor(m, p); rng = np.random.default_rng(0)
+    task = m.task; ex = Executor(m, p); rng = np.random.default_rng(0)
     laps = []
     for _ in range(2000):
-        if isinstance(task.states[ex.x], str):
+        if task.is_terminal(ex.x):
             ex.reset()
-        s = task.states[ex.x]
+        x = ex.x
         t = time.perf_counter_ns()
         a = ex.act()
-        ex.observe(task.index[task.step(s, task.actions[a], "cw" if rng.random() < 0.5 else "ccw")])
+        ex.observe(task.next_x(x, a, int(rng.random() >= 0.5)))  # cw below 0.5
         laps.append(time.perf_counter_ns() - t)
     out[v] = float(np.median(laps)) / 1000
     if v == "compliance":

@@ -22,12 +22,6 @@ def _load(model_path, policy_path):
     return m, p
 
 
-def _table_only(m, what):
-    if m.meta.get("kind") != "table":
-        raise MomdpError(f"{what} needs a table-carrying model: a POMDPX that momdp-gen generated, "
-                         "a TOML configuration, or `paper`")
-
-
 def _hidden(text: str) -> dict:
     out = {}
     for part in filter(None, (text or "").split(",")):
@@ -64,20 +58,13 @@ def main():
 @friendly
 def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, lookahead, jsonl):
     """Simulate one episode with a human of fixed true alpha and compliance."""
-    from momdp_gen.simulate import run_episode, symbols
-    from momdp_gen.table import UTTERANCES
+    from momdp_gen.simulate import run_episode, symbols, task_of
     m, p = _load(model, policy)
-    _table_only(m, "simulate")
+    task = task_of(m, "simulate")
     h = _hidden(hidden)
     script = [s.strip() for s in human_script.split(",") if s.strip()]
-    for s in script:
-        if s not in ("cw", "ccw"):
-            raise MomdpError(f"--human-script: {s!r} is not cw or ccw")
-    try:
-        run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,
-                          np.random.default_rng(seed), steps, _hidden(after_say_state) or None, lookahead)
-    except ValueError as e:
-        raise MomdpError(f"--hidden: {e}") from None
+    run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,
+                      np.random.default_rng(seed), steps, _hidden(after_say_state) or None, lookahead)
     if jsonl:
         for st in run:
             click.echo(json.dumps(st.as_dict()))
@@ -86,8 +73,8 @@ def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, 
     click.echo(f"{'step':>4}  {'angle':>6}  {'human':>5}  {'robot':<11} " +
                "  ".join(f"mean {n}" for n in names) + "  utterance")
     for st in run:
-        means = "  ".join(f"{np.dot(m.meta['config']['levels'], st.belief[n]):>{5 + len(n)}.3f}" for n in names)
-        say = UTTERANCES[st.action] if st.action.startswith("say") else ""
+        means = "  ".join(f"{np.dot(task.levels, st.belief[n]):>{5 + len(n)}.3f}" for n in names)
+        say = task.utterance(st.action) if st.action in task.verbal else ""
         click.echo(f"{st.step:>4}  {st.angle:>6.0f}  {st.human:>5}  {st.action:<11} {means}  {say}")
     end = run[-1].next_x if run else "start"
     click.echo(f"end: {end} after {len(run)} steps; {symbols(run)}")
@@ -117,27 +104,25 @@ def serve(model, policy, lookahead):
 def interactive(model, policy):
     """Play the human at the terminal: type cw or ccw each step."""
     from momdp_gen.executor import Executor
-    from momdp_gen.table import UTTERANCES, TableTask, angle
+    from momdp_gen.simulate import task_of
     m, p = _load(model, policy)
-    _table_only(m, "interactive")
-    task = TableTask(m.meta["config"])
+    task = task_of(m, "interactive")
     ex = Executor(m, p)
-    s = task.states[ex.x]
     click.echo("You and the robot carry a table. Goal 1 (the robot faces the door) is at -90 degrees.")
-    while not isinstance(s, str):
-        a = task.actions[ex.act()]
-        click.echo(f"table at {angle(task.cfg, s[0]):.0f} degrees.")
-        move = click.prompt("your move", type=click.Choice(["cw", "ccw", "quit"]))
+    while not task.is_terminal(ex.x):
+        a = ex.act()
+        name = task.actions[a]
+        click.echo(f"{task.state_label(ex.x)}.")
+        move = click.prompt("your move", type=click.Choice([*task.modes, "quit"]))
         if move == "quit":
             return
-        s2 = task.step(s, a, move)
-        if a.startswith("say"):
-            click.echo(f'robot: "{UTTERANCES[a]}"')
+        x2 = task.next_x(ex.x, a, task.modes.index(move))
+        if name in task.verbal:
+            click.echo(f'robot: "{task.utterance(name)}"')
         else:
-            click.echo(f"robot: {UTTERANCES[a]}")
-        ex.observe(task.index[s2])
-        s = s2
-    click.echo(f"the table reached {s}.")
+            click.echo(f"robot: {task.utterance(name)}")
+        ex.observe(x2)
+    click.echo(f"the table reached {task.state_label(ex.x)}.")
 
 
 @main.command()
@@ -153,17 +138,18 @@ def interactive(model, policy):
 def study(models, policies, episodes, population, seed, png):
     """A simulated user study: humans drawn from a population, per policy the goal-1 rate."""
     from momdp_gen import sarsop
+    from momdp_gen.simulate import task_of
     from momdp_gen.study import bar_chart, run_study
     if policies and len(models) != len(policies):
         raise MomdpError(f"{len(models)} models but {len(policies)} --policy options")
     rows = []
     for k, mp in enumerate(models):
         m, p = _load(mp, policies[k]) if policies else (io.load_model(mp), None)
-        _table_only(m, "study")
+        task_of(m, "study")
         if p is None:
             click.echo(f"{mp}: solving with the embedded solver (give --policy to use your own)", err=True)
             p = sarsop.solve(m).policy
-        rows.append(run_study(m, p, episodes, population, seed, label=f"{m.meta['config']['variant']}"))
+        rows.append(run_study(m, p, episodes, population, seed, label=m.task.cfg["variant"]))
     click.echo(f"{'policy':<16} {'episodes':>8} {'goal 1 rate':>12} {'95% interval':>18} "
                f"{'mean return':>12} {'verbal/ep':>10}")
     for r in rows:
@@ -194,7 +180,7 @@ def collect(users, population, steps, conditions, seed, output):
         if c not in ln.CONDITIONS:
             raise MomdpError(f"--conditions: unknown condition {c!r} (action, verbal, state)")
     df = ln.simulate_logs(users, cfg["prior_alpha"], cfg["prior_compliance"], cfg["t_alpha"], cfg["levels"],
-                          steps, seed, conds)
+                          steps, seed, conds, cfg["p_start_suboptimal"], cfg["noise"])
     ln.write_logs(df, output)
     click.echo(f"{output}: {len(df)} rows, {users} simulated users")
 
@@ -213,7 +199,6 @@ def figure(model, policy, hidden, after_say_state, human_script, seed, output):
     from momdp_gen.simulate import run_episode
     from momdp_gen.study import sample_run_figure
     m, p = _load(model, policy)
-    _table_only(m, "figure")
     h = _hidden(hidden)
     script = [s.strip() for s in human_script.split(",") if s.strip()]
     run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,

@@ -8,13 +8,13 @@ import networkx as nx
 import numpy as np
 
 from . import graph as gr
-from .sarsop import Dynamics
+from .belief import Dynamics, roots
 
 
 def has_absorbing_state(model) -> bool:
     """Whether some state (x, y) stays put under every action: a goal, an exit. Without
     one (Tiger, say) no node can reach a terminal state, and the check says nothing."""
-    if model.meta.get("kind") == "table":
+    if model.task is not None:
         return True
     stay = None
     for t in model.transitions:
@@ -25,9 +25,8 @@ def has_absorbing_state(model) -> bool:
 
 
 def terminal_nodes(model, g):
-    if model.meta.get("kind") == "table":
-        names = {"goal1", "goal2", "done"}
-        return {n for n, d in g.nodes(data=True) if model.x_names[d["x"]] in names}
+    if model.task is not None:
+        return {n for n, d in g.nodes(data=True) if model.task.is_terminal(d["x"])}
     return {n for n in g.nodes if all(v == n for _, v in g.out_edges(n))}
 
 
@@ -50,13 +49,12 @@ def audit(model, policy, max_depth: int = 60, other=None) -> dict:
         used.add(policy.best(d["x"], d["belief"])[0])
     report = {"nodes": g.number_of_nodes(), "edges": g.number_of_edges(), "actions": counts,
               "nodes_not_reaching_terminal": len(stuck) if checked else None, "truncated_nodes": len(truncated), "vectors": len(policy.actions),
-              "vectors_used": len(used), "value_bound": float(sum(
-                  model.initial[x].sum() * policy.value(x, model.initial[x] / model.initial[x].sum())
-                  for x in np.flatnonzero(model.initial.sum(axis=1) > 0)))}
+              "vectors_used": len(used),
+              "value_bound": float(sum(p * policy.value(x, b) for p, x, b in roots(model)))}
     fsc = gr.controller(model, policy, g, dyn)
     report["controller_nodes"] = fsc["nodes"]
     report["controller_value"] = fsc["value"]
-    if model.meta.get("kind") == "table":
+    if model.task is not None:
         report["human_types"] = human_types(model, g, max_depth)
     if other is not None:
         report["differences"] = gr.compare(model, policy, other, g, dyn)
@@ -65,43 +63,40 @@ def audit(model, policy, max_depth: int = 60, other=None) -> dict:
 
 
 def human_types(model, g, horizon):
-    from .table import CCW, CW, VERBAL, TableTask
-    task = TableTask(model.meta["config"])
+    """Per grid value of (alpha, c), the exact outcome of the graph's policy against a human
+    of that type: the task's move distribution and next x, the hidden values redrawn by
+    say_state, propagated step by step up to the horizon."""
+    task = model.task
     ty = task.hidden_joint
     by_next = {n: {d["next_x"]: v for _, v, d in g.out_edges(n, data=True)} for n in g.nodes}
     root = g.graph["roots"][0]
-    goal1, goal2 = task.index["goal1"], task.index["goal2"]
     rows = []
-    for yi in range(len(task.alpha_of_y)):
+    for yi in range(task.n_y):
         dist = {(root, yi): 1.0}
         out = {"alpha": float(task.alpha_of_y[yi]),
                "compliance": float(task.c_of_y[yi]) if task.n_c > 1 else None,
-               "p_goal1": 0.0, "p_goal2": 0.0, "steps": 0.0, "verbal": 0.0, "return": 0.0}
+               **{f"p_{goal}": 0.0 for goal in task.goals}, "steps": 0.0, "verbal": 0.0, "return": 0.0}
         for t in range(horizon):
             nxt = {}
             for (n, y), p in dist.items():
                 d = g.nodes[n]
                 x, a = d["x"], d["action"]
-                s = task.states[x]
-                if isinstance(s, str):
+                if task.is_terminal(x):
                     continue
                 out["steps"] += p
-                if task.actions[a] in VERBAL:
+                if task.actions[a] in task.verbal:
                     out["verbal"] += p
                 out["return"] += p * model.discount ** t * model.reward[a, x, y]
-                pc = task.p_ccw(s)[y]
-                for move, ph in ((CW, 1 - pc), (CCW, pc)):
+                for mode, ph in enumerate(task.move_distribution(x)[:, y]):
                     if ph <= 0:
                         continue
-                    x2 = task.index[task.step(s, task.actions[a], move)]
+                    x2 = task.next_x(x, a, mode)
                     child = by_next[n].get(x2)
                     if child is None:
                         continue
-                    if x2 in (goal1, goal2):
-                        key = "p_goal1" if x2 == goal1 else "p_goal2"
-                        out[key] += p * ph
-                        goal = model.reward[0, x2, 0]
-                        out["return"] += p * ph * model.discount ** (t + 1) * goal
+                    if task.is_terminal(x2):
+                        out[f"p_{task.states[x2]}"] += p * ph
+                        out["return"] += p * ph * model.discount ** (t + 1) * model.reward[0, x2, 0]
                         continue
                     for y2 in np.flatnonzero(ty[a][y] > 0):
                         k = (child, int(y2))

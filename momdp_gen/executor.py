@@ -1,33 +1,37 @@
 """Online policy execution: hold (x, belief over Y), choose the action, update the
-belief by the MOMDP update b'(y') = eta * sum_y T(x, y, a, x', y') O(a, x', y', o) b(y)
-(the paper's equations with adaptability, compliance and the state-conveying
-transition are this formula on the table-carrying model)."""
+belief by the MOMDP update of `belief` (the paper's equations with adaptability,
+compliance and the state-conveying transition are that formula on the
+table-carrying model)."""
 from __future__ import annotations
 
 import numpy as np
 
+from .belief import Dynamics, roots
 from .model import Model
 from .policy import Policy
-from .sarsop import Dynamics
 
 
 class Executor:
     def __init__(self, model: Model, policy: Policy, lookahead: bool = False, dyn: Dynamics | None = None):
-        """`dyn`: the model's successor branches, when the caller already has them."""
+        """`dyn`: the model's belief dynamics, when the caller already has them."""
         policy.check_against(model)
         self.m, self.policy, self.lookahead = model, policy, lookahead
         self.dyn = dyn or Dynamics(model)
+        self.starts = roots(model)
         self.reset()
 
     def reset(self, x: int | None = None, belief=None):
-        """Start from the model's initial belief (its most likely x), or from the given pair."""
-        px = self.m.initial.sum(axis=1)
-        self.x = int(np.argmax(px)) if x is None else int(x)
-        if not 0 <= self.x < self.m.n_x:
+        """Start from the model's initial belief at its most likely x (the first of equals),
+        or at the given x (its belief there; uniform where the initial belief has none),
+        or from the given pair."""
+        starts = self.starts
+        if x is None:
+            x = max(starts, key=lambda r: r[0])[1]  # max keeps the first of equals
+        if not 0 <= int(x) < self.m.n_x:
             raise ValueError(f"x {x} out of range (the model has {self.m.n_x} observable states)")
+        self.x = int(x)
         if belief is None:
-            row = self.m.initial[self.x]
-            belief = row / row.sum() if row.sum() > 0 else np.full(self.m.n_y, 1.0 / self.m.n_y)
+            belief = next((b for _, x0, b in starts if x0 == self.x), np.full(self.m.n_y, 1.0 / self.m.n_y))
         b = np.asarray(belief, dtype=float)
         if b.shape != (self.m.n_y,) or not np.isfinite(b).all() or (b < 0).any() or abs(b.sum() - 1) > 1e-6:
             raise ValueError(f"belief must be {self.m.n_y} non-negative numbers that sum to 1")
@@ -36,20 +40,21 @@ class Executor:
         self.surprise = False
 
     def act(self) -> int:
-        a = self._lookahead() if self.lookahead else self.policy.action(self.x, self.b)
+        a = self.choose(self.x, self.b)
         self.last_action = a
         return a
 
-    def _lookahead(self) -> int:
+    def choose(self, x: int, b: np.ndarray) -> int:
+        """The policy's action at (x, b), without changing the executor's state."""
+        return self._lookahead(x, b) if self.lookahead else self.policy.action(x, b)
+
+    def _lookahead(self, x: int, b: np.ndarray) -> int:
         """One-step lookahead on the policy's value, as APPL's simulator does."""
         best, best_a = -np.inf, 0
         for a in range(self.m.n_a):
-            q = float(self.m.reward[a, self.x] @ self.b)
-            for br in self.dyn.branches(a, self.x):
-                bu = br.forward(self.b)
-                p = bu.sum()
-                if p > 0:
-                    q += self.m.discount * p * self.policy.value(br.x2, bu / p)
+            q = float(self.m.reward[a, x] @ b)
+            for s in self.dyn.successors(x, b, a):
+                q += self.m.discount * s.p * self.policy.value(s.x2, s.b)
             if q > best + 1e-12:
                 best, best_a = q, a
         return best_a
@@ -66,14 +71,9 @@ class Executor:
             raise ValueError(f"next_x {next_x} out of range (the model has {self.m.n_x} observable states)")
         if not 0 <= obs < self.m.n_o:
             raise ValueError(f"obs {obs} out of range (the model has {self.m.n_o} observations)")
-        bu = None
-        for br in self.dyn.branches(a, self.x):
-            if br.x2 == next_x and br.o == obs:
-                bu = br.forward(self.b)
-                break
-        p = 0.0 if bu is None else float(bu.sum())
-        self.surprise = p <= 0
+        p, b2 = self.dyn.update(self.x, self.b, a, next_x, obs)
+        self.surprise = b2 is None
         if not self.surprise:
-            self.b = bu / p
+            self.b = b2
         self.x = int(next_x)
         return p

@@ -10,6 +10,7 @@ import networkx as nx
 import numpy as np
 
 from .atomic import write_text
+from .belief import Dynamics
 from .executor import Executor
 
 
@@ -23,15 +24,12 @@ def build(model, policy, max_depth: int = 50, min_prob: float = 0.0, lookahead: 
         key = (x, tuple(np.round(b / tol).astype(np.int64)))
         if key not in keys:
             keys[key] = len(keys)
-            ex.x, ex.b = x, b
-            a = ex.act()
-            g.add_node(keys[key], x=x, belief=b, action=a, depth=None)
-        return keys[key], key
+            g.add_node(keys[key], x=x, belief=b, action=ex.choose(x, b), depth=None)
+        return keys[key]
 
     roots = []
-    px = model.initial.sum(axis=1)
-    for x in np.flatnonzero(px > 0):
-        nid, _ = node_for(int(x), model.initial[x] / px[x])
+    for _, x, b in ex.starts:
+        nid = node_for(x, b)
         g.nodes[nid]["depth"] = 0
         roots.append(nid)
     g.graph["roots"] = roots
@@ -41,13 +39,11 @@ def build(model, policy, max_depth: int = 50, min_prob: float = 0.0, lookahead: 
         nxt = []
         for nid in frontier:
             data = g.nodes[nid]
-            for br in ex.dyn.branches(data["action"], data["x"]):
-                bu = br.forward(data["belief"])
-                p = float(bu.sum())
-                if p <= 0 or p < min_prob:
+            for s in ex.dyn.successors(data["x"], data["belief"], data["action"]):
+                if s.p < min_prob:
                     continue
-                cid, _ = node_for(br.x2, bu / p)
-                g.add_edge(nid, cid, next_x=br.x2, obs=br.o, probability=p)
+                cid = node_for(s.x2, s.b)
+                g.add_edge(nid, cid, next_x=s.x2, obs=s.o, probability=s.p)
                 if g.nodes[cid]["depth"] is None:
                     g.nodes[cid]["depth"] = depth + 1
                     nxt.append(cid)
@@ -71,18 +67,16 @@ def to_json(model, g) -> str:
 
 
 def label(model, d) -> str:
-    """Domain words: the action or utterance, the table angle, the belief summary."""
+    """Domain words when the model has a task: the action or utterance, the task state,
+    the belief summary as means over the levels; else the names of x, y and the action."""
     parts = []
-    if model.meta.get("kind") == "table":
-        from .table import UTTERANCES, TableTask, angle
-        task = TableTask(model.meta["config"])
-        s = task.states[d["x"]]
-        parts.append(s if isinstance(s, str) else f"table {angle(task.cfg, s[0]):.0f} deg")
+    task = model.task
+    if task is not None:
+        parts.append(task.state_label(d["x"]))
         a = model.action_names[d["action"]]
-        parts.append(f'says "{UTTERANCES[a]}"' if a.startswith("say") else a)
-        levels = np.array(task.cfg["levels"])
+        parts.append(f'says "{task.utterance(a)}"' if a in task.verbal else a)
         for k, v in model.hidden_marginals(d["belief"]).items():
-            parts.append(f"mean {k} {float(levels @ v):.2f}")
+            parts.append(f"mean {k} {float(task.levels @ v):.2f}")
     else:
         if model.x_vars:
             parts.append(f"X {model.x_names[d['x']]}")
@@ -204,17 +198,11 @@ def import_polgraph_dot(path) -> nx.MultiDiGraph:
     return g
 
 
-def _dynamics(model, dyn):
-    """The model's successor branches: the caller's (built once for several views), or new."""
-    from .sarsop import Dynamics
-    return dyn or Dynamics(model)
-
-
 def controller(model, policy, g, dyn=None):
     """The finite-state-controller view: graph nodes merged by the alpha vector they use.
     Each controller node k keeps one successor per (x', o), taken at its first graph
     belief; its value is computed by policy evaluation (a linear solve over (k, y))."""
-    dyn = _dynamics(model, dyn)
+    dyn = dyn or Dynamics(model)
     vec_of = {n: policy.best(d["x"], d["belief"])[0] for n, d in g.nodes(data=True)}
     seen_at = {}  # vector -> the belief it is followed from: its first graph node's
     for n in sorted(g.nodes):
@@ -246,7 +234,7 @@ def controller(model, policy, g, dyn=None):
         r[i * n_y:(i + 1) * n_y] = model.reward[a, x]
     for (k, _, _), (br, succ) in edges.items():
         i, j = index[k], index[succ]
-        mat = _mat(br, n_y)
+        mat = br.dense()
         A[i * n_y:(i + 1) * n_y, j * n_y:(j + 1) * n_y] -= model.discount * mat
     v = np.linalg.solve(A, r).reshape(K, n_y)
     roots = g.graph["roots"]
@@ -258,27 +246,17 @@ def controller(model, policy, g, dyn=None):
     return {"nodes": K, "edges": len(edges), "value": value, "values": v, "index": index}
 
 
-def _mat(br, n_y):
-    return br.m if br.m is not None else _dense(br, n_y)
-
-
-def _dense(br, n_y):
-    m = np.zeros((n_y, n_y))
-    np.add.at(m, (br.ys, br.y2s), br.w)
-    return m
-
-
 def compare(model, policy, other, g, dyn=None):
     """Graph nodes (beliefs this policy reaches) where the other policy acts differently,
     leaving out states where the two actions do exactly the same (a goal, say)."""
-    dyn = _dynamics(model, dyn)
+    dyn = dyn or Dynamics(model)
 
     def same(a1, a2, x):
         if not np.array_equal(model.reward[a1, x], model.reward[a2, x]):
             return False
         b1, b2 = dyn.branches(a1, x), dyn.branches(a2, x)
         return len(b1) == len(b2) and all(
-            u.x2 == v.x2 and u.o == v.o and np.array_equal(_mat(u, model.n_y), _mat(v, model.n_y))
+            u.x2 == v.x2 and u.o == v.o and np.array_equal(u.dense(), v.dense())
             for u, v in zip(b1, b2))
 
     rows = []

@@ -218,18 +218,35 @@ def report_plots(res: Learned, folder) -> list[Path]:
 # --- simulated data collection --------------------------------------------------
 
 def simulate_logs(n_users: int, prior_alpha, prior_compliance, t_alpha, levels, steps: int = 200,
-                  seed: int = 0, conditions=CONDITIONS) -> pd.DataFrame:
-    """Logs of simulated humans (MODEL.md's human model, history 1) with a probing robot.
+                  seed: int = 0, conditions=CONDITIONS, p_start_suboptimal: float = 0.5,
+                  noise: float = 0.0) -> pd.DataFrame:
+    """Logs of simulated humans (MODEL.md's human model, `task.human_model`, history 1)
+    with a probing robot.
 
     The robot holds a mode until the human agrees, then takes the other mode, so every
     user meets many disagreements (the paper's study let the table reach a goal instead:
     fewer opportunities, noisier estimates). In `verbal` it meets every disagreement with
-    a command instead of a task action; in `state`, round 2 opens with say_state, which redraws alpha from t_alpha.
-    Users are spread over the conditions in turn."""
+    a command instead of a task action; in `state`, round 2 opens with say_state, which
+    redraws alpha from t_alpha. The human's first move is ccw with probability
+    `p_start_suboptimal`, as in the model. Users are spread over the conditions in turn."""
+    from .task import NONE, draw, human_model
     rng = np.random.default_rng(seed)
     levels = np.asarray(levels, dtype=float)
     t_alpha = np.asarray(t_alpha, dtype=float)
     rows = {c: [] for c in COLUMNS}
+    modes = ("cw", "ccw")
+    p_start = np.array([1.0 - p_start_suboptimal, p_start_suboptimal])
+    cache = {}
+
+    def moves(h_prev, r_prev, b_prev, alpha, c):
+        """P(cw), P(ccw) at a history-1 state for one human: 18 states per type, cached."""
+        key = (h_prev, r_prev, b_prev, alpha, c)
+        got = cache.get(key)
+        if got is None:
+            got = human_model((h_prev or NONE,), (r_prev or NONE,), int(b_prev), modes, p_start,
+                              alpha, c, noise)
+            cache[key] = got
+        return got
 
     def episode(user, cond, rnd, alpha, c, open_state=False):
         mode, agreed = "cw", False
@@ -243,11 +260,7 @@ def simulate_logs(n_users: int, prior_alpha, prior_compliance, t_alpha, levels, 
                 # in `verbal` every disagreement (and the first step) is met by a command
                 command = cond == "verbal" and (h_prev is None or h_prev != mode)
                 action = ("say_" if command else "rotate_") + mode
-            if h_prev is None:
-                move = "ccw"  # the human starts toward the goal that looks closer
-            else:  # MODEL.md's rules 2-4 with history 1
-                p = c if b_prev else alpha
-                move = r_prev if r_prev not in (None, h_prev) and rng.random() < p else h_prev
+            move = modes[draw(moves(h_prev, r_prev, b_prev, alpha, c), rng.random())]
             for col, v in zip(COLUMNS, (user, cond, rnd, t, action, move)):
                 rows[col].append(v)
             if action == "say_state":

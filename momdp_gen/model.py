@@ -10,10 +10,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import ModelError
+
+if TYPE_CHECKING:  # the task module builds models: imported for the annotation only
+    from .task import Task
 
 
 @dataclass(frozen=True)
@@ -59,6 +63,17 @@ class Transition:
         return cls(x, y, x2, y2, ps)
 
 
+@dataclass
+class Factors:
+    """The transition kept factored, as a generated model has it, so the POMDPX writer can
+    write one CondProb per variable: `x` is P(x' | a, x, y) as COO arrays (keys a, x, y,
+    x2, p); `y` per hidden variable P(v' | a, v) as (nA, n, n) or P(v' | a, x, v) as
+    (nA, nX, n, n)."""
+
+    x: dict[str, np.ndarray] | None
+    y: list[np.ndarray]
+
+
 def joint_names(variables: tuple[Var, ...]) -> list[str]:
     """Names of joint values; a single variable keeps its own value names."""
     if not variables:
@@ -78,6 +93,10 @@ class Model:
     - transitions[a]: Transition;
     - reward (nA, nX, nY): expected immediate reward R(x, y, a);
     - obs (nA, nX, nY, nO) or None: P(o | a, x', y'); None means no ObsVar.
+
+    `task` is the task behind a generated model (the generator sets it, and so does the
+    POMDPX reader for a file momdp-gen wrote), else None; `factors` the factored
+    transition when the source had one. `meta` holds provenance only (`source`).
     """
 
     x_vars: tuple[Var, ...]
@@ -91,6 +110,8 @@ class Model:
     obs: np.ndarray | None = None
     name: str = "model"
     reward_names: tuple[str, ...] = ("reward",)
+    task: Task | None = None
+    factors: Factors | None = None
     meta: dict = field(default_factory=dict)
 
     # --- sizes -----------------------------------------------------------

@@ -13,7 +13,7 @@ import numpy as np
 from lxml import etree
 
 from .errors import ParseError
-from .model import Model, Transition, Var
+from .model import Factors, Model, Transition, Var
 
 TOL = 1e-6
 FACTOR_CELLS = 5e6  # largest dense P(v' | a[, x], v) kept for the writer
@@ -474,10 +474,8 @@ class _Reader:
             name=root.get("id") or self.path.stem,
             reward_names=tuple(v.prev for v in self.rewards) or ("reward",),
             meta={"source": str(self.path)})
-        self.restore_table(root, model)
-        factors = self.factors(by_var, xs, ys, model)
-        if factors is not None:
-            model.meta["factors"] = factors
+        model.task = self.restore_task(root, model)
+        model.factors = self.factors(by_var, xs, ys, model)
         return model
 
     def observations(self, obsf, order, n_x, n_y, n_a):
@@ -530,20 +528,13 @@ class _Reader:
                 raise self.err(v.line, f"no reward function for {v.prev}")
         return total.reshape(n_a, n_x, n_y)
 
-    def restore_table(self, root, model):
-        """A file momdp-gen generated carries its configuration: restore the table meta."""
-        from .errors import ConfigError
-        from .table import TableTask, config_from_description
+    def restore_task(self, root, model):
+        """A file momdp-gen generated names its task (the configuration in its Description):
+        the task, when its states and actions are the file's, else None."""
+        from .table import task_from_description
         desc = root.find("Description")
-        try:
-            cfg = config_from_description(desc.text if desc is not None else None)
-        except ConfigError:
-            cfg = None
-        if cfg is None:
-            return
-        task = TableTask(cfg)
-        if len(task.states) == model.n_x and model.action_names == list(task.actions):
-            model.meta.update(kind="table", config=cfg, description=desc.text)
+        task = task_from_description(desc.text if desc is not None else None)
+        return task if task is not None and task.matches(model) else None
 
     def factors(self, by_var, xs, ys, model):
         """Per hidden variable P(v'|a[,x],v) when its parents allow it (for the writer)."""
@@ -569,7 +560,7 @@ class _Reader:
             if not extra:
                 mat = mat[:, 0]
             mats.append(mat)
-        return {"x": x_factor_from_joint(model) if xs else None, "y": mats}
+        return Factors(x=x_factor_from_joint(model) if xs else None, y=mats)
 
 
 def _stem(prev: str, curr: str) -> str:

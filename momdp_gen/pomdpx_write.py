@@ -2,7 +2,7 @@
 `fullyObs="true"` on the observable part, value names as tokens, probabilities in
 shortest round-trip form, and rows compressed with `*` and `-` where they repeat.
 
-A model that carries factors (`meta["factors"]`: P(x'|a,x,y) as COO and, per hidden
+A model that carries factors (`Model.factors`: P(x'|a,x,y) as COO and, per hidden
 variable, P(v'|a,[x,]v)) is written one CondProb per variable, keeping its names.
 Otherwise the hidden part is written as one variable from the joint transition.
 """
@@ -26,12 +26,12 @@ def _join(values) -> str:
 class _Writer:
     def __init__(self, model: Model):
         self.m = model
-        factors = model.meta.get("factors")
+        factors = model.factors
         self.factored = factors is not None
         if self.factored:
-            self.fx = factors["x"]
+            self.fx = factors.x
             self.y_vars = model.y_vars
-            self.y_mats = factors["y"]
+            self.y_mats = factors.y
         else:
             self.fx = x_factor_from_joint(model) if model.x_vars else None
             self.y_vars = (_merged(model.y_vars, "y"),) if model.y_vars else ()
@@ -51,8 +51,8 @@ class _Writer:
     def build(self) -> etree._Element:
         m = self.m
         root = etree.Element("pomdpx", version="0.1", id=m.name)
-        etree.SubElement(root, "Description").text = m.meta.get(
-            "description", f"{m.name}: written by momdp-gen")
+        etree.SubElement(root, "Description").text = (
+            m.task.description() if m.task is not None else f"{m.name}: written by momdp-gen")
         etree.SubElement(root, "Discount").text = fmt(m.discount)
         var = etree.SubElement(root, "Variable")
         state_vars = ([(self.x_var, True)] if self.x_var else []) + [(v, False) for v in self.y_vars]

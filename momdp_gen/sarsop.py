@@ -23,77 +23,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .belief import Branch, Dynamics, roots
 from .model import Model
 from .policy import Policy
 
-DENSE_LIMIT = 64  # hidden sizes up to this use dense per-branch matrices
+__all__ = ["Branch", "Dynamics", "Result", "Sarsop", "solve"]  # Branch, Dynamics: from .belief, as before
+
 TRIAL_IMPROVEMENT = 0.5  # a trial's target: this fraction of the gap at the initial belief (APPL's default)
-
-
-@dataclass
-class Branch:
-    """One successor (x2, o) of (x, a): M[y, y2] = T(x, y, a, x2, y2) O(a, x2, y2, o),
-    dense for small hidden parts, else as (y, y2, w) triples."""
-
-    x2: int
-    o: int
-    m: np.ndarray | None = None
-    ys: np.ndarray | None = None
-    y2s: np.ndarray | None = None
-    w: np.ndarray | None = None
-    n_y: int = 0
-    reach: np.ndarray | None = None  # forward(1): what arrives from every y, computed on use
-
-    def forward(self, b):
-        if self.m is not None:
-            return b @ self.m
-        return np.bincount(self.y2s, weights=self.w * b[self.ys], minlength=self.n_y)
-
-    def back(self, alpha):
-        if self.m is not None:
-            return self.m @ alpha
-        return np.bincount(self.ys, weights=self.w * alpha[self.y2s], minlength=self.n_y)
-
-
-class Dynamics:
-    """Per-(a, x) successor branches, built on first use from the model's COO arrays."""
-
-    def __init__(self, model: Model):
-        self.m = model
-        self.starts = []
-        for t in model.transitions:
-            self.starts.append(np.searchsorted(t.x, np.arange(model.n_x + 1)))
-        self.cache: dict[tuple[int, int], list[Branch]] = {}
-
-    def branches(self, a: int, x: int) -> list[Branch]:
-        key = (a, x)
-        got = self.cache.get(key)
-        if got is not None:
-            return got
-        m, t = self.m, self.m.transitions[a]
-        lo, hi = self.starts[a][x], self.starts[a][x + 1]
-        ys, x2s, y2s, ps = t.y[lo:hi], t.x2[lo:hi], t.y2[lo:hi], t.p[lo:hi]
-        out = []
-        for x2 in sorted(set(x2s.tolist())):  # not np.unique: it loads numpy.ma (8 ms at start-up)
-            sel = x2s == x2
-            for o in range(m.n_o):
-                w = ps[sel] if m.obs is None else ps[sel] * m.obs[a, x2, y2s[sel], o]
-                nz = w > 0
-                if not nz.any():
-                    continue
-                if m.n_y <= DENSE_LIMIT:
-                    mat = np.zeros((m.n_y, m.n_y))
-                    np.add.at(mat, (ys[sel][nz], y2s[sel][nz]), w[nz])
-                    out.append(Branch(int(x2), o, m=mat))
-                else:
-                    out.append(Branch(int(x2), o, ys=ys[sel][nz], y2s=y2s[sel][nz], w=w[nz], n_y=m.n_y))
-        self.cache[key] = out
-        return out
-
-    def flat_matrix(self, a: int) -> "FlatMatrix":
-        """P_a over flat states s = x * nY + y, for bound initialisation."""
-        m, t = self.m, self.m.transitions[a]
-        return FlatMatrix(t.x * m.n_y + t.y, t.x2 * m.n_y + t.y2, t.p, m.n_states)
 
 
 @dataclass
@@ -104,6 +40,12 @@ class FlatMatrix:
     dst: np.ndarray
     p: np.ndarray
     n: int
+
+    @classmethod
+    def of(cls, model: Model, a: int) -> "FlatMatrix":
+        """P_a over flat states s = x * nY + y, for bound initialisation."""
+        t = model.transitions[a]
+        return cls(t.x * model.n_y + t.y, t.x2 * model.n_y + t.y2, t.p, model.n_states)
 
     def __matmul__(self, v):
         return np.bincount(self.src, weights=self.p * v[self.dst], minlength=self.n)
@@ -169,7 +111,7 @@ class Sarsop:
         from the valid side, so every iterate is a valid bound and it may stop at `tol`."""
         m = self.m
         n_a, n_x, n_y = m.n_a, m.n_x, m.n_y
-        mats = [self.dyn.flat_matrix(a) for a in range(n_a)]
+        mats = [FlatMatrix.of(m, a) for a in range(n_a)]
         r = m.reward.reshape(n_a, -1)
         g = self.g
         tol = max(1e-10, self.eps * (1 - g) / 4)
@@ -283,13 +225,7 @@ class Sarsop:
             return
         n.children = []
         for a in range(self.m.n_a):
-            kids = []
-            for br in self.dyn.branches(a, n.x):
-                bu = br.forward(n.b)
-                p = float(bu.sum())
-                if p > 1e-300:
-                    kids.append((br, p, self.node(br.x2, bu / p)))
-            n.children.append(kids)
+            n.children.append([(s.branch, s.p, self.node(s.x2, s.b)) for s in self.dyn.successors(n.x, n.b, a)])
 
     def q_values(self, n: Node):
         """Upper and lower Q per action from the children's current bounds."""
@@ -504,11 +440,7 @@ class Sarsop:
     def _solve(self, interrupted: list) -> Result:
         t0 = time.process_time()
         self._init_bounds()
-        m = self.m
-        px = m.initial.sum(axis=1)
-        self.roots = []
-        for x in np.flatnonzero(px > 0):
-            self.roots.append((float(px[x]), self.node(int(x), m.initial[x] / px[x])))
+        self.roots = [(p, self.node(x, b)) for p, x, b in roots(self.m)]
         say = self.progress or (lambda s: None)
         say(RULE); say(HEADER); say(RULE)
         lb, ub = self.root_bounds()

@@ -1,16 +1,17 @@
-"""Simulated humans for the table-carrying models: the human follows MODEL.md's
-model with fixed true alpha and c (or a script of moves while it lasts), the robot
-runs the Executor. Used by `momdp-run simulate`, the study and the learning loop."""
+"""Simulated humans on a model's task: the human follows the task's human model with
+fixed true alpha and c (or a script of moves while it lasts), the robot runs the
+Executor. Used by `momdp-run simulate`, `figure` and the study."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import MomdpError
 from .executor import Executor
 from .model import Model
 from .policy import Policy
-from .table import CCW, CW, TableTask, angle, state_name
+from .task import Task
 
 SYMBOL = {"rotate_cw": "-", "rotate_ccw": "+", "say_cw": "C", "say_ccw": "C'", "say_state": "S"}
 
@@ -25,8 +26,6 @@ class Step:
     next_x: str
     belief: dict
     probability: float
-    xi: int = 0
-    ai: int = 0
 
     def as_dict(self):
         return {"step": self.step, "x": self.x, "angle": self.angle, "action": self.action,
@@ -35,52 +34,49 @@ class Step:
                 "probability": self.probability}
 
 
-def level_index(task: TableTask, value: float) -> int:
-    i = int(np.argmin(np.abs(task.levels - value)))
-    if abs(task.levels[i] - value) > 1e-9:
-        raise ValueError(f"{value:g} is not one of the levels {', '.join(f'{v:g}' for v in task.levels)}")
-    return i
+def task_of(model: Model, what: str) -> Task:
+    """The model's task, or a one-line error saying that `what` needs one."""
+    if model.task is None:
+        raise MomdpError(f"{what} needs a task model: a POMDPX that momdp-gen generated, "
+                         "a TOML configuration, or `paper`")
+    return model.task
 
 
 def run_episode(model: Model, policy: Policy, alpha: float, compliance: float = 1.0,
                 script=(), rng=None, max_steps: int = 100, after_say_state: dict | None = None,
                 lookahead: bool = False) -> list[Step]:
-    """One episode until a goal (or max_steps). `after_say_state` fixes the true values
-    after a say_state (e.g. {"alpha": 1.0}); otherwise they are drawn from t_alpha/t_compliance."""
-    cfg = model.meta["config"]
-    task = TableTask(cfg)
+    """One episode until a terminal state (or max_steps). `script` fixes the human's first
+    moves (mode names); `after_say_state` fixes the true values after a say_state (e.g.
+    {"alpha": 1.0}); otherwise they are drawn from t_alpha/t_compliance."""
+    task = task_of(model, "a simulated human")
+    for s in script:
+        if s not in task.modes:
+            raise MomdpError(f"human script: {s!r} is not a mode ({', '.join(task.modes)})")
     rng = rng or np.random.default_rng(0)
     ex = Executor(model, policy, lookahead)
-    ai = level_index(task, alpha)
-    ci = level_index(task, compliance) if task.n_c > 1 else 0
-    s = task.states[ex.x]
+    y = task.hidden_index(alpha, compliance)
+    if after_say_state:
+        fixed = task.hidden_index(after_say_state.get("alpha", task.alpha_of_y[y]),
+                                  after_say_state.get("compliance", task.c_of_y[y]))
+    angle = getattr(task, "angle", lambda x: None)
     steps = []
     for t in range(max_steps):
-        if isinstance(s, str):
+        x = ex.x
+        if task.is_terminal(x):
             break
         a = ex.act()
-        action = task.actions[a]
-        y = ai * task.n_c + ci
-        if t < len(script):
-            human = script[t]
+        mode = task.modes.index(script[t]) if t < len(script) else task.human_step(x, y, rng)
+        x2 = task.next_x(x, a, mode)
+        if task.actions[a] == "say_state" and after_say_state:
+            y = fixed
         else:
-            human = CCW if rng.random() < task.p_ccw(s)[y] else CW
-        s2 = task.step(s, action, human)
-        if action == "say_state":
-            if after_say_state:
-                if "alpha" in after_say_state:
-                    ai = level_index(task, after_say_state["alpha"])
-                if "compliance" in after_say_state and task.n_c > 1:
-                    ci = level_index(task, after_say_state["compliance"])
-            else:
-                ai, ci = task.redraw(a, ai, ci, rng)
-        p = ex.observe(task.index[s2])
-        steps.append(Step(t + 1, state_name(s), angle(cfg, s[0]), action, human, state_name(s2),
-                          model.hidden_marginals(ex.b), p, task.index[s], a))
-        s = s2
+            y = task.redraw(a, y, rng)
+        p = ex.observe(x2)
+        steps.append(Step(t + 1, model.x_names[x], angle(x), task.actions[a], task.modes[mode],
+                          model.x_names[x2], model.hidden_marginals(ex.b), p))
     return steps
 
 
 def symbols(steps: list[Step]) -> str:
     """MODEL.md's notation: per step the human's then the robot's symbol."""
-    return "  ".join(("+" if st.human == CCW else "-") + SYMBOL[st.action] for st in steps)
+    return "  ".join(("+" if st.human == "ccw" else "-") + SYMBOL[st.action] for st in steps)

@@ -8,7 +8,7 @@ import numpy as np
 from .config import parse_toml, validate
 from .errors import ConfigError
 from .executor import Executor
-from .table import CCW, CW, VERBAL, TableTask
+from .simulate import task_of
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -22,27 +22,9 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, c - h), min(1.0, c + h))
 
 
-class FastTable:
-    """Tables for many episodes: P(ccw | x, y) and next x per (x, a, move), precomputed."""
-
-    def __init__(self, task: TableTask):
-        n_x = len(task.states)
-        self.p_ccw = np.zeros((n_x, len(task.alpha_of_y)))
-        self.next = np.zeros((n_x, len(task.actions), 2), dtype=np.int64)
-        for i, s in enumerate(task.states):
-            if isinstance(s, str):
-                self.next[i] = task.index["done"]
-                continue
-            self.p_ccw[i] = task.p_ccw(s)
-            for a, name in enumerate(task.actions):
-                for h, move in enumerate((CW, CCW)):
-                    nxt = task.step(s, name, move)
-                    self.next[i, a, h] = task.index.get(nxt, -1)
-        self.goal1, self.goal2 = task.index["goal1"], task.index["goal2"]
-
-
 def population(model, spec: str):
-    cfg = model.meta["config"]
+    """The population's prior_alpha and prior_compliance: the model's, or a TOML file's."""
+    cfg = task_of(model, "a study").cfg
     if spec == "prior":
         return np.array(cfg["prior_alpha"]), np.array(cfg["prior_compliance"])
     data = parse_toml(spec)
@@ -58,32 +40,33 @@ def run_study(model, policy, episodes: int, spec: str = "prior", seed: int = 0, 
               max_steps: int = 100) -> dict:
     if episodes < 1:
         raise ConfigError(f"episodes: {episodes}; a study needs at least one")
-    task = TableTask(model.meta["config"])
-    fast = FastTable(task)
+    task = task_of(model, "a study")
     pa, pc = population(model, spec)
     rng = np.random.default_rng(seed)
     ex = Executor(model, policy)
-    verbal_ids = {i for i, a in enumerate(task.actions) if a in VERBAL}
+    verbal_ids = {i for i, a in enumerate(task.actions) if a in task.verbal}
+    goal = task.index[task.goals[0]]  # the optimal goal
     n = len(task.levels)
     g = model.discount
     wins, returns, verbal = 0, [], 0
     for _ in range(episodes):
         ai = rng.choice(n, p=pa)
         ci = rng.choice(n, p=pc) if task.n_c > 1 else 0
+        y = int(ai) * task.n_c + int(ci)
         ex.reset()
         ret = 0.0
         for t in range(max_steps):
             x = ex.x
             a = ex.act()
             ret += g ** t * model.reward[a, x, 0]
-            if x in (fast.goal1, fast.goal2) or task.states[x] == "done":
+            if task.is_terminal(x):
                 break
-            h = int(rng.random() < fast.p_ccw[x, ai * task.n_c + ci])
+            mode = task.human_step(x, y, rng)
             if a in verbal_ids:
                 verbal += 1
-            ai, ci = task.redraw(a, ai, ci, rng)
-            ex.observe(int(fast.next[x, a, h]))
-        wins += ex.x == fast.goal1
+            y = task.redraw(a, y, rng)
+            ex.observe(task.next_x(x, a, mode))
+        wins += ex.x == goal
         returns.append(ret)
     return {"label": label, "episodes": episodes, "rate": wins / episodes,
             "interval": wilson(wins, episodes), "mean_return": float(np.mean(returns)),
@@ -110,7 +93,7 @@ def sample_run_figure(model, steps, path):
     from .simulate import SYMBOL
     plt = pyplot()
     names = list(steps[0].belief) if steps else ["alpha"]
-    levels = model.meta["config"]["levels"]
+    levels = model.task.levels
     fig, axes = plt.subplots(len(names), 1, figsize=(max(4, 0.8 * len(steps) + 2), 1.6 * len(names) + 0.8),
                              squeeze=False)
     for ax, name in zip(axes[:, 0], names):
@@ -121,7 +104,7 @@ def sample_run_figure(model, steps, path):
         ax.set_xticks(range(len(steps)), ["" for _ in steps])
     ax = axes[-1, 0]
     ax.set_xticks(range(len(steps)),
-                  [("+" if st.human == CCW else "-") + SYMBOL[st.action] for st in steps])
+                  [("+" if st.human == "ccw" else "-") + SYMBOL[st.action] for st in steps])
     ax.set_xlabel("human, robot per step")
     fig.tight_layout()
     save(fig, path, dpi=120)

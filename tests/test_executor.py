@@ -8,7 +8,6 @@ import pytest
 from momdp_gen.executor import Executor
 from momdp_gen.serve import Session
 from momdp_gen.simulate import run_episode, symbols
-from momdp_gen.table import TableTask
 
 # MODEL.md's five simulated users
 RUNS = [
@@ -32,8 +31,8 @@ def test_paper_sample_runs(paper_models, paper_policies, variant, alpha, c, afte
 def test_belief_equals_update_formula(paper_models, paper_policies, variant):
     """b'(a', c') = eta sum T_alpha T_c sum_h T_x pi_h b, evaluated directly from TableTask."""
     m, p = paper_models[variant], paper_policies[variant].policy
-    task = TableTask(m.meta["config"])
-    mats = task.hidden_factor_matrices()
+    task = m.task
+    mats = task.hidden_factors
     rng = np.random.default_rng(3)
     for _ in range(20):
         ex = Executor(m, p)
@@ -46,9 +45,9 @@ def test_belief_equals_update_formula(paper_models, paper_policies, variant):
             name = task.actions[a]
             h = ["cw", "ccw"][rng.integers(2)]
             s2 = task.step(s, name, h)
-            pc = task.p_ccw(s)
+            pm = task.mode_probs(s)
             like = np.zeros(m.n_y)
-            for move, ph in (("cw", 1 - pc), ("ccw", pc)):
+            for move, ph in zip(("cw", "ccw"), pm):
                 if task.step(s, name, move) == s2:
                     like += ph
             ty = np.kron(mats[0][a], mats[1][a])

@@ -60,17 +60,17 @@ def test_majority_ties_go_to_most_recent():
 def test_human_model_rules():
     task = TableTask(build_config(variant="full", overrides=["noise=0.2"]))
     first = task.start_state
-    assert np.allclose(task.p_ccw(first), 0.8 * 0.5 + 0.1)
+    assert np.allclose(task.mode_probs(first)[1], 0.8 * 0.5 + 0.1)
     # B = 1, command cw, human ccw: plays cw with probability c
     s = (5, ("ccw",), ("cw",), 1)
     expected_ccw = 0.8 * (1 - task.c_of_y) + 0.1
-    assert np.allclose(task.p_ccw(s), expected_ccw)
+    assert np.allclose(task.mode_probs(s)[1], expected_ccw)
     # B = 0, robot cw, human ccw: cw with probability alpha
     s = (5, ("ccw",), ("cw",), 0)
-    assert np.allclose(task.p_ccw(s), 0.8 * (1 - task.alpha_of_y) + 0.1)
+    assert np.allclose(task.mode_probs(s)[1], 0.8 * (1 - task.alpha_of_y) + 0.1)
     # agreement: keeps its mode
     s = (5, ("ccw",), ("ccw",), 0)
-    assert np.allclose(task.p_ccw(s), 0.9)
+    assert np.allclose(task.mode_probs(s)[1], 0.9)
 
 
 def test_say_state_copies_previous_entry_and_moves_alpha():

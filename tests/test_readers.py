@@ -72,7 +72,7 @@ def test_generated_models_read_back_exactly(tmp_path, paper_models, variant):
     m = paper_models[variant]
     pomdpx_write.write(m, tmp_path / "m.pomdpx")
     r = pomdpx_read.read(tmp_path / "m.pomdpx")
-    assert r.meta["kind"] == "table" and r.meta["config"]["variant"] == variant
+    assert r.task is not None and r.task.cfg["variant"] == variant
     assert_same_flat(m, r)
     pomdp_write.write(m, tmp_path / "m.pomdp")
     f = pomdp_read.read(tmp_path / "m.pomdp")

@@ -1,0 +1,132 @@
+"""The belief dynamics of a MOMDP, shared by the solver, the executor, the graph and the
+audit. A belief b is over the hidden part y at a known x. From (x, b, a) each
+successor (x', o) has probability
+
+    P(x', o | x, b, a) = sum_y sum_y' T(x, y, a, x', y') O(a, x', y', o) b(y)
+
+and the updated belief b'(y') is the inner sum divided by that probability: forward,
+sum, normalise, written here once.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import Model
+
+DENSE_LIMIT = 64  # hidden sizes up to this use dense per-branch matrices; above, (y, y', w) triples
+TINY = 1e-300  # a successor less likely than this is dropped: dividing by it would lose the belief
+
+
+@dataclass
+class Branch:
+    """One successor (x2, o) of (x, a): M[y, y2] = T(x, y, a, x2, y2) O(a, x2, y2, o),
+    dense for small hidden parts, else as (y, y2, w) triples."""
+
+    x2: int
+    o: int
+    m: np.ndarray | None = None
+    ys: np.ndarray | None = None
+    y2s: np.ndarray | None = None
+    w: np.ndarray | None = None
+    n_y: int = 0
+    reach: np.ndarray | None = None  # forward(1): what arrives from every y, computed on use
+
+    def forward(self, b):
+        """sum_y b(y) M[y, y2]: the unnormalised next belief."""
+        if self.m is not None:
+            return b @ self.m
+        return np.bincount(self.y2s, weights=self.w * b[self.ys], minlength=self.n_y)
+
+    def back(self, alpha):
+        """sum_y2 M[y, y2] alpha(y2): a vector at x2 carried back to x."""
+        if self.m is not None:
+            return self.m @ alpha
+        return np.bincount(self.ys, weights=self.w * alpha[self.y2s], minlength=self.n_y)
+
+    def dense(self) -> np.ndarray:
+        """M as a dense (nY, nY) matrix."""
+        if self.m is not None:
+            return self.m
+        m = np.zeros((self.n_y, self.n_y))
+        np.add.at(m, (self.ys, self.y2s), self.w)
+        return m
+
+
+@dataclass
+class Successor:
+    """A successor of (x, b, a): its branch (x2, o), probability and updated belief."""
+
+    branch: Branch
+    p: float
+    b: np.ndarray
+
+    @property
+    def x2(self) -> int:
+        return self.branch.x2
+
+    @property
+    def o(self) -> int:
+        return self.branch.o
+
+
+class Dynamics:
+    """Per-(a, x) successor branches, built on first use from the model's COO arrays."""
+
+    def __init__(self, model: Model):
+        self.m = model
+        self.starts = [np.searchsorted(t.x, np.arange(model.n_x + 1)) for t in model.transitions]
+        self.cache: dict[tuple[int, int], list[Branch]] = {}
+
+    def branches(self, a: int, x: int) -> list[Branch]:
+        """Every (x2, o) that can follow (x, a) for some y, in (x2, o) order."""
+        key = (a, x)
+        got = self.cache.get(key)
+        if got is not None:
+            return got
+        m, t = self.m, self.m.transitions[a]
+        lo, hi = self.starts[a][x], self.starts[a][x + 1]
+        ys, x2s, y2s, ps = t.y[lo:hi], t.x2[lo:hi], t.y2[lo:hi], t.p[lo:hi]
+        out = []
+        for x2 in sorted(set(x2s.tolist())):  # not np.unique: it loads numpy.ma (8 ms at start-up)
+            sel = x2s == x2
+            for o in range(m.n_o):
+                w = ps[sel] if m.obs is None else ps[sel] * m.obs[a, x2, y2s[sel], o]
+                nz = w > 0
+                if not nz.any():
+                    continue
+                if m.n_y <= DENSE_LIMIT:
+                    mat = np.zeros((m.n_y, m.n_y))
+                    np.add.at(mat, (ys[sel][nz], y2s[sel][nz]), w[nz])
+                    out.append(Branch(int(x2), o, m=mat))
+                else:
+                    out.append(Branch(int(x2), o, ys=ys[sel][nz], y2s=y2s[sel][nz], w=w[nz], n_y=m.n_y))
+        self.cache[key] = out
+        return out
+
+    def successors(self, x: int, b: np.ndarray, a: int) -> list[Successor]:
+        """The successors of (x, b, a) of positive probability, each with its updated belief."""
+        out = []
+        for br in self.branches(a, x):
+            bu = br.forward(b)
+            p = float(bu.sum())
+            if p > TINY:
+                out.append(Successor(br, p, bu / p))
+        return out
+
+    def update(self, x: int, b: np.ndarray, a: int, x2: int, o: int = 0) -> tuple[float, np.ndarray | None]:
+        """P(x2, o | x, b, a) and the updated belief (None when the probability is zero)."""
+        for br in self.branches(a, x):
+            if br.x2 == x2 and br.o == o:
+                bu = br.forward(b)
+                p = float(bu.sum())
+                return (p, bu / p) if p > TINY else (p, None)
+        return 0.0, None
+
+
+def roots(model: Model) -> list[tuple[float, int, np.ndarray]]:
+    """The initial belief as (P(x), x, b over y at x) for every x of positive probability:
+    the start of the solver's tree, the graph and the executor."""
+    px = model.initial.sum(axis=1)
+    return [(float(px[x]), int(x), model.initial[x] / px[x]) for x in np.flatnonzero(px > 0)]

@@ -1,0 +1,385 @@
+"""The task behind a generated model: its observable states, the robot's actions and
+the human model (MODEL.md; ../shared/TASKS.md generalises it to n modes).
+
+`Task` holds what every such task shares, written once: the reachable observable
+states, the hidden part (alpha, compliance), the human's move distribution at
+(x, y), the next x, a simulated human's step and the say_state redraw, and the
+`Model` built from them. A task supplies only its own rules: its modes and actions,
+its start, where a move leads, the rewards of its goals, and its words. The table
+of the paper is `table.TableTask`; a task read from a task file (TASKS.md) is
+another subclass of the same interface.
+
+An observable state is `(s, h, r, B)` (s the task state, h and r the human's and
+the robot's last modes, B the command flag) or the name of a terminal state.
+"""
+from __future__ import annotations
+
+import os
+from abc import ABC, abstractmethod
+from collections import Counter
+from functools import cached_property
+
+import numpy as np
+
+from .config import uses_compliance
+from .errors import ConfigError
+from .model import Factors, Model, Transition, Var
+
+NONE = "none"  # an empty history slot
+DONE = "done"  # the absorbing state every goal leads to
+# Observable x hidden states beyond which a model is refused before it is built: about
+# 1.3 kB each while generating (the 1.4M-state history=6 model takes 1.9 GB), and each
+# step of history multiplies them by about four. MOMDP_MAX_STATES raises it.
+MAX_STATES = 5_000_000
+
+
+def majority(seq) -> str | None:
+    """Most frequent non-`none` mode; a tie goes to the most recent tied entry."""
+    entries = [m for m in seq if m != NONE]
+    if not entries:
+        return None
+    counts = Counter(entries)
+    top = max(counts.values())
+    return next(m for m in reversed(entries) if counts[m] == top)
+
+
+def level_name(prefix: str, level: float) -> str:
+    """`a0_25` for alpha = 0.25: a token valid in POMDPX and Cassandra files."""
+    return prefix + f"{level:g}".replace(".", "_").replace("-", "m")
+
+
+def max_states() -> int:
+    """The size cap: MAX_STATES, or the MOMDP_MAX_STATES environment variable."""
+    text = os.environ.get("MOMDP_MAX_STATES")
+    if text is None:
+        return MAX_STATES
+    try:
+        return int(text)
+    except ValueError:
+        raise ConfigError(f"MOMDP_MAX_STATES: {text!r} is not a whole number of states") from None
+
+
+def human_model(h, r, b: int, modes, p_start, alpha, c, noise: float) -> np.ndarray:
+    """MODEL.md's human model, over n modes (TASKS.md): P(mode | h, r, B) for each alpha
+    and c (arrays of one shape), as (n_modes, *shape).
+    1. first step (h all `none`): p_start;
+    2. B = 1: the commanded mode (r's newest entry) with probability c, else maj(h);
+    3. maj(r) undefined or equal to maj(h): maj(h);
+    4. else maj(r) with probability alpha, maj(h) with 1 - alpha;
+    5. noise mixes the result with the uniform distribution."""
+    n = len(modes)
+    alpha = np.asarray(alpha, dtype=float)
+    p = np.zeros((n,) + alpha.shape)
+    if all(m == NONE for m in h):
+        p[:] = np.reshape(p_start, (n,) + (1,) * alpha.ndim)
+    else:
+        m_h = majority(h)
+        if b == 1:
+            m_o, weight = r[-1], np.asarray(c, dtype=float)
+        else:
+            m_o, weight = majority(r), alpha
+        i_h = modes.index(m_h)
+        if m_o is None or m_o == m_h:
+            p[i_h] = 1.0
+        else:  # P(play m_o) = weight, P(play m_h) = 1 - weight
+            p[modes.index(m_o)] = weight
+            p[i_h] = 1.0 - weight
+    return (1.0 - noise) * p + noise / n
+
+
+def draw(p, u: float) -> int:
+    """The mode a uniform draw u picks from the distribution p over the modes: the last
+    mode when u falls below its probability, the one before below the next sum, and so on
+    (for two modes: ccw iff u < P(ccw))."""
+    if len(p) == 2:
+        return 1 if u < p[1] else 0
+    k = int(np.searchsorted(np.cumsum(p[::-1]), u, side="right"))
+    return len(p) - 1 - min(k, len(p) - 1)
+
+
+class Task(ABC):
+    """A mutual-adaptation task under MODEL.md's human model. `cfg` is a validated
+    configuration (variant, history, levels, priors, t_alpha, t_compliance, noise,
+    discount, verbal_cost); the subclass adds its own keys."""
+
+    def __init__(self, cfg: dict):
+        self.cfg = cfg
+
+    # --- what a task supplies -------------------------------------------------------
+    name: str = "task"
+    modes: tuple[str, ...]  # in declaration order; index = the mode's number
+    actions: tuple[str, ...]  # robot actions, in the model's order
+    verbal: frozenset[str]  # the verbal actions (commands and say_state): they cost verbal_cost
+    goals: tuple[str, ...]  # terminal states a move can reach, before `done`
+
+    @property
+    @abstractmethod
+    def start_state(self):
+        """The observable state the team starts in."""
+
+    @property
+    @abstractmethod
+    def p_start(self) -> np.ndarray:
+        """The human's first move: a distribution over the modes."""
+
+    @abstractmethod
+    def step(self, s, action: str, mode: str):
+        """The next observable state from (s, the robot's action, the human's mode)."""
+
+    @abstractmethod
+    def goal_reward(self, goal: str) -> float:
+        """The reward in a goal state (any action)."""
+
+    @abstractmethod
+    def state_name(self, s) -> str:
+        """A state's name in model files: a POMDPX and Cassandra token."""
+
+    @abstractmethod
+    def state_label(self, x: int) -> str:
+        """A state in a person's words, for graphs and runs."""
+
+    @abstractmethod
+    def utterance(self, action: str) -> str:
+        """What the robot says (a verbal action) or does (a task action)."""
+
+    @abstractmethod
+    def description(self) -> str:
+        """The model file's description; a reader restores the task from it."""
+
+    # --- the hidden part -----------------------------------------------------------------
+    @property
+    def terminals(self) -> tuple[str, ...]:
+        return self.goals + (DONE,)
+
+    @cached_property
+    def levels(self) -> np.ndarray:
+        return np.array(self.cfg["levels"])
+
+    @cached_property
+    def n_c(self) -> int:
+        """Compliance levels: 1 in the variants without commands (compliance is not modelled)."""
+        return len(self.levels) if uses_compliance(self.cfg["variant"]) else 1
+
+    @cached_property
+    def alpha_of_y(self) -> np.ndarray:
+        """alpha per joint hidden index (compliance varies fastest)."""
+        return np.repeat(self.levels, self.n_c)
+
+    @cached_property
+    def c_of_y(self) -> np.ndarray:
+        if self.n_c == 1:
+            return np.ones(len(self.levels))  # unused: no command action exists
+        return np.tile(self.levels, len(self.levels))
+
+    @property
+    def n_y(self) -> int:
+        return len(self.alpha_of_y)
+
+    def hidden_index(self, alpha: float, compliance: float = 1.0) -> int:
+        """The joint hidden index of true values on the grid (compliance ignored without it)."""
+        ai = self._level_index("alpha", alpha)
+        ci = self._level_index("compliance", compliance) if self.n_c > 1 else 0
+        return ai * self.n_c + ci
+
+    def _level_index(self, what: str, value: float) -> int:
+        i = int(np.argmin(np.abs(self.levels - value)))
+        if abs(self.levels[i] - value) > 1e-9:
+            raise ConfigError(f"{what}={value:g} is not one of the levels "
+                              f"{', '.join(f'{v:g}' for v in self.levels)}")
+        return i
+
+    @cached_property
+    def hidden_vars(self) -> tuple[Var, ...]:
+        alpha = Var("alpha", tuple(level_name("a", v) for v in self.levels), "alpha_0", "alpha_1")
+        if self.n_c == 1:
+            return (alpha,)
+        comp = Var("compliance", tuple(level_name("c", v) for v in self.levels),
+                   "compliance_0", "compliance_1")
+        return (alpha, comp)
+
+    @cached_property
+    def hidden_factors(self) -> list[np.ndarray]:
+        """Per hidden variable, P(v' | a, v) as (nA, n, n): identity but for say_state."""
+        n = len(self.levels)
+        mats = []
+        keys = ["t_alpha"] + (["t_compliance"] if self.n_c > 1 else [])
+        for key in keys:
+            m = np.repeat(np.eye(n)[None], len(self.actions), axis=0)
+            if "say_state" in self.actions and self.cfg.get(key) is not None:
+                m[self.actions.index("say_state")] = np.array(self.cfg[key])
+            mats.append(m)
+        return mats
+
+    @cached_property
+    def hidden_joint(self) -> np.ndarray:
+        """P(y' | a, y) over joint hidden values, (nA, nY, nY): the kron of the factors."""
+        out = []
+        for a in range(len(self.actions)):
+            joint = np.ones((1, 1))
+            for m in self.hidden_factors:
+                joint = np.kron(joint, m[a])
+            out.append(joint)
+        return np.stack(out)
+
+    # --- the human model (MODEL.md) ------------------------------------------------------
+    def mode_probs(self, s) -> np.ndarray:
+        """P(human plays mode | x = s, y), (n_modes, nY): MODEL.md's human model."""
+        return human_model(s[1], s[2], s[3], self.modes, self.p_start, self.alpha_of_y, self.c_of_y,
+                           self.cfg["noise"])
+
+    def move_distribution(self, x: int) -> np.ndarray:
+        """P(mode | x, y) as (n_modes, nY), cached per x; zeros at a terminal state."""
+        got = self._moves.get(x)
+        if got is None:
+            s = self.states[x]
+            got = np.zeros((len(self.modes), self.n_y)) if isinstance(s, str) else self.mode_probs(s)
+            self._moves[x] = got
+        return got
+
+    def next_x(self, x: int, action: int, mode: int) -> int:
+        """The next observable state's index from x, the robot's action and the human's mode."""
+        row = self._next.get(x)
+        if row is None:
+            s = self.states[x]
+            row = [[self.index[self.step(s, a, m)] for m in self.modes] for a in self.actions]
+            self._next[x] = row
+        return row[action][mode]
+
+    def human_step(self, x: int, y: int, rng) -> int:
+        """A simulated human's mode at (x, y), drawn with one `rng.random()` (see `draw`)."""
+        return draw(self.move_distribution(x)[:, y], rng.random())
+
+    def redraw(self, action: int, y: int, rng) -> int:
+        """A simulated human's true hidden values after the robot's action: say_state draws
+        alpha from t_alpha (and c from t_compliance); every other action keeps them."""
+        if self.actions[action] != "say_state":
+            return y
+        ai, ci = divmod(y, self.n_c)
+        ai = int(rng.choice(len(self.levels), p=self.hidden_factors[0][action][ai]))
+        if self.n_c > 1:
+            ci = int(rng.choice(len(self.levels), p=self.hidden_factors[1][action][ci]))
+        return ai * self.n_c + ci
+
+    def is_terminal(self, x: int) -> bool:
+        return isinstance(self.states[x], str)
+
+    @cached_property
+    def _moves(self) -> dict:
+        return {}
+
+    @cached_property
+    def _next(self) -> dict:
+        return {}
+
+    # --- the observable states -------------------------------------------------------------
+    @cached_property
+    def states(self) -> list:
+        """Reachable observable states in breadth-first order (actions in declaration order,
+        modes in theirs), then the terminal states."""
+        start = self.start_state
+        order, seen, frontier = [start], {start}, [start]
+        cap = max_states()
+        most = cap // self.n_y  # observable states
+        while frontier:
+            nxt = []
+            for s in frontier:
+                pm = self.mode_probs(s)
+                moves = [m for m, p in zip(self.modes, pm) if p.max() > 0]
+                for a in self.actions:
+                    for m in moves:
+                        s2 = self.step(s, a, m)
+                        if not isinstance(s2, str) and s2 not in seen:
+                            seen.add(s2)
+                            order.append(s2)
+                            nxt.append(s2)
+                            if len(order) > most:
+                                raise self.too_large(cap)
+            frontier = nxt
+        return order + list(self.terminals)
+
+    def too_large(self, cap: int) -> ConfigError:
+        mb = cap * 1.3e-3
+        size = f"{mb / 1000:.0f} GB" if mb >= 1000 else f"{mb:.0f} MB"
+        return ConfigError(f"key 'history': history={self.cfg['history']} gives more than {cap:,} states "
+                           f"(observable x hidden), over {size} to generate; lower history "
+                           f"(or raise MOMDP_MAX_STATES)")
+
+    @cached_property
+    def index(self) -> dict:
+        return {s: i for i, s in enumerate(self.states)}
+
+    # --- the model ------------------------------------------------------------------------
+    def build_model(self) -> Model:
+        """The shared Model of this task: x' from the human model and the move rule, y'
+        from the hidden factors, rewards at the goals and for verbal actions."""
+        states, index = self.states, self.index
+        n_x, n_y, actions = len(states), self.n_y, self.actions
+        # x' | x, y, a as COO (kept factored for the POMDPX writer): one row of P over y
+        # per (a, x, x'), turned into arrays at once at the end
+        heads, rows = [], []
+        ones = np.ones(n_y)
+        for xi, s in enumerate(states):
+            if isinstance(s, str):
+                for ai in range(len(actions)):
+                    heads.append((ai, xi, index[DONE]))
+                    rows.append(ones)
+                continue
+            pm = self.mode_probs(s)
+            moves = [(m, p) for m, p in zip(self.modes, pm) if p.max() > 0]
+            for ai, a in enumerate(actions):
+                dest: dict[int, np.ndarray] = {}
+                for m, p in moves:
+                    x2 = index[self.step(s, a, m)]
+                    dest[x2] = dest[x2] + p if x2 in dest else p
+                for x2, p in dest.items():
+                    heads.append((ai, xi, x2))
+                    rows.append(p)
+        heads, rows = np.array(heads, dtype=np.int64), np.array(rows)
+        r_idx, y_idx = np.nonzero(rows > 0)
+        fx = {"a": heads[r_idx, 0], "x": heads[r_idx, 1], "y": y_idx, "x2": heads[r_idx, 2],
+              "p": rows[r_idx, y_idx]}
+        transitions = [combine_factors(fx, a, self.hidden_joint[a], n_y, n_x) for a in range(len(actions))]
+
+        cfg = self.cfg
+        reward = np.zeros((len(actions), n_x, n_y))
+        for ai, a in enumerate(actions):
+            if a in self.verbal:
+                reward[ai] += cfg["verbal_cost"]
+        for goal in self.goals:
+            reward[:, index[goal], :] = self.goal_reward(goal)
+        reward[:, index[DONE], :] = 0.0
+
+        prior = np.array(cfg["prior_alpha"])
+        if self.n_c > 1:
+            prior = np.outer(prior, np.array(cfg["prior_compliance"])).ravel()
+        initial = np.zeros((n_x, n_y))
+        initial[index[self.start_state]] = prior
+
+        x_var = Var("x", tuple(self.state_name(s) for s in states), "x_0", "x_1")
+        return Model(
+            x_vars=(x_var,), y_vars=self.hidden_vars,
+            action_vars=(Var("action_robot", actions),), obs_vars=(),
+            discount=cfg["discount"], initial=initial, transitions=transitions,
+            reward=reward, name=f"{self.name}_{cfg['variant']}",
+            reward_names=("reward_robot",),
+            task=self, factors=Factors(x=fx, y=self.hidden_factors))
+
+    def matches(self, model: Model) -> bool:
+        """Whether a model read from a file is this task's (same states and actions)."""
+        return len(self.states) == model.n_x and model.action_names == list(self.actions)
+
+
+def combine_factors(fx: dict, a: int, joint: np.ndarray, n_y: int, n_x: int) -> Transition:
+    """Joint P(x', y' | x, y, a) = P(x' | x, y, a) * P(y' | a, y)."""
+    sel = fx["a"] == a
+    x, y, x2, p = fx["x"][sel], fx["y"][sel], fx["x2"][sel], fx["p"][sel]
+    rows, cols = np.nonzero(joint)
+    # for each entry (x, y, x2, p), one output per nonzero y2 of joint[y]
+    starts = np.searchsorted(rows, np.arange(n_y))
+    ends = np.searchsorted(rows, np.arange(n_y), side="right")
+    counts = (ends - starts)[y]
+    rep = np.repeat(np.arange(len(y)), counts)
+    offs = np.arange(len(rep)) - np.repeat(np.cumsum(counts) - counts, counts)
+    k = starts[y][rep] + offs
+    return Transition.from_arrays(x[rep], y[rep], x2[rep], cols[k],
+                                  p[rep] * joint[rows[k], cols[k]], n_y, n_x)
