@@ -51,6 +51,23 @@ def friendly(fn):
     return wrapper
 
 
+def version_option(fn):
+    """--version: the installed package's version, looked up only when asked; from a clone
+    that is not installed, a line that says so (click's own option is a traceback there)."""
+    def show(ctx, param, value):
+        if not value or ctx.resilient_parsing:
+            return
+        from importlib.metadata import PackageNotFoundError, version
+        try:
+            text = version("momdp-gen")
+        except PackageNotFoundError:
+            text = "unknown (not installed: pip install .)"
+        click.echo(f"{ctx.find_root().info_name}, version {text}")
+        ctx.exit()
+    return click.option("--version", is_flag=True, expose_value=False, is_eager=True, callback=show,
+                        help="Show the version and exit.")(fn)
+
+
 def model_options(fn):
     fn = click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
                       help="Override a configuration key (TOML value).")(fn)

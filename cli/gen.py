@@ -11,11 +11,11 @@ from momdp_gen import io
 from momdp_gen.config import build_config
 from momdp_gen.errors import MomdpError, SolverError
 
-from .common import Commands, friendly, model_options
+from .common import Commands, friendly, version_option, model_options
 
 
 @click.group(cls=Commands)
-@click.version_option(package_name="momdp-gen")
+@version_option
 def main():
     """The table-carrying MOMDP of the paper: generate, solve, audit."""
 

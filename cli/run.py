@@ -12,7 +12,7 @@ from momdp_gen import io
 from momdp_gen import policy as pol
 from momdp_gen.errors import MomdpError
 
-from .common import Commands, friendly
+from .common import Commands, friendly, version_option
 
 
 def _load(model_path, policy_path):
@@ -38,7 +38,7 @@ def _hidden(text: str) -> dict:
 
 
 @click.group(cls=Commands)
-@click.version_option(package_name="momdp-gen")
+@version_option
 def main():
     """Run a policy: simulate, study, interactive, serve, figure."""
 

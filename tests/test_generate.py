@@ -156,10 +156,15 @@ def test_cli_config_file_and_info(tmp_path):
 
 
 def test_both_commands_report_the_installed_version():
-    from importlib.metadata import version
+    """The installed version; from a clone that is not installed, a line that says so."""
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        want = f"version {version('momdp-gen')}"
+    except PackageNotFoundError:
+        want = "version unknown (not installed: pip install .)"
     for module in ("cli.gen", "cli.run"):
         r = subprocess.run([sys.executable, "-m", module, "--version"], capture_output=True, text=True)
-        assert r.returncode == 0 and r.stdout.strip().endswith(f"version {version('momdp-gen')}")
+        assert r.returncode == 0 and r.stdout.strip().endswith(want), r.stderr
 
 
 @pytest.mark.parametrize("args, text", [
