@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 from momdp_gen import io as mio
 from momdp_gen import policy as pol
 from momdp_gen.serve import MAX_LINE, Session, lines, run
-from momdp_gen.table import TableTask
 
 POL = Path(__file__).resolve().parents[1] / "policies"
 MODEL, POLICY = POL / "compliance.pomdpx", POL / "compliance.policy"
@@ -129,7 +128,7 @@ def test_protocol_is_strict():
 
 def test_replies_say_when_the_episode_is_over():
     s = session()
-    task = TableTask(_M.meta["config"])
+    task = _M.task
     x = task.states[s.ex.x]
     for _ in range(100):  # a human who always turns ccw: the robot gives in, the table reaches a goal
         rep = s.handle('{"cmd": "act"}')
