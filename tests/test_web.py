@@ -153,7 +153,6 @@ def test_sessions_through_the_api_balanced_and_acted_by_the_executor(server):
     from momdp_gen import io as mio
     from momdp_gen import policy as pol
     from momdp_gen.serve import Session
-    from momdp_gen.table import TableTask
     app, store = server
     c = app.test_client()
     rng = random.Random(3)
@@ -168,7 +167,7 @@ def test_sessions_through_the_api_balanced_and_acted_by_the_executor(server):
     files = {"baseline": "baseline", "compliance": "compliance", "state": "state_conveying"}
     for p, moves in played:
         m = mio.load_model(POL / f"{files[p['condition']]}.pomdpx")
-        task = TableTask(m.meta["config"])
+        task = m.task
         for rnd, seq in moves.items():
             sess = Session(m, pol.read(POL / f"{files[p['condition']]}.policy"))
             s = task.states[sess.ex.x]

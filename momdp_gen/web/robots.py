@@ -12,13 +12,10 @@ from .conditions import LOG_OF_VARIANT
 GOAL_ANGLE = {"goal1": -90.0, "goal2": 90.0}
 
 
-def table_config(model) -> dict | None:
-    """The table task behind a model, or None (one place to adapt to the model's typing)."""
+def table_task(model) -> TableTask | None:
+    """The table task behind a model, or None."""
     task = getattr(model, "task", None)
-    if task is not None:
-        return getattr(task, "cfg", task)
-    meta = getattr(model, "meta", None) or {}
-    return meta.get("config") if meta.get("kind") == "table" else None
+    return task if isinstance(task, TableTask) else None
 
 
 class Robot:
@@ -30,18 +27,20 @@ class Robot:
         self.cond, self.max_steps = cond, max_steps
         self.model = self.policy = self.dyn = None
         if cond.robot == "probe":
-            cfg = build_config(variant="full") if cond.model == "paper" else table_config(io.load_model(cond.model))
+            task = (TableTask(build_config(variant="full")) if cond.model == "paper"
+                    else table_task(io.load_model(cond.model)))
         else:
-            from ..sarsop import Dynamics
+            from ..belief import Dynamics
             self.model = io.load_model(cond.model)
             self.policy = pol.read(cond.policy)
             self.policy.check_against(self.model, cond.policy)
-            cfg = table_config(self.model)
+            task = table_task(self.model)
             self.dyn = Dynamics(self.model)
-        if cfg is None:
+        if task is None:
             raise MomdpError(f"condition {cond.name!r}: {cond.model} is not a table-carrying model "
                              "(a POMDPX momdp-gen generated, a TOML configuration, or paper)")
-        self.task = TableTask(cfg)
+        self.task = task
+        cfg = task.cfg
         if cond.robot == "policy":
             acts = self.task.actions
             if cond.opening and "say_state" not in acts:
