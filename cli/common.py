@@ -51,6 +51,15 @@ def friendly(fn):
     return wrapper
 
 
+def quiet_option(fn):
+    """--quiet: no progress display (it is shown on a terminal only, on stderr)."""
+    def set_quiet(ctx, param, value):
+        from momdp_gen.progress import set_quiet as quiet
+        quiet(bool(value))
+    return click.option("--quiet", is_flag=True, expose_value=False, is_eager=True, callback=set_quiet,
+                        help="No progress display.")(fn)
+
+
 def model_options(fn):
     fn = click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
                       help="Override a configuration key (TOML value).")(fn)

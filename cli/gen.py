@@ -11,7 +11,7 @@ from momdp_gen import io
 from momdp_gen.config import build_config
 from momdp_gen.errors import MomdpError, SolverError
 
-from .common import Commands, friendly, model_options
+from .common import Commands, friendly, model_options, quiet_option
 
 
 @click.group(cls=Commands)
@@ -40,6 +40,7 @@ def generate(preset, configs, variant, overrides, fmt, output):
 @click.argument("model", default="paper")
 @click.option("--config", "configs", multiple=True, type=click.Path(), help="TOML configuration.")
 @model_options
+@quiet_option
 @friendly
 def info(model, configs, variant, overrides):
     """Counts of a model: a file, a TOML configuration, or `paper`."""
@@ -70,6 +71,7 @@ def info(model, configs, variant, overrides):
 @click.argument("source")
 @click.option("--format", "fmt", type=click.Choice(io.FORMATS), help="Output format (default: from -o).")
 @click.option("-o", "--output", required=True, type=click.Path())
+@quiet_option
 @friendly
 def convert(source, fmt, output):
     """Convert between POMDPX and .pomdp (or from a TOML configuration)."""
@@ -80,6 +82,7 @@ def convert(source, fmt, output):
 
 @main.command()
 @click.argument("path", type=click.Path())
+@quiet_option
 @friendly
 def validate(path):
     """Check a model file strictly; exit 2 with the file and line when it is wrong."""
@@ -111,6 +114,8 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
         binary = appl.find_pomdpsol(pomdpsol)
         if binary is None and solver == "appl":
             raise SolverError(f"pomdpsol not found (give --pomdpsol PATH, set {appl.ENV}, or put it on PATH)")
+    from momdp_gen.progress import set_quiet
+    set_quiet(quiet)
     say = (lambda s: None) if quiet else (lambda s: click.echo(s, err=True))
     live = sys.stderr.isatty() and not quiet  # one line redrawn on a terminal, lines otherwise
 
@@ -155,9 +160,12 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
 @click.option("--max-depth", type=click.IntRange(min=0), default=50, show_default=True)
 @click.option("--min-prob", type=click.FloatRange(0, 1), default=0.0, show_default=True)
 @click.option("--lookahead", is_flag=True, help="One-step lookahead (as pomdpsim) instead of argmax.")
+@click.option("--max-drawn", type=click.IntRange(min=1), default=500, show_default=True,
+              help="PNG/SVG: nodes drawn at most; a larger graph is cut at a depth (and says so).")
 @click.option("-o", "--output", required=True, type=click.Path())
+@quiet_option
 @friendly
-def graph(model, policy, fmt, max_depth, min_prob, lookahead, output):
+def graph(model, policy, fmt, max_depth, min_prob, lookahead, max_drawn, output):
     """The policy graph from the initial belief, every observation edge kept."""
     from momdp_gen import graph as gr
     from momdp_gen import policy as pol
@@ -167,11 +175,15 @@ def graph(model, policy, fmt, max_depth, min_prob, lookahead, output):
     fmt = fmt or {".json": "json", ".graphml": "graphml", ".svg": "svg", ".png": "png"}.get(
         Path(output).suffix, "dot")
     g = gr.build(m, p, max_depth, min_prob, lookahead)
+    note = ""
     if fmt in ("svg", "png"):
-        gr.render(m, g, output, fmt)
+        from momdp_gen.progress import working
+        with working(f"drawing {g.number_of_nodes()} nodes"):
+            view = gr.render(m, g, output, fmt, max_drawn)
+        note = f"; the picture is {view.note()}" if view.note() else ""
     else:
         gr.write(m, g, output, fmt)
-    click.echo(f"{output}: {fmt}, {g.number_of_nodes()} nodes, {g.number_of_edges()} edges")
+    click.echo(f"{output}: {fmt}, {g.number_of_nodes()} nodes, {g.number_of_edges()} edges{note}")
 
 
 @main.command()
@@ -180,6 +192,7 @@ def graph(model, policy, fmt, max_depth, min_prob, lookahead, output):
 @click.option("--max-depth", type=click.IntRange(min=1), default=60, show_default=True)
 @click.option("--compare", "other", type=click.Path(), help="Another policy: where do the two act differently?")
 @click.option("--json", "as_json", is_flag=True)
+@quiet_option
 @friendly
 def audit(model, policy, max_depth, other, as_json):
     """What the policy does: graph, action use, terminal reachability, outcomes per human type."""
@@ -201,11 +214,60 @@ def audit(model, policy, max_depth, other, as_json):
 
 
 @main.command()
+@click.argument("model")
+@click.argument("policy", type=click.Path())
+@click.option("--human", "humans", multiple=True, metavar="alpha=A[,compliance=C]",
+              help="A human type for a sample run (repeatable; default: the lowest and highest alpha, "
+                   "each with the highest and lowest compliance). Table-carrying models only.")
+@click.option("--human-script", default="ccw", show_default=True, help="The human's first moves in each run.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--max-depth", type=click.IntRange(min=1), default=60, show_default=True)
+@click.option("-o", "--output", required=True, type=click.Path(), help="The HTML file.")
+@quiet_option
+@friendly
+def report(model, policy, humans, human_script, seed, max_depth, output):
+    """The audit as one self-contained web page: summary, interactive policy graph, tables, sample runs."""
+    from momdp_gen import policy as pol
+    from momdp_gen import report as rp
+    from momdp_gen.atomic import write_text
+    m = io.load_model(model)
+    p = pol.read(policy)
+    p.check_against(m, policy)
+    kinds = [_human(h) for h in humans]
+    if kinds and m.meta.get("kind") != "table":
+        raise MomdpError("--human needs a table-carrying model (human types exist only there)")
+    script = [s.strip() for s in human_script.split(",") if s.strip()]
+    for s in script:
+        if s not in ("cw", "ccw"):
+            raise MomdpError(f"--human-script: {s!r} is not cw or ccw")
+    try:
+        page = rp.build(m, p, model, policy, kinds or None, script, seed, max_depth)
+    except ValueError as e:
+        raise MomdpError(f"--human: {e}") from None
+    write_text(output, page)
+    click.echo(f"{output}: written, {os.path.getsize(output) / 1e6:.1f} MB")
+
+
+def _human(text: str) -> dict:
+    out = {}
+    for part in filter(None, text.split(",")):
+        k, eq, v = part.partition("=")
+        if not eq or k.strip() not in ("alpha", "compliance"):
+            raise MomdpError(f"--human {text!r}: expected alpha=A[,compliance=C]")
+        try:
+            out[k.strip()] = float(v)
+        except ValueError:
+            raise MomdpError(f"--human {text!r}: {v!r} is not a number") from None
+    return out
+
+
+@main.command()
 @click.argument("logs", type=click.Path())
 @click.option("--levels", default="0,0.25,0.5,0.75,1", show_default=True, help="Comma-separated grid.")
 @click.option("--delta", type=click.FloatRange(min=0), default=0.25, show_default=True, help="T_alpha pooling width.")
 @click.option("--report", "report_dir", type=click.Path(), help="Folder for estimates.csv and the plots.")
 @click.option("-o", "--output", required=True, type=click.Path(), help="PRIORS.toml (usable as --config).")
+@quiet_option
 @friendly
 def learn(logs, levels, delta, report_dir, output):
     """Learn prior_alpha, prior_compliance and t_alpha from interaction logs (CSV)."""
@@ -217,7 +279,11 @@ def learn(logs, levels, delta, report_dir, output):
         raise MomdpError(f"--levels {levels!r}: expected comma-separated numbers") from None
     if sorted(set(grid)) != grid:
         raise MomdpError("--levels must be strictly increasing")
-    res = ln.learn(ln.read_logs(logs), grid, delta)
+    from momdp_gen.progress import working
+    with working(f"reading {logs}"):
+        df = ln.read_logs(logs)
+    with working("learning"):
+        res = ln.learn(df, grid, delta)
     write_text(output, res.to_toml())
     est = res.estimates
     for name, key in (("alpha", "alpha"), ("compliance", "compliance"), ("alpha round 1", "alpha_round1"),

@@ -12,7 +12,7 @@ from momdp_gen import io
 from momdp_gen import policy as pol
 from momdp_gen.errors import MomdpError
 
-from .common import Commands, friendly
+from .common import Commands, friendly, quiet_option
 
 
 def _load(model_path, policy_path):
@@ -61,10 +61,11 @@ def main():
 @click.option("--steps", type=click.IntRange(min=1), default=100, show_default=True, help="Step limit.")
 @click.option("--lookahead", is_flag=True, help="One-step lookahead instead of the argmax vector.")
 @click.option("--jsonl", is_flag=True, help="One JSON object per step.")
+@quiet_option
 @friendly
 def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, lookahead, jsonl):
     """Simulate one episode with a human of fixed true alpha and compliance."""
-    from momdp_gen.simulate import run_episode, symbols
+    from momdp_gen.simulate import LEGEND, run_episode, symbols
     from momdp_gen.table import UTTERANCES
     m, p = _load(model, policy)
     _table_only(m, "simulate")
@@ -91,6 +92,7 @@ def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, 
         click.echo(f"{st.step:>4}  {st.angle:>6.0f}  {st.human:>5}  {st.action:<11} {means}  {say}")
     end = run[-1].next_x if run else "start"
     click.echo(f"end: {end} after {len(run)} steps; {symbols(run)}")
+    click.echo(LEGEND)
 
 
 @main.command()
@@ -149,6 +151,7 @@ def interactive(model, policy):
               help="`prior` (the model's priors) or a TOML file with prior_alpha, prior_compliance.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--png", type=click.Path(), help="Bar chart of the optimal-goal rates.")
+@quiet_option
 @friendly
 def study(models, policies, episodes, population, seed, png):
     """A simulated user study: humans drawn from a population, per policy the goal-1 rate."""
@@ -207,10 +210,12 @@ def collect(users, population, steps, conditions, seed, output):
 @click.option("--human-script", default="ccw")
 @click.option("--seed", type=click.IntRange(min=0), default=0)
 @click.option("-o", "--output", required=True, type=click.Path())
+@quiet_option
 @friendly
 def figure(model, policy, hidden, after_say_state, human_script, seed, output):
     """The paper's figure of a sample run: beliefs over alpha and c and the moves (PNG)."""
-    from momdp_gen.simulate import run_episode
+    from momdp_gen.config import uses_compliance
+    from momdp_gen.simulate import human_type, run_episode
     from momdp_gen.study import sample_run_figure
     m, p = _load(model, policy)
     _table_only(m, "figure")
@@ -218,7 +223,12 @@ def figure(model, policy, hidden, after_say_state, human_script, seed, output):
     script = [s.strip() for s in human_script.split(",") if s.strip()]
     run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,
                       np.random.default_rng(seed), 100, _hidden(after_say_state) or None)
-    sample_run_figure(m, run, output)
+    shown = {"alpha": h.get("alpha", 0.0)}
+    if uses_compliance(m.meta["config"]["variant"]):  # a model without commands has no compliance to name
+        shown["compliance"] = h.get("compliance", 1.0)
+    after = _hidden(after_say_state)
+    sample_run_figure(m, run, output, human_type(shown, script) + (
+        ", after say_state " + ", ".join(f"{k} {v:g}" for k, v in after.items()) if after else ""))
     click.echo(f"{output}: {len(run)} steps")
 
 

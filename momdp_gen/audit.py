@@ -53,7 +53,9 @@ def audit(model, policy, max_depth: int = 60, other=None) -> dict:
               "vectors_used": len(used), "value_bound": float(sum(
                   model.initial[x].sum() * policy.value(x, model.initial[x] / model.initial[x].sum())
                   for x in np.flatnonzero(model.initial.sum(axis=1) > 0)))}
-    fsc = gr.controller(model, policy, g, dyn)
+    from .progress import working
+    with working("audit: the controller's value"):
+        fsc = gr.controller(model, policy, g, dyn)
     report["controller_nodes"] = fsc["nodes"]
     report["controller_value"] = fsc["value"]
     if model.meta.get("kind") == "table":
@@ -72,7 +74,8 @@ def human_types(model, g, horizon):
     root = g.graph["roots"][0]
     goal1, goal2 = task.index["goal1"], task.index["goal2"]
     rows = []
-    for yi in range(len(task.alpha_of_y)):
+    from .progress import bar
+    for yi in bar(range(len(task.alpha_of_y)), desc="audit: human types", unit=" types"):
         dist = {(root, yi): 1.0}
         out = {"alpha": float(task.alpha_of_y[yi]),
                "compliance": float(task.c_of_y[yi]) if task.n_c > 1 else None,

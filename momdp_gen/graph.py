@@ -15,14 +15,17 @@ from .executor import Executor
 
 def build(model, policy, max_depth: int = 50, min_prob: float = 0.0, lookahead: bool = False,
           tol: float = 1e-9, dyn=None) -> nx.MultiDiGraph:
+    from .progress import bar
     ex = Executor(model, policy, lookahead, dyn)
     g = nx.MultiDiGraph()
     keys = {}
+    shown = bar(desc="policy graph", unit=" nodes")
 
     def node_for(x, b):
         key = (x, tuple(np.round(b / tol).astype(np.int64)))
         if key not in keys:
             keys[key] = len(keys)
+            shown.update()
             ex.x, ex.b = x, b
             a = ex.act()
             g.add_node(keys[key], x=x, belief=b, action=a, depth=None)
@@ -35,6 +38,7 @@ def build(model, policy, max_depth: int = 50, min_prob: float = 0.0, lookahead: 
         g.nodes[nid]["depth"] = 0
         roots.append(nid)
     g.graph["roots"] = roots
+    g.graph["max_depth"] = max_depth
     frontier = list(roots)
     depth = 0
     while frontier and depth < max_depth:
@@ -53,6 +57,7 @@ def build(model, policy, max_depth: int = 50, min_prob: float = 0.0, lookahead: 
                     nxt.append(cid)
         frontier = nxt
         depth += 1
+    shown.close()
     return g
 
 
@@ -127,35 +132,11 @@ def write(model, g, path, fmt: str) -> None:
         raise ValueError(fmt)
 
 
-def render(model, g, path, fmt: str) -> None:
-    """SVG or PNG drawn with matplotlib (no Graphviz needed): one column per depth."""
-    from .plots import pyplot, save
-    plt = pyplot()
-    layers = {}
-    for n, d in g.nodes(data=True):
-        layers.setdefault(d["depth"] or 0, []).append(n)
-    pos = {}
-    for depth, ns in layers.items():
-        for i, n in enumerate(sorted(ns)):
-            pos[n] = (depth, -(i - (len(ns) - 1) / 2))
-    width = max(6.0, 1.6 * len(layers))
-    height = max(4.0, 0.6 * max(len(v) for v in layers.values()))
-    fig, ax = plt.subplots(figsize=(min(width, 60), min(height, 60)))
-    for u, v in g.edges():
-        (x1, y1), (x2, y2) = pos[u], pos[v]
-        ax.annotate("", (x2, y2), (x1, y1), arrowprops=dict(arrowstyle="->", color="#999999", lw=0.6,
-                                                              connectionstyle="arc3,rad=0.15"))
-    for n, d in g.nodes(data=True):
-        text = label(model, d).replace("\\l", "\n").strip()
-        ax.text(*pos[n], text, ha="center", va="center", fontsize=6,
-                bbox=dict(boxstyle="round", fc="#e8eef8" if n not in g.graph["roots"] else "#f8e8c8", lw=0.5))
-    xs = [p[0] for p in pos.values()]
-    ys = [p[1] for p in pos.values()]
-    ax.set_xlim(min(xs) - 0.7, max(xs) + 0.7)
-    ax.set_ylim(min(ys) - 0.7, max(ys) + 0.7)
-    ax.set_axis_off()
-    fig.subplots_adjust(0.01, 0.01, 0.99, 0.99)
-    save(fig, path, fmt, dpi=100)
+def render(model, g, path, fmt: str, max_nodes: int | None = None):
+    """SVG or PNG drawn with matplotlib (no Graphviz needed); see graph_view. Returns the
+    view drawn, whose `note()` says where a graph too large to read was cut."""
+    from .graph_view import render as draw
+    return draw(model, g, path, fmt, max_nodes=max_nodes)
 
 
 def import_polgraph_dot(path) -> nx.MultiDiGraph:

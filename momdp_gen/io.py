@@ -24,12 +24,15 @@ def load_model(path, overrides=(), variant=None) -> Model:
         raise MomdpError(f"{path}: --set and --variant apply to configurations, not to model files")
     if not p.exists():
         raise MomdpError(f"{path}: no such file")
+    from .progress import working
     if p.suffix == ".pomdp":
         from . import pomdp_read
-        return pomdp_read.read(p)
+        with working(f"reading {path}"):
+            return pomdp_read.read(p)
     if p.suffix == ".pomdpx" or p.read_bytes()[:5] == b"<?xml":
         from . import pomdpx_read
-        return pomdpx_read.read(p)
+        with working(f"reading {path}"):
+            return pomdpx_read.read(p)
     raise MomdpError(f"{path}: unknown model format (expected .pomdpx, .pomdp or .toml)")
 
 

@@ -191,24 +191,35 @@ def report_plots(res: Learned, folder) -> list[Path]:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
-    fig, axes = plt.subplots(1, 2, figsize=(8, 3))
-    for ax, (name, prior) in zip(axes, (("adaptability", res.prior_alpha), ("compliance", res.prior_compliance))):
+    est = res.estimates
+    alpha_src = "alpha" if (est["estimate"] == "alpha").any() else "alpha_round1"
+    fig, axes = plt.subplots(1, 2, figsize=(8.4, 3.4))
+    for ax, (name, prior, key) in zip(axes, (("adaptability alpha", res.prior_alpha, alpha_src),
+                                             ("compliance c", res.prior_compliance, "compliance"))):
+        users = int((est["estimate"] == key).sum())
         ax.bar([f"{v:g}" for v in res.levels], prior if prior is not None else [0] * len(res.levels),
                color="#4c72b0")
-        ax.set_title(name)
+        ax.set_title(f"{name}: {users} users" + ("" if prior is not None else " (no data)"), fontsize=10)
+        ax.set_xlabel(f"estimated {name.split()[-1]} (nearest level)")
+        ax.set_ylabel("share of users")
         ax.set_ylim(0, 1)
     fig.tight_layout()
     paths.append(folder / "histograms.png")
     save(fig, paths[-1])
     if res.t_alpha is not None:
-        fig, ax = plt.subplots(figsize=(3.6, 3.2))
-        ax.imshow(np.array(res.t_alpha), cmap="Greys", vmin=0, vmax=1)
+        users = int((est["estimate"] == "alpha_round2").sum())
+        fig, ax = plt.subplots(figsize=(4.6, 3.8))
+        image = ax.imshow(np.array(res.t_alpha), cmap="Greys", vmin=0, vmax=1)
         ticks = [f"{v:g}" for v in res.levels]
         ax.set_xticks(range(len(ticks)), ticks)
         ax.set_yticks(range(len(ticks)), ticks)
-        ax.set_xlabel("alpha'")
-        ax.set_ylabel("alpha")
-        ax.set_title("T_alpha after say_state")
+        ax.set_xlabel("alpha' in round 2 (after say_state)")
+        ax.set_ylabel("alpha in round 1")
+        ax.set_title(f"T_alpha after say_state: {users} users", fontsize=10)
+        for (i, j), v in np.ndenumerate(np.array(res.t_alpha)):  # the numbers, readable on any shade
+            ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=7,
+                    color="white" if v > 0.5 else "black")
+        fig.colorbar(image, ax=ax, fraction=0.046, pad=0.04).set_label("P(alpha' | alpha)")
         fig.tight_layout()
         paths.append(folder / "t_alpha.png")
         save(fig, paths[-1])

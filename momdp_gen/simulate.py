@@ -13,6 +13,9 @@ from .policy import Policy
 from .table import CCW, CW, TableTask, angle, state_name
 
 SYMBOL = {"rotate_cw": "-", "rotate_ccw": "+", "say_cw": "C", "say_ccw": "C'", "say_state": "S"}
+# MODEL.md's step symbols, explained wherever they are shown (simulate, figure, README)
+LEGEND = ("symbols per step: the human's move, then the robot's action; human: + ccw, - cw; "
+          "robot: - rotate_cw, + rotate_ccw, C say_cw, C' say_ccw, S say_state")
 
 
 @dataclass
@@ -81,6 +84,16 @@ def run_episode(model: Model, policy: Policy, alpha: float, compliance: float = 
     return steps
 
 
+def step_symbol(st: Step) -> str:
+    return ("+" if st.human == CCW else "-") + SYMBOL[st.action]
+
+
+def human_type(hidden: dict, script=()) -> str:
+    """`alpha 0, compliance 1` (and the scripted first moves): the figure's title."""
+    text = ", ".join(f"{k} {v:g}" for k, v in hidden.items())
+    return text + (f", first moves {','.join(script)}" if script else "")
+
+
 def symbols(steps: list[Step]) -> str:
     """MODEL.md's notation: per step the human's then the robot's symbol."""
-    return "  ".join(("+" if st.human == CCW else "-") + SYMBOL[st.action] for st in steps)
+    return "  ".join(step_symbol(st) for st in steps)

@@ -67,7 +67,8 @@ def run_study(model, policy, episodes: int, spec: str = "prior", seed: int = 0, 
     n = len(task.levels)
     g = model.discount
     wins, returns, verbal = 0, [], 0
-    for _ in range(episodes):
+    from .progress import bar
+    for _ in bar(range(episodes), desc=f"study {label}", unit=" episodes"):
         ai = rng.choice(n, p=pa)
         ci = rng.choice(n, p=pc) if task.n_c > 1 else 0
         ex.reset()
@@ -104,24 +105,37 @@ def bar_chart(rows, path):
     save(fig, path, dpi=120)
 
 
-def sample_run_figure(model, steps, path):
-    """Per step: the belief over alpha (and c) as columns, the human and robot moves."""
+def sample_run_figure(model, steps, path, human: str = "", fmt: str = "png"):
+    """The paper's figure of a sample run: per step the belief over alpha (and c) as a
+    column of grey cells, a colour scale, the step numbers, and the step symbols
+    (the human's move, the robot's action) explained under the plot."""
     from .plots import pyplot, save
-    from .simulate import SYMBOL
+    from .simulate import LEGEND, step_symbol
     plt = pyplot()
     names = list(steps[0].belief) if steps else ["alpha"]
     levels = model.meta["config"]["levels"]
-    fig, axes = plt.subplots(len(names), 1, figsize=(max(4, 0.8 * len(steps) + 2), 1.6 * len(names) + 0.8),
+    n = max(1, len(steps))
+    fig, axes = plt.subplots(len(names), 1, figsize=(max(6.5, 0.55 * n + 2.5), 1.7 * len(names) + 1.7),
                              squeeze=False)
+    image = None
     for ax, name in zip(axes[:, 0], names):
-        grid = np.array([st.belief[name] for st in steps]).T
-        ax.imshow(grid, aspect="auto", cmap="Greys", vmin=0, vmax=1, origin="lower")
+        grid = np.array([st.belief[name] for st in steps]).T if steps else np.zeros((len(levels), 1))
+        image = ax.imshow(grid, aspect="auto", cmap="Greys", vmin=0, vmax=1, origin="lower",
+                          extent=(0.5, n + 0.5, -0.5, len(levels) - 0.5))
         ax.set_yticks(range(len(levels)), [f"{v:g}" for v in levels])
-        ax.set_ylabel(name)
-        ax.set_xticks(range(len(steps)), ["" for _ in steps])
+        ax.set_ylabel(f"belief over\n{name}")
+        ax.set_xticks(range(1, n + 1), [str(st.step) for st in steps] if steps else [""])
+        ax.tick_params(axis="x", labelsize=8)
     ax = axes[-1, 0]
-    ax.set_xticks(range(len(steps)),
-                  [("+" if st.human == CCW else "-") + SYMBOL[st.action] for st in steps])
-    ax.set_xlabel("human, robot per step")
-    fig.tight_layout()
-    save(fig, path, dpi=120)
+    ax.set_xticks(range(1, n + 1), [f"{st.step}\n{step_symbol(st)}" for st in steps] if steps else [""])
+    ax.set_xlabel("step, and its symbols (the human's move, the robot's action)")
+    cbar = fig.colorbar(image, ax=axes[:, 0].tolist(), fraction=0.04, pad=0.02)
+    cbar.set_label("probability")
+    end = steps[-1].next_x if steps else "start"
+    end = {"goal1": "goal 1", "goal2": "goal 2"}.get(end, end)
+    fig.suptitle(f"sample run, human {human}: {end} after {len(steps)} steps" if human else
+                 f"sample run: {end} after {len(steps)} steps", fontsize=10)
+    legend = LEGEND.replace("; human:", ";\nhuman:")
+    fig.text(0.01, 0.01, legend, fontsize=7.5, ha="left", va="bottom", color="#333333")
+    fig.subplots_adjust(left=0.14, right=0.86, top=0.86, bottom=0.36 if len(names) == 1 else 0.24, hspace=0.25)
+    save(fig, path, fmt, dpi=120)

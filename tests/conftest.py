@@ -33,3 +33,12 @@ def paper_models():
 def paper_policies(paper_models):
     from momdp_gen import sarsop
     return {v: sarsop.solve(m) for v, m in paper_models.items()}
+
+
+@pytest.fixture(scope="session")
+def compliance_report():
+    """The report page of policies/compliance (both the page's tests and the browser's)."""
+    from momdp_gen import io, policy, report
+    pols = Path(__file__).resolve().parents[1] / "policies"
+    return report.build(io.load_model(pols / "compliance.pomdpx"), policy.read(pols / "compliance.policy"),
+                        "compliance.pomdpx", "compliance.policy")

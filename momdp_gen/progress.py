@@ -1,0 +1,49 @@
+"""Progress on stderr for steps that can take more than a few seconds (tqdm): shown only
+on a terminal, after a second's delay (short steps print nothing), never with --quiet,
+and never on stdout, which keeps the results."""
+from __future__ import annotations
+
+import sys
+import threading
+from contextlib import contextmanager
+
+_state = {"quiet": False}
+
+
+def set_quiet(quiet: bool = True) -> None:
+    _state["quiet"] = quiet
+
+
+def enabled() -> bool:
+    return not _state["quiet"] and sys.stderr.isatty()
+
+
+def bar(iterable=None, total=None, desc: str = "", unit: str = "it"):
+    """A tqdm bar (a counter when the total is unknown), removed when done."""
+    from tqdm import tqdm
+    return tqdm(iterable, total=total, desc=desc, unit=unit, disable=not enabled(), leave=False,
+                file=sys.stderr, delay=1.0, mininterval=0.25, dynamic_ncols=True)
+
+
+@contextmanager
+def working(desc: str):
+    """Elapsed time of one long call that reports nothing itself (parsing a large file,
+    a linear solve): the line is redrawn by a background thread until the call returns."""
+    if not enabled():
+        yield
+        return
+    done = threading.Event()
+    with bar(total=None, desc=desc, unit="s") as b:
+        b.bar_format = "{desc}: {elapsed}"
+
+        def tick():
+            while not done.wait(0.5):
+                if b.format_dict["elapsed"] >= 1.0:  # as the bars: nothing for a short call
+                    b.refresh()
+        t = threading.Thread(target=tick, daemon=True)
+        t.start()
+        try:
+            yield
+        finally:
+            done.set()
+            t.join()
