@@ -60,6 +60,28 @@ def quiet_option(fn):
                         help="No progress display.")(fn)
 
 
+def version_option(fn):
+    """--version: the installed package's version, looked up only when asked; from a clone
+    that is not installed, a line that says so (click's own option is a traceback there)."""
+    def show(ctx, param, value):
+        if not value or ctx.resilient_parsing:
+            return
+        from importlib.metadata import PackageNotFoundError, version
+        try:
+            text = version("momdp-gen")
+        except PackageNotFoundError:
+            text = "unknown (not installed: pip install .)"
+        click.echo(f"{ctx.find_root().info_name}, version {text}")
+        ctx.exit()
+    return click.option("--version", is_flag=True, expose_value=False, is_eager=True, callback=show,
+                        help="Show the version and exit.")(fn)
+
+
+def done(output, text: str) -> None:
+    """A command's summary line: on stderr when the output itself went to stdout (`-`)."""
+    click.echo(text, err=str(output) == "-")
+
+
 def model_options(fn):
     fn = click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
                       help="Override a configuration key (TOML value).")(fn)

@@ -16,6 +16,7 @@ KINDS = {"start": ("#f6d8a8", "the initial belief (start)"),
          "act": ("#dbe6f6", "the policy's action"),
          "terminal": ("#cfe8cf", "terminal state: the episode ends")}
 WRAP = 26  # characters per line in a node's box
+TERMINAL_WORDS = {"goal1": "goal 1 (the door side)", "goal2": "goal 2", "done": "done"}  # the table's
 MAX_NODES = 500  # drawn in a few seconds; beyond, the picture is cut at a depth
 MAX_LAYER = 40  # nodes side by side at one depth (the picture's width)
 MAX_ROWS = 250  # depths drawn (the picture's height stays under matplotlib's 65,536 px)
@@ -51,11 +52,8 @@ class View:
 
     def __init__(self, model, g, max_nodes: int | None = None, max_layer: int | None = None):
         self.model, self.g = model, g
-        self.table = model.meta.get("kind") == "table"
-        self.task = None
-        if self.table:
-            from .table import TableTask
-            self.task = TableTask(model.meta["config"])
+        self.task = model.task  # a generated model's task: its words, moves and terminals
+        self.table = self.task is not None
         self.terminals = self._terminals()
         self.nodes, self.edges = self._reachable()
         self.total = len(self.nodes)
@@ -101,27 +99,27 @@ class View:
     def _node(self, n, depth) -> Node:
         m, d = self.model, self.g.nodes[n]
         belief = {}
-        for var in m.y_vars:  # table levels read as numbers, other models' value names as they are
+        for var in m.y_vars:  # a task's levels read as numbers, other models' value names as they are
             names = [f"{v:g}" for v in self.task.levels] if self.table else list(var.values)
             belief[var.name] = [(nm, float(p)) for nm, p in zip(names, m.hidden_marginals(d["belief"])[var.name])]
         action = m.action_names[d["action"]]
         utterance = None
         if self.table:
-            from .table import UTTERANCES, VERBAL, angle
-            s = self.task.states[d["x"]]
+            task = self.task
             if n in self.terminals:
-                name = {"goal1": "goal 1 (the door side)", "goal2": "goal 2", "done": "done"}.get(s, s)
-                return Node(n, depth, "terminal", [name], None, None, belief, s)
-            state = f"table at {angle(self.task.cfg, s[0]):.0f} deg"
-            utterance = UTTERANCES[action] if action in VERBAL else None
+                name = m.x_names[d["x"]]
+                name = TERMINAL_WORDS.get(name, task.state_label(d["x"])) if task.name == "table" else \
+                    task.state_label(d["x"])
+                return Node(n, depth, "terminal", [name], None, None, belief, m.x_names[d["x"]])
+            state = task.state_label(d["x"])
+            utterance = task.utterance(action) if action in task.verbal else None
             lines = [state, action + (":" if utterance else "")]
             if utterance:
                 lines += textwrap.wrap(f'"{utterance}"', WRAP)
-            levels = self.task.levels
-            means = [f"mean {k} {float(levels @ np.array([p for _, p in v])):.2f}" for k, v in belief.items()]
+            means = [f"mean {k} {float(task.levels @ np.array([p for _, p in v])):.2f}" for k, v in belief.items()]
             lines += means
-            kind = "verbal" if action in VERBAL else "move"
-            short = [f"{state[len('table at '):]} {action}",  # "-30 deg rotate_cw", "alpha 0.45 c 0.81"
+            kind = "verbal" if action in task.verbal else "move"
+            short = [f"{state.removeprefix('table ')} {action}",  # "-30 deg rotate_cw", "alpha 0.45 c 0.81"
                      " ".join(means).replace("mean compliance", "c").replace("mean ", "")]
             return Node(n, depth, "start" if n in self.g.graph["roots"] else kind, lines, action, utterance,
                         belief, state, short)
@@ -147,11 +145,8 @@ class View:
         observation and next observable state."""
         m = self.model
         if self.table:
-            from .table import CCW, CW
-            s = self.task.states[self.g.nodes[u]["x"]]
-            a = self.task.actions[self.g.nodes[u]["action"]]
-            x2 = self.task.states[d["next_x"]]
-            moves = [h for h in (CW, CCW) if self.task.step(s, a, h) == x2]
+            x, a = self.g.nodes[u]["x"], self.g.nodes[u]["action"]
+            moves = [mode for k, mode in enumerate(self.task.modes) if self.task.next_x(x, a, k) == d["next_x"]]
             return "/".join(moves) if moves else m.x_names[d["next_x"]]
         what = []
         if m.obs_vars:

@@ -29,10 +29,9 @@ START_ROWS = 8  # the first view: the top rows around the root, labels shown; do
 def default_humans(model) -> list[dict]:
     """The extreme human types: the lowest and highest alpha (each with the highest and
     the lowest compliance where the model has commands)."""
-    from .config import uses_compliance
-    cfg = model.meta["config"]
-    lo, hi = cfg["levels"][0], cfg["levels"][-1]
-    if not uses_compliance(cfg["variant"]):
+    levels = model.task.levels
+    lo, hi = float(levels[0]), float(levels[-1])
+    if model.task.n_c == 1:
         return [{"alpha": lo}, {"alpha": hi}]
     return [{"alpha": a, "compliance": c} for a in (lo, hi) for c in (hi, lo)]
 
@@ -41,7 +40,7 @@ def build(model, policy, model_label: str, policy_label: str, humans=None, scrip
           max_depth: int = 60) -> str:
     """The page as text. `humans`: dicts of true hidden values, one sample run each."""
     from .progress import working
-    table = model.meta.get("kind") == "table"
+    table = model.task is not None
     if table:
         humans = humans or default_humans(model)
         _check_humans(model, humans)
@@ -53,7 +52,7 @@ def build(model, policy, model_label: str, policy_label: str, humans=None, scrip
     if table:
         runs = _runs(model, policy, humans, script, seed)
     else:
-        runs = ('<h2>Sample runs</h2><p class="note">Not a table-carrying model: human types and sample runs '
+        runs = ('<h2>Sample runs</h2><p class="note">Not a task model: human types and sample runs '
                 'apply to the models momdp-gen generates.</p>')
     page = Template(resources.files("momdp_gen").joinpath("templates/report.html").read_text())
     note = view.note()
@@ -70,12 +69,8 @@ def build(model, policy, model_label: str, policy_label: str, humans=None, scrip
 
 def _check_humans(model, humans) -> None:
     """Each human type at the model's levels (a ValueError naming the value), before the audit runs."""
-    from .simulate import level_index
-    from .table import TableTask
-    task = TableTask(model.meta["config"])
     for h in humans:
-        for v in h.values():
-            level_index(task, v)
+        model.task.hidden_index(h.get("alpha", 0.0), h.get("compliance", 1.0))
 
 
 def _node_json(n) -> dict:
@@ -142,14 +137,13 @@ def _audit(model, report) -> str:
 
 
 def _runs(model, policy, humans, script, seed) -> str:
-    from .config import uses_compliance
     from .simulate import LEGEND, human_type, run_episode, symbols
     from .study import sample_run_figure
     out = ["<h2>Sample runs</h2>",
            f"<p class=\"help\">One simulated episode per human type (seed {seed}, the human's first moves "
            f"{html.escape(','.join(script) or 'drawn')}), as the paper's figure. {html.escape(LEGEND)}.</p>",
            '<div class="runs">']
-    has_c = uses_compliance(model.meta["config"]["variant"])
+    has_c = model.task.n_c > 1
     with tempfile.TemporaryDirectory() as tmp:
         for k, h in enumerate(humans):
             shown = {"alpha": h.get("alpha", 0.0)}
@@ -158,7 +152,7 @@ def _runs(model, policy, humans, script, seed) -> str:
             steps = run_episode(model, policy, shown["alpha"], shown.get("compliance", 1.0), list(script),
                                 np.random.default_rng(seed))
             path = Path(tmp) / f"run{k}.png"
-            sample_run_figure(model, steps, path, human_type(shown, script))
+            sample_run_figure(model, steps, path, human=human_type(shown, script))
             data = base64.b64encode(path.read_bytes()).decode()
             out.append(f"<h3>human {html.escape(human_type(shown))}</h3>"
                        f"<p>{html.escape(symbols(steps))}</p>"

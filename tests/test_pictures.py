@@ -96,7 +96,7 @@ def test_sample_run_figure_names_the_human_numbers_steps_explains_symbols(tmp_pa
     m, p, _ = compliance
     steps = run_episode(m, p, 0.0, 1.0, ["ccw"], np.random.default_rng(0))
     out = tmp_path / "run.svg"
-    sample_run_figure(m, steps, out, "alpha 0, compliance 1", fmt="svg")
+    sample_run_figure(m, steps, out, "svg", human="alpha 0, compliance 1")
     texts = svg_text(out)
     assert any(t.startswith("sample run, human alpha 0, compliance 1: goal 1 after") for t in texts)
     assert "probability" in texts  # the colour scale's label
@@ -152,7 +152,7 @@ def test_report_page(compliance_report, compliance, tiger):
     page = report.build(m, p, "Tiger.pomdpx", "tiger.policy")
     assert page == report.build(m, p, "Tiger.pomdpx", "tiger.policy")
     outside = re.sub(r"<script.*?</script>", "", page, flags=re.S)
-    assert "Not a table-carrying model" in outside and "Outcomes per human type" not in outside
+    assert "Not a task model" in outside and "Outcomes per human type" not in outside
     assert "Not checked: the model has no absorbing state" in outside
 
 
@@ -160,7 +160,7 @@ def test_report_command_errors(tmp_path):
     base = [sys.executable, "-m", "cli.gen", "report"]
     r = subprocess.run(base + [str(APPL_MODELS / "Tiger.pomdpx"), str(APPL_OUT / "tiger.policy"), "--human",
                                "alpha=0", "-o", str(tmp_path / "r.html")], capture_output=True, text=True)
-    assert r.returncode == 2 and "table-carrying" in r.stderr and not (tmp_path / "r.html").exists()
+    assert r.returncode == 2 and "needs a task model" in r.stderr and not (tmp_path / "r.html").exists()
     r = subprocess.run(base + [str(POLICIES / "compliance.pomdpx"), str(POLICIES / "compliance.policy"),
                                "--human", "alpha=0.3", "-o", str(tmp_path / "r.html")], capture_output=True, text=True)
     assert r.returncode == 2 and "not one of the levels" in r.stderr and "Traceback" not in r.stderr
