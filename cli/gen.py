@@ -121,7 +121,8 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
     live = sys.stderr.isatty() and not quiet  # one line redrawn on a terminal, lines otherwise
 
     def show(row):
-        """The same progress display for both solvers, from rows of APPL's table."""
+        """The same progress display for both solvers: APPL's table rows and the native
+        solver's Progress records have the same fields."""
         if quiet or row is None:
             return
         text = (f"  {row.time:8.2f}s  LB {row.lower:<10.6g} UB {row.upper:<10.6g} "
@@ -144,8 +145,7 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
     from momdp_gen import sarsop
     say("solver: native SARSOP (momdp-gen)")
     m = io.load_model(model, overrides, variant)
-    table = appl.ApplRun()  # the native solver prints APPL's table; it is read back the same way
-    res = sarsop.solve(m, precision, timeout, progress=lambda line: show(appl.parse_line(table, line)), seed=seed)
+    res = sarsop.solve(m, precision, timeout, progress=show, seed=seed)  # Progress records, as APPL's rows
     if live:
         click.echo("", err=True)
     pol.write(res.policy, output)

@@ -29,9 +29,13 @@ def test_bounds_are_valid_throughout():
     m = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")
     rows = []
     r = sarsop.solve(m, 1e-2, progress=rows.append)
-    vals = [line.split() for line in rows if line.strip() and line.strip()[0].isdigit()]
-    for v in vals:
-        assert float(v[3]) <= float(v[4]) + 1e-9
+    assert len(rows) >= 3 and rows[0].trials == 0 and rows[-1].final and not any(p.final for p in rows[:-1])
+    for p in rows:
+        assert p.lower <= p.upper + 1e-9
+    for a, b in zip(rows, rows[1:]):  # the bounds only tighten, the counts only grow
+        assert b.lower >= a.lower - 1e-12 and b.upper <= a.upper + 1e-12
+        assert b.trials >= a.trials and b.backups >= a.backups and b.time >= a.time
+    assert (rows[-1].lower, rows[-1].upper, rows[-1].trials) == (r.lower, r.upper, r.trials)
     b0 = m.initial[0]
     assert abs(r.policy.value(0, b0) - r.lower) < 1e-9
 
@@ -46,21 +50,23 @@ def _sawtooth(corner, pts, vals, b):
     return best
 
 
-def test_pruning_upper_bound_points_keeps_a_valid_bound():
+def test_pruning_upper_bound_points_keeps_a_valid_bound(monkeypatch):
     """Points the others already imply at their belief go; the sawtooth can only rise, and
     the nodes' cached bounds (which are no looser) still update with later points."""
+    from momdp_gen.sarsop import prune
     m = pomdp_read.read(APPL_MODELS / "Hallway.pomdp")
     s = sarsop.Sarsop(m, 1e-3, timeout=1.5)
-    s.prune_points = lambda x: None  # let points pile up during the solve
-    s.solve()
-    del s.prune_points
+    with monkeypatch.context() as patch:
+        patch.setattr(prune, "prune_points", lambda *args: None)  # let points pile up during the solve
+        s.solve()
+    up, ps = s.upper, s.upper.at[0]
     with np.errstate(invalid="ignore"):  # as in solve: 0 * inf off a point's support
-        pts, vals, c = s.pts[0].copy(), s.pt_val[0].copy(), s.corner[0]
-        nodes = s.nodes_at[0][::50]
+        pts, vals, c = ps.points.copy(), ps.values.copy(), ps.corner
+        nodes = s.tree.nodes_at[0][::50]
         before = [_sawtooth(c, pts, vals, n.b) for n in nodes]
-        cached = [s.ub(n) for n in nodes]
-        s.prune_points(0)
-        kept, kept_vals = s.pts[0], s.pt_val[0]
+        cached = [up.value(n) for n in nodes]
+        prune.prune_points(s.tree, up, 0, s.params)
+        kept, kept_vals = ps.points, ps.values
         assert 0 < len(kept) < len(pts)
         kept_rows = {p.tobytes() for p in kept}
         for p, v in zip(pts, vals):
@@ -69,18 +75,19 @@ def test_pruning_upper_bound_points_keeps_a_valid_bound():
         for n, b_all, u in zip(nodes, before, cached):
             assert abs(u - b_all) < 1e-9
             assert _sawtooth(c, kept, kept_vals, n.b) >= b_all - 1e-9
-            assert abs(s.ub(n) - u) < 1e-12  # the cache survives the compaction
+            assert abs(up.value(n) - u) < 1e-12  # the cache survives the compaction
         # a point added after the pruning reaches the cached nodes
         for n in nodes[:3]:
-            new_u = s.ub(n) - 0.01
-            s.add_point(0, n.b, new_u)
-            assert abs(s.ub(n) - new_u) < 1e-9
+            new_u = up.value(n) - 0.01
+            up.add(0, n.b, new_u)
+            assert abs(up.value(n) - new_u) < 1e-9
 
 
 def test_backup_counts_successors_impossible_at_the_belief(tmp_path):
     """A vector backed up where an observation cannot happen must still bound the value
     at the hidden values where it can: every step costs 10 here, so no value is above
     -10 / (1 - 0.9) = -100 anywhere."""
+    from momdp_gen.sarsop.backup import backup
     f = tmp_path / "seen.pomdp"
     f.write_text("discount: 0.9\nvalues: reward\nstates: y0 y1\nactions: a b\nobservations: o0 o1\n"
                  "start: 1 0\nT: * : y0 : y0 1\nT: * : y1 : y1 1\nO: * : y0 : o0 1\nO: * : y1 : o1 1\n"
@@ -88,19 +95,24 @@ def test_backup_counts_successors_impossible_at_the_belief(tmp_path):
     m = pomdp_read.read(f)
     s = sarsop.Sarsop(m, 1e-3)
     with np.errstate(invalid="ignore"):
-        s._init_bounds()
-        s.alphas[0], s.alpha_act[0] = np.array([[-1000.0, -1000.0]]), np.array([0])  # a poor pool
-        s.backup(s.node(0, np.array([1.0, 0.0])))  # o1 is impossible at this belief
-    assert len(s.alphas[0]) == 2
-    assert s.alphas[0][-1][0] == pytest.approx(-910)
-    assert s.alphas[0][-1][1] <= -100
+        s.start()
+        vs = s.lower.at[0]
+        vs.vectors, vs.actions = np.array([[-1000.0, -1000.0]]), np.array([0])  # a poor pool
+        backup(s.tree, s.lower, s.upper, s.tree.node(0, np.array([1.0, 0.0])))  # o1 is impossible at this belief
+    assert len(vs.vectors) == 2
+    assert vs.vectors[-1][0] == pytest.approx(-910)
+    assert vs.vectors[-1][1] <= -100
 
 
-def test_timeout_stops(paper_models):
-    m = pomdpx_read.read(APPL_MODELS / "RockSample_7_8.pomdpx")
-    r = sarsop.solve(m, 1e-6, timeout=1.0)
+def test_timeout_stops():
+    """Hallway starts its bounds in a fraction of a second and is far from 1e-6 after one:
+    the solve runs trials, then stops at the timeout with valid bounds."""
+    m = pomdp_read.read(APPL_MODELS / "Hallway.pomdp")
+    records = []
+    r = sarsop.solve(m, 1e-6, timeout=1.0, progress=records.append)
     assert r.reason == "Preset timeout reached"
-    assert r.lower < r.upper
+    assert r.trials > 0 and r.backups > 0 and r.seconds >= 1.0
+    assert r.lower < r.upper and r.lower > records[0].lower  # the trials raised the lower bound
 
 
 def test_policy_evaluates_to_its_bound(paper_models, paper_policies):
@@ -193,29 +205,38 @@ def test_ctrl_c_still_writes_a_policy(tmp_path):
     assert pol.read(out).n_y == 256
 
 
-def test_sigint_is_deferred_to_the_end_of_a_trial():
-    """In-process: one SIGINT ends the solve with a policy, two abort it; the caller's
-    handler is back afterwards either way."""
+def test_sigint_is_deferred_to_the_end_of_a_trial(monkeypatch):
+    """In-process: a SIGINT that lands in the middle of a trial (between its descent and its
+    backups) ends the solve after that trial, with a policy; two abort it at once. The
+    caller's handler is back afterwards either way."""
     import os
     import signal
-    m = pomdpx_read.read(APPL_MODELS / "RockSample_7_8.pomdpx")
+
+    from momdp_gen.sarsop import solver
+    m = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")
     before = signal.getsignal(signal.SIGINT)
+    real = solver.backup_path
 
-    def interrupt(times):
-        sent = []
+    def interrupt(times, at_trial=3):
+        calls = []
 
-        def progress(line):  # at the first progress row, as a user's Ctrl-C
-            if line.strip()[:1].isdigit() and not sent:
-                sent.append(times)
+        def backup_path(*args):  # the third trial's path is sampled, its backups not yet done
+            calls.append(1)
+            if len(calls) == at_trial:
                 for _ in range(times):
                     os.kill(os.getpid(), signal.SIGINT)
-        return progress
-    r = sarsop.solve(m, 1e-9, progress=interrupt(1))
+            return real(*args)
+        return backup_path
+    monkeypatch.setattr(solver, "backup_path", interrupt(1))
+    records = []
+    r = sarsop.solve(m, 1e-9, progress=records.append)
     assert r.reason == "interrupted (SIGINT)" and r.lower < r.upper
-    assert len(r.policy.actions) > 0
+    assert r.trials == 3 and r.backups == records[-1].backups > 0  # the trial under way was finished
+    assert len(r.policy.actions) > 0 and abs(r.policy.value(0, m.initial[0]) - r.lower) < 1e-9
     assert signal.getsignal(signal.SIGINT) is before
+    monkeypatch.setattr(solver, "backup_path", interrupt(2))
     with pytest.raises(KeyboardInterrupt):
-        sarsop.solve(m, 1e-9, progress=interrupt(2))
+        sarsop.solve(m, 1e-9)
     assert signal.getsignal(signal.SIGINT) is before
 
 

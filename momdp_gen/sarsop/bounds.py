@@ -1,0 +1,219 @@
+"""The two bounds on the value, per observable state x.
+
+Below: a set of alpha vectors over y (the value of some policy from each, so their max
+at b is a lower bound), started from blind policies (one action forever). Above: the
+sawtooth over belief points, `corner . b` improved by each point's gap scaled by
+min over its support of b / point, started from the fast informed bound at the corners.
+A node caches both bounds and brings them up to date with only the vectors and points
+added since; a version per x voids the caches when a prune (vectors) or a corner change
+(points) makes that impossible.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model import Model
+from .params import Params
+from .tree import Node
+
+
+@dataclass
+class FlatMatrix:
+    """A sparse transition matrix over flat states s = x * nY + y; `P @ v` sums over
+    successors with bincount."""
+
+    src: np.ndarray
+    dst: np.ndarray
+    p: np.ndarray
+    n: int
+
+    @classmethod
+    def of(cls, model: Model, a: int) -> "FlatMatrix":
+        t = model.transitions[a]
+        return cls(t.x * model.n_y + t.y, t.x2 * model.n_y + t.y2, t.p, model.n_states)
+
+    def __matmul__(self, v):
+        return np.bincount(self.src, weights=self.p * v[self.dst], minlength=self.n)
+
+
+@dataclass
+class VectorSet:
+    """The lower bound at one x: alpha vectors (k, nY) and the action of each."""
+
+    vectors: np.ndarray
+    actions: np.ndarray
+    version: int = 0  # bumped when vectors are pruned: the nodes' cached argmax is void
+    next_prune: int = 0  # prune again when there are more vectors than this
+
+
+@dataclass
+class PointSet:
+    """The upper bound at one x: the corner values and the belief points with their values.
+    `inv` is 1 / point (inf off its support), `gaps` value - corner . point."""
+
+    corner: np.ndarray
+    points: np.ndarray
+    inv: np.ndarray
+    values: np.ndarray
+    gaps: np.ndarray
+    version: int = 0  # bumped when a corner value changes: every cached sawtooth is void
+    next_prune: int = 0
+
+
+class Lower:
+    """max over the vectors at x of alpha . b."""
+
+    def __init__(self, sets: list[VectorSet]):
+        self.at = sets
+
+    def value(self, n: Node) -> float:
+        """The bound at n, brought up to date; `n.l_idx` is the argmax vector."""
+        vs = self.at[n.x]
+        pool = vs.vectors
+        if n.l_ver != vs.version:
+            n.l_val, n.l_idx, n.l_seen, n.l_ver = -np.inf, 0, 0, vs.version
+        if n.l_seen < len(pool):
+            vals = pool[n.l_seen:] @ n.b
+            k = int(vals.argmax())
+            if vals[k] > n.l_val:
+                n.l_val, n.l_idx = float(vals[k]), n.l_seen + k
+            n.l_seen = len(pool)
+        return n.l_val
+
+    def best_vector(self, n: Node) -> np.ndarray:
+        self.value(n)
+        return self.at[n.x].vectors[n.l_idx]
+
+    def add(self, x: int, vector: np.ndarray, action: int) -> None:
+        vs = self.at[x]
+        vs.vectors = np.vstack([vs.vectors, vector])
+        vs.actions = np.append(vs.actions, action)
+
+    def count(self) -> int:
+        return int(sum(len(vs.vectors) for vs in self.at))
+
+
+class Upper:
+    """The sawtooth over the corner values and the points at x."""
+
+    def __init__(self, sets: list[PointSet]):
+        self.at = sets
+
+    def value(self, n: Node) -> float:
+        """The bound at n, brought up to date with the points added since it last looked."""
+        ps, b = self.at[n.x], n.b
+        if n.u_ver != ps.version:
+            n.u_val, n.u_seen, n.u_ver = float(ps.corner @ b), 0, ps.version
+        k = len(ps.points)
+        if n.u_seen < k:
+            # min over the point's support of b / point; fmin skips the 0 * inf (off support)
+            ratio = np.fmin.reduce(ps.inv[n.u_seen:] * b, axis=1)
+            best = float((ps.gaps[n.u_seen:] * ratio).min())
+            if best < 0:
+                n.u_val = min(n.u_val, float(ps.corner @ b) + best)
+            n.u_seen = k
+        return n.u_val
+
+    def add(self, x: int, b: np.ndarray, value: float) -> None:
+        """A new upper-bound value at b: a corner value when b is a corner, else a point."""
+        ps = self.at[x]
+        supp = np.flatnonzero(b > 0)
+        if len(supp) == 1:
+            ps.corner[supp[0]] = min(ps.corner[supp[0]], value)
+            ps.version += 1
+            ps.gaps = ps.values - ps.points @ ps.corner
+        else:
+            inv = np.full(len(b), np.inf)
+            inv[supp] = 1.0 / b[supp]
+            ps.points = np.vstack([ps.points, b])
+            ps.inv = np.vstack([ps.inv, inv])
+            ps.values = np.append(ps.values, value)
+            ps.gaps = np.append(ps.gaps, value - float(b @ ps.corner))
+
+    def count(self) -> int:
+        return int(sum(len(ps.points) for ps in self.at))
+
+
+def initial_bounds(model: Model, params: Params) -> tuple[Lower, Upper]:
+    """Blind-policy vectors below, the fast informed bound above. Value iteration runs
+    from the valid side, so every iterate is a valid bound and it may stop at `tol`."""
+    m = model
+    n_a, n_x, n_y = m.n_a, m.n_x, m.n_y
+    mats = [FlatMatrix.of(m, a) for a in range(n_a)]
+    r = m.reward.reshape(n_a, -1)
+    g = m.discount
+    tol = max(1e-10, params.precision * (1 - g) * params.init_tol_fraction)
+    span = max(float(r.max() - r.min()), 1e-12) / (1 - g)
+    iters = int(math.ceil(math.log(tol / span) / math.log(g))) if g > 0 else 1
+    iters = max(1, min(iters, 5000))
+    # lower: each action forever, iterated up from min R / (1 - g)
+    low = np.repeat((r.min(axis=1) / (1 - g))[:, None], r.shape[1], axis=1)
+    for _ in range(iters):
+        new = np.stack([r[a] + g * (mats[a] @ low[a]) for a in range(n_a)])
+        done = np.max(np.abs(new - low)) < tol
+        low = new
+        if done:
+            break
+    low = low.reshape(n_a, n_x, n_y)
+    vector_sets = []
+    for x in range(n_x):
+        keep = undominated(low[:, x])
+        vector_sets.append(VectorSet(low[keep, x], np.flatnonzero(keep)))
+    # upper: the fully observable MDP, iterated down from max R / (1 - g), then FIB
+    v = np.full(r.shape[1], r.max() / (1 - g))
+    for _ in range(iters):
+        new = np.max([r[a] + g * (mats[a] @ v) for a in range(n_a)], axis=0)
+        done = np.max(np.abs(new - v)) < tol
+        v = new
+        if done:
+            break
+    corner = fast_informed_bound(m, v, r, mats, iters, tol, params.fib_budget).reshape(n_x, n_y).copy()
+    empty = np.zeros((0, n_y))
+    point_sets = [PointSet(corner[x], empty, empty, np.zeros(0), np.zeros(0)) for x in range(n_x)]
+    return Lower(vector_sets), Upper(point_sets)
+
+
+def fast_informed_bound(m: Model, v_mdp, r, mats, iters, tol, budget) -> np.ndarray:
+    """Fast informed bound, started from the MDP value: every iterate is a valid upper
+    bound, so the iteration may stop early on large models (work capped by `budget`)."""
+    g, n_a = m.discount, m.n_a
+    q = np.stack([r[a] + g * (mats[a] @ v_mdp) for a in range(n_a)])
+    groups = []  # per (a, o): the successor weights grouped by (x, y, x')
+    for a, t in enumerate(m.transitions):
+        for o in range(m.n_o):
+            w = t.p if m.obs is None else t.p * m.obs[a, t.x2, t.y2, o]
+            nz = w > 0
+            key = (t.x[nz] * m.n_y + t.y[nz]) * m.n_x + t.x2[nz]
+            uniq, inv = np.unique(key, return_inverse=True)
+            n = len(uniq)
+            idx = (inv[None, :] + n * np.arange(n_a)[:, None]).ravel()
+            groups.append((a, w[nz], t.x2[nz] * m.n_y + t.y2[nz], idx, uniq // m.n_x, n))
+    work = sum(len(gr[1]) for gr in groups) * n_a
+    max_iter = int(min(iters, max(5, budget // max(work, 1))))
+    for _ in range(max_iter):
+        new = r.copy()
+        for a, w, dst, idx, src, n in groups:
+            per_next = np.bincount(idx, weights=(w[None, :] * q[:, dst]).ravel(), minlength=n * n_a)
+            best = per_next.reshape(n_a, n).max(axis=0)
+            new[a] += g * np.bincount(src, weights=best, minlength=r.shape[1])
+        new = np.minimum(new, q)
+        done = np.max(np.abs(new - q)) < tol
+        q = new
+        if done:
+            break
+    return q.max(axis=0)
+
+
+def undominated(vecs: np.ndarray) -> np.ndarray:
+    """Mask of vectors not pointwise dominated by another (first of equals kept)."""
+    n = len(vecs)
+    keep = np.ones(n, dtype=bool)
+    for i in range(n):
+        for j in range(n):
+            if i != j and keep[j] and np.all(vecs[j] >= vecs[i]) and (np.any(vecs[j] > vecs[i]) or j < i):
+                keep[i] = False
+                break
+    return keep

@@ -1,0 +1,43 @@
+"""The solver's parameters, each with why it has the value it has."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Params:
+    precision: float = 1e-3
+    """Stop when the gap at the initial belief is below this (APPL's `--precision`)."""
+    timeout: float | None = None
+    """Seconds of CPU time (process time, as APPL counts it), or None for no limit."""
+    seed: int = 0
+    """Breaks ties between children of equal excess gap, so a run is reproducible."""
+    max_depth: int = 500
+    """The deepest a trial goes: a trial on a cycle stops here even if its target is not met."""
+    trial_improvement: float = 0.5
+    """A trial's target is this fraction of the current gap at the initial belief, not the
+    final precision (APPL's default): deep trials toward a tiny target waste backups early."""
+    prune_every: int = 20
+    """Trials between prunes: a prune costs a pass over the tree's beliefs at each x."""
+    vectors_regrow_add: int = 10
+    vectors_regrow_factor: float = 1.5
+    """After a prune at x, the next waits until the vectors at x number
+    max(kept + add, kept * factor): a prune voids every cached lower bound at x, so it
+    must pay for itself."""
+    points_regrow_add: int = 50
+    points_regrow_factor: float = 1.5
+    """The same for the upper bound's points: their prune is quadratic in the points, and
+    the cached upper bounds survive it, so it can wait for more."""
+    settle_fraction: float = 0.1
+    """Beliefs met twice in a trial are backed up together until no bound moves by more
+    than settle_fraction * precision * (1 - discount): at that size a change is worth less
+    than a tenth of the precision at the root."""
+    init_tol_fraction: float = 0.25
+    """The blind-policy and MDP iterations that start the bounds stop when an iterate moves
+    by less than this fraction of precision * (1 - discount): each iterate is a valid bound,
+    so stopping early only loosens it."""
+    fib_budget: float = 2e8
+    """The fast informed bound's iterations are capped at this many multiply-adds (every
+    iterate is valid): on large flat models a full run would cost more than the search."""
+    progress_every: int = 50
+    """Backups between two progress records (APPL prints a row about as often)."""

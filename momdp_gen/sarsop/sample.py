@@ -1,0 +1,87 @@
+"""A SARSOP trial's descent (Kurniawati, Hsu and Lee 2008, Algorithm 2): from the
+initial belief, follow the action of best upper bound and the child of largest
+weighted excess gap, until the node's bounds meet the trial's targets. The targets L
+and U are carried down as in the paper (each child's share of the parent's target).
+V_ is the lower bound, V- the upper bound."""
+from __future__ import annotations
+
+import numpy as np
+
+from .bounds import Lower, Upper
+from .tree import Node, Tree
+
+
+def q_values(tree: Tree, lower: Lower, upper: Upper, n: Node):
+    """Upper and lower Q per action at n, from the children's current bounds."""
+    tree.expand(n)
+    g = tree.m.discount
+    r = tree.m.reward[:, n.x, :] @ n.b
+    qu = r.copy()
+    ql = r.copy()
+    for a, kids in enumerate(n.children):
+        for _, p, c in kids:
+            qu[a] += g * p * upper.value(c)
+            ql[a] += g * p * lower.value(c)
+    return qu, ql
+
+
+def root_bounds(tree: Tree, lower: Lower, upper: Upper) -> tuple[float, float]:
+    lb = sum(p * lower.value(n) for p, n in tree.roots)
+    ub = sum(p * upper.value(n) for p, n in tree.roots)
+    return lb, ub
+
+
+def sample(tree: Tree, lower: Lower, upper: Upper, improvement: float, max_depth: int, rng) -> list[Node]:
+    """One trial's path from a root, deepest node last. The trial aims at `improvement`
+    times the current gap at the initial belief; `rng` breaks ties between children."""
+    g = tree.m.discount
+    lb, ub = root_bounds(tree, lower, upper)
+    eps = improvement * (ub - lb)
+    L, U = lb, lb + eps
+    # the initial x is a chance node without reward or discount: descend into the root of
+    # largest weighted excess gap, with the others' share taken off the targets
+    if len(tree.roots) == 1:
+        p0, n = tree.roots[0]
+    else:
+        gaps = [p * (upper.value(n) - lower.value(n) - eps) for p, n in tree.roots]
+        k = int(np.argmax(gaps))
+        p0, n = tree.roots[k]
+        rest_l = sum(p * lower.value(q) for i, (p, q) in enumerate(tree.roots) if i != k)
+        rest_u = sum(p * upper.value(q) for i, (p, q) in enumerate(tree.roots) if i != k)
+        L, U = (L - rest_l) / p0, (U - rest_u) / p0
+    path = []
+    t = 0
+    while t < max_depth:
+        u_n, l_n = upper.value(n), lower.value(n)
+        thresh = eps * g ** (-t)
+        # Departure from the paper: it stops when V^(b) <= L *and* V-(b) <= max(U, V_(b) +
+        # eps g^-t), V^ being a prediction of the optimal value learnt by binning. There is
+        # no binning here, so the first term is left out and the trial stops on the bound
+        # test alone (HSVI's excess-uncertainty test, with SARSOP's targets). Taking V^ as
+        # the upper bound instead (as NativeSARSOP.jl does) would reduce the conjunction to
+        # V-(b) <= L: trials would run until the upper bound met the lower target.
+        if u_n <= max(U, l_n + thresh) or u_n - l_n <= 1e-12:
+            break
+        qu, ql = q_values(tree, lower, upper, n)
+        qlmax = float(ql.max())
+        L2 = max(L, qlmax)
+        U2 = max(U, qlmax + thresh)
+        a = int(np.argmax(qu))
+        kids = n.children[a]
+        if not kids:
+            break
+        next_thresh = eps * g ** (-(t + 1))
+        scores = np.array([p * (upper.value(c) - lower.value(c) - next_thresh) for _, p, c in kids])
+        ties = np.flatnonzero(scores >= scores.max() - 1e-12)
+        k = int(ties[0] if len(ties) == 1 else rng.choice(ties.tolist()))
+        _, pk, child = kids[k]
+        r = float(tree.m.reward[a, n.x, :] @ n.b)
+        sl = sum(p * lower.value(c) for i, (_, p, c) in enumerate(kids) if i != k)
+        su = sum(p * upper.value(c) for i, (_, p, c) in enumerate(kids) if i != k)
+        L = (L2 - r - g * sl) / (g * pk)
+        U = (U2 - r - g * su) / (g * pk)
+        path.append(n)
+        n = child
+        t += 1
+    path.append(n)
+    return path

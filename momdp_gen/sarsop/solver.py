@@ -1,0 +1,151 @@
+"""The solve loop: sample; back up; prune, until the gap at the initial belief is below
+the precision, at the timeout, or on Ctrl-C; progress as records."""
+from __future__ import annotations
+
+import random
+import signal
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model import Model
+from ..policy import Policy
+from .backup import backup_path
+from .bounds import initial_bounds
+from .params import Params
+from .prune import prune
+from .sample import root_bounds, sample
+from .tree import Tree
+
+REACHED, TIMEOUT, INTERRUPTED = "target precision reached", "Preset timeout reached", "interrupted (SIGINT)"
+
+
+@dataclass(frozen=True)
+class Progress:
+    """One progress record: what APPL prints as a row of its table, as numbers."""
+
+    time: float  # CPU seconds since the solve began
+    trials: int
+    backups: int
+    lower: float  # the bounds at the initial belief
+    upper: float
+    alphas: int  # vectors in the lower bound
+    beliefs: int  # nodes of the belief tree
+    final: bool = False  # the record after the last prune
+
+    @property
+    def gap(self) -> float:
+        return self.upper - self.lower
+
+
+@dataclass
+class Result:
+    policy: Policy
+    lower: float
+    upper: float
+    reason: str
+    seconds: float
+    trials: int
+    backups: int
+
+
+class Sarsop:
+    """The solver's state: the belief tree and the two bounds, and the counts. `progress`
+    is called with a Progress record at the start, every Params.progress_every backups
+    and at the end."""
+
+    def __init__(self, model: Model, precision: float = 1e-3, timeout: float | None = None,
+                 progress=None, seed: int = 0, max_depth: int = 500, params: Params | None = None):
+        self.m = model
+        self.params = params or Params(precision=precision, timeout=timeout, seed=seed, max_depth=max_depth)
+        self.progress = progress
+        self.rng = random.Random(self.params.seed)  # Python's: numpy.random costs 10 ms of start-up
+        self.tree: Tree | None = None
+        self.lower = self.upper = None
+        self.trials = self.backups = 0
+
+    def start(self) -> None:
+        """The initial bounds and the roots of the tree."""
+        self.lower, self.upper = initial_bounds(self.m, self.params)
+        self.tree = Tree(self.m)
+
+    def bounds(self) -> tuple[float, float]:
+        """The lower and upper bound at the initial belief."""
+        return root_bounds(self.tree, self.lower, self.upper)
+
+    def trial(self) -> None:
+        """One SARSOP trial: a sample path from the initial belief, backed up."""
+        p = self.params
+        path = sample(self.tree, self.lower, self.upper, p.trial_improvement, p.max_depth, self.rng)
+        settle = p.settle_fraction * p.precision * (1 - self.m.discount)
+        self.backups += backup_path(self.tree, self.lower, self.upper, path, settle, p.max_depth)
+        self.trials += 1
+
+    def solve(self) -> Result:
+        """Ctrl-C (SIGINT) ends the solve after the trial under way, as APPL does, and the
+        policy so far is still returned; a second Ctrl-C aborts. Deferring the signal
+        keeps it from landing half-way through an update of the bounds."""
+        interrupted = []
+
+        def on_sigint(signum, frame):
+            if interrupted:
+                raise KeyboardInterrupt
+            interrupted.append(signum)
+        try:
+            previous = signal.signal(signal.SIGINT, on_sigint)
+        except ValueError:  # not the main thread: Ctrl-C belongs to the caller
+            previous = None
+        try:
+            with np.errstate(invalid="ignore"):  # 0 * inf in the sawtooth: skipped by fmin
+                return self._solve(interrupted)
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGINT, previous)
+
+    def _solve(self, interrupted: list) -> Result:
+        t0 = time.process_time()
+        p = self.params
+        self.start()
+        lb, ub = self.bounds()
+        self.report(t0, lb, ub)
+        last_report = 0
+        reason = REACHED
+        while ub - lb > p.precision:
+            if interrupted:
+                reason = INTERRUPTED
+                break
+            if p.timeout is not None and time.process_time() - t0 >= p.timeout:
+                reason = TIMEOUT
+                break
+            self.trial()
+            if self.trials % p.prune_every == 0:
+                prune(self.tree, self.lower, self.upper, p)
+            lb, ub = self.bounds()
+            if self.backups - last_report >= p.progress_every:
+                last_report = self.backups
+                self.report(t0, lb, ub)
+        prune(self.tree, self.lower, self.upper, p, final=True)
+        lb, ub = self.bounds()
+        elapsed = time.process_time() - t0
+        self.report(t0, lb, ub, final=True)
+        return Result(self.policy(), lb, ub, reason, elapsed, self.trials, self.backups)
+
+    def report(self, t0: float, lb: float, ub: float, final: bool = False) -> None:
+        if self.progress is not None:
+            self.progress(Progress(time.process_time() - t0, self.trials, self.backups, lb, ub,
+                                   self.lower.count(), len(self.tree.nodes), final))
+
+    def policy(self) -> Policy:
+        """The lower bound's vectors as a policy (APPL's format: per vector its action and x)."""
+        sets = self.lower.at
+        vecs = np.vstack([vs.vectors for vs in sets])
+        acts = np.concatenate([vs.actions for vs in sets])
+        xs = np.concatenate([np.full(len(vs.vectors), x) for x, vs in enumerate(sets)])
+        return Policy(vecs, acts, xs, self.m.n_x, self.m.name)
+
+
+def solve(model: Model, precision: float = 1e-3, timeout: float | None = None,
+          progress=None, seed: int = 0, params: Params | None = None) -> Result:
+    """Solve a model: `progress` receives Progress records; `params` overrides the others."""
+    return Sarsop(model, precision, timeout, progress, seed, params=params).solve()
