@@ -51,7 +51,9 @@ def audit(model, policy, max_depth: int = 60, other=None) -> dict:
               "nodes_not_reaching_terminal": len(stuck) if checked else None, "truncated_nodes": len(truncated), "vectors": len(policy.actions),
               "vectors_used": len(used),
               "value_bound": float(sum(p * policy.value(x, b) for p, x, b in roots(model)))}
-    fsc = gr.controller(model, policy, g, dyn)
+    from .progress import working
+    with working("audit: the controller's value"):
+        fsc = gr.controller(model, policy, g, dyn)
     report["controller_nodes"] = fsc["nodes"]
     report["controller_value"] = fsc["value"]
     if model.task is not None:
@@ -71,7 +73,8 @@ def human_types(model, g, horizon):
     by_next = {n: {d["next_x"]: v for _, v, d in g.out_edges(n, data=True)} for n in g.nodes}
     root = g.graph["roots"][0]
     rows = []
-    for yi in range(task.n_y):
+    from .progress import bar
+    for yi in bar(range(task.n_y), desc="audit: human types", unit=" types"):
         dist = {(root, yi): 1.0}
         out = {"alpha": float(task.alpha_of_y[yi]),
                "compliance": float(task.c_of_y[yi]) if task.n_c > 1 else None,
