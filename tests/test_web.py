@@ -235,6 +235,11 @@ def test_pages_with_cookies_reload_and_continue(server):
             assert "The robot is trustworthy." in q
             c.post("/questions", data={"csrf": csrf, "round": rnd, "trust": "5"})
     assert seen_rounds == {1, 2}
+    # a form from an old page (the back button, a second tab): nothing recorded, back to where they are
+    before = snapshot(store)
+    r = c.post("/play", data={"csrf": csrf, "round": "1", "step": "1", "move": "cw"})
+    assert r.status_code == 303 and r.headers["Location"].endswith("/questions")
+    assert snapshot(store) == before
     assert "A last question" in c.get("/questions").get_data(as_text=True)
     c.post("/questions", data={"csrf": csrf, "round": "0", "comments": "It <b>insisted</b>."})
     done = c.get("/").headers["Location"]

@@ -71,6 +71,17 @@ def test_killed_mid_session_and_restarted_the_participant_continues(tmp_path):
                            text=True, timeout=60)
         assert r.returncode == 2 and r.stderr.startswith("error: --host 127.0.0.1 --port") and \
             r.stderr.count("\n") == 1
+        # a body far over the limit is refused before it is read whole, and the session is untouched
+        import socket
+        with socket.create_connection(("127.0.0.1", port), timeout=20) as sk:
+            sk.sendall((f"POST /api/v1/step HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                        f"Authorization: Bearer {tok}\r\nContent-Length: 2000000\r\n\r\n").encode())
+            try:
+                sk.sendall(b'{"round": 1, "step": 4, "move": "cw", "x": "' + b"y" * 100_000)
+            except OSError:
+                pass  # the server may close before taking it all
+            assert sk.recv(200).split(b"\r\n")[0].split()[1] == b"413"
+        assert call(port, "GET", "/api/v1/session", token=tok)[1]["next_step"] == 4
     finally:
         proc.send_signal(signal.SIGKILL)  # no clean shutdown
         proc.wait()

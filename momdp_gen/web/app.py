@@ -5,6 +5,7 @@ is committed before the answer, and a round is replayed from the database after
 a restart or a reload."""
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import hmac
 import json
@@ -292,6 +293,17 @@ def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bo
                                              csrf=csrf_of(p["token"]) if p else "", **kw))
         return resp
 
+    @contextlib.contextmanager
+    def stale_form_goes_on(p):
+        """A form from an older page (a second tab, a double click, the back button) is
+        not an error for a participant: nothing is recorded and they see where they are."""
+        try:
+            yield
+        except Bad as err:
+            if err.status != 409:
+                raise
+            abort(redirect(page_for(store.participant_by_id(p["id"])), 303))
+
     def at_phase(*phases):
         p = participant()
         if p is None:
@@ -364,7 +376,8 @@ def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bo
     def instructions():
         if request.method == "POST":
             p = form_participant()
-            live.goal(p, request.form.get("goal"))
+            with stale_form_goes_on(p):
+                live.goal(p, request.form.get("goal"))
             return redirect(url_for("play"), 303)
         p, go = at_phase("instructions")
         return go or render("instructions.html", p)
@@ -373,7 +386,9 @@ def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bo
     def play():
         if request.method == "POST":
             p = form_participant()
-            live.step(p, _int(request.form.get("round")), _int(request.form.get("step")), request.form.get("move"))
+            with stale_form_goes_on(p):
+                live.step(p, _int(request.form.get("round")), _int(request.form.get("step")),
+                          request.form.get("move"))
             return redirect(url_for("play"), 303)
         p, go = at_phase("play")
         return go or render("play.html", p)
@@ -387,7 +402,8 @@ def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bo
             extra = set(request.form) - {q.id for q in items} - {"csrf", "round"}
             if extra:
                 raise Bad(400, "unknown field in the form")
-            live.answer(p, _int(request.form.get("round")), values)
+            with stale_form_goes_on(p):
+                live.answer(p, _int(request.form.get("round")), values)
             return redirect(url_for("consent"), 303)
         p, go = at_phase("questions", "final")
         return go or render("questions.html", p)
