@@ -129,6 +129,8 @@ class Live:
         return rec
 
     def answer(self, p: dict, rnd, values) -> None:
+        if isinstance(rnd, bool) or not isinstance(rnd, int):
+            raise Bad(400, "round must be a whole number")
         if p["phase"] not in ("questions", "final"):
             raise Bad(409, "no questions are open")
         want = p["round"] if p["phase"] == "questions" else 0
@@ -417,7 +419,11 @@ def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bo
     def body() -> dict:
         if not request.is_json:
             raise Bad(415, "send JSON (Content-Type: application/json)")
-        data = request.get_json(silent=True)
+        try:  # bounded by MAX_CONTENT_LENGTH; deep nesting, NaN and repeated keys refused
+            data = json.loads(request.get_data(cache=False), object_pairs_hook=_unique_keys,
+                              parse_constant=_no_constant)
+        except (ValueError, RecursionError) as err:
+            raise Bad(400, str(err) if isinstance(err, _BadJSON) else "the body is not valid JSON") from None
         if not isinstance(data, dict):
             raise Bad(400, "the body is not a JSON object")
         return data
@@ -504,6 +510,21 @@ def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bo
                         headers={"Content-Disposition": "attachment; filename=participants.csv"})
 
     return app
+
+
+class _BadJSON(ValueError):
+    pass
+
+
+def _unique_keys(pairs):
+    keys = [k for k, _ in pairs]
+    if len(set(keys)) != len(keys):
+        raise _BadJSON("a key is given twice in the JSON object")
+    return dict(pairs)
+
+
+def _no_constant(name):
+    raise _BadJSON(f"{name} is not a JSON number")
 
 
 def _int(text):
