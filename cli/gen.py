@@ -85,6 +85,9 @@ def validate(path):
     """Check a model file strictly; exit 2 with the file and line when it is wrong."""
     m = io.load_model(path)
     m.check()
+    if m.discount >= 1:
+        click.echo(f"{path}: note: discount 1 (a finite horizon): valid, but SARSOP (APPL's and the "
+                   "embedded one) needs a discount below 1")
     click.echo(f"{path}: valid ({m.n_x} observable x {m.n_y} hidden states, {m.n_a} actions)")
 
 
@@ -127,7 +130,7 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
     if binary:
         say(f"solver: APPL pomdpsol ({binary})")
         with _model_file(model, variant, overrides) as path:
-            run = appl.solve(binary, path, output, precision, timeout, on_row=show)
+            run = appl.solve(binary, path, output, precision, timeout, on_row=show, label=model)
         if live:
             click.echo("", err=True)
         bounds = (f"value in [{run.lower:.6g}, {run.upper:.6g}] at the initial belief" if run.rows
@@ -266,10 +269,12 @@ class _model_file:
 
     def __enter__(self):
         p = Path(self.model)
-        if p.suffix in (".pomdpx", ".pomdp") and not (self.variant or self.overrides):
-            if not p.exists():
+        if not io.is_config(self.model) and not (self.variant or self.overrides):
+            if not p.is_file():
                 raise MomdpError(f"{p}: no such file")
-            return str(p)
+            if io.appl_reads_as_is(p):
+                return str(p)
+            # a BOM, CRLF or no XML declaration: APPL gets a copy it reads as what it is
         import tempfile
         m = io.load_model(self.model, self.overrides, self.variant)
         fd, self.tmp = tempfile.mkstemp(suffix=".pomdpx")

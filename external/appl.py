@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from momdp_gen.errors import SolverError
+from momdp_gen.io import peek_discount
 
 ENV = "MOMDP_POMDPSOL"
 ROW = re.compile(r"^\s*([\d.eE+-]+)\s+(\d+)\s+(\d+)\s+(\S+)\s+(\S+)\s+(\S+)\s+(\d+)\s+(\d+)\s*$")
@@ -112,10 +113,16 @@ def error_message(code: int, out: str, err: str, model: str) -> str:
 
 
 def solve(binary: str, model_path, out_path, precision=None, timeout=None, memory=None,
-          extra=(), on_row=None) -> ApplRun:
-    """Run pomdpsol on model_path; the policy lands at out_path only if one was written."""
+          extra=(), on_row=None, label=None) -> ApplRun:
+    """Run pomdpsol on model_path; the policy lands at out_path only if one was written.
+    `label` names the model in messages (the user's file, when model_path is a copy)."""
     model_path = Path(model_path).resolve()
+    label = label or str(model_path)
     out_path = Path(out_path)
+    discount = peek_discount(model_path)
+    if discount is not None and not discount < 1:  # pomdpsol aborts on an assertion
+        raise SolverError(f"{label}: discount {discount:g}: APPL's pomdpsol needs a discount below 1 "
+                          "(a discount of 1 is a finite-horizon problem, which pomdp-solve solves with -horizon N)")
     with tempfile.TemporaryDirectory(prefix="momdp-appl-") as tmp:
         policy = Path(tmp) / "out.policy"
         cmd = [binary, str(model_path), "-o", str(policy)]
@@ -147,9 +154,9 @@ def solve(binary: str, model_path, out_path, precision=None, timeout=None, memor
             code = proc.wait()
             run.interrupted = True
         if code != 0:
-            raise SolverError(error_message(code, "\n".join(run.lines), err, str(model_path)))
+            raise SolverError(error_message(code, "\n".join(run.lines), err, label))
         if not policy.exists():
-            raise SolverError(f"{model_path}: pomdpsol exited 0 but wrote no policy")
+            raise SolverError(f"{label}: pomdpsol exited 0 but wrote no policy")
         out_path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp_target = tempfile.mkstemp(prefix=f".{out_path.name}.", dir=out_path.parent)
         os.close(fd)

@@ -113,12 +113,16 @@ def human_types(model, g, horizon):
     return rows
 
 
+def _value(v) -> str:
+    return "undefined (no finite limit at discount 1)" if v is None else f"{v:.6g}"
+
+
 def to_text(model, report) -> str:
     lines = [f"policy graph: {report['nodes']} nodes, {report['edges']} edges",
              f"vectors: {report['vectors']} ({report['vectors_used']} used by reachable nodes)",
              f"value bound at the initial belief: {report['value_bound']:.6g}",
              f"finite-state controller: {report['controller_nodes']} nodes (one per vector used), "
-             f"value by policy evaluation {report['controller_value']:.6g}",
+             f"value by policy evaluation {_value(report['controller_value'])}",
              "actions at reachable nodes: " + ", ".join(f"{a} {n}" for a, n in sorted(report["actions"].items())),
              ("nodes that cannot reach a terminal state: not checked (the model has no absorbing state)"
               if report["nodes_not_reaching_terminal"] is None else

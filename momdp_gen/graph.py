@@ -248,14 +248,18 @@ def controller(model, policy, g, dyn=None):
         i, j = index[k], index[succ]
         mat = _mat(br, n_y)
         A[i * n_y:(i + 1) * n_y, j * n_y:(j + 1) * n_y] -= model.discount * mat
-    v = np.linalg.solve(A, r).reshape(K, n_y)
+    try:
+        v = np.linalg.solve(A, r).reshape(K, n_y)
+    except np.linalg.LinAlgError:  # discount 1: the controller's value has no finite limit
+        return {"nodes": K, "edges": len(edges), "value": None, "values": None, "index": index}
     roots = g.graph["roots"]
     value = 0.0
     px = model.initial.sum(axis=1)
     for n in roots:
         d = g.nodes[n]
         value += px[d["x"]] * float(v[index[vec_of[n]]] @ d["belief"])
-    return {"nodes": K, "edges": len(edges), "value": value, "values": v, "index": index}
+    return {"nodes": K, "edges": len(edges), "value": value if np.isfinite(value) else None,
+            "values": v, "index": index}
 
 
 def _mat(br, n_y):

@@ -141,10 +141,12 @@ class Model:
         return out
 
     # --- checks ----------------------------------------------------------
-    def check(self, tol: float = 1e-6) -> None:
-        """Raise ModelError when a distribution does not sum to 1."""
-        if not 0.0 <= self.discount < 1.0:
-            raise ModelError(f"discount {self.discount} must be in [0, 1)")
+    def check(self, tol: float = 1e-5) -> None:
+        """Raise ModelError when a distribution does not sum to 1 within tol (the readers
+        have checked a file's rows with its format's tolerance, naming lines). Discount 1
+        is a valid model (a finite horizon); the solvers refuse it (`check_solvable`)."""
+        if not 0.0 <= self.discount <= 1.0:
+            raise ModelError(f"discount {self.discount} must be in [0, 1]")
         if abs(self.initial.sum() - 1.0) > tol:
             raise ModelError(f"initial belief sums to {self.initial.sum():.9g}, not 1")
         for a, t in enumerate(self.transitions):
@@ -160,6 +162,8 @@ class Model:
                     f"({self.x_names[s // self.n_y]}, {self.y_names[s % self.n_y]}): "
                     f"transition row sums to {rows[s]:.9g}, not 1")
         if self.obs is not None:
+            if np.any(self.obs < 0):
+                raise ModelError("negative observation probability")
             sums = self.obs.sum(axis=3)
             bad = np.argwhere(np.abs(sums - 1.0) > tol)
             if len(bad):
@@ -167,3 +171,10 @@ class Model:
                 raise ModelError(
                     f"action {self.action_names[a]}, state ({self.x_names[x]}, {self.y_names[y]}): "
                     f"observation row sums to {sums[a, x, y]:.9g}, not 1")
+
+    def check_solvable(self, solver: str) -> None:
+        """SARSOP (APPL's and ours) needs a discount below 1: refuse before any work."""
+        if not self.discount < 1.0:
+            raise ModelError(f"{self.meta.get('source', self.name)}: discount {self.discount:g}: {solver} "
+                             "needs a discount below 1 (a discount of 1 is a finite-horizon problem, "
+                             "which pomdp-solve solves with -horizon N)")

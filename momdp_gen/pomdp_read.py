@@ -9,10 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
+from . import sums
 from .errors import ParseError
 from .model import Model, Transition, Var
 
-TOL = 1e-5  # Cassandra's own tolerance
+TOL = sums.CASSANDRA
 TOKEN = re.compile(r":|[^\s:]+")
 KEYWORDS = {"discount", "values", "states", "actions", "observations", "start", "T", "O", "R"}
 NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*$")
@@ -73,15 +74,19 @@ class _Reader:
         bad = np.flatnonzero(~np.isfinite(vals))
         if len(bad):
             raise self.err(first + int(bad[0]), f"{rows[bad[0]][-1]!r} is not a finite number")
-        return cell, vals, first + len(rows) - 1, "full"
+        if kind != "R" and (vals < 0).any():
+            k = int(np.argmax(vals < 0))
+            raise self.err(first + k, f"{kind}: probability {rows[k][-1]} is negative")
+        return cell, vals, first + np.arange(len(rows)), "full"
 
     def read(self) -> Model:
         try:
-            text = self.path.read_text(encoding="utf-8", errors="replace")
+            text = self.path.read_text(encoding="utf-8-sig", errors="replace")
         except OSError as e:
             raise ParseError(self.path, None, f"cannot read: {e.strerror}") from None
         if text.lstrip().startswith("<?xml"):
             raise self.err(1, "this is an XML (POMDPX) file, not a Cassandra .pomdp file")
+        self.text_lines = text.splitlines() or [""]
         self.toks = self.tokens(text)
         self.i = 0
         self.discount = None
@@ -107,7 +112,7 @@ class _Reader:
                 continue
             self.expect(":", ln)
             if tok == "discount":
-                self.discount = self.number(ln, "discount")
+                self.discount, self.discount_line = self.number(ln, "discount"), ln
             elif tok == "values":
                 v, _ = self.next(ln)
                 if v not in ("reward", "cost"):
@@ -121,9 +126,10 @@ class _Reader:
                 {"T": t_cells, "O": o_cells, "R": r_cells}[tok].append(self.read_function(tok, ln))
         if self.discount is None:
             raise self.err(1, "no 'discount:' line")
-        if not 0 <= self.discount < 1:
-            raise self.err(1, f"discount {self.discount} must be in [0, 1)")
-        self.need_preamble(len(text.splitlines()))
+        if not 0 <= self.discount <= 1:
+            raise self.err(self.discount_line, f"discount {self.discount:g} must be in [0, 1] "
+                                               "(1 is a finite-horizon problem, as pomdp-solve solves it)")
+        self.need_preamble(len(self.text_lines))
         return self.build(t_cells, o_cells, r_cells)
 
     # --- tokens ---------------------------------------------------------------
@@ -182,7 +188,8 @@ class _Reader:
             if getattr(self, attr) is None:
                 raise self.err(ln, f"'{what}:' must come before the first T, O or R line")
 
-    def numbers(self, ln):
+    def numbers(self, ln, probabilities=None):
+        """The numbers that follow; `probabilities` (T, O, start) refuses a negative one."""
         vals = []
         while True:
             tok, l2 = self.peek()
@@ -191,6 +198,8 @@ class _Reader:
             v = float(tok)
             if not math.isfinite(v):
                 raise self.err(l2, f"{tok!r} is not a finite number")
+            if v < 0 and probabilities:
+                raise self.err(l2, f"{probabilities}: probability {tok} is negative")
             vals.append(v)
             self.i += 1
         return vals
@@ -246,7 +255,7 @@ class _Reader:
             self.i += 1
             self.start = np.full(n, 1.0 / n)
             return
-        vals = self.numbers(ln)
+        vals = self.numbers(ln, "start")
         if len(vals) == 1 and n != 1 and tok.isdigit():
             self.start = np.eye(n)[int(tok)]
             return
@@ -257,8 +266,7 @@ class _Reader:
         if len(vals) != n:
             raise self.err(ln, f"start: {len(vals)} probabilities, expected {n}")
         start = np.array(vals)
-        if np.any(start < 0) or abs(start.sum() - 1) > TOL:
-            raise self.err(ln, f"start: probabilities sum to {start.sum():.9g}, not 1")
+        sums.check(self.path, [start.sum()], TOL, lambda k: ln, lambda k: "the start vector", "start")
         self.start = start
 
     # --- T, O, R ------------------------------------------------------------------
@@ -277,7 +285,7 @@ class _Reader:
         given = len(sets)
         if given == len(slots_names) and all(len(st) == 1 for st in sets):
             # one cell and one number (`T: a : s : s' p`), the bulk of large files: no arrays
-            vals = self.numbers(ln)
+            vals = self.numbers(ln, kind if kind != "R" else None)
             if len(vals) != 1:
                 raise self.err(ln, f"{kind}: {len(vals)} numbers, expected 1")
             cell = 0
@@ -309,7 +317,7 @@ class _Reader:
             else:
                 table = np.full(int(np.prod(shape)), 1.0 / shape[-1])
         else:
-            vals = self.numbers(ln)
+            vals = self.numbers(ln, kind if kind != "R" else None)
             need = int(np.prod(shape)) if shape else 1
             if len(vals) != need:
                 raise self.err(ln, f"{kind}: {len(vals)} numbers, expected {need}")
@@ -331,18 +339,12 @@ class _Reader:
         S, A, O = len(self.states), len(self.actions), len(self.obs)
         T = self.last_wins(t_cells)
         if T is None:
-            raise self.err(1, "no T: statement")
-        cell, p = T
-        if np.any(p < 0):
-            raise self.err(1, "a transition probability is negative")
+            raise self.err(len(self.text_lines), "no T: statement")
+        cell, p, lines = T
         a, rest = np.divmod(cell, S * S)
         s, s2 = np.divmod(rest, S)
-        sums = np.bincount(a * S + s, weights=p, minlength=A * S)
-        bad = np.flatnonzero(np.abs(sums - 1) > TOL)
-        if len(bad):
-            k = int(bad[0])
-            raise self.err(self.line_of(t_cells), f"T: row for action {self.actions[k // S]}, state "
-                                                  f"{self.states[k % S]} sums to {sums[k]:.9g}, not 1")
+        self.check_rows("T", a * S + s, p, lines, A * S, t_cells,
+                        lambda k: f"row for action {self.actions[k // S]}, state {self.states[k % S]}")
         transitions = []
         for ai in range(A):
             sel = (a == ai) & (p != 0)
@@ -350,16 +352,12 @@ class _Reader:
             transitions.append(Transition.from_arrays(z, s[sel], z, s2[sel], p[sel], S, 1))
         Ocells = self.last_wins(o_cells)
         if Ocells is None:
-            raise self.err(1, "no O: statement")
+            raise self.err(len(self.text_lines), "no O: statement")
         obs = np.zeros(A * S * O)
         obs[Ocells[0]] = Ocells[1]
+        self.check_rows("O", Ocells[0] // O, Ocells[1], Ocells[2], A * S, o_cells,
+                        lambda k: f"row for action {self.actions[k // S]}, next state {self.states[k % S]}")
         obs = obs.reshape(A, 1, S, O)
-        sums = obs.sum(axis=3)
-        bad = np.argwhere(np.abs(sums - 1) > TOL)
-        if len(bad):
-            ai, _, si = (int(v) for v in bad[0])
-            raise self.err(self.line_of(o_cells), f"O: row for action {self.actions[ai]}, state "
-                                                  f"{self.states[si]} sums to {sums[ai, 0, si]:.9g}, not 1")
         reward = self.rewards(r_cells, transitions, obs, S, A, O)
         if self.cost:
             reward = -reward
@@ -371,28 +369,36 @@ class _Reader:
                      reward=reward.reshape(A, 1, S), obs=obs, name=self.path.stem,
                      meta={"source": str(self.path)})
 
-    @staticmethod
-    def line_of(cells):
-        return cells[-1][2] if cells else None
+    def check_rows(self, kind, row, p, lines, n_rows, cells, describe):
+        """Each row's sum, refused or warned about at the line of the last statement that
+        wrote into it (of the last statement of its kind, for a row nothing wrote)."""
+        def line_of(k):
+            mine = lines[row == k]
+            return int(mine.max()) if len(mine) else int(np.max(cells[-1][2]))
+        sums.check(self.path, np.bincount(row, weights=p, minlength=n_rows), TOL, line_of, describe, kind)
 
     @staticmethod
-    def stacked(cells):
-        """(index, value, statement number) arrays of all cells, in statement order."""
-        parts_i, parts_v, parts_k, run_i, run_v, run_k = [], [], [], [], [], []
+    def stacked(cells, with_lines=False):
+        """(index, value, statement number[, line]) arrays of all cells, in statement order."""
+        parts_i, parts_v, parts_k, parts_l, run_i, run_v, run_k, run_l = [], [], [], [], [], [], [], []
         for k, c in enumerate(cells):  # single cells are gathered in runs
             if c[3] == "one":
                 run_i.append(c[0])
                 run_v.append(c[1])
                 run_k.append(k)
+                run_l.append(c[2])
                 continue
             parts_i.append(c[0])
             parts_v.append(np.asarray(c[1], dtype=float))
             parts_k.append(np.full(len(c[0]), k))
+            parts_l.append(np.broadcast_to(np.asarray(c[2], dtype=np.int64), (len(c[0]),)))
         # the runs go after the arrays; order within each index is restored by the numbers
         parts_i.append(np.array(run_i, dtype=np.int64))
         parts_v.append(np.array(run_v, dtype=float))
         parts_k.append(np.array(run_k, dtype=np.int64))
-        return np.concatenate(parts_i), np.concatenate(parts_v), np.concatenate(parts_k)
+        parts_l.append(np.array(run_l, dtype=np.int64))
+        out = np.concatenate(parts_i), np.concatenate(parts_v), np.concatenate(parts_k)
+        return out + (np.concatenate(parts_l),) if with_lines else out
 
     @staticmethod
     def last_of(idx, val, when):
@@ -404,10 +410,13 @@ class _Reader:
         return idx[keep], val[keep], when[keep]
 
     def last_wins(self, cells):
+        """(index, value, line) of each cell's last statement; None without statements."""
         if not cells:
             return None
-        idx, val, _ = self.last_of(*self.stacked(cells))
-        return idx, val
+        idx, val, when, lines = self.stacked(cells, with_lines=True)
+        last = np.lexsort((when, idx))
+        keep = last[np.r_[idx[last][1:] != idx[last][:-1], True]] if len(idx) else last
+        return idx[keep], val[keep], lines[keep]
 
     def rewards(self, r_cells, transitions, obs, S, A, O):
         """Expected R(a, s) = sum over s', o of T O R(a, s, s', o), where each cell's R

@@ -4,6 +4,7 @@ only), so large generated models read without dense blow-up."""
 from __future__ import annotations
 
 import bisect
+import re
 import warnings
 from dataclasses import dataclass
 from functools import cached_property
@@ -12,10 +13,11 @@ from pathlib import Path
 import numpy as np
 from lxml import etree
 
+from . import sums as sums_
 from .errors import ParseError
 from .model import Model, Transition, Var
 
-TOL = 1e-6
+BOM = b"\xef\xbb\xbf"
 FACTOR_CELLS = 5e6  # largest dense P(v' | a[, x], v) kept for the writer
 
 
@@ -135,9 +137,7 @@ class _Reader:
             raw = self.path.read_bytes()
         except OSError as e:
             raise ParseError(self.path, None, f"cannot read: {e.strerror}") from None
-        if not raw.lstrip(b"\xef\xbb\xbf").startswith(b"<?xml"):
-            raise self.err(1, "the first line must be the XML declaration '<?xml ...?>' "
-                              "(APPL reads anything else as a Cassandra .pomdp file)")
+        raw = self.appl_caveats(raw)
         try:
             root = etree.fromstring(raw, etree.XMLParser(huge_tree=True, remove_comments=True))
         except etree.XMLSyntaxError as e:
@@ -151,14 +151,34 @@ class _Reader:
             discount = float(disc.text)
         except (TypeError, ValueError):
             raise self.err(disc.sourceline, f"discount {disc.text!r} is not a number") from None
-        if not 0 <= discount < 1:
-            raise self.err(disc.sourceline, f"discount {discount} must be in [0, 1) (APPL aborts on 1)")
+        if not 0 <= discount <= 1:
+            raise self.err(disc.sourceline, f"discount {discount:g} must be in [0, 1] (1 is a finite-horizon "
+                                            "problem; SARSOP, APPL's and ours, needs less than 1)")
         self.read_variables(root)
         init = self.section(root, "InitialStateBelief", "CondProb", required=True)
         trans = self.section(root, "StateTransitionFunction", "CondProb", required=True)
         obsf = self.section(root, "ObsFunction", "CondProb", required=bool(self.obs))
         rewf = self.section(root, "RewardFunction", "Func", required=False)
         return self.build(root, discount, init, trans, obsf, rewf)
+
+    def appl_caveats(self, raw: bytes) -> bytes:
+        """A byte-order mark, or no XML declaration at the very start, is fine here but
+        not in APPL, which reads such a file as a Cassandra .pomdp: say so, and hand
+        lxml the document with the line numbers kept."""
+        if raw.startswith(BOM):
+            raw = raw[len(BOM):]
+            warnings.warn(PomdpxWarning(
+                f"{self.path}:1: a UTF-8 byte-order mark: APPL's pomdpsol would not read this file as "
+                "POMDPX (`momdp-gen convert` writes one it reads)"), stacklevel=3)
+        if not raw.startswith(b"<?xml"):
+            decl = re.search(rb"<\?xml[^>]*\?>", raw[:4096])
+            if decl and not raw[:decl.start()].strip():  # blanks first: blank the declaration out
+                raw = raw[:decl.start()] + b" " * (decl.end() - decl.start()) + raw[decl.end():]
+            warnings.warn(PomdpxWarning(
+                f"{self.path}:1: the first line is not the XML declaration '<?xml ...?>': APPL's pomdpsol "
+                "would read this file as a Cassandra .pomdp (`momdp-gen convert` writes one it reads)"),
+                stacklevel=3)
+        return raw
 
     # --- variables ------------------------------------------------------------
     def read_variables(self, root):
@@ -376,11 +396,15 @@ class _Reader:
         if len(missing):
             raise self.err(t.line, f"{what} of {t.var}: missing entries for parents "
                                    f"({self.describe(t, int(missing[0]))})")
-        bad = np.flatnonzero(np.abs(sums - 1.0) > TOL)
-        if len(bad):
-            k = int(bad[0])
-            raise self.err(t.line, f"{what} of {t.var}: row ({self.describe(t, k)}) sums to "
-                                   f"{sums[k]:.9g}, not 1")
+        if what == "initial belief":  # APPL refuses an initial belief further off
+            tol, note = sums_.POMDPX_INITIAL, ""
+        else:
+            tol = sums_.POMDPX_ROWS
+            dev = np.abs(sums - 1.0)
+            note = (" (APPL warns about rows off by more than 1e-6 and solves them as written)"
+                    if np.any((dev > 1e-6) & (dev <= tol)) else "")
+        sums_.check(self.path, sums, tol, lambda k: t.line, lambda k: f"row ({self.describe(t, k)})",
+                    f"{what} of {t.var}", note)
 
     def describe(self, t: _Table, key: int) -> str:
         parts = []

@@ -8,11 +8,13 @@ Otherwise the hidden part is written as one variable from the joint transition.
 """
 from __future__ import annotations
 
+import warnings
 from collections import defaultdict
 
 import numpy as np
 from lxml import etree
 
+from . import sums
 from .atomic import write_bytes
 from .errors import ModelError
 from .model import Model, Var, joint_names
@@ -110,10 +112,23 @@ class _Writer:
 
     # sections --------------------------------------------------------------
     def initial(self, parent):
+        """As written when it sums to 1 within APPL's POMDPX tolerance (1e-6); otherwise
+        (a .pomdp start off by up to 1e-5) divided by its sum, the smallest change APPL
+        accepts, which moves values at the start belief by the same relative amount."""
         m = self.m
-        px = m.initial.sum(axis=1)
-        py = m.initial.sum(axis=0)
-        if not np.allclose(m.initial, np.outer(px, py), atol=1e-12):
+        init, total = m.initial, float(m.initial.sum())
+        if abs(total - 1) > sums.POMDPX_INITIAL:
+            init = init / total
+            warnings.warn(sums.SumWarning(
+                f"{m.meta.get('source', m.name)}: the start belief sums to {total:.9g}, and APPL's POMDPX "
+                f"reader refuses an initial belief off 1 by more than {sums.POMDPX_INITIAL:g}: written "
+                f"divided by its sum (values at the start belief change by {abs(1 - 1 / total):.1g} "
+                "relative); every other number is written as read"), stacklevel=3)
+        px = init.sum(axis=1)
+        py = init.sum(axis=0)
+        if self.x_var:
+            py = py / py.sum()
+        if not np.allclose(init, np.outer(px, py), atol=1e-12):
             raise ModelError("the initial belief is not a product over x and y: POMDPX cannot hold it")
         if self.x_var:
             param = self.cond(parent, "CondProb", self.prev(self.x_var), None)
@@ -182,9 +197,12 @@ class _Writer:
         if xnames:
             self.entry(param, ["*", "*", "*", "-", "-"], "identity")
         for a, t in enumerate(m.transitions):
-            px = np.zeros((m.n_x, m.n_y, m.n_x))
-            np.add.at(px, (t.x, t.y, t.x2), t.p)
-            cond = t.p / px[t.x, t.y, t.x2]
+            if xnames:
+                px = np.zeros((m.n_x, m.n_y, m.n_x))
+                np.add.at(px, (t.x, t.y, t.x2), t.p)
+                cond = t.p / px[t.x, t.y, t.x2]
+            else:  # a flat model: its rows exactly as read (not renormalised)
+                cond = t.p
             diagonal = set()
             for i in range(len(t.p)):
                 head = [actions[a]] + ([xnames[t.x[i]], xnames[t.x2[i]]] if xnames else [])

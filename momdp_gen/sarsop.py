@@ -150,6 +150,7 @@ def _row(t, trials, backups, lb, ub, n_alpha, n_bel) -> str:
 class Sarsop:
     def __init__(self, model: Model, precision: float = 1e-3, timeout: float | None = None,
                  progress=None, seed: int = 0, max_depth: int = 500):
+        model.check_solvable("the embedded SARSOP solver")
         self.m = model
         self.g = model.discount
         self.eps = precision

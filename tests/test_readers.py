@@ -1,3 +1,4 @@
+import re
 import subprocess
 import sys
 import warnings
@@ -98,6 +99,8 @@ def test_broken_file_rejected_with_specific_message(name, message):
     text = str(err.value)
     assert message in text
     assert "\n" not in text and name in text
+    if "unknown model format" not in text:  # every refusal of a file's content names its line
+        assert re.search(re.escape(name) + r":\d+: ", text), text
 
 
 def test_validate_cli_exit_status_and_line(tmp_path):
