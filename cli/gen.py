@@ -163,10 +163,9 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
 def graph(model, policy, fmt, max_depth, min_prob, lookahead, output):
     """The policy graph from the initial belief, every observation edge kept."""
     from momdp_gen import graph as gr
-    from momdp_gen import policy as pol
+    from momdp_gen import policy_import
     m = io.load_model(model)
-    p = pol.read(policy)
-    p.check_against(m, policy)
+    p = policy_import.load(policy, m).policy
     fmt = fmt or {".json": "json", ".graphml": "graphml", ".svg": "svg", ".png": "png"}.get(
         Path(output).suffix, "dot")
     g = gr.build(m, p, max_depth, min_prob, lookahead)
@@ -189,18 +188,45 @@ def audit(model, policy, max_depth, other, as_json):
     import json as js
 
     from momdp_gen import audit as au
-    from momdp_gen import policy as pol
+    from momdp_gen import policy_import
     m = io.load_model(model)
-    p = pol.read(policy)
-    p.check_against(m, policy)
-    q = None
-    if other:
-        q = pol.read(other)
-        q.check_against(m, other)
-    report = au.audit(m, p, max_depth, q)
+    imp = policy_import.load(policy, m)
+    q = policy_import.load(other, m).policy if other else None
+    report = au.audit(m, imp.policy, max_depth, q)
+    report["policy_format"] = imp.kind
+    if imp.solver_bounds:
+        report["solver_bounds"] = {"lower": imp.solver_bounds[0], "upper": imp.solver_bounds[1],
+                                   "from": imp.bounds_from}
     click.echo(js.dumps(report, indent=1) if as_json else au.to_text(m, report), nl=not as_json)
     if not report["ok"]:
         sys.exit(1)
+
+
+@main.command("import-policy")
+@click.argument("model")
+@click.argument("policy", type=click.Path())
+@click.option("-o", "--output", required=True, type=click.Path(), help="APPL .policy to write.")
+@friendly
+def import_policy(model, policy, output):
+    """A pomdp-solve .alpha or .pg, or a ZMDP policy, as APPL's .policy for MODEL."""
+    import numpy as np
+
+    from momdp_gen import policy as pol
+    from momdp_gen import policy_import
+    m = io.load_model(model)
+    imp = policy_import.load(policy, m)
+    p = imp.for_appl(m)
+    pol.write(p, output)
+    b0 = m.initial.sum(axis=1)
+    value = sum(b0[x] * p.value(x, m.initial[x] / b0[x]) for x in np.flatnonzero(b0 > 0))
+    notes = []
+    if imp.controller is not None:
+        notes.append(f"the controller's vectors ({imp.vectors_from}); APPL's argmax over them may act "
+                     "better than the controller")
+    if imp.flat_mask is not None:
+        notes.append("planes' missing entries filled with the worst value (min R / (1 - discount))")
+    click.echo(f"{output}: APPL .policy from {imp.kind}, {len(p.actions)} vectors over {m.n_x} observable "
+               f"states, value {value:.6g} at the initial belief" + "".join(f"; {n}" for n in notes))
 
 
 @main.command()

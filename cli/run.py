@@ -9,17 +9,16 @@ import click
 import numpy as np
 
 from momdp_gen import io
-from momdp_gen import policy as pol
 from momdp_gen.errors import MomdpError
 
 from .common import Commands, friendly
 
 
 def _load(model_path, policy_path):
+    """The model and its policy: APPL's, pomdp-solve's .alpha or .pg, or ZMDP's."""
+    from momdp_gen import policy_import
     m = io.load_model(model_path)
-    p = pol.read(policy_path)
-    p.check_against(m, policy_path)
-    return m, p
+    return m, policy_import.load(policy_path, m).policy
 
 
 def _table_only(m, what):

@@ -53,9 +53,15 @@ def audit(model, policy, max_depth: int = 60, other=None) -> dict:
               "vectors_used": len(used), "value_bound": float(sum(
                   model.initial[x].sum() * policy.value(x, model.initial[x] / model.initial[x].sum())
                   for x in np.flatnonzero(model.initial.sum(axis=1) > 0)))}
-    fsc = gr.controller(model, policy, g, dyn)
-    report["controller_nodes"] = fsc["nodes"]
-    report["controller_value"] = fsc["value"]
+    if policy.controller is not None:  # a .pg: the controller itself, evaluated exactly
+        from .controller import summary
+        report["controller"] = summary(model, policy.controller)
+        report["controller_nodes"] = report["controller"]["controller_nodes"]
+        report["controller_value"] = report["controller"]["controller_value"]
+    else:  # the controller of the vectors used (graph nodes merged by vector)
+        fsc = gr.controller(model, policy, g, dyn)
+        report["controller_nodes"] = fsc["nodes"]
+        report["controller_value"] = fsc["value"]
     if model.meta.get("kind") == "table":
         report["human_types"] = human_types(model, g, max_depth)
     if other is not None:
@@ -117,12 +123,30 @@ def _value(v) -> str:
     return "undefined (no finite limit at discount 1)" if v is None else f"{v:.6g}"
 
 
+def _controller_line(report) -> str:
+    c = report.get("controller")
+    if c is None:
+        return (f"finite-state controller: {report['controller_nodes']} nodes (one per vector used), "
+                f"value by policy evaluation {_value(report['controller_value'])}")
+    line = (f"finite-state controller (the policy file's own): {c['controller_nodes']} nodes, "
+            f"{c['reachable_nodes']} reachable from node {c['start_node']}; value by policy evaluation "
+            f"{_value(c['controller_value'])}, its vectors' bound {c['value_bound']:.6g} "
+            f"(vectors: {c['vectors_from']})")
+    if c["missing_successor_probability"]:
+        line += (f"; it meets an observation it has no successor for with discounted probability "
+                 f"{c['missing_successor_probability']:.3g} (counted as 0)")
+    return line
+
+
 def to_text(model, report) -> str:
-    lines = [f"policy graph: {report['nodes']} nodes, {report['edges']} edges",
+    lines = ([f"policy: {report['policy_format']}"] if report.get("policy_format", "appl") != "appl" else []) + [
+             f"policy graph: {report['nodes']} nodes, {report['edges']} edges",
              f"vectors: {report['vectors']} ({report['vectors_used']} used by reachable nodes)",
-             f"value bound at the initial belief: {report['value_bound']:.6g}",
-             f"finite-state controller: {report['controller_nodes']} nodes (one per vector used), "
-             f"value by policy evaluation {_value(report['controller_value'])}",
+             f"value bound at the initial belief: {report['value_bound']:.6g}" + (
+                 f" (the solver's own bounds: [{report['solver_bounds']['lower']:.6g}, "
+                 f"{report['solver_bounds']['upper']:.6g}], from {report['solver_bounds']['from']})"
+                 if report.get("solver_bounds") else ""),
+             _controller_line(report),
              "actions at reachable nodes: " + ", ".join(f"{a} {n}" for a, n in sorted(report["actions"].items())),
              ("nodes that cannot reach a terminal state: not checked (the model has no absorbing state)"
               if report["nodes_not_reaching_terminal"] is None else

@@ -16,6 +16,7 @@ class Executor:
         """`dyn`: the model's successor branches, when the caller already has them."""
         policy.check_against(model)
         self.m, self.policy, self.lookahead = model, policy, lookahead
+        self.ctrl = policy.controller  # a finite-state controller (a .pg) chooses by its node
         self.dyn = dyn or Dynamics(model)
         self.reset()
 
@@ -34,9 +35,19 @@ class Executor:
         self.b = b.copy()
         self.last_action = None
         self.surprise = False
+        if self.ctrl is not None:
+            self.node = self.ctrl.start if x is None and belief is None else self.ctrl.reenter(self.m, self.x, self.b)
+        else:
+            self.node = None
+        self.reentered = 0  # times a controller had no successor for what was seen
 
     def act(self) -> int:
-        a = self._lookahead() if self.lookahead else self.policy.action(self.x, self.b)
+        if self.lookahead:
+            a = self._lookahead()
+        elif self.node is not None:
+            a = int(self.ctrl.actions[self.node])
+        else:
+            a = self.policy.action(self.x, self.b)
         self.last_action = a
         return a
 
@@ -75,5 +86,16 @@ class Executor:
         self.surprise = p <= 0
         if not self.surprise:
             self.b = bu / p
+        self.node = self.next_node(self.node, int(next_x), obs, self.b)
         self.x = int(next_x)
         return p
+
+    def next_node(self, node, next_x: int, obs: int, belief):
+        """A controller's node after (next x, observation); None without a controller."""
+        if node is None:
+            return None
+        nxt = int(self.ctrl.succ[node, next_x * self.m.n_o + obs])
+        if nxt < 0:
+            self.reentered += 1
+            nxt = self.ctrl.reenter(self.m, next_x, belief)
+        return nxt

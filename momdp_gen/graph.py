@@ -19,19 +19,21 @@ def build(model, policy, max_depth: int = 50, min_prob: float = 0.0, lookahead: 
     g = nx.MultiDiGraph()
     keys = {}
 
-    def node_for(x, b):
-        key = (x, tuple(np.round(b / tol).astype(np.int64)))
+    def node_for(x, b, node):
+        """`node`: a controller's (a .pg's) node, part of what a graph node is; else None."""
+        key = (x, node, tuple(np.round(b / tol).astype(np.int64)))
         if key not in keys:
             keys[key] = len(keys)
-            ex.x, ex.b = x, b
+            ex.x, ex.b, ex.node = x, b, node
             a = ex.act()
-            g.add_node(keys[key], x=x, belief=b, action=a, depth=None)
+            g.add_node(keys[key], x=x, belief=b, action=a, depth=None, node=node)
         return keys[key], key
 
     roots = []
     px = model.initial.sum(axis=1)
     for x in np.flatnonzero(px > 0):
-        nid, _ = node_for(int(x), model.initial[x] / px[x])
+        b0 = model.initial[x] / px[x]
+        nid, _ = node_for(int(x), b0, None if ex.ctrl is None else ex.ctrl.start)  # x unseen yet
         g.nodes[nid]["depth"] = 0
         roots.append(nid)
     g.graph["roots"] = roots
@@ -46,7 +48,7 @@ def build(model, policy, max_depth: int = 50, min_prob: float = 0.0, lookahead: 
                 p = float(bu.sum())
                 if p <= 0 or p < min_prob:
                     continue
-                cid, _ = node_for(br.x2, bu / p)
+                cid, _ = node_for(br.x2, bu / p, ex.next_node(data["node"], br.x2, br.o, bu / p))
                 g.add_edge(nid, cid, next_x=br.x2, obs=br.o, probability=p)
                 if g.nodes[cid]["depth"] is None:
                     g.nodes[cid]["depth"] = depth + 1
@@ -63,7 +65,9 @@ def _belief(model, b):
 def to_json(model, g) -> str:
     nodes = [{"id": n, "x": model.x_names[d["x"]] if model.x_vars else None,
               "action": model.action_names[d["action"]], "belief": _belief(model, d["belief"]),
-              "depth": d["depth"], "root": n in g.graph["roots"]} for n, d in sorted(g.nodes(data=True))]
+              "depth": d["depth"], "root": n in g.graph["roots"],
+              **({} if d.get("node") is None else {"controller_node": d["node"]})}
+             for n, d in sorted(g.nodes(data=True))]
     edges = [{"source": u, "target": v, "next_x": model.x_names[d["next_x"]] if model.x_vars else None,
               "observation": model.obs_names[d["obs"]] if model.obs_vars else None,
               "probability": round(d["probability"], 12)} for u, v, d in g.edges(data=True)]
@@ -89,6 +93,8 @@ def label(model, d) -> str:
         j = int(np.argmax(d["belief"]))
         parts.append(f"Y {model.y_names[j]} {d['belief'][j]:.2f}")
         parts.append(f"A {model.action_names[d['action']]}")
+    if d.get("node") is not None:
+        parts.append(f"controller node {d['node']}")
     return "\\l".join(p.replace('"', "'") for p in parts) + "\\l"
 
 

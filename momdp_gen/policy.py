@@ -14,16 +14,24 @@ from .numtext import fmt
 
 @dataclass
 class Policy:
-    """Alpha vectors: `vectors` (N, nY), `actions` (N,), `obs_values` (N,) = the x index."""
+    """Alpha vectors: `vectors` (N, nY), `actions` (N,), `obs_values` (N,) = the x index.
+    `support` (N, nY), for ZMDP's planes: a vector is a candidate only at beliefs whose
+    support lies within its entries (None: every vector everywhere, as APPL's).
+    `controller`, for pomdp-solve's `.pg`: the actions come from it (policy_import.Controller),
+    the vectors bound its value."""
 
     vectors: np.ndarray
     actions: np.ndarray
     obs_values: np.ndarray
     n_x: int
     model_name: str = "model"
+    support: np.ndarray | None = None
+    controller: object | None = None
 
     def __post_init__(self):
         order = np.argsort(self.obs_values, kind="stable")
+        if self.support is not None:
+            self.support = np.asarray(self.support, dtype=bool)[order]
         self.vectors = np.ascontiguousarray(self.vectors[order], dtype=np.float64)
         self.actions = np.asarray(self.actions, dtype=np.int64)[order]
         self.obs_values = np.asarray(self.obs_values, dtype=np.int64)[order]
@@ -41,7 +49,13 @@ class Policy:
         sl = self.pool(x)
         if sl.start == sl.stop:
             raise ValueError(f"the policy has no vector for observable state {x}")
-        vals = self.vectors[sl] @ np.asarray(belief)
+        belief = np.asarray(belief)
+        vals = self.vectors[sl] @ belief
+        if self.support is not None:
+            outside = (self.support[sl] == 0) & (belief > 0)
+            vals = np.where(outside.any(axis=1), -np.inf, vals)
+            if not np.isfinite(vals).any():
+                raise ValueError(f"no plane of the policy applies at this belief (observable state {x})")
         k = int(np.argmax(vals))
         return sl.start + k, float(vals[k])
 

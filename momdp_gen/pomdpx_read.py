@@ -486,7 +486,7 @@ class _Reader:
         obs = None
         if self.obs:
             obs = self.observations(obsf, order, n_x, n_y, n_a)
-        reward = self.reward(rewf, order, n_x, n_y, n_a)
+        reward = self.reward(rewf, order, n_x, n_y, n_a, transitions)
 
         def mk(v):
             return Var(_stem(v.prev, v.curr), v.values, v.prev, v.curr)
@@ -530,7 +530,10 @@ class _Reader:
         np.add.at(out, (rows.base, o), rows.prob)
         return out.reshape(n_a, n_x, n_y, n_o)
 
-    def reward(self, rewf, order, n_x, n_y, n_a):
+    def reward(self, rewf, order, n_x, n_y, n_a, transitions):
+        """R(a, x, y), summed over the reward variables. A table with current-slice parents,
+        R(s, a, s'), is taken in expectation over the next state, as APPL does:
+        R(a, x, y) = sum over (x', y') of T(x', y' | x, y, a) R(s, a, s')."""
         rows = _Rows([(v.prev, v.size) for v in self.actions + order])
         total = np.zeros(n_a * n_x * n_y)
         seen = set()
@@ -539,20 +542,40 @@ class _Reader:
             if v.kind != "reward":
                 raise self.err(t.line, f"RewardFunction is over {t.var}, which is not a RewardVar")
             for p in t.parents:
-                pv = self.vars[p]
-                if pv.kind == "state" and p == pv.curr:
-                    raise self.err(t.line, f"reward depends on {p} of the current slice: not supported")
-                if pv.kind == "obs":
-                    raise self.err(t.line, f"reward depends on the observation {p}: not supported")
-            key = rows.key(t)
+                if self.vars[p].kind == "obs":
+                    raise self.err(t.line, f"reward depends on the observation {p}: not supported "
+                                           "(APPL rejects it too)")
             full = np.zeros(int(np.prod(t.sizes)) if t.sizes else 1)
             full[t.keys] = t.vals
-            total += full[key]
+            if any(self.vars[p].kind == "state" and p == self.vars[p].curr for p in t.parents):
+                total += self.expected_reward(t, full, order, n_x, n_y, n_a, transitions)
+            else:
+                total += full[rows.key(t)]
             seen.add(t.var)
         for v in self.rewards:
             if v.prev not in seen:
                 raise self.err(v.line, f"no reward function for {v.prev}")
         return total.reshape(n_a, n_x, n_y)
+
+    def expected_reward(self, t, full, order, n_x, n_y, n_a, transitions):
+        """sum over the successors of T * R(parents) for a table with current-slice parents."""
+        out = np.zeros(n_a * n_x * n_y)
+        xs, ys = [v for v in order if v.observed], [v for v in order if not v.observed]
+        for a, tr in enumerate(transitions):
+            cols = {}
+            rest = a
+            for v in reversed(self.actions):
+                rest, cols[v.prev] = divmod(rest, v.size)
+            for slice_, (xi, yi) in (("prev", (tr.x, tr.y)), ("curr", (tr.x2, tr.y2))):
+                for group, idx in ((xs, xi), (ys, yi)):
+                    rest = idx
+                    for v in reversed(group):
+                        rest, cols[getattr(v, slice_)] = np.divmod(rest, v.size)
+            key = np.zeros(len(tr.p), dtype=np.int64)
+            for p, size in zip(t.parents, t.sizes):
+                key = key * size + cols[p]
+            np.add.at(out, (a * n_x + tr.x) * n_y + tr.y, tr.p * full[key])
+        return out
 
     def restore_table(self, root, model):
         """A file momdp-gen generated carries its configuration: restore the table meta."""

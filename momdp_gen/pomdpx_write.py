@@ -126,9 +126,7 @@ class _Writer:
                 "relative); every other number is written as read"), stacklevel=3)
         px = init.sum(axis=1)
         py = init.sum(axis=0)
-        if self.x_var:
-            py = py / py.sum()
-        if not np.allclose(init, np.outer(px, py), atol=1e-12):
+        if self.x_var and not np.allclose(init, np.outer(px, py), atol=1e-12):
             raise ModelError("the initial belief is not a product over x and y: POMDPX cannot hold it")
         if self.x_var:
             param = self.cond(parent, "CondProb", self.prev(self.x_var), None)

@@ -196,3 +196,63 @@ def test_convert_says_when_it_normalises_a_start_vector(tmp_path):
 @needs_appl
 def test_appl_bounds_of_a_normalised_start_within_2e5(tmp_path):
     test_appl_reads_the_pomdpx_conversion_with_the_same_initial_bounds(tmp_path, START_OFF)
+
+
+def tiger_with_next_state_reward(tmp_path, parents, entries):
+    """Tiger.pomdpx plus a second reward variable over current-slice parents."""
+    text = (APPL_MODELS / "Tiger.pomdpx").read_text()
+    text = text.replace('<RewardVar vname="reward_agent"/>',
+                        '<RewardVar vname="reward_agent"/>\n<RewardVar vname="moved"/>')
+    func = (f"<Func><Var>moved</Var><Parent>{parents}</Parent><Parameter type=\"TBL\">"
+            + "".join(f"<Entry><Instance>{i}</Instance><ValueTable>{v}</ValueTable></Entry>" for i, v in entries)
+            + "</Parameter></Func>\n</RewardFunction>")
+    f = tmp_path / "t.pomdpx"
+    f.write_text(text.replace("</RewardFunction>", func))
+    return f
+
+
+def test_pomdpx_reward_on_the_next_state_is_its_expectation(tmp_path):
+    """R(s, a, s') = 8 when the tiger moves, -2 when it stays at the right: after
+    listening (identity) it never moves; after opening (uniform) it moves half the time."""
+    f = tiger_with_next_state_reward(tmp_path, "action_agent state_0 state_1", [
+        ("* tiger-left tiger-right", 8), ("* tiger-right tiger-left", 8), ("* tiger-right tiger-right", -2)])
+    m = io.load_model(f)
+    base = io.load_model(APPL_MODELS / "Tiger.pomdpx")
+    extra = m.reward - base.reward  # (a, x, y)
+    li, ol = m.action_names.index("listen"), m.action_names.index("open-left")
+    assert extra[li, 0].tolist() == [0, -2]
+    assert extra[ol, 0].tolist() == [4, 0.5 * 8 + 0.5 * -2]
+    # only the next state as a parent, too
+    g = tiger_with_next_state_reward(tmp_path, "state_1", [("tiger-right", 3)])
+    assert (io.load_model(g).reward - base.reward)[ol, 0].tolist() == [1.5, 1.5]
+
+
+@needs_appl
+def test_appl_reads_next_state_rewards_as_we_do(tmp_path):
+    """The same initial bounds from APPL on R(s, a, s') and on our expected R(s, a)."""
+    f = tiger_with_next_state_reward(tmp_path, "action_agent state_0 state_1", [
+        ("* tiger-left tiger-right", 8), ("* tiger-right tiger-left", 8), ("* tiger-right tiger-right", -2)])
+    pomdpx_write.write(io.load_model(f), tmp_path / "expected.pomdpx")
+    a, _ = first_row(f, tmp_path)
+    b, _ = first_row(tmp_path / "expected.pomdpx", tmp_path)
+    assert abs(a.lower - b.lower) <= 1e-5 * abs(a.lower) and abs(a.upper - b.upper) <= 1e-5 * abs(a.upper)
+
+
+def test_next_state_reward_over_observed_and_hidden_variables(tmp_path):
+    """multi.pomdpx (two observed, two hidden, two action variables) with a reward over
+    act1, pos_0, pos_1 and h1_1: the expectation, computed here from the joint transitions."""
+    text = (MODELS / "multi.pomdpx").read_text()
+    func = ('<Func><Var>r3</Var><Parent>act1 pos_0 pos_1 h1_1</Parent><Parameter type="TBL">'
+            '<Entry><Instance>go p0 p1 b</Instance><ValueTable>7</ValueTable></Entry>'
+            '<Entry><Instance>* * p0 a</Instance><ValueTable>-3</ValueTable></Entry></Parameter></Func>')
+    f = tmp_path / "m.pomdpx"
+    f.write_text(text.replace('<RewardVar vname="r2"/>', '<RewardVar vname="r2"/><RewardVar vname="r3"/>')
+                 .replace("</RewardFunction>", func + "</RewardFunction>"))
+    m, base = io.load_model(f), io.load_model(MODELS / "multi.pomdpx")
+    want = np.zeros_like(m.reward)
+    for a, t in enumerate(m.transitions):
+        act1, pos, pos2, h1 = a // 2, t.x // 2, t.x2 // 2, t.y2 // 2  # last declared varies fastest
+        r = np.where((act1 == 0) & (pos == 0) & (pos2 == 1) & (h1 == 1), 7.0, 0.0)
+        r = np.where((pos2 == 0) & (h1 == 0), -3.0, r)
+        np.add.at(want[a], (t.x, t.y), t.p * r)
+    assert np.allclose(m.reward - base.reward, want) and np.abs(want).sum() > 0
