@@ -57,7 +57,9 @@ def audit(model, policy, max_depth: int = 60, other=None) -> dict:
         report["controller_nodes"] = report["controller"]["controller_nodes"]
         report["controller_value"] = report["controller"]["controller_value"]
     else:  # the controller of the vectors used (graph nodes merged by vector)
-        fsc = gr.controller(model, policy, g, dyn)
+        from .progress import working
+        with working("audit: the controller's value"):
+            fsc = gr.controller(model, policy, g, dyn)
         report["controller_nodes"] = fsc["nodes"]
         report["controller_value"] = fsc["value"]
     if model.task is not None:
@@ -77,7 +79,8 @@ def human_types(model, g, horizon):
     by_next = {n: {d["next_x"]: v for _, v, d in g.out_edges(n, data=True)} for n in g.nodes}
     root = g.graph["roots"][0]
     rows = []
-    for yi in range(task.n_y):
+    from .progress import bar
+    for yi in bar(range(task.n_y), desc="audit: human types", unit=" types"):
         dist = {(root, yi): 1.0}
         out = {"alpha": float(task.alpha_of_y[yi]),
                "compliance": float(task.c_of_y[yi]) if task.n_c > 1 else None,

@@ -87,12 +87,15 @@ def load_model(path, overrides=(), variant=None) -> Model:
         fmt = detect_format(p)
     except OSError as e:
         raise MomdpError(f"{path}: cannot read: {e.strerror}") from None
+    from .progress import working
     if fmt == "pomdp":
         from . import pomdp_read
-        return pomdp_read.read(p)
+        with working(f"reading {path}"):
+            return pomdp_read.read(p)
     if fmt == "pomdpx":
         from . import pomdpx_read
-        return pomdpx_read.read(p)
+        with working(f"reading {path}"):
+            return pomdpx_read.read(p)
     raise MomdpError(f"{path}: unknown model format (neither POMDPX, an XML document whose root is "
                      "<pomdpx>, nor a Cassandra .pomdp starting with its preamble such as 'discount:')")
 
