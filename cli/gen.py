@@ -28,8 +28,8 @@ def main():
 @click.option("-o", "--output", required=True, type=click.Path(), help="Output file.")
 @friendly
 def generate(preset, configs, variant, overrides, fmt, output):
-    """Generate the table-carrying MOMDP as POMDPX or Cassandra .pomdp."""
-    from momdp_gen.table import build_model
+    """Generate a task's MOMDP (the table's by default) as POMDPX or Cassandra .pomdp."""
+    from momdp_gen.mutual import build_model
     model = build_model(build_config(preset, configs, overrides, variant))
     written = io.write_model(model, output, fmt)
     click.echo(f"{output}: {written}, {model.n_x} observable states x {model.n_y} hidden values, "
@@ -44,7 +44,7 @@ def generate(preset, configs, variant, overrides, fmt, output):
 def info(model, configs, variant, overrides):
     """Counts of a model: a file, a TOML configuration, or `paper`."""
     if configs:
-        from momdp_gen.table import build_model
+        from momdp_gen.mutual import build_model
         m = build_model(build_config("paper", configs, overrides, variant))
         size = None
     else:

@@ -8,6 +8,8 @@ import tomllib
 from pathlib import Path
 
 from .errors import ConfigError
+from .taskfile import LINE_CONFIG_KEYS, check_task
+from .taskfile import to_toml as task_toml
 
 VARIANTS = ("baseline", "compliance", "state_conveying", "full")
 
@@ -31,6 +33,7 @@ PAPER = {
     "noise": 0.0,
     "p_start_suboptimal": 0.5,
     "verbal_cost": 0.0,
+    "task": None,  # the table; a [task] table (TASKS.md) makes another task's model
 }
 PRESETS = {"paper": PAPER}
 KEYS = tuple(PAPER)
@@ -78,12 +81,31 @@ def build_config(preset: str = "paper", files=(), overrides=(), variant=None) ->
     sources += [("--set", dict([parse_set(o)])) for o in overrides]
     if variant is not None:
         sources.append(("--variant", {"variant": variant}))
+    explicit = {}  # key -> where it was last set
     for where, data in sources:
         for key, value in data.items():
             if key not in PAPER:
                 raise ConfigError(f"{where}: unknown key {key!r} (known: {', '.join(KEYS)})")
+            if key == "task":
+                try:
+                    value = check_task(value)
+                except ConfigError as err:
+                    raise ConfigError(f"{where}: {err}") from None
             cfg[key] = value
+            explicit[key] = where
+    task = cfg["task"]
+    if task is not None and task.get("family") is None:
+        for key in LINE_CONFIG_KEYS:
+            if key in explicit:
+                raise ConfigError(f"{explicit[key]}: key {key!r}: the task {task['name']!r} lists its own "
+                                  f"states; {', '.join(LINE_CONFIG_KEYS)} apply to the table (the line family) "
+                                  "only")
     return validate(cfg)
+
+
+def has_own_states(cfg: dict) -> bool:
+    """Whether the configuration's task lists its states (not the table, not a line)."""
+    return cfg.get("task") is not None and cfg["task"].get("family") is None
 
 
 def _number(cfg, key, lo=-math.inf, hi=math.inf, integer=False):
@@ -124,8 +146,13 @@ def validate(cfg: dict) -> dict:
     cfg = dict(cfg)
     if cfg["variant"] not in VARIANTS:
         raise ConfigError(f"key 'variant': {cfg['variant']!r} is not one of {', '.join(VARIANTS)}")
-    positions = _number(cfg, "positions", 3, 10_000, integer=True)
-    _number(cfg, "start", 1, positions - 2, integer=True)
+    cfg.setdefault("task", None)
+    if cfg["task"] is not None:
+        cfg["task"] = check_task(cfg["task"])
+    own = has_own_states(cfg)
+    if not own:
+        positions = _number(cfg, "positions", 3, 10_000, integer=True)
+        _number(cfg, "start", 1, positions - 2, integer=True)
     _number(cfg, "history", 1, 64, integer=True)
     levels = cfg["levels"]
     if not isinstance(levels, list) or len(levels) < 1 or not all(
@@ -143,26 +170,32 @@ def validate(cfg: dict) -> dict:
         cfg["t_alpha"] = _matrix("t_alpha", cfg["t_alpha"], n)
         if cfg["t_compliance"] is not None:
             cfg["t_compliance"] = _matrix("t_compliance", cfg["t_compliance"], n)
-    for key in ("reward_optimal", "reward_suboptimal"):
-        cfg[key] = float(_number(cfg, key))
+    if not own:
+        for key in ("reward_optimal", "reward_suboptimal"):
+            cfg[key] = float(_number(cfg, key))
+        cfg["p_start_suboptimal"] = float(_number(cfg, "p_start_suboptimal", 0.0, 1.0))
     cfg["discount"] = float(_number(cfg, "discount", 0.0, 1.0))
     if cfg["discount"] >= 1.0:
         raise ConfigError("key 'discount': must be < 1 (APPL aborts on 1.0)")
     cfg["noise"] = float(_number(cfg, "noise", 0.0, 1.0))
-    cfg["p_start_suboptimal"] = float(_number(cfg, "p_start_suboptimal", 0.0, 1.0))
     cfg["verbal_cost"] = float(_number(cfg, "verbal_cost", -math.inf, 0.0))
     return cfg
 
 
 def to_toml(cfg: dict) -> str:
-    """The configuration as TOML (deterministic; `None` keys left out)."""
+    """The configuration as TOML (deterministic; `None` keys left out, and the table's keys
+    when the task lists its own states); the task last, as its `[task]` table."""
     lines = []
+    skip = LINE_CONFIG_KEYS if has_own_states(cfg) else ()
     for key in KEYS:
         v = cfg.get(key)
-        if v is None:
+        if v is None or key == "task" or key in skip:
             continue
         lines.append(f"{key} = {_toml_value(v)}")
-    return "\n".join(lines) + "\n"
+    text = "\n".join(lines) + "\n"
+    if cfg.get("task") is not None:
+        text += "\n" + task_toml(cfg["task"], _toml_value)
+    return text
 
 
 def _toml_value(v) -> str:
