@@ -202,35 +202,45 @@ def audit(model, policy, max_depth, other, as_json):
 
 @main.command()
 @click.argument("logs", type=click.Path())
-@click.option("--levels", default="0,0.25,0.5,0.75,1", show_default=True, help="Comma-separated grid.")
+@click.option("--task", "task_file", type=click.Path(),
+              help="A configuration with the task's [task] table: the logs use its names (default: the table's).")
+@click.option("--levels", help="Comma-separated grid (default: the task configuration's, else 0,0.25,0.5,0.75,1).")
 @click.option("--delta", type=click.FloatRange(min=0), default=0.25, show_default=True, help="T_alpha pooling width.")
 @click.option("--report", "report_dir", type=click.Path(), help="Folder for estimates.csv and the plots.")
 @click.option("-o", "--output", required=True, type=click.Path(), help="PRIORS.toml (usable as --config).")
 @friendly
-def learn(logs, levels, delta, report_dir, output):
-    """Learn prior_alpha, prior_compliance and t_alpha from interaction logs (CSV)."""
+def learn(logs, task_file, levels, delta, report_dir, output):
+    """Learn prior_alpha, prior_compliance, t_alpha (and t_compliance) from interaction logs (CSV)."""
     from momdp_gen import learn as ln
     from momdp_gen.atomic import write_text
-    try:
-        grid = [float(v) for v in levels.split(",")]
-    except ValueError:
-        raise MomdpError(f"--levels {levels!r}: expected comma-separated numbers") from None
+    cfg = build_config(files=[task_file] if task_file else [])
+    if levels is None:
+        grid = cfg["levels"]
+    else:
+        try:
+            grid = [float(v) for v in levels.split(",")]
+        except ValueError:
+            raise MomdpError(f"--levels {levels!r}: expected comma-separated numbers") from None
     if sorted(set(grid)) != grid:
         raise MomdpError("--levels must be strictly increasing")
-    res = ln.learn(ln.read_logs(logs), grid, delta)
+    vocabulary = ln.Vocabulary.of(cfg)
+    res = ln.learn(ln.read_logs(logs, vocabulary), grid, delta, vocabulary)
     write_text(output, res.to_toml())
     est = res.estimates
     for name, key in (("alpha", "alpha"), ("compliance", "compliance"), ("alpha round 1", "alpha_round1"),
-                      ("alpha round 2", "alpha_round2")):
+                      ("alpha round 2", "alpha_round2"), ("compliance round 1", "compliance_round1"),
+                      ("compliance round 2", "compliance_round2")):
         n = int((est["estimate"] == key).sum())
         if n or res.left_out.get(key):
             click.echo(f"{name}: {n} users estimated, {res.left_out.get(key, 0)} left out (nothing to estimate from)")
     for key in ("prior_alpha", "prior_compliance", "t_alpha"):
         if getattr(res, key) is None:
             click.echo(f"{key}: no data in the log; not written (the paper preset's value applies)")
-    if res.empty_rows:
-        click.echo("t_alpha rows with no user (identity written): " +
-                   ", ".join(f"{grid[i]:g}" for i in res.empty_rows))
+    if res.t_compliance is None:
+        click.echo("t_compliance: no state logs with commands in both rounds; not written (identity applies)")
+    for key, empty in (("t_alpha", res.empty_rows), ("t_compliance", res.empty_rows_compliance)):
+        if empty:
+            click.echo(f"{key} rows with no user (identity written): " + ", ".join(f"{grid[i]:g}" for i in empty))
     if report_dir:
         write_text(Path(report_dir) / "estimates.csv", est.to_csv(index=False))
         for p in ln.report_plots(res, report_dir):

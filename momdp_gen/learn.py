@@ -2,8 +2,9 @@
 model learning), with pandas.
 
 Log format (CSV, one row per step): user, condition (action | verbal | state),
-round, step, robot (an action name), human (cw | ccw). Per (user, condition,
-round) the steps are consecutive integers in file order.
+round, step, robot (an action name), human (a mode). Per (user, condition,
+round) the steps are consecutive integers in file order. The names are the task's
+(`Vocabulary`): the table's `rotate_cw`, `say_ccw`, `cw` ..., or a task file's.
 
 Estimators, for the history-1 human model:
 - a task-action disagreement at step t (robot rotates, human moved the other way)
@@ -19,7 +20,9 @@ Estimators, for the history-1 human model:
   estimates when there are no `action` users); prior_compliance: over `verbal`
   users; t_alpha: from `state` users, round 1 estimate alpha, round 2 estimate
   alpha', rows pooled over |alpha_u - alpha| <= delta; a row with no user is the
-  identity (no evidence of change), and is reported.
+  identity (no evidence of change), and is reported;
+- t_compliance: likewise from `state` users whose rounds both hold command
+  opportunities (round 1 c against round 2 c'), when there are any.
 """
 from __future__ import annotations
 
@@ -33,9 +36,32 @@ from .errors import ParseError
 
 COLUMNS = ("user", "condition", "round", "step", "robot", "human")
 CONDITIONS = ("action", "verbal", "state")
-MODE = {"rotate_cw": "cw", "rotate_ccw": "ccw", "say_cw": "cw", "say_ccw": "ccw", "say_state": None}
-TASK = {"rotate_cw", "rotate_ccw"}
-COMMAND = {"say_cw", "say_ccw"}
+
+
+@dataclass(frozen=True)
+class Vocabulary:
+    """The names a task's logs use: its modes (the `human` column) and its robot actions
+    (the `robot` column), each task action and command with the mode it stands for."""
+
+    modes: tuple[str, ...]
+    task: dict   # task action -> mode
+    command: dict  # command -> mode
+
+    @classmethod
+    def of(cls, cfg: dict) -> "Vocabulary":
+        """The vocabulary of a configuration's task (the table's without a [task])."""
+        from .taskfile import resolve
+        t = resolve(cfg)
+        return cls(t.modes, dict(zip(t.actions, t.modes)), dict(zip(t.commands, t.modes)))
+
+    @property
+    def mode_of(self) -> dict:
+        """Every robot action -> the mode it names (None for say_state)."""
+        return {**self.task, **self.command, "say_state": None}
+
+
+TABLE = Vocabulary(("cw", "ccw"), {"rotate_cw": "cw", "rotate_ccw": "ccw"}, {"say_cw": "cw", "say_ccw": "ccw"})
+MODE, TASK, COMMAND = TABLE.mode_of, set(TABLE.task), set(TABLE.command)
 
 
 @dataclass
@@ -47,6 +73,8 @@ class Learned:
     estimates: pd.DataFrame
     left_out: dict = field(default_factory=dict)
     empty_rows: list[int] = field(default_factory=list)
+    t_compliance: list[list[float]] | None = None
+    empty_rows_compliance: list[int] = field(default_factory=list)
 
     def to_toml(self) -> str:
         lines = ["# learned by momdp-gen learn", f"levels = {_list(self.levels)}"]
@@ -54,8 +82,10 @@ class Learned:
             lines.append(f"prior_alpha = {_list(self.prior_alpha)}")
         if self.prior_compliance is not None:
             lines.append(f"prior_compliance = {_list(self.prior_compliance)}")
-        if self.t_alpha is not None:
-            lines.append("t_alpha = [" + ",\n           ".join(_list(r) for r in self.t_alpha) + "]")
+        for key in ("t_alpha", "t_compliance"):
+            rows = getattr(self, key)
+            if rows is not None:
+                lines.append(f"{key} = [" + (",\n" + " " * (len(key) + 4)).join(_list(r) for r in rows) + "]")
         return "\n".join(lines) + "\n"
 
 
@@ -63,8 +93,8 @@ def _list(v) -> str:
     return "[" + ", ".join(repr(float(x)) for x in v) + "]"
 
 
-def read_logs(path) -> pd.DataFrame:
-    """Read and check a log; errors name the CSV line (the header is line 1)."""
+def read_logs(path, vocabulary: Vocabulary = TABLE) -> pd.DataFrame:
+    """Read and check a log in the task's names; errors name the CSV line (the header is line 1)."""
     path = Path(path)
     try:
         df = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
@@ -86,8 +116,11 @@ def read_logs(path) -> pd.DataFrame:
 
     first_bad(~df["condition"].isin(CONDITIONS),
               lambda r: f"unknown condition {r['condition']!r} (action, verbal, state)")
-    first_bad(~df["robot"].isin(list(MODE)), lambda r: f"unknown robot action {r['robot']!r}")
-    first_bad(~df["human"].isin(["cw", "ccw"]), lambda r: f"human move {r['human']!r} is not cw or ccw")
+    v = vocabulary
+    first_bad(~df["robot"].isin(list(v.mode_of)),
+              lambda r: f"unknown robot action {r['robot']!r} (the task's: {', '.join(v.mode_of)})")
+    modes = ", ".join(v.modes[:-1]) + f" or {v.modes[-1]}"
+    first_bad(~df["human"].isin(list(v.modes)), lambda r: f"human move {r['human']!r} is not {modes}")
     for col in ("round", "step"):
         num = pd.to_numeric(df[col], errors="coerce")
         first_bad(num.isna() | (num % 1 != 0), lambda r, c=col: f"{c} {r[c]!r} is not an integer")
@@ -105,16 +138,16 @@ def read_logs(path) -> pd.DataFrame:
     return df
 
 
-def opportunities(df: pd.DataFrame) -> pd.DataFrame:
+def opportunities(df: pd.DataFrame, vocabulary: Vocabulary = TABLE) -> pd.DataFrame:
     """Per row: adaptability / compliance opportunity and switch flags."""
     keys = ["user", "condition", "round"]
     nxt = df.groupby(keys, sort=False)["human"].shift(-1)
-    mode = df["robot"].map(MODE)
+    mode = df["robot"].map(vocabulary.mode_of)
     differs = mode.notna() & (df["human"] != mode)
     has_next = nxt.notna()
     out = df[keys].copy()
-    out["a_opp"] = df["robot"].isin(TASK) & differs & has_next
-    out["c_opp"] = df["robot"].isin(COMMAND) & differs & has_next
+    out["a_opp"] = df["robot"].isin(list(vocabulary.task)) & differs & has_next
+    out["c_opp"] = df["robot"].isin(list(vocabulary.command)) & differs & has_next
     switched = nxt == mode
     out["a_sw"] = out["a_opp"] & switched
     out["c_sw"] = out["c_opp"] & switched
@@ -134,9 +167,26 @@ def histogram(values, levels) -> list[float] | None:
     return list(counts / counts.sum())
 
 
-def learn(df: pd.DataFrame, levels=(0.0, 0.25, 0.5, 0.75, 1.0), delta: float = 0.25) -> Learned:
+def transition(before: pd.DataFrame, after: pd.DataFrame, levels, delta: float):
+    """Rows of a transition matrix: per level, the histogram of the users' round-2 levels
+    over the users whose round-1 level lies within delta; a row with no user is the
+    identity, and its index is returned among the empty rows."""
+    both = before.merge(after, on="user", suffixes=("_1", "_2"))
+    rows, empty = [], []
+    for i, lv in enumerate(levels):
+        near = both[np.abs(both["level_1"] - lv) <= delta + 1e-9]
+        if len(near) == 0:
+            empty.append(i)
+            rows.append([1.0 if j == i else 0.0 for j in range(len(levels))])
+        else:
+            rows.append(histogram(near["level_2"].values, levels))
+    return rows, empty
+
+
+def learn(df: pd.DataFrame, levels=(0.0, 0.25, 0.5, 0.75, 1.0), delta: float = 0.25,
+          vocabulary: Vocabulary = TABLE) -> Learned:
     levels = [float(v) for v in levels]
-    ops = opportunities(df)
+    ops = opportunities(df, vocabulary)
     sums = ops.groupby(["user", "condition", "round"], sort=True)[["a_opp", "a_sw", "c_opp", "c_sw"]].sum()
     est = []
     left = {}
@@ -160,28 +210,30 @@ def learn(df: pd.DataFrame, levels=(0.0, 0.25, 0.5, 0.75, 1.0), delta: float = 0
         parts.append(per_user("action", "a_opp", "a_sw", label="alpha"))
     if "verbal" in conds:
         parts.append(per_user("verbal", "c_opp", "c_sw", label="compliance"))
-    t_alpha, empty = None, []
+    t_alpha, empty, t_comp, empty_c = None, [], None, []
     if "state" in conds:
         rounds = sorted(set(df.loc[df["condition"] == "state", "round"]))
         if len(rounds) >= 2:
             r1 = per_user("state", "a_opp", "a_sw", [rounds[0]], label="alpha_round1")
             r2 = per_user("state", "a_opp", "a_sw", rounds[1:], label="alpha_round2")
             parts += [r1, r2]
-            both = r1.merge(r2, on="user", suffixes=("_1", "_2"))
-            t_alpha = []
-            for i, lv in enumerate(levels):
-                near = both[np.abs(both["level_1"] - lv) <= delta + 1e-9]
-                if len(near) == 0:
-                    empty.append(i)
-                    t_alpha.append([1.0 if j == i else 0.0 for j in range(len(levels))])
-                else:
-                    t_alpha.append(histogram(near["level_2"].values, levels))
+            t_alpha, empty = transition(r1, r2, levels, delta)
+            # commands in both rounds: the same procedure gives t_compliance (the paper's
+            # future work); without any, the key is not written
+            c1 = per_user("state", "c_opp", "c_sw", [rounds[0]], label="compliance_round1")
+            c2 = per_user("state", "c_opp", "c_sw", rounds[1:], label="compliance_round2")
+            if len(c1.merge(c2, on="user")):
+                parts += [c1, c2]
+                t_comp, empty_c = transition(c1, c2, levels, delta)
+            else:
+                left.pop("compliance_round1")
+                left.pop("compliance_round2")
     est = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(
         columns=["user", "estimate", "raw", "level", "opportunities"])
     alpha_src = "alpha" if "action" in conds else "alpha_round1"
     prior_alpha = histogram(est.loc[est["estimate"] == alpha_src, "level"].values, levels)
     prior_c = histogram(est.loc[est["estimate"] == "compliance", "level"].values, levels)
-    return Learned(levels, prior_alpha, prior_c, t_alpha, est, left, empty)
+    return Learned(levels, prior_alpha, prior_c, t_alpha, est, left, empty, t_comp, empty_c)
 
 
 def report_plots(res: Learned, folder) -> list[Path]:
@@ -200,17 +252,20 @@ def report_plots(res: Learned, folder) -> list[Path]:
     fig.tight_layout()
     paths.append(folder / "histograms.png")
     save(fig, paths[-1])
-    if res.t_alpha is not None:
+    for key, name, what in (("t_alpha", "alpha", "T_alpha"), ("t_compliance", "c", "T_compliance")):
+        rows = getattr(res, key)
+        if rows is None:
+            continue
         fig, ax = plt.subplots(figsize=(3.6, 3.2))
-        ax.imshow(np.array(res.t_alpha), cmap="Greys", vmin=0, vmax=1)
+        ax.imshow(np.array(rows), cmap="Greys", vmin=0, vmax=1)
         ticks = [f"{v:g}" for v in res.levels]
         ax.set_xticks(range(len(ticks)), ticks)
         ax.set_yticks(range(len(ticks)), ticks)
-        ax.set_xlabel("alpha'")
-        ax.set_ylabel("alpha")
-        ax.set_title("T_alpha after say_state")
+        ax.set_xlabel(f"{name}'")
+        ax.set_ylabel(name)
+        ax.set_title(f"{what} after say_state")
         fig.tight_layout()
-        paths.append(folder / "t_alpha.png")
+        paths.append(folder / f"{key}.png")
         save(fig, paths[-1])
     return paths
 

@@ -42,9 +42,16 @@ class MutualTask:
 
     def __init__(self, cfg: dict):
         self.cfg = cfg
-        self.task = resolve(cfg)
-        t = self.task
+        self.task = t = resolve(cfg)
         self.n_m = len(t.modes)
+        goals = list(t.goals)
+
+        def code(name):
+            return t.states.index(name) if name in t.states else -1 - goals.index(name)
+        self.move = [[code(t.move[s][m]) for m in t.modes] for s in t.states]
+        self.disagree = [{(t.modes.index(h), t.modes.index(r)): code(s2)
+                          for (h, r), s2 in t.disagree.get(s, {}).items()} for s in t.states]
+        self.start = t.states.index(t.start)
         # actions as (kind, mode), in TASKS.md's order, selected by the variant
         kinds = [(TASK, m) for m in range(self.n_m)]
         names = list(t.actions)
@@ -64,7 +71,7 @@ class MutualTask:
     @property
     def start_state(self):
         k = self.cfg["history"]
-        return (self.task.start, (-1,) * k, (-1,) * k, 0)
+        return (self.start, (-1,) * k, (-1,) * k, 0)
 
     # --- the human model ------------------------------------------------------
     def distribution(self, h, r, b) -> np.ndarray:
@@ -101,7 +108,7 @@ class MutualTask:
         si, h, r, _ = s
         kind, mode = self.kinds[a]
         if kind == TASK:
-            s2 = self.task.move[si][m] if m == mode else self.task.disagree[si].get((m, mode), si)
+            s2 = self.move[si][m] if m == mode else self.disagree[si].get((m, mode), si)
             entry, b2 = mode, 0
         elif kind == COMMAND:
             s2, entry, b2 = si, mode, 1
@@ -265,7 +272,7 @@ class MutualTask:
             if kind != TASK:
                 reward[ai] += cfg["verbal_cost"]
         n_s = len(self.search[0])
-        for g, value in enumerate(t.rewards):
+        for g, value in enumerate(t.goals.values()):
             reward[:, n_s + g, :] = value
         reward[:, n_x - 1, :] = 0.0
         prior = np.array(cfg["prior_alpha"])

@@ -33,33 +33,27 @@ TOL = 1e-9
 
 @dataclass(eq=False)
 class TaskSpec:
-    """A task resolved against its configuration: everything the generator needs, by index.
-
-    `states` are the non-goal task states (declaration order), `goals` the goal names
-    with `rewards`; `move[s][m]` is the next task state (an index into `states`, or
-    `-1 - g` for goal g) when both take mode m; `disagree[s]` maps (human, robot) mode
-    pairs to a next state in the same encoding."""
+    """A task resolved against its configuration, by name: `states` the non-goal task
+    states (declaration order), `goals` goal -> reward (in order), `move[s][m]` the next
+    task state when both take mode m, `disagree[s][(human, robot)]` the next state when
+    they differ (absent: the state stays)."""
 
     name: str
     family: str | None
     modes: tuple[str, ...]
     states: tuple[str, ...]
-    start: int
-    goals: tuple[str, ...]
-    rewards: tuple[float, ...]
+    start: str
+    goals: dict
     actions: tuple[str, ...]       # the task action of each mode
     say: tuple[str, ...]           # the utterance of each mode's command
     say_state: str
     p_start: tuple[float, ...]
-    move: tuple[tuple[int, ...], ...]
-    disagree: tuple[dict, ...]
+    move: dict
+    disagree: dict
 
     @property
     def commands(self) -> tuple[str, ...]:
         return tuple(f"say_{m}" for m in self.modes)
-
-    def state_name(self, code: int) -> str:
-        return self.states[code] if code >= 0 else self.goals[-1 - code]
 
 
 # --- checking a [task] table ----------------------------------------------------
@@ -249,35 +243,19 @@ def resolve(cfg: dict) -> TaskSpec:
     """The task of a validated configuration: its [task], or the table (a line family)."""
     t = cfg.get("task") or TABLE
     modes = tuple(t["modes"])
+    names = (tuple(t["actions"][m] for m in modes), tuple(t["say"][m] for m in modes), t["say_state"])
     if t.get("family") == "line":
         n = cfg["positions"]
-        states = ("goal1",) + tuple(f"t{i}" for i in range(1, n - 1)) + ("goal2",)
-        goals, rewards = ("goal1", "goal2"), (cfg["reward_optimal"], cfg["reward_suboptimal"])
-
-        def code(i):
-            return -1 if i == 0 else -2 if i == n - 1 else i - 1
-        move = tuple((code(i - 1), code(i + 1)) for i in range(1, n - 1))
+        line = ["goal1"] + [f"t{i}" for i in range(1, n - 1)] + ["goal2"]
+        move = {line[i]: {modes[0]: line[i - 1], modes[1]: line[i + 1]} for i in range(1, n - 1)}
         p = cfg["p_start_suboptimal"]
-        return TaskSpec(t["name"], "line", modes, states[1:-1], cfg["start"] - 1, goals, rewards,
-                    tuple(t["actions"][m] for m in modes), tuple(t["say"][m] for m in modes), t["say_state"],
-                    (1.0 - p, p), move, tuple({} for _ in move))
-    states = tuple(t["move"])
-    goals = tuple(t["goals"])
-
-    def code(name):
-        return states.index(name) if name in states else -1 - goals.index(name)
-    move = tuple(tuple(code(t["move"][s][m]) for m in modes) for s in states)
-    disagree = []
-    for s in states:
-        rules = {}
-        for pair, target in t["disagree"].get(s, {}).items():
-            h, _, r = pair.partition(">")
-            rules[(modes.index(h), modes.index(r))] = code(target)
-        disagree.append(rules)
-    return TaskSpec(t["name"], None, modes, states, states.index(t["start"]), goals,
-                tuple(t["goals"][g] for g in goals), tuple(t["actions"][m] for m in modes),
-                tuple(t["say"][m] for m in modes), t["say_state"], tuple(t["p_start"][m] for m in modes),
-                move, tuple(disagree))
+        return TaskSpec(t["name"], "line", modes, tuple(line[1:-1]), line[cfg["start"]],
+                        {"goal1": cfg["reward_optimal"], "goal2": cfg["reward_suboptimal"]}, *names,
+                        (1.0 - p, p), move, {})
+    disagree = {s: {tuple(pair.split(">")): target for pair, target in rules.items()}
+                for s, rules in t["disagree"].items()}
+    return TaskSpec(t["name"], None, modes, tuple(t["move"]), t["start"], dict(t["goals"]), *names,
+                    tuple(t["p_start"][m] for m in modes), t["move"], disagree)
 
 
 # --- writing a task back as TOML -------------------------------------------------
