@@ -236,12 +236,19 @@ def learn(df: pd.DataFrame, levels=(0.0, 0.25, 0.5, 0.75, 1.0), delta: float = 0
     return Learned(levels, prior_alpha, prior_c, t_alpha, est, left, empty, t_comp, empty_c)
 
 
-def report_plots(res: Learned, folder) -> list[Path]:
-    """Histograms of the per-user estimates and the T_alpha matrix, as the paper's figure."""
+def report_paths(res: Learned, folder) -> list[Path]:
+    """The files report_plots writes (known before learning, for the output checks)."""
+    folder = Path(folder)
+    return [folder / "histograms.png"] + [folder / f"{key}.png" for key in ("t_alpha", "t_compliance")
+                                          if res is None or getattr(res, key) is not None]
+
+
+def report_plots(res: Learned, folder, out=None) -> list[Path]:
+    """Histograms of the per-user estimates and the T_alpha matrix, as the paper's figure;
+    `out`: the command's atomic.Outputs, so that they are written with its other outputs."""
     from .plots import pyplot, save
     plt = pyplot()
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
     paths = []
     fig, axes = plt.subplots(1, 2, figsize=(8, 3))
     for ax, (name, prior) in zip(axes, (("adaptability", res.prior_alpha), ("compliance", res.prior_compliance))):
@@ -251,7 +258,7 @@ def report_plots(res: Learned, folder) -> list[Path]:
         ax.set_ylim(0, 1)
     fig.tight_layout()
     paths.append(folder / "histograms.png")
-    save(fig, paths[-1])
+    save(fig, paths[-1], out=out)
     for key, name, what in (("t_alpha", "alpha", "T_alpha"), ("t_compliance", "c", "T_compliance")):
         rows = getattr(res, key)
         if rows is None:
@@ -266,7 +273,7 @@ def report_plots(res: Learned, folder) -> list[Path]:
         ax.set_title(f"{what} after say_state")
         fig.tight_layout()
         paths.append(folder / f"{key}.png")
-        save(fig, paths[-1])
+        save(fig, paths[-1], out=out)
     return paths
 
 
