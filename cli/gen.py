@@ -29,7 +29,7 @@ def main():
 @friendly
 def generate(preset, configs, variant, overrides, fmt, output):
     """Generate a task's MOMDP (the table's by default) as POMDPX or Cassandra .pomdp."""
-    from momdp_gen.mutual import build_model
+    from momdp_gen.task import build_model
     fmt = io.format_for(output, fmt)
     outputs.check([output], configs)
     model = build_model(build_config(preset, configs, overrides, variant))
@@ -47,7 +47,7 @@ def generate(preset, configs, variant, overrides, fmt, output):
 def info(model, configs, variant, overrides):
     """Counts of a model: a file, a TOML configuration, or `paper`."""
     if configs:
-        from momdp_gen.mutual import build_model
+        from momdp_gen.task import build_model
         m = build_model(build_config("paper", configs, overrides, variant))
         size = None
     else:

@@ -15,6 +15,11 @@ from .taskfile import resolve
 CONFIG_MARK = "[momdp-gen configuration]"
 
 
+def _name(here) -> str:
+    """A task state's name: its own, or `t<i>` for position i of the line family."""
+    return f"t{here}" if isinstance(here, int) else here
+
+
 class FileTask(Task):
     """A task of n modes read from a `[task]` table (or the line family)."""
 
@@ -68,11 +73,11 @@ class FileTask(Task):
         if isinstance(s, str):
             return s
         here, h, r, b = s
-        return f"{here}_h-{'-'.join(h)}_r-{'-'.join(r)}_b{b}"
+        return f"{_name(here)}_h-{'-'.join(h)}_r-{'-'.join(r)}_b{b}"
 
     def state_label(self, x: int) -> str:
         s = self.states[x]
-        return s if isinstance(s, str) else s[0]
+        return s if isinstance(s, str) else _name(s[0])
 
     def utterance(self, action: str) -> str:
         return self.words[action]

@@ -17,7 +17,7 @@ def load_model(path, overrides=(), variant=None) -> Model:
     """A POMDPX, a Cassandra .pomdp, a TOML configuration, or `paper` (the preset)."""
     p = Path(str(path))
     if str(path) == "paper" or p.suffix == ".toml":
-        from .mutual import build_model
+        from .task import build_model
         files = () if str(path) == "paper" else (p,)
         return build_model(build_config("paper", files, overrides, variant))
     if overrides or variant:

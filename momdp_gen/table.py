@@ -1,30 +1,22 @@
 """The table-carrying task of the paper, exactly as MODEL.md specifies it.
 
-`TableTask` supplies the table's own rules (positions, the two modes, the goals at
-either end, the words); `task.Task` holds the human model and builds the shared
-`Model` from them. The executor and the simulated humans use the same task, so the
-robot plans against exactly the human it is tested on.
+The table is the `line` family of task files (TASKS.md): `positions` orientations, the
+two modes `cw` and `ccw`, goal 1 at index 0 and goal 2 at the last. `TableTask` adds
+only what is the table's own: its angles and its words. `task.Task` holds the human
+model and builds the shared `Model`. The executor and the simulated humans use the
+same task, so the robot plans against exactly the human it is tested on.
 """
 from __future__ import annotations
 
 import tomllib
-from functools import cached_property
-
-import numpy as np
 
 from .config import PAPER, to_toml, validate
 from .errors import ConfigError
+from .filetask import CONFIG_MARK, FileTask
 from .model import Model
 from .task import DONE, NONE, Task, level_name, majority, max_states  # noqa: F401 (re-exported)
 
 CW, CCW = "cw", "ccw"
-ACTIONS_BY_VARIANT = {
-    "baseline": ("rotate_cw", "rotate_ccw"),
-    "compliance": ("rotate_cw", "rotate_ccw", "say_cw", "say_ccw"),
-    "state_conveying": ("rotate_cw", "rotate_ccw", "say_state"),
-    "full": ("rotate_cw", "rotate_ccw", "say_cw", "say_ccw", "say_state"),
-}
-VERBAL = frozenset(("say_cw", "say_ccw", "say_state"))
 UTTERANCES = {
     "rotate_cw": "(rotates the table clockwise)",
     "rotate_ccw": "(rotates the table counter-clockwise)",
@@ -32,14 +24,6 @@ UTTERANCES = {
     "say_ccw": "Let's rotate the table counter-clockwise.",
     "say_state": "I know the best way of doing the task.",
 }
-CONFIG_MARK = "[momdp-gen configuration]"
-
-
-def state_name(s) -> str:
-    if isinstance(s, str):
-        return s
-    theta, h, r, b = s
-    return f"t{theta}_h-{'-'.join(h)}_r-{'-'.join(r)}_b{b}"
 
 
 def angle(cfg, theta: int) -> float:
@@ -47,52 +31,12 @@ def angle(cfg, theta: int) -> float:
     return -90.0 + 180.0 * theta / (cfg["positions"] - 1)
 
 
-class TableTask(Task):
-    """The table: `positions` orientations, goal 1 at index 0, goal 2 at the last."""
+class TableTask(FileTask):
+    """The table: the line family (`positions` orientations, goal 1 at index 0, goal 2
+    at the last) with the table's names, its angles and its words."""
 
-    name = "table"
-    modes = (CW, CCW)
-    verbal = VERBAL
-    goals = ("goal1", "goal2")
-
-    @cached_property
-    def actions(self) -> tuple[str, ...]:
-        return ACTIONS_BY_VARIANT[self.cfg["variant"]]
-
-    @property
-    def start_state(self):
-        k = self.cfg["history"]
-        return (self.cfg["start"], (NONE,) * k, (NONE,) * k, 0)
-
-    @cached_property
-    def p_start(self) -> np.ndarray:
-        p = self.cfg["p_start_suboptimal"]
-        return np.array([1.0 - p, p])
-
-    def step(self, s, action: str, mode: str):
-        if isinstance(s, str):
-            return DONE
-        theta, h, r, _ = s
-        if action in ("rotate_cw", "rotate_ccw"):
-            robot = CW if action == "rotate_cw" else CCW
-            if mode == robot:
-                theta += -1 if robot == CW else 1
-            entry, b2 = robot, 0
-        elif action in ("say_cw", "say_ccw"):
-            entry, b2 = (CW if action == "say_cw" else CCW), 1
-        else:  # say_state
-            entry, b2 = r[-1], 0
-        if theta == 0:
-            return "goal1"
-        if theta == self.cfg["positions"] - 1:
-            return "goal2"
-        return (theta, h[1:] + (mode,), r[1:] + (entry,), b2)
-
-    def goal_reward(self, goal: str) -> float:
-        return self.cfg["reward_optimal"] if goal == "goal1" else self.cfg["reward_suboptimal"]
-
-    def state_name(self, s) -> str:
-        return state_name(s)
+    def __init__(self, cfg: dict):
+        super().__init__(dict(cfg, task=None))
 
     def angle(self, x: int) -> float | None:
         """The table's angle at x in degrees; None at a terminal state."""
@@ -109,13 +53,6 @@ class TableTask(Task):
     def description(self) -> str:
         """The POMDPX Description: a sentence, then the configuration, so readers can restore it."""
         return describe(self.cfg)
-
-    def too_large(self, cap: int) -> ConfigError:
-        c, mb = self.cfg, cap * 1.3e-3
-        size = f"{mb / 1000:.0f} GB" if mb >= 1000 else f"{mb:.0f} MB"
-        return ConfigError(f"key 'history': history={c['history']} with positions={c['positions']} gives more "
-                           f"than {cap:,} states (observable x hidden), over {size} to generate; lower history "
-                           f"or positions (or raise MOMDP_MAX_STATES)")
 
 
 def build_model(cfg: dict) -> Model:
@@ -142,10 +79,12 @@ def config_from_description(text: str | None) -> dict | None:
     return validate(cfg)
 
 
-def task_from_description(text: str | None) -> TableTask | None:
-    """The task a generated model file names in its description, or None (a bad one too)."""
+def task_from_description(text: str | None) -> Task | None:
+    """The task a generated model file names in its description (the table, or a task
+    file's), or None (a bad one too)."""
+    from .task import for_config
     try:
         cfg = config_from_description(text)
     except ConfigError:
         return None
-    return TableTask(cfg) if cfg is not None else None
+    return for_config(cfg) if cfg is not None else None

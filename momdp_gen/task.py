@@ -369,6 +369,21 @@ class Task(ABC):
         return len(self.states) == model.n_x and model.action_names == list(self.actions)
 
 
+def for_config(cfg: dict) -> Task:
+    """The task a validated configuration names: its `[task]` (a task file, TASKS.md), or
+    the table when it has none."""
+    if cfg.get("task") is None:
+        from .table import TableTask
+        return TableTask(cfg)
+    from .filetask import FileTask
+    return FileTask(cfg)
+
+
+def build_model(cfg: dict) -> Model:
+    """The shared Model of a validated configuration's task."""
+    return for_config(cfg).build_model()
+
+
 def combine_factors(fx: dict, a: int, joint: np.ndarray, n_y: int, n_x: int) -> Transition:
     """Joint P(x', y' | x, y, a) = P(x' | x, y, a) * P(y' | a, y)."""
     sel = fx["a"] == a

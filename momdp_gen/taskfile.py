@@ -1,8 +1,8 @@
 """Task files (TASKS.md): the `[task]` table of a configuration, checked key by key, and
 the built-in `line` family (the table is a line of `positions` states).
 
-A task is plain data here; `mutual.py` turns it, with the rest of the configuration,
-into the mutual-adaptation MOMDP. The configuration keeps the task as a normalised
+A task is plain data here; `filetask.FileTask` gives it the human model every task
+shares (`task.Task`), which builds the mutual-adaptation MOMDP. The configuration keeps the task as a normalised
 dict (`cfg["task"]`, None for the table), so it round-trips through TOML and through
 a generated POMDPX's Description.
 """
@@ -33,10 +33,11 @@ TOL = 1e-9
 
 @dataclass(eq=False)
 class TaskSpec:
-    """A task resolved against its configuration, by name: `states` the non-goal task
-    states (declaration order), `goals` goal -> reward (in order), `move[s][m]` the next
-    task state when both take mode m, `disagree[s][(human, robot)]` the next state when
-    they differ (absent: the state stays)."""
+    """A task resolved against its configuration: `states` the non-goal task states
+    (declaration order; the line family's are its positions 1 .. positions-2, named
+    `t1` ...), `goals` goal -> reward (in order), `move[s][m]` the next task state when
+    both take mode m, `disagree[s][(human, robot)]` the next state when they differ
+    (absent: the state stays)."""
 
     name: str
     family: str | None
@@ -246,10 +247,10 @@ def resolve(cfg: dict) -> TaskSpec:
     names = (tuple(t["actions"][m] for m in modes), tuple(t["say"][m] for m in modes), t["say_state"])
     if t.get("family") == "line":
         n = cfg["positions"]
-        line = ["goal1"] + [f"t{i}" for i in range(1, n - 1)] + ["goal2"]
+        line = ["goal1"] + list(range(1, n - 1)) + ["goal2"]
         move = {line[i]: {modes[0]: line[i - 1], modes[1]: line[i + 1]} for i in range(1, n - 1)}
         p = cfg["p_start_suboptimal"]
-        return TaskSpec(t["name"], "line", modes, tuple(line[1:-1]), line[cfg["start"]],
+        return TaskSpec(t["name"], "line", modes, tuple(line[1:-1]), cfg["start"],
                         {"goal1": cfg["reward_optimal"], "goal2": cfg["reward_suboptimal"]}, *names,
                         (1.0 - p, p), move, {})
     disagree = {s: {tuple(pair.split(">")): target for pair, target in rules.items()}

@@ -11,7 +11,7 @@ from conftest import EXPECTED, VARIANTS, needs_appl, real_pomdpsol
 from momdp_gen import io, pomdpx_write, sarsop
 from momdp_gen.config import build_config
 from momdp_gen.errors import ConfigError
-from momdp_gen.mutual import build_model
+from momdp_gen.task import build_model
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
@@ -111,7 +111,7 @@ def test_a_task_keeps_its_names_through_pomdpx(tmp_path):
     assert b"[task.move]" in out.read_bytes() and b"door_ahead = 20.0" in out.read_bytes()
     back = io.load_model(out)
     assert back.x_names == m.x_names and back.action_names == m.action_names
-    assert back.meta["config"]["task"] == cfg["task"]
+    assert back.task is not None and back.task.cfg["task"] == cfg["task"] and back.task.name == "doors"
     assert pomdpx_write.to_bytes(back) == out.read_bytes()
 
 
