@@ -70,12 +70,18 @@ def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, 
             click.echo(json.dumps(st.as_dict()))
         return
     names = list(run[0].belief) if run else []
-    click.echo(f"{'step':>4}  {'angle':>6}  {'human':>5}  {'robot':<11} " +
+    # the table shows its angle; another task, its state (as wide as its longest name)
+    where = [f"{st.angle:.0f}" if st.angle is not None else task.state_label(m.x_names.index(st.x)) for st in run]
+    head = "angle" if hasattr(task, "angle") else "state"
+    w = max([6, len(head)] + [len(s) for s in where])
+    hw = max([5] + [len(mode) for mode in task.modes])
+    aw = max([11] + [len(a) for a in task.actions])
+    click.echo(f"{'step':>4}  {head:>{w}}  {'human':>{hw}}  {'robot':<{aw}} " +
                "  ".join(f"mean {n}" for n in names) + "  utterance")
-    for st in run:
+    for st, at in zip(run, where):
         means = "  ".join(f"{np.dot(task.levels, st.belief[n]):>{5 + len(n)}.3f}" for n in names)
         say = task.utterance(st.action) if st.action in task.verbal else ""
-        click.echo(f"{st.step:>4}  {st.angle:>6.0f}  {st.human:>5}  {st.action:<11} {means}  {say}")
+        click.echo(f"{st.step:>4}  {at:>{w}}  {st.human:>{hw}}  {st.action:<{aw}} {means}  {say}")
     end = run[-1].next_x if run else "start"
     click.echo(f"end: {end} after {len(run)} steps; {symbols(run)}")
 
@@ -97,13 +103,13 @@ def serve(model, policy, lookahead):
 @click.argument("policy", type=click.Path())
 @friendly
 def interactive(model, policy):
-    """Play the human at the terminal: type cw or ccw each step."""
+    """Play the human at the terminal: type your mode (cw or ccw on the table) each step."""
     from momdp_gen.executor import Executor
     from momdp_gen.simulate import task_of
     m, p = _load(model, policy)
     task = task_of(m, "interactive")
     ex = Executor(m, p)
-    click.echo("You and the robot carry a table. Goal 1 (the robot faces the door) is at -90 degrees.")
+    click.echo(task.introduction())
     while not task.is_terminal(ex.x):
         a = ex.act()
         name = task.actions[a]
@@ -117,7 +123,7 @@ def interactive(model, policy):
         else:
             click.echo(f"robot: {task.utterance(name)}")
         ex.observe(x2)
-    click.echo(f"the table reached {task.state_label(ex.x)}.")
+    click.echo(f"the {'table' if task.name == 'table' else 'task'} reached {task.state_label(ex.x)}.")
 
 
 @main.command()
@@ -131,10 +137,11 @@ def interactive(model, policy):
 @click.option("--png", type=click.Path(), help="Bar chart of the optimal-goal rates.")
 @friendly
 def study(models, policies, episodes, population, seed, png):
-    """A simulated user study: humans drawn from a population, per policy the goal-1 rate."""
+    """A simulated user study: humans drawn from a population, per policy the rate of the
+    best goal (goal 1 on the table)."""
     from momdp_gen import sarsop
     from momdp_gen.simulate import task_of
-    from momdp_gen.study import bar_chart, run_study
+    from momdp_gen.study import bar_chart, goal_header, run_study
     if policies and len(models) != len(policies):
         raise MomdpError(f"{len(models)} models but {len(policies)} --policy options")
     if png:
@@ -147,11 +154,15 @@ def study(models, policies, episodes, population, seed, png):
         if p is None:
             click.echo(f"{mp}: solving with the embedded solver (give --policy to use your own)", err=True)
             p = sarsop.solve(m).policy
-        rows.append(run_study(m, p, episodes, population, seed, label=m.task.cfg["variant"]))
-    click.echo(f"{'policy':<16} {'episodes':>8} {'goal 1 rate':>12} {'95% interval':>18} "
+        variant = m.task.cfg["variant"]
+        label = variant if m.task.name == "table" else f"{m.task.name} {variant}"
+        rows.append(run_study(m, p, episodes, population, seed, label=label))
+    rate = f"{goal_header(rows)} rate"
+    w = max([16] + [len(r["label"]) for r in rows])
+    click.echo(f"{'policy':<{w}} {'episodes':>8} {rate:>12} {'95% interval':>18} "
                f"{'mean return':>12} {'verbal/ep':>10}")
     for r in rows:
-        click.echo(f"{r['label']:<16} {r['episodes']:>8} {r['rate']:>12.3f} "
+        click.echo(f"{r['label']:<{w}} {r['episodes']:>8} {r['rate']:>{max(12, len(rate))}.3f} "
                    f"{'(%.3f, %.3f)' % tuple(r['interval']):>18} {r['mean_return']:>12.3f} {r['verbal']:>10.3f}")
     if png:
         bar_chart(rows, png, fmt)

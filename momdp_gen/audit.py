@@ -121,11 +121,14 @@ def to_text(model, report) -> str:
               f"({report['truncated_nodes']} nodes cut by the depth limit)")]
     if "human_types" in report:
         lines.append("")
-        lines.append(f"{'alpha':>6} {'c':>6} {'P(goal 1)':>10} {'P(goal 2)':>10} {'steps':>7} {'verbal':>7} {'return':>8}")
+        goals = [(f"P({model.task.goal_label(g)})", f"p_{g}") for g in model.task.goals]
+        widths = [max(10, len(head)) for head, _ in goals]
+        lines.append(f"{'alpha':>6} {'c':>6} " + " ".join(f"{h:>{w}}" for (h, _), w in zip(goals, widths)) +
+                     f" {'steps':>7} {'verbal':>7} {'return':>8}")
         for r in report["human_types"]:
             c = "-" if r["compliance"] is None else f"{r['compliance']:.2f}"
-            lines.append(f"{r['alpha']:>6.2f} {c:>6} {r['p_goal1']:>10.3f} {r['p_goal2']:>10.3f} "
-                         f"{r['steps']:>7.2f} {r['verbal']:>7.2f} {r['return']:>8.3f}")
+            lines.append(f"{r['alpha']:>6.2f} {c:>6} " + " ".join(f"{r[k]:>{w}.3f}" for (_, k), w in zip(goals, widths)) +
+                         f" {r['steps']:>7.2f} {r['verbal']:>7.2f} {r['return']:>8.3f}")
     if "differences" in report:
         diffs = report["differences"]
         lines.append("")

@@ -77,6 +77,14 @@ def run_episode(model: Model, policy: Policy, alpha: float, compliance: float = 
     return steps
 
 
+def step_symbols(steps: list[Step]) -> list[str]:
+    """Per step, the human's then the robot's move: MODEL.md's symbols on the table
+    (`+-`, `+C`, ...), `mode/action` on any other task."""
+    if all(st.human in ("cw", "ccw") and st.action in SYMBOL for st in steps):
+        return [("+" if st.human == "ccw" else "-") + SYMBOL[st.action] for st in steps]
+    return [f"{st.human}/{st.action}" for st in steps]
+
+
 def symbols(steps: list[Step]) -> str:
-    """MODEL.md's notation: per step the human's then the robot's symbol."""
-    return "  ".join(("+" if st.human == "ccw" else "-") + SYMBOL[st.action] for st in steps)
+    """The steps in one line (`step_symbols`)."""
+    return "  ".join(step_symbols(steps))

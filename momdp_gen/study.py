@@ -45,7 +45,7 @@ def run_study(model, policy, episodes: int, spec: str = "prior", seed: int = 0, 
     rng = np.random.default_rng(seed)
     ex = Executor(model, policy)
     verbal_ids = {i for i, a in enumerate(task.actions) if a in task.verbal}
-    goal = task.index[task.goals[0]]  # the optimal goal
+    goal = task.index[task.best_goal]
     n = len(task.levels)
     g = model.discount
     wins, returns, verbal = 0, [], 0
@@ -68,9 +68,15 @@ def run_study(model, policy, episodes: int, spec: str = "prior", seed: int = 0, 
             ex.observe(task.next_x(x, a, mode))
         wins += ex.x == goal
         returns.append(ret)
-    return {"label": label, "episodes": episodes, "rate": wins / episodes,
+    return {"label": label, "goal": task.goal_label(task.best_goal), "episodes": episodes, "rate": wins / episodes,
             "interval": wilson(wins, episodes), "mean_return": float(np.mean(returns)),
             "verbal": verbal / episodes}
+
+
+def goal_header(rows) -> str:
+    """The goal the rates are of: the best goal of the rows' tasks, when they share one."""
+    goals = {r["goal"] for r in rows}
+    return goals.pop() if len(goals) == 1 else "the best goal"
 
 
 def bar_chart(rows, path, fmt: str = "png"):
@@ -81,7 +87,7 @@ def bar_chart(rows, path, fmt: str = "png"):
     lo = [r["rate"] - r["interval"][0] for r in rows]
     hi = [r["interval"][1] - r["rate"] for r in rows]
     ax.bar([r["label"] for r in rows], rates, yerr=[lo, hi], capsize=4, color="#4c72b0")
-    ax.set_ylabel("rate of humans at goal 1")
+    ax.set_ylabel(f"rate of humans at {goal_header(rows)}")
     ax.set_ylim(0, 1)
     fig.tight_layout()
     save(fig, path, fmt, dpi=120)
@@ -90,7 +96,7 @@ def bar_chart(rows, path, fmt: str = "png"):
 def sample_run_figure(model, steps, path, fmt: str = "png"):
     """Per step: the belief over alpha (and c) as columns, the human and robot moves."""
     from .plots import pyplot, save
-    from .simulate import SYMBOL
+    from .simulate import step_symbols
     plt = pyplot()
     names = list(steps[0].belief) if steps else ["alpha"]
     levels = model.task.levels
@@ -103,8 +109,7 @@ def sample_run_figure(model, steps, path, fmt: str = "png"):
         ax.set_ylabel(name)
         ax.set_xticks(range(len(steps)), ["" for _ in steps])
     ax = axes[-1, 0]
-    ax.set_xticks(range(len(steps)),
-                  [("+" if st.human == "ccw" else "-") + SYMBOL[st.action] for st in steps])
+    ax.set_xticks(range(len(steps)), step_symbols(steps))
     ax.set_xlabel("human, robot per step")
     fig.tight_layout()
     save(fig, path, fmt, dpi=120)

@@ -50,6 +50,12 @@ class TableTask(FileTask):
     def utterance(self, action: str) -> str:
         return UTTERANCES[action]
 
+    def goal_label(self, goal: str) -> str:
+        return {"goal1": "goal 1", "goal2": "goal 2"}.get(goal, goal)
+
+    def introduction(self) -> str:
+        return "You and the robot carry a table. Goal 1 (the robot faces the door) is at -90 degrees."
+
     def description(self) -> str:
         """The POMDPX Description: a sentence, then the configuration, so readers can restore it."""
         return describe(self.cfg)

@@ -148,6 +148,21 @@ class Task(ABC):
 
     # --- the hidden part -----------------------------------------------------------------
     @property
+    def best_goal(self) -> str:
+        """The goal with the highest reward (the first of them on a tie): a study's target."""
+        return max(self.goals, key=self.goal_reward)
+
+    def goal_label(self, goal: str) -> str:
+        """A goal in a person's words (column headers, charts)."""
+        return goal
+
+    def introduction(self) -> str:
+        """What a person playing the human is told first."""
+        goals = ", ".join(f"{g} ({self.goal_reward(g):g})" for g in self.goals)
+        return (f"You and the robot do the task {self.name!r}. Your moves: {', '.join(self.modes)}. "
+                f"It ends at a goal: {goals}.")
+
+    @property
     def terminals(self) -> tuple[str, ...]:
         return self.goals + (DONE,)
 
