@@ -114,6 +114,7 @@ def main():
             r = gen(ov, f)
             print(f"  {label:<18} {r['states']:>7} states  {r['seconds']:6.2f} s  peak {r['peak_mb']:6.0f} MB  "
                   f"file {f.stat().st_size / 1e6:6.2f} MB")
+        tasks(tmp)
         print("== reading (issue 3; target: faster than APPL's loading)")
         flat = tmp / "RockSample_7_8.pomdp"  # the same model flat, 36 MB of Cassandra text
         child(f"from momdp_gen import io\nio.write_model(io.load_model({str(SHARED / 'appl/models/RockSample_7_8.pomdpx')!r}), "
@@ -214,6 +215,40 @@ extra = dict(median_us=out, study=study)
     for v, us in r["median_us"].items():
         print(f"  act + observe, {v:<16} median {us:6.1f} us")
     print(f"  10,000 simulated episodes of the compliance model: {r['study']:.2f} s")
+
+
+def line_task_file(path: Path, positions: int, start: int) -> Path:
+    """The table as a task file with its states listed one by one (TASKS.md's form)."""
+    moves = "\n".join(f'p{i} = {{ cw = "p{i - 1}", ccw = "p{i + 1}" }}' for i in range(1, positions - 1))
+    path.write_text(f'[task]\nname = "table"\nmodes = ["cw", "ccw"]\nstart = "p{start}"\n'
+                    f'goals = {{ p0 = 20.0, p{positions - 1} = 15.0 }}\n'
+                    'actions = { cw = "rotate_cw", ccw = "rotate_ccw" }\n'
+                    f'p_start = {{ cw = 0.5, ccw = 0.5 }}\n\n[task.move]\n{moves}\n')
+    return path
+
+
+def tasks(tmp: Path):
+    """Issue 17: a task file's model costs no more per state than the table's."""
+    print("== tasks (issue 17; target: a task file generates no slower per state than the table)")
+    line = line_task_file(tmp / "line19.toml", 19, 10)
+    doors = ROOT / "examples" / "doors.toml"
+    cases = (("table preset, full k=4 p=19", [], BIG),
+             ("the same as a task file", [str(line)], ["variant=full", "history=4"]),
+             ("doors (3 modes), full k=3", [str(doors)], ["variant=full", "history=3"]))
+    for label, files, overrides in cases:
+        r = child(f"""
+from momdp_gen.config import build_config
+from momdp_gen.task import build_model
+cfg = build_config(files={files!r}, overrides={overrides!r})
+t1, c1 = time.perf_counter(), time.process_time()
+m = build_model(cfg)
+extra = dict(states=m.n_states, build=time.perf_counter() - t1, cpu=time.process_time() - c1,
+             entries=sum(len(t.p) for t in m.transitions))
+""")
+        print(f"  {label:<28} {r['states']:>8} states  {r['build']:6.2f} s ({r['cpu']:5.2f} s CPU)  "
+              f"{r['states'] / r['cpu']:>9,.0f} states and {r['entries'] / r['cpu']:>11,.0f} transition "
+              f"entries per CPU second  peak {r['peak_mb']:5.0f} MB")
+    print("  (CPU seconds: this machine is shared; a task of more modes and actions has more entries per state)")
 
 
 def learning(tmp: Path):

@@ -175,22 +175,32 @@ def study(models, policies, episodes, population, seed, png):
               help="`paper` or a TOML with prior_alpha, prior_compliance, t_alpha (and levels).")
 @click.option("--steps", type=click.IntRange(min=1), default=200, show_default=True, help="Steps per round.")
 @click.option("--conditions", default="action,verbal,state", show_default=True)
+@click.option("--task", "task_file", type=click.Path(),
+              help="A configuration with a [task] table: the logs use its names and its first move.")
+@click.option("--state-commands", is_flag=True,
+              help="In `state`, meet every other disagreement with a command, in both rounds "
+                   "(so that `learn` can estimate t_compliance).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("-o", "--output", required=True, type=click.Path())
 @friendly
-def collect(users, population, steps, conditions, seed, output):
+def collect(users, population, steps, conditions, task_file, state_commands, seed, output):
     """Simulated data collection: interaction logs in `momdp-gen learn`'s format."""
     from momdp_gen import learn as ln
     from momdp_gen.config import build_config
-    # the population is a configuration: its priors and t_alpha, checked as for `full`
-    outputs.check([output], [population])
-    cfg = build_config("paper", [] if population == "paper" else [population], variant="full")
+    from momdp_gen.taskfile import resolve
+    # the population is a configuration: its priors, t_alpha and t_compliance, checked as
+    # for `full`, after the task's configuration
+    files = ([task_file] if task_file else []) + ([] if population == "paper" else [population])
+    outputs.check([output], files)
+    cfg = build_config("paper", files, variant="full")
+    spec = resolve(cfg)
     conds = tuple(c.strip() for c in conditions.split(",") if c.strip())
     for c in conds:
         if c not in ln.CONDITIONS:
             raise MomdpError(f"--conditions: unknown condition {c!r} (action, verbal, state)")
     df = ln.simulate_logs(users, cfg["prior_alpha"], cfg["prior_compliance"], cfg["t_alpha"], cfg["levels"],
-                          steps, seed, conds, cfg["p_start_suboptimal"], cfg["noise"])
+                          steps, seed, conds, noise=cfg["noise"], vocabulary=ln.Vocabulary.of(cfg),
+                          p_start=spec.p_start, t_compliance=cfg["t_compliance"], state_commands=state_commands)
     ln.write_logs(df, output)
     done(output, f"{output}: {len(df)} rows, {users} simulated users")
 

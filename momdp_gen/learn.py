@@ -36,6 +36,7 @@ from .errors import ParseError
 
 COLUMNS = ("user", "condition", "round", "step", "robot", "human")
 CONDITIONS = ("action", "verbal", "state")
+MIXED_TRIES = 3  # disagreements before a probe of a mixed `state` round moves on
 
 
 @dataclass(frozen=True)
@@ -61,7 +62,6 @@ class Vocabulary:
 
 
 TABLE = Vocabulary(("cw", "ccw"), {"rotate_cw": "cw", "rotate_ccw": "ccw"}, {"say_cw": "cw", "say_ccw": "ccw"})
-MODE, TASK, COMMAND = TABLE.mode_of, set(TABLE.task), set(TABLE.command)
 
 
 @dataclass
@@ -281,57 +281,80 @@ def report_plots(res: Learned, folder, out=None) -> list[Path]:
 
 def simulate_logs(n_users: int, prior_alpha, prior_compliance, t_alpha, levels, steps: int = 200,
                   seed: int = 0, conditions=CONDITIONS, p_start_suboptimal: float = 0.5,
-                  noise: float = 0.0) -> pd.DataFrame:
+                  noise: float = 0.0, vocabulary: Vocabulary = TABLE, p_start=None, t_compliance=None,
+                  state_commands: bool = False) -> pd.DataFrame:
     """Logs of simulated humans (MODEL.md's human model, `task.human_model`, history 1)
-    with a probing robot.
+    with a probing robot, in a task's names (`vocabulary`; the table's by default).
 
-    The robot holds a mode until the human agrees, then takes the other mode, so every
+    The robot holds a mode until the human agrees, then takes the next mode, so every
     user meets many disagreements (the paper's study let the table reach a goal instead:
     fewer opportunities, noisier estimates). In `verbal` it meets every disagreement with
     a command instead of a task action; in `state`, round 2 opens with say_state, which
-    redraws alpha from t_alpha. The human's first move is ccw with probability
-    `p_start_suboptimal`, as in the model. Users are spread over the conditions in turn."""
+    redraws alpha from t_alpha (and c from t_compliance, when given). With
+    `state_commands`, the robot in `state` insists by commands in every other probe, in
+    both rounds, so that t_compliance can be learned; a probe there gives up after
+    MIXED_TRIES disagreements, so that neither kind of insisting takes a whole round. The human's first move follows
+    `p_start` (a distribution over the modes; for two modes, default: the second with
+    probability `p_start_suboptimal`), as in the model. Users are spread over the
+    conditions in turn."""
     from .task import NONE, draw, human_model
     rng = np.random.default_rng(seed)
     levels = np.asarray(levels, dtype=float)
     t_alpha = np.asarray(t_alpha, dtype=float)
+    t_comp = None if t_compliance is None else np.asarray(t_compliance, dtype=float)
     rows = {c: [] for c in COLUMNS}
-    modes = ("cw", "ccw")
-    p_start = np.array([1.0 - p_start_suboptimal, p_start_suboptimal])
+    modes = vocabulary.modes
+    act = {m: a for a, m in vocabulary.task.items()}
+    say = {m: a for a, m in vocabulary.command.items()}
+    if p_start is None:
+        p_start = [1.0 - p_start_suboptimal, p_start_suboptimal]
+    p_start = np.asarray(p_start, dtype=float)
     cache = {}
 
     def moves(h_prev, r_prev, b_prev, alpha, c):
-        """P(cw), P(ccw) at a history-1 state for one human: 18 states per type, cached."""
+        """P(mode) at a history-1 state for one human, cached per (state, alpha, c)."""
         key = (h_prev, r_prev, b_prev, alpha, c)
         got = cache.get(key)
         if got is None:
-            got = human_model((h_prev or NONE,), (r_prev or NONE,), int(b_prev), modes, p_start,
-                              alpha, c, noise)
+            got = tuple(float(v) for v in human_model((h_prev or NONE,), (r_prev or NONE,), int(b_prev),
+                                                      modes, p_start, alpha, c, noise))
             cache[key] = got
         return got
 
+    def redraw(value, matrix):
+        return levels[rng.choice(len(levels), p=matrix[int(np.argmin(np.abs(levels - value)))])]
+
+    mixed = state_commands and "state" in conditions
+
     def episode(user, cond, rnd, alpha, c, open_state=False):
-        mode, agreed = "cw", False
+        k, agreed, probe, tries = 0, False, 0, 0
         h_prev, r_prev, b_prev = None, None, False
         for t in range(1, steps + 1):
             if open_state and t == 1:
                 action = "say_state"
             else:
-                if agreed:  # probe again: take the other mode
-                    mode = "ccw" if mode == "cw" else "cw"
-                # in `verbal` every disagreement (and the first step) is met by a command
-                command = cond == "verbal" and (h_prev is None or h_prev != mode)
-                action = ("say_" if command else "rotate_") + mode
+                differs = h_prev is None or h_prev != modes[k]
+                tries += differs
+                if agreed or (mixed and cond == "state" and tries > MIXED_TRIES):
+                    # probe again: the next mode (in mixed rounds, the other kind of insisting)
+                    k, probe, tries = (k + 1) % len(modes), probe + 1, 0
+                    differs = h_prev is None or h_prev != modes[k]
+                # in `verbal` every disagreement (and the first step) is met by a command; in
+                # mixed `state` rounds, every disagreement of every other probe
+                command = differs and (cond == "verbal" or (mixed and cond == "state" and probe % 2 == 1))
+                action = (say if command else act)[modes[k]]
             move = modes[draw(moves(h_prev, r_prev, b_prev, alpha, c), rng.random())]
             for col, v in zip(COLUMNS, (user, cond, rnd, t, action, move)):
                 rows[col].append(v)
             if action == "say_state":
-                alpha = levels[rng.choice(len(levels), p=t_alpha[int(np.argmin(np.abs(levels - alpha)))])]
+                alpha = redraw(alpha, t_alpha)
+                if t_comp is not None:
+                    c = redraw(c, t_comp)
                 entry = r_prev
             else:
-                entry = MODE[action]
-            agreed = action in TASK and move == entry
-            h_prev, r_prev, b_prev = move, entry, action in COMMAND
+                entry = vocabulary.mode_of[action]
+            agreed = action in vocabulary.task and move == entry
+            h_prev, r_prev, b_prev = move, entry, action in vocabulary.command
 
     for u in range(n_users):
         cond = conditions[u % len(conditions)]

@@ -14,9 +14,11 @@ the robot's last modes, B the command flag) or the name of a terminal state.
 """
 from __future__ import annotations
 
+import gc
 import os
 from abc import ABC, abstractmethod
 from collections import Counter
+from contextlib import contextmanager
 from functools import cached_property
 
 import numpy as np
@@ -90,11 +92,15 @@ def human_model(h, r, b: int, modes, p_start, alpha, c, noise: float) -> np.ndar
 def draw(p, u: float) -> int:
     """The mode a uniform draw u picks from the distribution p over the modes: the last
     mode when u falls below its probability, the one before below the next sum, and so on
-    (for two modes: ccw iff u < P(ccw))."""
+    (for two modes: ccw iff u < P(ccw)). A loop: n is small, and numpy's call costs more."""
     if len(p) == 2:
         return 1 if u < p[1] else 0
-    k = int(np.searchsorted(np.cumsum(p[::-1]), u, side="right"))
-    return len(p) - 1 - min(k, len(p) - 1)
+    acc = 0.0
+    for m in range(len(p) - 1, 0, -1):
+        acc += p[m]
+        if u < acc:
+            return m
+    return 0
 
 
 class Task(ABC):
@@ -238,9 +244,19 @@ class Task(ABC):
 
     # --- the human model (MODEL.md) ------------------------------------------------------
     def mode_probs(self, s) -> np.ndarray:
-        """P(human plays mode | x = s, y), (n_modes, nY): MODEL.md's human model."""
-        return human_model(s[1], s[2], s[3], self.modes, self.p_start, self.alpha_of_y, self.c_of_y,
-                           self.cfg["noise"])
+        """P(human plays mode | x = s, y), (n_modes, nY): MODEL.md's human model. It depends
+        on (h, r, B) only, so it is computed once per distinct triple (a few hundred even
+        for 10^6 states); the array is shared, not to be written to."""
+        key = (s[1], s[2], s[3])
+        got = self._probs.get(key)
+        if got is None:
+            got = self._probs[key] = human_model(s[1], s[2], s[3], self.modes, self.p_start, self.alpha_of_y,
+                                                 self.c_of_y, self.cfg["noise"])
+        return got
+
+    @cached_property
+    def _probs(self) -> dict:
+        return {}
 
     def move_distribution(self, x: int) -> np.ndarray:
         """P(mode | x, y) as (n_modes, nY), cached per x; zeros at a terminal state."""
@@ -288,29 +304,48 @@ class Task(ABC):
 
     # --- the observable states -------------------------------------------------------------
     @cached_property
+    def _search(self):
+        """Breadth-first from the start (actions in declaration order, modes in theirs): the
+        reachable non-terminal states, and per state and action its successors as (next
+        state's index, or a terminal state's name; mode) for the modes of positive
+        probability, kept for `build_model`."""
+        start = self.start_state
+        order, seen, succ = [start], {start: 0}, []
+        cap = max_states()
+        most = cap // self.n_y  # observable states
+        live: dict = {}  # (h, r, B) -> the modes of positive probability
+        i = 0
+        while i < len(order):
+            s = order[i]
+            i += 1
+            key = (s[1], s[2], s[3])
+            moves = live.get(key)
+            if moves is None:
+                moves = live[key] = [(k, m) for k, (m, p) in enumerate(zip(self.modes, self.mode_probs(s)))
+                                     if p.max() > 0]
+            row = []
+            for a in self.actions:
+                out = []
+                for k, m in moves:
+                    s2 = self.step(s, a, m)
+                    if not isinstance(s2, str):  # a terminal state stays a name until all are numbered
+                        j = seen.get(s2)
+                        if j is None:
+                            j = seen[s2] = len(order)
+                            order.append(s2)
+                            if len(order) > most:
+                                raise self.too_large(cap)
+                        s2 = j
+                    out.append((s2, k))
+                row.append(out)
+            succ.append(row)
+        return order, succ
+
+    @cached_property
     def states(self) -> list:
         """Reachable observable states in breadth-first order (actions in declaration order,
         modes in theirs), then the terminal states."""
-        start = self.start_state
-        order, seen, frontier = [start], {start}, [start]
-        cap = max_states()
-        most = cap // self.n_y  # observable states
-        while frontier:
-            nxt = []
-            for s in frontier:
-                pm = self.mode_probs(s)
-                moves = [m for m, p in zip(self.modes, pm) if p.max() > 0]
-                for a in self.actions:
-                    for m in moves:
-                        s2 = self.step(s, a, m)
-                        if not isinstance(s2, str) and s2 not in seen:
-                            seen.add(s2)
-                            order.append(s2)
-                            nxt.append(s2)
-                            if len(order) > most:
-                                raise self.too_large(cap)
-            frontier = nxt
-        return order + list(self.terminals)
+        return self._search[0] + list(self.terminals)
 
     def too_large(self, cap: int) -> ConfigError:
         mb = cap * 1.3e-3
@@ -327,32 +362,10 @@ class Task(ABC):
     def build_model(self) -> Model:
         """The shared Model of this task: x' from the human model and the move rule, y'
         from the hidden factors, rewards at the goals and for verbal actions."""
-        states, index = self.states, self.index
+        with _no_gc():  # the search makes ~10^6 tuples, none cyclic: the collector only slows it
+            states, index = self.states, self.index
+            fx = self._x_factor()
         n_x, n_y, actions = len(states), self.n_y, self.actions
-        # x' | x, y, a as COO (kept factored for the POMDPX writer): one row of P over y
-        # per (a, x, x'), turned into arrays at once at the end
-        heads, rows = [], []
-        ones = np.ones(n_y)
-        for xi, s in enumerate(states):
-            if isinstance(s, str):
-                for ai in range(len(actions)):
-                    heads.append((ai, xi, index[DONE]))
-                    rows.append(ones)
-                continue
-            pm = self.mode_probs(s)
-            moves = [(m, p) for m, p in zip(self.modes, pm) if p.max() > 0]
-            for ai, a in enumerate(actions):
-                dest: dict[int, np.ndarray] = {}
-                for m, p in moves:
-                    x2 = index[self.step(s, a, m)]
-                    dest[x2] = dest[x2] + p if x2 in dest else p
-                for x2, p in dest.items():
-                    heads.append((ai, xi, x2))
-                    rows.append(p)
-        heads, rows = np.array(heads, dtype=np.int64), np.array(rows)
-        r_idx, y_idx = np.nonzero(rows > 0)
-        fx = {"a": heads[r_idx, 0], "x": heads[r_idx, 1], "y": y_idx, "x2": heads[r_idx, 2],
-              "p": rows[r_idx, y_idx]}
         transitions = [combine_factors(fx, a, self.hidden_joint[a], n_y, n_x) for a in range(len(actions))]
 
         cfg = self.cfg
@@ -379,9 +392,64 @@ class Task(ABC):
             reward_names=("reward_robot",),
             task=self, factors=Factors(x=fx, y=self.hidden_factors))
 
+    def _x_factor(self) -> dict:
+        """P(x' | a, x, y) as COO arrays (kept factored for the POMDPX writer). Each (a, x, x')
+        has a row of P over y; rows are the human model's, a few hundred distinct ones, so
+        each (a, x, x') holds a row id and the arrays are expanded at once at the end."""
+        order, succ = self._search
+        index, n_a = self.index, len(self.actions)
+        rows: list[np.ndarray] = []
+        row_of: dict = {}
+        heads, rid = [], []
+        for xi, (s, per_action) in enumerate(zip(order, succ)):
+            pm = self.mode_probs(s)
+            for ai, out in enumerate(per_action):
+                seen: dict = {}
+                for s2, k in out:
+                    x2 = index[s2] if isinstance(s2, str) else s2
+                    r = row_of.get((id(pm), k))
+                    if r is None:
+                        r = row_of[(id(pm), k)] = len(rows)
+                        rows.append(pm[k])
+                    if x2 in seen:  # two moves reach the same x': one row, their sum
+                        j = seen[x2]
+                        rows.append(rows[rid[j]] + rows[r])
+                        rid[j] = len(rows) - 1
+                        continue
+                    seen[x2] = len(heads)
+                    heads.append((ai, xi, x2))
+                    rid.append(r)
+        rows.append(np.ones(self.n_y))  # terminal states: every action leads to done
+        done = index[DONE]
+        for xi in range(len(order), len(self.states)):
+            for ai in range(n_a):
+                heads.append((ai, xi, done))
+                rid.append(len(rows) - 1)
+        table, rid = np.array(rows), np.array(rid, dtype=np.int64)
+        heads = np.array(heads, dtype=np.int64).reshape(-1, 3)
+        nz_row, nz_y = np.nonzero(table > 0)  # per row its y's, in order
+        starts = np.searchsorted(nz_row, np.arange(len(rows)))
+        counts = np.bincount(nz_row, minlength=len(rows))[rid]
+        rep = np.repeat(np.arange(len(rid)), counts)
+        k = starts[rid][rep] + np.arange(len(rep)) - np.repeat(np.cumsum(counts) - counts, counts)
+        return {"a": heads[rep, 0], "x": heads[rep, 1], "y": nz_y[k], "x2": heads[rep, 2],
+                "p": table[nz_row[k], nz_y[k]]}
+
     def matches(self, model: Model) -> bool:
         """Whether a model read from a file is this task's (same states and actions)."""
         return len(self.states) == model.n_x and model.action_names == list(self.actions)
+
+
+@contextmanager
+def _no_gc():
+    """The cyclic garbage collector paused (and restored as it was)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def for_config(cfg: dict) -> Task:

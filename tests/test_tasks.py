@@ -278,3 +278,68 @@ def test_example_appl_agrees_on_the_value(tmp_path, solved_examples, name):
                          capture_output=True, text=True, cwd=tmp_path)
     assert out.returncode == 0, out.stdout[-500:]
     assert abs(parse_output(out.stdout).lower - res.lower) < 1.5e-3
+
+
+# --- learning for n modes ------------------------------------------------------------------
+
+T_COMPLIANCE = [[0.5, 0, 0, 0, 0.5], [0, 0.5, 0, 0, 0.5], [0, 0, 0.5, 0, 0.5], [0, 0, 0, 0.5, 0.5], [0, 0, 0, 0, 1]]
+
+
+def within_sampling_error(got, exp, est, key, levels, delta=0.25):
+    """Each pooled row within 4 standard errors of its users' count (and 0.04 for the
+    rounding of per-user estimates to the nearest level)."""
+    lvl = est[est["estimate"] == key]["level"].values
+    for i, lv in enumerate(levels):
+        n = max(1, int(np.sum(np.abs(lvl - lv) <= delta + 1e-9)))
+        tol = 4 * np.sqrt(exp[i] * (1 - exp[i]) / n) + 0.04
+        assert np.all(np.abs(np.array(got[i]) - exp[i]) <= tol), (key, i, got[i], exp[i])
+
+
+def test_three_mode_population_is_learned_back():
+    """Logs in the doors task's names, from a known population: priors, t_alpha and
+    t_compliance (state rounds with commands in both) come back within sampling error."""
+    from test_learn import expected_t_alpha
+
+    from momdp_gen import learn
+    from momdp_gen.taskfile import resolve
+    cfg = build_config(files=[EXAMPLES / "doors.toml"], variant="full")
+    words = learn.Vocabulary.of(cfg)
+    pa, pc, ta, lv = cfg["prior_alpha"], cfg["prior_compliance"], cfg["t_alpha"], cfg["levels"]
+    df = learn.simulate_logs(1200, pa, pc, ta, lv, steps=120, seed=5, vocabulary=words,
+                             p_start=resolve(cfg).p_start, t_compliance=T_COMPLIANCE, state_commands=True)
+    assert set(df["human"]) == {"left", "ahead", "right"}
+    assert set(df["robot"]) == {"carry_left", "carry_ahead", "carry_right", "say_left", "say_ahead", "say_right",
+                                "say_state"}
+    first = df[df["step"] == 1]
+    assert abs((first[first["robot"] != "say_state"]["human"] == "left").mean() - 0.6) < 0.06  # p_start
+    res = learn.learn(df.assign(line=np.arange(len(df)) + 2), lv, 0.25, words)
+    est = res.estimates
+    for got, want, key in ((res.prior_alpha, pa, "alpha"), (res.prior_compliance, pc, "compliance")):
+        users = int((est["estimate"] == key).sum())
+        sd = np.sqrt(np.array(want) * (1 - np.array(want)) / users)
+        assert np.all(np.abs(np.array(got) - want) <= 4 * sd + 0.01), (key, got, want)
+    within_sampling_error(res.t_alpha, expected_t_alpha(pa, ta, lv), est, "alpha_round1", lv)
+    within_sampling_error(res.t_compliance, expected_t_alpha(pc, T_COMPLIANCE, lv), est, "compliance_round1", lv)
+    assert "t_compliance = [" in res.to_toml()
+
+
+def test_cli_collect_and_learn_a_task(tmp_path):
+    logs, pri, pop = tmp_path / "l.csv", tmp_path / "p.toml", tmp_path / "pop.toml"
+    pop.write_text(f"t_compliance = {T_COMPLIANCE}\n")
+    doors = str(EXAMPLES / "doors.toml")
+
+    def run(*a):
+        return subprocess.run([sys.executable, "-m", *a], capture_output=True, text=True, cwd=ROOT)
+    r = run("cli.run", "collect", "--task", doors, "--population", str(pop), "--state-commands", "--users", "60",
+            "--steps", "40", "-o", str(logs))
+    assert r.returncode == 0, r.stderr
+    assert "carry_ahead" in logs.read_text()
+    r = run("cli.gen", "learn", str(logs), "--task", doors, "-o", str(pri))
+    assert r.returncode == 0, r.stderr
+    assert "compliance round 1: " in r.stdout and "t_compliance = [" in pri.read_text()
+    # the learned configuration goes with the task file into the generator
+    r = run("cli.gen", "info", "--config", doors, "--config", str(pri), "--variant", "full")
+    assert r.returncode == 0 and "actions: 7 (carry_left" in r.stdout
+    # logs in other names than the task's: the line and the names
+    r = run("cli.gen", "learn", str(logs), "-o", str(tmp_path / "q.toml"))
+    assert r.returncode == 2 and ":2: unknown robot action" in r.stderr and r.stderr.count("\n") == 1
