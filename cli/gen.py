@@ -58,6 +58,10 @@ def info(model, configs, variant, overrides):
         from momdp_gen import pomdpx_write
         size = len(pomdpx_write.to_bytes(m))
     click.echo(f"name: {m.name}")
+    if m.task is not None:
+        t = m.task
+        goals = ", ".join(f"{g} {t.goal_reward(g):g}" for g in t.goals)
+        click.echo(f"task: {t.name} ({len(t.modes)} modes: {', '.join(t.modes)}; goals: {goals})")
     click.echo(f"observable states: {m.n_x}" if m.x_vars else "observable states: none (a flat POMDP)")
     for v in m.y_vars:
         click.echo(f"hidden variable {v.name}: {v.size} values ({' '.join(v.values)})")

@@ -100,7 +100,9 @@ def sample_run_figure(model, steps, path, fmt: str = "png"):
     plt = pyplot()
     names = list(steps[0].belief) if steps else ["alpha"]
     levels = model.task.levels
-    fig, axes = plt.subplots(len(names), 1, figsize=(max(4, 0.8 * len(steps) + 2), 1.6 * len(names) + 0.8),
+    ticks = [t.replace("/", "\n") for t in step_symbols(steps)]  # a task's names: mode over action
+    per_step = max([0.8] + [0.085 * len(line) for t in ticks for line in t.split("\n")])
+    fig, axes = plt.subplots(len(names), 1, figsize=(max(4, per_step * len(steps) + 2), 1.6 * len(names) + 0.8),
                              squeeze=False)
     for ax, name in zip(axes[:, 0], names):
         grid = np.array([st.belief[name] for st in steps]).T
@@ -109,7 +111,7 @@ def sample_run_figure(model, steps, path, fmt: str = "png"):
         ax.set_ylabel(name)
         ax.set_xticks(range(len(steps)), ["" for _ in steps])
     ax = axes[-1, 0]
-    ax.set_xticks(range(len(steps)), step_symbols(steps))
+    ax.set_xticks(range(len(steps)), ticks)
     ax.set_xlabel("human, robot per step")
     fig.tight_layout()
     save(fig, path, fmt, dpi=120)

@@ -31,6 +31,14 @@ def line_task(tmp_path, positions=10, start=5, rewards=(20.0, 15.0), p_ccw=0.5) 
     return path
 
 
+def in_process(module, *args, stdin=None):
+    """A command of `momdp-gen` (cli.gen) or `momdp-run` (cli.run) run by click in this process."""
+    import importlib
+
+    from click.testing import CliRunner
+    return CliRunner().invoke(importlib.import_module(module).main, list(args), input=stdin)
+
+
 def same_model(a, b, rename):
     """Two models equal but for the observable states' names (mapped by `rename`)."""
     assert (a.n_x, a.n_y, a.n_a) == (b.n_x, b.n_y, b.n_a)
@@ -329,7 +337,8 @@ def test_cli_collect_and_learn_a_task(tmp_path):
     doors = str(EXAMPLES / "doors.toml")
 
     def run(*a):
-        return subprocess.run([sys.executable, "-m", *a], capture_output=True, text=True, cwd=ROOT)
+        r = in_process(*a)
+        return subprocess.CompletedProcess(a, r.exit_code, r.stdout, r.stderr)
     r = run("cli.run", "collect", "--task", doors, "--population", str(pop), "--state-commands", "--users", "60",
             "--steps", "40", "-o", str(logs))
     assert r.returncode == 0, r.stderr
@@ -343,3 +352,49 @@ def test_cli_collect_and_learn_a_task(tmp_path):
     # logs in other names than the task's: the line and the names
     r = run("cli.gen", "learn", str(logs), "-o", str(tmp_path / "q.toml"))
     assert r.returncode == 2 and ":2: unknown robot action" in r.stderr and r.stderr.count("\n") == 1
+
+
+# --- the examples simulated, and the tools on a task -------------------------------------
+
+@pytest.mark.parametrize("name, hidden, script, goal", [
+    ("doors", (0.0, 1.0), ["left"], "door_ahead"),    # a compliant human follows the command ahead
+    ("doors", (0.0, 0.0), ["left"], "door_left"),     # nothing moves her, say_state neither: the robot gives in
+    ("ramp", (1.0, 1.0), ["down"], "dock"),
+    ("ramp", (0.0, 0.0), ["down"], "floor"),
+])
+def test_example_simulated(solved_examples, name, hidden, script, goal):
+    from momdp_gen.simulate import run_episode, symbols
+    from momdp_gen.study import run_study
+    m, res = solved_examples[name]
+    fixed = {"alpha": hidden[0], "compliance": hidden[1]}
+    run = run_episode(m, res.policy, *hidden, script=script, rng=np.random.default_rng(1), after_say_state=fixed)
+    assert run[-1].next_x == goal, symbols(run)
+    assert all(st.human in m.task.modes and st.action in m.action_names for st in run)
+    study = run_study(m, res.policy, 300, seed=2)
+    assert study["goal"] == ("door_ahead" if name == "doors" else "dock") and 0 < study["rate"] <= 1
+    # the study's mean return estimates the policy's value at the initial belief
+    assert abs(study["mean_return"] - res.lower) < 1.0
+
+
+def test_cli_on_a_task_speaks_its_names(tmp_path):
+    doors = str(EXAMPLES / "doors.toml")
+    model, policy = tmp_path / "d.pomdpx", tmp_path / "d.policy"
+
+    def run(*a, stdin=None):  # in this process: the same commands, without a start-up each
+        r = in_process(*a, stdin=stdin)
+        assert r.exit_code == 0, r.output
+        return r.stdout
+    run("cli.gen", "generate", "--config", doors, "-o", str(model))
+    assert "task: doors (3 modes: left, ahead, right; goals: door_left 15" in run("cli.gen", "info", str(model))
+    run("cli.gen", "solve", str(model), "--solver", "native", "--quiet", "-o", str(policy))
+    out = run("cli.run", "simulate", str(model), str(policy), "--hidden", "alpha=0,compliance=1",
+              "--human-script", "left")
+    assert "Let's take the table through the door ahead." in out and "end: door_ahead" in out
+    assert "left/say_ahead" in out
+    dot = tmp_path / "d.dot"
+    run("cli.gen", "graph", str(model), str(policy), "--max-depth", "2", "-o", str(dot))
+    assert "hall\\l" in dot.read_text() and "door ahead" in dot.read_text()
+    out = run("cli.gen", "audit", str(model), str(policy))
+    assert "P(door_ahead)" in out and "checks: passed" in out
+    out = run("cli.run", "interactive", str(model), str(policy), stdin="left\nahead\nahead\nahead\nahead\n")
+    assert out.startswith("You and the robot do the task 'doors'") and "the task reached door_ahead." in out
