@@ -12,7 +12,7 @@ from momdp_gen import io, outputs
 from momdp_gen import policy as pol
 from momdp_gen.errors import MomdpError
 
-from .common import Commands, done, friendly, version_option
+from .common import Commands, done, friendly, quiet_option, version_option
 
 
 def _load(model_path, policy_path):
@@ -55,10 +55,11 @@ def main():
 @click.option("--steps", type=click.IntRange(min=1), default=100, show_default=True, help="Step limit.")
 @click.option("--lookahead", is_flag=True, help="One-step lookahead instead of the argmax vector.")
 @click.option("--jsonl", is_flag=True, help="One JSON object per step.")
+@quiet_option
 @friendly
 def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, lookahead, jsonl):
     """Simulate one episode with a human of fixed true alpha and compliance."""
-    from momdp_gen.simulate import run_episode, symbols, task_of
+    from momdp_gen.simulate import legend, run_episode, symbols, task_of
     m, p = _load(model, policy)
     task = task_of(m, "simulate")
     h = _hidden(hidden)
@@ -84,6 +85,7 @@ def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, 
         click.echo(f"{st.step:>4}  {at:>{w}}  {st.human:>{hw}}  {st.action:<{aw}} {means}  {say}")
     end = run[-1].next_x if run else "start"
     click.echo(f"end: {end} after {len(run)} steps; {symbols(run)}")
+    click.echo(legend(task))
 
 
 @main.command()
@@ -135,6 +137,7 @@ def interactive(model, policy):
               help="`prior` (the model's priors) or a TOML file with prior_alpha, prior_compliance.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--png", type=click.Path(), help="Bar chart of the optimal-goal rates.")
+@quiet_option
 @friendly
 def study(models, policies, episodes, population, seed, png):
     """A simulated user study: humans drawn from a population, per policy the rate of the
@@ -210,22 +213,28 @@ def collect(users, population, steps, conditions, task_file, state_commands, see
 @click.argument("policy", type=click.Path())
 @click.option("--hidden", default="alpha=0,compliance=1", show_default=True)
 @click.option("--after-say-state", default="")
-@click.option("--human-script", default="ccw")
+@click.option("--human-script", help="The human's first moves (default: ccw on the table, drawn on another task).")
 @click.option("--seed", type=click.IntRange(min=0), default=0)
 @click.option("-o", "--output", required=True, type=click.Path())
+@quiet_option
 @friendly
 def figure(model, policy, hidden, after_say_state, human_script, seed, output):
     """The paper's figure of a sample run: beliefs over alpha and c and the moves (PNG)."""
-    from momdp_gen.simulate import run_episode
+    from momdp_gen.simulate import first_moves, human_type, run_episode
     from momdp_gen.study import sample_run_figure
     fmt = outputs.format_for(output, None, FIGURE_EXTENSIONS, text=("svg",), default="svg", option=None)
     outputs.check([output], [model, policy])
     m, p = _load(model, policy)
     h = _hidden(hidden)
-    script = [s.strip() for s in human_script.split(",") if s.strip()]
+    script = first_moves(m.task, human_script)
     run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,
                       np.random.default_rng(seed), 100, _hidden(after_say_state) or None)
-    sample_run_figure(m, run, output, fmt)
+    shown = {"alpha": h.get("alpha", 0.0)}
+    if m.task.n_c > 1:  # a model without commands has no compliance to name
+        shown["compliance"] = h.get("compliance", 1.0)
+    after = _hidden(after_say_state)
+    sample_run_figure(m, run, output, fmt, human_type(shown, script) + (
+        ", after say_state " + ", ".join(f"{k} {v:g}" for k, v in after.items()) if after else ""))
     done(output, f"{output}: {fmt}, {len(run)} steps")
 
 

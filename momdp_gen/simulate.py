@@ -14,6 +14,10 @@ from .policy import Policy
 from .task import Task
 
 SYMBOL = {"rotate_cw": "-", "rotate_ccw": "+", "say_cw": "C", "say_ccw": "C'", "say_state": "S"}
+# MODEL.md's step symbols, explained wherever they are shown (simulate, figure, README)
+LEGEND = ("symbols per step: the human's move, then the robot's action; human: + ccw, - cw; "
+          "robot: - rotate_cw, + rotate_ccw, C say_cw, C' say_ccw, S say_state")
+TASK_LEGEND = "symbols per step: the human's mode / the robot's action"
 
 
 @dataclass
@@ -77,14 +81,33 @@ def run_episode(model: Model, policy: Policy, alpha: float, compliance: float = 
     return steps
 
 
-def step_symbols(steps: list[Step]) -> list[str]:
-    """Per step, the human's then the robot's move: MODEL.md's symbols on the table
-    (`+-`, `+C`, ...), `mode/action` on any other task."""
-    if all(st.human in ("cw", "ccw") and st.action in SYMBOL for st in steps):
-        return [("+" if st.human == "ccw" else "-") + SYMBOL[st.action] for st in steps]
-    return [f"{st.human}/{st.action}" for st in steps]
+def step_symbol(st: Step) -> str:
+    """The human's then the robot's move: MODEL.md's symbols on the table (`+-`, `+C`, ...),
+    `mode/action` in any other task's names."""
+    if st.human in ("cw", "ccw") and st.action in SYMBOL:
+        return ("+" if st.human == "ccw" else "-") + SYMBOL[st.action]
+    return f"{st.human}/{st.action}"
+
+
+def first_moves(task, text: str | None) -> list[str]:
+    """The human's scripted first moves, `ccw,ccw`; by default the paper's `ccw` on the
+    table and none (drawn from p_start) on another task. Checked by run_episode."""
+    if text is None:
+        return ["ccw"] if task is not None and task.name == "table" else []
+    return [s.strip() for s in text.split(",") if s.strip()]
+
+
+def legend(task) -> str:
+    """What the step symbols mean: MODEL.md's on the table, the names on another task."""
+    return LEGEND if task is not None and task.name == "table" and task.modes == ("cw", "ccw") else TASK_LEGEND
+
+
+def human_type(hidden: dict, script=()) -> str:
+    """`alpha 0, compliance 1` (and the scripted first moves): the figure's title."""
+    text = ", ".join(f"{k} {v:g}" for k, v in hidden.items())
+    return text + (f", first moves {','.join(script)}" if script else "")
 
 
 def symbols(steps: list[Step]) -> str:
-    """The steps in one line (`step_symbols`)."""
-    return "  ".join(step_symbols(steps))
+    """MODEL.md's notation: per step the human's then the robot's symbol."""
+    return "  ".join(step_symbol(st) for st in steps)
