@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import click
 import numpy as np
@@ -58,7 +59,7 @@ def main():
 @friendly
 def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, lookahead, jsonl):
     """Simulate one episode with a human of fixed true alpha and compliance."""
-    from momdp_gen.simulate import LEGEND, run_episode, symbols, task_of
+    from momdp_gen.simulate import legend, run_episode, symbols, task_of
     m, p = _load(model, policy)
     task = task_of(m, "simulate")
     h = _hidden(hidden)
@@ -70,15 +71,21 @@ def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, 
             click.echo(json.dumps(st.as_dict()))
         return
     names = list(run[0].belief) if run else []
-    click.echo(f"{'step':>4}  {'angle':>6}  {'human':>5}  {'robot':<11} " +
+    # the table shows its angle; another task, its state (as wide as its longest name)
+    where = [f"{st.angle:.0f}" if st.angle is not None else task.state_label(m.x_names.index(st.x)) for st in run]
+    head = "angle" if hasattr(task, "angle") else "state"
+    w = max([6, len(head)] + [len(s) for s in where])
+    hw = max([5] + [len(mode) for mode in task.modes])
+    aw = max([11] + [len(a) for a in task.actions])
+    click.echo(f"{'step':>4}  {head:>{w}}  {'human':>{hw}}  {'robot':<{aw}} " +
                "  ".join(f"mean {n}" for n in names) + "  utterance")
-    for st in run:
+    for st, at in zip(run, where):
         means = "  ".join(f"{np.dot(task.levels, st.belief[n]):>{5 + len(n)}.3f}" for n in names)
         say = task.utterance(st.action) if st.action in task.verbal else ""
-        click.echo(f"{st.step:>4}  {st.angle:>6.0f}  {st.human:>5}  {st.action:<11} {means}  {say}")
+        click.echo(f"{st.step:>4}  {at:>{w}}  {st.human:>{hw}}  {st.action:<{aw}} {means}  {say}")
     end = run[-1].next_x if run else "start"
     click.echo(f"end: {end} after {len(run)} steps; {symbols(run)}")
-    click.echo(LEGEND)
+    click.echo(legend(task))
 
 
 @main.command()
@@ -98,13 +105,13 @@ def serve(model, policy, lookahead):
 @click.argument("policy", type=click.Path())
 @friendly
 def interactive(model, policy):
-    """Play the human at the terminal: type cw or ccw each step."""
+    """Play the human at the terminal: type your mode (cw or ccw on the table) each step."""
     from momdp_gen.executor import Executor
     from momdp_gen.simulate import task_of
     m, p = _load(model, policy)
     task = task_of(m, "interactive")
     ex = Executor(m, p)
-    click.echo("You and the robot carry a table. Goal 1 (the robot faces the door) is at -90 degrees.")
+    click.echo(task.introduction())
     while not task.is_terminal(ex.x):
         a = ex.act()
         name = task.actions[a]
@@ -118,7 +125,7 @@ def interactive(model, policy):
         else:
             click.echo(f"robot: {task.utterance(name)}")
         ex.observe(x2)
-    click.echo(f"the table reached {task.state_label(ex.x)}.")
+    click.echo(f"the {'table' if task.name == 'table' else 'task'} reached {task.state_label(ex.x)}.")
 
 
 @main.command()
@@ -133,10 +140,11 @@ def interactive(model, policy):
 @quiet_option
 @friendly
 def study(models, policies, episodes, population, seed, png):
-    """A simulated user study: humans drawn from a population, per policy the goal-1 rate."""
+    """A simulated user study: humans drawn from a population, per policy the rate of the
+    best goal (goal 1 on the table)."""
     from momdp_gen import sarsop
     from momdp_gen.simulate import task_of
-    from momdp_gen.study import bar_chart, run_study
+    from momdp_gen.study import bar_chart, goal_header, run_study
     if policies and len(models) != len(policies):
         raise MomdpError(f"{len(models)} models but {len(policies)} --policy options")
     if png:
@@ -149,11 +157,15 @@ def study(models, policies, episodes, population, seed, png):
         if p is None:
             click.echo(f"{mp}: solving with the embedded solver (give --policy to use your own)", err=True)
             p = sarsop.solve(m).policy
-        rows.append(run_study(m, p, episodes, population, seed, label=m.task.cfg["variant"]))
-    click.echo(f"{'policy':<16} {'episodes':>8} {'goal 1 rate':>12} {'95% interval':>18} "
+        variant = m.task.cfg["variant"]
+        label = variant if m.task.name == "table" else f"{m.task.name} {variant}"
+        rows.append(run_study(m, p, episodes, population, seed, label=label))
+    rate = f"{goal_header(rows)} rate"
+    w = max([16] + [len(r["label"]) for r in rows])
+    click.echo(f"{'policy':<{w}} {'episodes':>8} {rate:>12} {'95% interval':>18} "
                f"{'mean return':>12} {'verbal/ep':>10}")
     for r in rows:
-        click.echo(f"{r['label']:<16} {r['episodes']:>8} {r['rate']:>12.3f} "
+        click.echo(f"{r['label']:<{w}} {r['episodes']:>8} {r['rate']:>{max(12, len(rate))}.3f} "
                    f"{'(%.3f, %.3f)' % tuple(r['interval']):>18} {r['mean_return']:>12.3f} {r['verbal']:>10.3f}")
     if png:
         bar_chart(rows, png, fmt)
@@ -166,22 +178,32 @@ def study(models, policies, episodes, population, seed, png):
               help="`paper` or a TOML with prior_alpha, prior_compliance, t_alpha (and levels).")
 @click.option("--steps", type=click.IntRange(min=1), default=200, show_default=True, help="Steps per round.")
 @click.option("--conditions", default="action,verbal,state", show_default=True)
+@click.option("--task", "task_file", type=click.Path(),
+              help="A configuration with a [task] table: the logs use its names and its first move.")
+@click.option("--state-commands", is_flag=True,
+              help="In `state`, meet every other disagreement with a command, in both rounds "
+                   "(so that `learn` can estimate t_compliance).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("-o", "--output", required=True, type=click.Path())
 @friendly
-def collect(users, population, steps, conditions, seed, output):
+def collect(users, population, steps, conditions, task_file, state_commands, seed, output):
     """Simulated data collection: interaction logs in `momdp-gen learn`'s format."""
     from momdp_gen import learn as ln
     from momdp_gen.config import build_config
-    # the population is a configuration: its priors and t_alpha, checked as for `full`
-    outputs.check([output], [population])
-    cfg = build_config("paper", [] if population == "paper" else [population], variant="full")
+    from momdp_gen.taskfile import resolve
+    # the population is a configuration: its priors, t_alpha and t_compliance, checked as
+    # for `full`, after the task's configuration
+    files = ([task_file] if task_file else []) + ([] if population == "paper" else [population])
+    outputs.check([output], files)
+    cfg = build_config("paper", files, variant="full")
+    spec = resolve(cfg)
     conds = tuple(c.strip() for c in conditions.split(",") if c.strip())
     for c in conds:
         if c not in ln.CONDITIONS:
             raise MomdpError(f"--conditions: unknown condition {c!r} (action, verbal, state)")
     df = ln.simulate_logs(users, cfg["prior_alpha"], cfg["prior_compliance"], cfg["t_alpha"], cfg["levels"],
-                          steps, seed, conds, cfg["p_start_suboptimal"], cfg["noise"])
+                          steps, seed, conds, noise=cfg["noise"], vocabulary=ln.Vocabulary.of(cfg),
+                          p_start=spec.p_start, t_compliance=cfg["t_compliance"], state_commands=state_commands)
     ln.write_logs(df, output)
     done(output, f"{output}: {len(df)} rows, {users} simulated users")
 
@@ -191,20 +213,20 @@ def collect(users, population, steps, conditions, seed, output):
 @click.argument("policy", type=click.Path())
 @click.option("--hidden", default="alpha=0,compliance=1", show_default=True)
 @click.option("--after-say-state", default="")
-@click.option("--human-script", default="ccw")
+@click.option("--human-script", help="The human's first moves (default: ccw on the table, drawn on another task).")
 @click.option("--seed", type=click.IntRange(min=0), default=0)
 @click.option("-o", "--output", required=True, type=click.Path())
 @quiet_option
 @friendly
 def figure(model, policy, hidden, after_say_state, human_script, seed, output):
     """The paper's figure of a sample run: beliefs over alpha and c and the moves (PNG)."""
-    from momdp_gen.simulate import human_type, run_episode
+    from momdp_gen.simulate import first_moves, human_type, run_episode
     from momdp_gen.study import sample_run_figure
     fmt = outputs.format_for(output, None, FIGURE_EXTENSIONS, text=("svg",), default="svg", option=None)
     outputs.check([output], [model, policy])
     m, p = _load(model, policy)
     h = _hidden(hidden)
-    script = [s.strip() for s in human_script.split(",") if s.strip()]
+    script = first_moves(m.task, human_script)
     run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,
                       np.random.default_rng(seed), 100, _hidden(after_say_state) or None)
     shown = {"alpha": h.get("alpha", 0.0)}
@@ -217,6 +239,64 @@ def figure(model, policy, hidden, after_say_state, human_script, seed, output):
 
 
 FIGURE_EXTENSIONS = {".png": "png", ".svg": "svg"}
+
+
+@main.command()
+@click.argument("conditions", type=click.Path())
+@click.option("--db", "db_url", default="sqlite:///study.db", show_default=True,
+              help="sqlite:///FILE or postgresql://USER@HOST/DB.")
+@click.option("--host", default="127.0.0.1", show_default=True, help="Address to bind (localhost unless told).")
+@click.option("--port", type=click.IntRange(0, 65535), default=8000, show_default=True, help="0: any free port.")
+@click.option("--admin-secret", envvar="MOMDP_WEB_SECRET",
+              help="Password of /admin and its exports (or $MOMDP_WEB_SECRET); default: a random one, printed.")
+@click.option("--threads", type=click.IntRange(1, 64), default=8, show_default=True)
+@click.option("--secure-cookies", is_flag=True, help="Send the session cookie over HTTPS only (behind a TLS proxy).")
+@friendly
+def web(conditions, db_url, host, port, admin_secret, threads, secure_cookies):
+    """The online study: participants play in a browser; every step goes to the database."""
+    from momdp_gen.web.server import run
+    run(conditions, db_url, host, port, admin_secret, threads, secure_cookies, echo=click.echo)
+
+
+@main.command("web-export")
+@click.option("--db", "db_url", required=True, help="The study's database URL.")
+@click.option("-o", "--output", required=True, type=click.Path(), help="The step log, in learn's CSV format.")
+@click.option("--participants", type=click.Path(), help="The participants table (default: OUTPUT's stem + "
+              ".participants.csv).")
+@click.option("--complete-only", is_flag=True, help="Only participants who finished the study.")
+@friendly
+def web_export(db_url, output, participants, complete_only):
+    """The study's steps as learn's CSV log, and a participants table."""
+    from momdp_gen.web import export
+    from momdp_gen.web.db import Store, sqlite_file
+    participants = participants or export.participants_path(output)
+    outputs.check([output, participants], [sqlite_file(db_url)])
+    store = Store(db_url, create=False)
+    try:
+        logs, people, n_steps, n_people = export.export(store, output, participants, complete_only)
+    finally:
+        store.close()
+    click.echo(f"{logs}: {n_steps} steps; {people}: {n_people} participants")
+
+
+@main.command("web-report")
+@click.option("--db", "db_url", required=True, help="The study's database URL.")
+@click.option("-o", "--output", required=True, type=click.Path(), help="Folder for report.json, report.md, plots.")
+@click.option("--include-incomplete", is_flag=True, help="Count unfinished sessions too (default: complete only).")
+@friendly
+def web_report(db_url, output, include_incomplete):
+    """The paper's measures per condition: goal-1 share with 95% intervals, trust ratings, plots."""
+    from momdp_gen.web import export
+    from momdp_gen.web.db import Store, sqlite_file
+    outputs.check([Path(output) / n for n in export.REPORT_FILES], [sqlite_file(db_url)])
+    store = Store(db_url, create=False)
+    try:
+        paths = export.report(store, output, include_incomplete)
+        text = (Path(output) / "report.md").read_text()
+    finally:
+        store.close()
+    click.echo(text, nl=False)
+    click.echo(f"{output}: " + ", ".join(p.name for p in paths))
 
 
 if __name__ == "__main__":

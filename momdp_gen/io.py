@@ -74,7 +74,7 @@ def load_model(path, overrides=(), variant=None) -> Model:
     `paper` (the preset)."""
     p = Path(str(path))
     if is_config(path):
-        from .table import build_model
+        from .task import build_model
         files = () if str(path) == "paper" else (p,)
         return build_model(build_config("paper", files, overrides, variant))
     if overrides or variant:

@@ -112,11 +112,12 @@ def _audit(model, report) -> str:
     if "human_types" in report:
         parts.append("<h3>Outcomes per human type</h3><p class=\"help\">Exact, through the policy graph with "
                      "the type's true moves.</p>")
+        goals = model.task.goals
         rows = [(f"{r['alpha']:g}", "-" if r["compliance"] is None else f"{r['compliance']:g}",
-                 f"{r['p_goal1']:.3f}", f"{r['p_goal2']:.3f}", f"{r['steps']:.2f}", f"{r['verbal']:.2f}",
+                 *(f"{r[f'p_{g}']:.3f}" for g in goals), f"{r['steps']:.2f}", f"{r['verbal']:.2f}",
                  f"{r['return']:.3f}") for r in report["human_types"]]
-        parts.append(_rows(("alpha", "compliance", "P(goal 1)", "P(goal 2)", "expected steps",
-                            "expected verbal actions", "discounted return"), rows, left=0))
+        parts.append(_rows(("alpha", "compliance", *(f"P({model.task.goal_label(g)})" for g in goals),
+                            "expected steps", "expected verbal actions", "discounted return"), rows, left=0))
     total = sum(report["actions"].values())
     parts.append("<h3>Action use at reachable nodes</h3>")
     parts.append(_rows(("action", "nodes", "share"), [(a, n, f"{n / total:.1%}")
@@ -137,11 +138,11 @@ def _audit(model, report) -> str:
 
 
 def _runs(model, policy, humans, script, seed) -> str:
-    from .simulate import LEGEND, human_type, run_episode, symbols
+    from .simulate import human_type, legend, run_episode, symbols
     from .study import sample_run_figure
     out = ["<h2>Sample runs</h2>",
            f"<p class=\"help\">One simulated episode per human type (seed {seed}, the human's first moves "
-           f"{html.escape(','.join(script) or 'drawn')}), as the paper's figure. {html.escape(LEGEND)}.</p>",
+           f"{html.escape(','.join(script) or 'drawn')}), as the paper's figure. {html.escape(legend(model.task))}.</p>",
            '<div class="runs">']
     has_c = model.task.n_c > 1
     with tempfile.TemporaryDirectory() as tmp:
