@@ -17,6 +17,7 @@ SYMBOL = {"rotate_cw": "-", "rotate_ccw": "+", "say_cw": "C", "say_ccw": "C'", "
 # MODEL.md's step symbols, explained wherever they are shown (simulate, figure, README)
 LEGEND = ("symbols per step: the human's move, then the robot's action; human: + ccw, - cw; "
           "robot: - rotate_cw, + rotate_ccw, C say_cw, C' say_ccw, S say_state")
+TASK_LEGEND = "symbols per step: the human's mode / the robot's action"
 
 
 @dataclass
@@ -81,7 +82,24 @@ def run_episode(model: Model, policy: Policy, alpha: float, compliance: float = 
 
 
 def step_symbol(st: Step) -> str:
-    return ("+" if st.human == "ccw" else "-") + SYMBOL.get(st.action, st.action)
+    """The human's then the robot's move: MODEL.md's symbols on the table (`+-`, `+C`, ...),
+    `mode/action` in any other task's names."""
+    if st.human in ("cw", "ccw") and st.action in SYMBOL:
+        return ("+" if st.human == "ccw" else "-") + SYMBOL[st.action]
+    return f"{st.human}/{st.action}"
+
+
+def first_moves(task, text: str | None) -> list[str]:
+    """The human's scripted first moves, `ccw,ccw`; by default the paper's `ccw` on the
+    table and none (drawn from p_start) on another task. Checked by run_episode."""
+    if text is None:
+        return ["ccw"] if task is not None and task.name == "table" else []
+    return [s.strip() for s in text.split(",") if s.strip()]
+
+
+def legend(task) -> str:
+    """What the step symbols mean: MODEL.md's on the table, the names on another task."""
+    return LEGEND if task is not None and task.name == "table" and task.modes == ("cw", "ccw") else TASK_LEGEND
 
 
 def human_type(hidden: dict, script=()) -> str:
