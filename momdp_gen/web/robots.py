@@ -5,11 +5,14 @@ from __future__ import annotations
 
 from ..config import build_config
 from ..errors import MomdpError
-from ..learn import COMMAND, MODE, TASK
-from ..table import CCW, CW, TableTask, angle, state_name
+from ..learn import TABLE
+from ..table import CCW, CW, TableTask, angle
 from .conditions import LOG_OF_VARIANT
 
 GOAL_ANGLE = {"goal1": -90.0, "goal2": 90.0}
+MODE = TABLE.mode_of          # robot action -> the mode it stands for (None: say_state)
+TASK = frozenset(TABLE.task)  # the rotations
+COMMAND = frozenset(TABLE.command)
 
 
 def table_task(model) -> TableTask | None:
@@ -132,7 +135,7 @@ class Round:
             self.outcome = s2
         elif self.steps >= self.robot.max_steps:
             self.outcome = "none"
-        return {"step": self.steps, "x": state_name(x), "action": action, "human": move, "next_x": state_name(s2),
+        return {"step": self.steps, "x": self.task.state_name(x), "action": action, "human": move, "next_x": self.task.state_name(s2),
                 "probability": p, "belief": belief, "outcome": self.outcome,
                 "agreed": action in TASK and move == MODE[action],
                 "command": action in COMMAND}
