@@ -20,6 +20,15 @@ def _name(here) -> str:
     return f"t{here}" if isinstance(here, int) else here
 
 
+def state_name(s) -> str:
+    """An observable state's name in model files (`hall_h-left_r-ahead_b0`, the table's
+    `t5_h-ccw_r-cw_b0`), or a terminal state's own."""
+    if isinstance(s, str):
+        return s
+    here, h, r, b = s
+    return f"{_name(here)}_h-{'-'.join(h)}_r-{'-'.join(r)}_b{b}"
+
+
 class FileTask(Task):
     """A task of n modes read from a `[task]` table (or the line family)."""
 
@@ -70,10 +79,7 @@ class FileTask(Task):
         return self.spec.goals[goal]
 
     def state_name(self, s) -> str:
-        if isinstance(s, str):
-            return s
-        here, h, r, b = s
-        return f"{_name(here)}_h-{'-'.join(h)}_r-{'-'.join(r)}_b{b}"
+        return state_name(s)
 
     def state_label(self, x: int) -> str:
         s = self.states[x]

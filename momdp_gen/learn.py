@@ -62,6 +62,8 @@ class Vocabulary:
 
 
 TABLE = Vocabulary(("cw", "ccw"), {"rotate_cw": "cw", "rotate_ccw": "ccw"}, {"say_cw": "cw", "say_ccw": "ccw"})
+# the table's names, as the web study's robots use them
+MODE, TASK, COMMAND = TABLE.mode_of, set(TABLE.task), set(TABLE.command)
 
 
 @dataclass
