@@ -156,6 +156,7 @@ def main():
             print("  (no pomdpsol found: APPL columns left out; set MOMDP_POMDPSOL to compare)")
         policies_and_execution(tmp)
         learning(tmp)
+        pictures(tmp)
 
 
 def policies_and_execution(tmp: Path):
@@ -233,6 +234,31 @@ extra = dict(users=int(res.estimates["user"].nunique()))
 """)
     rows = sum(1 for _ in open(logs)) - 1
     print(f"  read, check and learn {rows} rows ({r['users']} users): {r['seconds']:.2f} s, peak {r['peak_mb']:.0f} MB")
+
+
+def pictures(tmp: Path):
+    """Issue 14: the static graph of about 400 nodes in < 10 s; the report's size."""
+    print("== pictures (issue 14; targets: a 400-node graph drawn in < 10 s; the report's size said)")
+    for fmt in ("png", "svg"):
+        r = child(f"""
+from momdp_gen import graph as gr, io, policy as pol
+m = io.load_model({str(ROOT / "policies" / "compliance.pomdpx")!r})
+p = pol.read({str(ROOT / "policies" / "compliance.policy")!r})
+g = gr.build(m, p, max_depth=60)
+t = time.perf_counter(); c = time.process_time()
+gr.render(m, g, {str(tmp / "g.")!r} + {fmt!r}, {fmt!r})
+extra = dict(nodes=g.number_of_nodes(), draw=time.perf_counter() - t, cpu=time.process_time() - c)
+""")
+        print(f"  compliance graph, {r['nodes']} nodes, as {fmt.upper()}: {r['draw']:.2f} s ({r['cpu']:.2f} s CPU)")
+    r = child(f"""
+from momdp_gen import io, policy as pol, report
+m = io.load_model({str(ROOT / "policies" / "compliance.pomdpx")!r})
+p = pol.read({str(ROOT / "policies" / "compliance.policy")!r})
+page = report.build(m, p, "m", "p")
+extra = dict(mb=len(page.encode()) / 1e6)
+""")
+    print(f"  report of the compliance policy (397-node graph, 4 sample runs): {r['mb']:.1f} MB "
+          f"in {r['seconds']:.2f} s")
 
 
 if __name__ == "__main__":

@@ -240,6 +240,8 @@ def report(model, policy, humans, human_script, seed, max_depth, output):
     from momdp_gen import policy as pol
     from momdp_gen import report as rp
     from momdp_gen.atomic import write_text
+    outputs.format_for(output, None, {".html": "html", ".htm": "html"}, text=("html",), default="html", option=None)
+    outputs.check([output], [model, policy])
     m = io.load_model(model)
     p = pol.read(policy)
     p.check_against(m, policy)
@@ -256,7 +258,7 @@ def report(model, policy, humans, human_script, seed, max_depth, output):
     except ValueError as e:
         raise MomdpError(f"--human: {e}") from None
     write_text(output, page)
-    click.echo(f"{output}: written, {os.path.getsize(output) / 1e6:.1f} MB")
+    done(output, f"{output}: written, {len(page.encode()) / 1e6:.1f} MB")
 
 
 def _human(text: str) -> dict:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import textwrap
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -145,8 +146,9 @@ class View:
         observation and next observable state."""
         m = self.model
         if self.table:
-            x, a = self.g.nodes[u]["x"], self.g.nodes[u]["action"]
-            moves = [mode for k, mode in enumerate(self.task.modes) if self.task.next_x(x, a, k) == d["next_x"]]
+            task = self.task  # the moves that lead there (not next_x: a move of no probability may
+            s, a = task.states[self.g.nodes[u]["x"]], task.actions[self.g.nodes[u]["action"]]  # leave the model)
+            moves = [mode for mode in task.modes if task.step(s, a, mode) == task.states[d["next_x"]]]
             return "/".join(moves) if moves else m.x_names[d["next_x"]]
         what = []
         if m.obs_vars:
@@ -277,9 +279,11 @@ def render(model, g, path, fmt: str, view: View | None = None, max_nodes: int | 
     handles.append(Patch(fc="white", ec="white", label=view.legend_edge()))
     if view.edges and any(e in arcs for e in view.edges):
         handles.append(Patch(fc="#b07a3a", ec="#b07a3a", label="arc: an edge back to an earlier depth"))
-    title = f"policy graph of {model.name}: {len(view.nodes)} nodes, {len(view.edges)} edges"
+    source = model.meta.get("source")
+    name = model.name + (f" ({Path(source).name})" if source and Path(source).stem != model.name else "")
+    title = f"policy graph of {name}: {len(view.nodes)} nodes, {len(view.edges)} edges"
     if view.note():
-        title = f"policy graph of {model.name}: {view.note()}"
+        title = f"policy graph of {name}: {view.note()}"
     ax.text(0.2, H - 0.15, title, fontsize=10, fontweight="bold", va="top", ha="left")
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.15 / W, (H - 0.45) / H), fontsize=8,
               ncol=2, frameon=False, handlelength=1.5)

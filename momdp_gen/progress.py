@@ -20,9 +20,12 @@ def enabled() -> bool:
 
 def bar(iterable=None, total=None, desc: str = "", unit: str = "it"):
     """A tqdm bar (a counter when the total is unknown), removed when done."""
+    import shutil
+
     from tqdm import tqdm
+    width = shutil.get_terminal_size().columns  # a terminal that reports no size gets 80 columns
     return tqdm(iterable, total=total, desc=desc, unit=unit, disable=not enabled(), leave=False,
-                file=sys.stderr, delay=1.0, mininterval=0.25, dynamic_ncols=True)
+                file=sys.stderr, delay=1.0, mininterval=0.25, ncols=min(width, 100))
 
 
 @contextmanager

@@ -137,15 +137,17 @@ def _audit(model, report) -> str:
 
 
 def _runs(model, policy, humans, script, seed) -> str:
+    from .progress import bar
     from .simulate import LEGEND, human_type, run_episode, symbols
     from .study import sample_run_figure
     out = ["<h2>Sample runs</h2>",
            f"<p class=\"help\">One simulated episode per human type (seed {seed}, the human's first moves "
-           f"{html.escape(','.join(script) or 'drawn')}), as the paper's figure. {html.escape(LEGEND)}.</p>",
+           f"{html.escape(','.join(script) or 'drawn')}), as the paper's figure. "
+           f"{html.escape(LEGEND[0].upper() + LEGEND[1:])}.</p>",
            '<div class="runs">']
     has_c = model.task.n_c > 1
     with tempfile.TemporaryDirectory() as tmp:
-        for k, h in enumerate(humans):
+        for k, h in enumerate(bar(humans, desc="report: sample runs", unit=" runs")):
             shown = {"alpha": h.get("alpha", 0.0)}
             if has_c:
                 shown["compliance"] = h.get("compliance", 1.0)
@@ -184,11 +186,11 @@ def _graph(model, view: View) -> str:
             if e.source == e.target:
                 p0, p2 = (x1 + 0.1, y1 + 0.15), (x1 + 0.1, y1 - 0.15)
                 c = (x1 + 0.8, y1)
-            else:
-                p0, p2 = (x1, y1), (x2, y2)
+            else:  # leave and enter by the outer side, bowing away from the middle (as the picture)
                 side = 1.0 if (x1 + x2) / 2 >= mid else -1.0
+                p0, p2 = (x1 + side * 0.5, y1), (x2 + side * 0.5, y2)
                 d = math.hypot(x2 - x1, y2 - y1)
-                c = ((x1 + x2) / 2 + side * 0.35 * d, (y1 + y2) / 2)
+                c = ((x1 + x2) / 2 + side * (0.5 + 0.45 * d), (y1 + y2) / 2)
             ts = np.linspace(0, 1, 13)
             pts = [((1 - t) ** 2 * p0[0] + 2 * t * (1 - t) * c[0] + t * t * p2[0],
                     (1 - t) ** 2 * p0[1] + 2 * t * (1 - t) * c[1] + t * t * p2[1]) for t in ts]
@@ -199,7 +201,7 @@ def _graph(model, view: View) -> str:
         ax_.append(qx)
         ay_.append(qy)
         angles.append(round(math.degrees(math.atan2(qx - px, qy - py)), 3))
-        mx, my = _at(pts, 0.68)
+        mx, my = _at(pts, 0.68 if straight else 0.5)
         lx.append(mx)
         ly.append(my)
         lt.append(e.text.replace("\n", "<br>"))
@@ -232,11 +234,12 @@ def _graph(model, view: View) -> str:
     root = xy[view.g.graph["roots"][0]] if view.g.graph["roots"] else (0.0, 0.0)
     xs = [x for x, _ in xy.values()]
     half = min(max(xs) - min(xs), 5 * PITCH_X) / 2 + PITCH_X / 2
+    rows = 1 + max(r for _, r in pos.values())
     fig.update_layout(template="simple_white", paper_bgcolor="rgba(0,0,0,0)", margin=dict(l=10, r=10, t=10, b=60), dragmode="pan",
                       hovermode="closest", legend=dict(orientation="h", yanchor="top", y=-0.01, x=0),
                       xaxis=dict(visible=False, range=[root[0] - half, root[0] + half]),
                       yaxis=dict(visible=False, scaleanchor="x", scaleratio=1,
-                                 range=[-(START_ROWS - 0.3) * PITCH_Y, 0.6 * PITCH_Y]))
+                                 range=[-(min(rows, START_ROWS) - 0.3) * PITCH_Y, 0.6 * PITCH_Y]))
     return fig.to_html(full_html=False, include_plotlyjs=True, div_id="graph", default_height="720px",
                        config={"scrollZoom": True, "displaylogo": False, "responsive": True},
                        post_script="wire(document.getElementById('{plot_id}'));")

@@ -241,7 +241,8 @@ class Task(ABC):
         row = self._next.get(x)
         if row is None:
             s = self.states[x]
-            row = [[self.index[self.step(s, a, m)] for m in self.modes] for a in self.actions]
+            # -1 for a move of no probability at x: it may lead outside the reachable states
+            row = [[self.index.get(self.step(s, a, m), -1) for m in self.modes] for a in self.actions]
             self._next[x] = row
         return row[action][mode]
 

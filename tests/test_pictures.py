@@ -88,7 +88,8 @@ def test_graph_command_says_where_the_picture_is_cut(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert "the picture is cut at depth" in r.stdout
-    assert any(t.startswith("policy graph of table_compliance: cut at depth") for t in svg_text(out))
+    assert any(t.startswith("policy graph of table_compliance (compliance.pomdpx): cut at depth")
+               for t in svg_text(out))
     assert r.stderr == ""  # no progress display when stderr is not a terminal
 
 
@@ -164,3 +165,18 @@ def test_report_command_errors(tmp_path):
     r = subprocess.run(base + [str(POLICIES / "compliance.pomdpx"), str(POLICIES / "compliance.policy"),
                                "--human", "alpha=0.3", "-o", str(tmp_path / "r.html")], capture_output=True, text=True)
     assert r.returncode == 2 and "not one of the levels" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_history_2_audit_and_graph_words():
+    """At history 2 a move of no probability leads outside the reachable states: the audit,
+    the simulated runs and the graph's edge words still work (a KeyError before)."""
+    from momdp_gen import audit, sarsop
+    from momdp_gen.config import build_config
+    from momdp_gen.table import build_model
+    m = build_model(build_config(variant="full", overrides=["history=2"]))
+    p = sarsop.solve(m, 1e-2).policy
+    report = audit.audit(m, p)
+    assert report["ok"] and len(report["human_types"]) == 25
+    view = View(m, graph.build(m, p))
+    assert all(re.fullmatch(r"(cw|ccw) [01]\.\d\d", e.text) for e in view.edges)
+    assert run_episode(m, p, 0.0, 1.0, ["ccw"])[-1].next_x in ("goal1", "goal2")
