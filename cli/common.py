@@ -82,6 +82,22 @@ def done(output, text: str) -> None:
     click.echo(text, err=str(output) == "-")
 
 
+def hidden_values(text: str, option: str) -> dict:
+    """`alpha=0,compliance=1` (an option's value) as {name: number}, or a one-line error."""
+    out = {}
+    for part in filter(None, (text or "").split(",")):
+        if "=" not in part:
+            raise MomdpError(f"{option} {text!r}: expected NAME=VALUE[,NAME=VALUE]")
+        k, v = part.split("=", 1)
+        if k.strip() not in ("alpha", "compliance"):
+            raise MomdpError(f"{option}: unknown hidden variable {k.strip()!r} (alpha, compliance)")
+        try:
+            out[k.strip()] = float(v)
+        except ValueError:
+            raise MomdpError(f"{option}: {v!r} is not a number") from None
+    return out
+
+
 def model_options(fn):
     fn = click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
                       help="Override a configuration key (TOML value).")(fn)

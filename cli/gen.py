@@ -11,7 +11,7 @@ from momdp_gen import io, outputs
 from momdp_gen.config import build_config
 from momdp_gen.errors import MomdpError, SolverError
 
-from .common import Commands, done, friendly, model_options, quiet_option, version_option
+from .common import Commands, done, friendly, hidden_values, model_options, quiet_option, version_option
 
 
 @click.group(cls=Commands)
@@ -245,7 +245,7 @@ def report(model, policy, humans, human_script, seed, max_depth, output):
     m = io.load_model(model)
     p = pol.read(policy)
     p.check_against(m, policy)
-    kinds = [_human(h) for h in humans]
+    kinds = [hidden_values(h, "--human") for h in humans]
     if kinds and m.task is None:
         raise MomdpError("--human needs a task model: a POMDPX that momdp-gen generated, a TOML configuration, "
                          "or `paper` (human types exist only there)")
@@ -259,19 +259,6 @@ def report(model, policy, humans, human_script, seed, max_depth, output):
         raise MomdpError(f"--human: {e}") from None
     write_text(output, page)
     done(output, f"{output}: written, {len(page.encode()) / 1e6:.1f} MB")
-
-
-def _human(text: str) -> dict:
-    out = {}
-    for part in filter(None, text.split(",")):
-        k, eq, v = part.partition("=")
-        if not eq or k.strip() not in ("alpha", "compliance"):
-            raise MomdpError(f"--human {text!r}: expected alpha=A[,compliance=C]")
-        try:
-            out[k.strip()] = float(v)
-        except ValueError:
-            raise MomdpError(f"--human {text!r}: {v!r} is not a number") from None
-    return out
 
 
 @main.command()

@@ -12,7 +12,7 @@ from momdp_gen import io, outputs
 from momdp_gen import policy as pol
 from momdp_gen.errors import MomdpError
 
-from .common import Commands, done, friendly, quiet_option, version_option
+from .common import Commands, done, friendly, hidden_values, quiet_option, version_option
 
 
 def _load(model_path, policy_path):
@@ -23,18 +23,7 @@ def _load(model_path, policy_path):
 
 
 def _hidden(text: str) -> dict:
-    out = {}
-    for part in filter(None, (text or "").split(",")):
-        if "=" not in part:
-            raise MomdpError(f"--hidden {text!r}: expected NAME=VALUE[,NAME=VALUE]")
-        k, v = part.split("=", 1)
-        if k.strip() not in ("alpha", "compliance"):
-            raise MomdpError(f"--hidden: unknown hidden variable {k.strip()!r} (alpha, compliance)")
-        try:
-            out[k.strip()] = float(v)
-        except ValueError:
-            raise MomdpError(f"--hidden: {v!r} is not a number") from None
-    return out
+    return hidden_values(text, "--hidden")
 
 
 @click.group(cls=Commands)
