@@ -3,7 +3,6 @@ learning report's plots, the progress display and the HTML report (without a bro
 tests/test_report_browser.py loads it in Chromium)."""
 import io
 import re
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -12,12 +11,20 @@ import numpy as np
 import pytest
 from conftest import APPL_MODELS, APPL_OUT
 
+from cli.gen import main as gen
+from cli.run import main as runner
 from momdp_gen import graph, io as mio, policy as pol, progress, report
 from momdp_gen.graph_view import View, render
 from momdp_gen.simulate import LEGEND, run_episode
 from momdp_gen.study import sample_run_figure
 
 POLICIES = Path(__file__).resolve().parents[1] / "policies"
+
+
+def run(cli, args):
+    """A command in this process (CliRunner): what a user sees, without a new interpreter."""
+    from click.testing import CliRunner
+    return CliRunner().invoke(cli, args)
 
 
 def svg_text(path) -> list[str]:
@@ -83,10 +90,9 @@ def test_static_graph_has_edge_labels_legend_and_terminals(tmp_path, compliance,
 
 def test_graph_command_says_where_the_picture_is_cut(tmp_path):
     out = tmp_path / "g.svg"
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "graph", str(POLICIES / "compliance.pomdpx"),
-                        str(POLICIES / "compliance.policy"), "--max-drawn", "40", "-o", str(out)],
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    r = run(gen, ["graph", str(POLICIES / "compliance.pomdpx"), str(POLICIES / "compliance.policy"),
+                  "--max-drawn", "40", "-o", str(out)])
+    assert r.exit_code == 0, r.stderr
     assert "the picture is cut at depth" in r.stdout
     assert any(t.startswith("policy graph of table_compliance (compliance.pomdpx): cut at depth")
                for t in svg_text(out))
@@ -106,9 +112,8 @@ def test_sample_run_figure_names_the_human_numbers_steps_explains_symbols(tmp_pa
 
 
 def test_simulate_prints_the_symbol_legend():
-    r = subprocess.run([sys.executable, "-m", "cli.run", "simulate", str(POLICIES / "compliance.pomdpx"),
-                        str(POLICIES / "compliance.policy")], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    r = run(runner, ["simulate", str(POLICIES / "compliance.pomdpx"), str(POLICIES / "compliance.policy")])
+    assert r.exit_code == 0, r.stderr
     assert r.stdout.splitlines()[-1] == LEGEND
     assert LEGEND in (POLICIES.parent / "README.md").read_text()
 
@@ -158,13 +163,15 @@ def test_report_page(compliance_report, compliance, tiger):
 
 
 def test_report_command_errors(tmp_path):
-    base = [sys.executable, "-m", "cli.gen", "report"]
-    r = subprocess.run(base + [str(APPL_MODELS / "Tiger.pomdpx"), str(APPL_OUT / "tiger.policy"), "--human",
-                               "alpha=0", "-o", str(tmp_path / "r.html")], capture_output=True, text=True)
-    assert r.returncode == 2 and "needs a task model" in r.stderr and not (tmp_path / "r.html").exists()
-    r = subprocess.run(base + [str(POLICIES / "compliance.pomdpx"), str(POLICIES / "compliance.policy"),
-                               "--human", "alpha=0.3", "-o", str(tmp_path / "r.html")], capture_output=True, text=True)
-    assert r.returncode == 2 and "not one of the levels" in r.stderr and "Traceback" not in r.stderr
+    r = run(gen, ["report", str(APPL_MODELS / "Tiger.pomdpx"), str(APPL_OUT / "tiger.policy"), "--human",
+                  "alpha=0", "-o", str(tmp_path / "r.html")])
+    assert r.exit_code == 2 and "needs a task model" in r.stderr and not (tmp_path / "r.html").exists()
+    r = run(gen, ["report", str(POLICIES / "compliance.pomdpx"), str(POLICIES / "compliance.policy"),
+                  "--human", "alpha=0.3", "-o", str(tmp_path / "r.html")])
+    assert r.exit_code == 2 and r.stderr.startswith("error: ") and "not one of the levels" in r.stderr
+    r = run(gen, ["report", str(POLICIES / "compliance.pomdpx"), str(POLICIES / "compliance.policy"),
+                  "-o", str(tmp_path / "r.txt")])
+    assert r.exit_code == 2 and "names no format" in r.stderr and not (tmp_path / "r.txt").exists()
 
 
 def test_history_2_audit_and_graph_words():
