@@ -28,8 +28,8 @@ def main():
 @click.option("-o", "--output", required=True, type=click.Path(), help="Output file.")
 @friendly
 def generate(preset, configs, variant, overrides, fmt, output):
-    """Generate the table-carrying MOMDP as POMDPX or Cassandra .pomdp."""
-    from momdp_gen.table import build_model
+    """Generate a task's MOMDP (the table's by default) as POMDPX or Cassandra .pomdp."""
+    from momdp_gen.task import build_model
     fmt = io.format_for(output, fmt)
     outputs.check([output], configs)
     model = build_model(build_config(preset, configs, overrides, variant))
@@ -48,7 +48,7 @@ def generate(preset, configs, variant, overrides, fmt, output):
 def info(model, configs, variant, overrides):
     """Counts of a model: a file, a TOML configuration, or `paper`."""
     if configs:
-        from momdp_gen.table import build_model
+        from momdp_gen.task import build_model
         m = build_model(build_config("paper", configs, overrides, variant))
         size = None
     else:
@@ -59,6 +59,10 @@ def info(model, configs, variant, overrides):
         from momdp_gen import pomdpx_write
         size = len(pomdpx_write.to_bytes(m))
     click.echo(f"name: {m.name}")
+    if m.task is not None:
+        t = m.task
+        goals = ", ".join(f"{g} {t.goal_reward(g):g}" for g in t.goals)
+        click.echo(f"task: {t.name} ({len(t.modes)} modes: {', '.join(t.modes)}; goals: {goals})")
     click.echo(f"observable states: {m.n_x}" if m.x_vars else "observable states: none (a flat POMDP)")
     for v in m.y_vars:
         click.echo(f"hidden variable {v.name}: {v.size} values ({' '.join(v.values)})")
@@ -229,7 +233,8 @@ def audit(model, policy, max_depth, other, as_json):
 @click.option("--human", "humans", multiple=True, metavar="alpha=A[,compliance=C]",
               help="A human type for a sample run (repeatable; default: the lowest and highest alpha, "
                    "each with the highest and lowest compliance). Table-carrying models only.")
-@click.option("--human-script", default="ccw", show_default=True, help="The human's first moves in each run.")
+@click.option("--human-script", help="The human's first moves in each run (default: ccw on the table, drawn "
+              "on another task).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--max-depth", type=click.IntRange(min=1), default=60, show_default=True)
 @click.option("-o", "--output", required=True, type=click.Path(), help="The HTML file.")
@@ -249,10 +254,11 @@ def report(model, policy, humans, human_script, seed, max_depth, output):
     if kinds and m.task is None:
         raise MomdpError("--human needs a task model: a POMDPX that momdp-gen generated, a TOML configuration, "
                          "or `paper` (human types exist only there)")
-    script = [s.strip() for s in human_script.split(",") if s.strip()]
+    from momdp_gen.simulate import first_moves
+    script = first_moves(m.task, human_script)
     for s in script:
-        if s not in ("cw", "ccw"):
-            raise MomdpError(f"--human-script: {s!r} is not cw or ccw")
+        if m.task is not None and s not in m.task.modes:
+            raise MomdpError(f"--human-script: {s!r} is not a mode ({', '.join(m.task.modes)})")
     try:
         page = rp.build(m, p, model, policy, kinds or None, script, seed, max_depth)
     except ValueError as e:
@@ -263,29 +269,36 @@ def report(model, policy, humans, human_script, seed, max_depth, output):
 
 @main.command()
 @click.argument("logs", type=click.Path())
-@click.option("--levels", default="0,0.25,0.5,0.75,1", show_default=True, help="Comma-separated grid.")
+@click.option("--task", "task_file", type=click.Path(),
+              help="A configuration with the task's [task] table: the logs use its names (default: the table's).")
+@click.option("--levels", help="Comma-separated grid (default: the task configuration's, else 0,0.25,0.5,0.75,1).")
 @click.option("--delta", type=click.FloatRange(min=0), default=0.25, show_default=True, help="T_alpha pooling width.")
 @click.option("--report", "report_dir", type=click.Path(), help="Folder for estimates.csv and the plots.")
 @click.option("-o", "--output", required=True, type=click.Path(), help="PRIORS.toml (usable as --config).")
 @quiet_option
 @friendly
-def learn(logs, levels, delta, report_dir, output):
-    """Learn prior_alpha, prior_compliance and t_alpha from interaction logs (CSV)."""
+def learn(logs, task_file, levels, delta, report_dir, output):
+    """Learn prior_alpha, prior_compliance, t_alpha (and t_compliance) from interaction logs (CSV)."""
     from momdp_gen import learn as ln
     from momdp_gen.atomic import outputs as all_or_none
     from momdp_gen.config import check_levels
-    try:
-        grid = [float(v) for v in levels.split(",")]
-    except ValueError:
-        raise MomdpError(f"--levels {levels!r}: expected comma-separated numbers") from None
-    grid = check_levels(grid, f"--levels {levels}")
+    cfg = build_config(files=[task_file] if task_file else [])
+    if levels is None:
+        grid = cfg["levels"]
+    else:
+        try:
+            grid = [float(v) for v in levels.split(",")]
+        except ValueError:
+            raise MomdpError(f"--levels {levels!r}: expected comma-separated numbers") from None
+        grid = check_levels(grid, f"--levels {levels}")
     report = ([Path(report_dir) / "estimates.csv"] + ln.report_paths(None, report_dir)) if report_dir else []
-    outputs.check([output, *report], [logs])
+    outputs.check([output, *report], [logs] + ([task_file] if task_file else []))
     from momdp_gen.progress import working
+    vocabulary = ln.Vocabulary.of(cfg)
     with working(f"reading {logs}"):
-        df = ln.read_logs(logs)
+        df = ln.read_logs(logs, vocabulary)
     with working("learning"):
-        res = ln.learn(df, grid, delta)
+        res = ln.learn(df, grid, delta, vocabulary)
     est = res.estimates
     with all_or_none() as out:  # the configuration and the report: all of them or none
         out.write_text(output, res.to_toml())
@@ -293,16 +306,19 @@ def learn(logs, levels, delta, report_dir, output):
             out.write_text(report[0], est.to_csv(index=False))
             plots = ln.report_plots(res, report_dir, out)
     for name, key in (("alpha", "alpha"), ("compliance", "compliance"), ("alpha round 1", "alpha_round1"),
-                      ("alpha round 2", "alpha_round2")):
+                      ("alpha round 2", "alpha_round2"), ("compliance round 1", "compliance_round1"),
+                      ("compliance round 2", "compliance_round2")):
         n = int((est["estimate"] == key).sum())
         if n or res.left_out.get(key):
             done(output, f"{name}: {n} users estimated, {res.left_out.get(key, 0)} left out (nothing to estimate from)")
     for key in ("prior_alpha", "prior_compliance", "t_alpha"):
         if getattr(res, key) is None:
             done(output, f"{key}: no data in the log; not written (the paper preset's value applies)")
-    if res.empty_rows:
-        done(output, "t_alpha rows with no user (identity written): " +
-                   ", ".join(f"{grid[i]:g}" for i in res.empty_rows))
+    if res.t_compliance is None:
+        done(output, "t_compliance: no state logs with commands in both rounds; not written (identity applies)")
+    for key, empty in (("t_alpha", res.empty_rows), ("t_compliance", res.empty_rows_compliance)):
+        if empty:
+            done(output, f"{key} rows with no user (identity written): " + ", ".join(f"{grid[i]:g}" for i in empty))
     if report_dir:
         for p in [report[0], *plots]:
             done(output, f"{p}: written")

@@ -109,8 +109,7 @@ class View:
             task = self.task
             if n in self.terminals:
                 name = m.x_names[d["x"]]
-                name = TERMINAL_WORDS.get(name, task.state_label(d["x"])) if task.name == "table" else \
-                    task.state_label(d["x"])
+                name = TERMINAL_WORDS.get(name, name) if task.name == "table" else task.goal_label(name)
                 return Node(n, depth, "terminal", [name], None, None, belief, m.x_names[d["x"]])
             state = task.state_label(d["x"])
             utterance = task.utterance(action) if action in task.verbal else None
