@@ -10,17 +10,16 @@ import click
 import numpy as np
 
 from momdp_gen import io, outputs
-from momdp_gen import policy as pol
 from momdp_gen.errors import MomdpError
 
 from .common import Commands, done, friendly, hidden_values, quiet_option, version_option
 
 
 def _load(model_path, policy_path):
+    """The model and its policy: APPL's, pomdp-solve's .alpha or .pg, or ZMDP's."""
+    from momdp_gen import policy_import
     m = io.load_model(model_path)
-    p = pol.read(policy_path)
-    p.check_against(m, policy_path)
-    return m, p
+    return m, policy_import.load(policy_path, m).policy
 
 
 def _hidden(text: str) -> dict:

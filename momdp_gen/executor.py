@@ -16,6 +16,7 @@ class Executor:
         """`dyn`: the model's belief dynamics, when the caller already has them."""
         policy.check_against(model)
         self.m, self.policy, self.lookahead = model, policy, lookahead
+        self.ctrl = policy.controller  # a finite-state controller (a .pg) chooses by its node
         self.dyn = dyn or Dynamics(model)
         self.starts = roots(model)
         self.reset()
@@ -38,15 +39,25 @@ class Executor:
         self.b = b.copy()
         self.last_action = None
         self.surprise = False
+        if self.ctrl is not None:
+            self.node = self.ctrl.start if x is None and belief is None else self.ctrl.reenter(self.m, self.x, self.b)
+        else:
+            self.node = None
+        self.reentered = 0  # times a controller had no successor for what was seen
 
     def act(self) -> int:
-        a = self.choose(self.x, self.b)
+        a = self.choose(self.x, self.b, self.node)
         self.last_action = a
         return a
 
-    def choose(self, x: int, b: np.ndarray) -> int:
-        """The policy's action at (x, b), without changing the executor's state."""
-        return self._lookahead(x, b) if self.lookahead else self.policy.action(x, b)
+    def choose(self, x: int, b: np.ndarray, node=None) -> int:
+        """The policy's action at (x, b), without changing the executor's state; a
+        controller's node (a .pg's), when given, chooses instead of the vectors."""
+        if self.lookahead:
+            return self._lookahead(x, b)
+        if node is not None:
+            return int(self.ctrl.actions[node])
+        return self.policy.action(x, b)
 
     def _lookahead(self, x: int, b: np.ndarray) -> int:
         """One-step lookahead on the policy's value, as APPL's simulator does."""
@@ -75,5 +86,16 @@ class Executor:
         self.surprise = b2 is None
         if not self.surprise:
             self.b = b2
+        self.node = self.next_node(self.node, int(next_x), obs, self.b)
         self.x = int(next_x)
         return p
+
+    def next_node(self, node, next_x: int, obs: int, belief):
+        """A controller's node after (next x, observation); None without a controller."""
+        if node is None:
+            return None
+        nxt = int(self.ctrl.succ[node, next_x * self.m.n_o + obs])
+        if nxt < 0:
+            self.reentered += 1
+            nxt = self.ctrl.reenter(self.m, next_x, belief)
+        return nxt
