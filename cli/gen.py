@@ -11,7 +11,7 @@ from momdp_gen import io, outputs
 from momdp_gen.config import build_config
 from momdp_gen.errors import MomdpError, SolverError
 
-from .common import Commands, done, friendly, model_options, quiet_option, version_option
+from .common import Commands, done, friendly, hidden_values, model_options, quiet_option, version_option
 
 
 @click.group(cls=Commands)
@@ -97,6 +97,9 @@ def validate(path):
     """Check a model file strictly; exit 2 with the file and line when it is wrong."""
     m = io.load_model(path)
     m.check()
+    if m.discount >= 1:
+        click.echo(f"{path}: note: discount 1 (a finite horizon): valid, but SARSOP (APPL's and the "
+                   "embedded one) needs a discount below 1")
     click.echo(f"{path}: valid ({m.n_x} observable x {m.n_y} hidden states, {m.n_a} actions)")
 
 
@@ -143,7 +146,7 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
     if binary:
         say(f"solver: APPL pomdpsol ({binary})")
         with _model_file(model, variant, overrides) as path:
-            run = appl.solve(binary, path, output, precision, timeout, on_row=show)
+            run = appl.solve(binary, path, output, precision, timeout, on_row=show, label=model)
         if live:
             click.echo("", err=True)
         bounds = (f"value in [{run.lower:.6g}, {run.upper:.6g}] at the initial belief" if run.rows
@@ -178,12 +181,11 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
 def graph(model, policy, fmt, max_depth, min_prob, lookahead, max_drawn, output):
     """The policy graph from the initial belief, every observation edge kept."""
     from momdp_gen import graph as gr
-    from momdp_gen import policy as pol
+    from momdp_gen import policy_import
     fmt = outputs.format_for(output, fmt, GRAPH_EXTENSIONS, text=("dot", "json", "graphml", "svg"), default="dot")
     outputs.check([output], [model, policy])
     m = io.load_model(model)
-    p = pol.read(policy)
-    p.check_against(m, policy)
+    p = policy_import.load(policy, m).policy
     g = gr.build(m, p, max_depth, min_prob, lookahead)
     note = ""
     if fmt in ("svg", "png"):
@@ -213,18 +215,46 @@ def audit(model, policy, max_depth, other, as_json):
     import json as js
 
     from momdp_gen import audit as au
-    from momdp_gen import policy as pol
+    from momdp_gen import policy_import
     m = io.load_model(model)
-    p = pol.read(policy)
-    p.check_against(m, policy)
-    q = None
-    if other:
-        q = pol.read(other)
-        q.check_against(m, other)
-    report = au.audit(m, p, max_depth, q)
+    imp = policy_import.load(policy, m)
+    q = policy_import.load(other, m).policy if other else None
+    report = au.audit(m, imp.policy, max_depth, q)
+    report["policy_format"] = imp.kind
+    if imp.solver_bounds:
+        report["solver_bounds"] = {"lower": imp.solver_bounds[0], "upper": imp.solver_bounds[1],
+                                   "from": imp.bounds_from}
     click.echo(js.dumps(report, indent=1) if as_json else au.to_text(m, report), nl=not as_json)
     if not report["ok"]:
         sys.exit(1)
+
+
+@main.command("import-policy")
+@click.argument("model")
+@click.argument("policy", type=click.Path())
+@click.option("-o", "--output", required=True, type=click.Path(), help="APPL .policy to write.")
+@friendly
+def import_policy(model, policy, output):
+    """A pomdp-solve .alpha or .pg, or a ZMDP policy, as APPL's .policy for MODEL."""
+    import numpy as np
+
+    from momdp_gen import policy as pol
+    from momdp_gen import policy_import
+    outputs.check([output], [model, policy])
+    m = io.load_model(model)
+    imp = policy_import.load(policy, m)
+    p = imp.for_appl(m)
+    pol.write(p, output)
+    b0 = m.initial.sum(axis=1)
+    value = sum(b0[x] * p.value(x, m.initial[x] / b0[x]) for x in np.flatnonzero(b0 > 0))
+    notes = []
+    if imp.controller is not None:
+        notes.append(f"the controller's vectors ({imp.vectors_from}); APPL's argmax over them may act "
+                     "better than the controller")
+    if imp.flat_mask is not None:
+        notes.append("planes' missing entries filled with the worst value (min R / (1 - discount))")
+    done(output, f"{output}: APPL .policy from {imp.kind}, {len(p.actions)} vectors over {m.n_x} observable "
+               f"states, value {value:.6g} at the initial belief" + "".join(f"; {n}" for n in notes))
 
 
 @main.command()
@@ -242,13 +272,14 @@ def audit(model, policy, max_depth, other, as_json):
 @friendly
 def report(model, policy, humans, human_script, seed, max_depth, output):
     """The audit as one self-contained web page: summary, interactive policy graph, tables, sample runs."""
-    from momdp_gen import policy as pol
+    from momdp_gen import policy_import
     from momdp_gen import report as rp
     from momdp_gen.atomic import write_text
+    outputs.format_for(output, None, {".html": "html", ".htm": "html"}, text=("html",), default="html", option=None)
+    outputs.check([output], [model, policy])
     m = io.load_model(model)
-    p = pol.read(policy)
-    p.check_against(m, policy)
-    kinds = [_human(h) for h in humans]
+    p = policy_import.load(policy, m).policy
+    kinds = [hidden_values(h, "--human") for h in humans]
     if kinds and m.task is None:
         raise MomdpError("--human needs a task model: a POMDPX that momdp-gen generated, a TOML configuration, "
                          "or `paper` (human types exist only there)")
@@ -262,20 +293,7 @@ def report(model, policy, humans, human_script, seed, max_depth, output):
     except ValueError as e:
         raise MomdpError(f"--human: {e}") from None
     write_text(output, page)
-    click.echo(f"{output}: written, {os.path.getsize(output) / 1e6:.1f} MB")
-
-
-def _human(text: str) -> dict:
-    out = {}
-    for part in filter(None, text.split(",")):
-        k, eq, v = part.partition("=")
-        if not eq or k.strip() not in ("alpha", "compliance"):
-            raise MomdpError(f"--human {text!r}: expected alpha=A[,compliance=C]")
-        try:
-            out[k.strip()] = float(v)
-        except ValueError:
-            raise MomdpError(f"--human {text!r}: {v!r} is not a number") from None
-    return out
+    done(output, f"{output}: written, {len(page.encode()) / 1e6:.1f} MB")
 
 
 @main.command()
@@ -367,10 +385,12 @@ class _model_file:
 
     def __enter__(self):
         p = Path(self.model)
-        if p.suffix in (".pomdpx", ".pomdp") and not (self.variant or self.overrides):
-            if not p.exists():
+        if not io.is_config(self.model) and not (self.variant or self.overrides):
+            if not p.is_file():
                 raise MomdpError(f"{p}: no such file")
-            return str(p)
+            if io.appl_reads_as_is(p):
+                return str(p)
+            # a BOM, CRLF or no XML declaration: APPL gets a copy it reads as what it is
         import tempfile
         m = io.load_model(self.model, self.overrides, self.variant)
         fd, self.tmp = tempfile.mkstemp(suffix=".pomdpx")

@@ -51,11 +51,17 @@ def audit(model, policy, max_depth: int = 60, other=None) -> dict:
               "nodes_not_reaching_terminal": len(stuck) if checked else None, "truncated_nodes": len(truncated), "vectors": len(policy.actions),
               "vectors_used": len(used),
               "value_bound": float(sum(p * policy.value(x, b) for p, x, b in roots(model)))}
-    from .progress import working
-    with working("audit: the controller's value"):
-        fsc = gr.controller(model, policy, g, dyn)
-    report["controller_nodes"] = fsc["nodes"]
-    report["controller_value"] = fsc["value"]
+    if policy.controller is not None:  # a .pg: the controller itself, evaluated exactly
+        from .controller import summary
+        report["controller"] = summary(model, policy.controller)
+        report["controller_nodes"] = report["controller"]["controller_nodes"]
+        report["controller_value"] = report["controller"]["controller_value"]
+    else:  # the controller of the vectors used (graph nodes merged by vector)
+        from .progress import working
+        with working("audit: the controller's value"):
+            fsc = gr.controller(model, policy, g, dyn)
+        report["controller_nodes"] = fsc["nodes"]
+        report["controller_value"] = fsc["value"]
     if model.task is not None:
         report["human_types"] = human_types(model, g, max_depth)
     if other is not None:
@@ -111,12 +117,34 @@ def human_types(model, g, horizon):
     return rows
 
 
+def _value(v) -> str:
+    return "undefined (no finite limit at discount 1)" if v is None else f"{v:.6g}"
+
+
+def _controller_line(report) -> str:
+    c = report.get("controller")
+    if c is None:
+        return (f"finite-state controller: {report['controller_nodes']} nodes (one per vector used), "
+                f"value by policy evaluation {_value(report['controller_value'])}")
+    line = (f"finite-state controller (the policy file's own): {c['controller_nodes']} nodes, "
+            f"{c['reachable_nodes']} reachable from node {c['start_node']}; value by policy evaluation "
+            f"{_value(c['controller_value'])}, its vectors' bound {c['value_bound']:.6g} "
+            f"(vectors: {c['vectors_from']})")
+    if c["missing_successor_probability"]:
+        line += (f"; it meets an observation it has no successor for with discounted probability "
+                 f"{c['missing_successor_probability']:.3g} (counted as 0)")
+    return line
+
+
 def to_text(model, report) -> str:
-    lines = [f"policy graph: {report['nodes']} nodes, {report['edges']} edges",
+    lines = ([f"policy: {report['policy_format']}"] if report.get("policy_format", "appl") != "appl" else []) + [
+             f"policy graph: {report['nodes']} nodes, {report['edges']} edges",
              f"vectors: {report['vectors']} ({report['vectors_used']} used by reachable nodes)",
-             f"value bound at the initial belief: {report['value_bound']:.6g}",
-             f"finite-state controller: {report['controller_nodes']} nodes (one per vector used), "
-             f"value by policy evaluation {report['controller_value']:.6g}",
+             f"value bound at the initial belief: {report['value_bound']:.6g}" + (
+                 f" (the solver's own bounds: [{report['solver_bounds']['lower']:.6g}, "
+                 f"{report['solver_bounds']['upper']:.6g}], from {report['solver_bounds']['from']})"
+                 if report.get("solver_bounds") else ""),
+             _controller_line(report),
              "actions at reachable nodes: " + ", ".join(f"{a} {n}" for a, n in sorted(report["actions"].items())),
              ("nodes that cannot reach a terminal state: not checked (the model has no absorbing state)"
               if report["nodes_not_reaching_terminal"] is None else
