@@ -198,6 +198,7 @@ def _plots(res: dict, folder: Path) -> list[Path]:
     n_rounds = max(len(c["rounds"]) for c in res["conditions"].values())
     width = 0.8 / n_rounds
     x = np.arange(len(conds))
+    labels = [f"{c}\n(n={res['conditions'][c]['participants']})" for c in conds]
     paths = []
     fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(conds), 3.4))
     for r in range(1, n_rounds + 1):
@@ -206,11 +207,12 @@ def _plots(res: dict, folder: Path) -> list[Path]:
         err = np.array([[s - i[0] for s, i in zip(share, iv)], [i[1] - s for s, i in zip(share, iv)]])
         ax.bar(x + (r - 1 - (n_rounds - 1) / 2) * width, share, width, yerr=np.clip(err, 0, None), capsize=3,
                label=f"round {r}", color=["#4c72b0", "#dd8452", "#55a868", "#c44e52"][(r - 1) % 4])
-    ax.set_xticks(x, conds)
-    ax.set_ylim(0, 1.05)
+    ax.set_xticks(x, labels)
+    ax.set_ylim(0, 1.22)
+    ax.set_yticks([0, 0.2, 0.4, 0.6, 0.8, 1.0])
     ax.set_ylabel("share who reached goal 1")
     ax.set_title("Goal 1 (95% Wilson intervals)")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper center", ncol=n_rounds, frameon=False)
     fig.tight_layout()
     paths.append(folder / "goal1.png")
     save(fig, paths[-1])
@@ -223,13 +225,14 @@ def _plots(res: dict, folder: Path) -> list[Path]:
             err = [(q["interval"][1] - q["mean"]) if q and q["n"] else 0.0 for q in qs]
             ax.bar(x + (r - 1 - (n_rounds - 1) / 2) * width, mean, width, yerr=err, capsize=3, label=f"round {r}",
                    color=["#4c72b0", "#dd8452", "#55a868", "#c44e52"][(r - 1) % 4])
-        ax.set_xticks(x, conds)
+        ax.set_xticks(x, labels)
         scale = max(len(q["counts"]) for c in res["conditions"].values() for rd in c["rounds"].values()
                     for k, q in rd["ratings"].items() if k == item)
-        ax.set_ylim(0, scale + 0.3)
+        ax.set_ylim(0, scale * 1.22)
+        ax.set_yticks(range(0, scale + 1))
         ax.set_ylabel(f"mean rating (1-{scale})")
         ax.set_title(f"{item} (mean, 95% interval)")
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, loc="upper center", ncol=n_rounds, frameon=False)
         fig.tight_layout()
         paths.append(folder / f"rating_{item}.png")
         save(fig, paths[-1])
