@@ -19,6 +19,7 @@ import pytest
 pytest.importorskip("flask")
 pytest.importorskip("waitress")
 
+from momdp_gen.errors import MomdpError  # noqa: E402
 from momdp_gen.web import loadtest  # noqa: E402
 from momdp_gen.web.db import Store  # noqa: E402
 
@@ -65,12 +66,12 @@ def test_killed_mid_session_and_restarted_the_participant_continues(tmp_path):
             assert st == 200
             acked.append(v["played"]["action"])
         before = v
-        # a second server on the same port: a one-line error, and the first goes on
-        r = subprocess.run([os.sys.executable, "-m", "cli.run", "web", str(PROBE), "--db", url,
-                            "--port", str(port), "--admin-secret", "x" * 16], cwd=ROOT, capture_output=True,
-                           text=True, timeout=60)
-        assert r.returncode == 2 and r.stderr.startswith("error: --host 127.0.0.1 --port") and \
-            r.stderr.count("\n") == 1
+        # a second server on the same database, or on the same port: a one-line error, the first goes on
+        for db, p, what in ((url, "0", "another `momdp-run web` is serving this database"),
+                            (f"sqlite:///{tmp_path / 'other.db'}", str(port), "error: --host 127.0.0.1 --port")):
+            r = subprocess.run([os.sys.executable, "-m", "cli.run", "web", str(PROBE), "--db", db, "--port", p,
+                                "--admin-secret", "x" * 16], cwd=ROOT, capture_output=True, text=True, timeout=60)
+            assert r.returncode == 2 and what in r.stderr and r.stderr.count("\n") == 1, r.stderr
         # a body far over the limit is refused before it is read whole, and the session is untouched
         import socket
         with socket.create_connection(("127.0.0.1", port), timeout=20) as sk:
@@ -184,6 +185,10 @@ def test_postgresql_study_export_and_restart(postgres, tmp_path):
     proc, port = loadtest.start_server(PROBE, postgres)
     try:
         res = loadtest.run("127.0.0.1", port, n=6, think=0.0, seconds=20, ramp=0.1)
+        other = Store(postgres, create=False)  # a second server would be refused
+        with pytest.raises(MomdpError, match="another `momdp-run web` is serving"):
+            other.claim()
+        other.close()
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()

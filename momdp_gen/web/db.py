@@ -149,7 +149,30 @@ class Store:
                 conn.execute(update(meta_t).where(meta_t.c.key == "schema_version").values(value=str(SCHEMA_VERSION)))
             return SCHEMA_VERSION
 
+    def claim(self) -> None:
+        """Make this process the database's only server (its caches assume it): an
+        exclusive lock on FILE.lock for SQLite, a session advisory lock for PostgreSQL;
+        both end with the process, however it ends."""
+        busy = MomdpError(f"--db {self.shown}: another `momdp-run web` is serving this database")
+        if self.sqlite:
+            import fcntl
+            self._claim = open(self.engine.url.database + ".lock", "a")
+            try:
+                fcntl.flock(self._claim, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                self._claim.close()
+                raise busy from None
+        else:
+            from sqlalchemy import text
+            self._claim = self.engine.connect()
+            if not self._claim.execute(text("SELECT pg_try_advisory_lock(180180)")).scalar():
+                self._claim.close()
+                raise busy
+
     def close(self):
+        claim = getattr(self, "_claim", None)
+        if claim is not None:
+            claim.close()
         self.engine.dispose()
 
     # --- participants ---------------------------------------------------------

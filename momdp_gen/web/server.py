@@ -32,7 +32,12 @@ def run(conditions_path, db_url: str, host: str = "127.0.0.1", port: int = 8000,
         admin_secret = secrets.token_urlsafe(18)
         echo(f"admin secret (for /admin and its exports, user any): {admin_secret}", err=True)
     store = Store(db_url)
-    app = create_app(study, store, admin_secret, secure_cookies)
+    try:
+        store.claim()
+        app = create_app(study, store, admin_secret, secure_cookies)
+    except BaseException:
+        store.close()
+        raise
     from waitress import create_server
     # waitress warns at every queued task under load: one line per request, not news to an operator
     logging.getLogger("waitress.queue").setLevel(logging.ERROR)
