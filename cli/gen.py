@@ -258,6 +258,68 @@ def polgraph_import(dot, output):
         write_text(output, js.dumps(doc, indent=1) + "\n")
 
 
+@main.command()
+@click.argument("sweep_file", metavar="SWEEP.toml", type=click.Path())
+@click.option("-o", "--output", required=True, type=click.Path(), help="RESULTS_DIR (created; a rerun resumes).")
+@click.option("--workers", type=click.IntRange(min=1), help="Local worker processes [default: the core count].")
+@click.option("--scheduler", metavar="ADDRESS", help="A running dask.distributed scheduler, e.g. tcp://host:8786.")
+@click.option("--solver", type=click.Choice(["auto", "native", "appl"]), help="Overrides [solve] solver.")
+@click.option("--pomdpsol", help="Path of APPL's pomdpsol on the workers.")
+@click.option("--precision", type=float, help="Overrides [solve] precision.")
+@click.option("--timeout", type=float, help="Seconds of solver time per point.")
+@click.option("--memory", type=float, help="Megabytes per point [default: 2048].")
+@click.option("--seed", type=click.IntRange(min=0), help="Overrides [solve] seed.")
+@click.option("--dry-run", is_flag=True, help="List the points and what is done; run nothing.")
+@click.option("--quiet", is_flag=True, help="No progress display.")
+@friendly
+def sweep(sweep_file, output, workers, scheduler, solver, pomdpsol, precision, timeout, memory, seed,
+          dry_run, quiet):
+    """Generate, solve and evaluate every point of a sweep; one results table."""
+    from momdp_gen import sweep as sw
+    if workers and scheduler:
+        raise MomdpError("--workers and --scheduler: give one (a cluster has its own workers)")
+    plan = sw.load_plan(sweep_file, dict(solver=solver, pomdpsol=pomdpsol, precision=precision,
+                                         timeout=timeout, memory=memory, seed=seed))
+    if dry_run:
+        done = {h for h, r in sw.read_records(output, plan).items() if r.get("status") in sw.DONE}
+        for p in plan.points:
+            row = plan.row(p)
+            click.echo(f"{p.hash}  {'done   ' if p.hash in done else 'to run '} "
+                       + "  ".join(f"{k}={v}" for k, v in row.items()))
+        click.echo(f"{len(plan.points)} points, {len(done)} done, {len(plan.points) - len(done)} to run")
+        return
+    live = sys.stderr.isatty() and not quiet
+
+    def started(prog, where):
+        if not quiet:
+            click.echo(f"sweep: {prog.total} points, {prog.skipped} done before, {prog.remaining} to run"
+                       + (f" on {where}" if where else ""), err=True)
+
+    def finished(prog, rec):
+        if quiet:
+            return
+        left = "?" if prog.left is None else f"{prog.left:.0f}s"
+        text = (f"  done {prog.skipped + prog.done}/{prog.total}  failed {prog.failed}  remaining {prog.remaining}"
+                f"  elapsed {prog.elapsed:.0f}s  left ~{left}")
+        if rec["status"] not in sw.DONE:
+            click.echo(("\r" if live else "") + f"  point {rec['hash']} {rec['status']}: {rec.get('error')}",
+                       err=True)
+        click.echo(("\r" + text) if live else text, err=True, nl=not live)
+    try:
+        records = sw.run(plan, output, workers, scheduler, started, finished)
+    except KeyboardInterrupt:
+        click.echo(f"\ninterrupted: the finished points are in {output}/points; "
+                   "run the same command again to resume", err=True)
+        sys.exit(130)
+    if live:
+        click.echo("", err=True)
+    failed = [r for r in records.values() if r.get("status") not in sw.DONE]
+    click.echo(f"{output}/results.csv: {len(plan.points)} points, {len(plan.points) - len(failed)} solved, "
+               f"{len(failed)} failed")
+    if failed:
+        sys.exit(1)
+
+
 class _model_file:
     """A model path APPL can read: the file itself, or a temporary POMDPX of a configuration."""
 

@@ -1,0 +1,349 @@
+"""Sweeps: many configurations generated, solved and evaluated, on local worker
+processes or an existing dask.distributed cluster.
+
+A sweep file (TOML) holds `[base]` (a preset and keys), `[grid]` (lists of values,
+crossed) and/or `[[points]]` (listed configurations), and `[solve]` (solver,
+precision, timeout, seed, memory). Each point is keyed by a hash of its full
+configuration and solve settings; its record is written to RESULTS_DIR/points/
+as soon as it comes back, so a rerun skips what is done. Dask does the
+scheduling and the retries (a worker that dies costs only its point); each point
+runs in a process of its own (momdp_gen.sweep_point), which bounds its memory.
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .atomic import atomic_path, write_text
+from .config import KEYS, PRESETS, parse_toml, validate
+from .errors import ConfigError, MomdpError
+
+SOLVERS = ("auto", "native", "appl")
+SETTINGS = {"solver": "auto", "precision": 1e-3, "timeout": None, "seed": 0, "memory": 2048.0, "pomdpsol": None}
+HASHED = ("solver", "precision", "timeout", "seed")  # what changes a result (memory and paths do not)
+MAX_POINTS = 100_000
+DONE = ("ok", "timeout")  # statuses a rerun keeps; failed points are tried again
+COLUMNS = ("hash", "status", "lb", "ub", "goal1", "verbal", "seconds", "solver", "error")
+TYPE_COLUMNS = ("alpha", "compliance", "p_goal1", "p_goal2", "steps", "verbal", "return")
+SALT = "momdp-gen sweep 1"
+
+
+@dataclass
+class Point:
+    config: dict  # the preset with the point's keys over it (not yet validated)
+    hash: str
+    label: str | None = None
+
+
+@dataclass
+class Plan:
+    path: str
+    keys: list[str]  # the swept keys, in the file's order
+    points: list[Point]
+    settings: dict = field(default_factory=dict)
+
+    def row(self, p: Point) -> dict:
+        out = {"label": p.label} if any(q.label is not None for q in self.points) else {}
+        for k in self.keys:
+            v = p.config.get(k)
+            out[k] = json.dumps(v) if isinstance(v, (list, dict)) else v
+        return out
+
+
+def point_hash(config: dict, settings: dict) -> str:
+    """The same configuration and solve settings give the same hash, however written
+    (0 and 0.0, keys in any order); an invalid configuration is hashed as written."""
+    try:
+        cfg = validate(config)
+    except MomdpError:
+        cfg = config
+    doc = {"salt": SALT, "config": cfg, "solve": {k: settings.get(k) for k in HASHED}}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+
+
+def check_settings(settings: dict, where: str) -> dict:
+    """The [solve] table (or the command's options) checked, each error naming its key."""
+    out = dict(SETTINGS)
+    for key, v in settings.items():
+        if key not in SETTINGS:
+            raise ConfigError(f"{where}: unknown key {key!r} (known: {', '.join(SETTINGS)})")
+        if v is None:
+            continue
+        if key == "solver" and v not in SOLVERS:
+            raise ConfigError(f"{where}: solver {v!r} is not one of {', '.join(SOLVERS)}")
+        if key in ("precision", "timeout", "memory") and (
+                isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0):
+            raise ConfigError(f"{where}: {key} {v!r} is not a positive number")
+        if key == "seed" and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
+            raise ConfigError(f"{where}: seed {v!r} is not a non-negative integer")
+        if key == "pomdpsol" and not isinstance(v, str):
+            raise ConfigError(f"{where}: pomdpsol {v!r} is not a path")
+        out[key] = float(v) if key in ("precision", "timeout", "memory") else v
+    return out
+
+
+def load_plan(path, overrides: dict | None = None) -> Plan:
+    """Read a sweep file into its points; `overrides` (the command's options) replace [solve]."""
+    path = str(path)
+    data = parse_toml(path)
+    for table in data:
+        if table not in ("base", "grid", "points", "solve"):
+            raise ConfigError(f"{path}: unknown table {table!r} (known: base, grid, points, solve)")
+    for table in ("base", "grid", "solve"):
+        if not isinstance(data.get(table, {}), dict):
+            raise ConfigError(f"{path}: {table!r} must be a table ([{table}])")
+    base = dict(data.get("base", {}))
+    preset = base.pop("preset", "paper")
+    if preset not in PRESETS:
+        raise ConfigError(f"{path}: [base] preset {preset!r}: unknown (known: {', '.join(PRESETS)})")
+    _known(base, f"{path}: [base]")
+    grid = data.get("grid", {})
+    _known(grid, f"{path}: [grid]")
+    for key, values in grid.items():
+        if not isinstance(values, list):
+            raise ConfigError(f"{path}: [grid] {key}: expected a list of values, got {values!r}")
+        if not values:
+            raise ConfigError(f"{path}: [grid] {key}: the list is empty")
+    listed = data.get("points", [])
+    if not isinstance(listed, list) or not all(isinstance(p, dict) for p in listed):
+        raise ConfigError(f"{path}: 'points' must be an array of tables ([[points]])")
+    for i, p in enumerate(listed, 1):
+        _known({k: v for k, v in p.items() if k != "label"}, f"{path}: [[points]] #{i}")
+        if "label" in p and not isinstance(p["label"], str):
+            raise ConfigError(f"{path}: [[points]] #{i}: label {p['label']!r} is not a string")
+        both = sorted(set(p) & set(grid))
+        if both:
+            raise ConfigError(f"{path}: [[points]] #{i}: key {both[0]!r} is also in [grid]")
+    if not grid and not listed:
+        raise ConfigError(f"{path}: no [grid] and no [[points]]: nothing to sweep")
+    n = max(len(listed), 1) * math.prod(len(v) for v in grid.values())
+    if n > MAX_POINTS:
+        raise ConfigError(f"{path}: {n} points (the grid over {', '.join(grid)}); at most {MAX_POINTS} in one sweep")
+    settings = check_settings(dict(data.get("solve", {})), f"{path}: [solve]")
+    settings = check_settings({**settings, **{k: v for k, v in (overrides or {}).items() if v is not None}},
+                              "option")
+    start = copy.deepcopy(PRESETS[preset])
+    start.update(base)
+    keys = list(dict.fromkeys([k for p in listed for k in p if k != "label"] + list(grid)))
+    points, seen = [], {}
+    for listed_point in listed or [{}]:
+        for combo in itertools.product(*grid.values()):
+            cfg = copy.deepcopy(start)
+            cfg.update({k: v for k, v in listed_point.items() if k != "label"})
+            cfg.update(dict(zip(grid, combo)))
+            h = point_hash(cfg, settings)
+            if h in seen:
+                raise ConfigError(f"{path}: points {seen[h] + 1} and {len(points) + 1} are the same configuration "
+                                  "(a value listed twice?)")
+            seen[h] = len(points)
+            points.append(Point(cfg, h, listed_point.get("label")))
+    return Plan(path, keys, points, settings)
+
+
+def _known(table: dict, where: str):
+    for key in table:
+        if key not in KEYS:
+            raise ConfigError(f"{where}: unknown key {key!r} (known: {', '.join(KEYS)})")
+
+
+# -- results on disk ------------------------------------------------------------------
+
+def points_dir(out) -> Path:
+    return Path(out) / "points"
+
+
+def read_records(out, plan: Plan) -> dict[str, dict]:
+    """The plan's points already recorded in RESULTS_DIR (a record that cannot be read
+    counts as missing: it is computed again)."""
+    got = {}
+    for p in plan.points:
+        f = points_dir(out) / f"{p.hash}.json"
+        try:
+            got[p.hash] = json.loads(f.read_text())
+        except (OSError, ValueError):
+            continue
+    return got
+
+
+def write_record(out, rec: dict) -> None:
+    write_text(points_dir(out) / f"{rec['hash']}.json", json.dumps(rec, indent=1, sort_keys=True) + "\n")
+
+
+def tables(plan: Plan, records: dict):
+    """results.csv's frame (one row per point, in the plan's order) and the per-type frame."""
+    import pandas as pd
+    rows, types = [], []
+    for p in plan.points:
+        rec = records.get(p.hash, {"status": "pending"})
+        row = plan.row(p)
+        row.update({c: rec.get(c) for c in COLUMNS})
+        row["hash"] = p.hash
+        rows.append(row)
+        for t in rec.get("types") or []:
+            types.append({**plan.row(p), "hash": p.hash, **{c: t.get(c) for c in TYPE_COLUMNS}})
+    cols = list(plan.row(plan.points[0])) + list(COLUMNS)
+    return pd.DataFrame(rows, columns=cols), pd.DataFrame(types, columns=cols[:-len(COLUMNS) + 1] + list(TYPE_COLUMNS))
+
+
+def write_tables(out, plan: Plan, records: dict) -> list[Path]:
+    """results.csv and types.csv (and results.parquet when pyarrow is present), whole or not at all."""
+    df, types = tables(plan, records)
+    out = Path(out)
+    write_text(out / "results.csv", df.to_csv(index=False))
+    write_text(out / "types.csv", types.to_csv(index=False))
+    written = [out / "results.csv", out / "types.csv"]
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        return written
+    with atomic_path(out / "results.parquet") as tmp:
+        df.to_parquet(tmp, index=False)
+    return written + [out / "results.parquet"]
+
+
+def check_output(out) -> Path:
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise MomdpError(f"{out}: exists and is not a folder (RESULTS_DIR is a folder)")
+    points_dir(out).mkdir(parents=True, exist_ok=True)
+    return out
+
+
+# -- running ----------------------------------------------------------------------------
+
+@dataclass
+class Progress:
+    total: int
+    skipped: int  # done before this run
+    done: int = 0
+    failed: int = 0
+    started: float = field(default_factory=time.perf_counter)
+    last: dict | None = None
+
+    @property
+    def remaining(self) -> int:
+        return self.total - self.skipped - self.done - self.failed
+
+    @property
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.started
+
+    @property
+    def left(self) -> float | None:
+        """Seconds left, at this run's pace so far (None before the first point)."""
+        finished = self.done + self.failed
+        return self.elapsed / finished * self.remaining if finished else None
+
+
+def _ctrl_c_is_the_sweeps():
+    """A plugin for local workers: Ctrl-C at the terminal goes to the sweep, which
+    closes the cluster, instead of each worker printing its own traceback. It is set
+    up again on a worker that is restarted. (Defined here so that reading a plan does
+    not import distributed; cloudpickle sends the class itself.)"""
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class IgnoreSigint(WorkerPlugin):
+        def setup(self, worker):
+            import signal
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return IgnoreSigint()
+
+
+class _cluster:
+    """A Dask client: on an existing scheduler, or on a LocalCluster of worker processes
+    (one thread each: a point is one process) that is closed on the way out."""
+
+    def __init__(self, workers=None, scheduler=None):
+        self.workers, self.scheduler, self.cluster, self.client = workers, scheduler, None, None
+
+    def __enter__(self):
+        import logging
+
+        from distributed import Client, LocalCluster
+        if self.scheduler:
+            try:
+                self.client = Client(self.scheduler, timeout="10s")
+            except (OSError, TimeoutError, ValueError) as err:
+                raise MomdpError(f"--scheduler {self.scheduler}: cannot connect ({err})") from None
+            return self
+        self.cluster = LocalCluster(n_workers=self.workers or os.cpu_count() or 1, threads_per_worker=1,
+                                    processes=True, host="127.0.0.1", dashboard_address=None,
+                                    memory_limit=0, silence_logs=logging.ERROR)
+        self.client = Client(self.cluster)
+        self.client.register_plugin(_ctrl_c_is_the_sweeps(), name="momdp-gen-sweep-sigint")
+        return self
+
+    def __exit__(self, *exc):
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+    def where(self) -> str:
+        n = len(self.client.scheduler_info().get("workers", {}))
+        return f"{self.scheduler} ({n} workers now)" if self.scheduler else f"{n} local worker processes"
+
+
+def run(plan: Plan, out, workers: int | None = None, scheduler: str | None = None,
+        on_start=None, on_point=None) -> dict[str, dict]:
+    """Run the points not yet recorded in `out`; return every record of the plan.
+    `on_start(progress, where)` (where is None when nothing is left to run) and `on_point(progress, record)` report progress."""
+    from distributed import as_completed
+
+    from .sweep_point import run_point
+    out = check_output(out)
+    records = read_records(out, plan)
+    records = {h: r for h, r in records.items() if r.get("status") in DONE}
+    todo = [p for p in plan.points if p.hash not in records]
+    prog = Progress(len(plan.points), len(records))
+    last_table = time.perf_counter()
+    if todo:
+        with _cluster(workers, scheduler) as ctx:
+            client = ctx.client
+            prog.started = time.perf_counter()  # the pace is the points', not the cluster's start-up
+            if on_start:
+                on_start(prog, ctx.where())
+            futures = {}
+            for p in todo:
+                job = {"hash": p.hash, "config": p.config, "settings": plan.settings}
+                futures[client.submit(run_point, job, retries=1, pure=False, key=f"point-{p.hash}-{os.urandom(4).hex()}")] = p
+            for fut in as_completed(futures):
+                p = futures.pop(fut)
+                rec = _record(fut, p, plan)
+                write_record(out, rec)
+                records[p.hash] = rec
+                if rec["status"] in DONE:
+                    prog.done += 1
+                else:
+                    prog.failed += 1
+                prog.last = rec
+                if on_point:
+                    on_point(prog, rec)
+                if time.perf_counter() - last_table > 5:  # the table too, now and then, for a look mid-sweep
+                    write_tables(out, plan, records)
+                    last_table = time.perf_counter()
+    elif on_start:
+        on_start(prog, None)
+    write_tables(out, plan, records)
+    return records
+
+
+def _record(fut, p: Point, plan: Plan) -> dict:
+    """The point's record: what its task returned, or why the task itself failed."""
+    from distributed.scheduler import KilledWorker
+    try:
+        rec = fut.result()
+    except KilledWorker:
+        rec = {"status": "lost", "error": "the workers running it died each time (Dask gave up after its retries)"}
+    except Exception as err:  # noqa: BLE001 - one point's failure is recorded, the sweep goes on
+        rec = {"status": "error", "error": f"{type(err).__name__}: {err}"}
+    rec.update(hash=p.hash, label=p.label, config=p.config,
+               settings={k: plan.settings[k] for k in HASHED}, keys=plan.row(p))
+    return rec

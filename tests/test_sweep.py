@@ -1,0 +1,239 @@
+"""Sweeps on a real dask.distributed LocalCluster with 2 workers (history 1, fast)."""
+import json
+import logging
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import psutil
+import pytest
+from click.testing import CliRunner
+
+from cli.gen import main
+from momdp_gen import sarsop, sweep
+from momdp_gen.config import PAPER, build_config
+from momdp_gen.table import build_model
+
+ROOT = Path(__file__).resolve().parents[1]
+VARIANTS = ("baseline", "compliance", "state_conveying", "full")
+GRID = """
+[base]
+preset = "paper"
+history = 1
+[grid]
+variant = ["baseline", "compliance", "state_conveying", "full"]
+verbal_cost = [0, -0.5, -1]
+[solve]
+solver = "native"
+"""
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    from distributed import Client, LocalCluster
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None, memory_limit=0, silence_logs=logging.ERROR) as c:
+        with Client(c) as client:
+            yield c, client
+
+
+def write(tmp_path, text, name="sweep.toml"):
+    f = tmp_path / name
+    f.write_text(text)
+    return f
+
+
+def solve_cli(tmp_path, variant, verbal_cost):
+    """One `momdp-gen solve` run and its `audit --json`: what the sweep must agree with."""
+    pol = tmp_path / f"{variant}{verbal_cost}.policy"
+    r = CliRunner().invoke(main, ["solve", "paper", "--variant", variant, "--set", f"verbal_cost={verbal_cost}",
+                                  "--solver", "native", "--quiet", "-o", str(pol)])
+    assert r.exit_code == 0, r.output
+    lb, ub = map(float, re.search(r"value in \[(\S+), (\S+)\]", r.output).groups())
+    cfg = tmp_path / f"{variant}{verbal_cost}.toml"
+    cfg.write_text(f'variant = "{variant}"\nverbal_cost = {verbal_cost}\n')
+    a = CliRunner().invoke(main, ["audit", str(cfg), str(pol), "--json"])
+    types = json.loads(a.output)["human_types"]
+    # over the prior, from the configuration's priors (alpha and compliance are independent)
+    lv = PAPER["levels"]
+    w = [PAPER["prior_alpha"][lv.index(t["alpha"])] *
+         (1.0 if t["compliance"] is None else PAPER["prior_compliance"][lv.index(t["compliance"])]) for t in types]
+    return {"lb": lb, "ub": ub, "goal1": sum(p * t["p_goal1"] for p, t in zip(w, types)),
+            "verbal": sum(p * t["verbal"] for p, t in zip(w, types)), "types": types}
+
+
+def test_twelve_points_equal_single_solve_runs(cluster, tmp_path):
+    c, _ = cluster
+    plan = sweep.load_plan(write(tmp_path, GRID))
+    assert len(plan.points) == 12
+    out = tmp_path / "out"
+    records = sweep.run(plan, out, scheduler=c.scheduler_address)
+    df = pd.read_csv(out / "results.csv")
+    assert list(df.columns[:2]) == ["variant", "verbal_cost"]
+    assert {"hash", "status", "lb", "ub", "goal1", "verbal", "seconds"} <= set(df.columns)
+    assert len(df) == 12 and (df["status"] == "ok").all() and df["hash"].is_unique
+    types = pd.read_csv(out / "types.csv")
+    for _, row in df.iterrows():
+        want = solve_cli(tmp_path, row["variant"], row["verbal_cost"])
+        # the command prints 6 significant digits; the library's solve gives the same numbers
+        assert abs(row["lb"] - want["lb"]) <= 5e-5 and abs(row["ub"] - want["ub"]) <= 5e-5
+        lib = sarsop.solve(build_model(build_config(variant=row["variant"],
+                                                    overrides=[f"verbal_cost={row['verbal_cost']}"])))
+        assert row["lb"] == pytest.approx(lib.lower, abs=1e-9) and row["ub"] == pytest.approx(lib.upper, abs=1e-9)
+        assert row["goal1"] == pytest.approx(want["goal1"], abs=1e-9)
+        assert row["verbal"] == pytest.approx(want["verbal"], abs=1e-9)
+        mine = types[types["hash"] == row["hash"]]
+        assert len(mine) == len(want["types"]) == (25 if row["variant"] in ("compliance", "full") else 5)
+        assert list(mine["p_goal1"]) == pytest.approx([t["p_goal1"] for t in want["types"]], abs=1e-9)
+        rec = records[row["hash"]]
+        assert rec["config"]["variant"] == row["variant"] and rec["worker"]
+        assert json.loads((out / "points" / f"{row['hash']}.json").read_text())["lb"] == rec["lb"]
+    # speaking costs something: with a cost the robot says less and loses goal 1 more often
+    free = df[df["verbal_cost"] == 0].set_index("variant")
+    dear = df[df["verbal_cost"] == -1].set_index("variant")
+    assert (dear.loc["compliance", "verbal"] < free.loc["compliance", "verbal"])
+
+
+def _point_children(pid):
+    """The point processes running under a worker process."""
+    return [p for p in psutil.Process(pid).children(recursive=True)
+            if "momdp_gen.sweep_point" in " ".join(p.cmdline())]
+
+
+def test_a_worker_killed_mid_sweep_costs_only_its_point(cluster, tmp_path):
+    c, client = cluster
+    text = GRID.replace("history = 1", "history = 2").replace(
+        'variant = ["baseline", "compliance", "state_conveying", "full"]', 'variant = ["compliance", "full"]')
+    plan = sweep.load_plan(write(tmp_path, text))
+    killed = []
+
+    def kill_one(prog, rec):
+        if killed:
+            return
+        deadline = time.time() + 10
+        while time.time() < deadline:
+            for pid in client.run(os.getpid).values():
+                if _point_children(pid):
+                    killed.append((pid, [p.pid for p in _point_children(pid)]))
+                    os.kill(pid, signal.SIGKILL)
+                    return
+            time.sleep(0.02)
+    out = tmp_path / "out"
+    records = sweep.run(plan, out, scheduler=c.scheduler_address, on_point=kill_one)
+    assert killed, "no worker was running a point to kill"
+    df = pd.read_csv(out / "results.csv")
+    assert len(df) == len(plan.points) == 6 and df["hash"].is_unique and (df["status"] == "ok").all()
+    assert sorted(f.stem for f in (out / "points").glob("*.json")) == sorted(p.hash for p in plan.points)
+    assert all(records[p.hash]["lb"] > 10 for p in plan.points)
+    pid, children = killed[0]
+    time.sleep(0.2)
+    assert not any(psutil.pid_exists(ch) and psutil.Process(ch).status() != psutil.STATUS_ZOMBIE
+                   for ch in children), "the killed worker's point process outlived it"
+    client.wait_for_workers(2, timeout=30)
+
+
+def test_a_killed_sweep_reruns_only_what_was_missing(cluster, tmp_path):
+    c, _ = cluster
+    f = write(tmp_path, GRID)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "cli.gen", "sweep", str(f), "-o", str(out), "--scheduler", c.scheduler_address]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while len(list((out / "points").glob("*.json"))) < 3 and time.time() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    first = {p: p.stat().st_mtime_ns for p in (out / "points").glob("*.json")}
+    assert 3 <= len(first) < 12
+    rerun = CliRunner().invoke(main, cmd[3:])  # the same command, again
+    assert rerun.exit_code == 0, rerun.output
+    assert f"12 points, {len(first)} done before, {12 - len(first)} to run" in rerun.output
+    assert all(p.stat().st_mtime_ns == t for p, t in first.items())  # not solved again
+    now = list((out / "points").glob("*.json"))
+    assert len(now) == 12 and len(set(now) - set(first)) == 12 - len(first)
+    df = pd.read_csv(out / "results.csv")
+    assert len(df) == 12 and (df["status"] == "ok").all()
+    assert "12 done before, 0 to run" in CliRunner().invoke(main, cmd[3:]).output
+
+
+def test_failing_points_are_recorded_and_the_sweep_goes_on(cluster, tmp_path):
+    c, _ = cluster
+    f = write(tmp_path, """
+[base]
+variant = "compliance"
+[[points]]
+label = "fine"
+history = 1
+[[points]]
+label = "invalid"
+history = 0
+[[points]]
+label = "too big"
+history = 5
+[solve]
+solver = "native"
+timeout = 1e-6
+memory = 300
+""")
+    out = tmp_path / "out"
+    r = CliRunner().invoke(main, ["sweep", str(f), "-o", str(out), "--scheduler", c.scheduler_address])
+    assert r.exit_code == 1 and "3 points, 1 solved, 2 failed" in r.output
+    df = pd.read_csv(out / "results.csv").set_index("label")
+    assert df.loc["fine", "status"] == "timeout" and df.loc["fine", "lb"] < df.loc["fine", "ub"]
+    assert df.loc["invalid", "status"] == "error" and "key 'history'" in df.loc["invalid", "error"]
+    assert df.loc["too big", "status"] == "memory" and "300 MB" in df.loc["too big", "error"]
+    assert pd.isna(df.loc["invalid", "lb"])
+    # failed points are tried again on a rerun, the finished one is not
+    r = CliRunner().invoke(main, ["sweep", str(f), "-o", str(out), "--scheduler", c.scheduler_address])
+    assert "1 done before, 2 to run" in r.output
+
+
+@pytest.mark.parametrize("text,message", [
+    ("[grid]\nverbal_cots = [0, -1]\n", "[grid]: unknown key 'verbal_cots'"),
+    ("[grid]\nverbal_cost = -1\n", "[grid] verbal_cost: expected a list of values"),
+    ("[grid]\nverbal_cost = []\n", "[grid] verbal_cost: the list is empty"),
+    ("[base]\npreset = \"papr\"\n[grid]\nhistory = [1]\n", "[base] preset 'papr': unknown"),
+    ("[base]\nhistry = 1\n[grid]\nhistory = [1]\n", "[base]: unknown key 'histry'"),
+    ("[base]\nhistory = 1\n", "no [grid] and no [[points]]"),
+    ("[grid]\nhistory = [1]\n[solve]\nprecison = 1\n", "[solve]: unknown key 'precison'"),
+    ("[grid]\nhistory = [1]\n[solve]\nsolver = \"zmdp\"\n", "solver 'zmdp' is not one of"),
+    ("[grid]\nhistory = [1]\n[solve]\ntimeout = -3\n", "timeout -3 is not a positive number"),
+    ("[grid]\nhistory = [1]\n[[points]]\nhistory = 2\n", "[[points]] #1: key 'history' is also in [grid]"),
+    ("[[points]]\nnoise = 0.1\nlabl = \"x\"\n", "[[points]] #1: unknown key 'labl'"),
+    ("[grid]\nverbal_cost = [0, 0.0]\n", "points 1 and 2 are the same configuration"),
+    ("[grids]\nhistory = [1]\n", "unknown table 'grids'"),
+    ("[grid]\n" + "\n".join(f"{k} = [{', '.join(str(i / 100) for i in range(40))}]"
+                            for k in ("noise", "verbal_cost", "p_start_suboptimal", "discount")),
+     "at most 100000 in one sweep"),
+    ("[grid\nhistory = [1]\n", "not valid TOML"),
+])
+def test_bad_sweep_files_get_one_line_errors(tmp_path, text, message):
+    f = write(tmp_path, text)
+    r = CliRunner().invoke(main, ["sweep", str(f), "-o", str(tmp_path / "out")])
+    assert r.exit_code == 2
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {f}") and message in lines[0], r.output
+    assert not (tmp_path / "out").exists()
+
+
+def test_results_dir_that_is_a_file_is_refused(tmp_path):
+    f = write(tmp_path, GRID)
+    target = tmp_path / "results"
+    target.write_text("mine")
+    r = CliRunner().invoke(main, ["sweep", str(f), "-o", str(target)])
+    assert r.exit_code == 2 and "is not a folder" in r.output and target.read_text() == "mine"
+
+
+def test_hash_follows_what_changes_a_result(tmp_path):
+    a = sweep.load_plan(write(tmp_path, "[grid]\nverbal_cost = [0, -1]\n"))
+    b = sweep.load_plan(write(tmp_path, "[base]\nhistory = 1\n[grid]\nverbal_cost = [0.0, -1.0]\n", "b.toml"))
+    assert [p.hash for p in a.points] == [p.hash for p in b.points]  # 0 is 0.0; the preset's history is 1
+    c = sweep.load_plan(write(tmp_path, "[grid]\nverbal_cost = [0, -1]\n"), {"precision": 1e-2})
+    d = sweep.load_plan(write(tmp_path, "[grid]\nverbal_cost = [0, -1]\n"), {"memory": 512})
+    assert not {p.hash for p in c.points} & {p.hash for p in a.points}
+    assert [p.hash for p in d.points] == [p.hash for p in a.points]  # a resource bound, not a parameter
