@@ -320,6 +320,23 @@ def sweep(sweep_file, output, workers, scheduler, solver, pomdpsol, precision, t
         sys.exit(1)
 
 
+@main.command("sweep-plot")
+@click.argument("results_dir", metavar="RESULTS_DIR", type=click.Path())
+@click.option("--x", "x", required=True, help="The key along the x axis (a column of results.csv).")
+@click.option("--y", "y", required=True, help="The metric: lb, ub, goal1, verbal, seconds.")
+@click.option("--by", help="One line per value of this key.")
+@click.option("--where", multiple=True, metavar="KEY=VALUE", help="Keep only these rows (repeatable).")
+@click.option("-o", "--output", required=True, type=click.Path(), help="Figure: .png, .svg or .pdf.")
+@friendly
+def sweep_plot(results_dir, x, y, by, where, output):
+    """Plot a metric of a sweep against one key, one line per value of another."""
+    from momdp_gen import sweep_plot as sp
+    got = sp.plot(results_dir, x, y, output, by, where)
+    extra = (f" (lines also split by {', '.join(got['split'])}, which also varies; --where fixes a value)"
+             if got["split"] else "")
+    click.echo(f"{output}: {got['lines']} lines, {got['points']} points{extra}")
+
+
 class _model_file:
     """A model path APPL can read: the file itself, or a temporary POMDPX of a configuration."""
 

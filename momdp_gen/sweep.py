@@ -225,7 +225,6 @@ class Progress:
     done: int = 0
     failed: int = 0
     started: float = field(default_factory=time.perf_counter)
-    last: dict | None = None
 
     @property
     def remaining(self) -> int:
@@ -294,45 +293,53 @@ class _cluster:
 def run(plan: Plan, out, workers: int | None = None, scheduler: str | None = None,
         on_start=None, on_point=None) -> dict[str, dict]:
     """Run the points not yet recorded in `out`; return every record of the plan.
-    `on_start(progress, where)` (where is None when nothing is left to run) and `on_point(progress, record)` report progress."""
-    from distributed import as_completed
-
-    from .sweep_point import run_point
+    `on_start(progress, where)` (where is None when nothing is left to run) and
+    `on_point(progress, record)` report progress."""
     out = check_output(out)
-    records = read_records(out, plan)
-    records = {h: r for h, r in records.items() if r.get("status") in DONE}
+    records = {h: r for h, r in read_records(out, plan).items() if r.get("status") in DONE}
     todo = [p for p in plan.points if p.hash not in records]
     prog = Progress(len(plan.points), len(records))
-    last_table = time.perf_counter()
-    if todo:
+    try:
+        if not todo:
+            if on_start:
+                on_start(prog, None)
+            return records
         with _cluster(workers, scheduler) as ctx:
-            client = ctx.client
             prog.started = time.perf_counter()  # the pace is the points', not the cluster's start-up
             if on_start:
                 on_start(prog, ctx.where())
-            futures = {}
-            for p in todo:
-                job = {"hash": p.hash, "config": p.config, "settings": plan.settings}
-                futures[client.submit(run_point, job, retries=1, pure=False, key=f"point-{p.hash}-{os.urandom(4).hex()}")] = p
-            for fut in as_completed(futures):
-                p = futures.pop(fut)
-                rec = _record(fut, p, plan)
-                write_record(out, rec)
-                records[p.hash] = rec
-                if rec["status"] in DONE:
-                    prog.done += 1
-                else:
-                    prog.failed += 1
-                prog.last = rec
-                if on_point:
-                    on_point(prog, rec)
-                if time.perf_counter() - last_table > 5:  # the table too, now and then, for a look mid-sweep
-                    write_tables(out, plan, records)
-                    last_table = time.perf_counter()
-    elif on_start:
-        on_start(prog, None)
-    write_tables(out, plan, records)
-    return records
+            _run_on(ctx.client, todo, plan, out, records, prog, on_point)
+        return records
+    finally:  # also when interrupted: the table shows what is done and what is pending
+        write_tables(out, plan, records)
+
+
+def _run_on(client, todo, plan, out, records, prog, on_point):
+    """Submit the points (Dask retries a point whose worker died) and record each as it
+    comes back, in whatever order."""
+    from distributed import as_completed
+
+    from .sweep_point import run_point
+    futures = {}
+    for p in todo:
+        job = {"hash": p.hash, "config": p.config, "settings": plan.settings}
+        key = f"point-{p.hash}-{os.urandom(4).hex()}"  # unique: a killed sweep's tasks may still run
+        futures[client.submit(run_point, job, retries=1, pure=False, key=key)] = p
+    last_table = time.perf_counter()
+    for fut in as_completed(futures):
+        p = futures.pop(fut)
+        rec = _record(fut, p, plan)
+        write_record(out, rec)
+        records[p.hash] = rec
+        if rec["status"] in DONE:
+            prog.done += 1
+        else:
+            prog.failed += 1
+        if on_point:
+            on_point(prog, rec)
+        if time.perf_counter() - last_table > 5:  # the table too, now and then, for a look mid-sweep
+            write_tables(out, plan, records)
+            last_table = time.perf_counter()
 
 
 def _record(fut, p: Point, plan: Plan) -> dict:

@@ -67,12 +67,17 @@ def solve_cli(tmp_path, variant, verbal_cost):
             "verbal": sum(p * t["verbal"] for p, t in zip(w, types)), "types": types}
 
 
-def test_twelve_points_equal_single_solve_runs(cluster, tmp_path):
-    c, _ = cluster
-    plan = sweep.load_plan(write(tmp_path, GRID))
+@pytest.fixture(scope="module")
+def twelve(cluster, tmp_path_factory):
+    """The 12-point sweep (4 variants x 3 verbal costs), run once for the tests below."""
+    tmp = tmp_path_factory.mktemp("twelve")
+    plan = sweep.load_plan(write(tmp, GRID))
+    return plan, tmp / "out", sweep.run(plan, tmp / "out", scheduler=cluster[0].scheduler_address)
+
+
+def test_twelve_points_equal_single_solve_runs(twelve, tmp_path):
+    plan, out, records = twelve
     assert len(plan.points) == 12
-    out = tmp_path / "out"
-    records = sweep.run(plan, out, scheduler=c.scheduler_address)
     df = pd.read_csv(out / "results.csv")
     assert list(df.columns[:2]) == ["variant", "verbal_cost"]
     assert {"hash", "status", "lb", "ub", "goal1", "verbal", "seconds"} <= set(df.columns)
@@ -97,6 +102,31 @@ def test_twelve_points_equal_single_solve_runs(cluster, tmp_path):
     free = df[df["verbal_cost"] == 0].set_index("variant")
     dear = df[df["verbal_cost"] == -1].set_index("variant")
     assert (dear.loc["compliance", "verbal"] < free.loc["compliance", "verbal"])
+
+
+def test_sweep_plot(twelve, tmp_path):
+    _, out, _ = twelve
+    f = tmp_path / "f.png"
+    r = CliRunner().invoke(main, ["sweep-plot", str(out), "--x", "verbal_cost", "--y", "goal1", "--by", "variant",
+                                  "-o", str(f)])
+    assert r.exit_code == 0 and r.output.strip() == f"{f}: 4 lines, 12 points"
+    first = f.read_bytes()
+    assert first[:8] == b"\x89PNG\r\n\x1a\n"
+    CliRunner().invoke(main, ["sweep-plot", str(out), "--x", "verbal_cost", "--y", "goal1", "--by", "variant",
+                              "-o", str(f)])
+    assert f.read_bytes() == first  # the same results give the same file
+    # without --by the variants still get a line each (a line never mixes two settings)
+    r = CliRunner().invoke(main, ["sweep-plot", str(out), "--x", "verbal_cost", "--y", "lb", "-o", str(f)])
+    assert "4 lines, 12 points (lines also split by variant" in r.output
+    r = CliRunner().invoke(main, ["sweep-plot", str(out), "--x", "variant", "--y", "verbal", "--where",
+                                  "verbal_cost=-0.5", "-o", str(tmp_path / "g.svg")])
+    assert r.exit_code == 0 and "1 lines, 4 points" in r.output and (tmp_path / "g.svg").exists()
+    for args, message in ((["--x", "verbal_cst", "--y", "goal1"], "--x 'verbal_cst': no such column"),
+                          (["--x", "variant", "--y", "status"], "--y 'status': not a number column"),
+                          (["--x", "variant", "--y", "lb", "--where", "verbal_cost=7"], "no solved points to plot")):
+        r = CliRunner().invoke(main, ["sweep-plot", str(out), *args, "-o", str(tmp_path / "h.png")])
+        assert r.exit_code == 2 and message in r.output and len(r.output.strip().splitlines()) == 1
+        assert not (tmp_path / "h.png").exists()
 
 
 def _point_children(pid):
