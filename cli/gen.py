@@ -344,7 +344,7 @@ def sweep(sweep_file, output, workers, scheduler, solver, pomdpsol, precision, t
 @click.option("--y", "y", required=True, help="The metric: lb, ub, goal1, verbal, seconds.")
 @click.option("--by", help="One line per value of this key.")
 @click.option("--where", multiple=True, metavar="KEY=VALUE", help="Keep only these rows (repeatable).")
-@click.option("-o", "--output", required=True, type=click.Path(), help="Figure: .png, .svg or .pdf.")
+@click.option("-o", "--output", required=True, type=click.Path(), help="Figure: .png, .svg or .pdf (- for SVG on stdout).")
 @friendly
 def sweep_plot(results_dir, x, y, by, where, output):
     """Plot a metric of a sweep against one key, one line per value of another."""
@@ -352,7 +352,7 @@ def sweep_plot(results_dir, x, y, by, where, output):
     got = sp.plot(results_dir, x, y, output, by, where)
     extra = (f" (lines also split by {', '.join(got['split'])}, which also varies; --where fixes a value)"
              if got["split"] else "")
-    click.echo(f"{output}: {got['lines']} lines, {got['points']} points{extra}")
+    done(output, f"{output}: {got['lines']} lines, {got['points']} points{extra}")
 
 
 class _model_file:

@@ -208,11 +208,17 @@ def write_tables(out, plan: Plan, records: dict) -> list[Path]:
     return written + [out / "results.parquet"]
 
 
-def check_output(out) -> Path:
+def check_output(out, inputs=()) -> Path:
+    """RESULTS_DIR is a folder (made if missing); the tables in it follow the output rules."""
+    from . import outputs
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise MomdpError(f"{out}: exists and is not a folder (RESULTS_DIR is a folder)")
-    points_dir(out).mkdir(parents=True, exist_ok=True)
+    outputs.check([out / "results.csv", out / "types.csv", out / "results.parquet"], inputs)
+    try:
+        points_dir(out).mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise MomdpError(f"{out}: cannot make the folder: {e.strerror}") from None
     return out
 
 
@@ -295,7 +301,7 @@ def run(plan: Plan, out, workers: int | None = None, scheduler: str | None = Non
     """Run the points not yet recorded in `out`; return every record of the plan.
     `on_start(progress, where)` (where is None when nothing is left to run) and
     `on_point(progress, record)` report progress."""
-    out = check_output(out)
+    out = check_output(out, [plan.path])
     records = {h: r for h, r in read_records(out, plan).items() if r.get("status") in DONE}
     todo = [p for p in plan.points if p.hash not in records]
     prog = Progress(len(plan.points), len(records))

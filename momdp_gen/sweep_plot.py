@@ -9,7 +9,7 @@ from .sweep import COLUMNS, DONE
 LABELS = {"lb": "lower bound at the initial belief", "ub": "upper bound at the initial belief",
           "goal1": "P(goal 1), over the prior", "verbal": "expected verbal actions, over the prior",
           "seconds": "seconds per point (generate, solve, evaluate)"}
-FORMATS = ("png", "svg", "pdf")
+EXTENSIONS = {".png": "png", ".svg": "svg", ".pdf": "pdf"}
 
 
 def read_results(results_dir):
@@ -37,7 +37,9 @@ def plot(results_dir, x: str, y: str, output, by: str | None = None, where=(), f
     whose KEY equals VALUE. Returns what was drawn."""
     import pandas as pd
 
-    from . import plots
+    from . import outputs, plots
+    fmt = fmt or outputs.format_for(output, None, EXTENSIONS, text=("svg",), default="svg", option=None)
+    outputs.check([output], [Path(results_dir) / "results.csv"])
     df = read_results(results_dir)
     keys = swept_keys(df)
     known = keys + [c for c in COLUMNS if c in df.columns]
@@ -68,9 +70,6 @@ def plot(results_dir, x: str, y: str, output, by: str | None = None, where=(), f
     groups = ([by] if by else []) + split
     numeric = pd.api.types.is_numeric_dtype(df[x])
     ticks = list(dict.fromkeys(df[x].astype(str))) if not numeric else None
-    fmt = fmt or Path(output).suffix.lstrip(".").lower() or "png"
-    if fmt not in FORMATS:
-        raise MomdpError(f"{output}: unknown figure format {fmt!r} (known: {', '.join(FORMATS)})")
     plt = plots.pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     lines = 0
