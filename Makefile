@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT := out
 VARIANTS := baseline compliance state_conveying full
 
-.PHONY: demo test bench policies check-policies clean
+.PHONY: demo test bench bench-sweep policies check-policies clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -27,6 +27,10 @@ test: $(STAMP)
 ## bench: performance figures (printed, never asserted)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
+
+## bench-sweep: the sweep figures alone (24 points on 1 and 2 local workers)
+bench-sweep: $(STAMP)
+	$(BIN)/python benchmarks/run.py sweep
 
 ## policies: rebuild policies/ (models, policies, graphs, audits of the paper's variants)
 policies: $(STAMP)

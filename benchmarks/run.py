@@ -156,6 +156,7 @@ def main():
             print("  (no pomdpsol found: APPL columns left out; set MOMDP_POMDPSOL to compare)")
         policies_and_execution(tmp)
         learning(tmp)
+        sweeps(tmp)
 
 
 def policies_and_execution(tmp: Path):
@@ -235,5 +236,42 @@ extra = dict(users=int(res.estimates["user"].nunique()))
     print(f"  read, check and learn {rows} rows ({r['users']} users): {r['seconds']:.2f} s, peak {r['peak_mb']:.0f} MB")
 
 
+SWEEP = """
+[base]
+preset = "paper"
+[grid]
+variant = ["compliance", "full"]
+verbal_cost = [0, -0.25, -0.5, -1, -2, -4]
+history = [2, 3]
+[solve]
+solver = "native"
+"""
+
+
+def sweeps(tmp: Path):
+    """Issue 15: the whole `momdp-gen sweep` command (cluster start-up included) on 1 and 2
+    local workers; each point is a process of its own, so the ratio shows how well the
+    points spread over the cores."""
+    print("== sweeps (issue 15; target: 24 points on 2 workers in <= 0.6 of the time on 1)")
+    f = tmp / "sweep.toml"
+    f.write_text(SWEEP)
+    wall = {}
+    for n in (1, 2):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "cli.gen", "sweep", str(f), "-o", str(tmp / f"sweep{n}"),
+                        "--workers", str(n), "--quiet"], cwd=ROOT, check=True, capture_output=True)
+        wall[n] = time.perf_counter() - t0
+    import csv
+    with open(tmp / "sweep1" / "results.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    work = sum(float(r["seconds"]) for r in rows)
+    print(f"  {len(rows)} points ({work:.1f} s of work in the points' processes): --workers 1 {wall[1]:.1f} s, "
+          f"--workers 2 {wall[2]:.1f} s, ratio {wall[2] / wall[1]:.2f}")
+
+
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:] == ["sweep"]:  # `make bench-sweep`: this part alone
+        with tempfile.TemporaryDirectory() as tmp:
+            sweeps(Path(tmp))
+    else:
+        main()

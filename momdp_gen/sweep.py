@@ -147,6 +147,12 @@ def load_plan(path, overrides: dict | None = None) -> Plan:
     return Plan(path, keys, points, settings)
 
 
+def _one_line(err) -> str:
+    """Dask's messages run over several lines; a record's error and ours are one."""
+    text = " ".join(str(err).split())
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
 def _known(table: dict, where: str):
     for key in table:
         if key not in KEYS:
@@ -276,14 +282,33 @@ class _cluster:
             try:
                 self.client = Client(self.scheduler, timeout="10s")
             except (OSError, TimeoutError, ValueError) as err:
-                raise MomdpError(f"--scheduler {self.scheduler}: cannot connect ({err})") from None
+                raise MomdpError(f"--scheduler {self.scheduler}: cannot connect ({_one_line(err)})") from None
+            self._check_workers()
             return self
+        # everything on 127.0.0.1; the scheduler's HTTP server on a free port, not 8787
         self.cluster = LocalCluster(n_workers=self.workers or os.cpu_count() or 1, threads_per_worker=1,
-                                    processes=True, host="127.0.0.1", dashboard_address=None,
+                                    processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                     memory_limit=0, silence_logs=logging.ERROR)
         self.client = Client(self.cluster)
         self.client.register_plugin(_ctrl_c_is_the_sweeps(), name="momdp-gen-sweep-sigint")
         return self
+
+    def _check_workers(self):
+        """The scheduler (which unpickles the tasks) and every worker must import momdp_gen;
+        asked with a builtin, which they can unpickle without it."""
+        expr = "__import__('importlib.util').util.find_spec('momdp_gen') is not None"
+        try:
+            found = {"the scheduler": self.client.run_on_scheduler(eval, expr)}
+            found.update(self.client.run(eval, expr))
+        except Exception as err:  # noqa: BLE001 - a cluster that cannot run a builtin
+            self.client.close()
+            raise MomdpError(f"--scheduler {self.scheduler}: the cluster cannot be asked ({_one_line(err)})") from None
+        missing = [w for w, ok in found.items() if not ok]
+        if missing:
+            self.client.close()
+            raise MomdpError(f"--scheduler {self.scheduler}: momdp_gen cannot be imported on {missing[0]}"
+                             + (f" and {len(missing) - 1} more" if len(missing) > 1 else "")
+                             + "; install momdp-gen where the scheduler and the workers run")
 
     def __exit__(self, *exc):
         if self.client is not None:
@@ -293,7 +318,9 @@ class _cluster:
 
     def where(self) -> str:
         n = len(self.client.scheduler_info().get("workers", {}))
-        return f"{self.scheduler} ({n} workers now)" if self.scheduler else f"{n} local worker processes"
+        if self.scheduler:
+            return f"{self.scheduler} ({n} worker{'s' * (n != 1)} now)"
+        return f"{n} local worker process{'es' * (n != 1)}"
 
 
 def run(plan: Plan, out, workers: int | None = None, scheduler: str | None = None,
@@ -305,19 +332,20 @@ def run(plan: Plan, out, workers: int | None = None, scheduler: str | None = Non
     records = {h: r for h, r in read_records(out, plan).items() if r.get("status") in DONE}
     todo = [p for p in plan.points if p.hash not in records]
     prog = Progress(len(plan.points), len(records))
-    try:
-        if not todo:
-            if on_start:
-                on_start(prog, None)
-            return records
-        with _cluster(workers, scheduler) as ctx:
-            prog.started = time.perf_counter()  # the pace is the points', not the cluster's start-up
-            if on_start:
-                on_start(prog, ctx.where())
-            _run_on(ctx.client, todo, plan, out, records, prog, on_point)
-        return records
-    finally:  # also when interrupted: the table shows what is done and what is pending
+    if not todo:
+        if on_start:
+            on_start(prog, None)
         write_tables(out, plan, records)
+        return records
+    with _cluster(workers, scheduler) as ctx:
+        prog.started = time.perf_counter()  # the pace is the points', not the cluster's start-up
+        if on_start:
+            on_start(prog, ctx.where())
+        try:
+            _run_on(ctx.client, todo, plan, out, records, prog, on_point)
+        finally:  # also when interrupted: the table shows what is done and what is pending
+            write_tables(out, plan, records)
+    return records
 
 
 def _run_on(client, todo, plan, out, records, prog, on_point):
@@ -356,7 +384,7 @@ def _record(fut, p: Point, plan: Plan) -> dict:
     except KilledWorker:
         rec = {"status": "lost", "error": "the workers running it died each time (Dask gave up after its retries)"}
     except Exception as err:  # noqa: BLE001 - one point's failure is recorded, the sweep goes on
-        rec = {"status": "error", "error": f"{type(err).__name__}: {err}"}
+        rec = {"status": "error", "error": f"{type(err).__name__}: {_one_line(err)}"}
     rec.update(hash=p.hash, label=p.label, config=p.config,
                settings={k: plan.settings[k] for k in HASHED}, keys=plan.row(p))
     return rec

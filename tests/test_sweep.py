@@ -37,7 +37,7 @@ solver = "native"
 def cluster():
     from distributed import Client, LocalCluster
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, memory_limit=0, silence_logs=logging.ERROR) as c:
+                      dashboard_address="127.0.0.1:0", memory_limit=0, silence_logs=logging.ERROR) as c:
         with Client(c) as client:
             yield c, client
 
