@@ -197,24 +197,35 @@ def report_plots(res: Learned, folder, out=None) -> list[Path]:
     plt = pyplot()
     folder = Path(folder)
     paths = []
-    fig, axes = plt.subplots(1, 2, figsize=(8, 3))
-    for ax, (name, prior) in zip(axes, (("adaptability", res.prior_alpha), ("compliance", res.prior_compliance))):
+    est = res.estimates
+    alpha_src = "alpha" if (est["estimate"] == "alpha").any() else "alpha_round1"
+    fig, axes = plt.subplots(1, 2, figsize=(8.4, 3.4))
+    for ax, (name, prior, key) in zip(axes, (("adaptability alpha", res.prior_alpha, alpha_src),
+                                             ("compliance c", res.prior_compliance, "compliance"))):
+        users = int((est["estimate"] == key).sum())
         ax.bar([f"{v:g}" for v in res.levels], prior if prior is not None else [0] * len(res.levels),
                color="#4c72b0")
-        ax.set_title(name)
+        ax.set_title(f"{name}: {users} users" + ("" if prior is not None else " (no data)"), fontsize=10)
+        ax.set_xlabel(f"estimated {name.split()[-1]} (nearest level)")
+        ax.set_ylabel("share of users")
         ax.set_ylim(0, 1)
     fig.tight_layout()
     paths.append(folder / "histograms.png")
     save(fig, paths[-1], out=out)
     if res.t_alpha is not None:
-        fig, ax = plt.subplots(figsize=(3.6, 3.2))
-        ax.imshow(np.array(res.t_alpha), cmap="Greys", vmin=0, vmax=1)
+        users = int((est["estimate"] == "alpha_round2").sum())
+        fig, ax = plt.subplots(figsize=(4.6, 3.8))
+        image = ax.imshow(np.array(res.t_alpha), cmap="Greys", vmin=0, vmax=1)
         ticks = [f"{v:g}" for v in res.levels]
         ax.set_xticks(range(len(ticks)), ticks)
         ax.set_yticks(range(len(ticks)), ticks)
-        ax.set_xlabel("alpha'")
-        ax.set_ylabel("alpha")
-        ax.set_title("T_alpha after say_state")
+        ax.set_xlabel("alpha' in round 2 (after say_state)")
+        ax.set_ylabel("alpha in round 1")
+        ax.set_title(f"T_alpha after say_state: {users} users", fontsize=10)
+        for (i, j), v in np.ndenumerate(np.array(res.t_alpha)):  # the numbers, readable on any shade
+            ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=7,
+                    color="white" if v > 0.5 else "black")
+        fig.colorbar(image, ax=ax, fraction=0.046, pad=0.04).set_label("P(alpha' | alpha)")
         fig.tight_layout()
         paths.append(folder / "t_alpha.png")
         save(fig, paths[-1], out=out)
@@ -224,18 +235,35 @@ def report_plots(res: Learned, folder, out=None) -> list[Path]:
 # --- simulated data collection --------------------------------------------------
 
 def simulate_logs(n_users: int, prior_alpha, prior_compliance, t_alpha, levels, steps: int = 200,
-                  seed: int = 0, conditions=CONDITIONS) -> pd.DataFrame:
-    """Logs of simulated humans (MODEL.md's human model, history 1) with a probing robot.
+                  seed: int = 0, conditions=CONDITIONS, p_start_suboptimal: float = 0.5,
+                  noise: float = 0.0) -> pd.DataFrame:
+    """Logs of simulated humans (MODEL.md's human model, `task.human_model`, history 1)
+    with a probing robot.
 
     The robot holds a mode until the human agrees, then takes the other mode, so every
     user meets many disagreements (the paper's study let the table reach a goal instead:
     fewer opportunities, noisier estimates). In `verbal` it meets every disagreement with
-    a command instead of a task action; in `state`, round 2 opens with say_state, which redraws alpha from t_alpha.
-    Users are spread over the conditions in turn."""
+    a command instead of a task action; in `state`, round 2 opens with say_state, which
+    redraws alpha from t_alpha. The human's first move is ccw with probability
+    `p_start_suboptimal`, as in the model. Users are spread over the conditions in turn."""
+    from .task import NONE, draw, human_model
     rng = np.random.default_rng(seed)
     levels = np.asarray(levels, dtype=float)
     t_alpha = np.asarray(t_alpha, dtype=float)
     rows = {c: [] for c in COLUMNS}
+    modes = ("cw", "ccw")
+    p_start = np.array([1.0 - p_start_suboptimal, p_start_suboptimal])
+    cache = {}
+
+    def moves(h_prev, r_prev, b_prev, alpha, c):
+        """P(cw), P(ccw) at a history-1 state for one human: 18 states per type, cached."""
+        key = (h_prev, r_prev, b_prev, alpha, c)
+        got = cache.get(key)
+        if got is None:
+            got = human_model((h_prev or NONE,), (r_prev or NONE,), int(b_prev), modes, p_start,
+                              alpha, c, noise)
+            cache[key] = got
+        return got
 
     def episode(user, cond, rnd, alpha, c, open_state=False):
         mode, agreed = "cw", False
@@ -249,11 +277,7 @@ def simulate_logs(n_users: int, prior_alpha, prior_compliance, t_alpha, levels, 
                 # in `verbal` every disagreement (and the first step) is met by a command
                 command = cond == "verbal" and (h_prev is None or h_prev != mode)
                 action = ("say_" if command else "rotate_") + mode
-            if h_prev is None:
-                move = "ccw"  # the human starts toward the goal that looks closer
-            else:  # MODEL.md's rules 2-4 with history 1
-                p = c if b_prev else alpha
-                move = r_prev if r_prev not in (None, h_prev) and rng.random() < p else h_prev
+            move = modes[draw(moves(h_prev, r_prev, b_prev, alpha, c), rng.random())]
             for col, v in zip(COLUMNS, (user, cond, rnd, t, action, move)):
                 rows[col].append(v)
             if action == "say_state":
