@@ -237,13 +237,14 @@ class Task(ABC):
         return got
 
     def next_x(self, x: int, action: int, mode: int) -> int:
-        """The next observable state's index from x, the robot's action and the human's mode."""
-        row = self._next.get(x)
-        if row is None:
-            s = self.states[x]
-            row = [[self.index[self.step(s, a, m)] for m in self.modes] for a in self.actions]
-            self._next[x] = row
-        return row[action][mode]
+        """The next observable state's index from x, the robot's action and the human's mode.
+        Cached per pair asked: a mode the human never plays at x (from history 2 on) leads
+        to a state the generator never reached, which has no index."""
+        key = (x, action, mode)
+        got = self._next.get(key)
+        if got is None:
+            got = self._next[key] = self.index[self.step(self.states[x], self.actions[action], self.modes[mode])]
+        return got
 
     def human_step(self, x: int, y: int, rng) -> int:
         """A simulated human's mode at (x, y), drawn with one `rng.random()` (see `draw`)."""
