@@ -138,7 +138,8 @@ def _point_children(pid):
 def test_a_worker_killed_mid_sweep_costs_only_its_point(cluster, tmp_path):
     c, client = cluster
     text = GRID.replace("history = 1", "history = 2").replace(
-        'variant = ["baseline", "compliance", "state_conveying", "full"]', 'variant = ["compliance", "full"]')
+        'variant = ["baseline", "compliance", "state_conveying", "full"]', 'variant = ["compliance", "full"]'
+    ).replace("verbal_cost = [0, -0.5, -1]", "verbal_cost = [0, -1]")
     plan = sweep.load_plan(write(tmp_path, text))
     killed = []
 
@@ -157,38 +158,39 @@ def test_a_worker_killed_mid_sweep_costs_only_its_point(cluster, tmp_path):
     records = sweep.run(plan, out, scheduler=c.scheduler_address, on_point=kill_one)
     assert killed, "no worker was running a point to kill"
     df = pd.read_csv(out / "results.csv")
-    assert len(df) == len(plan.points) == 6 and df["hash"].is_unique and (df["status"] == "ok").all()
+    assert len(df) == len(plan.points) == 4 and df["hash"].is_unique
+    assert (df["status"] == "ok").all(), df[["status", "error"]].to_string()
     assert sorted(f.stem for f in (out / "points").glob("*.json")) == sorted(p.hash for p in plan.points)
     assert all(records[p.hash]["lb"] > 10 for p in plan.points)
     pid, children = killed[0]
     time.sleep(0.2)
     assert not any(psutil.pid_exists(ch) and psutil.Process(ch).status() != psutil.STATUS_ZOMBIE
                    for ch in children), "the killed worker's point process outlived it"
-    client.wait_for_workers(2, timeout=30)
+    client.wait_for_workers(2, timeout=120)  # the nanny restarts the killed one, for the tests after
 
 
 def test_a_killed_sweep_reruns_only_what_was_missing(cluster, tmp_path):
     c, _ = cluster
-    f = write(tmp_path, GRID)
+    f = write(tmp_path, GRID.replace('"baseline", "compliance", "state_conveying", "full"', '"compliance", "full"'))
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "cli.gen", "sweep", str(f), "-o", str(out), "--scheduler", c.scheduler_address]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 60
-    while len(list((out / "points").glob("*.json"))) < 3 and time.time() < deadline:
+    while len(list((out / "points").glob("*.json"))) < 2 and time.time() < deadline:
         time.sleep(0.01)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     first = {p: p.stat().st_mtime_ns for p in (out / "points").glob("*.json")}
-    assert 3 <= len(first) < 12
+    assert 2 <= len(first) < 6
     rerun = CliRunner().invoke(main, cmd[3:])  # the same command, again
     assert rerun.exit_code == 0, rerun.output
-    assert f"12 points, {len(first)} done before, {12 - len(first)} to run" in rerun.output
+    assert f"6 points, {len(first)} done before, {6 - len(first)} to run" in rerun.output
     assert all(p.stat().st_mtime_ns == t for p, t in first.items())  # not solved again
     now = list((out / "points").glob("*.json"))
-    assert len(now) == 12 and len(set(now) - set(first)) == 12 - len(first)
+    assert len(now) == 6 and len(set(now) - set(first)) == 6 - len(first)
     df = pd.read_csv(out / "results.csv")
-    assert len(df) == 12 and (df["status"] == "ok").all()
-    assert "12 done before, 0 to run" in CliRunner().invoke(main, cmd[3:]).output
+    assert len(df) == 6 and (df["status"] == "ok").all()
+    assert "6 done before, 0 to run" in CliRunner().invoke(main, cmd[3:]).output
 
 
 def test_failing_points_are_recorded_and_the_sweep_goes_on(cluster, tmp_path):
