@@ -27,6 +27,7 @@ test: $(STAMP)
 ## bench: performance figures (printed, never asserted)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
+	$(BIN)/python benchmarks/web_load.py
 
 ## bench-sweep: the sweep figures alone (24 points on 1 and 2 local workers)
 bench-sweep: $(STAMP)

@@ -22,17 +22,19 @@ def build(model, policy, max_depth: int = 50, min_prob: float = 0.0, lookahead: 
     keys = {}
     shown = bar(desc="policy graph", unit=" nodes")
 
-    def node_for(x, b):
-        key = (x, tuple(np.round(b / tol).astype(np.int64)))
+    def node_for(x, b, node):
+        """`node`: a controller's (a .pg's) node, part of what a graph node is; else None."""
+        key = (x, node, tuple(np.round(b / tol).astype(np.int64)))
         if key not in keys:
             keys[key] = len(keys)
             shown.update()
-            g.add_node(keys[key], x=x, belief=b, action=ex.choose(x, b), depth=None)
+            g.add_node(keys[key], x=x, belief=b, action=ex.choose(x, b, node), depth=None, node=node)
         return keys[key]
 
     roots = []
+    start = None if ex.ctrl is None else ex.ctrl.start  # a controller starts before x is seen
     for _, x, b in ex.starts:
-        nid = node_for(x, b)
+        nid = node_for(x, b, start)
         g.nodes[nid]["depth"] = 0
         roots.append(nid)
     g.graph["roots"] = roots
@@ -46,7 +48,7 @@ def build(model, policy, max_depth: int = 50, min_prob: float = 0.0, lookahead: 
             for s in ex.dyn.successors(data["x"], data["belief"], data["action"]):
                 if s.p < min_prob:
                     continue
-                cid = node_for(s.x2, s.b)
+                cid = node_for(s.x2, s.b, ex.next_node(data["node"], s.x2, s.o, s.b))
                 g.add_edge(nid, cid, next_x=s.x2, obs=s.o, probability=s.p)
                 if g.nodes[cid]["depth"] is None:
                     g.nodes[cid]["depth"] = depth + 1
@@ -64,7 +66,9 @@ def _belief(model, b):
 def to_json(model, g) -> str:
     nodes = [{"id": n, "x": model.x_names[d["x"]] if model.x_vars else None,
               "action": model.action_names[d["action"]], "belief": _belief(model, d["belief"]),
-              "depth": d["depth"], "root": n in g.graph["roots"]} for n, d in sorted(g.nodes(data=True))]
+              "depth": d["depth"], "root": n in g.graph["roots"],
+              **({} if d.get("node") is None else {"controller_node": d["node"]})}
+             for n, d in sorted(g.nodes(data=True))]
     edges = [{"source": u, "target": v, "next_x": model.x_names[d["next_x"]] if model.x_vars else None,
               "observation": model.obs_names[d["obs"]] if model.obs_vars else None,
               "probability": round(d["probability"], 12)} for u, v, d in g.edges(data=True)]
@@ -88,6 +92,8 @@ def label(model, d) -> str:
         j = int(np.argmax(d["belief"]))
         parts.append(f"Y {model.y_names[j]} {d['belief'][j]:.2f}")
         parts.append(f"A {model.action_names[d['action']]}")
+    if d.get("node") is not None:
+        parts.append(f"controller node {d['node']}")
     return "\\l".join(p.replace('"', "'") for p in parts) + "\\l"
 
 
@@ -217,14 +223,18 @@ def controller(model, policy, g, dyn=None):
         i, j = index[k], index[succ]
         mat = br.dense()
         A[i * n_y:(i + 1) * n_y, j * n_y:(j + 1) * n_y] -= model.discount * mat
-    v = np.linalg.solve(A, r).reshape(K, n_y)
+    try:
+        v = np.linalg.solve(A, r).reshape(K, n_y)
+    except np.linalg.LinAlgError:  # discount 1: the controller's value has no finite limit
+        return {"nodes": K, "edges": len(edges), "value": None, "values": None, "index": index}
     roots = g.graph["roots"]
     value = 0.0
     px = model.initial.sum(axis=1)
     for n in roots:
         d = g.nodes[n]
         value += px[d["x"]] * float(v[index[vec_of[n]]] @ d["belief"])
-    return {"nodes": K, "edges": len(edges), "value": value, "values": v, "index": index}
+    return {"nodes": K, "edges": len(edges), "value": value if np.isfinite(value) else None,
+            "values": v, "index": index}
 
 
 def compare(model, policy, other, g, dyn=None):

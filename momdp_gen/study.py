@@ -45,7 +45,7 @@ def run_study(model, policy, episodes: int, spec: str = "prior", seed: int = 0, 
     rng = np.random.default_rng(seed)
     ex = Executor(model, policy)
     verbal_ids = {i for i, a in enumerate(task.actions) if a in task.verbal}
-    goal = task.index[task.goals[0]]  # the optimal goal
+    goal = task.index[task.best_goal]
     n = len(task.levels)
     g = model.discount
     wins, returns, verbal = 0, [], 0
@@ -69,9 +69,15 @@ def run_study(model, policy, episodes: int, spec: str = "prior", seed: int = 0, 
             ex.observe(task.next_x(x, a, mode))
         wins += ex.x == goal
         returns.append(ret)
-    return {"label": label, "episodes": episodes, "rate": wins / episodes,
+    return {"label": label, "goal": task.goal_label(task.best_goal), "episodes": episodes, "rate": wins / episodes,
             "interval": wilson(wins, episodes), "mean_return": float(np.mean(returns)),
             "verbal": verbal / episodes}
+
+
+def goal_header(rows) -> str:
+    """The goal the rates are of: the best goal of the rows' tasks, when they share one."""
+    goals = {r["goal"] for r in rows}
+    return goals.pop() if len(goals) == 1 else "the best goal"
 
 
 def bar_chart(rows, path, fmt: str = "png"):
@@ -82,7 +88,7 @@ def bar_chart(rows, path, fmt: str = "png"):
     lo = [r["rate"] - r["interval"][0] for r in rows]
     hi = [r["interval"][1] - r["rate"] for r in rows]
     ax.bar([r["label"] for r in rows], rates, yerr=[lo, hi], capsize=4, color="#4c72b0")
-    ax.set_ylabel("rate of humans at goal 1")
+    ax.set_ylabel(f"rate of humans at {goal_header(rows)}")
     ax.set_ylim(0, 1)
     fig.tight_layout()
     save(fig, path, fmt, dpi=120)
@@ -93,12 +99,14 @@ def sample_run_figure(model, steps, path, fmt: str = "png", human: str = ""):
     column of grey cells, a colour scale, the step numbers, and the step symbols
     (the human's move, the robot's action) explained under the plot."""
     from .plots import pyplot, save
-    from .simulate import LEGEND, step_symbol
+    from .simulate import legend, step_symbol
     plt = pyplot()
     names = list(steps[0].belief) if steps else ["alpha"]
     levels = model.task.levels
     n = max(1, len(steps))
-    fig, axes = plt.subplots(len(names), 1, figsize=(max(6.5, 0.55 * n + 2.5), 1.7 * len(names) + 1.7),
+    ticks = [step_symbol(st).replace("/", "\n") for st in steps]  # a task's names: mode over action
+    per_step = max([0.55] + [0.075 * len(line) for t in ticks for line in t.split("\n")])
+    fig, axes = plt.subplots(len(names), 1, figsize=(max(6.5, per_step * n + 2.5), 1.7 * len(names) + 1.7),
                              squeeze=False)
     image = None
     for ax, name in zip(axes[:, 0], names):
@@ -110,15 +118,15 @@ def sample_run_figure(model, steps, path, fmt: str = "png", human: str = ""):
         ax.set_xticks(range(1, n + 1), [str(st.step) for st in steps] if steps else [""])
         ax.tick_params(axis="x", labelsize=8)
     ax = axes[-1, 0]
-    ax.set_xticks(range(1, n + 1), [f"{st.step}\n{step_symbol(st)}" for st in steps] if steps else [""])
+    ax.set_xticks(range(1, n + 1), [f"{st.step}\n{t}" for st, t in zip(steps, ticks)] if steps else [""])
     ax.set_xlabel("step, and its symbols (the human's move, the robot's action)")
     cbar = fig.colorbar(image, ax=axes[:, 0].tolist(), fraction=0.04, pad=0.02)
     cbar.set_label("probability")
     end = steps[-1].next_x if steps else "start"
-    end = {"goal1": "goal 1", "goal2": "goal 2"}.get(end, end)
+    end = model.task.goal_label(end)
     fig.suptitle(f"sample run, human {human}: {end} after {len(steps)} steps" if human else
                  f"sample run: {end} after {len(steps)} steps", fontsize=10)
-    legend = LEGEND.replace("; human:", ";\nhuman:")
-    fig.text(0.01, 0.01, legend, fontsize=7.5, ha="left", va="bottom", color="#333333")
+    text = legend(model.task).replace("; human:", ";\nhuman:")
+    fig.text(0.01, 0.01, text, fontsize=7.5, ha="left", va="bottom", color="#333333")
     fig.subplots_adjust(left=0.14, right=0.86, top=0.86, bottom=0.36 if len(names) == 1 else 0.24, hspace=0.25)
     save(fig, path, fmt, dpi=120)
