@@ -76,11 +76,17 @@ def build_config(preset: str = "paper", files=(), overrides=(), variant=None) ->
     """Preset, then each file, then each override, then --variant; validated."""
     if preset not in PRESETS:
         raise ConfigError(f"preset {preset!r}: unknown (known: {', '.join(PRESETS)})")
-    cfg = copy.deepcopy(PRESETS[preset])
     sources = [(str(f), parse_toml(f)) for f in files]
     sources += [("--set", dict([parse_set(o)])) for o in overrides]
     if variant is not None:
         sources.append(("--variant", {"variant": variant}))
+    return from_sources(preset, sources)
+
+
+def from_sources(preset: str, sources) -> dict:
+    """The preset with each (where, keys) source over it in turn; validated. Errors name
+    the source (`where`) and the key."""
+    cfg = copy.deepcopy(PRESETS[preset])
     explicit = {}  # key -> where it was last set
     for where, data in sources:
         for key, value in data.items():

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .atomic import atomic_path, write_text
-from .config import KEYS, PRESETS, parse_toml, validate
+from .config import KEYS, PRESETS, from_sources, parse_toml
 from .errors import ConfigError, MomdpError
 
 SOLVERS = ("auto", "native", "appl")
@@ -31,15 +31,17 @@ HASHED = ("solver", "precision", "timeout", "seed")  # what changes a result (me
 MAX_POINTS = 100_000
 DONE = ("ok", "timeout")  # statuses a rerun keeps; failed points are tried again
 COLUMNS = ("hash", "status", "lb", "ub", "goal1", "verbal", "seconds", "solver", "error")
-TYPE_COLUMNS = ("alpha", "compliance", "p_goal1", "p_goal2", "steps", "verbal", "return")
 SALT = "momdp-gen sweep 1"
 
 
 @dataclass
 class Point:
-    config: dict  # the preset with the point's keys over it (not yet validated)
+    raw: dict  # the preset with the point's keys over it, as written (the table's columns)
+    config: dict | None  # validated; None when the configuration is invalid
+    error: str | None  # why it is invalid
     hash: str
     label: str | None = None
+    files: list[str] | None = None  # the point's own configuration files
 
 
 @dataclass
@@ -51,20 +53,18 @@ class Plan:
 
     def row(self, p: Point) -> dict:
         out = {"label": p.label} if any(q.label is not None for q in self.points) else {}
+        if any(q.files for q in self.points):
+            out["files"] = " ".join(p.files or [])
         for k in self.keys:
-            v = p.config.get(k)
+            v = p.raw.get(k)
             out[k] = json.dumps(v) if isinstance(v, (list, dict)) else v
         return out
 
 
 def point_hash(config: dict, settings: dict) -> str:
-    """The same configuration and solve settings give the same hash, however written
-    (0 and 0.0, keys in any order); an invalid configuration is hashed as written."""
-    try:
-        cfg = validate(config)
-    except MomdpError:
-        cfg = config
-    doc = {"salt": SALT, "config": cfg, "solve": {k: settings.get(k) for k in HASHED}}
+    """The same configuration and solve settings give the same hash, however written (0 and
+    0.0, keys in any order, a key left at the preset's value or given it)."""
+    doc = {"salt": SALT, "config": config, "solve": {k: settings.get(k) for k in HASHED}}
     return hashlib.sha256(json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
 
 
@@ -90,7 +90,8 @@ def check_settings(settings: dict, where: str) -> dict:
 
 
 def load_plan(path, overrides: dict | None = None) -> Plan:
-    """Read a sweep file into its points; `overrides` (the command's options) replace [solve]."""
+    """Read a sweep file into its points; `overrides` (the command's options) replace [solve].
+    Configuration files named by `files` are read here, so the workers need none of them."""
     path = str(path)
     data = parse_toml(path)
     for table in data:
@@ -103,6 +104,7 @@ def load_plan(path, overrides: dict | None = None) -> Plan:
     preset = base.pop("preset", "paper")
     if preset not in PRESETS:
         raise ConfigError(f"{path}: [base] preset {preset!r}: unknown (known: {', '.join(PRESETS)})")
+    base_files = _files(base.pop("files", []), path, "[base]")
     _known(base, f"{path}: [base]")
     grid = data.get("grid", {})
     _known(grid, f"{path}: [grid]")
@@ -114,13 +116,7 @@ def load_plan(path, overrides: dict | None = None) -> Plan:
     listed = data.get("points", [])
     if not isinstance(listed, list) or not all(isinstance(p, dict) for p in listed):
         raise ConfigError(f"{path}: 'points' must be an array of tables ([[points]])")
-    for i, p in enumerate(listed, 1):
-        _known({k: v for k, v in p.items() if k != "label"}, f"{path}: [[points]] #{i}")
-        if "label" in p and not isinstance(p["label"], str):
-            raise ConfigError(f"{path}: [[points]] #{i}: label {p['label']!r} is not a string")
-        both = sorted(set(p) & set(grid))
-        if both:
-            raise ConfigError(f"{path}: [[points]] #{i}: key {both[0]!r} is also in [grid]")
+    listed = [_listed(p, i, path, grid) for i, p in enumerate(listed, 1)]
     if not grid and not listed:
         raise ConfigError(f"{path}: no [grid] and no [[points]]: nothing to sweep")
     n = max(len(listed), 1) * math.prod(len(v) for v in grid.values())
@@ -129,22 +125,63 @@ def load_plan(path, overrides: dict | None = None) -> Plan:
     settings = check_settings(dict(data.get("solve", {})), f"{path}: [solve]")
     settings = check_settings({**settings, **{k: v for k, v in (overrides or {}).items() if v is not None}},
                               "option")
-    start = copy.deepcopy(PRESETS[preset])
-    start.update(base)
-    keys = list(dict.fromkeys([k for p in listed for k in p if k != "label"] + list(grid)))
+    keys = list(dict.fromkeys([k for p in listed for k in p["keys"]] + list(grid)))
     points, seen = [], {}
-    for listed_point in listed or [{}]:
+    for lp in listed or [{"keys": {}, "files": [], "label": None, "where": None}]:
         for combo in itertools.product(*grid.values()):
-            cfg = copy.deepcopy(start)
-            cfg.update({k: v for k, v in listed_point.items() if k != "label"})
-            cfg.update(dict(zip(grid, combo)))
-            h = point_hash(cfg, settings)
-            if h in seen:
-                raise ConfigError(f"{path}: points {seen[h] + 1} and {len(points) + 1} are the same configuration "
-                                  "(a value listed twice?)")
-            seen[h] = len(points)
-            points.append(Point(cfg, h, listed_point.get("label")))
+            sources = base_files + [(f"{path}: [base]", base)] + lp["files"]
+            sources += [(lp["where"], lp["keys"]), (f"{path}: [grid]", dict(zip(grid, combo)))]
+            p = _point(preset, sources, settings, lp)
+            if p.hash in seen:
+                raise ConfigError(f"{path}: points {seen[p.hash] + 1} and {len(points) + 1} are the same "
+                                  "configuration (a value listed twice?)")
+            seen[p.hash] = len(points)
+            points.append(p)
     return Plan(path, keys, points, settings)
+
+
+def _point(preset, sources, settings, listed) -> Point:
+    """One point: its configuration validated as `--config` files are, or the error."""
+    raw = copy.deepcopy(PRESETS[preset])
+    for _, keys in sources:
+        raw.update(copy.deepcopy(keys))
+    try:
+        cfg, error = from_sources(preset, sources), None
+    except ConfigError as err:
+        cfg, error = None, str(err)
+    files = [f for f, _ in listed["files"]] or None
+    return Point(raw, cfg, error, point_hash(cfg if cfg is not None else raw, settings), listed["label"], files)
+
+
+def _listed(p: dict, i: int, path: str, grid: dict) -> dict:
+    where = f"{path}: [[points]] #{i}"
+    keys = {k: v for k, v in p.items() if k not in ("label", "files")}
+    _known(keys, where)
+    if "label" in p and not isinstance(p["label"], str):
+        raise ConfigError(f"{where}: label {p['label']!r} is not a string")
+    both = sorted(set(keys) & set(grid))
+    if both:
+        raise ConfigError(f"{where}: key {both[0]!r} is also in [grid]")
+    return {"keys": keys, "files": _files(p.get("files", []), path, f"[[points]] #{i}"),
+            "label": p.get("label"), "where": where}
+
+
+def _files(names, path: str, where: str) -> list[tuple[str, dict]]:
+    """Configuration files (as `--config` takes them), relative to the sweep file."""
+    if isinstance(names, str):
+        names = [names]
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise ConfigError(f"{path}: {where} files: expected a list of file names, got {names!r}")
+    out = []
+    for name in names:
+        f = Path(path).parent / name
+        try:
+            data = parse_toml(f)
+            _known(data, str(f))
+        except ConfigError as err:
+            raise ConfigError(f"{path}: {where} files: {err}") from None
+        out.append((str(f), data))
+    return out
 
 
 def _one_line(err) -> str:
@@ -193,9 +230,11 @@ def tables(plan: Plan, records: dict):
         row["hash"] = p.hash
         rows.append(row)
         for t in rec.get("types") or []:
-            types.append({**plan.row(p), "hash": p.hash, **{c: t.get(c) for c in TYPE_COLUMNS}})
-    cols = list(plan.row(plan.points[0])) + list(COLUMNS)
-    return pd.DataFrame(rows, columns=cols), pd.DataFrame(types, columns=cols[:-len(COLUMNS) + 1] + list(TYPE_COLUMNS))
+            types.append({**plan.row(p), "hash": p.hash, **t})
+    keys = list(plan.row(plan.points[0]))
+    goals = list(dict.fromkeys(k for t in types for k in t if k.startswith("p_")))  # each task's goals
+    per_type = keys + ["hash", "alpha", "compliance"] + goals + ["steps", "verbal", "return"]
+    return pd.DataFrame(rows, columns=keys + list(COLUMNS)), pd.DataFrame(types, columns=per_type)
 
 
 def write_tables(out, plan: Plan, records: dict) -> list[Path]:
@@ -326,15 +365,34 @@ class _cluster:
 def run(plan: Plan, out, workers: int | None = None, scheduler: str | None = None,
         on_start=None, on_point=None) -> dict[str, dict]:
     """Run the points not yet recorded in `out`; return every record of the plan.
-    `on_start(progress, where)` (where is None when nothing is left to run) and
+    `on_start(progress, where)` (where is None when no point needs a worker) and
     `on_point(progress, record)` report progress."""
     out = check_output(out, [plan.path])
     records = {h: r for h, r in read_records(out, plan).items() if r.get("status") in DONE}
     todo = [p for p in plan.points if p.hash not in records]
+    valid = [p for p in todo if p.config is not None]
     prog = Progress(len(plan.points), len(records))
-    if not todo:
+
+    def finish(p, rec):
+        rec.update(hash=p.hash, label=p.label, config=p.config if p.config is not None else p.raw,
+                   settings={k: plan.settings[k] for k in HASHED}, keys=plan.row(p))
+        write_record(out, rec)
+        records[p.hash] = rec
+        if rec["status"] in DONE:
+            prog.done += 1
+        else:
+            prog.failed += 1
+        if on_point:
+            on_point(prog, rec)
+
+    def invalid():  # an invalid configuration fails here, without a worker
+        for p in todo:
+            if p.config is None:
+                finish(p, {"status": "error", "error": p.error, "seconds": 0.0})
+    if not valid:
         if on_start:
             on_start(prog, None)
+        invalid()
         write_tables(out, plan, records)
         return records
     with _cluster(workers, scheduler) as ctx:
@@ -342,15 +400,16 @@ def run(plan: Plan, out, workers: int | None = None, scheduler: str | None = Non
         if on_start:
             on_start(prog, ctx.where())
         try:
-            _run_on(ctx.client, todo, plan, out, records, prog, on_point)
+            invalid()
+            _run_on(ctx.client, valid, plan, finish, lambda: write_tables(out, plan, records))
         finally:  # also when interrupted: the table shows what is done and what is pending
             write_tables(out, plan, records)
     return records
 
 
-def _run_on(client, todo, plan, out, records, prog, on_point):
+def _run_on(client, todo, plan, finish, write):
     """Submit the points (Dask retries a point whose worker died) and record each as it
-    comes back, in whatever order."""
+    comes back, in whatever order; `write` the tables now and then, for a look mid-sweep."""
     from distributed import as_completed
 
     from .sweep_point import run_point
@@ -361,30 +420,18 @@ def _run_on(client, todo, plan, out, records, prog, on_point):
         futures[client.submit(run_point, job, retries=1, pure=False, key=key)] = p
     last_table = time.perf_counter()
     for fut in as_completed(futures):
-        p = futures.pop(fut)
-        rec = _record(fut, p, plan)
-        write_record(out, rec)
-        records[p.hash] = rec
-        if rec["status"] in DONE:
-            prog.done += 1
-        else:
-            prog.failed += 1
-        if on_point:
-            on_point(prog, rec)
-        if time.perf_counter() - last_table > 5:  # the table too, now and then, for a look mid-sweep
-            write_tables(out, plan, records)
+        finish(futures.pop(fut), _result(fut))
+        if time.perf_counter() - last_table > 5:
+            write()
             last_table = time.perf_counter()
 
 
-def _record(fut, p: Point, plan: Plan) -> dict:
-    """The point's record: what its task returned, or why the task itself failed."""
+def _result(fut) -> dict:
+    """What the point's task returned, or why the task itself failed."""
     from distributed.scheduler import KilledWorker
     try:
-        rec = fut.result()
+        return fut.result()
     except KilledWorker:
-        rec = {"status": "lost", "error": "the workers running it died each time (Dask gave up after its retries)"}
+        return {"status": "lost", "error": "the workers running it died each time (Dask gave up after its retries)"}
     except Exception as err:  # noqa: BLE001 - one point's failure is recorded, the sweep goes on
-        rec = {"status": "error", "error": f"{type(err).__name__}: {_one_line(err)}"}
-    rec.update(hash=p.hash, label=p.label, config=p.config,
-               settings={k: plan.settings[k] for k in HASHED}, keys=plan.row(p))
-    return rec
+        return {"status": "error", "error": f"{type(err).__name__}: {_one_line(err)}"}

@@ -25,25 +25,24 @@ ROOT = Path(__file__).resolve().parents[1]  # where momdp_gen is, for the point'
 
 
 def evaluate(config: dict, settings: dict) -> dict:
-    """Generate, solve and evaluate one configuration, in this process. Library errors
-    (a bad configuration, a solver failure) propagate as `MomdpError`."""
+    """Generate, solve and evaluate one validated configuration, in this process. Library
+    errors (a solver failure) propagate as `MomdpError`."""
     import numpy as np
 
     from . import audit, graph
-    from .config import validate
-    from .table import build_model
+    from .task import build_model
 
-    cfg = validate(config)
-    model = build_model(cfg)
+    model = build_model(config)  # validated by the plan
     policy, lb, ub, reason, used = _solve(model, settings)
     g = graph.build(model, policy, AUDIT_DEPTH)
     types = audit.human_types(model, g, AUDIT_DEPTH)
     px = model.initial.sum(axis=1)
     x0 = int(np.flatnonzero(px > 0)[0])
     prior = model.initial[x0] / px[x0]
+    goal = model.task.best_goal  # goal1 on the table; another task's goal of highest reward
     return {"status": "timeout" if reason == "Preset timeout reached" else "ok",
-            "lb": lb, "ub": ub, "reason": reason, "solver": used,
-            "goal1": float(sum(p * t["p_goal1"] for p, t in zip(prior, types))),
+            "lb": lb, "ub": ub, "reason": reason, "solver": used, "goal": goal,
+            "goal1": float(sum(p * t[f"p_{goal}"] for p, t in zip(prior, types))),
             "verbal": float(sum(p * t["verbal"] for p, t in zip(prior, types))),
             "vectors": int(len(policy.actions)), "types": types}
 

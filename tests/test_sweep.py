@@ -207,22 +207,35 @@ history = 0
 [[points]]
 label = "too big"
 history = 5
+[[points]]
+label = "doors"
+files = ["DOORS"]
+[[points]]
+label = "doors, positions"
+files = ["DOORS"]
+positions = 12
 [solve]
 solver = "native"
 timeout = 1e-6
 memory = 300
-""")
+""".replace("DOORS", str(ROOT / "examples" / "doors.toml")))
     out = tmp_path / "out"
     r = CliRunner().invoke(main, ["sweep", str(f), "-o", str(out), "--scheduler", c.scheduler_address])
-    assert r.exit_code == 1 and "3 points, 1 solved, 2 failed" in r.output
+    assert r.exit_code == 1 and "5 points, 2 solved, 3 failed" in r.output
     df = pd.read_csv(out / "results.csv").set_index("label")
     assert df.loc["fine", "status"] == "timeout" and df.loc["fine", "lb"] < df.loc["fine", "ub"]
     assert df.loc["invalid", "status"] == "error" and "key 'history'" in df.loc["invalid", "error"]
     assert df.loc["too big", "status"] == "memory" and "300 MB" in df.loc["too big", "error"]
     assert pd.isna(df.loc["invalid", "lb"])
+    # a task file (TASKS.md): goal1 is its best goal, the door ahead; its own rules hold
+    doors = json.loads((out / "points" / f"{df.loc['doors', 'hash']}.json").read_text())
+    assert doors["status"] == "timeout" and doors["goal"] == "door_ahead" and doors["config"]["task"]["name"] == "doors"
+    assert df.loc["doors, positions", "status"] == "error" and "key 'positions'" in df.loc["doors, positions", "error"]
+    types = pd.read_csv(out / "types.csv")
+    assert {"p_goal1", "p_door_ahead"} <= set(types.columns)
     # failed points are tried again on a rerun, the finished one is not
     r = CliRunner().invoke(main, ["sweep", str(f), "-o", str(out), "--scheduler", c.scheduler_address])
-    assert "1 done before, 2 to run" in r.output
+    assert "2 done before, 3 to run" in r.output
 
 
 @pytest.mark.parametrize("text,message", [
@@ -239,6 +252,8 @@ memory = 300
     ("[[points]]\nnoise = 0.1\nlabl = \"x\"\n", "[[points]] #1: unknown key 'labl'"),
     ("[grid]\nverbal_cost = [0, 0.0]\n", "points 1 and 2 are the same configuration"),
     ("[grids]\nhistory = [1]\n", "unknown table 'grids'"),
+    ("[[points]]\nfiles = [\"nope.toml\"]\n", "nope.toml: no such file"),
+    ("[base]\nfiles = 3\n[grid]\nhistory = [1]\n", "[base] files: expected a list of file names"),
     ("[grid]\n" + "\n".join(f"{k} = [{', '.join(str(i / 100) for i in range(40))}]"
                             for k in ("noise", "verbal_cost", "p_start_suboptimal", "discount")),
      "at most 100000 in one sweep"),
