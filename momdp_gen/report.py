@@ -48,7 +48,7 @@ def build(model, policy, model_label: str, policy_label: str, humans=None, scrip
     g = gr.build(model, policy, max_depth=max_depth)
     with working("report: laying out the graph"):
         view = View(model, g, MAX_NODES, MAX_LAYER)
-        graph_div = _graph(model, view)
+        graph_div, pos = _graph(model, view)
     if table:
         runs = _runs(model, policy, humans, script, seed)
     else:
@@ -63,7 +63,7 @@ def build(model, policy, model_label: str, policy_label: str, humans=None, scrip
         legend_edge=html.escape(view.legend_edge()[0].upper() + view.legend_edge()[1:] + "."),
         graph_note=f'<p class="note">The graph is {html.escape(note)}.</p>' if note else "",
         graph_div=f'<div id="graphwrap">{graph_div}</div>', audit=_audit(model, report), runs=runs, label_span=LABEL_SPAN,
-        nodes_json=json.dumps({str(n.id): _node_json(n) for n in view.nodes.values()}, sort_keys=True)
+        nodes_json=json.dumps({str(n.id): _node_json(n, pos[n.id]) for n in view.nodes.values()}, sort_keys=True)
         .replace("</", "<\\/"))
 
 
@@ -73,8 +73,9 @@ def _check_humans(model, humans) -> None:
         model.task.hidden_index(h.get("alpha", 0.0), h.get("compliance", 1.0))
 
 
-def _node_json(n) -> dict:
-    return {"id": n.id, "depth": n.depth, "kind": n.kind, "state": n.state, "action": n.action,
+def _node_json(n, xy) -> dict:
+    return {"id": n.id, "xy": [round(v, 6) for v in xy], "depth": n.depth, "kind": n.kind, "state": n.state,
+            "action": n.action,
             "utterance": n.utterance, "lines": n.lines,
             "belief": {k: [[name, round(p, 6)] for name, p in v] for k, v in n.belief.items()}}
 
@@ -167,9 +168,9 @@ def _runs(model, policy, humans, script, seed) -> str:
 
 
 def _graph(model, view: View) -> str:
-    """The plotly figure as a div with plotly.js inlined: nodes one trace per kind (the
-    legend), straight edges, arcs to earlier depths, arrowheads, and the label traces
-    that the page shows once zoomed in."""
+    """The plotly figure as a div with plotly.js inlined (and the nodes' positions): nodes
+    one trace per kind (the legend), straight edges, arcs to earlier depths, arrowheads,
+    the label traces that the page shows once zoomed in, and the clicked node's frame."""
     import plotly.graph_objects as go
     pos = view.layout()
     xy = {n: (c * PITCH_X, -r * PITCH_Y) for n, (c, r) in pos.items()}
@@ -232,6 +233,8 @@ def _graph(model, view: View) -> str:
     traces.append(go.Scatter(x=[xy[n.id][0] for n in labelled], y=[xy[n.id][1] - 0.2 for n in labelled],
                              mode="text", text=["<br>".join(n.short) for n in labelled], textposition="bottom center",
                              textfont=dict(size=9), hoverinfo="skip", name="node labels", meta="labels"))
+    traces.append(go.Scatter(x=[], y=[], mode="markers", hoverinfo="skip", showlegend=False, meta="selected",
+                             marker=dict(symbol="square-open", size=21, color="#d62728", line=dict(width=2))))
     fig = go.Figure(traces)
     root = xy[view.g.graph["roots"][0]] if view.g.graph["roots"] else (0.0, 0.0)
     xs = [x for x, _ in xy.values()]
@@ -244,7 +247,7 @@ def _graph(model, view: View) -> str:
                                  range=[-(min(rows, START_ROWS) - 0.3) * PITCH_Y, 0.6 * PITCH_Y]))
     return fig.to_html(full_html=False, include_plotlyjs=True, div_id="graph", default_height="720px",
                        config={"scrollZoom": True, "displaylogo": False, "responsive": True},
-                       post_script="wire(document.getElementById('{plot_id}'));")
+                       post_script="wire(document.getElementById('{plot_id}'));"), xy
 
 
 def _at(pts, t):

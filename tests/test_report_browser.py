@@ -100,6 +100,10 @@ def test_report_in_chromium(tmp_path, browser, compliance_report):
     assert len(bars) == 10  # five levels of each hidden variable
     widths = [float(b.get_attribute("style").split("width:")[1].split("%")[0]) for b in bars]
     assert abs(sum(widths[:5]) - 100) < 0.5  # the bars are the belief over alpha
+    framed = browser.execute_script("""const gd = document.getElementById('graph');
+        const t = gd.data.find(t => t.meta === 'selected'); return [t.x, t.y];""")
+    root = json.loads(browser.execute_script("return JSON.stringify(NODES['0'].xy)"))
+    assert framed == [[root[0]], [root[1]]]  # the clicked node is framed in the graph
     panel = _click_node(browser, "the robot speaks")
     assert "says: \"Let's rotate the table" in panel.text
     assert [e for e in browser.get_log("browser") if e["level"] == "SEVERE"] == []
