@@ -5,6 +5,7 @@ is committed before the answer, and a round is replayed from the database after
 a restart or a reload."""
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import hmac
 import json
@@ -128,6 +129,8 @@ class Live:
         return rec
 
     def answer(self, p: dict, rnd, values) -> None:
+        if isinstance(rnd, bool) or not isinstance(rnd, int):
+            raise Bad(400, "round must be a whole number")
         if p["phase"] not in ("questions", "final"):
             raise Bad(409, "no questions are open")
         want = p["round"] if p["phase"] == "questions" else 0
@@ -292,6 +295,17 @@ def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bo
                                              csrf=csrf_of(p["token"]) if p else "", **kw))
         return resp
 
+    @contextlib.contextmanager
+    def stale_form_goes_on(p):
+        """A form from an older page (a second tab, a double click, the back button) is
+        not an error for a participant: nothing is recorded and they see where they are."""
+        try:
+            yield
+        except Bad as err:
+            if err.status != 409:
+                raise
+            abort(redirect(page_for(store.participant_by_id(p["id"])), 303))
+
     def at_phase(*phases):
         p = participant()
         if p is None:
@@ -364,7 +378,8 @@ def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bo
     def instructions():
         if request.method == "POST":
             p = form_participant()
-            live.goal(p, request.form.get("goal"))
+            with stale_form_goes_on(p):
+                live.goal(p, request.form.get("goal"))
             return redirect(url_for("play"), 303)
         p, go = at_phase("instructions")
         return go or render("instructions.html", p)
@@ -373,7 +388,9 @@ def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bo
     def play():
         if request.method == "POST":
             p = form_participant()
-            live.step(p, _int(request.form.get("round")), _int(request.form.get("step")), request.form.get("move"))
+            with stale_form_goes_on(p):
+                live.step(p, _int(request.form.get("round")), _int(request.form.get("step")),
+                          request.form.get("move"))
             return redirect(url_for("play"), 303)
         p, go = at_phase("play")
         return go or render("play.html", p)
@@ -387,7 +404,8 @@ def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bo
             extra = set(request.form) - {q.id for q in items} - {"csrf", "round"}
             if extra:
                 raise Bad(400, "unknown field in the form")
-            live.answer(p, _int(request.form.get("round")), values)
+            with stale_form_goes_on(p):
+                live.answer(p, _int(request.form.get("round")), values)
             return redirect(url_for("consent"), 303)
         p, go = at_phase("questions", "final")
         return go or render("questions.html", p)
@@ -401,7 +419,11 @@ def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bo
     def body() -> dict:
         if not request.is_json:
             raise Bad(415, "send JSON (Content-Type: application/json)")
-        data = request.get_json(silent=True)
+        try:  # bounded by MAX_CONTENT_LENGTH; deep nesting, NaN and repeated keys refused
+            data = json.loads(request.get_data(cache=False), object_pairs_hook=_unique_keys,
+                              parse_constant=_no_constant)
+        except (ValueError, RecursionError) as err:
+            raise Bad(400, str(err) if isinstance(err, _BadJSON) else "the body is not valid JSON") from None
         if not isinstance(data, dict):
             raise Bad(400, "the body is not a JSON object")
         return data
@@ -488,6 +510,21 @@ def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bo
                         headers={"Content-Disposition": "attachment; filename=participants.csv"})
 
     return app
+
+
+class _BadJSON(ValueError):
+    pass
+
+
+def _unique_keys(pairs):
+    keys = [k for k, _ in pairs]
+    if len(set(keys)) != len(keys):
+        raise _BadJSON("a key is given twice in the JSON object")
+    return dict(pairs)
+
+
+def _no_constant(name):
+    raise _BadJSON(f"{name} is not a JSON number")
 
 
 def _int(text):
