@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT := out
 VARIANTS := baseline compliance state_conveying full
 
-.PHONY: demo test bench policies check-policies clean
+.PHONY: demo test bench bench-sweep policies check-policies clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -28,6 +28,10 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
 	$(BIN)/python benchmarks/web_load.py
+
+## bench-sweep: the sweep figures alone (24 points on 1 and 2 local workers)
+bench-sweep: $(STAMP)
+	$(BIN)/python benchmarks/run.py sweep
 
 ## policies: rebuild policies/ (models, policies, graphs, audits of the paper's variants)
 policies: $(STAMP)
