@@ -41,7 +41,10 @@ t0 = time.process_time()
 print("Loading the model ...", flush=True)
 m = io.load_model({model!r})
 print(f"  loading time : {{time.process_time() - t0:.2f}}s", flush=True)
-r = sarsop.solve(m, {precision!r}, {timeout!r}, progress=lambda s: print(s, flush=True))
+def row(r):  # a Progress record as a row of APPL's table
+    print(f" {{r.time:.4f}} {{r.trials}} {{r.backups}} {{r.lower:.6g}} {{r.upper:.6g}} {{r.gap:.6g}} "
+          f"{{r.alphas}} {{r.beliefs}}", flush=True)
+r = sarsop.solve(m, {precision!r}, {timeout!r}, progress=row)
 policy.write(r.policy, {out!r})
 print(r.reason, flush=True)
 """
@@ -221,14 +224,15 @@ m = io.load_model({model!r}, {overrides!r}, {variant!r})
 t2 = time.perf_counter()
 times = []
 for _ in range(7):
-    t = time.perf_counter(); r = sarsop.solve(m); times.append(time.perf_counter() - t)
+    t = time.process_time(); r = sarsop.solve(m); times.append(time.process_time() - t)
 times.sort()
 print(t1 - t0, t2 - t1, times[0], times[3], r.lower, r.upper)
 """
 
 
 def small_models(binary, folder: Path):
-    """In-process solve time (median of 7 in one process) beside the whole process."""
+    """In-process solve time (CPU seconds, median of 7 in one process) beside the whole
+    process (wall seconds, median of 7)."""
     print("== small models: in-process solve (target < 0.05 s) beside the whole process (median of 7)")
     cases = [("Tiger", str(find_model(folder, "Tiger") or SHARED / "appl/models/Tiger.pomdpx"), [], None),
              ("paper k=1", "paper", [], "compliance")]

@@ -114,6 +114,7 @@ def main():
             r = gen(ov, f)
             print(f"  {label:<18} {r['states']:>7} states  {r['seconds']:6.2f} s  peak {r['peak_mb']:6.0f} MB  "
                   f"file {f.stat().st_size / 1e6:6.2f} MB")
+        tasks(tmp)
         print("== reading (issue 3; target: faster than APPL's loading)")
         flat = tmp / "RockSample_7_8.pomdp"  # the same model flat, 36 MB of Cassandra text
         child(f"from momdp_gen import io\nio.write_model(io.load_model({str(SHARED / 'appl/models/RockSample_7_8.pomdpx')!r}), "
@@ -156,6 +157,8 @@ def main():
             print("  (no pomdpsol found: APPL columns left out; set MOMDP_POMDPSOL to compare)")
         policies_and_execution(tmp)
         learning(tmp)
+        sweeps(tmp)
+        pictures(tmp)
 
 
 def policies_and_execution(tmp: Path):
@@ -192,19 +195,19 @@ from momdp_gen import sarsop
 from momdp_gen.config import build_config
 from momdp_gen.executor import Executor
 from momdp_gen.study import run_study
-from momdp_gen.table import TableTask, build_model
+from momdp_gen.table import build_model
 out = {}
 for v in ("baseline", "compliance", "state_conveying", "full"):
     m = build_model(build_config(variant=v)); p = sarsop.solve(m).policy
-    task = TableTask(m.meta["config"]); ex = Executor(m, p); rng = np.random.default_rng(0)
+    task = m.task; ex = Executor(m, p); rng = np.random.default_rng(0)
     laps = []
     for _ in range(2000):
-        if isinstance(task.states[ex.x], str):
+        if task.is_terminal(ex.x):
             ex.reset()
-        s = task.states[ex.x]
+        x = ex.x
         t = time.perf_counter_ns()
         a = ex.act()
-        ex.observe(task.index[task.step(s, task.actions[a], "cw" if rng.random() < 0.5 else "ccw")])
+        ex.observe(task.next_x(x, a, int(rng.random() >= 0.5)))  # cw below 0.5
         laps.append(time.perf_counter_ns() - t)
     out[v] = float(np.median(laps)) / 1000
     if v == "compliance":
@@ -214,6 +217,40 @@ extra = dict(median_us=out, study=study)
     for v, us in r["median_us"].items():
         print(f"  act + observe, {v:<16} median {us:6.1f} us")
     print(f"  10,000 simulated episodes of the compliance model: {r['study']:.2f} s")
+
+
+def line_task_file(path: Path, positions: int, start: int) -> Path:
+    """The table as a task file with its states listed one by one (TASKS.md's form)."""
+    moves = "\n".join(f'p{i} = {{ cw = "p{i - 1}", ccw = "p{i + 1}" }}' for i in range(1, positions - 1))
+    path.write_text(f'[task]\nname = "table"\nmodes = ["cw", "ccw"]\nstart = "p{start}"\n'
+                    f'goals = {{ p0 = 20.0, p{positions - 1} = 15.0 }}\n'
+                    'actions = { cw = "rotate_cw", ccw = "rotate_ccw" }\n'
+                    f'p_start = {{ cw = 0.5, ccw = 0.5 }}\n\n[task.move]\n{moves}\n')
+    return path
+
+
+def tasks(tmp: Path):
+    """Issue 17: a task file's model costs no more per state than the table's."""
+    print("== tasks (issue 17; target: a task file generates no slower per state than the table)")
+    line = line_task_file(tmp / "line19.toml", 19, 10)
+    doors = ROOT / "examples" / "doors.toml"
+    cases = (("table preset, full k=4 p=19", [], BIG),
+             ("the same as a task file", [str(line)], ["variant=full", "history=4"]),
+             ("doors (3 modes), full k=3", [str(doors)], ["variant=full", "history=3"]))
+    for label, files, overrides in cases:
+        r = child(f"""
+from momdp_gen.config import build_config
+from momdp_gen.task import build_model
+cfg = build_config(files={files!r}, overrides={overrides!r})
+t1, c1 = time.perf_counter(), time.process_time()
+m = build_model(cfg)
+extra = dict(states=m.n_states, build=time.perf_counter() - t1, cpu=time.process_time() - c1,
+             entries=sum(len(t.p) for t in m.transitions))
+""")
+        print(f"  {label:<28} {r['states']:>8} states  {r['build']:6.2f} s ({r['cpu']:5.2f} s CPU)  "
+              f"{r['states'] / r['cpu']:>9,.0f} states and {r['entries'] / r['cpu']:>11,.0f} transition "
+              f"entries per CPU second  peak {r['peak_mb']:5.0f} MB")
+    print("  (CPU seconds: this machine is shared; a task of more modes and actions has more entries per state)")
 
 
 def learning(tmp: Path):
@@ -235,5 +272,67 @@ extra = dict(users=int(res.estimates["user"].nunique()))
     print(f"  read, check and learn {rows} rows ({r['users']} users): {r['seconds']:.2f} s, peak {r['peak_mb']:.0f} MB")
 
 
+def pictures(tmp: Path):
+    """Issue 14: the static graph of about 400 nodes in < 10 s; the report's size."""
+    print("== pictures (issue 14; targets: a 400-node graph drawn in < 10 s; the report's size said)")
+    for fmt in ("png", "svg"):
+        r = child(f"""
+from momdp_gen import graph as gr, io, policy as pol
+m = io.load_model({str(ROOT / "policies" / "compliance.pomdpx")!r})
+p = pol.read({str(ROOT / "policies" / "compliance.policy")!r})
+g = gr.build(m, p, max_depth=60)
+t = time.perf_counter(); c = time.process_time()
+gr.render(m, g, {str(tmp / "g.")!r} + {fmt!r}, {fmt!r})
+extra = dict(nodes=g.number_of_nodes(), draw=time.perf_counter() - t, cpu=time.process_time() - c)
+""")
+        print(f"  compliance graph, {r['nodes']} nodes, as {fmt.upper()}: {r['draw']:.2f} s ({r['cpu']:.2f} s CPU)")
+    r = child(f"""
+from momdp_gen import io, policy as pol, report
+m = io.load_model({str(ROOT / "policies" / "compliance.pomdpx")!r})
+p = pol.read({str(ROOT / "policies" / "compliance.policy")!r})
+page = report.build(m, p, "m", "p")
+extra = dict(mb=len(page.encode()) / 1e6)
+""")
+    print(f"  report of the compliance policy (397-node graph, 4 sample runs): {r['mb']:.1f} MB "
+          f"in {r['seconds']:.2f} s")
+
+
+SWEEP = """
+[base]
+preset = "paper"
+[grid]
+variant = ["compliance", "full"]
+verbal_cost = [0, -0.25, -0.5, -1, -2, -4]
+history = [2, 3]
+[solve]
+solver = "native"
+"""
+
+
+def sweeps(tmp: Path):
+    """Issue 15: the whole `momdp-gen sweep` command (cluster start-up included) on 1 and 2
+    local workers; each point is a process of its own, so the ratio shows how well the
+    points spread over the cores."""
+    print("== sweeps (issue 15; target: 24 points on 2 workers in <= 0.6 of the time on 1)")
+    f = tmp / "sweep.toml"
+    f.write_text(SWEEP)
+    wall = {}
+    for n in (1, 2):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "cli.gen", "sweep", str(f), "-o", str(tmp / f"sweep{n}"),
+                        "--workers", str(n), "--quiet"], cwd=ROOT, check=True, capture_output=True)
+        wall[n] = time.perf_counter() - t0
+    import csv
+    with open(tmp / "sweep1" / "results.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    work = sum(float(r["seconds"]) for r in rows)
+    print(f"  {len(rows)} points ({work:.1f} s of work in the points' processes): --workers 1 {wall[1]:.1f} s, "
+          f"--workers 2 {wall[2]:.1f} s, ratio {wall[2] / wall[1]:.2f}")
+
+
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:] == ["sweep"]:  # `make bench-sweep`: this part alone
+        with tempfile.TemporaryDirectory() as tmp:
+            sweeps(Path(tmp))
+    else:
+        main()

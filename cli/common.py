@@ -51,6 +51,53 @@ def friendly(fn):
     return wrapper
 
 
+def quiet_option(fn):
+    """--quiet: no progress display (it is shown on a terminal only, on stderr)."""
+    def set_quiet(ctx, param, value):
+        from momdp_gen.progress import set_quiet as quiet
+        quiet(bool(value))
+    return click.option("--quiet", is_flag=True, expose_value=False, is_eager=True, callback=set_quiet,
+                        help="No progress display.")(fn)
+
+
+def version_option(fn):
+    """--version: the installed package's version, looked up only when asked; from a clone
+    that is not installed, a line that says so (click's own option is a traceback there)."""
+    def show(ctx, param, value):
+        if not value or ctx.resilient_parsing:
+            return
+        from importlib.metadata import PackageNotFoundError, version
+        try:
+            text = version("momdp-gen")
+        except PackageNotFoundError:
+            text = "unknown (not installed: pip install .)"
+        click.echo(f"{ctx.find_root().info_name}, version {text}")
+        ctx.exit()
+    return click.option("--version", is_flag=True, expose_value=False, is_eager=True, callback=show,
+                        help="Show the version and exit.")(fn)
+
+
+def done(output, text: str) -> None:
+    """A command's summary line: on stderr when the output itself went to stdout (`-`)."""
+    click.echo(text, err=str(output) == "-")
+
+
+def hidden_values(text: str, option: str) -> dict:
+    """`alpha=0,compliance=1` (an option's value) as {name: number}, or a one-line error."""
+    out = {}
+    for part in filter(None, (text or "").split(",")):
+        if "=" not in part:
+            raise MomdpError(f"{option} {text!r}: expected NAME=VALUE[,NAME=VALUE]")
+        k, v = part.split("=", 1)
+        if k.strip() not in ("alpha", "compliance"):
+            raise MomdpError(f"{option}: unknown hidden variable {k.strip()!r} (alpha, compliance)")
+        try:
+            out[k.strip()] = float(v)
+        except ValueError:
+            raise MomdpError(f"{option}: {v!r} is not a number") from None
+    return out
+
+
 def model_options(fn):
     fn = click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
                       help="Override a configuration key (TOML value).")(fn)

@@ -8,15 +8,15 @@ from pathlib import Path
 
 import click
 
-from momdp_gen import io
+from momdp_gen import io, outputs
 from momdp_gen.config import build_config
 from momdp_gen.errors import MomdpError, SolverError
 
-from .common import Commands, friendly, model_options
+from .common import Commands, done, friendly, hidden_values, model_options, quiet_option, version_option
 
 
 @click.group(cls=Commands)
-@click.version_option(package_name="momdp-gen")
+@version_option
 def main():
     """The table-carrying MOMDP of the paper: generate, solve, audit."""
 
@@ -29,23 +29,27 @@ def main():
 @click.option("-o", "--output", required=True, type=click.Path(), help="Output file.")
 @friendly
 def generate(preset, configs, variant, overrides, fmt, output):
-    """Generate the table-carrying MOMDP as POMDPX or Cassandra .pomdp."""
-    from momdp_gen.table import build_model
+    """Generate a task's MOMDP (the table's by default) as POMDPX or Cassandra .pomdp."""
+    from momdp_gen.task import build_model
+    fmt = io.format_for(output, fmt)
+    outputs.check([output], configs)
     model = build_model(build_config(preset, configs, overrides, variant))
     written = io.write_model(model, output, fmt)
-    click.echo(f"{output}: {written}, {model.n_x} observable states x {model.n_y} hidden values, "
-               f"{model.n_a} actions, {os.path.getsize(output)} bytes")
+    size = "" if output == "-" else f", {os.path.getsize(output)} bytes"
+    done(output, f"{output}: {written}, {model.n_x} observable states x {model.n_y} hidden values, "
+                 f"{model.n_a} actions{size}")
 
 
 @main.command()
 @click.argument("model", default="paper")
 @click.option("--config", "configs", multiple=True, type=click.Path(), help="TOML configuration.")
 @model_options
+@quiet_option
 @friendly
 def info(model, configs, variant, overrides):
     """Counts of a model: a file, a TOML configuration, or `paper`."""
     if configs:
-        from momdp_gen.table import build_model
+        from momdp_gen.task import build_model
         m = build_model(build_config("paper", configs, overrides, variant))
         size = None
     else:
@@ -56,6 +60,10 @@ def info(model, configs, variant, overrides):
         from momdp_gen import pomdpx_write
         size = len(pomdpx_write.to_bytes(m))
     click.echo(f"name: {m.name}")
+    if m.task is not None:
+        t = m.task
+        goals = ", ".join(f"{g} {t.goal_reward(g):g}" for g in t.goals)
+        click.echo(f"task: {t.name} ({len(t.modes)} modes: {', '.join(t.modes)}; goals: {goals})")
     click.echo(f"observable states: {m.n_x}" if m.x_vars else "observable states: none (a flat POMDP)")
     for v in m.y_vars:
         click.echo(f"hidden variable {v.name}: {v.size} values ({' '.join(v.values)})")
@@ -71,21 +79,28 @@ def info(model, configs, variant, overrides):
 @click.argument("source")
 @click.option("--format", "fmt", type=click.Choice(io.FORMATS), help="Output format (default: from -o).")
 @click.option("-o", "--output", required=True, type=click.Path())
+@quiet_option
 @friendly
 def convert(source, fmt, output):
     """Convert between POMDPX and .pomdp (or from a TOML configuration)."""
+    fmt = io.format_for(output, fmt)
+    outputs.check([output], [source])
     m = io.load_model(source)
     written = io.write_model(m, output, fmt)
-    click.echo(f"{output}: {written}, {m.n_states} states, {m.n_a} actions")
+    done(output, f"{output}: {written}, {m.n_states} states, {m.n_a} actions")
 
 
 @main.command()
 @click.argument("path", type=click.Path())
+@quiet_option
 @friendly
 def validate(path):
     """Check a model file strictly; exit 2 with the file and line when it is wrong."""
     m = io.load_model(path)
     m.check()
+    if m.discount >= 1:
+        click.echo(f"{path}: note: discount 1 (a finite horizon): valid, but SARSOP (APPL's and the "
+                   "embedded one) needs a discount below 1")
     click.echo(f"{path}: valid ({m.n_x} observable x {m.n_y} hidden states, {m.n_a} actions)")
 
 
@@ -107,16 +122,20 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
         raise MomdpError(f"--precision {precision}: must be a positive number")
     if timeout is not None and not timeout > 0:
         raise MomdpError(f"--timeout {timeout}: must be a positive number of seconds")
+    outputs.check([output], [model])
     binary = None
     if solver in ("auto", "appl"):
         binary = appl.find_pomdpsol(pomdpsol)
         if binary is None and solver == "appl":
             raise SolverError(f"pomdpsol not found (give --pomdpsol PATH, set {appl.ENV}, or put it on PATH)")
+    from momdp_gen.progress import set_quiet
+    set_quiet(quiet)
     say = (lambda s: None) if quiet else (lambda s: click.echo(s, err=True))
     live = sys.stderr.isatty() and not quiet  # one line redrawn on a terminal, lines otherwise
 
     def show(row):
-        """The same progress display for both solvers, from rows of APPL's table."""
+        """The same progress display for both solvers: APPL's table rows and the native
+        solver's Progress records have the same fields."""
         if quiet or row is None:
             return
         text = (f"  {row.time:8.2f}s  backups {row.backups:<8d} LB {row.lower:<10.6g} UB {row.upper:<10.6g} "
@@ -128,12 +147,12 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
     if binary:
         say(f"solver: APPL pomdpsol ({binary})")
         with _model_file(model, variant, overrides) as path:
-            run = appl.solve(binary, path, output, precision, timeout, on_row=show)
+            run = appl.solve(binary, path, output, precision, timeout, on_row=show, label=model)
         if live:
             click.echo("", err=True)
         bounds = (f"value in [{run.lower:.6g}, {run.upper:.6g}] at the initial belief" if run.rows
                   else "no bounds in its output")
-        click.echo(f"{output}: APPL, {run.reason or 'finished'}, {bounds} ({model})")
+        done(output, f"{output}: APPL, {run.reason or 'finished'}, {bounds} ({model})")
         return
     from momdp_gen import policy as pol
     from momdp_gen import sarsop
@@ -141,21 +160,14 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
     t0 = time.process_time()
     m = io.load_model(model, overrides, variant)
     say(f"loaded {model}: {m.n_states} states ({m.n_x} observed x {m.n_y} hidden), {m.n_a} actions, "
-        f"{m.n_o} observations in {time.process_time() - t0:.2f}s")
-    table = appl.ApplRun()  # the native solver prints APPL's table; it is read back the same way
-
-    def progress(line):
-        row = appl.parse_line(table, line)
-        if row is not None:
-            show(row)
-        elif line.strip() and not line.startswith("-") and "|" not in line:
-            say(line.rstrip())  # set-up: what is done and when, before the first row
-    res = sarsop.solve(m, precision, timeout, progress=progress, seed=seed)
+        f"{m.n_o} observations, {time.process_time() - t0:.2f}s")
+    res = sarsop.solve(m, precision, timeout, progress=show, seed=seed,  # Progress records, as APPL's rows
+                       notes=lambda what, secs: say(f"  set-up: {what} done at {secs:.2f}s"))
     if live:
         click.echo("", err=True)
     pol.write(res.policy, output)
-    click.echo(f"{output}: native, {res.reason}, value in [{res.lower:.6g}, {res.upper:.6g}] "
-               f"at the initial belief, {len(res.policy.actions)} vectors, {res.seconds:.2f}s")
+    done(output, f"{output}: native, {res.reason}, value in [{res.lower:.6g}, {res.upper:.6g}] "
+                 f"at the initial belief, {len(res.policy.actions)} vectors, {res.seconds:.2f}s")
 
 
 @main.command()
@@ -166,23 +178,33 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
 @click.option("--max-depth", type=click.IntRange(min=0), default=50, show_default=True)
 @click.option("--min-prob", type=click.FloatRange(0, 1), default=0.0, show_default=True)
 @click.option("--lookahead", is_flag=True, help="One-step lookahead (as pomdpsim) instead of argmax.")
+@click.option("--max-drawn", type=click.IntRange(min=1), default=500, show_default=True,
+              help="PNG/SVG: nodes drawn at most; a larger graph is cut at a depth (and says so).")
 @click.option("-o", "--output", required=True, type=click.Path())
+@quiet_option
 @friendly
-def graph(model, policy, fmt, max_depth, min_prob, lookahead, output):
+def graph(model, policy, fmt, max_depth, min_prob, lookahead, max_drawn, output):
     """The policy graph from the initial belief, every observation edge kept."""
     from momdp_gen import graph as gr
-    from momdp_gen import policy as pol
+    from momdp_gen import policy_import
+    fmt = outputs.format_for(output, fmt, GRAPH_EXTENSIONS, text=("dot", "json", "graphml", "svg"), default="dot")
+    outputs.check([output], [model, policy])
     m = io.load_model(model)
-    p = pol.read(policy)
-    p.check_against(m, policy)
-    fmt = fmt or {".json": "json", ".graphml": "graphml", ".svg": "svg", ".png": "png"}.get(
-        Path(output).suffix, "dot")
+    p = policy_import.load(policy, m).policy
     g = gr.build(m, p, max_depth, min_prob, lookahead)
+    note = ""
     if fmt in ("svg", "png"):
-        gr.render(m, g, output, fmt)
+        from momdp_gen.progress import working
+        with working(f"drawing {g.number_of_nodes()} nodes"):
+            view = gr.render(m, g, output, fmt, max_drawn)
+        note = f"; the picture is {view.note()}" if view.note() else ""
     else:
         gr.write(m, g, output, fmt)
-    click.echo(f"{output}: {fmt}, {g.number_of_nodes()} nodes, {g.number_of_edges()} edges")
+    done(output, f"{output}: {fmt}, {g.number_of_nodes()} nodes, {g.number_of_edges()} edges{note}")
+
+
+GRAPH_EXTENSIONS = {".dot": "dot", ".gv": "dot", ".json": "json", ".graphml": "graphml", ".svg": "svg",
+                    ".png": "png"}
 
 
 @main.command()
@@ -191,62 +213,150 @@ def graph(model, policy, fmt, max_depth, min_prob, lookahead, output):
 @click.option("--max-depth", type=click.IntRange(min=1), default=60, show_default=True)
 @click.option("--compare", "other", type=click.Path(), help="Another policy: where do the two act differently?")
 @click.option("--json", "as_json", is_flag=True)
+@quiet_option
 @friendly
 def audit(model, policy, max_depth, other, as_json):
     """What the policy does: graph, action use, terminal reachability, outcomes per human type."""
     import json as js
 
     from momdp_gen import audit as au
-    from momdp_gen import policy as pol
+    from momdp_gen import policy_import
     m = io.load_model(model)
-    p = pol.read(policy)
-    p.check_against(m, policy)
-    q = None
-    if other:
-        q = pol.read(other)
-        q.check_against(m, other)
-    report = au.audit(m, p, max_depth, q)
+    imp = policy_import.load(policy, m)
+    q = policy_import.load(other, m).policy if other else None
+    report = au.audit(m, imp.policy, max_depth, q)
+    report["policy_format"] = imp.kind
+    if imp.solver_bounds:
+        report["solver_bounds"] = {"lower": imp.solver_bounds[0], "upper": imp.solver_bounds[1],
+                                   "from": imp.bounds_from}
     click.echo(js.dumps(report, indent=1) if as_json else au.to_text(m, report), nl=not as_json)
     if not report["ok"]:
         sys.exit(1)
 
 
+@main.command("import-policy")
+@click.argument("model")
+@click.argument("policy", type=click.Path())
+@click.option("-o", "--output", required=True, type=click.Path(), help="APPL .policy to write.")
+@friendly
+def import_policy(model, policy, output):
+    """A pomdp-solve .alpha or .pg, or a ZMDP policy, as APPL's .policy for MODEL."""
+    import numpy as np
+
+    from momdp_gen import policy as pol
+    from momdp_gen import policy_import
+    outputs.check([output], [model, policy])
+    m = io.load_model(model)
+    imp = policy_import.load(policy, m)
+    p = imp.for_appl(m)
+    pol.write(p, output)
+    b0 = m.initial.sum(axis=1)
+    value = sum(b0[x] * p.value(x, m.initial[x] / b0[x]) for x in np.flatnonzero(b0 > 0))
+    notes = []
+    if imp.controller is not None:
+        notes.append(f"the controller's vectors ({imp.vectors_from}); APPL's argmax over them may act "
+                     "better than the controller")
+    if imp.flat_mask is not None:
+        notes.append("planes' missing entries filled with the worst value (min R / (1 - discount))")
+    done(output, f"{output}: APPL .policy from {imp.kind}, {len(p.actions)} vectors over {m.n_x} observable "
+               f"states, value {value:.6g} at the initial belief" + "".join(f"; {n}" for n in notes))
+
+
+@main.command()
+@click.argument("model")
+@click.argument("policy", type=click.Path())
+@click.option("--human", "humans", multiple=True, metavar="alpha=A[,compliance=C]",
+              help="A human type for a sample run (repeatable; default: the lowest and highest alpha, "
+                   "each with the highest and lowest compliance). Table-carrying models only.")
+@click.option("--human-script", help="The human's first moves in each run (default: ccw on the table, drawn "
+              "on another task).")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--max-depth", type=click.IntRange(min=1), default=60, show_default=True)
+@click.option("-o", "--output", required=True, type=click.Path(), help="The HTML file.")
+@quiet_option
+@friendly
+def report(model, policy, humans, human_script, seed, max_depth, output):
+    """The audit as one self-contained web page: summary, interactive policy graph, tables, sample runs."""
+    from momdp_gen import policy_import
+    from momdp_gen import report as rp
+    from momdp_gen.atomic import write_text
+    outputs.format_for(output, None, {".html": "html", ".htm": "html"}, text=("html",), default="html", option=None)
+    outputs.check([output], [model, policy])
+    m = io.load_model(model)
+    p = policy_import.load(policy, m).policy
+    kinds = [hidden_values(h, "--human") for h in humans]
+    if kinds and m.task is None:
+        raise MomdpError("--human needs a task model: a POMDPX that momdp-gen generated, a TOML configuration, "
+                         "or `paper` (human types exist only there)")
+    from momdp_gen.simulate import first_moves
+    script = first_moves(m.task, human_script)
+    for s in script:
+        if m.task is not None and s not in m.task.modes:
+            raise MomdpError(f"--human-script: {s!r} is not a mode ({', '.join(m.task.modes)})")
+    try:
+        page = rp.build(m, p, model, policy, kinds or None, script, seed, max_depth)
+    except ValueError as e:
+        raise MomdpError(f"--human: {e}") from None
+    write_text(output, page)
+    done(output, f"{output}: written, {len(page.encode()) / 1e6:.1f} MB")
+
+
 @main.command()
 @click.argument("logs", type=click.Path())
-@click.option("--levels", default="0,0.25,0.5,0.75,1", show_default=True, help="Comma-separated grid.")
+@click.option("--task", "task_file", type=click.Path(),
+              help="A configuration with the task's [task] table: the logs use its names (default: the table's).")
+@click.option("--levels", help="Comma-separated grid (default: the task configuration's, else 0,0.25,0.5,0.75,1).")
 @click.option("--delta", type=click.FloatRange(min=0), default=0.25, show_default=True, help="T_alpha pooling width.")
 @click.option("--report", "report_dir", type=click.Path(), help="Folder for estimates.csv and the plots.")
 @click.option("-o", "--output", required=True, type=click.Path(), help="PRIORS.toml (usable as --config).")
+@quiet_option
 @friendly
-def learn(logs, levels, delta, report_dir, output):
-    """Learn prior_alpha, prior_compliance and t_alpha from interaction logs (CSV)."""
+def learn(logs, task_file, levels, delta, report_dir, output):
+    """Learn prior_alpha, prior_compliance, t_alpha (and t_compliance) from interaction logs (CSV)."""
     from momdp_gen import learn as ln
-    from momdp_gen.atomic import write_text
-    try:
-        grid = [float(v) for v in levels.split(",")]
-    except ValueError:
-        raise MomdpError(f"--levels {levels!r}: expected comma-separated numbers") from None
-    if sorted(set(grid)) != grid:
-        raise MomdpError("--levels must be strictly increasing")
-    res = ln.learn(ln.read_logs(logs), grid, delta)
-    write_text(output, res.to_toml())
+    from momdp_gen.atomic import outputs as all_or_none
+    from momdp_gen.config import check_levels
+    cfg = build_config(files=[task_file] if task_file else [])
+    if levels is None:
+        grid = cfg["levels"]
+    else:
+        try:
+            grid = [float(v) for v in levels.split(",")]
+        except ValueError:
+            raise MomdpError(f"--levels {levels!r}: expected comma-separated numbers") from None
+        grid = check_levels(grid, f"--levels {levels}")
+    report = ([Path(report_dir) / "estimates.csv"] + ln.report_paths(None, report_dir)) if report_dir else []
+    outputs.check([output, *report], [logs] + ([task_file] if task_file else []))
+    from momdp_gen.progress import working
+    vocabulary = ln.Vocabulary.of(cfg)
+    with working(f"reading {logs}"):
+        df = ln.read_logs(logs, vocabulary)
+    with working("learning"):
+        res = ln.learn(df, grid, delta, vocabulary)
     est = res.estimates
+    with all_or_none() as out:  # the configuration and the report: all of them or none
+        out.write_text(output, res.to_toml())
+        if report_dir:
+            out.write_text(report[0], est.to_csv(index=False))
+            plots = ln.report_plots(res, report_dir, out)
     for name, key in (("alpha", "alpha"), ("compliance", "compliance"), ("alpha round 1", "alpha_round1"),
-                      ("alpha round 2", "alpha_round2")):
+                      ("alpha round 2", "alpha_round2"), ("compliance round 1", "compliance_round1"),
+                      ("compliance round 2", "compliance_round2")):
         n = int((est["estimate"] == key).sum())
         if n or res.left_out.get(key):
-            click.echo(f"{name}: {n} users estimated, {res.left_out.get(key, 0)} left out (nothing to estimate from)")
+            done(output, f"{name}: {n} users estimated, {res.left_out.get(key, 0)} left out (nothing to estimate from)")
     for key in ("prior_alpha", "prior_compliance", "t_alpha"):
         if getattr(res, key) is None:
-            click.echo(f"{key}: no data in the log; not written (the paper preset's value applies)")
-    if res.empty_rows:
-        click.echo("t_alpha rows with no user (identity written): " +
-                   ", ".join(f"{grid[i]:g}" for i in res.empty_rows))
+            done(output, f"{key}: no data in the log; not written (the paper preset's value applies)")
+    if res.t_compliance is None:
+        done(output, "t_compliance: no state logs with commands in both rounds; not written (identity applies)")
+    for key, empty in (("t_alpha", res.empty_rows), ("t_compliance", res.empty_rows_compliance)):
+        if empty:
+            done(output, f"{key} rows with no user (identity written): " + ", ".join(f"{grid[i]:g}" for i in empty))
     if report_dir:
-        write_text(Path(report_dir) / "estimates.csv", est.to_csv(index=False))
-        for p in ln.report_plots(res, report_dir):
-            click.echo(f"{p}: written")
-    click.echo(f"{output}: written")
+        for p in [report[0], *plots]:
+            done(output, f"{p}: written")
+    done(output, f"{output}: written")
 
 
 @main.command("polgraph-import")
@@ -259,14 +369,96 @@ def polgraph_import(dot, output):
 
     from momdp_gen import graph as gr
     from momdp_gen.atomic import write_text
+    if output:
+        outputs.format_for(output, None, {".json": "json"}, text=("json",), default="json", option=None)
+        outputs.check([output], [dot])
     g = gr.import_polgraph_dot(dot)
-    click.echo(f"{dot}: {g.number_of_nodes()} nodes, {g.number_of_edges()} edges (polgraph keeps one edge "
-               "per node pair)")
+    done(output, f"{dot}: {g.number_of_nodes()} nodes, {g.number_of_edges()} edges (polgraph keeps one edge "
+                 "per node pair)")
     if output:
         doc = {"nodes": [{"id": n, "x": d["x"], "action": d["action"], "belief_label": d["belief_label"],
                           "root": n in g.graph["roots"]} for n, d in g.nodes(data=True)],
                "edges": [{"source": u, "target": v, **d} for u, v, d in g.edges(data=True)]}
         write_text(output, js.dumps(doc, indent=1) + "\n")
+
+
+@main.command()
+@click.argument("sweep_file", metavar="SWEEP.toml", type=click.Path())
+@click.option("-o", "--output", required=True, type=click.Path(), help="RESULTS_DIR (created; a rerun resumes).")
+@click.option("--workers", type=click.IntRange(min=1), help="Local worker processes [default: the core count].")
+@click.option("--scheduler", metavar="ADDRESS", help="A running dask.distributed scheduler, e.g. tcp://host:8786.")
+@click.option("--solver", type=click.Choice(["auto", "native", "appl"]), help="Overrides [solve] solver.")
+@click.option("--pomdpsol", help="Path of APPL's pomdpsol on the workers.")
+@click.option("--precision", type=float, help="Overrides [solve] precision.")
+@click.option("--timeout", type=float, help="Seconds of solver time per point.")
+@click.option("--memory", type=float, help="Megabytes per point [default: 2048].")
+@click.option("--seed", type=click.IntRange(min=0), help="Overrides [solve] seed.")
+@click.option("--dry-run", is_flag=True, help="List the points and what is done; run nothing.")
+@click.option("--quiet", is_flag=True, help="No progress display.")
+@friendly
+def sweep(sweep_file, output, workers, scheduler, solver, pomdpsol, precision, timeout, memory, seed,
+          dry_run, quiet):
+    """Generate, solve and evaluate every point of a sweep; one results table."""
+    from momdp_gen import sweep as sw
+    if workers and scheduler:
+        raise MomdpError("--workers and --scheduler: give one (a cluster has its own workers)")
+    plan = sw.load_plan(sweep_file, dict(solver=solver, pomdpsol=pomdpsol, precision=precision,
+                                         timeout=timeout, memory=memory, seed=seed))
+    if dry_run:
+        done = {h for h, r in sw.read_records(output, plan).items() if r.get("status") in sw.DONE}
+        for p in plan.points:
+            row = plan.row(p)
+            click.echo(f"{p.hash}  {'done   ' if p.hash in done else 'to run '} "
+                       + "  ".join(f"{k}={v}" for k, v in row.items()))
+        click.echo(f"{len(plan.points)} points, {len(done)} done, {len(plan.points) - len(done)} to run")
+        return
+    live = sys.stderr.isatty() and not quiet
+
+    def started(prog, where):
+        if not quiet:
+            click.echo(f"sweep: {prog.total} points, {prog.skipped} done before, {prog.remaining} to run"
+                       + (f" on {where}" if where else ""), err=True)
+
+    def finished(prog, rec):
+        if quiet:
+            return
+        left = "?" if prog.left is None else f"{prog.left:.0f}s"
+        text = (f"  done {prog.skipped + prog.done}/{prog.total}  failed {prog.failed}  remaining {prog.remaining}"
+                f"  elapsed {prog.elapsed:.0f}s  left ~{left}")
+        if rec["status"] not in sw.DONE:
+            click.echo(("\r" if live else "") + f"  point {rec['hash']} {rec['status']}: {rec.get('error')}",
+                       err=True)
+        click.echo(("\r" + text) if live else text, err=True, nl=not live)
+    try:
+        records = sw.run(plan, output, workers, scheduler, started, finished)
+    except KeyboardInterrupt:
+        click.echo(f"\ninterrupted: the finished points are in {output}/points; "
+                   "run the same command again to resume", err=True)
+        sys.exit(130)
+    if live:
+        click.echo("", err=True)
+    failed = [r for r in records.values() if r.get("status") not in sw.DONE]
+    click.echo(f"{output}/results.csv: {len(plan.points)} points, {len(plan.points) - len(failed)} solved, "
+               f"{len(failed)} failed")
+    if failed:
+        sys.exit(1)
+
+
+@main.command("sweep-plot")
+@click.argument("results_dir", metavar="RESULTS_DIR", type=click.Path())
+@click.option("--x", "x", required=True, help="The key along the x axis (a column of results.csv).")
+@click.option("--y", "y", required=True, help="The metric: lb, ub, goal1, verbal, seconds.")
+@click.option("--by", help="One line per value of this key.")
+@click.option("--where", multiple=True, metavar="KEY=VALUE", help="Keep only these rows (repeatable).")
+@click.option("-o", "--output", required=True, type=click.Path(), help="Figure: .png, .svg or .pdf (- for SVG on stdout).")
+@friendly
+def sweep_plot(results_dir, x, y, by, where, output):
+    """Plot a metric of a sweep against one key, one line per value of another."""
+    from momdp_gen import sweep_plot as sp
+    got = sp.plot(results_dir, x, y, output, by, where)
+    extra = (f" (lines also split by {', '.join(got['split'])}, which also varies; --where fixes a value)"
+             if got["split"] else "")
+    done(output, f"{output}: {got['lines']} lines, {got['points']} points{extra}")
 
 
 class _model_file:
@@ -277,10 +469,12 @@ class _model_file:
 
     def __enter__(self):
         p = Path(self.model)
-        if p.suffix in (".pomdpx", ".pomdp") and not (self.variant or self.overrides):
-            if not p.exists():
+        if not io.is_config(self.model) and not (self.variant or self.overrides):
+            if not p.is_file():
                 raise MomdpError(f"{p}: no such file")
-            return str(p)
+            if io.appl_reads_as_is(p):
+                return str(p)
+            # a BOM, CRLF or no XML declaration: APPL gets a copy it reads as what it is
         import tempfile
         m = io.load_model(self.model, self.overrides, self.variant)
         fd, self.tmp = tempfile.mkstemp(suffix=".pomdpx")

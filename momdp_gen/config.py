@@ -8,6 +8,8 @@ import tomllib
 from pathlib import Path
 
 from .errors import ConfigError
+from .taskfile import LINE_CONFIG_KEYS, check_task
+from .taskfile import to_toml as task_toml
 
 VARIANTS = ("baseline", "compliance", "state_conveying", "full")
 
@@ -31,6 +33,7 @@ PAPER = {
     "noise": 0.0,
     "p_start_suboptimal": 0.5,
     "verbal_cost": 0.0,
+    "task": None,  # the table; a [task] table (TASKS.md) makes another task's model
 }
 PRESETS = {"paper": PAPER}
 KEYS = tuple(PAPER)
@@ -73,17 +76,42 @@ def build_config(preset: str = "paper", files=(), overrides=(), variant=None) ->
     """Preset, then each file, then each override, then --variant; validated."""
     if preset not in PRESETS:
         raise ConfigError(f"preset {preset!r}: unknown (known: {', '.join(PRESETS)})")
-    cfg = copy.deepcopy(PRESETS[preset])
     sources = [(str(f), parse_toml(f)) for f in files]
     sources += [("--set", dict([parse_set(o)])) for o in overrides]
     if variant is not None:
         sources.append(("--variant", {"variant": variant}))
+    return from_sources(preset, sources)
+
+
+def from_sources(preset: str, sources) -> dict:
+    """The preset with each (where, keys) source over it in turn; validated. Errors name
+    the source (`where`) and the key."""
+    cfg = copy.deepcopy(PRESETS[preset])
+    explicit = {}  # key -> where it was last set
     for where, data in sources:
         for key, value in data.items():
             if key not in PAPER:
                 raise ConfigError(f"{where}: unknown key {key!r} (known: {', '.join(KEYS)})")
+            if key == "task":
+                try:
+                    value = check_task(value)
+                except ConfigError as err:
+                    raise ConfigError(f"{where}: {err}") from None
             cfg[key] = value
+            explicit[key] = where
+    task = cfg["task"]
+    if task is not None and task.get("family") is None:
+        for key in LINE_CONFIG_KEYS:
+            if key in explicit:
+                raise ConfigError(f"{explicit[key]}: key {key!r}: the task {task['name']!r} lists its own "
+                                  f"states; {', '.join(LINE_CONFIG_KEYS)} apply to the table (the line family) "
+                                  "only")
     return validate(cfg)
+
+
+def has_own_states(cfg: dict) -> bool:
+    """Whether the configuration's task lists its states (not the table, not a line)."""
+    return cfg.get("task") is not None and cfg["task"].get("family") is None
 
 
 def _number(cfg, key, lo=-math.inf, hi=math.inf, integer=False):
@@ -119,21 +147,31 @@ def _matrix(key, m, n) -> list[list[float]]:
     return [_distribution(key, row, n, f" row {i}") for i, row in enumerate(m)]
 
 
+def check_levels(levels, where="key 'levels'") -> list[float]:
+    """The grid of alpha and c values: numbers in [0, 1], strictly increasing (also what
+    `learn --levels` must give, so that its output is a configuration `generate` takes)."""
+    if not isinstance(levels, list) or len(levels) < 1 or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v <= 1 for v in levels):
+        raise ConfigError(f"{where}: expected a list of numbers in [0, 1], got {levels!r}")
+    if sorted(set(levels)) != list(levels):
+        raise ConfigError(f"{where}: must be strictly increasing")
+    return [float(v) for v in levels]
+
+
 def validate(cfg: dict) -> dict:
     """Check every key the variant uses; return a normalised copy."""
     cfg = dict(cfg)
     if cfg["variant"] not in VARIANTS:
         raise ConfigError(f"key 'variant': {cfg['variant']!r} is not one of {', '.join(VARIANTS)}")
-    positions = _number(cfg, "positions", 3, 10_000, integer=True)
-    _number(cfg, "start", 1, positions - 2, integer=True)
+    cfg.setdefault("task", None)
+    if cfg["task"] is not None:
+        cfg["task"] = check_task(cfg["task"])
+    own = has_own_states(cfg)
+    if not own:
+        positions = _number(cfg, "positions", 3, 10_000, integer=True)
+        _number(cfg, "start", 1, positions - 2, integer=True)
     _number(cfg, "history", 1, 64, integer=True)
-    levels = cfg["levels"]
-    if not isinstance(levels, list) or len(levels) < 1 or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v <= 1 for v in levels):
-        raise ConfigError(f"key 'levels': expected a list of numbers in [0, 1], got {levels!r}")
-    if sorted(set(levels)) != list(levels):
-        raise ConfigError("key 'levels': must be strictly increasing")
-    cfg["levels"] = [float(v) for v in levels]
+    levels = cfg["levels"] = check_levels(cfg["levels"])
     n = len(levels)
     variant = cfg["variant"]
     cfg["prior_alpha"] = _distribution("prior_alpha", cfg["prior_alpha"], n)
@@ -143,26 +181,32 @@ def validate(cfg: dict) -> dict:
         cfg["t_alpha"] = _matrix("t_alpha", cfg["t_alpha"], n)
         if cfg["t_compliance"] is not None:
             cfg["t_compliance"] = _matrix("t_compliance", cfg["t_compliance"], n)
-    for key in ("reward_optimal", "reward_suboptimal"):
-        cfg[key] = float(_number(cfg, key))
+    if not own:
+        for key in ("reward_optimal", "reward_suboptimal"):
+            cfg[key] = float(_number(cfg, key))
+        cfg["p_start_suboptimal"] = float(_number(cfg, "p_start_suboptimal", 0.0, 1.0))
     cfg["discount"] = float(_number(cfg, "discount", 0.0, 1.0))
     if cfg["discount"] >= 1.0:
         raise ConfigError("key 'discount': must be < 1 (APPL aborts on 1.0)")
     cfg["noise"] = float(_number(cfg, "noise", 0.0, 1.0))
-    cfg["p_start_suboptimal"] = float(_number(cfg, "p_start_suboptimal", 0.0, 1.0))
     cfg["verbal_cost"] = float(_number(cfg, "verbal_cost", -math.inf, 0.0))
     return cfg
 
 
 def to_toml(cfg: dict) -> str:
-    """The configuration as TOML (deterministic; `None` keys left out)."""
+    """The configuration as TOML (deterministic; `None` keys left out, and the table's keys
+    when the task lists its own states); the task last, as its `[task]` table."""
     lines = []
+    skip = LINE_CONFIG_KEYS if has_own_states(cfg) else ()
     for key in KEYS:
         v = cfg.get(key)
-        if v is None:
+        if v is None or key == "task" or key in skip:
             continue
         lines.append(f"{key} = {_toml_value(v)}")
-    return "\n".join(lines) + "\n"
+    text = "\n".join(lines) + "\n"
+    if cfg.get("task") is not None:
+        text += "\n" + task_toml(cfg["task"], _toml_value)
+    return text
 
 
 def _toml_value(v) -> str:

@@ -10,49 +10,52 @@ import networkx as nx
 import numpy as np
 
 from .atomic import write_text
+from .belief import Dynamics
 from .executor import Executor
 
 
 def build(model, policy, max_depth: int = 50, min_prob: float = 0.0, lookahead: bool = False,
           tol: float = 1e-9, dyn=None) -> nx.MultiDiGraph:
+    from .progress import bar
     ex = Executor(model, policy, lookahead, dyn)
     g = nx.MultiDiGraph()
     keys = {}
+    shown = bar(desc="policy graph", unit=" nodes")
 
-    def node_for(x, b):
-        key = (x, tuple(np.round(b / tol).astype(np.int64)))
+    def node_for(x, b, node):
+        """`node`: a controller's (a .pg's) node, part of what a graph node is; else None."""
+        key = (x, node, tuple(np.round(b / tol).astype(np.int64)))
         if key not in keys:
             keys[key] = len(keys)
-            ex.x, ex.b = x, b
-            a = ex.act()
-            g.add_node(keys[key], x=x, belief=b, action=a, depth=None)
-        return keys[key], key
+            shown.update()
+            g.add_node(keys[key], x=x, belief=b, action=ex.choose(x, b, node), depth=None, node=node)
+        return keys[key]
 
     roots = []
-    px = model.initial.sum(axis=1)
-    for x in np.flatnonzero(px > 0):
-        nid, _ = node_for(int(x), model.initial[x] / px[x])
+    start = None if ex.ctrl is None else ex.ctrl.start  # a controller starts before x is seen
+    for _, x, b in ex.starts:
+        nid = node_for(x, b, start)
         g.nodes[nid]["depth"] = 0
         roots.append(nid)
     g.graph["roots"] = roots
+    g.graph["max_depth"] = max_depth
     frontier = list(roots)
     depth = 0
     while frontier and depth < max_depth:
         nxt = []
         for nid in frontier:
             data = g.nodes[nid]
-            for br in ex.dyn.branches(data["action"], data["x"]):
-                bu = br.forward(data["belief"])
-                p = float(bu.sum())
-                if p <= 0 or p < min_prob:
+            for s in ex.dyn.successors(data["x"], data["belief"], data["action"]):
+                if s.p < min_prob:
                     continue
-                cid, _ = node_for(br.x2, bu / p)
-                g.add_edge(nid, cid, next_x=br.x2, obs=br.o, probability=p)
+                cid = node_for(s.x2, s.b, ex.next_node(data["node"], s.x2, s.o, s.b))
+                g.add_edge(nid, cid, next_x=s.x2, obs=s.o, probability=s.p)
                 if g.nodes[cid]["depth"] is None:
                     g.nodes[cid]["depth"] = depth + 1
                     nxt.append(cid)
         frontier = nxt
         depth += 1
+    shown.close()
     return g
 
 
@@ -63,7 +66,9 @@ def _belief(model, b):
 def to_json(model, g) -> str:
     nodes = [{"id": n, "x": model.x_names[d["x"]] if model.x_vars else None,
               "action": model.action_names[d["action"]], "belief": _belief(model, d["belief"]),
-              "depth": d["depth"], "root": n in g.graph["roots"]} for n, d in sorted(g.nodes(data=True))]
+              "depth": d["depth"], "root": n in g.graph["roots"],
+              **({} if d.get("node") is None else {"controller_node": d["node"]})}
+             for n, d in sorted(g.nodes(data=True))]
     edges = [{"source": u, "target": v, "next_x": model.x_names[d["next_x"]] if model.x_vars else None,
               "observation": model.obs_names[d["obs"]] if model.obs_vars else None,
               "probability": round(d["probability"], 12)} for u, v, d in g.edges(data=True)]
@@ -71,24 +76,24 @@ def to_json(model, g) -> str:
 
 
 def label(model, d) -> str:
-    """Domain words: the action or utterance, the table angle, the belief summary."""
+    """Domain words when the model has a task: the action or utterance, the task state,
+    the belief summary as means over the levels; else the names of x, y and the action."""
     parts = []
-    if model.meta.get("kind") == "table":
-        from .table import UTTERANCES, TableTask, angle
-        task = TableTask(model.meta["config"])
-        s = task.states[d["x"]]
-        parts.append(s if isinstance(s, str) else f"table {angle(task.cfg, s[0]):.0f} deg")
+    task = model.task
+    if task is not None:
+        parts.append(task.state_label(d["x"]))
         a = model.action_names[d["action"]]
-        parts.append(f'says "{UTTERANCES[a]}"' if a.startswith("say") else a)
-        levels = np.array(task.cfg["levels"])
+        parts.append(f'says "{task.utterance(a)}"' if a in task.verbal else a)
         for k, v in model.hidden_marginals(d["belief"]).items():
-            parts.append(f"mean {k} {float(levels @ v):.2f}")
+            parts.append(f"mean {k} {float(task.levels @ v):.2f}")
     else:
         if model.x_vars:
             parts.append(f"X {model.x_names[d['x']]}")
         j = int(np.argmax(d["belief"]))
         parts.append(f"Y {model.y_names[j]} {d['belief'][j]:.2f}")
         parts.append(f"A {model.action_names[d['action']]}")
+    if d.get("node") is not None:
+        parts.append(f"controller node {d['node']}")
     return "\\l".join(p.replace('"', "'") for p in parts) + "\\l"
 
 
@@ -127,35 +132,11 @@ def write(model, g, path, fmt: str) -> None:
         raise ValueError(fmt)
 
 
-def render(model, g, path, fmt: str) -> None:
-    """SVG or PNG drawn with matplotlib (no Graphviz needed): one column per depth."""
-    from .plots import pyplot, save
-    plt = pyplot()
-    layers = {}
-    for n, d in g.nodes(data=True):
-        layers.setdefault(d["depth"] or 0, []).append(n)
-    pos = {}
-    for depth, ns in layers.items():
-        for i, n in enumerate(sorted(ns)):
-            pos[n] = (depth, -(i - (len(ns) - 1) / 2))
-    width = max(6.0, 1.6 * len(layers))
-    height = max(4.0, 0.6 * max(len(v) for v in layers.values()))
-    fig, ax = plt.subplots(figsize=(min(width, 60), min(height, 60)))
-    for u, v in g.edges():
-        (x1, y1), (x2, y2) = pos[u], pos[v]
-        ax.annotate("", (x2, y2), (x1, y1), arrowprops=dict(arrowstyle="->", color="#999999", lw=0.6,
-                                                              connectionstyle="arc3,rad=0.15"))
-    for n, d in g.nodes(data=True):
-        text = label(model, d).replace("\\l", "\n").strip()
-        ax.text(*pos[n], text, ha="center", va="center", fontsize=6,
-                bbox=dict(boxstyle="round", fc="#e8eef8" if n not in g.graph["roots"] else "#f8e8c8", lw=0.5))
-    xs = [p[0] for p in pos.values()]
-    ys = [p[1] for p in pos.values()]
-    ax.set_xlim(min(xs) - 0.7, max(xs) + 0.7)
-    ax.set_ylim(min(ys) - 0.7, max(ys) + 0.7)
-    ax.set_axis_off()
-    fig.subplots_adjust(0.01, 0.01, 0.99, 0.99)
-    save(fig, path, fmt, dpi=100)
+def render(model, g, path, fmt: str, max_nodes: int | None = None):
+    """SVG or PNG drawn with matplotlib (no Graphviz needed); see graph_view. Returns the
+    view drawn, whose `note()` says where a graph too large to read was cut."""
+    from .graph_view import render as draw
+    return draw(model, g, path, fmt, max_nodes=max_nodes)
 
 
 def import_polgraph_dot(path) -> nx.MultiDiGraph:
@@ -204,17 +185,11 @@ def import_polgraph_dot(path) -> nx.MultiDiGraph:
     return g
 
 
-def _dynamics(model, dyn):
-    """The model's successor branches: the caller's (built once for several views), or new."""
-    from .sarsop import Dynamics
-    return dyn or Dynamics(model)
-
-
 def controller(model, policy, g, dyn=None):
     """The finite-state-controller view: graph nodes merged by the alpha vector they use.
     Each controller node k keeps one successor per (x', o), taken at its first graph
     belief; its value is computed by policy evaluation (a linear solve over (k, y))."""
-    dyn = _dynamics(model, dyn)
+    dyn = dyn or Dynamics(model)
     vec_of = {n: policy.best(d["x"], d["belief"])[0] for n, d in g.nodes(data=True)}
     seen_at = {}  # vector -> the belief it is followed from: its first graph node's
     for n in sorted(g.nodes):
@@ -246,39 +221,33 @@ def controller(model, policy, g, dyn=None):
         r[i * n_y:(i + 1) * n_y] = model.reward[a, x]
     for (k, _, _), (br, succ) in edges.items():
         i, j = index[k], index[succ]
-        mat = _mat(br, n_y)
+        mat = br.dense()
         A[i * n_y:(i + 1) * n_y, j * n_y:(j + 1) * n_y] -= model.discount * mat
-    v = np.linalg.solve(A, r).reshape(K, n_y)
+    try:
+        v = np.linalg.solve(A, r).reshape(K, n_y)
+    except np.linalg.LinAlgError:  # discount 1: the controller's value has no finite limit
+        return {"nodes": K, "edges": len(edges), "value": None, "values": None, "index": index}
     roots = g.graph["roots"]
     value = 0.0
     px = model.initial.sum(axis=1)
     for n in roots:
         d = g.nodes[n]
         value += px[d["x"]] * float(v[index[vec_of[n]]] @ d["belief"])
-    return {"nodes": K, "edges": len(edges), "value": value, "values": v, "index": index}
-
-
-def _mat(br, n_y):
-    return br.m if br.m is not None else _dense(br, n_y)
-
-
-def _dense(br, n_y):
-    m = np.zeros((n_y, n_y))
-    np.add.at(m, (br.ys, br.y2s), br.w)
-    return m
+    return {"nodes": K, "edges": len(edges), "value": value if np.isfinite(value) else None,
+            "values": v, "index": index}
 
 
 def compare(model, policy, other, g, dyn=None):
     """Graph nodes (beliefs this policy reaches) where the other policy acts differently,
     leaving out states where the two actions do exactly the same (a goal, say)."""
-    dyn = _dynamics(model, dyn)
+    dyn = dyn or Dynamics(model)
 
     def same(a1, a2, x):
         if not np.array_equal(model.reward[a1, x], model.reward[a2, x]):
             return False
         b1, b2 = dyn.branches(a1, x), dyn.branches(a2, x)
         return len(b1) == len(b2) and all(
-            u.x2 == v.x2 and u.o == v.o and np.array_equal(_mat(u, model.n_y), _mat(v, model.n_y))
+            u.x2 == v.x2 and u.o == v.o and np.array_equal(u.dense(), v.dense())
             for u, v in zip(b1, b2))
 
     rows = []

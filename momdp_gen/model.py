@@ -10,10 +10,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import ModelError
+
+if TYPE_CHECKING:  # the task module builds models: imported for the annotation only
+    from .task import Task
 
 
 @dataclass(frozen=True)
@@ -59,6 +63,17 @@ class Transition:
         return cls(x, y, x2, y2, ps)
 
 
+@dataclass
+class Factors:
+    """The transition kept factored, as a generated model has it, so the POMDPX writer can
+    write one CondProb per variable: `x` is P(x' | a, x, y) as COO arrays (keys a, x, y,
+    x2, p); `y` per hidden variable P(v' | a, v) as (nA, n, n) or P(v' | a, x, v) as
+    (nA, nX, n, n)."""
+
+    x: dict[str, np.ndarray] | None
+    y: list[np.ndarray]
+
+
 def joint_names(variables: tuple[Var, ...]) -> list[str]:
     """Names of joint values; a single variable keeps its own value names."""
     if not variables:
@@ -78,6 +93,10 @@ class Model:
     - transitions[a]: Transition;
     - reward (nA, nX, nY): expected immediate reward R(x, y, a);
     - obs (nA, nX, nY, nO) or None: P(o | a, x', y'); None means no ObsVar.
+
+    `task` is the task behind a generated model (the generator sets it, and so does the
+    POMDPX reader for a file momdp-gen wrote), else None; `factors` the factored
+    transition when the source had one. `meta` holds provenance only (`source`).
     """
 
     x_vars: tuple[Var, ...]
@@ -91,6 +110,8 @@ class Model:
     obs: np.ndarray | None = None
     name: str = "model"
     reward_names: tuple[str, ...] = ("reward",)
+    task: Task | None = None
+    factors: Factors | None = None
     meta: dict = field(default_factory=dict)
 
     # --- sizes -----------------------------------------------------------
@@ -141,10 +162,12 @@ class Model:
         return out
 
     # --- checks ----------------------------------------------------------
-    def check(self, tol: float = 1e-6) -> None:
-        """Raise ModelError when a distribution does not sum to 1."""
-        if not 0.0 <= self.discount < 1.0:
-            raise ModelError(f"discount {self.discount} must be in [0, 1)")
+    def check(self, tol: float = 1e-5) -> None:
+        """Raise ModelError when a distribution does not sum to 1 within tol (the readers
+        have checked a file's rows with its format's tolerance, naming lines). Discount 1
+        is a valid model (a finite horizon); the solvers refuse it (`check_solvable`)."""
+        if not 0.0 <= self.discount <= 1.0:
+            raise ModelError(f"discount {self.discount} must be in [0, 1]")
         if abs(self.initial.sum() - 1.0) > tol:
             raise ModelError(f"initial belief sums to {self.initial.sum():.9g}, not 1")
         for a, t in enumerate(self.transitions):
@@ -160,6 +183,8 @@ class Model:
                     f"({self.x_names[s // self.n_y]}, {self.y_names[s % self.n_y]}): "
                     f"transition row sums to {rows[s]:.9g}, not 1")
         if self.obs is not None:
+            if np.any(self.obs < 0):
+                raise ModelError("negative observation probability")
             sums = self.obs.sum(axis=3)
             bad = np.argwhere(np.abs(sums - 1.0) > tol)
             if len(bad):
@@ -167,3 +192,10 @@ class Model:
                 raise ModelError(
                     f"action {self.action_names[a]}, state ({self.x_names[x]}, {self.y_names[y]}): "
                     f"observation row sums to {sums[a, x, y]:.9g}, not 1")
+
+    def check_solvable(self, solver: str) -> None:
+        """SARSOP (APPL's and ours) needs a discount below 1: refuse before any work."""
+        if not self.discount < 1.0:
+            raise ModelError(f"{self.meta.get('source', self.name)}: discount {self.discount:g}: {solver} "
+                             "needs a discount below 1 (a discount of 1 is a finite-horizon problem, "
+                             "which pomdp-solve solves with -horizon N)")

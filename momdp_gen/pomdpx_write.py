@@ -2,17 +2,19 @@
 `fullyObs="true"` on the observable part, value names as tokens, probabilities in
 shortest round-trip form, and rows compressed with `*` and `-` where they repeat.
 
-A model that carries factors (`meta["factors"]`: P(x'|a,x,y) as COO and, per hidden
+A model that carries factors (`Model.factors`: P(x'|a,x,y) as COO and, per hidden
 variable, P(v'|a,[x,]v)) is written one CondProb per variable, keeping its names.
 Otherwise the hidden part is written as one variable from the joint transition.
 """
 from __future__ import annotations
 
+import warnings
 from collections import defaultdict
 
 import numpy as np
 from lxml import etree
 
+from . import sums
 from .atomic import write_bytes
 from .errors import ModelError
 from .model import Model, Var, joint_names
@@ -26,12 +28,12 @@ def _join(values) -> str:
 class _Writer:
     def __init__(self, model: Model):
         self.m = model
-        factors = model.meta.get("factors")
+        factors = model.factors
         self.factored = factors is not None
         if self.factored:
-            self.fx = factors["x"]
+            self.fx = factors.x
             self.y_vars = model.y_vars
-            self.y_mats = factors["y"]
+            self.y_mats = factors.y
         else:
             self.fx = x_factor_from_joint(model) if model.x_vars else None
             self.y_vars = (_merged(model.y_vars, "y"),) if model.y_vars else ()
@@ -51,8 +53,8 @@ class _Writer:
     def build(self) -> etree._Element:
         m = self.m
         root = etree.Element("pomdpx", version="0.1", id=m.name)
-        etree.SubElement(root, "Description").text = m.meta.get(
-            "description", f"{m.name}: written by momdp-gen")
+        etree.SubElement(root, "Description").text = (
+            m.task.description() if m.task is not None else f"{m.name}: written by momdp-gen")
         etree.SubElement(root, "Discount").text = fmt(m.discount)
         var = etree.SubElement(root, "Variable")
         state_vars = ([(self.x_var, True)] if self.x_var else []) + [(v, False) for v in self.y_vars]
@@ -110,10 +112,21 @@ class _Writer:
 
     # sections --------------------------------------------------------------
     def initial(self, parent):
+        """As written when it sums to 1 within APPL's POMDPX tolerance (1e-6); otherwise
+        (a .pomdp start off by up to 1e-5) divided by its sum, the smallest change APPL
+        accepts, which moves values at the start belief by the same relative amount."""
         m = self.m
-        px = m.initial.sum(axis=1)
-        py = m.initial.sum(axis=0)
-        if not np.allclose(m.initial, np.outer(px, py), atol=1e-12):
+        init, total = m.initial, float(m.initial.sum())
+        if abs(total - 1) > sums.POMDPX_INITIAL:
+            init = init / total
+            warnings.warn(sums.SumWarning(
+                f"{m.meta.get('source', m.name)}: the start belief sums to {total:.9g}, and APPL's POMDPX "
+                f"reader refuses an initial belief off 1 by more than {sums.POMDPX_INITIAL:g}: written "
+                f"divided by its sum (values at the start belief change by {abs(1 - 1 / total):.1g} "
+                "relative); every other number is written as read"), stacklevel=3)
+        px = init.sum(axis=1)
+        py = init.sum(axis=0)
+        if self.x_var and not np.allclose(init, np.outer(px, py), atol=1e-12):
             raise ModelError("the initial belief is not a product over x and y: POMDPX cannot hold it")
         if self.x_var:
             param = self.cond(parent, "CondProb", self.prev(self.x_var), None)
@@ -182,9 +195,12 @@ class _Writer:
         if xnames:
             self.entry(param, ["*", "*", "*", "-", "-"], "identity")
         for a, t in enumerate(m.transitions):
-            px = np.zeros((m.n_x, m.n_y, m.n_x))
-            np.add.at(px, (t.x, t.y, t.x2), t.p)
-            cond = t.p / px[t.x, t.y, t.x2]
+            if xnames:
+                px = np.zeros((m.n_x, m.n_y, m.n_x))
+                np.add.at(px, (t.x, t.y, t.x2), t.p)
+                cond = t.p / px[t.x, t.y, t.x2]
+            else:  # a flat model: its rows exactly as read (not renormalised)
+                cond = t.p
             diagonal = set()
             for i in range(len(t.p)):
                 head = [actions[a]] + ([xnames[t.x[i]], xnames[t.x2[i]]] if xnames else [])

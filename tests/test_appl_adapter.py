@@ -110,7 +110,7 @@ def test_both_solvers_show_the_same_progress_display(tmp_path):
         assert r.returncode == 0, r.stderr
         rows = [ln for ln in r.stderr.splitlines() if "LB" in ln]
         assert len(rows) >= 2 and all(line.match(ln) for ln in rows), r.stderr
-        assert f"[{rows[-1].split()[2]}," in r.stdout  # the final LB, as the summary says
+        assert f"[{rows[-1].split()[4]}," in r.stdout  # the final LB, as the summary says
 
 
 @needs_appl
@@ -139,3 +139,16 @@ def test_appl_on_a_fully_observable_model(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "MDP policy (the model is fully observable), no bounds in its output" in r.stdout
     assert pol.read(tmp_path / "a.policy").n_x == 2
+
+
+def test_native_progress_shows_loading_and_set_up(tmp_path):
+    """Before the first row: a line when loading ends, and one per step of set-up."""
+    r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", str(APPL_MODELS / "Tiger.pomdpx"),
+                        "--solver", "native", "-o", str(tmp_path / "n.policy")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    lines = r.stderr.splitlines()
+    first_row = next(i for i, ln in enumerate(lines) if "LB" in ln)
+    assert any(ln.startswith("loaded ") and "2 states" in ln for ln in lines[:first_row])
+    steps = [ln for ln in lines[:first_row] if ln.strip().startswith("set-up:")]
+    assert [s.split(":")[1].split(" done")[0].strip() for s in steps] == [
+        "lower bound (blind policies)", "upper bound (fully observable MDP)", "upper bound (fast informed bound)"]

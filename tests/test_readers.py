@@ -1,3 +1,4 @@
+import re
 import subprocess
 import sys
 import warnings
@@ -72,7 +73,7 @@ def test_generated_models_read_back_exactly(tmp_path, paper_models, variant):
     m = paper_models[variant]
     pomdpx_write.write(m, tmp_path / "m.pomdpx")
     r = pomdpx_read.read(tmp_path / "m.pomdpx")
-    assert r.meta["kind"] == "table" and r.meta["config"]["variant"] == variant
+    assert r.task is not None and r.task.cfg["variant"] == variant
     assert_same_flat(m, r)
     pomdp_write.write(m, tmp_path / "m.pomdp")
     f = pomdp_read.read(tmp_path / "m.pomdp")
@@ -98,6 +99,8 @@ def test_broken_file_rejected_with_specific_message(name, message):
     text = str(err.value)
     assert message in text
     assert "\n" not in text and name in text
+    if "unknown model format" not in text:  # every refusal of a file's content names its line
+        assert re.search(re.escape(name) + r":\d+: ", text), text
 
 
 def test_validate_cli_exit_status_and_line(tmp_path):

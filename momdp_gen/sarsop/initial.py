@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from .model import Model
+from ..model import Model
 
 EVAL_SWEEPS = 20  # policy-evaluation sweeps per round of policy iteration (stochastic actions)
 MAX_ROUNDS = 200  # rounds of policy iteration at most (it usually settles in under 20)
