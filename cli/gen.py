@@ -262,7 +262,7 @@ def import_policy(model, policy, output):
 @click.argument("policy", type=click.Path())
 @click.option("--human", "humans", multiple=True, metavar="alpha=A[,compliance=C]",
               help="A human type for a sample run (repeatable; default: the lowest and highest alpha, "
-                   "each with the highest and lowest compliance). Table-carrying models only.")
+                   "each with the highest and lowest compliance). Task models only (the table's or a task file's).")
 @click.option("--human-script", help="The human's first moves in each run (default: ccw on the table, drawn "
               "on another task).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)

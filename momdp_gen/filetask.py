@@ -9,7 +9,7 @@ import numpy as np
 
 from .config import to_toml, uses_compliance, uses_say_state
 from .errors import ConfigError
-from .task import DONE, NONE, Task
+from .task import ACTIONS_IN_CAP, DONE, NONE, Task
 from .taskfile import resolve
 
 CONFIG_MARK = "[momdp-gen configuration]"
@@ -103,6 +103,8 @@ class FileTask(Task):
         else:
             where = f"the task {self.name!r} ({len(self.spec.states)} states, {len(self.modes)} modes)"
             lower = "history or the task's states"
+        per = "" if len(self.actions) <= ACTIONS_IN_CAP else \
+            f" at {ACTIONS_IN_CAP} actions (it has {len(self.actions)}: the cap shrinks in proportion)"
         return ConfigError(f"key 'history': history={c['history']} with {where} gives more than {cap:,} "
-                           f"states (observable x hidden), over {size} to generate; lower {lower} "
+                           f"states (observable x hidden){per}, over {size} to generate; lower {lower} "
                            f"(or raise MOMDP_MAX_STATES)")

@@ -33,6 +33,7 @@ DONE = "done"  # the absorbing state every goal leads to
 # 1.3 kB each while generating (the 1.4M-state history=6 model takes 1.9 GB), and each
 # step of history multiplies them by about four. MOMDP_MAX_STATES raises it.
 MAX_STATES = 5_000_000
+ACTIONS_IN_CAP = 5  # the table's full variant; the cap shrinks for tasks with more actions
 
 
 def majority(seq) -> str | None:
@@ -313,7 +314,9 @@ class Task(ABC):
         start = self.start_state
         order, seen, succ = [start], {start: 0}, []
         cap = max_states()
-        most = cap // self.n_y  # observable states
+        # observable states; a task of more than the table's five actions has more cells
+        # per state (rewards, transitions), so the cap counts states x actions / 5
+        most = cap * ACTIONS_IN_CAP // (self.n_y * max(ACTIONS_IN_CAP, len(self.actions)))
         live: dict = {}  # (h, r, B) -> the modes of positive probability
         i = 0
         while i < len(order):
