@@ -235,6 +235,11 @@ def test_pages_with_cookies_reload_and_continue(server):
             assert "The robot is trustworthy." in q
             c.post("/questions", data={"csrf": csrf, "round": rnd, "trust": "5"})
     assert seen_rounds == {1, 2}
+    # a form from an old page (the back button, a second tab): nothing recorded, back to where they are
+    before = snapshot(store)
+    r = c.post("/play", data={"csrf": csrf, "round": "1", "step": "1", "move": "cw"})
+    assert r.status_code == 303 and r.headers["Location"].endswith("/questions")
+    assert snapshot(store) == before
     assert "A last question" in c.get("/questions").get_data(as_text=True)
     c.post("/questions", data={"csrf": csrf, "round": "0", "comments": "It <b>insisted</b>."})
     done = c.get("/").headers["Location"]
@@ -411,6 +416,14 @@ def test_hostile_requests_get_a_clear_4xx_and_change_nothing(server):
         ("post", "/api/v1/step", {"json": big, "headers": ha}, 413),
         ("post", "/api/v1/step", {"data": "{not json", "content_type": "application/json", "headers": ha}, 400),
         ("post", "/api/v1/step", {"data": "[1, 2]", "content_type": "application/json", "headers": ha}, 400),
+        ("post", "/api/v1/step", {"data": "[" * 8000, "content_type": "application/json", "headers": ha}, 400),
+        ("post", "/api/v1/step", {"data": '{"round": 1, "step": 2, "move": "cw", "move": "ccw"}',
+                                  "content_type": "application/json", "headers": ha}, 400),
+        ("post", "/api/v1/step", {"data": '{"round": 1, "step": NaN, "move": "cw"}',
+                                  "content_type": "application/json", "headers": ha}, 400),
+        ("post", "/api/v1/step", {"data": b'{"round": 1, "step": 2, "move": "\xff"}',
+                                  "content_type": "application/json", "headers": ha}, 400),
+        ("post", "/api/v1/answers", {"json": {"round": True, "answers": {}}, "headers": ha}, 400),
         ("post", "/api/v1/step", {"data": "round=1", "content_type": "text/plain", "headers": ha}, 415),
         ("post", "/api/v1/step", {"json": {"round": 1, "step": "2", "move": "cw"}, "headers": ha}, 400),
         ("post", "/api/v1/step", {"json": {"round": 1, "step": 2, "move": "up"}, "headers": ha}, 400),
