@@ -42,6 +42,10 @@ def friendly(fn):
             sys.exit(err.exit_code)
         except BrokenPipeError:
             sys.exit(0)
+        except MemoryError:  # beyond what the caps foresee: still one line, nothing written
+            click.echo("error: out of memory (the model or its solve needs more than this machine has; "
+                       "see MOMDP_MAX_STATES in the README)", err=True)
+            sys.exit(2)
         except OSError as err:
             click.echo(f"error: {err.filename or ''}: {err.strerror}", err=True)
             sys.exit(2)

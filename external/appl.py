@@ -7,6 +7,7 @@ when the run produced one, so no stale or partial policy is ever left there.
 """
 from __future__ import annotations
 
+import math
 import os
 import re
 import shutil
@@ -151,5 +152,8 @@ def solve(binary: str, model_path, out_path, precision=None, timeout=None, memor
             raise SolverError(error_message(code, "\n".join(run.lines), err, str(model_path)))
         if not policy.exists():
             raise SolverError(f"{model_path}: pomdpsol exited 0 but wrote no policy")
+        if run.rows and not all(math.isfinite(v) for v in (run.lower, run.upper)):
+            raise SolverError(f"{model_path}: pomdpsol's bounds are not finite ({run.lower}, {run.upper}): "
+                              "the rewards overflow; no policy was written")
         install(policy, out_path)
     return run

@@ -47,7 +47,9 @@ def uses_say_state(variant: str) -> bool:
 
 def parse_toml(path) -> dict:
     """Read a TOML file, naming the file and the parser's position on error."""
+    from .limits import check_input
     path = Path(path)
+    check_input(path)  # a regular file within the size cap
     try:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
@@ -156,6 +158,9 @@ def validate(cfg: dict) -> dict:
     cfg["noise"] = float(_number(cfg, "noise", 0.0, 1.0))
     cfg["p_start_suboptimal"] = float(_number(cfg, "p_start_suboptimal", 0.0, 1.0))
     cfg["verbal_cost"] = float(_number(cfg, "verbal_cost", -math.inf, 0.0))
+    from .limits import check_value_bound
+    check_value_bound("keys 'reward_optimal', 'reward_suboptimal', 'verbal_cost', 'discount'",
+                      [cfg["reward_optimal"], cfg["reward_suboptimal"], cfg["verbal_cost"]], cfg["discount"])
     return cfg
 
 

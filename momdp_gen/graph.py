@@ -166,6 +166,8 @@ def import_polgraph_dot(path) -> nx.MultiDiGraph:
     from pathlib import Path
 
     from .errors import ParseError
+    from .limits import check_input
+    check_input(path)  # a regular file within the size cap
     text = Path(path).read_text()
     node_re = re.compile(r'^\s*(\w+)\s*\[label="(.*?)"(.*)\];\s*$')
     edge_re = re.compile(r'^\s*(\w+)\s*->\s*(\w+)\s*\[label="(.*?)"\];\s*$')

@@ -22,18 +22,23 @@ def load_model(path, overrides=(), variant=None) -> Model:
         return build_model(build_config("paper", files, overrides, variant))
     if overrides or variant:
         raise MomdpError(f"{path}: --set and --variant apply to configurations, not to model files")
-    if not p.exists():
-        raise MomdpError(f"{path}: no such file")
+    from .limits import check_input
+    check_input(p)  # a regular file within the size cap: never a device or a fifo
     if p.suffix == ".pomdp":
         from . import pomdp_read
         return pomdp_read.read(p)
-    if p.suffix == ".pomdpx" or p.read_bytes()[:5] == b"<?xml":
+    if p.suffix == ".pomdpx" or _head(p, 5) == b"<?xml":
         from . import pomdpx_read
         return pomdpx_read.read(p)
     raise MomdpError(f"{path}: unknown model format (expected .pomdpx, .pomdp or .toml)")
 
 
 MODEL_EXTENSIONS = {".pomdpx": "pomdpx", ".xml": "pomdpx", ".pomdp": "pomdp"}
+
+
+def _head(path, n: int) -> bytes:
+    with open(path, "rb") as fh:
+        return fh.read(n)
 
 
 def format_for(path, fmt: str | None) -> str:

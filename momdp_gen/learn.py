@@ -65,7 +65,9 @@ def _list(v) -> str:
 
 def read_logs(path) -> pd.DataFrame:
     """Read and check a log; errors name the CSV line (the header is line 1)."""
+    from .limits import check_input
     path = Path(path)
+    check_input(path)  # a regular file within the size cap
     try:
         df = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
     except FileNotFoundError:

@@ -95,7 +95,11 @@ def _parse_rows(texts: list[str], n: int) -> np.ndarray | None:
 def read(path) -> Policy:
     """Read `Vector` and `SparseVector` entries; errors name the file and line."""
     from lxml import etree  # only here: writing a policy needs no XML library
+
+    from . import limits
     path = Path(path)
+    budget = limits.Budget(path)
+    budget.take(limits.check_input(path) * limits.PARSE_BYTES["pomdpx"], "parsing the XML")
     try:
         tree = etree.parse(str(path), etree.XMLParser(huge_tree=True, remove_comments=True))
     except OSError:
@@ -110,6 +114,11 @@ def read(path) -> Policy:
         n_x = int(av.get("numObsValue", "1"))
     except (TypeError, ValueError):
         raise ParseError(path, av.sourceline, "vectorLength and numObsValue must be integers") from None
+    if n_y < 1 or n_x < 1:
+        raise ParseError(path, av.sourceline, "vectorLength and numObsValue must be positive")
+    limits.check_states(path, n_x * n_y, av.sourceline, f"numObsValue {n_x:,} x vectorLength {n_y:,}: ")
+    budget.take(16 * n_y * sum(1 for e in av if isinstance(e.tag, str)),
+                f"the vectors of length {n_y:,}", av.sourceline)
     dense, acts, xs, sparse, elements = [], [], [], {}, []
     for e in av:
         if not isinstance(e.tag, str):

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import limits
 from .errors import ParseError
 from .model import Model, Transition, Var
 
@@ -62,6 +63,7 @@ class _Reader:
     def read_run(self, run):
         """Cells of a run of one-line statements, resolved together (errors name the line)."""
         kind, first, rows = run
+        self.budget.cells(len(rows), f"{len(rows):,} {kind} lines", first)
         cell = np.zeros(len(rows), dtype=np.int64)
         for k, what in enumerate(SLOTS[kind]):
             names, lookup = self.lists[what], self.lookup[what]
@@ -76,6 +78,9 @@ class _Reader:
         return cell, vals, first + len(rows) - 1, "full"
 
     def read(self) -> Model:
+        self.budget = limits.Budget(self.path)
+        self.budget.take(limits.check_input(self.path) * limits.PARSE_BYTES["pomdp"], "reading the file")
+        self.sized = False
         try:
             text = self.path.read_text(encoding="utf-8", errors="replace")
         except OSError as e:
@@ -167,6 +172,7 @@ class _Reader:
             n = int(names[0])
             if n < 1:
                 raise self.err(ln, f"{what}: count must be positive")
+            limits.check_states(self.path, n, ln, f"{what}: ", unit=what)  # before any name is made
             return [f"{what[0]}{i}" for i in range(n)]  # s0.., a0.., o0.. as POMDPX names them
         if not names:
             raise self.err(ln, f"{what}: no names given")
@@ -181,6 +187,12 @@ class _Reader:
         for attr, what in (("states", "states"), ("actions", "actions"), ("obs", "observations")):
             if getattr(self, attr) is None:
                 raise self.err(ln, f"'{what}:' must come before the first T, O or R line")
+        if not self.sized:  # the sizes are known: what the dense tables need, before any is made
+            self.sized = True
+            S, A, O = len(self.states), len(self.actions), len(self.obs)
+            limits.check_states(self.path, S, ln)
+            self.budget.take(8 * (2 * A * S * O + 4 * A * S + 2 * S),
+                             f"{S:,} states x {A:,} actions x {O:,} observations", ln)
 
     def numbers(self, ln):
         vals = []
@@ -248,11 +260,11 @@ class _Reader:
             return
         vals = self.numbers(ln)
         if len(vals) == 1 and n != 1 and tok.isdigit():
-            self.start = np.eye(n)[int(tok)]
+            self.start = _one_hot(n, self.index_set(tok, self.states, l2, "state")[0])
             return
         if not vals:
             tok, l2 = self.next(ln)
-            self.start = np.eye(n)[self.index_set(tok, self.states, l2, "state")[0]]
+            self.start = _one_hot(n, self.index_set(tok, self.states, l2, "state")[0])
             return
         if len(vals) != n:
             raise self.err(ln, f"start: {len(vals)} probabilities, expected {n}")
@@ -300,14 +312,17 @@ class _Reader:
         rest = slots_names[given:]
         shape = [len(lists[s]) for s in rest]
         tok, l2 = self.peek()
+        cells = math.prod(len(st) for st in sets) * (len(self.states) if tok == "identity" else math.prod(shape))
+        self.budget.cells(cells, f"this {kind} statement", ln)  # before anything is expanded
         if tok in ("identity", "uniform"):
             self.i += 1
             if kind == "R" or (tok == "identity" and (kind != "T" or given != 1)):
                 raise self.err(ln, f"'{tok}' is not allowed in this {kind} statement")
-            if tok == "identity":
-                table = np.eye(len(self.states)).ravel()
-            else:
-                table = np.full(int(np.prod(shape)), 1.0 / shape[-1])
+            S = len(self.states)
+            if tok == "identity":  # only the diagonal: S cells per action, never S x S
+                cell = (sets[0][:, None] * (S * S) + (np.arange(S) * (S + 1))[None, :]).ravel()
+                return cell, np.ones(len(cell)), ln, "full"
+            table = np.full(1, 1.0 / shape[-1])  # uniform: one value for every cell
         else:
             vals = self.numbers(ln)
             need = int(np.prod(shape)) if shape else 1
@@ -325,7 +340,7 @@ class _Reader:
             cell = (cell[:, None] * size + st[None, :]).ravel()
             trailing = k >= len(slots_names) - n_rest
             pos = (pos[:, None] * (size if trailing else 1) + (st if trailing else 0 * st)[None, :]).ravel()
-        return cell, table[pos], ln, "full"
+        return cell, (table[pos] if len(table) > 1 else np.full(len(cell), table[0])), ln, "full"
 
     def build(self, t_cells, o_cells, r_cells) -> Model:
         S, A, O = len(self.states), len(self.actions), len(self.obs)
@@ -363,6 +378,7 @@ class _Reader:
         reward = self.rewards(r_cells, transitions, obs, S, A, O)
         if self.cost:
             reward = -reward
+        limits.check_value_bound(self.path, reward, self.discount, self.line_of(r_cells))
         start = self.start if self.start is not None else np.full(S, 1.0 / S)
         return Model(x_vars=(), y_vars=(Var("state", tuple(self.states)),),
                      action_vars=(Var("action", tuple(self.actions)),),
@@ -469,6 +485,12 @@ class _Reader:
                 p[sel[hit]] = probs[pos[hit]]
             return p
         return t_of
+
+
+def _one_hot(n: int, i: int) -> np.ndarray:
+    v = np.zeros(n)
+    v[i] = 1.0
+    return v
 
 
 def read(path) -> Model:

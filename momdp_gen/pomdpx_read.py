@@ -4,6 +4,7 @@ only), so large generated models read without dense blow-up."""
 from __future__ import annotations
 
 import bisect
+import math
 import warnings
 from dataclasses import dataclass
 from functools import cached_property
@@ -12,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from lxml import etree
 
+from . import limits
 from .errors import ParseError
 from .model import Model, Transition, Var
 
@@ -59,7 +61,8 @@ class _Rows:
     variables (mixed radix, last fastest) whose columns are derived on demand, plus
     the columns added so far, and each row's probability."""
 
-    def __init__(self, grid: list[tuple[str, int]]):
+    def __init__(self, grid: list[tuple[str, int]], budget=None):
+        self.budget = budget  # limits.Budget: expansions are refused before they are made
         self.sizes = {name: size for name, size in grid}
         self.names = [name for name, _ in grid]
         self.strides, stride = {}, 1
@@ -109,6 +112,8 @@ class _Rows:
             self.extra[name] = tv[cell]
             self.prob = self.prob * tp[cell]
         else:
+            if self.budget is not None:
+                self.budget.cells(int(cnt.sum()) * (2 + len(self.extra)), f"the joint rows through {name}", t.line)
             rows = np.repeat(np.arange(len(self.base)), cnt)
             cell = lo[rows] + np.arange(len(rows)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
             self.base = self.base[rows]
@@ -131,6 +136,8 @@ class _Reader:
         return ParseError(self.path, line, what)
 
     def read(self) -> Model:
+        self.budget = limits.Budget(self.path)
+        self.budget.take(limits.check_input(self.path) * limits.PARSE_BYTES["pomdpx"], "parsing the XML")
         try:
             raw = self.path.read_bytes()
         except OSError as e:
@@ -154,6 +161,7 @@ class _Reader:
         if not 0 <= discount < 1:
             raise self.err(disc.sourceline, f"discount {discount} must be in [0, 1) (APPL aborts on 1)")
         self.read_variables(root)
+        self.size_check(root)
         init = self.section(root, "InitialStateBelief", "CondProb", required=True)
         trans = self.section(root, "StateTransitionFunction", "CondProb", required=True)
         obsf = self.section(root, "ObsFunction", "CondProb", required=bool(self.obs))
@@ -204,6 +212,21 @@ class _Reader:
         if not self.actions:
             raise self.err(var.sourceline, "no ActionVar")
 
+    def size_check(self, root):
+        """What the declared variables need, before any table is read or made."""
+        n_s = n_a = n_o = 1
+        for v in self.states:
+            n_s *= v.size
+        for v in self.actions:
+            n_a *= v.size
+        for v in self.obs:
+            n_o *= v.size
+        line = root.find("Variable").sourceline
+        limits.check_states(self.path, n_s, line, "the state variables give ")
+        rows = n_a * n_s
+        self.budget.take(8 * (rows * (3 + len(self.states)) + 3 * rows + (2 * rows * n_o if self.obs else 0)),
+                         f"{n_s:,} states x {n_a:,} actions x {n_o:,} observations", line)
+
     def add_name(self, name, v, e):
         if name in self.vars:
             raise self.err(e.sourceline, f"variable name {name!r} declared twice")
@@ -225,6 +248,7 @@ class _Reader:
                 raise self.err(num.sourceline, f"NumValues {num.text!r} is not an integer") from None
             if n < 1:
                 raise self.err(num.sourceline, "NumValues must be positive")
+            limits.check_states(self.path, n, num.sourceline, "NumValues: ", unit="values")
             return tuple(f"{prefix}{i}" for i in range(n))
         raise self.err(e.sourceline, "a variable needs <ValueEnum> or <NumValues>")
 
@@ -291,7 +315,7 @@ class _Reader:
             if len(toks) != len(dims):
                 raise self.err(inst.sourceline, f"Instance has {len(toks)} tokens, expected {len(dims)} "
                                                 f"({' '.join(parents + ([] if is_func else [vname]))})")
-            base, free, dash = 0, [], []
+            base, free, dash, eff = 0, [], [], list(strides)  # eff: each free dim's step in the cell
             for i, (tok, d) in enumerate(zip(toks, dims)):
                 if tok == "*" or tok == "-":
                     free.append(i)
@@ -310,12 +334,13 @@ class _Reader:
                 if is_func or len(dash) != 2 or dash != [len(dims) - 2, len(dims) - 1] or sizes[-1] != sizes[-2]:
                     raise self.err(tab.sourceline, "'identity' needs exactly two '-', the last parent and "
                                                    "the Var, of equal sizes (as APPL does)")
-                n = sizes[-1]
-                table = np.tile(np.eye(n).ravel(), n_dash // (n * n)).tolist()
+                # only the diagonal: the last '-' follows the one before it, never n x n cells
+                free, dash, table = free[:-1], dash[:-1], [1.0]
+                eff[-2] = strides[-2] + strides[-1]
             elif text == ["uniform"]:
                 if is_func:
                     raise self.err(tab.sourceline, "'uniform' is not a reward value")
-                table = [1.0 / sizes[-1]] * (n_dash if toks[-1] == "-" else 1)
+                table = [1.0 / sizes[-1]]  # one value for every cell
             else:
                 try:
                     table = [float(t) for t in text]
@@ -323,15 +348,18 @@ class _Reader:
                     raise self.err(tab.sourceline, "a table entry is not a number") from None
                 if len(table) != n_dash and not (len(table) == 1 and not dash):
                     raise self.err(tab.sourceline, f"table has {len(table)} numbers, expected {n_dash}")
+            if len(table) == 1:
+                dash = []  # one value for all the cells
             starts.append(ncells)  # finite and non-negative values are checked at the end, at once
             entries.append(tab)
             count = 1
             for i in free:
                 count *= sizes[i]
+            self.budget.cells(count, f"this Entry of {vname}", ent.sourceline)  # before it is expanded
             if count <= 512:  # small products in plain Python: most entries are like this
                 cs, ps = [base], [0]
                 for i in free:
-                    st, n = strides[i], sizes[i]
+                    st, n = eff[i], sizes[i]
                     cs = [c + k * st for c in cs for k in range(n)]
                     ps = [q * n + k for q in ps for k in range(n)] if i in dash else [q for q in ps for _ in range(n)]
                 small_c.extend(cs)
@@ -344,7 +372,7 @@ class _Reader:
             pos = np.zeros(1, dtype=np.int64)
             for i in free:
                 r = np.arange(sizes[i], dtype=np.int64)
-                cell = (cell[:, None] + r[None, :] * strides[i]).ravel()
+                cell = (cell[:, None] + r[None, :] * eff[i]).ravel()
                 pos = (pos[:, None] * sizes[i] + r[None, :]).ravel() if i in dash else np.repeat(pos, sizes[i])
             cells.append(cell)
             vals.append(np.full(len(cell), table[0]) if len(table) == 1 else np.asarray(table)[pos])
@@ -369,7 +397,8 @@ class _Reader:
                       keys[keep], idx_v[keep], vals[keep], e.sourceline)
 
     def check_rows(self, t: _Table, what: str):
-        total = int(np.prod(t.sizes)) if t.sizes else 1
+        total = math.prod(t.sizes)
+        self.budget.take(24 * total, f"the rows of {t.var} over its parents ({total:,})", t.line)
         sums = np.bincount(t.keys, weights=t.vals, minlength=total)
         present = np.bincount(t.keys, minlength=total) > 0
         missing = np.flatnonzero(~present)
@@ -423,7 +452,7 @@ class _Reader:
                 raise self.err(v.line, f"no transition for {v.curr}")
 
         # joint rows: (a, prev state vars..., curr state vars so far...)
-        rows = _Rows([(v.prev, v.size) for v in self.actions + order])
+        rows = _Rows([(v.prev, v.size) for v in self.actions + order], self.budget)
         done = set()
         for v in order:
             t = by_var[("trans", v.curr)]
@@ -463,6 +492,7 @@ class _Reader:
         if self.obs:
             obs = self.observations(obsf, order, n_x, n_y, n_a)
         reward = self.reward(rewf, order, n_x, n_y, n_a)
+        limits.check_value_bound(self.path, reward, discount, rewf[-1].line if rewf else None)
 
         def mk(v):
             return Var(_stem(v.prev, v.curr), v.values, v.prev, v.curr)
@@ -497,7 +527,7 @@ class _Reader:
         for v in self.obs:
             if v.prev not in tables:
                 raise self.err(v.line, f"no observation function for {v.prev}")
-        rows = _Rows([(v.prev, v.size) for v in self.actions] + [(v.curr, v.size) for v in order])
+        rows = _Rows([(v.prev, v.size) for v in self.actions] + [(v.curr, v.size) for v in order], self.budget)
         for v in self.obs:
             rows.join(tables[v.prev], v.prev)
         n_o = int(np.prod([v.size for v in self.obs]))
@@ -521,7 +551,8 @@ class _Reader:
                 if pv.kind == "obs":
                     raise self.err(t.line, f"reward depends on the observation {p}: not supported")
             key = rows.key(t)
-            full = np.zeros(int(np.prod(t.sizes)) if t.sizes else 1)
+            self.budget.take(8 * math.prod(t.sizes), f"the reward {t.var} over its parents", t.line)
+            full = np.zeros(math.prod(t.sizes))
             full[t.keys] = t.vals
             total += full[key]
             seen.add(t.var)

@@ -562,4 +562,10 @@ def _undominated(vecs: np.ndarray) -> np.ndarray:
 
 def solve(model: Model, precision: float = 1e-3, timeout: float | None = None,
           progress=None, seed: int = 0) -> Result:
-    return Sarsop(model, precision, timeout, progress, seed).solve()
+    from .limits import check_value_bound
+    check_value_bound(model.meta.get("source", model.name), model.reward, model.discount)
+    res = Sarsop(model, precision, timeout, progress, seed).solve()
+    if not (math.isfinite(res.lower) and math.isfinite(res.upper) and np.isfinite(res.policy.vectors).all()):
+        from .errors import SolverError  # never written: a policy of inf or nan is no policy
+        raise SolverError(f"{model.name}: the solver's bounds are not finite ({res.lower}, {res.upper})")
+    return res

@@ -6,7 +6,6 @@ same `TableTask`, so the robot plans against exactly the human it is tested on.
 """
 from __future__ import annotations
 
-import os
 import tomllib
 from collections import Counter
 from dataclasses import dataclass
@@ -24,7 +23,7 @@ TERMINALS = ("goal1", "goal2", "done")
 # Observable x hidden states beyond which a model is refused before it is built: about
 # 1.3 kB each while generating (the 1.4M-state history=6 model takes 1.9 GB), and each
 # step of history multiplies them by about four. MOMDP_MAX_STATES raises it.
-MAX_STATES = 5_000_000
+from .limits import MAX_STATES  # noqa: E402  (the same cap applies to model files)
 ACTIONS_BY_VARIANT = {
     "baseline": ("rotate_cw", "rotate_ccw"),
     "compliance": ("rotate_cw", "rotate_ccw", "say_cw", "say_ccw"),
@@ -227,14 +226,9 @@ def _joint(mats: list[np.ndarray], a: int) -> np.ndarray:
 
 
 def max_states() -> int:
-    """The size cap: MAX_STATES, or the MOMDP_MAX_STATES environment variable."""
-    text = os.environ.get("MOMDP_MAX_STATES")
-    if text is None:
-        return MAX_STATES
-    try:
-        return int(text)
-    except ValueError:
-        raise ConfigError(f"MOMDP_MAX_STATES: {text!r} is not a whole number of states") from None
+    """The size cap: MAX_STATES, or the MOMDP_MAX_STATES environment variable (limits.py)."""
+    from .limits import max_states as cap
+    return cap()
 
 
 def build_model(cfg: dict) -> Model:
