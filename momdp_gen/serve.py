@@ -81,8 +81,8 @@ def parse(line: bytes | str) -> dict:
 def terminal_states(model) -> set[int]:
     """Observable states where the episode is over: the table task's goals and `done`;
     in other models an x that every action keeps, whatever y (an absorbing exit)."""
-    if model.meta.get("kind") == "table":
-        return {i for i, n in enumerate(model.x_names) if n in ("goal1", "goal2", "done")}
+    if model.task is not None:
+        return {x for x in range(model.n_x) if model.task.is_terminal(x)}
     if not model.x_vars:
         return set()
     stay = None
