@@ -24,12 +24,15 @@ def load_model(path, overrides=(), variant=None) -> Model:
         raise MomdpError(f"{path}: --set and --variant apply to configurations, not to model files")
     from .limits import check_input
     check_input(p)  # a regular file within the size cap: never a device or a fifo
+    from .progress import working
     if p.suffix == ".pomdp":
         from . import pomdp_read
-        return pomdp_read.read(p)
+        with working(f"reading {path}"):
+            return pomdp_read.read(p)
     if p.suffix == ".pomdpx" or _head(p, 5) == b"<?xml":
         from . import pomdpx_read
-        return pomdpx_read.read(p)
+        with working(f"reading {path}"):
+            return pomdpx_read.read(p)
     raise MomdpError(f"{path}: unknown model format (expected .pomdpx, .pomdp or .toml)")
 
 
