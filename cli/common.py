@@ -16,6 +16,8 @@ class Commands(click.Group):
 
     def main(self, args=None, prog_name=None, **extra):
         extra.pop("standalone_mode", None)
+        from momdp_gen.signals import terminate_as_interrupt
+        terminate_as_interrupt()  # SIGTERM (timeout, schedulers, service managers) acts as Ctrl-C
         try:
             return super().main(args, prog_name, standalone_mode=False, **extra)
         except click.ClickException as err:

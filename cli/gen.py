@@ -102,7 +102,7 @@ def validate(path):
 @click.option("--solver", type=click.Choice(["auto", "native", "appl"]), default="auto", show_default=True)
 @click.option("--pomdpsol", type=click.Path(), help="Path of APPL's pomdpsol.")
 @click.option("--precision", type=float, default=1e-3, show_default=True)
-@click.option("--timeout", type=float, help="Seconds of solver time.")
+@click.option("--timeout", type=float, help="CPU seconds for the solver, its set-up included.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--quiet", is_flag=True, help="No progress display.")
 @click.option("-o", "--output", required=True, type=click.Path())
@@ -149,6 +149,7 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
     from momdp_gen import sarsop
     say("solver: native SARSOP (momdp-gen)")
     m = io.load_model(model, overrides, variant)
+    say(f"set-up: {m.n_states:,} states, {m.n_a} actions (Ctrl-C or SIGTERM from here on still writes a policy)")
     table = appl.ApplRun()  # the native solver prints APPL's table; it is read back the same way
     res = sarsop.solve(m, precision, timeout, progress=lambda line: show(appl.parse_line(table, line)), seed=seed)
     if live:

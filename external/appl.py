@@ -53,6 +53,7 @@ class ApplRun:
     rows: list[Row] = field(default_factory=list)
     reason: str | None = None
     interrupted: bool = False
+    timed_out: bool = False  # interrupted by the --timeout watchdog
     load_seconds: float | None = None
     lines: list[str] = field(default_factory=list)
 
@@ -113,6 +114,76 @@ def error_message(code: int, out: str, err: str, model: str) -> str:
     return f"{model}: pomdpsol failed with exit code {code}: {detail}"
 
 
+GRACE = 5.0  # seconds pomdpsol gets to write its policy after SIGINT before it is killed
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with(parent: int):
+    """A preexec_fn: the child gets SIGKILL when momdp-gen dies, even by SIGKILL (Linux
+    prctl(PR_SET_PDEATHSIG)); if the parent is already gone, it exits at once."""
+    import ctypes
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        prctl = libc.prctl
+    except (OSError, AttributeError):  # not Linux: SIGINT/SIGTERM are still forwarded
+        return None
+
+    def preexec():
+        prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        if os.getppid() != parent:
+            os._exit(1)
+    return preexec
+
+
+def _run(cmd, cwd, errfile, run: ApplRun, on_row, binary, timeout) -> int:
+    """Run pomdpsol so that it never outlives momdp-gen: Ctrl-C and SIGTERM (as
+    KeyboardInterrupt, see momdp_gen.signals) are forwarded as SIGINT, on which APPL
+    writes its policy, with GRACE seconds to do so; a second one, any error here, or
+    the death of momdp-gen (parent-death signal) kills it. With a timeout, a watchdog
+    interrupts it at timeout + 1 s of wall time, so that loading, which APPL's own
+    timeout does not bound, is covered too."""
+    import threading
+    try:
+        proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=errfile, text=True,
+                                errors="replace", start_new_session=True, preexec_fn=_die_with(os.getpid()))
+    except OSError as e:
+        raise SolverError(f"cannot run {binary}: {e.strerror}") from None
+    timers = []
+
+    def interrupt(by_timeout=False):
+        if proc.poll() is None:
+            run.timed_out = by_timeout
+            proc.send_signal(signal.SIGINT)
+            run.interrupted = True
+            kill = threading.Timer(GRACE, proc.kill)
+            kill.daemon = True
+            kill.start()
+            timers.append(kill)
+    try:
+        if timeout is not None:
+            watchdog = threading.Timer(float(timeout) + 1.0, interrupt, kwargs={"by_timeout": True})
+            watchdog.daemon = True
+            watchdog.start()
+            timers.append(watchdog)
+        try:
+            for line in proc.stdout:
+                row = parse_line(run, line.rstrip("\n"))
+                if row is not None and on_row is not None:
+                    on_row(row)
+        except KeyboardInterrupt:
+            interrupt()  # APPL writes its policy on SIGINT; a second Ctrl-C ends up in `finally`
+            for line in proc.stdout:
+                parse_line(run, line.rstrip("\n"))
+            run.interrupted = True
+        return proc.wait()
+    finally:
+        for t in timers:
+            t.cancel()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 def solve(binary: str, model_path, out_path, precision=None, timeout=None, memory=None,
           extra=(), on_row=None) -> ApplRun:
     """Run pomdpsol on model_path; the policy lands at out_path only if one was written."""
@@ -129,25 +200,17 @@ def solve(binary: str, model_path, out_path, precision=None, timeout=None, memor
             cmd += ["--memory", repr(float(memory))]
         cmd += list(extra)
         run = ApplRun()
-        try:
-            proc = subprocess.Popen(cmd, cwd=tmp, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                    text=True, errors="replace", start_new_session=True)
-        except OSError as e:
-            raise SolverError(f"cannot run {binary}: {e.strerror}") from None
-        try:
-            for line in proc.stdout:
-                row = parse_line(run, line.rstrip("\n"))
-                if row is not None and on_row is not None:
-                    on_row(row)
-            err = proc.stderr.read()
-            code = proc.wait()
-        except KeyboardInterrupt:
-            proc.send_signal(signal.SIGINT)  # APPL writes its policy on SIGINT
-            for line in proc.stdout:
-                parse_line(run, line.rstrip("\n"))
-            err = proc.stderr.read()
-            code = proc.wait()
-            run.interrupted = True
+        with open(Path(tmp) / "stderr.txt", "w+", errors="replace") as errfile:
+            code = _run(cmd, tmp, errfile, run, on_row, binary, timeout)
+            errfile.seek(0)
+            err = errfile.read()
+        if run.timed_out and not policy.exists():
+            raise SolverError(f"{model_path}: --timeout {timeout:g} reached before pomdpsol had a policy "
+                              "(still loading or setting up); no policy was written")
+        if run.timed_out:
+            run.reason = "Preset timeout reached (loading included)"
+        if run.interrupted and not policy.exists():
+            raise KeyboardInterrupt  # stopped before pomdpsol had a policy: nothing to write
         if code != 0:
             raise SolverError(error_message(code, "\n".join(run.lines), err, str(model_path)))
         if not policy.exists():

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import random
-import signal
 import time
 from dataclasses import dataclass, field
 
@@ -26,6 +25,7 @@ import numpy as np
 from .belief import Branch, Dynamics, roots
 from .model import Model
 from .policy import Policy
+from .signals import StopRequest, stop_requests
 
 __all__ = ["Branch", "Dynamics", "Result", "Sarsop", "solve"]  # Branch, Dynamics: from .belief, as before
 
@@ -104,6 +104,16 @@ class Sarsop:
         self.trials = 0
         self.nodes: dict[tuple, Node] = {}
         self.nodes_at: dict[int, list[Node]] = {}
+        self.stop = StopRequest()  # set by SIGINT / SIGTERM while solve() runs
+        self.t0 = time.process_time()
+
+    def halted(self) -> str | None:
+        """Why to stop now, if at all: a signal, or the timeout (which covers set-up)."""
+        if self.stop:
+            return f"interrupted ({self.stop.name})"
+        if self.timeout is not None and time.process_time() - self.t0 >= self.timeout:
+            return "Preset timeout reached"
+        return None
 
     # --- bounds initialisation ------------------------------------------------
     def _init_bounds(self):
@@ -120,27 +130,31 @@ class Sarsop:
         iters = max(1, min(iters, 5000))
         # lower: each action forever, iterated up from min R / (1 - g)
         low = np.repeat((r.min(axis=1) / (1 - g))[:, None], r.shape[1], axis=1)
-        for _ in range(iters):
+        for _ in range(iters):  # a signal or the timeout stops it: every iterate is a lower bound
             new = np.stack([r[a] + g * (mats[a] @ low[a]) for a in range(n_a)])
             done = np.max(np.abs(new - low)) < tol
             low = new
-            if done:
+            if done or self.halted():
                 break
         low = low.reshape(n_a, n_x, n_y)
         self.alphas, self.alpha_act = [], []
+        prune = True
         for x in range(n_x):
-            keep = _undominated(low[:, x])
+            if prune and x % 1000 == 999 and self.halted():
+                prune = False  # stopping: the remaining vectors are kept unpruned (still a bound)
+            keep = _undominated(low[:, x]) if prune else np.ones(n_a, dtype=bool)
             self.alphas.append(low[keep, x])
             self.alpha_act.append(np.flatnonzero(keep))
         # upper: the fully observable MDP, iterated down from max R / (1 - g), then FIB
         v = np.full(r.shape[1], r.max() / (1 - g))
-        for _ in range(iters):
+        for _ in range(iters):  # every iterate is an upper bound
             new = np.max([r[a] + g * (mats[a] @ v) for a in range(n_a)], axis=0)
             done = np.max(np.abs(new - v)) < tol
             v = new
-            if done:
+            if done or self.halted():
                 break
-        self.corner = self._fib(v, r, mats, iters, tol).reshape(n_x, n_y).copy()
+        fib = v if self.halted() else self._fib(v, r, mats, iters, tol)
+        self.corner = fib.reshape(n_x, n_y).copy()
         self.u_ver = [0] * n_x  # bumped when a corner value changes
         self.l_ver = [0] * n_x  # bumped when vectors are pruned
         self.pts = [np.zeros((0, n_y)) for _ in range(n_x)]
@@ -177,7 +191,7 @@ class Sarsop:
             new = np.minimum(new, q)
             done = np.max(np.abs(new - q)) < tol
             q = new
-            if done:
+            if done or self.halted():
                 break
         return q.max(axis=0)
 
@@ -417,28 +431,15 @@ class Sarsop:
         self.trials += 1
 
     def solve(self) -> Result:
-        """Ctrl-C (SIGINT) ends the solve after the trial under way, as APPL does, and the
-        policy so far is still returned; a second Ctrl-C aborts. Deferring the signal
-        keeps it from landing half-way through an update of the bounds."""
-        interrupted = []
-
-        def on_sigint(signum, frame):
-            if interrupted:
-                raise KeyboardInterrupt
-            interrupted.append(signum)
-        try:
-            previous = signal.signal(signal.SIGINT, on_sigint)
-        except ValueError:  # not the main thread: Ctrl-C belongs to the caller
-            previous = None
-        try:
+        """SIGINT or SIGTERM ends the solve after the trial under way (during set-up, at
+        the next iteration of the bounds), as APPL does on Ctrl-C, and the policy so far
+        is still returned; a second signal aborts (signals.py)."""
+        with stop_requests() as self.stop:
             with np.errstate(invalid="ignore"):  # 0 * inf in the sawtooth: skipped by fmin
-                return self._solve(interrupted)
-        finally:
-            if previous is not None:
-                signal.signal(signal.SIGINT, previous)
+                return self._solve()
 
-    def _solve(self, interrupted: list) -> Result:
-        t0 = time.process_time()
+    def _solve(self) -> Result:
+        self.t0 = t0 = time.process_time()
         self._init_bounds()
         self.roots = [(p, self.node(x, b)) for p, x, b in roots(self.m)]
         say = self.progress or (lambda s: None)
@@ -448,11 +449,9 @@ class Sarsop:
         last_row = 0
         reason = "target precision reached"
         while ub - lb > self.eps:
-            if interrupted:
-                reason = "interrupted (SIGINT)"
-                break
-            if self.timeout is not None and time.process_time() - t0 >= self.timeout:
-                reason = "Preset timeout reached"
+            halt = self.halted()
+            if halt:
+                reason = halt
                 break
             self.trial()
             if self.trials % 20 == 0:
