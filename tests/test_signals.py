@@ -89,8 +89,8 @@ def test_sigterm_during_the_solve_finishes_the_trial():
     m = pomdpx_read.read(ROOT / "policies" / "full.pomdpx")
     sent = []
 
-    def progress(line):  # at the first progress row after some trials, as a scheduler's SIGTERM
-        if line.strip()[:1].isdigit() and line.split()[1] != "0" and not sent:
+    def progress(rec):  # at the first progress record after some trials, as a scheduler's SIGTERM
+        if rec.trials > 0 and not sent:
             sent.append(1)
             os.kill(os.getpid(), signal.SIGTERM)
     r = sarsop.solve(m, 1e-15, progress=progress)
