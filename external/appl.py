@@ -19,6 +19,7 @@ from pathlib import Path
 
 from momdp_gen.atomic import install
 from momdp_gen.errors import SolverError
+from momdp_gen.io import peek_discount
 
 ENV = "MOMDP_POMDPSOL"
 ROW = re.compile(r"^\s*([\d.eE+-]+)\s+(\d+)\s+(\d+)\s+(\S+)\s+(\S+)\s+(\S+)\s+(\d+)\s+(\d+)\s*$")
@@ -185,10 +186,16 @@ def _run(cmd, cwd, errfile, run: ApplRun, on_row, binary, timeout) -> int:
 
 
 def solve(binary: str, model_path, out_path, precision=None, timeout=None, memory=None,
-          extra=(), on_row=None) -> ApplRun:
-    """Run pomdpsol on model_path; the policy lands at out_path only if one was written."""
+          extra=(), on_row=None, label=None) -> ApplRun:
+    """Run pomdpsol on model_path; the policy lands at out_path only if one was written.
+    `label` names the model in messages (the user's file, when model_path is a copy)."""
     model_path = Path(model_path).resolve()
+    label = label or str(model_path)
     out_path = Path(out_path)
+    discount = peek_discount(model_path)
+    if discount is not None and not discount < 1:  # pomdpsol aborts on an assertion
+        raise SolverError(f"{label}: discount {discount:g}: APPL's pomdpsol needs a discount below 1 "
+                          "(a discount of 1 is a finite-horizon problem, which pomdp-solve solves with -horizon N)")
     with tempfile.TemporaryDirectory(prefix="momdp-appl-") as tmp:
         policy = Path(tmp) / "out.policy"
         cmd = [binary, str(model_path), "-o", str(policy)]
@@ -212,11 +219,11 @@ def solve(binary: str, model_path, out_path, precision=None, timeout=None, memor
         if run.interrupted and not policy.exists():
             raise KeyboardInterrupt  # stopped before pomdpsol had a policy: nothing to write
         if code != 0:
-            raise SolverError(error_message(code, "\n".join(run.lines), err, str(model_path)))
+            raise SolverError(error_message(code, "\n".join(run.lines), err, label))
         if not policy.exists():
-            raise SolverError(f"{model_path}: pomdpsol exited 0 but wrote no policy")
+            raise SolverError(f"{label}: pomdpsol exited 0 but wrote no policy")
         if run.rows and not all(math.isfinite(v) for v in (run.lower, run.upper)):
-            raise SolverError(f"{model_path}: pomdpsol's bounds are not finite ({run.lower}, {run.upper}): "
+            raise SolverError(f"{label}: pomdpsol's bounds are not finite ({run.lower}, {run.upper}): "
                               "the rewards overflow; no policy was written")
         install(policy, out_path)
     return run

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import re
 import warnings
 from dataclasses import dataclass
 from functools import cached_property
@@ -14,10 +15,11 @@ import numpy as np
 from lxml import etree
 
 from . import limits
+from . import sums as sums_
 from .errors import ParseError
 from .model import Factors, Model, Transition, Var
 
-TOL = 1e-6
+BOM = b"\xef\xbb\xbf"
 FACTOR_CELLS = 5e6  # largest dense P(v' | a[, x], v) kept for the writer
 
 
@@ -142,9 +144,7 @@ class _Reader:
             raw = self.path.read_bytes()
         except OSError as e:
             raise ParseError(self.path, None, f"cannot read: {e.strerror}") from None
-        if not raw.lstrip(b"\xef\xbb\xbf").startswith(b"<?xml"):
-            raise self.err(1, "the first line must be the XML declaration '<?xml ...?>' "
-                              "(APPL reads anything else as a Cassandra .pomdp file)")
+        raw = self.appl_caveats(raw)
         try:
             root = etree.fromstring(raw, etree.XMLParser(huge_tree=True, remove_comments=True))
         except etree.XMLSyntaxError as e:
@@ -158,8 +158,9 @@ class _Reader:
             discount = float(disc.text)
         except (TypeError, ValueError):
             raise self.err(disc.sourceline, f"discount {disc.text!r} is not a number") from None
-        if not 0 <= discount < 1:
-            raise self.err(disc.sourceline, f"discount {discount} must be in [0, 1) (APPL aborts on 1)")
+        if not 0 <= discount <= 1:
+            raise self.err(disc.sourceline, f"discount {discount:g} must be in [0, 1] (1 is a finite-horizon "
+                                            "problem; SARSOP, APPL's and ours, needs less than 1)")
         self.read_variables(root)
         self.size_check(root)
         init = self.section(root, "InitialStateBelief", "CondProb", required=True)
@@ -167,6 +168,25 @@ class _Reader:
         obsf = self.section(root, "ObsFunction", "CondProb", required=bool(self.obs))
         rewf = self.section(root, "RewardFunction", "Func", required=False)
         return self.build(root, discount, init, trans, obsf, rewf)
+
+    def appl_caveats(self, raw: bytes) -> bytes:
+        """A byte-order mark, or no XML declaration at the very start, is fine here but
+        not in APPL, which reads such a file as a Cassandra .pomdp: say so, and hand
+        lxml the document with the line numbers kept."""
+        if raw.startswith(BOM):
+            raw = raw[len(BOM):]
+            warnings.warn(PomdpxWarning(
+                f"{self.path}:1: a UTF-8 byte-order mark: APPL's pomdpsol would not read this file as "
+                "POMDPX (`momdp-gen convert` writes one it reads)"), stacklevel=3)
+        if not raw.startswith(b"<?xml"):
+            decl = re.search(rb"<\?xml[^>]*\?>", raw[:4096])
+            if decl and not raw[:decl.start()].strip():  # blanks first: blank the declaration out
+                raw = raw[:decl.start()] + b" " * (decl.end() - decl.start()) + raw[decl.end():]
+            warnings.warn(PomdpxWarning(
+                f"{self.path}:1: the first line is not the XML declaration '<?xml ...?>': APPL's pomdpsol "
+                "would read this file as a Cassandra .pomdp (`momdp-gen convert` writes one it reads)"),
+                stacklevel=3)
+        return raw
 
     # --- variables ------------------------------------------------------------
     def read_variables(self, root):
@@ -405,11 +425,15 @@ class _Reader:
         if len(missing):
             raise self.err(t.line, f"{what} of {t.var}: missing entries for parents "
                                    f"({self.describe(t, int(missing[0]))})")
-        bad = np.flatnonzero(np.abs(sums - 1.0) > TOL)
-        if len(bad):
-            k = int(bad[0])
-            raise self.err(t.line, f"{what} of {t.var}: row ({self.describe(t, k)}) sums to "
-                                   f"{sums[k]:.9g}, not 1")
+        if what == "initial belief":  # APPL refuses an initial belief further off
+            tol, note = sums_.POMDPX_INITIAL, ""
+        else:
+            tol = sums_.POMDPX_ROWS
+            dev = np.abs(sums - 1.0)
+            note = (" (APPL warns about rows off by more than 1e-6 and solves them as written)"
+                    if np.any((dev > 1e-6) & (dev <= tol)) else "")
+        sums_.check(self.path, sums, tol, lambda k: t.line, lambda k: f"row ({self.describe(t, k)})",
+                    f"{what} of {t.var}", note)
 
     def describe(self, t: _Table, key: int) -> str:
         parts = []
@@ -491,7 +515,7 @@ class _Reader:
         obs = None
         if self.obs:
             obs = self.observations(obsf, order, n_x, n_y, n_a)
-        reward = self.reward(rewf, order, n_x, n_y, n_a)
+        reward = self.reward(rewf, order, n_x, n_y, n_a, transitions)
         limits.check_value_bound(self.path, reward, discount, rewf[-1].line if rewf else None)
 
         def mk(v):
@@ -534,7 +558,10 @@ class _Reader:
         np.add.at(out, (rows.base, o), rows.prob)
         return out.reshape(n_a, n_x, n_y, n_o)
 
-    def reward(self, rewf, order, n_x, n_y, n_a):
+    def reward(self, rewf, order, n_x, n_y, n_a, transitions):
+        """R(a, x, y), summed over the reward variables. A table with current-slice parents,
+        R(s, a, s'), is taken in expectation over the next state, as APPL does:
+        R(a, x, y) = sum over (x', y') of T(x', y' | x, y, a) R(s, a, s')."""
         rows = _Rows([(v.prev, v.size) for v in self.actions + order])
         total = np.zeros(n_a * n_x * n_y)
         seen = set()
@@ -543,21 +570,41 @@ class _Reader:
             if v.kind != "reward":
                 raise self.err(t.line, f"RewardFunction is over {t.var}, which is not a RewardVar")
             for p in t.parents:
-                pv = self.vars[p]
-                if pv.kind == "state" and p == pv.curr:
-                    raise self.err(t.line, f"reward depends on {p} of the current slice: not supported")
-                if pv.kind == "obs":
-                    raise self.err(t.line, f"reward depends on the observation {p}: not supported")
-            key = rows.key(t)
+                if self.vars[p].kind == "obs":
+                    raise self.err(t.line, f"reward depends on the observation {p}: not supported "
+                                           "(APPL rejects it too)")
             self.budget.take(8 * math.prod(t.sizes), f"the reward {t.var} over its parents", t.line)
             full = np.zeros(math.prod(t.sizes))
             full[t.keys] = t.vals
-            total += full[key]
+            if any(self.vars[p].kind == "state" and p == self.vars[p].curr for p in t.parents):
+                total += self.expected_reward(t, full, order, n_x, n_y, n_a, transitions)
+            else:
+                total += full[rows.key(t)]
             seen.add(t.var)
         for v in self.rewards:
             if v.prev not in seen:
                 raise self.err(v.line, f"no reward function for {v.prev}")
         return total.reshape(n_a, n_x, n_y)
+
+    def expected_reward(self, t, full, order, n_x, n_y, n_a, transitions):
+        """sum over the successors of T * R(parents) for a table with current-slice parents."""
+        out = np.zeros(n_a * n_x * n_y)
+        xs, ys = [v for v in order if v.observed], [v for v in order if not v.observed]
+        for a, tr in enumerate(transitions):
+            cols = {}
+            rest = a
+            for v in reversed(self.actions):
+                rest, cols[v.prev] = divmod(rest, v.size)
+            for slice_, (xi, yi) in (("prev", (tr.x, tr.y)), ("curr", (tr.x2, tr.y2))):
+                for group, idx in ((xs, xi), (ys, yi)):
+                    rest = idx
+                    for v in reversed(group):
+                        rest, cols[getattr(v, slice_)] = np.divmod(rest, v.size)
+            key = np.zeros(len(tr.p), dtype=np.int64)
+            for p, size in zip(t.parents, t.sizes):
+                key = key * size + cols[p]
+            np.add.at(out, (a * n_x + tr.x) * n_y + tr.y, tr.p * full[key])
+        return out
 
     def restore_task(self, root, model):
         """A file momdp-gen generated names its task (the configuration in its Description):

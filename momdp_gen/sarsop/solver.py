@@ -58,6 +58,7 @@ class Sarsop:
 
     def __init__(self, model: Model, precision: float = 1e-3, timeout: float | None = None,
                  progress=None, seed: int = 0, max_depth: int = 500, params: Params | None = None):
+        model.check_solvable("the embedded SARSOP solver")
         self.m = model
         self.params = params or Params(precision=precision, timeout=timeout, seed=seed, max_depth=max_depth)
         self.progress = progress
