@@ -101,7 +101,8 @@ def check_value_bound(where, reward, discount: float, line=None) -> None:
     and value they print or write then stays finite."""
     import numpy as np
     rmax = float(np.max(np.abs(reward))) if np.size(reward) else 0.0
-    bound = rmax / (1.0 - discount) if discount < 1 else float("inf")
+    # discount 1 (a finite horizon, pomdp-solve's) is readable: only the rewards themselves count
+    bound = rmax / (1.0 - discount) if discount < 1 else rmax
     if not (bound * 16 < float("inf")):
         by = f"{bound:.3g}" if bound < float("inf") else "more than 1.8e308"
         raise ParseError(where, line, f"rewards up to {rmax:.3g} with discount {discount:g} bound the value by "

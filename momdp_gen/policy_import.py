@@ -322,9 +322,9 @@ def fill_for_appl(model, vectors, mask):
 
 def load(path, model) -> Imported:
     """Read any of the four formats for this model; errors name the file and line."""
+    from .limits import check_input
     path = Path(path)
-    if not path.is_file():
-        raise ParseError(path, None, "no such file" if not path.exists() else "not a file")
+    check_input(path)  # a regular file within the size cap: never a device, a fifo or a folder
     kind = detect(path)
     if kind == "appl":
         p = pol.read(path)

@@ -375,7 +375,7 @@ class _Reader:
         reward = self.rewards(r_cells, transitions, obs, S, A, O)
         if self.cost:
             reward = -reward
-        limits.check_value_bound(self.path, reward, self.discount, self.line_of(r_cells))
+        limits.check_value_bound(self.path, reward, self.discount, (int(np.max(r_cells[-1][2])) if r_cells else None))
         start = self.start if self.start is not None else np.full(S, 1.0 / S)
         return Model(x_vars=(), y_vars=(Var("state", tuple(self.states)),),
                      action_vars=(Var("action", tuple(self.actions)),),
