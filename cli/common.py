@@ -18,6 +18,11 @@ class Commands(click.Group):
         extra.pop("standalone_mode", None)
         from momdp_gen.signals import terminate_as_interrupt
         terminate_as_interrupt()  # SIGTERM (timeout, schedulers, service managers) acts as Ctrl-C
+        if not (sys.argv[1:] if args is None else list(args)):  # a bare command: its help, exit 0
+            from click.utils import _detect_program_name  # the name click itself would show
+            with self.make_context(prog_name or _detect_program_name(), ["--help"], resilient_parsing=True) as ctx:
+                click.echo(self.get_help(ctx))
+            sys.exit(0)
         try:
             return super().main(args, prog_name, standalone_mode=False, **extra)
         except click.ClickException as err:

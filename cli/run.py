@@ -22,6 +22,24 @@ def _load(model_path, policy_path):
     return m, policy_import.load(policy_path, m).policy
 
 
+def _ask_move(modes) -> str:
+    """A move at the terminal: a mode or quit, in any case and with spaces around; the end
+    of input (Ctrl-D, a closed pipe) is quit, as in any shell."""
+    choices = [*modes, "quit"]
+    while True:
+        try:
+            text = input(f"your move ({', '.join(choices)}): ")
+        except EOFError:
+            click.echo("")
+            return "quit"
+        move = text.strip().lower()
+        if move in choices:
+            return move
+        if move in ("q", "exit"):
+            return "quit"
+        click.echo(f"{text.strip()!r} is not a move: type {', '.join(choices)}", err=True)
+
+
 def _hidden(text: str) -> dict:
     out = {}
     for part in filter(None, (text or "").split(",")):
@@ -116,8 +134,9 @@ def interactive(model, policy):
         a = ex.act()
         name = task.actions[a]
         click.echo(f"{task.state_label(ex.x)}.")
-        move = click.prompt("your move", type=click.Choice([*task.modes, "quit"]))
+        move = _ask_move(task.modes)
         if move == "quit":
+            click.echo("quit.")
             return
         x2 = task.next_x(ex.x, a, task.modes.index(move))
         if name in task.verbal:
@@ -174,8 +193,9 @@ def study(models, policies, episodes, population, seed, png):
 
 @main.command()
 @click.option("--users", type=click.IntRange(min=1), default=300, show_default=True)
-@click.option("--population", default="paper", show_default=True,
-              help="`paper` or a TOML with prior_alpha, prior_compliance, t_alpha (and levels).")
+@click.option("--population", default="prior", show_default=True,
+              help="`prior` (the paper preset's priors, as `study` takes the model's) or a TOML with "
+                   "prior_alpha, prior_compliance, t_alpha (and levels).")
 @click.option("--steps", type=click.IntRange(min=1), default=200, show_default=True, help="Steps per round.")
 @click.option("--conditions", default="action,verbal,state", show_default=True)
 @click.option("--task", "task_file", type=click.Path(),
@@ -193,7 +213,7 @@ def collect(users, population, steps, conditions, task_file, state_commands, see
     from momdp_gen.taskfile import resolve
     # the population is a configuration: its priors, t_alpha and t_compliance, checked as
     # for `full`, after the task's configuration
-    files = ([task_file] if task_file else []) + ([] if population == "paper" else [population])
+    files = ([task_file] if task_file else []) + ([] if population == "prior" else [population])
     outputs.check([output], files)
     cfg = build_config("paper", files, variant="full")
     spec = resolve(cfg)

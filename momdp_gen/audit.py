@@ -61,6 +61,9 @@ def audit(model, policy, max_depth: int = 60, other=None) -> dict:
         with working("audit: the controller's value"):
             fsc = gr.controller(model, policy, g, dyn)
         report["controller_nodes"] = fsc["nodes"]
+        # the controller is closed: besides the vectors used at reachable nodes it has those its
+        # successors reach outside the graph (past the depth limit, at impossible branches)
+        report["controller_nodes_beyond_graph"] = fsc["nodes"] - len(used)
         report["controller_value"] = fsc["value"]
     if model.task is not None:
         report["human_types"] = human_types(model, g, max_depth)
@@ -124,8 +127,10 @@ def _value(v) -> str:
 def _controller_line(report) -> str:
     c = report.get("controller")
     if c is None:
-        return (f"finite-state controller: {report['controller_nodes']} nodes (one per vector used), "
-                f"value by policy evaluation {_value(report['controller_value'])}")
+        return (f"finite-state controller: {report['controller_nodes']} nodes, one per vector: "
+                f"{report['controller_nodes'] - report['controller_nodes_beyond_graph']} used by reachable "
+                f"nodes and {report['controller_nodes_beyond_graph']} that their successors reach beyond the "
+                f"graph; value by policy evaluation {_value(report['controller_value'])}")
     line = (f"finite-state controller (the policy file's own): {c['controller_nodes']} nodes, "
             f"{c['reachable_nodes']} reachable from node {c['start_node']}; value by policy evaluation "
             f"{_value(c['controller_value'])}, its vectors' bound {c['value_bound']:.6g} "

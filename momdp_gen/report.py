@@ -131,7 +131,8 @@ def _audit(model, report) -> str:
             ("nodes cut by the depth limit (not judged)", report["truncated_nodes"])]))
     parts.append("<h3>The controller</h3>")
     parts.append(_rows(("what", "value"), [
-        ("finite-state controller nodes (one per vector used)", report["controller_nodes"]),
+        ("finite-state controller nodes (one per vector: those used by reachable nodes and those "
+         "their successors reach beyond the graph)", report["controller_nodes"]),
         ("its value by policy evaluation", f"{report['controller_value']:.6g}"),
         ("the policy's bound at the initial belief", f"{report['value_bound']:.6g}")]))
     return "\n".join(parts)
