@@ -1,0 +1,76 @@
+"""The smaller promises of the command line: bare commands print their help, interactive
+play is forgiving, one population keyword, --levels checked as the configuration is,
+audit's counts agree, and the README lists every option of every command."""
+import re
+from pathlib import Path
+
+import click
+import pytest
+from click.testing import CliRunner
+
+from cli.gen import main as gen
+from cli.run import main as run
+
+ROOT = Path(__file__).resolve().parents[1]
+POL = ROOT / "policies"
+
+
+@pytest.mark.parametrize("cli", [gen, run])
+def test_bare_commands_print_help_and_exit_0(cli):
+    r = CliRunner().invoke(cli, [])
+    assert r.exit_code == 0 and r.stdout.startswith("Usage:") and "Commands:" in r.stdout and r.stderr == ""
+
+
+def test_interactive_takes_spaced_any_case_moves_and_eof_quits():
+    r = CliRunner().invoke(run, ["interactive", str(POL / "compliance.pomdpx"), str(POL / "compliance.policy")],
+                           input=" CCW \nCw\nsideways\n")
+    assert r.exit_code == 0, r.output
+    assert r.stdout.count("robot:") == 2 and "'sideways' is not a move" in r.stderr
+    assert r.stdout.rstrip().endswith("quit.")
+
+
+def test_one_population_keyword(tmp_path):
+    r = CliRunner().invoke(run, ["collect", "--users", "3", "--steps", "5", "--population", "prior",
+                                 "-o", str(tmp_path / "logs.csv")])
+    assert r.exit_code == 0, r.output
+    for cmd in ("collect", "study"):
+        out = " ".join(CliRunner().invoke(run, [cmd, "--help"]).stdout.split())
+        assert "--population TEXT `prior`" in out and "[default: prior]" in out, out
+
+
+@pytest.mark.parametrize("levels, message", [("0,2", "expected a list of numbers in [0, 1]"),
+                                             ("0.5,0.25", "must be strictly increasing"),
+                                             ("0,nan", "expected a list of numbers in [0, 1]")])
+def test_learn_levels_are_checked_as_the_configuration_checks_them(tmp_path, levels, message):
+    logs = tmp_path / "logs.csv"
+    logs.write_text("user,condition,round,step,robot,human\n")
+    r = CliRunner().invoke(gen, ["learn", str(logs), "--levels", levels, "-o", str(tmp_path / "p.toml")])
+    assert r.exit_code == 2 and f"--levels {levels}: {message}" in r.stderr
+    assert not (tmp_path / "p.toml").exists()
+
+
+def test_audit_counts_agree():
+    r = CliRunner().invoke(gen, ["audit", str(POL / "full.pomdpx"), str(POL / "full.policy"), "--json"])
+    import json
+    rep = json.loads(r.stdout)
+    text = CliRunner().invoke(gen, ["audit", str(POL / "full.pomdpx"), str(POL / "full.policy")]).stdout
+    used = int(re.search(r"\((\d+) used by reachable nodes\)", text).group(1))
+    m = re.search(r"controller: (\d+) nodes, one per vector: (\d+) used by reachable nodes and (\d+)", text)
+    assert int(m.group(1)) == rep["controller_nodes"] == int(m.group(2)) + int(m.group(3))
+    assert int(m.group(2)) == used == rep["vectors_used"]
+
+
+def test_readme_lists_every_option_of_every_command():
+    readme = (ROOT / "README.md").read_text()
+    missing = []
+    for group, name in ((gen, "momdp-gen"), (run, "momdp-run")):
+        for cname, cmd in group.commands.items():
+            lines = [ln for ln in readme.splitlines() if ln.startswith(f"{name} {cname} ") or ln == f"{name} {cname}"]
+            if not lines:
+                missing.append(f"{name} {cname}: no usage line")
+                continue
+            for p in cmd.params:
+                if isinstance(p, click.Option) and not any(
+                        re.search(r"(?<![\w-])" + re.escape(o) + r"(?![\w-])", lines[0]) for o in p.opts):
+                    missing.append(f"{name} {cname} {p.opts[0]}")
+    assert not missing, missing
