@@ -158,6 +158,7 @@ def main():
         policies_and_execution(tmp)
         learning(tmp)
         pictures(tmp)
+        signals(tmp)
 
 
 def policies_and_execution(tmp: Path):
@@ -294,6 +295,35 @@ extra = dict(mb=len(page.encode()) / 1e6)
 """)
     print(f"  report of the compliance policy (397-node graph, 4 sample runs): {r['mb']:.1f} MB "
           f"in {r['seconds']:.2f} s")
+
+
+
+def signals(tmp: Path):
+    """Issue 12: SIGTERM during set-up and during the solve, to the policy written (< 2 s)."""
+    import os
+    import signal
+    sys.path.insert(0, str(ROOT / "tests"))
+    from test_signals import SLOW  # the set-up-heavy model of the tests: 60,000 states
+    model = tmp / "slow.pomdpx"
+    model.write_text(SLOW)
+    print("== signals (issue 12; target: SIGTERM to the policy written in < 2 s)")
+    for what, path, marker in (("during set-up", model, "set-up:"),
+                               ("during the solve", SHARED / "appl" / "models" / "RockSample_7_8.pomdpx", " LB ")):
+        out = tmp / "sig.policy"
+        proc = subprocess.Popen([sys.executable, "-m", "cli.gen", "solve", str(path), "--solver", "native",
+                                 "--precision", "1e-9", "-o", str(out)], cwd=ROOT, text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        for line in proc.stderr:
+            if marker in line:
+                break
+        time.sleep(0.5)
+        t0 = time.perf_counter()
+        proc.send_signal(signal.SIGTERM)
+        stdout, _ = proc.communicate()
+        took = time.perf_counter() - t0
+        print(f"  SIGTERM {what} ({path.name}): exit {proc.returncode} and the policy written in {took:.2f} s"
+              f" ({'interrupted (SIGTERM)' in stdout and out.exists()}; load average {os.getloadavg()[0]:.1f} "
+              f"on {os.cpu_count()} cores)")
 
 
 if __name__ == "__main__":

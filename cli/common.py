@@ -59,6 +59,13 @@ def friendly(fn):
         except KeyboardInterrupt:
             click.echo("interrupted", err=True)
             sys.exit(130)
+        except Exception as err:  # a bug: still one line (MOMDP_DEBUG=1 shows the traceback)
+            import os
+            if os.environ.get("MOMDP_DEBUG"):
+                raise
+            click.echo(f"error: unexpected {type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''} "
+                       "(a bug: please report it; MOMDP_DEBUG=1 shows where)", err=True)
+            sys.exit(3)
     return wrapper
 
 

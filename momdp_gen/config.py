@@ -60,6 +60,8 @@ def parse_toml(path) -> dict:
         raise ConfigError(f"{path}: no such file") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: not UTF-8 (byte {err.start})") from None
 
 
 def parse_set(item: str) -> tuple[str, object]:

@@ -149,7 +149,10 @@ def import_polgraph_dot(path) -> nx.MultiDiGraph:
     from .errors import ParseError
     from .limits import check_input
     check_input(path)  # a regular file within the size cap
-    text = Path(path).read_text()
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise ParseError(path, None, f"not a polgraph DOT file: not UTF-8 (byte {err.start})") from None
     node_re = re.compile(r'^\s*(\w+)\s*\[label="(.*?)"(.*)\];\s*$')
     edge_re = re.compile(r'^\s*(\w+)\s*->\s*(\w+)\s*\[label="(.*?)"\];\s*$')
     field_re = re.compile(r"([XYAo]) \((.*?)\)\s*([-\d.e]*)", re.S)

@@ -312,7 +312,10 @@ def simulate_logs(n_users: int, prior_alpha, prior_compliance, t_alpha, levels, 
     `p_start` (a distribution over the modes; for two modes, default: the second with
     probability `p_start_suboptimal`), as in the model. Users are spread over the
     conditions in turn."""
+    from .limits import Budget
     from .task import NONE, draw, human_model
+    # the rows, as Python lists then a DataFrame, before any is drawn (two rounds in `state`)
+    Budget("collect").take(200 * n_users * steps * 2, f"{n_users:,} users x {steps:,} steps of logs")
     rng = np.random.default_rng(seed)
     levels = np.asarray(levels, dtype=float)
     t_alpha = np.asarray(t_alpha, dtype=float)

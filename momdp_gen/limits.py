@@ -87,7 +87,7 @@ class Budget:
     def take(self, nbytes: float, what: str, line=None) -> None:
         if self.used + nbytes > self.cap:
             raise ParseError(self.path, line, f"{what} needs about {size(nbytes)}, beyond the memory cap of "
-                                              f"{size(self.cap)} for a model ({_raise_hint()})")
+                                              f"{size(self.cap)} ({_raise_hint()})")
         self.used += nbytes
 
     def cells(self, n: float, what: str, line=None) -> None:

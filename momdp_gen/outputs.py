@@ -25,6 +25,8 @@ def check(outputs, inputs=()) -> None:
     ins = [str(i) for i in inputs if i is not None and not is_stdout(i) and os.path.exists(str(i))]
     seen = []
     for out in outs:
+        if not out:
+            raise MomdpError("-o '': an output needs a file name (or - for standard output)")
         if is_stdout(out):
             if STDOUT_TAKEN in seen:
                 raise MomdpError("-: only one output can go to standard output")
@@ -64,6 +66,8 @@ def format_for(path, fmt: str | None, by_ext: dict[str, str], text: tuple[str, .
                default: str | None = None, option: str | None = "--format") -> str:
     """The output format: --format when given (it must agree with a known extension), else
     the extension's; `-` (stdout) takes the default, and only a text format."""
+    if not str(path):
+        raise MomdpError("-o '': an output needs a file name (or - for standard output)")
     check_target(path)  # a device or a fifo is refused as such, whatever its name
     if is_stdout(path):
         fmt = fmt or default

@@ -8,13 +8,21 @@ from __future__ import annotations
 import signal
 from contextlib import contextmanager
 
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # SIGHUP: the terminal closed
+
+
+def _taken(sig) -> bool:
+    """Whether this process may take the signal over: not one its caller ignores (nohup)."""
+    return signal.getsignal(sig) is not signal.SIG_IGN
 
 
 def terminate_as_interrupt() -> None:
-    """From now on SIGTERM raises KeyboardInterrupt, as SIGINT does (main thread only)."""
+    """From now on SIGTERM (and SIGHUP, unless ignored as under nohup) raise
+    KeyboardInterrupt, as SIGINT does (main thread only)."""
     try:
-        signal.signal(signal.SIGTERM, signal.default_int_handler)
+        for sig in STOP_SIGNALS[1:]:
+            if _taken(sig):
+                signal.signal(sig, signal.default_int_handler)
     except ValueError:  # not the main thread: the embedding program owns its signals
         pass
 
@@ -35,7 +43,7 @@ class StopRequest:
 
 @contextmanager
 def stop_requests():
-    """Yield a StopRequest set by the first SIGINT or SIGTERM; the second raises
+    """Yield a StopRequest set by the first SIGINT, SIGTERM or SIGHUP; the second raises
     KeyboardInterrupt. Deferring the signal keeps it from landing half-way through
     an update of the solver's bounds. Outside the main thread, signals are left alone."""
     stop = StopRequest()
@@ -47,7 +55,8 @@ def stop_requests():
     previous = {}
     try:
         for s in STOP_SIGNALS:
-            previous[s] = signal.signal(s, handler)
+            if _taken(s):
+                previous[s] = signal.signal(s, handler)
     except ValueError:  # not the main thread: Ctrl-C belongs to the caller
         pass
     try:
