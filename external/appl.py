@@ -20,6 +20,7 @@ from pathlib import Path
 from momdp_gen.atomic import install
 from momdp_gen.errors import SolverError
 from momdp_gen.io import peek_discount
+from momdp_gen.limits import scan_value_bound
 
 ENV = "MOMDP_POMDPSOL"
 ROW = re.compile(r"^\s*([\d.eE+-]+)\s+(\d+)\s+(\d+)\s+(\S+)\s+(\S+)\s+(\S+)\s+(\d+)\s+(\d+)\s*$")
@@ -196,6 +197,7 @@ def solve(binary: str, model_path, out_path, precision=None, timeout=None, memor
     if discount is not None and not discount < 1:  # pomdpsol aborts on an assertion
         raise SolverError(f"{label}: discount {discount:g}: APPL's pomdpsol needs a discount below 1 "
                           "(a discount of 1 is a finite-horizon problem, which pomdp-solve solves with -horizon N)")
+    scan_value_bound(model_path, 0.0 if discount is None else discount)  # pomdpsol crashes on overflow
     with tempfile.TemporaryDirectory(prefix="momdp-appl-") as tmp:
         policy = Path(tmp) / "out.policy"
         cmd = [binary, str(model_path), "-o", str(policy)]

@@ -95,6 +95,20 @@ class Budget:
         self.take(n * CELL_BYTES, f"{what} ({int(n):,} cells)", line)
 
 
+def scan_value_bound(path, discount: float) -> None:
+    """check_value_bound for a file handed to another solver unread (APPL): only a number
+    written with an exponent of 290 or more, or with 290 digits or more, can come near
+    the bound, so a scan for those bounds |R|max from above (the file's probabilities
+    and counts are far smaller) without parsing the model."""
+    import re
+    check_input(path)
+    big = re.compile(rb"[-+]?(?:\d+\.?\d*|\.\d+)[eE][-+]?(?:29\d|[3-9]\d\d|\d{4,})\b|[-+]?\d{290,}(?:\.\d*)?")
+    with open(path, "rb") as fh:
+        found = [abs(float(m.group(0))) for m in big.finditer(fh.read())]
+    if found:
+        check_value_bound(path, [max(found)], discount)
+
+
 def check_value_bound(where, reward, discount: float, line=None) -> None:
     """Refuse a model whose value bound |R|max / (1 - discount) does not fit in floating
     point with room to spare (the solvers add and subtract such values): every bound, vector

@@ -74,3 +74,48 @@ def test_readme_lists_every_option_of_every_command():
                         re.search(r"(?<![\w-])" + re.escape(o) + r"(?![\w-])", lines[0]) for o in p.opts):
                     missing.append(f"{name} {cname} {p.opts[0]}")
     assert not missing, missing
+
+
+def test_hostile_inputs_found_by_probing_are_one_line(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(b"\xff\xfe = 1\n")
+    r = CliRunner().invoke(gen, ["generate", "--config", str(bad), "-o", str(tmp_path / "m.pomdpx")])
+    assert r.exit_code == 2 and r.stderr == f"error: {bad}: not valid TOML: not UTF-8 (byte 0)\n"
+    dot = tmp_path / "bad.dot"
+    dot.write_bytes(b"digraph { \xff }")
+    r = CliRunner().invoke(gen, ["polgraph-import", str(dot)])
+    assert r.exit_code == 2 and "not UTF-8" in r.stderr
+    r = CliRunner().invoke(gen, ["generate", "-o", ""])
+    assert r.exit_code == 2 and "an output needs a file name" in r.stderr
+    r = CliRunner().invoke(run, ["collect", "--users", "100000000", "-o", str(tmp_path / "logs.csv")])
+    assert r.exit_code == 2 and "100,000,000 users x 200 steps of logs needs about" in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.dot", "bad.toml"]
+
+
+def test_an_unexpected_error_is_one_line(monkeypatch):
+    import momdp_gen.io as mio
+
+    def boom(*a, **k):
+        raise ZeroDivisionError("division by zero")
+    monkeypatch.setattr(mio, "load_model", boom)
+    r = CliRunner().invoke(gen, ["validate", "x.pomdpx"])
+    assert r.exit_code == 3 and r.stderr.count("\n") == 1
+    assert r.stderr.startswith("error: unexpected ZeroDivisionError: division by zero (a bug")
+
+
+def test_sighup_stops_like_sigterm_unless_ignored():
+    import os
+    import signal
+
+    from momdp_gen.signals import stop_requests
+    with stop_requests() as stop:
+        os.kill(os.getpid(), signal.SIGHUP)
+    assert stop and stop.name == "SIGHUP"
+    previous = signal.signal(signal.SIGHUP, signal.SIG_IGN)  # as under nohup
+    try:
+        with stop_requests() as stop:
+            assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+            os.kill(os.getpid(), signal.SIGHUP)
+        assert not stop
+    finally:
+        signal.signal(signal.SIGHUP, previous)
