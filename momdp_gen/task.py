@@ -15,7 +15,6 @@ the robot's last modes, B the command flag) or the name of a terminal state.
 from __future__ import annotations
 
 import gc
-import os
 from abc import ABC, abstractmethod
 from collections import Counter
 from contextlib import contextmanager
@@ -32,7 +31,8 @@ DONE = "done"  # the absorbing state every goal leads to
 # Observable x hidden states beyond which a model is refused before it is built: about
 # 1.3 kB each while generating (the 1.4M-state history=6 model takes 1.9 GB), and each
 # step of history multiplies them by about four. MOMDP_MAX_STATES raises it.
-MAX_STATES = 5_000_000
+from .limits import MAX_STATES  # noqa: E402  (the same cap applies to model files)
+
 ACTIONS_IN_CAP = 5  # the table's full variant; the cap shrinks for tasks with more actions
 
 
@@ -52,14 +52,10 @@ def level_name(prefix: str, level: float) -> str:
 
 
 def max_states() -> int:
-    """The size cap: MAX_STATES, or the MOMDP_MAX_STATES environment variable."""
-    text = os.environ.get("MOMDP_MAX_STATES")
-    if text is None:
-        return MAX_STATES
-    try:
-        return int(text)
-    except ValueError:
-        raise ConfigError(f"MOMDP_MAX_STATES: {text!r} is not a whole number of states") from None
+    """The size cap: MAX_STATES, or the MOMDP_MAX_STATES environment variable (limits.py,
+    where the same setting caps what model files may declare)."""
+    from .limits import max_states as cap
+    return cap()
 
 
 def human_model(h, r, b: int, modes, p_start, alpha, c, noise: float) -> np.ndarray:
