@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import MomdpError
+
 DENSE = 3000  # unknowns (nodes x states) solved exactly; more are iterated to 1e-10
+MAX_UNKNOWNS = 2e7  # memory stays bounded whatever a .pg declares
 
 
 def _branches(model, a):
@@ -24,6 +27,9 @@ def evaluate(model, ctrl):
     probability of reaching an observation for which the controller has no successor
     (those branches count 0). Values are None when they have no finite limit (discount 1)."""
     K, S = len(ctrl.actions), model.n_x * model.n_y
+    if K * S > MAX_UNKNOWNS:
+        raise MomdpError(f"a controller of {K} nodes on {S} states ({K * S} values) is more than this "
+                         f"evaluates ({MAX_UNKNOWNS:.0e})")
     rows, cols, ws, lrow, lw = [], [], [], [], []
     by_action = {}
     r = np.zeros(K * S)

@@ -27,3 +27,7 @@ class ParseError(MomdpError):
 
 class SolverError(MomdpError):
     """A solver failed or was not found."""
+
+
+class PolicyError(MomdpError, ValueError):
+    """A policy cannot act where it was asked (no vector, no applicable plane)."""

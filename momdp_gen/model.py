@@ -166,31 +166,32 @@ class Model:
         """Raise ModelError when a distribution does not sum to 1 within tol (the readers
         have checked a file's rows with its format's tolerance, naming lines). Discount 1
         is a valid model (a finite horizon); the solvers refuse it (`check_solvable`)."""
+        where = self.meta.get("source", self.name)  # the readers name lines; this names the file
         if not 0.0 <= self.discount <= 1.0:
-            raise ModelError(f"discount {self.discount} must be in [0, 1]")
+            raise ModelError(f"{where}: discount {self.discount} must be in [0, 1]")
         if abs(self.initial.sum() - 1.0) > tol:
-            raise ModelError(f"initial belief sums to {self.initial.sum():.9g}, not 1")
+            raise ModelError(f"{where}: initial belief sums to {self.initial.sum():.9g}, not 1")
         for a, t in enumerate(self.transitions):
             if np.any(t.p < 0):
-                raise ModelError(f"action {self.action_names[a]}: negative transition probability")
+                raise ModelError(f"{where}: action {self.action_names[a]}: negative transition probability")
             rows = np.zeros(self.n_states)
             np.add.at(rows, t.x * self.n_y + t.y, t.p)
             bad = np.flatnonzero(np.abs(rows - 1.0) > tol)
             if len(bad):
                 s = int(bad[0])
                 raise ModelError(
-                    f"action {self.action_names[a]}, state "
+                    f"{where}: action {self.action_names[a]}, state "
                     f"({self.x_names[s // self.n_y]}, {self.y_names[s % self.n_y]}): "
                     f"transition row sums to {rows[s]:.9g}, not 1")
         if self.obs is not None:
             if np.any(self.obs < 0):
-                raise ModelError("negative observation probability")
+                raise ModelError(f"{where}: negative observation probability")
             sums = self.obs.sum(axis=3)
             bad = np.argwhere(np.abs(sums - 1.0) > tol)
             if len(bad):
                 a, x, y = (int(v) for v in bad[0])
                 raise ModelError(
-                    f"action {self.action_names[a]}, state ({self.x_names[x]}, {self.y_names[y]}): "
+                    f"{where}: action {self.action_names[a]}, state ({self.x_names[x]}, {self.y_names[y]}): "
                     f"observation row sums to {sums[a, x, y]:.9g}, not 1")
 
     def check_solvable(self, solver: str) -> None:

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import write_text
-from .errors import ParseError
+from .errors import ParseError, PolicyError
 from .numtext import fmt
 
 
@@ -55,7 +55,8 @@ class Policy:
             outside = (self.support[sl] == 0) & (belief > 0)
             vals = np.where(outside.any(axis=1), -np.inf, vals)
             if not np.isfinite(vals).any():
-                raise ValueError(f"no plane of the policy applies at this belief (observable state {x})")
+                raise PolicyError(f"{self.model_name}: no plane of the policy applies at a belief it reaches "
+                                  f"(observable state {x}): its planes cover no belief with this support")
         k = int(np.argmax(vals))
         return sl.start + k, float(vals[k])
 

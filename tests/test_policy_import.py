@@ -209,3 +209,33 @@ def test_broken_policy_through_the_cli_is_one_line():
     r = CliRunner().invoke(gen, ["audit", str(TIGER), str(BROKEN / "short_vector.alpha")])
     assert r.exit_code == 2 and r.output.count("\n") == 1
     assert r.output.startswith("error: ") and "short_vector.alpha:5: vector has 1 values" in r.output
+
+
+def test_zmdp_planes_that_cover_no_reached_belief_are_a_clean_error(tmp_path, models):
+    """Only sparse planes: at the uniform start no plane applies; one line, no traceback."""
+    text = (ZM / "tiger.95.zmdp.policy").read_text()
+    f = tmp_path / "sparse.policy"
+    f.write_text(text.replace("numEntries => 2,\n      entries => [\n        0, 19.3711,\n        1, 19.3711",
+                              "numEntries => 1,\n      entries => [\n        0, 19.3711")
+                 .replace("        0, 28.4025,\n        1, -81.5975", "        0, 28.4025")
+                 .replace("numEntries => 2,\n      entries => [\n        0, 28.4025", "numEntries => 1,\n      entries => [\n        0, 28.4025")
+                 .replace("        0, 24.6954,\n        1, 3.01447", "        0, 24.6954")
+                 .replace("numEntries => 2,\n      entries => [\n        0, 24.6954", "numEntries => 1,\n      entries => [\n        0, 24.6954")
+                 .replace("        0, -81.5974,\n        1, 28.4026", "        1, 28.4026")
+                 .replace("numEntries => 2,\n      entries => [\n        1, 28.4026", "numEntries => 1,\n      entries => [\n        1, 28.4026")
+                 .replace("        0, 3.01454,\n        1, 24.6954", "        1, 24.6954")
+                 .replace("numEntries => 2,\n      entries => [\n        1, 24.6954", "numEntries => 1,\n      entries => [\n        1, 24.6954"))
+    imp = policy_import.load(f, models["tiger"])
+    assert imp.flat_mask.sum() == 5
+    r = CliRunner().invoke(gen, ["audit", str(TIGER), str(f)])
+    assert r.exit_code == 2 and r.output.startswith("error: ") and "no plane of the policy applies" in r.output
+    assert r.output.count("\n") == 1
+
+
+def test_controller_evaluation_is_bounded(monkeypatch, models):
+    """Memory stays bounded whatever a .pg declares: beyond the cap, a one-line refusal."""
+    from momdp_gen import controller
+    imp = policy_import.load(PS / "tiger.95.pg", models["tiger"])
+    monkeypatch.setattr(controller, "MAX_UNKNOWNS", 10)
+    with pytest.raises(MomdpError, match="a controller of 9 nodes on 2 states"):
+        controller.evaluate(models["tiger"], imp.controller)
