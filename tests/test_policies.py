@@ -199,7 +199,7 @@ def test_random_policy_corruptions_give_clean_errors(tmp_path, data):
     f = tmp_path / "c.policy"
     f.write_bytes(bytes(buf))
     try:
-        pol.read(f).check_against(pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx"))
+        pol.read(f).check_against(pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx"), f)
     except MomdpError as e:
         assert "\n" not in str(e) and "c.policy" in str(e)
 
