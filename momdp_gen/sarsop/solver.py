@@ -2,8 +2,8 @@
 the precision, at the timeout, or on Ctrl-C; progress as records."""
 from __future__ import annotations
 
+import math
 import random
-import signal
 import time
 from dataclasses import dataclass
 
@@ -11,6 +11,7 @@ import numpy as np
 
 from ..model import Model
 from ..policy import Policy
+from ..signals import StopRequest, stop_requests
 from .backup import backup_path
 from .bounds import initial_bounds
 from .params import Params
@@ -18,7 +19,7 @@ from .prune import prune
 from .sample import root_bounds, sample
 from .tree import Tree
 
-REACHED, TIMEOUT, INTERRUPTED = "target precision reached", "Preset timeout reached", "interrupted (SIGINT)"
+REACHED, TIMEOUT = "target precision reached", "Preset timeout reached"  # and "interrupted (SIGTERM)", ...
 
 
 @dataclass(frozen=True)
@@ -65,10 +66,12 @@ class Sarsop:
         self.tree: Tree | None = None
         self.lower = self.upper = None
         self.trials = self.backups = 0
+        self.stop = StopRequest()  # set by SIGINT / SIGTERM while solve() runs
+        self.t0 = time.process_time()
 
     def start(self) -> None:
         """The initial bounds and the roots of the tree."""
-        self.lower, self.upper = initial_bounds(self.m, self.params)
+        self.lower, self.upper = initial_bounds(self.m, self.params, self.halted)
         self.tree = Tree(self.m)
 
     def bounds(self) -> tuple[float, float]:
@@ -83,29 +86,24 @@ class Sarsop:
         self.backups += backup_path(self.tree, self.lower, self.upper, path, settle, p.max_depth)
         self.trials += 1
 
+    def halted(self) -> str | None:
+        """Why to stop now, if at all: a signal, or the timeout (which covers set-up)."""
+        if self.stop:
+            return f"interrupted ({self.stop.name})"
+        if self.params.timeout is not None and time.process_time() - self.t0 >= self.params.timeout:
+            return TIMEOUT
+        return None
+
     def solve(self) -> Result:
-        """Ctrl-C (SIGINT) ends the solve after the trial under way, as APPL does, and the
-        policy so far is still returned; a second Ctrl-C aborts. Deferring the signal
-        keeps it from landing half-way through an update of the bounds."""
-        interrupted = []
-
-        def on_sigint(signum, frame):
-            if interrupted:
-                raise KeyboardInterrupt
-            interrupted.append(signum)
-        try:
-            previous = signal.signal(signal.SIGINT, on_sigint)
-        except ValueError:  # not the main thread: Ctrl-C belongs to the caller
-            previous = None
-        try:
+        """SIGINT or SIGTERM ends the solve after the trial under way (during set-up, at
+        the next iteration of the bounds), as APPL does on Ctrl-C, and the policy so far
+        is still returned; a second signal aborts (signals.py)."""
+        with stop_requests() as self.stop:
             with np.errstate(invalid="ignore"):  # 0 * inf in the sawtooth: skipped by fmin
-                return self._solve(interrupted)
-        finally:
-            if previous is not None:
-                signal.signal(signal.SIGINT, previous)
+                return self._solve()
 
-    def _solve(self, interrupted: list) -> Result:
-        t0 = time.process_time()
+    def _solve(self) -> Result:
+        self.t0 = t0 = time.process_time()
         p = self.params
         self.start()
         lb, ub = self.bounds()
@@ -113,11 +111,9 @@ class Sarsop:
         last_report = 0
         reason = REACHED
         while ub - lb > p.precision:
-            if interrupted:
-                reason = INTERRUPTED
-                break
-            if p.timeout is not None and time.process_time() - t0 >= p.timeout:
-                reason = TIMEOUT
+            halt = self.halted()
+            if halt:
+                reason = halt
                 break
             self.trial()
             if self.trials % p.prune_every == 0:
@@ -148,5 +144,13 @@ class Sarsop:
 
 def solve(model: Model, precision: float = 1e-3, timeout: float | None = None,
           progress=None, seed: int = 0, params: Params | None = None) -> Result:
-    """Solve a model: `progress` receives Progress records; `params` overrides the others."""
-    return Sarsop(model, precision, timeout, progress, seed, params=params).solve()
+    """Solve a model: `progress` receives Progress records; `params` overrides the others.
+    A model whose value bound overflows is refused; a result that is not finite is an
+    error, never a policy."""
+    from ..errors import SolverError
+    from ..limits import check_value_bound
+    check_value_bound(model.meta.get("source", model.name), model.reward, model.discount)
+    res = Sarsop(model, precision, timeout, progress, seed, params=params).solve()
+    if not (math.isfinite(res.lower) and math.isfinite(res.upper) and np.isfinite(res.policy.vectors).all()):
+        raise SolverError(f"{model.name}: the solver's bounds are not finite ({res.lower}, {res.upper})")
+    return res
