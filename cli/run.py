@@ -238,7 +238,8 @@ FIGURE_EXTENSIONS = {".png": "png", ".svg": "svg"}
 @click.option("--port", type=click.IntRange(0, 65535), default=8000, show_default=True, help="0: any free port.")
 @click.option("--admin-secret", envvar="MOMDP_WEB_SECRET",
               help="Password of /admin and its exports (or $MOMDP_WEB_SECRET); default: a random one, printed.")
-@click.option("--threads", type=click.IntRange(1, 64), default=8, show_default=True)
+@click.option("--threads", type=click.IntRange(1, 64), default=8, show_default=True,
+              help="Requests served at once (waitress worker threads).")
 @click.option("--secure-cookies", is_flag=True, help="Send the session cookie over HTTPS only (behind a TLS proxy).")
 @friendly
 def web(conditions, db_url, host, port, admin_secret, threads, secure_cookies):

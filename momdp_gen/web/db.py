@@ -105,7 +105,7 @@ def sqlite_file(url: str) -> str | None:
 class Store:
     def __init__(self, url: str, create: bool = True):
         u = engine_url(url)
-        self.shown = u.render_as_string(hide_password=True)
+        self.shown = make_url(url).render_as_string(hide_password=True)  # as the user wrote it
         self.sqlite = u.get_backend_name() == "sqlite"
         if self.sqlite and not create and not os.path.isfile(u.database):
             raise MomdpError(f"--db {self.shown}: no such file")
