@@ -247,6 +247,13 @@ def test_pages_with_cookies_reload_and_continue(server):
     assert done.endswith("/done") and code in c.get("/done").get_data(as_text=True)
     p = export.participants_frame(store)
     assert list(p["external_id"]) == ["abc123"] and list(p["trust_round1"]) == ["5"]
+    # the same worker id again, from another browser: nobody plays twice (between subjects)
+    other = app.test_client()
+    r = other.post("/consent", data={"agree": "yes", "external_id": "abc123"})
+    assert r.status_code == 409 and "already taken part" in r.get_data(as_text=True)
+    r = other.post("/api/v1/session", json={"consent": True, "external_id": "abc123"})
+    assert r.status_code == 409 and "already taken part" in r.json["error"]
+    assert len(export.participants_frame(store)) == 1
     assert list(p["comments"]) == ["It <b>insisted</b>."]
 
 
@@ -378,8 +385,23 @@ def test_schema_is_created_once_and_a_newer_one_refused(tmp_path):
     s.close()
     with pytest.raises(MomdpError, match="schema version 99 is newer"):
         Store(url)
-    (tmp_path / "other.db").write_bytes(b"")
+    # a version-1 database (before the platform-id index) is migrated when opened
+    v1 = tmp_path / "v1.db"
+    s = Store(f"sqlite:///{v1}")
+    with s.engine.begin() as conn:
+        from sqlalchemy import text
+        conn.execute(text("DROP INDEX ix_participants_external_id"))
+        conn.execute(update(meta_t).where(meta_t.c.key == "schema_version").values(value="1"))
+    s.close()
     import sqlite3
+    has_index = ("SELECT count(*) FROM sqlite_master WHERE type = 'index' "
+                 "AND name = 'ix_participants_external_id'")
+    assert sqlite3.connect(v1).execute(has_index).fetchone() == (0,)
+    s = Store(f"sqlite:///{v1}")
+    assert s.meta("schema_version") == str(SCHEMA_VERSION) == "2"
+    assert sqlite3.connect(v1).execute(has_index).fetchone() == (1,)
+    s.close()
+    (tmp_path / "other.db").write_bytes(b"")
     sqlite3.connect(tmp_path / "other.db").execute("create table t (x)").connection.commit()
     with pytest.raises(MomdpError, match="not a study database"):
         Store(f"sqlite:///{tmp_path / 'other.db'}", create=False)

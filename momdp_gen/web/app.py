@@ -22,7 +22,7 @@ from werkzeug.exceptions import HTTPException
 from ..table import UTTERANCES
 from . import export
 from .conditions import Study
-from .db import Store
+from .db import AlreadyStarted, Store
 from .robots import Robot
 
 COOKIE = "momdp_token"
@@ -329,6 +329,11 @@ def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bo
     @app.errorhandler(Bad)
     def bad(err: Bad):
         return error_response(err.status, err.message)
+
+    @app.errorhandler(AlreadyStarted)
+    def twice(err):
+        return error_response(409, "this worker id has already taken part in the study; if you started it "
+                                   "here, go on in the browser you used")
 
     @app.errorhandler(HTTPException)
     def http_error(err: HTTPException):

@@ -19,7 +19,7 @@ from sqlalchemy.exc import ArgumentError, IntegrityError, SQLAlchemyError
 
 from ..errors import MomdpError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 metadata = MetaData()
 meta_t = Table("momdp_meta", metadata,
                Column("key", String(64), primary_key=True),
@@ -72,8 +72,18 @@ def _v1(conn):
     metadata.create_all(conn, tables=[participants, rounds, steps, answers])
 
 
-# version -> migration; a new schema version appends its own DDL here
-MIGRATIONS = {1: _v1}
+def _v2(conn):
+    """Platform ids are looked up at every consent (nobody plays twice)."""
+    from sqlalchemy import text
+    conn.execute(text("CREATE INDEX IF NOT EXISTS ix_participants_external_id ON participants (external_id)"))
+
+
+# version -> migration, applied in order; a new schema version appends its own DDL here
+MIGRATIONS = {1: _v1, 2: _v2}
+
+
+class AlreadyStarted(Exception):
+    """A platform id that already has a session: between subjects, nobody plays twice."""
 
 
 def token_hash(token: str) -> str:
@@ -189,6 +199,9 @@ class Store:
         token = secrets.token_urlsafe(24)
         rng = secrets.SystemRandom()
         with self._write, self.engine.begin() as conn:
+            if external_id is not None and conn.execute(
+                    select(participants.c.id).where(participants.c.external_id == external_id)).first():
+                raise AlreadyStarted(external_id)
             counts = dict(conn.execute(select(participants.c.condition, func.count())
                                        .group_by(participants.c.condition)).all())
             low = min(counts.get(c, 0) for c in conditions)
