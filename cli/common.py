@@ -16,6 +16,13 @@ class Commands(click.Group):
 
     def main(self, args=None, prog_name=None, **extra):
         extra.pop("standalone_mode", None)
+        from momdp_gen.signals import terminate_as_interrupt
+        terminate_as_interrupt()  # SIGTERM (timeout, schedulers, service managers) acts as Ctrl-C
+        if not (sys.argv[1:] if args is None else list(args)):  # a bare command: its help, exit 0
+            from click.utils import _detect_program_name  # the name click itself would show
+            with self.make_context(prog_name or _detect_program_name(), ["--help"], resilient_parsing=True) as ctx:
+                click.echo(self.get_help(ctx))
+            sys.exit(0)
         try:
             return super().main(args, prog_name, standalone_mode=False, **extra)
         except click.ClickException as err:
@@ -42,12 +49,23 @@ def friendly(fn):
             sys.exit(err.exit_code)
         except BrokenPipeError:
             sys.exit(0)
+        except MemoryError:  # beyond what the caps foresee: still one line, nothing written
+            click.echo("error: out of memory (the model or its solve needs more than this machine has; "
+                       "see MOMDP_MAX_STATES in the README)", err=True)
+            sys.exit(2)
         except OSError as err:
             click.echo(f"error: {err.filename or ''}: {err.strerror}", err=True)
             sys.exit(2)
         except KeyboardInterrupt:
             click.echo("interrupted", err=True)
             sys.exit(130)
+        except Exception as err:  # a bug: still one line (MOMDP_DEBUG=1 shows the traceback)
+            import os
+            if os.environ.get("MOMDP_DEBUG"):
+                raise
+            click.echo(f"error: unexpected {type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''} "
+                       "(a bug: please report it; MOMDP_DEBUG=1 shows where)", err=True)
+            sys.exit(3)
     return wrapper
 
 

@@ -79,10 +79,8 @@ def load_model(path, overrides=(), variant=None) -> Model:
         return build_model(build_config("paper", files, overrides, variant))
     if overrides or variant:
         raise MomdpError(f"{path}: --set and --variant apply to configurations, not to model files")
-    if not p.exists():
-        raise MomdpError(f"{path}: no such file")
-    if p.is_dir():
-        raise MomdpError(f"{path}: is a folder, not a model file")
+    from .limits import check_input
+    check_input(p)  # a regular file within the size cap: never a device, a fifo or a folder
     try:
         fmt = detect_format(p)
     except OSError as e:
