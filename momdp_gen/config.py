@@ -58,6 +58,8 @@ def parse_toml(path) -> dict:
         raise ConfigError(f"{path}: no such file") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    except UnicodeDecodeError as err:  # TOML is UTF-8; a binary file fails before parsing
+        raise ConfigError(f"{path}: not valid TOML: not UTF-8 text (byte {err.start})") from None
 
 
 def parse_set(item: str) -> tuple[str, object]:

@@ -76,15 +76,16 @@ def check_settings(settings: dict, where: str) -> dict:
             raise ConfigError(f"{where}: unknown key {key!r} (known: {', '.join(SETTINGS)})")
         if v is None:
             continue
+        named = f"{where} {v!r}" if where.startswith("--") else f"{where}: {key} {v!r}"
         if key == "solver" and v not in SOLVERS:
-            raise ConfigError(f"{where}: solver {v!r} is not one of {', '.join(SOLVERS)}")
+            raise ConfigError(f"{named}: not one of {', '.join(SOLVERS)}")
         if key in ("precision", "timeout", "memory") and (
                 isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0):
-            raise ConfigError(f"{where}: {key} {v!r} is not a positive number")
+            raise ConfigError(f"{named}: not a positive number")
         if key == "seed" and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
-            raise ConfigError(f"{where}: seed {v!r} is not a non-negative integer")
+            raise ConfigError(f"{named}: not a non-negative integer")
         if key == "pomdpsol" and not isinstance(v, str):
-            raise ConfigError(f"{where}: pomdpsol {v!r} is not a path")
+            raise ConfigError(f"{named}: not a path")
         out[key] = float(v) if key in ("precision", "timeout", "memory") else v
     return out
 
@@ -123,8 +124,9 @@ def load_plan(path, overrides: dict | None = None) -> Plan:
     if n > MAX_POINTS:
         raise ConfigError(f"{path}: {n} points (the grid over {', '.join(grid)}); at most {MAX_POINTS} in one sweep")
     settings = check_settings(dict(data.get("solve", {})), f"{path}: [solve]")
-    settings = check_settings({**settings, **{k: v for k, v in (overrides or {}).items() if v is not None}},
-                              "option")
+    for key, v in (overrides or {}).items():  # the command's options, each named as typed
+        if v is not None:
+            settings[key] = check_settings({key: v}, f"--{key}")[key]
     keys = list(dict.fromkeys([k for p in listed for k in p["keys"]] + list(grid)))
     points, seen = [], {}
     for lp in listed or [{"keys": {}, "files": [], "label": None, "where": None}]:

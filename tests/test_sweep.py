@@ -15,6 +15,7 @@ import pytest
 from click.testing import CliRunner
 
 from cli.gen import main
+from conftest import needs_appl, real_pomdpsol
 from momdp_gen import sarsop, sweep
 from momdp_gen.config import PAPER, build_config
 from momdp_gen.table import build_model
@@ -44,7 +45,7 @@ def cluster():
 
 def write(tmp_path, text, name="sweep.toml"):
     f = tmp_path / name
-    f.write_text(text)
+    f.write_bytes(text.encode("utf-8", "surrogateescape"))  # (a test writes bytes that are not UTF-8)
     return f
 
 
@@ -127,6 +128,41 @@ def test_sweep_plot(twelve, tmp_path):
         r = CliRunner().invoke(main, ["sweep-plot", str(out), *args, "-o", str(tmp_path / "h.png")])
         assert r.exit_code == 2 and message in r.output and len(r.output.strip().splitlines()) == 1
         assert not (tmp_path / "h.png").exists()
+
+
+def test_a_point_past_its_time_is_killed_and_reported(monkeypatch):
+    """The point's process is killed at its limit (3 x timeout + 60 s; 0.5 s here), and the
+    task returns a record saying so instead of failing."""
+    from momdp_gen import sweep_point
+    monkeypatch.setattr(sweep_point, "KILL_AFTER", lambda timeout: 0.5)
+    cfg = build_config(overrides=["history=4", "variant=full"])  # seconds to generate alone
+    t0 = time.perf_counter()
+    rec = sweep_point.run_point({"hash": "x", "config": cfg, "settings": {**sweep.SETTINGS, "timeout": 100.0}})
+    assert rec["status"] == "timeout" and "killed after 0.5 s" in rec["error"]
+    assert time.perf_counter() - t0 < 5
+    time.sleep(0.2)
+    assert not [p for p in psutil.Process().children(recursive=True) if "sweep_point" in " ".join(p.cmdline())]
+
+
+@needs_appl
+def test_points_solved_by_appl(cluster, tmp_path):
+    """The APPL solver through external/appl.py: the same values as the native solver's,
+    within the precision."""
+    f = write(tmp_path, f"""
+[base]
+variant = "compliance"
+[grid]
+verbal_cost = [0, -1]
+[solve]
+solver = "appl"
+pomdpsol = "{real_pomdpsol()}"
+""")
+    records = sweep.run(sweep.load_plan(f), tmp_path / "out", scheduler=cluster[0].scheduler_address)
+    for rec in records.values():
+        assert rec["status"] == "ok" and rec["solver"] == "appl", rec
+        native = sarsop.solve(build_model(build_config(overrides=[f"verbal_cost={rec['config']['verbal_cost']}"])))
+        assert rec["lb"] <= rec["ub"] and abs(rec["lb"] - native.lower) <= 2e-3
+        assert 0 <= rec["goal1"] <= 1
 
 
 def _point_children(pid):
@@ -246,8 +282,8 @@ memory = 300
     ("[base]\nhistry = 1\n[grid]\nhistory = [1]\n", "[base]: unknown key 'histry'"),
     ("[base]\nhistory = 1\n", "no [grid] and no [[points]]"),
     ("[grid]\nhistory = [1]\n[solve]\nprecison = 1\n", "[solve]: unknown key 'precison'"),
-    ("[grid]\nhistory = [1]\n[solve]\nsolver = \"zmdp\"\n", "solver 'zmdp' is not one of"),
-    ("[grid]\nhistory = [1]\n[solve]\ntimeout = -3\n", "timeout -3 is not a positive number"),
+    ("[grid]\nhistory = [1]\n[solve]\nsolver = \"zmdp\"\n", "solver 'zmdp': not one of"),
+    ("[grid]\nhistory = [1]\n[solve]\ntimeout = -3\n", "timeout -3: not a positive number"),
     ("[grid]\nhistory = [1]\n[[points]]\nhistory = 2\n", "[[points]] #1: key 'history' is also in [grid]"),
     ("[[points]]\nnoise = 0.1\nlabl = \"x\"\n", "[[points]] #1: unknown key 'labl'"),
     ("[grid]\nverbal_cost = [0, 0.0]\n", "points 1 and 2 are the same configuration"),
@@ -258,6 +294,7 @@ memory = 300
                             for k in ("noise", "verbal_cost", "p_start_suboptimal", "discount")),
      "at most 100000 in one sweep"),
     ("[grid\nhistory = [1]\n", "not valid TOML"),
+    ("\udcff\udcfe[grid]", "not valid TOML: not UTF-8 text"),
 ])
 def test_bad_sweep_files_get_one_line_errors(tmp_path, text, message):
     f = write(tmp_path, text)
@@ -266,6 +303,17 @@ def test_bad_sweep_files_get_one_line_errors(tmp_path, text, message):
     lines = r.output.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"error: {f}") and message in lines[0], r.output
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--timeout", "-1"], "error: --timeout -1.0: not a positive number"),
+    (["--memory", "nan"], "error: --memory nan: not a positive number"),
+    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "error: --workers and --scheduler: give one"),
+    (["--scheduler", "tcp://127.0.0.1:1"], "error: --scheduler tcp://127.0.0.1:1: cannot connect")])
+def test_bad_options_get_one_line_errors(tmp_path, args, message):
+    f = write(tmp_path, "[grid]\nhistory = [1]\n")
+    r = CliRunner().invoke(main, ["sweep", str(f), "-o", str(tmp_path / "out"), *args])
+    assert r.exit_code == 2 and r.output.startswith(message) and len(r.output.strip().splitlines()) == 1, r.output
 
 
 def test_results_dir_that_is_a_file_is_refused(tmp_path):
