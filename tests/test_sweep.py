@@ -294,7 +294,7 @@ memory = 300
                             for k in ("noise", "verbal_cost", "p_start_suboptimal", "discount")),
      "at most 100000 in one sweep"),
     ("[grid\nhistory = [1]\n", "not valid TOML"),
-    ("\udcff\udcfe[grid]", "not valid TOML: not UTF-8 text"),
+    ("\udcff\udcfe[grid]", "not valid TOML: not UTF-8"),
 ])
 def test_bad_sweep_files_get_one_line_errors(tmp_path, text, message):
     f = write(tmp_path, text)

@@ -137,9 +137,11 @@ class Upper:
         return int(sum(len(ps.points) for ps in self.at))
 
 
-def initial_bounds(model: Model, params: Params) -> tuple[Lower, Upper]:
+def initial_bounds(model: Model, params: Params, halted=lambda: None) -> tuple[Lower, Upper]:
     """Blind-policy vectors below, the fast informed bound above. Value iteration runs
-    from the valid side, so every iterate is a valid bound and it may stop at `tol`."""
+    from the valid side, so every iterate is a valid bound and it may stop at `tol`, or
+    as soon as `halted()` says why (a signal, the timeout): set-up of a large model then
+    ends within an iteration, with valid, looser bounds."""
     m = model
     n_a, n_x, n_y = m.n_a, m.n_x, m.n_y
     mats = [FlatMatrix.of(m, a) for a in range(n_a)]
@@ -155,12 +157,15 @@ def initial_bounds(model: Model, params: Params) -> tuple[Lower, Upper]:
         new = np.stack([r[a] + g * (mats[a] @ low[a]) for a in range(n_a)])
         done = np.max(np.abs(new - low)) < tol
         low = new
-        if done:
+        if done or halted():
             break
     low = low.reshape(n_a, n_x, n_y)
     vector_sets = []
+    prune = True
     for x in range(n_x):
-        keep = undominated(low[:, x])
+        if prune and x % 1000 == 999 and halted():
+            prune = False  # stopping: the remaining vectors are kept unpruned (still a bound)
+        keep = undominated(low[:, x]) if prune else np.ones(n_a, dtype=bool)
         vector_sets.append(VectorSet(low[keep, x], np.flatnonzero(keep)))
     # upper: the fully observable MDP, iterated down from max R / (1 - g), then FIB
     v = np.full(r.shape[1], r.max() / (1 - g))
@@ -168,15 +173,16 @@ def initial_bounds(model: Model, params: Params) -> tuple[Lower, Upper]:
         new = np.max([r[a] + g * (mats[a] @ v) for a in range(n_a)], axis=0)
         done = np.max(np.abs(new - v)) < tol
         v = new
-        if done:
+        if done or halted():
             break
-    corner = fast_informed_bound(m, v, r, mats, iters, tol, params.fib_budget).reshape(n_x, n_y).copy()
+    fib = v if halted() else fast_informed_bound(m, v, r, mats, iters, tol, params.fib_budget, halted)
+    corner = fib.reshape(n_x, n_y).copy()
     empty = np.zeros((0, n_y))
     point_sets = [PointSet(corner[x], empty, empty, np.zeros(0), np.zeros(0)) for x in range(n_x)]
     return Lower(vector_sets), Upper(point_sets)
 
 
-def fast_informed_bound(m: Model, v_mdp, r, mats, iters, tol, budget) -> np.ndarray:
+def fast_informed_bound(m: Model, v_mdp, r, mats, iters, tol, budget, halted=lambda: None) -> np.ndarray:
     """Fast informed bound, started from the MDP value: every iterate is a valid upper
     bound, so the iteration may stop early on large models (work capped by `budget`)."""
     g, n_a = m.discount, m.n_a
@@ -202,7 +208,7 @@ def fast_informed_bound(m: Model, v_mdp, r, mats, iters, tol, budget) -> np.ndar
         new = np.minimum(new, q)
         done = np.max(np.abs(new - q)) < tol
         q = new
-        if done:
+        if done or halted():
             break
     return q.max(axis=0)
 
