@@ -180,7 +180,7 @@ def _files(names, path: str, where: str) -> list[tuple[str, dict]]:
         try:
             data = parse_toml(f)
             _known(data, str(f))
-        except ConfigError as err:
+        except MomdpError as err:  # missing, not a file, too large, not TOML
             raise ConfigError(f"{path}: {where} files: {err}") from None
         out.append((str(f), data))
     return out
@@ -420,12 +420,13 @@ def _run_on(client, todo, plan, finish, write):
         job = {"hash": p.hash, "config": p.config, "settings": plan.settings}
         key = f"point-{p.hash}-{os.urandom(4).hex()}"  # unique: a killed sweep's tasks may still run
         futures[client.submit(run_point, job, retries=1, pure=False, key=key)] = p
-    last_table = time.perf_counter()
+    due = time.perf_counter() + 5
     for fut in as_completed(futures):
         finish(futures.pop(fut), _result(fut))
-        if time.perf_counter() - last_table > 5:
+        if time.perf_counter() > due:  # every 5 s, or less often when the tables are large
+            t = time.perf_counter()
             write()
-            last_table = time.perf_counter()
+            due = time.perf_counter() + max(5, 20 * (time.perf_counter() - t))
 
 
 def _result(fut) -> dict:

@@ -17,9 +17,13 @@ import tempfile
 import time
 from pathlib import Path
 
-# A point's process is killed this long after its solver's timeout (generation and
-# evaluation come on top of the solve); without a timeout it runs to the precision.
-KILL_AFTER = lambda timeout: 3 * timeout + 60  # noqa: E731
+
+def kill_after(timeout: float) -> float:
+    """Seconds after which a point's process is killed: generation and evaluation come on
+    top of the solver's timeout. Without a timeout a point runs to the precision."""
+    return 3 * timeout + 60
+
+
 AUDIT_DEPTH = 60  # as `momdp-gen audit` (its default --max-depth), so the figures agree
 ROOT = Path(__file__).resolve().parents[1]  # where momdp_gen is, for the point's process
 
@@ -82,7 +86,7 @@ def run_point(job: dict) -> dict:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT)] + [p for p in [os.environ.get("PYTHONPATH")] if p]),
                OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     timeout = settings.get("timeout")
-    limit = KILL_AFTER(timeout) if timeout else None
+    limit = kill_after(timeout) if timeout else None
     t0 = time.perf_counter()
     try:
         proc = subprocess.run([sys.executable, "-c", "from momdp_gen.sweep_point import child; child()"],

@@ -134,7 +134,7 @@ def test_a_point_past_its_time_is_killed_and_reported(monkeypatch):
     """The point's process is killed at its limit (3 x timeout + 60 s; 0.5 s here), and the
     task returns a record saying so instead of failing."""
     from momdp_gen import sweep_point
-    monkeypatch.setattr(sweep_point, "KILL_AFTER", lambda timeout: 0.5)
+    monkeypatch.setattr(sweep_point, "kill_after", lambda timeout: 0.5)
     cfg = build_config(overrides=["history=4", "variant=full"])  # seconds to generate alone
     t0 = time.perf_counter()
     rec = sweep_point.run_point({"hash": "x", "config": cfg, "settings": {**sweep.SETTINGS, "timeout": 100.0}})
