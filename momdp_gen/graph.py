@@ -16,16 +16,23 @@ from .executor import Executor
 
 def build(model, policy, max_depth: int = 50, min_prob: float = 0.0, lookahead: bool = False,
           tol: float = 1e-9, dyn=None) -> nx.MultiDiGraph:
+    from .limits import graph_node_cap
     from .progress import bar
     ex = Executor(model, policy, lookahead, dyn)
     g = nx.MultiDiGraph()
     keys = {}
     shown = bar(desc="policy graph", unit=" nodes")
+    cap = graph_node_cap(model.n_y)
 
     def node_for(x, b, node):
         """`node`: a controller's (a .pg's) node, part of what a graph node is; else None."""
         key = (x, node, tuple(np.round(b / tol).astype(np.int64)))
         if key not in keys:
+            if len(keys) >= cap:
+                from .errors import MomdpError
+                raise MomdpError(f"the policy graph passes {cap:,} nodes (beliefs over {model.n_y:,} hidden "
+                                 f"values) before depth {max_depth}: beyond the memory cap; lower --max-depth "
+                                 "or raise --min-prob (or MOMDP_MAX_STATES)")
             keys[key] = len(keys)
             shown.update()
             g.add_node(keys[key], x=x, belief=b, action=ex.choose(x, b, node), depth=None, node=node)

@@ -70,6 +70,12 @@ def check_input(path) -> int:
     return st.st_size
 
 
+def graph_node_cap(n_y: int) -> int:
+    """Policy-graph nodes allowed: each holds a belief (and the graph's bookkeeping, about
+    2 kB), so a deep graph of a large policy stops at the memory cap, not past it."""
+    return max(1000, memory_cap() // (24 * n_y + 2000))
+
+
 def check_states(path, n_states: int, line=None, what="", unit="states") -> None:
     """Refuse more states (or values of any kind, counted before they are named) than the cap."""
     if n_states > max_states():

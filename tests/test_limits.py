@@ -188,3 +188,20 @@ def test_configuration_rewards_that_overflow_are_refused():
     from momdp_gen.errors import MomdpError
     with pytest.raises(MomdpError, match="bound the value by"):
         build_config(overrides=["reward_optimal=1e308"])
+
+
+def test_a_policy_graph_stops_at_the_node_cap(monkeypatch):
+    """A deep graph of a large policy (RockSample's took 6.7 GB) stops at a cap derived
+    from the memory cap, in one line; here the cap is lowered to show it."""
+    from momdp_gen import graph as gr
+    from momdp_gen import io as mio
+    from momdp_gen import limits
+    from momdp_gen import policy as pol
+    from momdp_gen.errors import MomdpError
+    m = mio.load_model(ROOT / "policies" / "compliance.pomdpx")
+    p = pol.read(ROOT / "policies" / "compliance.policy")
+    assert limits.graph_node_cap(m.n_y) > 100_000
+    monkeypatch.setattr(limits, "graph_node_cap", lambda n_y: 50)
+    with pytest.raises(MomdpError, match="the policy graph passes 50 nodes .* lower --max-depth"):
+        gr.build(m, p, max_depth=60)
+    assert gr.build(m, p, max_depth=2).number_of_nodes() < 50
