@@ -50,9 +50,13 @@ def uses_say_state(variant: str) -> bool:
 
 def parse_toml(path) -> dict:
     """Read a TOML file, naming the file and the parser's position on error."""
+    from .errors import ParseError
     from .limits import check_input
     path = Path(path)
-    check_input(path)  # a regular file within the size cap
+    try:
+        check_input(path)  # a regular file within the size cap
+    except ParseError as err:  # a configuration's errors are ConfigErrors, as callers expect
+        raise ConfigError(str(err)) from None
     try:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
