@@ -110,7 +110,7 @@ def validate(path):
 @click.option("--solver", type=click.Choice(["auto", "native", "appl"]), default="auto", show_default=True)
 @click.option("--pomdpsol", type=click.Path(), help="Path of APPL's pomdpsol.")
 @click.option("--precision", type=float, default=1e-3, show_default=True)
-@click.option("--timeout", type=float, help="Seconds of solver time.")
+@click.option("--timeout", type=float, help="CPU seconds for the solver, its set-up included.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--quiet", is_flag=True, help="No progress display.")
 @click.option("-o", "--output", required=True, type=click.Path())
@@ -159,8 +159,9 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
     say("solver: native SARSOP (momdp-gen)")
     t0 = time.process_time()
     m = io.load_model(model, overrides, variant)
-    say(f"loaded {model}: {m.n_states} states ({m.n_x} observed x {m.n_y} hidden), {m.n_a} actions, "
+    say(f"loaded {model}: {m.n_states:,} states ({m.n_x} observed x {m.n_y} hidden), {m.n_a} actions, "
         f"{m.n_o} observations, {time.process_time() - t0:.2f}s")
+    say("set-up (Ctrl-C or SIGTERM from here on still writes a policy)")
     res = sarsop.solve(m, precision, timeout, progress=show, seed=seed,  # Progress records, as APPL's rows
                        notes=lambda what, secs: say(f"  set-up: {what} done at {secs:.2f}s"))
     if live:
@@ -267,7 +268,7 @@ def import_policy(model, policy, output):
 @click.argument("policy", type=click.Path())
 @click.option("--human", "humans", multiple=True, metavar="alpha=A[,compliance=C]",
               help="A human type for a sample run (repeatable; default: the lowest and highest alpha, "
-                   "each with the highest and lowest compliance). Table-carrying models only.")
+                   "each with the highest and lowest compliance). Task models only (the table's or a task file's).")
 @click.option("--human-script", help="The human's first moves in each run (default: ccw on the table, drawn "
               "on another task).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)

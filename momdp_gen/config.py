@@ -50,7 +50,13 @@ def uses_say_state(variant: str) -> bool:
 
 def parse_toml(path) -> dict:
     """Read a TOML file, naming the file and the parser's position on error."""
+    from .errors import ParseError
+    from .limits import check_input
     path = Path(path)
+    try:
+        check_input(path)  # a regular file within the size cap
+    except ParseError as err:  # a configuration's errors are ConfigErrors, as callers expect
+        raise ConfigError(str(err)) from None
     try:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
@@ -58,6 +64,8 @@ def parse_toml(path) -> dict:
         raise ConfigError(f"{path}: no such file") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: not UTF-8 (byte {err.start})") from None
 
 
 def parse_set(item: str) -> tuple[str, object]:
@@ -190,6 +198,9 @@ def validate(cfg: dict) -> dict:
         raise ConfigError("key 'discount': must be < 1 (APPL aborts on 1.0)")
     cfg["noise"] = float(_number(cfg, "noise", 0.0, 1.0))
     cfg["verbal_cost"] = float(_number(cfg, "verbal_cost", -math.inf, 0.0))
+    from .limits import check_value_bound
+    check_value_bound("keys 'reward_optimal', 'reward_suboptimal', 'verbal_cost', 'discount'",
+                      [cfg["reward_optimal"], cfg["reward_suboptimal"], cfg["verbal_cost"]], cfg["discount"])
     return cfg
 
 

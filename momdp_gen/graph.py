@@ -16,16 +16,23 @@ from .executor import Executor
 
 def build(model, policy, max_depth: int = 50, min_prob: float = 0.0, lookahead: bool = False,
           tol: float = 1e-9, dyn=None) -> nx.MultiDiGraph:
+    from .limits import graph_node_cap
     from .progress import bar
     ex = Executor(model, policy, lookahead, dyn)
     g = nx.MultiDiGraph()
     keys = {}
     shown = bar(desc="policy graph", unit=" nodes")
+    cap = graph_node_cap(model.n_y)
 
     def node_for(x, b, node):
         """`node`: a controller's (a .pg's) node, part of what a graph node is; else None."""
         key = (x, node, tuple(np.round(b / tol).astype(np.int64)))
         if key not in keys:
+            if len(keys) >= cap:
+                from .errors import MomdpError
+                raise MomdpError(f"the policy graph passes {cap:,} nodes (beliefs over {model.n_y:,} hidden "
+                                 f"values) before depth {max_depth}: beyond the memory cap; lower --max-depth "
+                                 "or raise --min-prob (or MOMDP_MAX_STATES)")
             keys[key] = len(keys)
             shown.update()
             g.add_node(keys[key], x=x, belief=b, action=ex.choose(x, b, node), depth=None, node=node)
@@ -147,7 +154,12 @@ def import_polgraph_dot(path) -> nx.MultiDiGraph:
     from pathlib import Path
 
     from .errors import ParseError
-    text = Path(path).read_text()
+    from .limits import check_input
+    check_input(path)  # a regular file within the size cap
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise ParseError(path, None, f"not a polgraph DOT file: not UTF-8 (byte {err.start})") from None
     node_re = re.compile(r'^\s*(\w+)\s*\[label="(.*?)"(.*)\];\s*$')
     edge_re = re.compile(r'^\s*(\w+)\s*->\s*(\w+)\s*\[label="(.*?)"\];\s*$')
     field_re = re.compile(r"([XYAo]) \((.*?)\)\s*([-\d.e]*)", re.S)
