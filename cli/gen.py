@@ -161,9 +161,9 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
     m = io.load_model(model, overrides, variant)
     say(f"loaded {model}: {m.n_states:,} states ({m.n_x} observed x {m.n_y} hidden), {m.n_a} actions, "
         f"{m.n_o} observations, {time.process_time() - t0:.2f}s")
-    say("set-up (Ctrl-C or SIGTERM from here on still writes a policy)")
+    say(f"set-up: {m.n_states:,} states, {m.n_a} actions (Ctrl-C or SIGTERM from here on still writes a policy)")
     res = sarsop.solve(m, precision, timeout, progress=show, seed=seed,  # Progress records, as APPL's rows
-                       notes=lambda what, secs: say(f"  set-up: {what} done at {secs:.2f}s"))
+                       notes=lambda what, secs: say(f"  {what}: done at {secs:.2f}s"))
     if live:
         click.echo("", err=True)
     pol.write(res.policy, output)

@@ -149,6 +149,7 @@ def test_native_progress_shows_loading_and_set_up(tmp_path):
     lines = r.stderr.splitlines()
     first_row = next(i for i, ln in enumerate(lines) if "LB" in ln)
     assert any(ln.startswith("loaded ") and "2 states" in ln for ln in lines[:first_row])
-    steps = [ln for ln in lines[:first_row] if ln.strip().startswith("set-up:")]
-    assert [s.split(":")[1].split(" done")[0].strip() for s in steps] == [
+    assert any(ln.startswith("set-up: ") for ln in lines[:first_row])
+    steps = [ln for ln in lines[:first_row] if ln.endswith("s") and ": done at " in ln]
+    assert [s.split(": done at ")[0].strip() for s in steps] == [
         "lower bound (blind policies)", "upper bound (fully observable MDP)", "upper bound (fast informed bound)"]
