@@ -280,7 +280,7 @@ def render(model, g, path, fmt: str, view: View | None = None, max_nodes: int | 
         handles.append(Patch(fc="#b07a3a", ec="#b07a3a", label="arc: an edge back to an earlier depth"))
     source = model.meta.get("source")
     name = model.name + (f" ({Path(source).name})" if source and Path(source).stem != model.name else "")
-    title = f"policy graph of {name}: {len(view.nodes)} nodes, {len(view.edges)} edges"
+    title = f"policy graph of {name}: {_count(len(view.nodes), 'node')}, {_count(len(view.edges), 'edge')}"
     if view.note():
         title = f"policy graph of {name}: {view.note()}"
     ax.text(0.2, H - 0.15, title, fontsize=10, fontweight="bold", va="top", ha="left")
@@ -288,3 +288,7 @@ def render(model, g, path, fmt: str, view: View | None = None, max_nodes: int | 
               ncol=2, frameon=False, handlelength=1.5)
     save(fig, path, fmt, dpi=100)
     return view
+
+
+def _count(n: int, word: str) -> str:
+    return f"{n} {word}" + ("" if n == 1 else "s")
