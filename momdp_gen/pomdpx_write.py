@@ -20,7 +20,24 @@ from .numtext import fmt
 
 
 def _join(values) -> str:
-    return " ".join(fmt(v) for v in values)
+    """Numbers as `fmt` prints them, space-separated. A long row is formatted once per
+    distinct value (a flat model's observation table has millions of entries, nearly all
+    0 or 1): 16.7M numbers of the flat RockSample in 2 s instead of 60 s."""
+    arr = np.asarray(values, dtype=np.float64).ravel()
+    if len(arr) < 256:
+        return " ".join(fmt(v) for v in arr)
+    return " ".join(_words(arr).tolist())
+
+
+def _words(arr: np.ndarray) -> np.ndarray:
+    """`fmt` of each number, as an object array, computed once per distinct value (the
+    zeros, most of a sparse row, without sorting them)."""
+    out = np.full(len(arr), "0", dtype=object)
+    nz = np.flatnonzero(arr)
+    if len(nz):
+        uniq, inv = np.unique(arr[nz], return_inverse=True)
+        out[nz] = np.array([fmt(u) for u in uniq], dtype=object)[inv.ravel()]
+    return out
 
 
 class _Writer:
@@ -181,18 +198,25 @@ class _Writer:
         xnames = self.x_var.values if self.x_var else None
         if xnames:
             self.entry(param, ["*", "*", "*", "-", "-"], "identity")
+        yarr = np.array(ynames, dtype=object)
+        xarr = np.array(xnames, dtype=object) if xnames else None
         for a, t in enumerate(m.transitions):
             px = np.zeros((m.n_x, m.n_y, m.n_x))
             np.add.at(px, (t.x, t.y, t.x2), t.p)
             cond = t.p / px[t.x, t.y, t.x2]
-            diagonal = set()
-            for i in range(len(t.p)):
-                head = [actions[a]] + ([xnames[t.x[i]], xnames[t.x2[i]]] if xnames else [])
-                self.entry(param, head + [ynames[t.y[i]], ynames[t.y2[i]]], fmt(cond[i]))
-                if t.y[i] == t.y2[i]:
-                    diagonal.add((t.x[i], t.x2[i], t.y[i]))
+            # the instance texts and numbers of every nonzero at once; one Entry each
+            inst = yarr[t.y] + " " + yarr[t.y2]
+            if xnames:
+                inst = xarr[t.x] + " " + xarr[t.x2] + " " + inst
+            inst = (actions[a] + " ") + inst
+            for text, p in zip(inst.tolist(), _words(cond).tolist() if len(cond) else []):
+                e = etree.SubElement(param, "Entry")
+                etree.SubElement(e, "Instance").text = text
+                etree.SubElement(e, "ProbTable").text = p
+            same = t.y == t.y2
+            diagonal = set(zip(t.x[same].tolist(), t.x2[same].tolist(), t.y[same].tolist()))
             if xnames:  # clear the default's 1 where the row has no mass on y' = y
-                for x, x2, y in sorted({(int(i), int(j), int(k)) for i, j, k in zip(t.x, t.x2, t.y)} - diagonal):
+                for x, x2, y in sorted(set(zip(t.x.tolist(), t.x2.tolist(), t.y.tolist())) - diagonal):
                     self.entry(param, [actions[a], xnames[x], xnames[x2], ynames[y], ynames[y]], "0")
 
     def observations(self, parent):
