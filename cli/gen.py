@@ -9,7 +9,7 @@ import click
 
 from momdp_gen import io, outputs
 from momdp_gen.config import build_config
-from momdp_gen.errors import MomdpError, SolverError
+from momdp_gen.errors import MomdpError
 
 from .common import Commands, done, friendly, model_options, quiet_option, version_option
 
@@ -109,25 +109,19 @@ def validate(path):
 @friendly
 def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed, quiet, output):
     """Solve a model with SARSOP: APPL's pomdpsol when found, else the embedded solver."""
-    from external import appl
-    if not precision > 0:
-        raise MomdpError(f"--precision {precision}: must be a positive number")
-    if timeout is not None and not timeout > 0:
-        raise MomdpError(f"--timeout {timeout}: must be a positive number of seconds")
-    outputs.check([output], [model])
-    binary = None
-    if solver in ("auto", "appl"):
-        binary = appl.find_pomdpsol(pomdpsol)
-        if binary is None and solver == "appl":
-            raise SolverError(f"pomdpsol not found (give --pomdpsol PATH, set {appl.ENV}, or put it on PATH)")
+    from momdp_gen import solve as sv
     from momdp_gen.progress import set_quiet
+    sv.check_options(precision, timeout)
+    outputs.check([output], [model])
     set_quiet(quiet)
-    say = (lambda s: None) if quiet else (lambda s: click.echo(s, err=True))
     live = sys.stderr.isatty() and not quiet  # one line redrawn on a terminal, lines otherwise
 
+    def say(text):
+        if not quiet:
+            click.echo(text, err=True)
+
     def show(row):
-        """The same progress display for both solvers: APPL's table rows and the native
-        solver's Progress records have the same fields."""
+        """The same progress display for both solvers (APPL's rows, the native records)."""
         if quiet or row is None:
             return
         text = (f"  {row.time:8.2f}s  LB {row.lower:<10.6g} UB {row.upper:<10.6g} "
@@ -136,26 +130,19 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
             click.echo("\r" + text, err=True, nl=False)
         else:
             say(text)
-    if binary:
-        say(f"solver: APPL pomdpsol ({binary})")
-        with _model_file(model, variant, overrides) as path:
-            run = appl.solve(binary, path, output, precision, timeout, on_row=show)
-        if live:
-            click.echo("", err=True)
-        bounds = (f"value in [{run.lower:.6g}, {run.upper:.6g}] at the initial belief" if run.rows
-                  else "no bounds in its output")
-        done(output, f"{output}: APPL, {run.reason or 'finished'}, {bounds} ({model})")
-        return
-    from momdp_gen import policy as pol
-    from momdp_gen import sarsop
-    say("solver: native SARSOP (momdp-gen)")
-    m = io.load_model(model, overrides, variant)
-    res = sarsop.solve(m, precision, timeout, progress=show, seed=seed)  # Progress records, as APPL's rows
+
+    def started(name, binary):
+        say(f"solver: APPL pomdpsol ({binary})" if name == "appl" else "solver: native SARSOP (momdp-gen)")
+    res = sv.solve(model, output, solver, pomdpsol, precision, timeout, seed, variant, overrides, show, started)
     if live:
         click.echo("", err=True)
-    pol.write(res.policy, output)
-    done(output, f"{output}: native, {res.reason}, value in [{res.lower:.6g}, {res.upper:.6g}] "
-                 f"at the initial belief, {len(res.policy.actions)} vectors, {res.seconds:.2f}s")
+    if res.solver == "appl":
+        bounds = (f"value in [{res.lower:.6g}, {res.upper:.6g}] at the initial belief" if res.lower is not None
+                  else "no bounds in its output")
+        done(output, f"{output}: APPL, {res.reason}, {bounds} ({model})")
+    else:
+        done(output, f"{output}: native, {res.reason}, value in [{res.lower:.6g}, {res.upper:.6g}] "
+                     f"at the initial belief, {res.vectors} vectors, {res.seconds:.2f}s")
 
 
 @main.command()
@@ -243,33 +230,19 @@ def report(model, policy, humans, human_script, seed, max_depth, output):
     m = io.load_model(model)
     p = pol.read(policy)
     p.check_against(m, policy)
-    kinds = [_human(h) for h in humans]
-    if kinds and m.task is None:
-        raise MomdpError("--human needs a task model: a POMDPX that momdp-gen generated, a TOML configuration, "
-                         "or `paper` (human types exist only there)")
-    script = [s.strip() for s in human_script.split(",") if s.strip()]
-    for s in script:
-        if s not in ("cw", "ccw"):
-            raise MomdpError(f"--human-script: {s!r} is not cw or ccw")
+    from momdp_gen.simulate import check_human, parse_hidden, parse_script, task_of
+    kinds = [parse_hidden(h, "--human") for h in humans]
+    if kinds:
+        task = task_of(m, "--human")
+        for k in kinds:
+            check_human(task, k, "--human")
+    script = parse_script(human_script, m.task)
     try:
         page = rp.build(m, p, model, policy, kinds or None, script, seed, max_depth)
-    except ValueError as e:
+    except ValueError as e:  # a level off the grid, found while the page is built
         raise MomdpError(f"--human: {e}") from None
     write_text(output, page)
     click.echo(f"{output}: written, {os.path.getsize(output) / 1e6:.1f} MB")
-
-
-def _human(text: str) -> dict:
-    out = {}
-    for part in filter(None, text.split(",")):
-        k, eq, v = part.partition("=")
-        if not eq or k.strip() not in ("alpha", "compliance"):
-            raise MomdpError(f"--human {text!r}: expected alpha=A[,compliance=C]")
-        try:
-            out[k.strip()] = float(v)
-        except ValueError:
-            raise MomdpError(f"--human {text!r}: {v!r} is not a number") from None
-    return out
 
 
 @main.command()
@@ -284,12 +257,7 @@ def learn(logs, levels, delta, report_dir, output):
     """Learn prior_alpha, prior_compliance and t_alpha from interaction logs (CSV)."""
     from momdp_gen import learn as ln
     from momdp_gen.atomic import outputs as all_or_none
-    from momdp_gen.config import check_levels
-    try:
-        grid = [float(v) for v in levels.split(",")]
-    except ValueError:
-        raise MomdpError(f"--levels {levels!r}: expected comma-separated numbers") from None
-    grid = check_levels(grid, f"--levels {levels}")
+    grid = ln.parse_levels(levels)
     report = ([Path(report_dir) / "estimates.csv"] + ln.report_paths(None, report_dir)) if report_dir else []
     outputs.check([output, *report], [logs])
     from momdp_gen.progress import working
@@ -326,8 +294,6 @@ def learn(logs, levels, delta, report_dir, output):
 @friendly
 def polgraph_import(dot, output):
     """Read APPL polgraph's DOT into the same graph form (JSON), e.g. to compare with ours."""
-    import json as js
-
     from momdp_gen import graph as gr
     from momdp_gen.atomic import write_text
     if output:
@@ -337,34 +303,7 @@ def polgraph_import(dot, output):
     done(output, f"{dot}: {g.number_of_nodes()} nodes, {g.number_of_edges()} edges (polgraph keeps one edge "
                  "per node pair)")
     if output:
-        doc = {"nodes": [{"id": n, "x": d["x"], "action": d["action"], "belief_label": d["belief_label"],
-                          "root": n in g.graph["roots"]} for n, d in g.nodes(data=True)],
-               "edges": [{"source": u, "target": v, **d} for u, v, d in g.edges(data=True)]}
-        write_text(output, js.dumps(doc, indent=1) + "\n")
-
-
-class _model_file:
-    """A model path APPL can read: the file itself, or a temporary POMDPX of a configuration."""
-
-    def __init__(self, model, variant, overrides):
-        self.model, self.variant, self.overrides, self.tmp = model, variant, overrides, None
-
-    def __enter__(self):
-        p = Path(self.model)
-        if p.suffix in (".pomdpx", ".pomdp") and not (self.variant or self.overrides):
-            if not p.exists():
-                raise MomdpError(f"{p}: no such file")
-            return str(p)
-        import tempfile
-        m = io.load_model(self.model, self.overrides, self.variant)
-        fd, self.tmp = tempfile.mkstemp(suffix=".pomdpx")
-        os.close(fd)
-        io.write_model(m, self.tmp, "pomdpx")
-        return self.tmp
-
-    def __exit__(self, *exc):
-        if self.tmp and os.path.exists(self.tmp):
-            os.unlink(self.tmp)
+        write_text(output, gr.polgraph_to_json(g))
 
 
 if __name__ == "__main__":

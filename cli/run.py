@@ -22,21 +22,6 @@ def _load(model_path, policy_path):
     return m, p
 
 
-def _hidden(text: str) -> dict:
-    out = {}
-    for part in filter(None, (text or "").split(",")):
-        if "=" not in part:
-            raise MomdpError(f"--hidden {text!r}: expected NAME=VALUE[,NAME=VALUE]")
-        k, v = part.split("=", 1)
-        if k.strip() not in ("alpha", "compliance"):
-            raise MomdpError(f"--hidden: unknown hidden variable {k.strip()!r} (alpha, compliance)")
-        try:
-            out[k.strip()] = float(v)
-        except ValueError:
-            raise MomdpError(f"--hidden: {v!r} is not a number") from None
-    return out
-
-
 @click.group(cls=Commands)
 @version_option
 def main():
@@ -59,13 +44,11 @@ def main():
 @friendly
 def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, lookahead, jsonl):
     """Simulate one episode with a human of fixed true alpha and compliance."""
-    from momdp_gen.simulate import LEGEND, run_episode, symbols, task_of
+    from momdp_gen.simulate import LEGEND, humans, run_episode, symbols
     m, p = _load(model, policy)
-    task = task_of(m, "simulate")
-    h = _hidden(hidden)
-    script = [s.strip() for s in human_script.split(",") if s.strip()]
+    task, h, after, script = humans(m, "simulate", hidden, after_say_state, human_script)
     run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,
-                      np.random.default_rng(seed), steps, _hidden(after_say_state) or None, lookahead)
+                      np.random.default_rng(seed), steps, after or None, lookahead)
     if jsonl:
         for st in run:
             click.echo(json.dumps(st.as_dict()))
@@ -199,19 +182,17 @@ def collect(users, population, steps, conditions, seed, output):
 @friendly
 def figure(model, policy, hidden, after_say_state, human_script, seed, output):
     """The paper's figure of a sample run: beliefs over alpha and c and the moves (PNG)."""
-    from momdp_gen.simulate import human_type, run_episode
+    from momdp_gen.simulate import human_type, humans, run_episode
     from momdp_gen.study import sample_run_figure
     fmt = outputs.format_for(output, None, FIGURE_EXTENSIONS, text=("svg",), default="svg", option=None)
     outputs.check([output], [model, policy])
     m, p = _load(model, policy)
-    h = _hidden(hidden)
-    script = [s.strip() for s in human_script.split(",") if s.strip()]
+    task, h, after, script = humans(m, "figure", hidden, after_say_state, human_script)
     run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,
-                      np.random.default_rng(seed), 100, _hidden(after_say_state) or None)
+                      np.random.default_rng(seed), 100, after or None)
     shown = {"alpha": h.get("alpha", 0.0)}
-    if m.task.n_c > 1:  # a model without commands has no compliance to name
+    if task.n_c > 1:  # a model without commands has no compliance to name
         shown["compliance"] = h.get("compliance", 1.0)
-    after = _hidden(after_say_state)
     sample_run_figure(m, run, output, fmt, human_type(shown, script) + (
         ", after say_state " + ", ".join(f"{k} {v:g}" for k, v in after.items()) if after else ""))
     done(output, f"{output}: {fmt}, {len(run)} steps")

@@ -1,4 +1,5 @@
-"""One-line, user-facing errors. The CLI prints `str(err)` and exits non-zero."""
+"""One-line, user-facing errors: every error the library means a user to see is a
+MomdpError, so the CLI prints `error: {err}` and exits with `exit_code`, never a traceback."""
 from __future__ import annotations
 
 
@@ -23,6 +24,12 @@ class ParseError(MomdpError):
         where = f"{path}:{line}" if line else f"{path}"
         super().__init__(f"{where}: {what}")
         self.path, self.line, self.what = path, line, what
+
+
+class InputError(MomdpError, ValueError):
+    """A value given to the library is out of range or malformed (an index past the model,
+    a belief that is not a distribution, a level not on the grid). Also a ValueError, so
+    callers that caught ValueError before still do."""
 
 
 class SolverError(MomdpError):

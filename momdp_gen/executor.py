@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from .belief import Dynamics, roots
+from .errors import InputError
 from .model import Model
 from .policy import Policy
 
@@ -28,13 +29,13 @@ class Executor:
         if x is None:
             x = max(starts, key=lambda r: r[0])[1]  # max keeps the first of equals
         if not 0 <= int(x) < self.m.n_x:
-            raise ValueError(f"x {x} out of range (the model has {self.m.n_x} observable states)")
+            raise InputError(f"x {x} out of range (the model has {self.m.n_x} observable states)")
         self.x = int(x)
         if belief is None:
             belief = next((b for _, x0, b in starts if x0 == self.x), np.full(self.m.n_y, 1.0 / self.m.n_y))
         b = np.asarray(belief, dtype=float)
         if b.shape != (self.m.n_y,) or not np.isfinite(b).all() or (b < 0).any() or abs(b.sum() - 1) > 1e-6:
-            raise ValueError(f"belief must be {self.m.n_y} non-negative numbers that sum to 1")
+            raise InputError(f"belief must be {self.m.n_y} non-negative numbers that sum to 1")
         self.b = b.copy()
         self.last_action = None
         self.surprise = False
@@ -66,11 +67,11 @@ class Executor:
         `surprise`, and moves x so that execution can go on."""
         a = self.last_action if action is None else action
         if a is None:
-            raise ValueError("observe() before act(): no action to update with")
+            raise InputError("observe() before act(): no action to update with")
         if not 0 <= next_x < self.m.n_x:
-            raise ValueError(f"next_x {next_x} out of range (the model has {self.m.n_x} observable states)")
+            raise InputError(f"next_x {next_x} out of range (the model has {self.m.n_x} observable states)")
         if not 0 <= obs < self.m.n_o:
-            raise ValueError(f"obs {obs} out of range (the model has {self.m.n_o} observations)")
+            raise InputError(f"obs {obs} out of range (the model has {self.m.n_o} observations)")
         p, b2 = self.dyn.update(self.x, self.b, a, next_x, obs)
         self.surprise = b2 is None
         if not self.surprise:

@@ -11,6 +11,7 @@ import numpy as np
 
 from .atomic import write_text
 from .belief import Dynamics
+from .errors import InputError
 from .executor import Executor
 
 
@@ -123,7 +124,7 @@ def write(model, g, path, fmt: str) -> None:
                        observation=model.obs_names[d["obs"]] if model.obs_vars else "")
         write_text(path, "\n".join(nx.generate_graphml(h)) + "\n")
     else:
-        raise ValueError(fmt)
+        raise InputError(f"graph format {fmt!r}: dot, json or graphml")
 
 
 def render(model, g, path, fmt: str, max_nodes: int | None = None):
@@ -131,6 +132,14 @@ def render(model, g, path, fmt: str, max_nodes: int | None = None):
     view drawn, whose `note()` says where a graph too large to read was cut."""
     from .graph_view import render as draw
     return draw(model, g, path, fmt, max_nodes=max_nodes)
+
+
+def polgraph_to_json(g) -> str:
+    """An imported polgraph graph as JSON, in the names `to_json` uses where they exist."""
+    doc = {"nodes": [{"id": n, "x": d["x"], "action": d["action"], "belief_label": d["belief_label"],
+                      "root": n in g.graph["roots"]} for n, d in g.nodes(data=True)],
+           "edges": [{"source": u, "target": v, **d} for u, v, d in g.edges(data=True)]}
+    return json.dumps(doc, indent=1) + "\n"
 
 
 def import_polgraph_dot(path) -> nx.MultiDiGraph:

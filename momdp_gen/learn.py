@@ -63,6 +63,17 @@ def _list(v) -> str:
     return "[" + ", ".join(repr(float(x)) for x in v) + "]"
 
 
+def parse_levels(text: str, option: str = "--levels") -> list[float]:
+    """`0,0.25,0.5` as a grid, checked as a configuration's levels are; errors name the option."""
+    from .config import check_levels
+    from .errors import InputError
+    try:
+        grid = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise InputError(f"{option} {text!r}: expected comma-separated numbers") from None
+    return check_levels(grid, f"{option} {text}")
+
+
 def read_logs(path) -> pd.DataFrame:
     """Read and check a log; errors name the CSV line (the header is line 1)."""
     path = Path(path)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import write_text
-from .errors import ParseError
+from .errors import InputError, ParseError
 from .numtext import fmt
 
 
@@ -40,7 +40,7 @@ class Policy:
         """(vector index, value) of the best vector at x; first strict maximum wins."""
         sl = self.pool(x)
         if sl.start == sl.stop:
-            raise ValueError(f"the policy has no vector for observable state {x}")
+            raise InputError(f"the policy has no vector for observable state {x}")
         vals = self.vectors[sl] @ np.asarray(belief)
         k = int(np.argmax(vals))
         return sl.start + k, float(vals[k])

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import MomdpError
+from .errors import InputError, MomdpError
 from .executor import Executor
 from .model import Model
 from .policy import Policy
@@ -45,6 +45,51 @@ def task_of(model: Model, what: str) -> Task:
     return model.task
 
 
+def parse_hidden(text: str, option: str = "--hidden") -> dict:
+    """`alpha=0,compliance=1` as {"alpha": 0.0, "compliance": 1.0}; an error names the option."""
+    out = {}
+    for part in filter(None, (text or "").split(",")):
+        k, eq, v = part.partition("=")
+        k = k.strip()
+        if not eq:
+            raise InputError(f"{option} {text!r}: expected NAME=VALUE[,NAME=VALUE]")
+        if k not in ("alpha", "compliance"):
+            raise InputError(f"{option}: unknown hidden variable {k!r} (alpha, compliance)")
+        try:
+            out[k] = float(v)
+        except ValueError:
+            raise InputError(f"{option}: {v!r} is not a number") from None
+    return out
+
+
+def parse_script(text: str, task: Task | None = None, option: str = "--human-script") -> list[str]:
+    """`ccw,ccw` as ["ccw", "ccw"], each a mode of the task (the table's when none is given)."""
+    modes = task.modes if task is not None else ("cw", "ccw")
+    script = [s.strip() for s in (text or "").split(",") if s.strip()]
+    for s in script:
+        if s not in modes:
+            raise InputError(f"{option}: {s!r} is not a mode ({', '.join(modes)})")
+    return script
+
+
+def check_human(task: Task, hidden: dict, option: str = "--hidden") -> None:
+    """True values on the task's grid, or an error naming the option."""
+    try:
+        task.hidden_index(hidden.get("alpha", 0.0), hidden.get("compliance", 1.0))
+    except MomdpError as err:
+        raise InputError(f"{option}: {err}") from None
+
+
+def humans(model: Model, what: str, hidden: str, after_say_state: str = "", script: str = ""):
+    """The options of a simulated run, parsed and checked against the model's task:
+    (task, true values, values after say_state, the human's first moves)."""
+    task = task_of(model, what)
+    h, after = parse_hidden(hidden), parse_hidden(after_say_state, "--after-say-state")
+    check_human(task, h)
+    check_human(task, after, "--after-say-state")
+    return task, h, after, parse_script(script, task)
+
+
 def run_episode(model: Model, policy: Policy, alpha: float, compliance: float = 1.0,
                 script=(), rng=None, max_steps: int = 100, after_say_state: dict | None = None,
                 lookahead: bool = False) -> list[Step]:
@@ -52,9 +97,7 @@ def run_episode(model: Model, policy: Policy, alpha: float, compliance: float = 
     moves (mode names); `after_say_state` fixes the true values after a say_state (e.g.
     {"alpha": 1.0}); otherwise they are drawn from t_alpha/t_compliance."""
     task = task_of(model, "a simulated human")
-    for s in script:
-        if s not in task.modes:
-            raise MomdpError(f"human script: {s!r} is not a mode ({', '.join(task.modes)})")
+    parse_script(",".join(script), task, "human script")
     rng = rng or np.random.default_rng(0)
     ex = Executor(model, policy, lookahead)
     y = task.hidden_index(alpha, compliance)

@@ -1,0 +1,93 @@
+"""Solving a model file with either solver: which one runs (`auto` takes APPL's
+pomdpsol when it is found, else the embedded one), the checks on the options, the
+model file APPL is given, and one summary of the outcome whichever ran. The CLI's
+`solve` is this, plus printing."""
+from __future__ import annotations
+
+import os
+import tempfile
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import io
+from .errors import InputError, SolverError
+
+SOLVERS = ("auto", "native", "appl")
+
+
+@dataclass
+class Outcome:
+    solver: str  # "appl" or "native"
+    reason: str
+    lower: float | None  # the bounds at the initial belief (None: APPL printed none)
+    upper: float | None
+    vectors: int | None = None
+    seconds: float | None = None
+    binary: str | None = None  # APPL's pomdpsol, when it ran
+
+
+def check_options(precision: float, timeout: float | None) -> None:
+    if not precision > 0:
+        raise InputError(f"--precision {precision}: must be a positive number")
+    if timeout is not None and not timeout > 0:
+        raise InputError(f"--timeout {timeout}: must be a positive number of seconds")
+
+
+def pick(solver: str, pomdpsol: str | None = None) -> str | None:
+    """The pomdpsol binary to run, or None for the embedded solver."""
+    from external import appl
+    if solver not in SOLVERS:
+        raise InputError(f"solver {solver!r}: one of {', '.join(SOLVERS)}")
+    if solver == "native":
+        return None
+    binary = appl.find_pomdpsol(pomdpsol)
+    if binary is None and solver == "appl":
+        raise SolverError(f"pomdpsol not found (give --pomdpsol PATH, set {appl.ENV}, or put it on PATH)")
+    return binary
+
+
+@contextmanager
+def appl_model_path(model, variant=None, overrides=()):
+    """A model path APPL can read: the file itself, or a temporary POMDPX of a
+    configuration (removed afterwards)."""
+    p = Path(str(model))
+    if p.suffix in (".pomdpx", ".pomdp") and not (variant or overrides):
+        if not p.exists():
+            raise InputError(f"{p}: no such file")
+        yield str(p)
+        return
+    m = io.load_model(model, overrides, variant)
+    fd, tmp = tempfile.mkstemp(suffix=".pomdpx")
+    os.close(fd)
+    try:
+        io.write_model(m, tmp, "pomdpx")
+        yield tmp
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def solve(model, output, solver: str = "auto", pomdpsol: str | None = None, precision: float = 1e-3,
+          timeout: float | None = None, seed: int = 0, variant=None, overrides=(), progress=None,
+          on_start=None) -> Outcome:
+    """Solve `model` (a path, a configuration or `paper`) and write the policy to `output`.
+    `progress` gets records with time, lower, upper, gap and alphas from either solver;
+    `on_start(solver, binary)` is called once the solver is chosen."""
+    check_options(precision, timeout)
+    binary = pick(solver, pomdpsol)
+    if binary:
+        from external import appl
+        if on_start:
+            on_start("appl", binary)
+        with appl_model_path(model, variant, overrides) as path:
+            run = appl.solve(binary, path, output, precision, timeout, on_row=progress)
+        return Outcome("appl", run.reason or "finished", run.lower, run.upper, binary=binary)
+    from . import policy as pol
+    from . import sarsop
+    if on_start:
+        on_start("native", None)
+    m = io.load_model(model, overrides, variant)
+    res = sarsop.solve(m, precision, timeout, progress=progress, seed=seed)
+    pol.write(res.policy, output)
+    return Outcome("native", res.reason, res.lower, res.upper, len(res.policy.actions), res.seconds)
