@@ -27,39 +27,69 @@ def test_paper_sample_runs(paper_models, paper_policies, variant, alpha, c, afte
     assert steps[-1].next_x == goal
 
 
+def model_md_human(h, r, b, alpha, c, cfg):
+    """P(the human plays ccw) by MODEL.md's rules, written out here (not the generator's):
+    1 first step: p_start_suboptimal; 2 B = 1: the commanded mode (r's newest) with
+    probability c, else maj(h); 3 maj(r) undefined or equal to maj(h): maj(h); 4 else
+    maj(r) with probability alpha, else maj(h); 5 noise mixes with (1/2, 1/2)."""
+    def maj(seq):
+        entries = [m for m in seq if m != "none"]
+        if not entries:
+            return None
+        top = max(entries.count(m) for m in set(entries))
+        return next(m for m in reversed(entries) if entries.count(m) == top)
+    if all(m == "none" for m in h):
+        p = cfg["p_start_suboptimal"]
+    else:
+        m_h = maj(h)
+        m_o, w = (r[-1], c) if b == 1 else (maj(r), alpha)
+        if m_o is None or m_o == m_h:
+            p = 1.0 if m_h == "ccw" else 0.0
+        else:
+            p = w if m_o == "ccw" else 1 - w
+    return (1 - cfg["noise"]) * p + cfg["noise"] / 2
+
+
 @pytest.mark.parametrize("variant", ["compliance", "full"])
 def test_belief_equals_update_formula(paper_models, paper_policies, variant):
-    """b'(a', c') = eta sum T_alpha T_c sum_h T_x pi_h b, evaluated directly from TableTask."""
+    """The paper's update, as MODEL.md states it: b'(alpha', c') = eta sum_{alpha, c}
+    T_alpha(alpha' | alpha) T_c(c' | c) P(h | x, alpha, c) b(alpha, c), with h the human's
+    move seen in x' (the newest entry of its history), T_alpha and T_c the configuration's
+    matrices after say_state and the identity after any other action."""
     m, p = paper_models[variant], paper_policies[variant].policy
-    task = m.task
-    mats = task.hidden_factors
+    cfg, levels = m.task.cfg, np.array(m.task.cfg["levels"])
+    n = len(levels)
+    t_alpha = np.array(cfg["t_alpha"])
+    t_c = np.eye(n) if cfg.get("t_compliance") is None else np.array(cfg["t_compliance"])
     rng = np.random.default_rng(3)
     for _ in range(20):
         ex = Executor(m, p)
-        b = ex.b.copy()
-        s = task.states[ex.x]
+        b = ex.b.reshape(n, n).copy()  # b[alpha, c]: compliance varies fastest
         for _ in range(12):
-            if isinstance(s, str):
+            x = m.task.states[ex.x]
+            if isinstance(x, str):
                 break
-            a = ex.act()
-            name = task.actions[a]
-            h = ["cw", "ccw"][rng.integers(2)]
-            s2 = task.step(s, name, h)
-            pm = task.mode_probs(s)
-            like = np.zeros(m.n_y)
-            for move, ph in zip(("cw", "ccw"), pm):
-                if task.step(s, name, move) == s2:
-                    like += ph
-            ty = np.kron(mats[0][a], mats[1][a])
-            expected = (b * like) @ ty
-            prob = ex.observe(task.index[s2])
-            if expected.sum() == 0:
-                assert prob == 0 and ex.surprise and np.array_equal(ex.b, b)
+            a = m.action_names[ex.act()]
+            _, h_hist, r_hist, flag = x
+            moves = ["cw", "ccw"]
+            h = moves[rng.integers(2)]
+            p_ccw = np.array([[model_md_human(h_hist, r_hist, flag, al, c, cfg) for c in levels] for al in levels])
+            like = p_ccw if h == "ccw" else 1 - p_ccw
+            post = b * like
+            if a == "say_state":
+                post = t_alpha.T @ post @ t_c  # sum over alpha, c of T_alpha[alpha, alpha'] T_c[c, c'] post
+            # the x' the robot sees: the table moves iff the human rotates with a rotate_*
+            theta = x[0] + {"rotate_cw": -1, "rotate_ccw": 1}.get(a, 0) * (a == f"rotate_{h}")
+            entry = {"rotate_cw": "cw", "rotate_ccw": "ccw", "say_cw": "cw", "say_ccw": "ccw"}.get(a, r_hist[-1])
+            x2 = ("goal1" if theta == 0 else "goal2" if theta == cfg["positions"] - 1 else
+                  (theta, h_hist[1:] + (h,), r_hist[1:] + (entry,), 1 if a in ("say_cw", "say_ccw") else 0))
+            prob = ex.observe(m.task.index[x2])
+            if post.sum() == 0:
+                assert prob == 0 and ex.surprise
             else:
-                assert prob == pytest.approx(expected.sum())
-                assert np.allclose(ex.b, expected / expected.sum(), atol=1e-12)
-            b = ex.b.copy()
-            s = s2
+                assert prob == pytest.approx(post.sum())
+                assert np.allclose(ex.b, (post / post.sum()).ravel(), atol=1e-12)
+            b = ex.b.reshape(n, n).copy()
 
 
 def test_zero_probability_observation_leaves_belief(paper_models, paper_policies):

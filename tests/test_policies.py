@@ -212,3 +212,68 @@ def test_non_finite_policy_entry_is_refused_with_its_line(tmp_path):
     f.write_text("".join(text))
     with pytest.raises(ParseError, match=rf"nan.policy:{k + 1}: a vector entry is not a finite number"):
         pol.read(f)
+
+
+def test_the_same_seed_gives_the_same_policy(tmp_path):
+    """Two runs with --seed 5, in two processes: byte-identical policies (ties between
+    children are broken by the seed, never by the run)."""
+    out = []
+    for k in range(2):
+        f = tmp_path / f"s{k}.policy"
+        r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", "paper", "--variant", "full", "--solver",
+                            "native", "--seed", "5", "--precision", "1e-4", "--quiet", "-o", str(f)],
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        out.append(f.read_bytes())
+    assert out[0] == out[1]
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_lookahead_on_the_table_models(paper_models, paper_policies, variant):
+    """One-step lookahead on a policy solved to 1e-3 picks the best one-step value at every
+    node it reaches; at the initial belief the argmax vector's action is within the
+    precision of it; its graph reaches both goals; it plays MODEL.md's sample runs as the
+    argmax does."""
+    from momdp_gen.belief import Dynamics
+    from momdp_gen.executor import Executor
+    from momdp_gen.simulate import run_episode, symbols
+    m, res = paper_models[variant], paper_policies[variant]
+    p = res.policy
+    dyn = Dynamics(m)
+    ahead = graph.build(m, p, lookahead=True, dyn=dyn)
+    ex = Executor(m, p, dyn=dyn)
+
+    def q(x, b, a):
+        return float(m.reward[a, x] @ b) + m.discount * sum(s.p * p.value(s.x2, s.b) for s in dyn.successors(x, b, a))
+    for _, d in ahead.nodes(data=True):  # the lookahead's action is the best one-step value
+        x, b = d["x"], d["belief"]
+        assert q(x, b, d["action"]) >= max(q(x, b, a) for a in range(m.n_a)) - 1e-12
+    # at the initial belief, where the bounds are within the precision, the argmax
+    # vector's action is as good, one step ahead, up to that precision
+    root = ahead.nodes[ahead.graph["roots"][0]]
+    x, b = root["x"], root["belief"]
+    assert q(x, b, root["action"]) - q(x, b, ex.policy.action(x, b)) <= res.upper - res.lower + 1e-9
+    assert {m.x_names[d["x"]] for _, d in ahead.nodes(data=True)} >= {"goal1", "goal2"}
+    for alpha, c in ((1, 1), (0, 1)):
+        after = {"alpha": 1.0} if variant == "state_conveying" and alpha == 0 else None
+        runs = [symbols(run_episode(m, p, alpha, c, ["ccw"], after_say_state=after, lookahead=look))
+                for look in (False, True)]
+        assert runs[0] == runs[1]
+
+
+def test_graphml_output(tmp_path):
+    """GraphML that networkx reads back: the JSON's nodes and edges, with their names."""
+    import networkx as nx
+    for fmt in ("graphml", "json"):
+        r = subprocess.run([sys.executable, "-m", "cli.gen", "graph", str(POLICIES / "compliance.pomdpx"),
+                            str(POLICIES / "compliance.policy"), "-o", str(tmp_path / f"g.{fmt}")],
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+    g = nx.read_graphml(tmp_path / "g.graphml")
+    doc = json.loads((tmp_path / "g.json").read_text())
+    assert g.number_of_nodes() == len(doc["nodes"]) and g.number_of_edges() == len(doc["edges"])
+    by_id = {str(n["id"]): n for n in doc["nodes"]}
+    for n, d in g.nodes(data=True):
+        assert d["x"] == by_id[n]["x"] and d["action"] == by_id[n]["action"]
+        assert json.loads(d["belief"]) == by_id[n]["belief"]
+    assert sum(d["probability"] for u, _, d in g.edges(data=True) if u == "0") == pytest.approx(1.0)
