@@ -13,6 +13,42 @@ EXPECTED = {"baseline": (34, 5, 10.485), "compliance": (66, 25, 10.565),
             "state_conveying": (38, 5, 10.486), "full": (70, 25, 10.565)}
 
 
+SHARED_NAMES = ("SHARED", "APPL_MODELS", "APPL_OUT", "schema()", "shared_bytes(")
+
+
+def shared_bytes(path) -> bytes:
+    """A shared file's bytes, read when a test asks (not at collection: a clone without
+    ../shared must collect cleanly)."""
+    return Path(path).read_bytes()
+
+
+def pytest_collection_modifyitems(config, items):
+    """A clone of the repository alone, without ../shared: the tests that read shared data
+    (they name SHARED, APPL_MODELS or APPL_OUT, or take a path under it as a parameter)
+    are skipped with the reason, and the rest run."""
+    if SHARED.is_dir():
+        return
+    import inspect
+    skip = pytest.mark.skip(reason=f"needs the shared data folder {SHARED} (not in a clone of the repository alone)")
+
+    def source(fn):
+        try:
+            return inspect.getsource(fn)
+        except (OSError, TypeError):
+            return ""
+    helpers = {}  # per test module: its helper functions that read shared data
+    for item in items:
+        mod = item.module
+        if mod not in helpers:
+            helpers[mod] = tuple(f"{name}(" for name, fn in inspect.getmembers(mod, inspect.isfunction)
+                                 if not name.startswith("test_") and fn.__module__ == mod.__name__
+                                 and any(n in source(fn) for n in SHARED_NAMES))
+        src = source(item.function)
+        params = getattr(getattr(item, "callspec", None), "params", {}).values()
+        if any(n in src for n in SHARED_NAMES + helpers[mod]) or any(str(v).startswith(str(SHARED)) for v in params):
+            item.add_marker(skip)
+
+
 def real_pomdpsol():
     cand = os.environ.get("MOMDP_POMDPSOL") or shutil.which("pomdpsol")
     return cand if cand and os.access(cand, os.X_OK) else None

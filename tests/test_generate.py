@@ -11,7 +11,9 @@ from momdp_gen.config import build_config
 from momdp_gen.errors import ConfigError
 from momdp_gen.table import TableTask, build_model, majority
 
-SCHEMA = etree.XMLSchema(etree.parse(str(SHARED / "appl" / "pomdpx.xsd")))
+def schema():
+    """APPL's POMDPX schema, from ../shared (tests that use it skip without it: conftest)."""
+    return etree.XMLSchema(etree.parse(str(SHARED / "appl" / "pomdpx.xsd")))
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
@@ -27,7 +29,7 @@ def test_pomdpx_validates_and_follows_appl_conventions(paper_models, variant):
     data = pomdpx_write.to_bytes(paper_models[variant])
     assert data.startswith(b"<?xml")
     doc = etree.fromstring(data)
-    SCHEMA.assertValid(doc)
+    schema().assertValid(doc)
     x = doc.find("Variable/StateVar")
     assert x.get("fullyObs") == "true"
     hidden = [e.get("vnamePrev") for e in doc.findall("Variable/StateVar")[1:]]

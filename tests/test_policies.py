@@ -5,7 +5,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import APPL_MODELS, APPL_OUT, VARIANTS
+from conftest import APPL_MODELS, APPL_OUT, VARIANTS, shared_bytes
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -179,14 +179,13 @@ def test_terminal_check_needs_an_absorbing_state():
     assert audit.has_absorbing_state(pomdpx_read.read(APPL_OUT / "rs13.pomdpx"))
 
 
-TIGER_POLICY = (APPL_OUT / "tiger.policy").read_bytes()
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_random_policy_corruptions_give_clean_errors(tmp_path, data):
     """A damaged APPL policy is read, or refused with one line naming the file."""
-    buf = bytearray(TIGER_POLICY)
+    buf = bytearray(shared_bytes(APPL_OUT / "tiger.policy"))
     for _ in range(data.draw(st.integers(1, 3))):
         i = data.draw(st.integers(0, len(buf) - 1))
         op = data.draw(st.sampled_from(["flip", "delete", "insert"]))

@@ -1,3 +1,4 @@
+import functools
 import subprocess
 import sys
 import warnings
@@ -5,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import APPL_MODELS, APPL_OUT, VARIANTS, needs_appl, real_pomdpsol
+from conftest import APPL_MODELS, APPL_OUT, VARIANTS, needs_appl, real_pomdpsol, shared_bytes
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -223,15 +224,18 @@ def test_start_forms(tmp_path, start, expected):
     assert np.allclose(pomdp_read.read(f).initial.ravel(), expected)
 
 
-TIGER_X = (APPL_MODELS / "Tiger.pomdpx").read_bytes()
-TIGER_P = (APPL_MODELS / "Tiger.pomdp").read_bytes()
-TIGER_ONE_LINE = pomdp_write.to_text(pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")).encode()  # our export's form
+@functools.lru_cache(maxsize=None)
+def tiger_sources():
+    """Tiger as POMDPX, as .pomdp and in our one-line .pomdp export's form."""
+    one_line = pomdp_write.to_text(pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")).encode()
+    return [(shared_bytes(APPL_MODELS / "Tiger.pomdpx"), ".pomdpx"), (shared_bytes(APPL_MODELS / "Tiger.pomdp"), ".pomdp"),
+            (one_line, ".pomdp")]
 
 
 @settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_random_corruptions_give_clean_errors(tmp_path, data):
-    src, suffix = data.draw(st.sampled_from([(TIGER_X, ".pomdpx"), (TIGER_P, ".pomdp"), (TIGER_ONE_LINE, ".pomdp")]))
+    src, suffix = data.draw(st.sampled_from(tiger_sources()))
     buf = bytearray(src)
     for _ in range(data.draw(st.integers(1, 4))):
         op = data.draw(st.sampled_from(["flip", "delete", "insert"]))
