@@ -48,7 +48,7 @@ def build(model, policy, model_label: str, policy_label: str, humans=None, scrip
     g = gr.build(model, policy, max_depth=max_depth)
     with working("report: laying out the graph"):
         view = View(model, g, MAX_NODES, MAX_LAYER)
-        graph_div = _graph(model, view)
+        graph_div, pos = _graph(model, view)
     if table:
         runs = _runs(model, policy, humans, script, seed)
     else:
@@ -63,7 +63,7 @@ def build(model, policy, model_label: str, policy_label: str, humans=None, scrip
         legend_edge=html.escape(view.legend_edge()[0].upper() + view.legend_edge()[1:] + "."),
         graph_note=f'<p class="note">The graph is {html.escape(note)}.</p>' if note else "",
         graph_div=f'<div id="graphwrap">{graph_div}</div>', audit=_audit(model, report), runs=runs, label_span=LABEL_SPAN,
-        nodes_json=json.dumps({str(n.id): _node_json(n) for n in view.nodes.values()}, sort_keys=True)
+        nodes_json=json.dumps({str(n.id): _node_json(n, pos[n.id]) for n in view.nodes.values()}, sort_keys=True)
         .replace("</", "<\\/"))
 
 
@@ -73,8 +73,9 @@ def _check_humans(model, humans) -> None:
         model.task.hidden_index(h.get("alpha", 0.0), h.get("compliance", 1.0))
 
 
-def _node_json(n) -> dict:
-    return {"id": n.id, "depth": n.depth, "kind": n.kind, "state": n.state, "action": n.action,
+def _node_json(n, xy) -> dict:
+    return {"id": n.id, "xy": [round(v, 6) for v in xy], "depth": n.depth, "kind": n.kind, "state": n.state,
+            "action": n.action,
             "utterance": n.utterance, "lines": n.lines,
             "belief": {k: [[name, round(p, 6)] for name, p in v] for k, v in n.belief.items()}}
 
@@ -112,11 +113,12 @@ def _audit(model, report) -> str:
     if "human_types" in report:
         parts.append("<h3>Outcomes per human type</h3><p class=\"help\">Exact, through the policy graph with "
                      "the type's true moves.</p>")
+        goals = model.task.goals
         rows = [(f"{r['alpha']:g}", "-" if r["compliance"] is None else f"{r['compliance']:g}",
-                 f"{r['p_goal1']:.3f}", f"{r['p_goal2']:.3f}", f"{r['steps']:.2f}", f"{r['verbal']:.2f}",
+                 *(f"{r[f'p_{g}']:.3f}" for g in goals), f"{r['steps']:.2f}", f"{r['verbal']:.2f}",
                  f"{r['return']:.3f}") for r in report["human_types"]]
-        parts.append(_rows(("alpha", "compliance", "P(goal 1)", "P(goal 2)", "expected steps",
-                            "expected verbal actions", "discounted return"), rows, left=0))
+        parts.append(_rows(("alpha", "compliance", *(f"P({model.task.goal_label(g)})" for g in goals),
+                            "expected steps", "expected verbal actions", "discounted return"), rows, left=0))
     total = sum(report["actions"].values())
     parts.append("<h3>Action use at reachable nodes</h3>")
     parts.append(_rows(("action", "nodes", "share"), [(a, n, f"{n / total:.1%}")
@@ -130,22 +132,26 @@ def _audit(model, report) -> str:
             ("nodes cut by the depth limit (not judged)", report["truncated_nodes"])]))
     parts.append("<h3>The controller</h3>")
     parts.append(_rows(("what", "value"), [
-        ("finite-state controller nodes (one per vector used)", report["controller_nodes"]),
+        ("finite-state controller nodes (one per vector: those used by reachable nodes and those "
+         "their successors reach beyond the graph)", report["controller_nodes"]),
         ("its value by policy evaluation", f"{report['controller_value']:.6g}"),
         ("the policy's bound at the initial belief", f"{report['value_bound']:.6g}")]))
     return "\n".join(parts)
 
 
 def _runs(model, policy, humans, script, seed) -> str:
-    from .simulate import LEGEND, human_type, run_episode, symbols
+    from .progress import bar
+    from .simulate import human_type, legend, run_episode, symbols
     from .study import sample_run_figure
+    words = legend(model.task)
     out = ["<h2>Sample runs</h2>",
            f"<p class=\"help\">One simulated episode per human type (seed {seed}, the human's first moves "
-           f"{html.escape(','.join(script) or 'drawn')}), as the paper's figure. {html.escape(LEGEND)}.</p>",
+           f"{html.escape(','.join(script) or 'drawn')}), as the paper's figure. "
+           f"{html.escape(words[0].upper() + words[1:])}.</p>",
            '<div class="runs">']
     has_c = model.task.n_c > 1
     with tempfile.TemporaryDirectory() as tmp:
-        for k, h in enumerate(humans):
+        for k, h in enumerate(bar(humans, desc="report: sample runs", unit=" runs")):
             shown = {"alpha": h.get("alpha", 0.0)}
             if has_c:
                 shown["compliance"] = h.get("compliance", 1.0)
@@ -163,9 +169,9 @@ def _runs(model, policy, humans, script, seed) -> str:
 
 
 def _graph(model, view: View) -> str:
-    """The plotly figure as a div with plotly.js inlined: nodes one trace per kind (the
-    legend), straight edges, arcs to earlier depths, arrowheads, and the label traces
-    that the page shows once zoomed in."""
+    """The plotly figure as a div with plotly.js inlined (and the nodes' positions): nodes
+    one trace per kind (the legend), straight edges, arcs to earlier depths, arrowheads,
+    the label traces that the page shows once zoomed in, and the clicked node's frame."""
     import plotly.graph_objects as go
     pos = view.layout()
     xy = {n: (c * PITCH_X, -r * PITCH_Y) for n, (c, r) in pos.items()}
@@ -184,11 +190,11 @@ def _graph(model, view: View) -> str:
             if e.source == e.target:
                 p0, p2 = (x1 + 0.1, y1 + 0.15), (x1 + 0.1, y1 - 0.15)
                 c = (x1 + 0.8, y1)
-            else:
-                p0, p2 = (x1, y1), (x2, y2)
+            else:  # leave and enter by the outer side, bowing away from the middle (as the picture)
                 side = 1.0 if (x1 + x2) / 2 >= mid else -1.0
+                p0, p2 = (x1 + side * 0.5, y1), (x2 + side * 0.5, y2)
                 d = math.hypot(x2 - x1, y2 - y1)
-                c = ((x1 + x2) / 2 + side * 0.35 * d, (y1 + y2) / 2)
+                c = ((x1 + x2) / 2 + side * (0.5 + 0.45 * d), (y1 + y2) / 2)
             ts = np.linspace(0, 1, 13)
             pts = [((1 - t) ** 2 * p0[0] + 2 * t * (1 - t) * c[0] + t * t * p2[0],
                     (1 - t) ** 2 * p0[1] + 2 * t * (1 - t) * c[1] + t * t * p2[1]) for t in ts]
@@ -199,7 +205,7 @@ def _graph(model, view: View) -> str:
         ax_.append(qx)
         ay_.append(qy)
         angles.append(round(math.degrees(math.atan2(qx - px, qy - py)), 3))
-        mx, my = _at(pts, 0.68)
+        mx, my = _at(pts, 0.68 if straight else 0.5)
         lx.append(mx)
         ly.append(my)
         lt.append(e.text.replace("\n", "<br>"))
@@ -228,18 +234,21 @@ def _graph(model, view: View) -> str:
     traces.append(go.Scatter(x=[xy[n.id][0] for n in labelled], y=[xy[n.id][1] - 0.2 for n in labelled],
                              mode="text", text=["<br>".join(n.short) for n in labelled], textposition="bottom center",
                              textfont=dict(size=9), hoverinfo="skip", name="node labels", meta="labels"))
+    traces.append(go.Scatter(x=[], y=[], mode="markers", hoverinfo="skip", showlegend=False, meta="selected",
+                             marker=dict(symbol="square-open", size=21, color="#d62728", line=dict(width=2))))
     fig = go.Figure(traces)
     root = xy[view.g.graph["roots"][0]] if view.g.graph["roots"] else (0.0, 0.0)
     xs = [x for x, _ in xy.values()]
     half = min(max(xs) - min(xs), 5 * PITCH_X) / 2 + PITCH_X / 2
+    rows = 1 + max(r for _, r in pos.values())
     fig.update_layout(template="simple_white", paper_bgcolor="rgba(0,0,0,0)", margin=dict(l=10, r=10, t=10, b=60), dragmode="pan",
                       hovermode="closest", legend=dict(orientation="h", yanchor="top", y=-0.01, x=0),
                       xaxis=dict(visible=False, range=[root[0] - half, root[0] + half]),
                       yaxis=dict(visible=False, scaleanchor="x", scaleratio=1,
-                                 range=[-(START_ROWS - 0.3) * PITCH_Y, 0.6 * PITCH_Y]))
+                                 range=[-(min(rows, START_ROWS) - 0.3) * PITCH_Y, 0.6 * PITCH_Y]))
     return fig.to_html(full_html=False, include_plotlyjs=True, div_id="graph", default_height="720px",
                        config={"scrollZoom": True, "displaylogo": False, "responsive": True},
-                       post_script="wire(document.getElementById('{plot_id}'));")
+                       post_script="wire(document.getElementById('{plot_id}'));"), xy
 
 
 def _at(pts, t):

@@ -52,11 +52,13 @@ def appl_model_path(model, variant=None, overrides=()):
     """A model path APPL can read: the file itself, or a temporary POMDPX of a
     configuration (removed afterwards)."""
     p = Path(str(model))
-    if p.suffix in (".pomdpx", ".pomdp") and not (variant or overrides):
-        if not p.exists():
+    if not io.is_config(model) and not (variant or overrides):
+        if not p.is_file():
             raise InputError(f"{p}: no such file")
-        yield str(p)
-        return
+        if io.appl_reads_as_is(p):
+            yield str(p)
+            return
+        # a BOM, CRLF or no XML declaration: APPL gets a copy it reads as what it is
     m = io.load_model(model, overrides, variant)
     fd, tmp = tempfile.mkstemp(suffix=".pomdpx")
     os.close(fd)
@@ -70,10 +72,11 @@ def appl_model_path(model, variant=None, overrides=()):
 
 def solve(model, output, solver: str = "auto", pomdpsol: str | None = None, precision: float = 1e-3,
           timeout: float | None = None, seed: int = 0, variant=None, overrides=(), progress=None,
-          on_start=None) -> Outcome:
+          on_start=None, on_setup=None) -> Outcome:
     """Solve `model` (a path, a configuration or `paper`) and write the policy to `output`.
     `progress` gets records with time, lower, upper, gap and alphas from either solver;
-    `on_start(solver, binary)` is called once the solver is chosen."""
+    `on_start(solver, binary)` is called once the solver is chosen, `on_setup(model)` once
+    the native solver has the model (from then on a stop signal still writes a policy)."""
     check_options(precision, timeout)
     binary = pick(solver, pomdpsol)
     if binary:
@@ -81,13 +84,15 @@ def solve(model, output, solver: str = "auto", pomdpsol: str | None = None, prec
         if on_start:
             on_start("appl", binary)
         with appl_model_path(model, variant, overrides) as path:
-            run = appl.solve(binary, path, output, precision, timeout, on_row=progress)
+            run = appl.solve(binary, path, output, precision, timeout, on_row=progress, label=str(model))
         return Outcome("appl", run.reason or "finished", run.lower, run.upper, binary=binary)
     from . import policy as pol
     from . import sarsop
     if on_start:
         on_start("native", None)
     m = io.load_model(model, overrides, variant)
+    if on_setup:
+        on_setup(m)
     res = sarsop.solve(m, precision, timeout, progress=progress, seed=seed)
     pol.write(res.policy, output)
     return Outcome("native", res.reason, res.lower, res.upper, len(res.policy.actions), res.seconds)

@@ -44,6 +44,8 @@ def pytest_collection_modifyitems(config, items):
                                  if not name.startswith("test_") and fn.__module__ == mod.__name__
                                  and any(n in source(fn) for n in SHARED_NAMES))
         src = source(item.function)
+        for defs in getattr(getattr(item, "_fixtureinfo", None), "name2fixturedefs", {}).values():
+            src += source(defs[-1].func)  # the fixtures it uses, which may read shared data
         params = getattr(getattr(item, "callspec", None), "params", {}).values()
         if any(n in src for n in SHARED_NAMES + helpers[mod]) or any(str(v).startswith(str(SHARED)) for v in params):
             item.add_marker(skip)
