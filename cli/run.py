@@ -230,13 +230,14 @@ def collect(users, population, steps, conditions, task_file, state_commands, see
 @friendly
 def figure(model, policy, hidden, after_say_state, human_script, seed, output):
     """The paper's figure of a sample run: beliefs over alpha and c and the moves (PNG)."""
-    from momdp_gen.simulate import first_moves, human_type, run_episode
+    from momdp_gen.simulate import first_moves, human_type, run_episode, task_of
     from momdp_gen.study import sample_run_figure
     fmt = outputs.format_for(output, None, FIGURE_EXTENSIONS, text=("svg",), default="svg", option=None)
     outputs.check([output], [model, policy])
     m, p = _load(model, policy)
-    h = _hidden(hidden)
-    script = first_moves(m.task, human_script)
+    task = task_of(m, "figure")
+    h, after = _hidden(hidden), hidden_values(after_say_state, "--after-say-state")
+    script = first_moves(task, human_script)
     run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,
                       np.random.default_rng(seed), 100, after or None)
     shown = {"alpha": h.get("alpha", 0.0)}

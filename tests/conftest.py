@@ -33,16 +33,17 @@ def pytest_collection_modifyitems(config, items):
 
     def source(fn):
         try:
-            return inspect.getsource(fn)
+            return inspect.getsource(inspect.unwrap(fn))
         except (OSError, TypeError):
             return ""
     helpers = {}  # per test module: its helper functions that read shared data
     for item in items:
         mod = item.module
         if mod not in helpers:
-            helpers[mod] = tuple(f"{name}(" for name, fn in inspect.getmembers(mod, inspect.isfunction)
-                                 if not name.startswith("test_") and fn.__module__ == mod.__name__
-                                 and any(n in source(fn) for n in SHARED_NAMES))
+            helpers[mod] = tuple(f"{name}(" for name, fn in vars(mod).items()
+                                 if callable(fn) and not name.startswith("test_")
+                                 and getattr(fn, "__module__", None) == mod.__name__
+                                 and any(n in source(inspect.unwrap(fn)) for n in SHARED_NAMES))
         src = source(item.function)
         for defs in getattr(getattr(item, "_fixtureinfo", None), "name2fixturedefs", {}).values():
             src += source(defs[-1].func)  # the fixtures it uses, which may read shared data
