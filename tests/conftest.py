@@ -39,8 +39,10 @@ def pytest_collection_modifyitems(config, items):
     helpers = {}  # per test module: its helper functions that read shared data
     for item in items:
         mod = item.module
-        if mod not in helpers:
-            helpers[mod] = tuple(f"{name}(" for name, fn in vars(mod).items()
+        if mod not in helpers:  # and its constants that are shared paths (CORPUS = SHARED / ...)
+            consts = tuple(name for name, v in vars(mod).items()
+                           if isinstance(v, (str, Path)) and str(v).startswith(str(SHARED)))
+            helpers[mod] = consts + tuple(f"{name}(" for name, fn in vars(mod).items()
                                  if callable(fn) and not name.startswith("test_")
                                  and getattr(fn, "__module__", None) == mod.__name__
                                  and any(n in source(inspect.unwrap(fn)) for n in SHARED_NAMES))
