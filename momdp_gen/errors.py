@@ -34,3 +34,7 @@ class InputError(MomdpError, ValueError):
 
 class SolverError(MomdpError):
     """A solver failed or was not found."""
+
+
+class PolicyError(MomdpError, ValueError):
+    """A policy cannot act where it was asked (no vector, no applicable plane)."""
