@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from pathlib import Path
 
 import click
@@ -131,7 +132,7 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
         """The same progress display for both solvers (APPL's rows, the native records)."""
         if quiet or row is None:
             return
-        text = (f"  {row.time:8.2f}s  LB {row.lower:<10.6g} UB {row.upper:<10.6g} "
+        text = (f"  {row.time:8.2f}s  backups {row.backups:<8d} LB {row.lower:<10.6g} UB {row.upper:<10.6g} "
                 f"gap {row.gap:<10.4g} vectors {row.alphas}")
         if live:
             click.echo("\r" + text, err=True, nl=False)
@@ -140,10 +141,13 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
 
     def started(name, binary):
         say(f"solver: APPL pomdpsol ({binary})" if name == "appl" else "solver: native SARSOP (momdp-gen)")
-    def setup(m):
+
+    def setup(m, seconds):
+        say(f"loaded {model}: {m.n_states:,} states ({m.n_x} observed x {m.n_y} hidden), {m.n_a} actions, "
+            f"{m.n_o} observations, {seconds:.2f}s")
         say(f"set-up: {m.n_states:,} states, {m.n_a} actions (Ctrl-C or SIGTERM from here on still writes a policy)")
     res = sv.solve(model, output, solver, pomdpsol, precision, timeout, seed, variant, overrides, show, started,
-                   setup)
+                   setup, notes=lambda what, secs: say(f"  {what}: done at {secs:.2f}s"))
     if live:
         click.echo("", err=True)
     if res.solver == "appl":

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -72,11 +73,12 @@ def appl_model_path(model, variant=None, overrides=()):
 
 def solve(model, output, solver: str = "auto", pomdpsol: str | None = None, precision: float = 1e-3,
           timeout: float | None = None, seed: int = 0, variant=None, overrides=(), progress=None,
-          on_start=None, on_setup=None) -> Outcome:
+          on_start=None, on_setup=None, notes=None) -> Outcome:
     """Solve `model` (a path, a configuration or `paper`) and write the policy to `output`.
     `progress` gets records with time, lower, upper, gap and alphas from either solver;
-    `on_start(solver, binary)` is called once the solver is chosen, `on_setup(model)` once
-    the native solver has the model (from then on a stop signal still writes a policy)."""
+    `on_start(solver, binary)` is called once the solver is chosen, `on_setup(model, seconds)`
+    once the native solver has loaded the model (from then on a stop signal still writes a
+    policy), `notes(step, seconds)` as the native solver's set-up steps finish."""
     check_options(precision, timeout)
     binary = pick(solver, pomdpsol)
     if binary:
@@ -90,9 +92,10 @@ def solve(model, output, solver: str = "auto", pomdpsol: str | None = None, prec
     from . import sarsop
     if on_start:
         on_start("native", None)
+    t0 = time.process_time()
     m = io.load_model(model, overrides, variant)
     if on_setup:
-        on_setup(m)
-    res = sarsop.solve(m, precision, timeout, progress=progress, seed=seed)
+        on_setup(m, time.process_time() - t0)
+    res = sarsop.solve(m, precision, timeout, progress=progress, seed=seed, notes=notes)
     pol.write(res.policy, output)
     return Outcome("native", res.reason, res.lower, res.upper, len(res.policy.actions), res.seconds)

@@ -10,33 +10,14 @@ added since; a version per x voids the caches when a prune (vectors) or a corner
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..model import Model
+from . import initial
 from .params import Params
 from .tree import Node
-
-
-@dataclass
-class FlatMatrix:
-    """A sparse transition matrix over flat states s = x * nY + y; `P @ v` sums over
-    successors with bincount."""
-
-    src: np.ndarray
-    dst: np.ndarray
-    p: np.ndarray
-    n: int
-
-    @classmethod
-    def of(cls, model: Model, a: int) -> "FlatMatrix":
-        t = model.transitions[a]
-        return cls(t.x * model.n_y + t.y, t.x2 * model.n_y + t.y2, t.p, model.n_states)
-
-    def __matmul__(self, v):
-        return np.bincount(self.src, weights=self.p * v[self.dst], minlength=self.n)
 
 
 @dataclass
@@ -137,80 +118,34 @@ class Upper:
         return int(sum(len(ps.points) for ps in self.at))
 
 
-def initial_bounds(model: Model, params: Params, halted=lambda: None) -> tuple[Lower, Upper]:
-    """Blind-policy vectors below, the fast informed bound above. Value iteration runs
-    from the valid side, so every iterate is a valid bound and it may stop at `tol`, or
-    as soon as `halted()` says why (a signal, the timeout): set-up of a large model then
-    ends within an iteration, with valid, looser bounds."""
+def initial_bounds(model: Model, params: Params, halted=lambda: None, note=lambda what: None) -> tuple[Lower, Upper]:
+    """Blind-policy vectors below, the fast informed bound above (`initial`: exact or
+    residual-corrected, so fast on large models). Each is valid whenever `halted()`
+    cuts it short (a signal, the timeout): set-up then ends within an iteration, with
+    valid, looser bounds. `note(what)` is told as each part is done."""
     m = model
-    n_a, n_x, n_y = m.n_a, m.n_x, m.n_y
-    mats = [FlatMatrix.of(m, a) for a in range(n_a)]
-    r = m.reward.reshape(n_a, -1)
-    g = m.discount
-    tol = max(1e-10, params.precision * (1 - g) * params.init_tol_fraction)
-    span = max(float(r.max() - r.min()), 1e-12) / (1 - g)
-    iters = int(math.ceil(math.log(tol / span) / math.log(g))) if g > 0 else 1
-    iters = max(1, min(iters, 5000))
-    # lower: each action forever, iterated up from min R / (1 - g)
-    low = np.repeat((r.min(axis=1) / (1 - g))[:, None], r.shape[1], axis=1)
-    for _ in range(iters):
-        new = np.stack([r[a] + g * (mats[a] @ low[a]) for a in range(n_a)])
-        done = np.max(np.abs(new - low)) < tol
-        low = new
-        if done or halted():
-            break
-    low = low.reshape(n_a, n_x, n_y)
+    n_x, n_y = m.n_x, m.n_y
+    tol = max(1e-10, params.precision * (1 - m.discount) * params.init_tol_fraction)
+    stop = lambda: bool(halted())  # noqa: E731
+    fd = initial.FlatDynamics(m)
+    low = initial.blind_lower(fd, tol, stop)
+    note("lower bound (blind policies)")
+    v = initial.mdp_upper(fd, low.max(axis=0), tol, stop)
+    note("upper bound (fully observable MDP)")
+    up = initial.fib_upper(m, fd, v, tol, stop, params.fib_budget)
+    note("upper bound (fast informed bound)")
+    low = low.reshape(m.n_a, n_x, n_y)
     vector_sets = []
     prune = True
     for x in range(n_x):
-        if prune and x % 1000 == 999 and halted():
+        if prune and x % 1000 == 999 and stop():
             prune = False  # stopping: the remaining vectors are kept unpruned (still a bound)
-        keep = undominated(low[:, x]) if prune else np.ones(n_a, dtype=bool)
+        keep = undominated(low[:, x]) if prune else np.ones(m.n_a, dtype=bool)
         vector_sets.append(VectorSet(low[keep, x], np.flatnonzero(keep)))
-    # upper: the fully observable MDP, iterated down from max R / (1 - g), then FIB
-    v = np.full(r.shape[1], r.max() / (1 - g))
-    for _ in range(iters):
-        new = np.max([r[a] + g * (mats[a] @ v) for a in range(n_a)], axis=0)
-        done = np.max(np.abs(new - v)) < tol
-        v = new
-        if done or halted():
-            break
-    fib = v if halted() else fast_informed_bound(m, v, r, mats, iters, tol, params.fib_budget, halted)
-    corner = fib.reshape(n_x, n_y).copy()
+    corner = up.reshape(n_x, n_y).copy()
     empty = np.zeros((0, n_y))
     point_sets = [PointSet(corner[x], empty, empty, np.zeros(0), np.zeros(0)) for x in range(n_x)]
     return Lower(vector_sets), Upper(point_sets)
-
-
-def fast_informed_bound(m: Model, v_mdp, r, mats, iters, tol, budget, halted=lambda: None) -> np.ndarray:
-    """Fast informed bound, started from the MDP value: every iterate is a valid upper
-    bound, so the iteration may stop early on large models (work capped by `budget`)."""
-    g, n_a = m.discount, m.n_a
-    q = np.stack([r[a] + g * (mats[a] @ v_mdp) for a in range(n_a)])
-    groups = []  # per (a, o): the successor weights grouped by (x, y, x')
-    for a, t in enumerate(m.transitions):
-        for o in range(m.n_o):
-            w = t.p if m.obs is None else t.p * m.obs[a, t.x2, t.y2, o]
-            nz = w > 0
-            key = (t.x[nz] * m.n_y + t.y[nz]) * m.n_x + t.x2[nz]
-            uniq, inv = np.unique(key, return_inverse=True)
-            n = len(uniq)
-            idx = (inv[None, :] + n * np.arange(n_a)[:, None]).ravel()
-            groups.append((a, w[nz], t.x2[nz] * m.n_y + t.y2[nz], idx, uniq // m.n_x, n))
-    work = sum(len(gr[1]) for gr in groups) * n_a
-    max_iter = int(min(iters, max(5, budget // max(work, 1))))
-    for _ in range(max_iter):
-        new = r.copy()
-        for a, w, dst, idx, src, n in groups:
-            per_next = np.bincount(idx, weights=(w[None, :] * q[:, dst]).ravel(), minlength=n * n_a)
-            best = per_next.reshape(n_a, n).max(axis=0)
-            new[a] += g * np.bincount(src, weights=best, minlength=r.shape[1])
-        new = np.minimum(new, q)
-        done = np.max(np.abs(new - q)) < tol
-        q = new
-        if done or halted():
-            break
-    return q.max(axis=0)
 
 
 def undominated(vecs: np.ndarray) -> np.ndarray:

@@ -9,6 +9,8 @@ from .bounds import Lower, Upper
 from .params import Params
 from .tree import Tree
 
+PRUNE_CHUNK = 2048  # beliefs per product when pruning vectors: bounds the transient memory
+
 
 def prune(tree: Tree, lower: Lower, upper: Upper, params: Params, final: bool = False) -> None:
     for x, ps in enumerate(upper.at):
@@ -19,8 +21,11 @@ def prune(tree: Tree, lower: Lower, upper: Upper, params: Params, final: bool = 
         pool = vs.vectors
         if len(pool) <= max(1, vs.next_prune if not final else 0):
             continue
-        beliefs = np.array([n.b for n in ns])
-        keep = np.flatnonzero(np.bincount(np.argmax(beliefs @ pool.T, axis=1), minlength=len(pool)))
+        used = np.zeros(len(pool), dtype=bool)
+        for i in range(0, len(ns), PRUNE_CHUNK):  # in chunks: beliefs x vectors at once was the peak memory
+            beliefs = np.array([n.b for n in ns[i:i + PRUNE_CHUNK]])
+            used[np.argmax(beliefs @ pool.T, axis=1)] = True
+        keep = np.flatnonzero(used)
         if len(keep) < len(pool):
             vs.vectors, vs.actions = pool[keep], vs.actions[keep]
             vs.version += 1

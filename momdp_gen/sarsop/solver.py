@@ -57,11 +57,13 @@ class Sarsop:
     and at the end."""
 
     def __init__(self, model: Model, precision: float = 1e-3, timeout: float | None = None,
-                 progress=None, seed: int = 0, max_depth: int = 500, params: Params | None = None):
+                 progress=None, seed: int = 0, max_depth: int = 500, params: Params | None = None,
+                 notes=None):
         model.check_solvable("the embedded SARSOP solver")
         self.m = model
         self.params = params or Params(precision=precision, timeout=timeout, seed=seed, max_depth=max_depth)
         self.progress = progress
+        self.notes = notes  # notes(what, seconds): set-up's steps as they end, before the first record
         self.rng = random.Random(self.params.seed)  # Python's: numpy.random costs 10 ms of start-up
         self.tree: Tree | None = None
         self.lower = self.upper = None
@@ -71,8 +73,12 @@ class Sarsop:
 
     def start(self) -> None:
         """The initial bounds and the roots of the tree."""
-        self.lower, self.upper = initial_bounds(self.m, self.params, self.halted)
+        self.lower, self.upper = initial_bounds(self.m, self.params, self.halted, self.note)
         self.tree = Tree(self.m)
+
+    def note(self, what: str) -> None:
+        if self.notes is not None:
+            self.notes(what, time.process_time() - self.t0)
 
     def bounds(self) -> tuple[float, float]:
         """The lower and upper bound at the initial belief."""
@@ -143,14 +149,14 @@ class Sarsop:
 
 
 def solve(model: Model, precision: float = 1e-3, timeout: float | None = None,
-          progress=None, seed: int = 0, params: Params | None = None) -> Result:
-    """Solve a model: `progress` receives Progress records; `params` overrides the others.
-    A model whose value bound overflows is refused; a result that is not finite is an
-    error, never a policy."""
+          progress=None, seed: int = 0, params: Params | None = None, notes=None) -> Result:
+    """Solve a model: `progress` receives Progress records, `notes(what, seconds)` the
+    steps of set-up; `params` overrides the others. A model whose value bound overflows
+    is refused; a result that is not finite is an error, never a policy."""
     from ..errors import SolverError
     from ..limits import check_value_bound
     check_value_bound(model.meta.get("source", model.name), model.reward, model.discount)
-    res = Sarsop(model, precision, timeout, progress, seed, params=params).solve()
+    res = Sarsop(model, precision, timeout, progress, seed, params=params, notes=notes).solve()
     if not (math.isfinite(res.lower) and math.isfinite(res.upper) and np.isfinite(res.policy.vectors).all()):
         raise SolverError(f"{model.name}: the solver's bounds are not finite ({res.lower}, {res.upper})")
     return res

@@ -3,6 +3,7 @@ are the successors of (x, b, a) (the `belief` module), and equal beliefs at the 
 x are one node, so the tree is a graph and a trial may go round a cycle."""
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -11,7 +12,7 @@ from ..belief import Dynamics, roots
 from ..model import Model
 
 
-@dataclass(eq=False)
+@dataclass(eq=False, slots=True)
 class Node:
     """A belief b over Y at x, with its cached bounds (see `bounds`)."""
 
@@ -39,8 +40,10 @@ class Tree:
         self.roots = [(p, self.node(x, b)) for p, x, b in roots(model)]
 
     def node(self, x: int, b: np.ndarray) -> Node:
-        """The node of (x, b), new or met before (beliefs equal to 12 decimals are one)."""
-        key = (x, np.round(b, 12).tobytes())
+        """The node of (x, b), new or met before (beliefs equal to 12 decimals are one,
+        keyed by a 16-byte digest of their bytes rather than the bytes: a key per node
+        would weigh as much as its belief)."""
+        key = (x, hashlib.blake2b(np.round(b, 12).tobytes(), digest_size=16).digest())
         n = self.nodes.get(key)
         if n is None:
             n = Node(x, b)
