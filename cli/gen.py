@@ -3,14 +3,13 @@ from __future__ import annotations
 
 import os
 import sys
-import time
 from pathlib import Path
 
 import click
 
 from momdp_gen import io, outputs
 from momdp_gen.config import build_config
-from momdp_gen.errors import MomdpError, SolverError
+from momdp_gen.errors import MomdpError
 
 from .common import Commands, done, friendly, hidden_values, model_options, quiet_option, version_option
 
@@ -117,25 +116,19 @@ def validate(path):
 @friendly
 def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed, quiet, output):
     """Solve a model with SARSOP: APPL's pomdpsol when found, else the embedded solver."""
-    from external import appl
-    if not precision > 0:
-        raise MomdpError(f"--precision {precision}: must be a positive number")
-    if timeout is not None and not timeout > 0:
-        raise MomdpError(f"--timeout {timeout}: must be a positive number of seconds")
-    outputs.check([output], [model])
-    binary = None
-    if solver in ("auto", "appl"):
-        binary = appl.find_pomdpsol(pomdpsol)
-        if binary is None and solver == "appl":
-            raise SolverError(f"pomdpsol not found (give --pomdpsol PATH, set {appl.ENV}, or put it on PATH)")
+    from momdp_gen import solve as sv
     from momdp_gen.progress import set_quiet
+    sv.check_options(precision, timeout)
+    outputs.check([output], [model])
     set_quiet(quiet)
-    say = (lambda s: None) if quiet else (lambda s: click.echo(s, err=True))
     live = sys.stderr.isatty() and not quiet  # one line redrawn on a terminal, lines otherwise
 
+    def say(text):
+        if not quiet:
+            click.echo(text, err=True)
+
     def show(row):
-        """The same progress display for both solvers: APPL's table rows and the native
-        solver's Progress records have the same fields."""
+        """The same progress display for both solvers (APPL's rows, the native records)."""
         if quiet or row is None:
             return
         text = (f"  {row.time:8.2f}s  backups {row.backups:<8d} LB {row.lower:<10.6g} UB {row.upper:<10.6g} "
@@ -144,31 +137,25 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
             click.echo("\r" + text, err=True, nl=False)
         else:
             say(text)
-    if binary:
-        say(f"solver: APPL pomdpsol ({binary})")
-        with _model_file(model, variant, overrides) as path:
-            run = appl.solve(binary, path, output, precision, timeout, on_row=show, label=model)
-        if live:
-            click.echo("", err=True)
-        bounds = (f"value in [{run.lower:.6g}, {run.upper:.6g}] at the initial belief" if run.rows
-                  else "no bounds in its output")
-        done(output, f"{output}: APPL, {run.reason or 'finished'}, {bounds} ({model})")
-        return
-    from momdp_gen import policy as pol
-    from momdp_gen import sarsop
-    say("solver: native SARSOP (momdp-gen)")
-    t0 = time.process_time()
-    m = io.load_model(model, overrides, variant)
-    say(f"loaded {model}: {m.n_states:,} states ({m.n_x} observed x {m.n_y} hidden), {m.n_a} actions, "
-        f"{m.n_o} observations, {time.process_time() - t0:.2f}s")
-    say(f"set-up: {m.n_states:,} states, {m.n_a} actions (Ctrl-C or SIGTERM from here on still writes a policy)")
-    res = sarsop.solve(m, precision, timeout, progress=show, seed=seed,  # Progress records, as APPL's rows
-                       notes=lambda what, secs: say(f"  {what}: done at {secs:.2f}s"))
+
+    def started(name, binary):
+        say(f"solver: APPL pomdpsol ({binary})" if name == "appl" else "solver: native SARSOP (momdp-gen)")
+
+    def setup(m, seconds):
+        say(f"loaded {model}: {m.n_states:,} states ({m.n_x} observed x {m.n_y} hidden), {m.n_a} actions, "
+            f"{m.n_o} observations, {seconds:.2f}s")
+        say(f"set-up: {m.n_states:,} states, {m.n_a} actions (Ctrl-C or SIGTERM from here on still writes a policy)")
+    res = sv.solve(model, output, solver, pomdpsol, precision, timeout, seed, variant, overrides, show, started,
+                   setup, notes=lambda what, secs: say(f"  {what}: done at {secs:.2f}s"))
     if live:
         click.echo("", err=True)
-    pol.write(res.policy, output)
-    done(output, f"{output}: native, {res.reason}, value in [{res.lower:.6g}, {res.upper:.6g}] "
-                 f"at the initial belief, {len(res.policy.actions)} vectors, {res.seconds:.2f}s")
+    if res.solver == "appl":
+        bounds = (f"value in [{res.lower:.6g}, {res.upper:.6g}] at the initial belief" if res.lower is not None
+                  else "no bounds in its output")
+        done(output, f"{output}: APPL, {res.reason}, {bounds} ({model})")
+    else:
+        done(output, f"{output}: native, {res.reason}, value in [{res.lower:.6g}, {res.upper:.6g}] "
+                     f"at the initial belief, {res.vectors} vectors, {res.seconds:.2f}s")
 
 
 @main.command()
@@ -296,7 +283,7 @@ def report(model, policy, humans, human_script, seed, max_depth, output):
             raise MomdpError(f"--human-script: {s!r} is not a mode ({', '.join(m.task.modes)})")
     try:
         page = rp.build(m, p, model, policy, kinds or None, script, seed, max_depth)
-    except ValueError as e:
+    except ValueError as e:  # a level off the grid, found while the page is built
         raise MomdpError(f"--human: {e}") from None
     write_text(output, page)
     done(output, f"{output}: written, {len(page.encode()) / 1e6:.1f} MB")
@@ -316,16 +303,11 @@ def learn(logs, task_file, levels, delta, report_dir, output):
     """Learn prior_alpha, prior_compliance, t_alpha (and t_compliance) from interaction logs (CSV)."""
     from momdp_gen import learn as ln
     from momdp_gen.atomic import outputs as all_or_none
-    from momdp_gen.config import check_levels
     cfg = build_config(files=[task_file] if task_file else [])
     if levels is None:
         grid = cfg["levels"]
     else:
-        try:
-            grid = [float(v) for v in levels.split(",")]
-        except ValueError:
-            raise MomdpError(f"--levels {levels!r}: expected comma-separated numbers") from None
-        grid = check_levels(grid, f"--levels {levels}")
+        grid = ln.parse_levels(levels)
     report = ([Path(report_dir) / "estimates.csv"] + ln.report_paths(None, report_dir)) if report_dir else []
     outputs.check([output, *report], [logs] + ([task_file] if task_file else []))
     from momdp_gen.progress import working
@@ -366,8 +348,6 @@ def learn(logs, task_file, levels, delta, report_dir, output):
 @friendly
 def polgraph_import(dot, output):
     """Read APPL polgraph's DOT into the same graph form (JSON), e.g. to compare with ours."""
-    import json as js
-
     from momdp_gen import graph as gr
     from momdp_gen.atomic import write_text
     if output:
@@ -377,10 +357,7 @@ def polgraph_import(dot, output):
     done(output, f"{dot}: {g.number_of_nodes()} nodes, {g.number_of_edges()} edges (polgraph keeps one edge "
                  "per node pair)")
     if output:
-        doc = {"nodes": [{"id": n, "x": d["x"], "action": d["action"], "belief_label": d["belief_label"],
-                          "root": n in g.graph["roots"]} for n, d in g.nodes(data=True)],
-               "edges": [{"source": u, "target": v, **d} for u, v, d in g.edges(data=True)]}
-        write_text(output, js.dumps(doc, indent=1) + "\n")
+        write_text(output, gr.polgraph_to_json(g))
 
 
 @main.command()
@@ -462,30 +439,6 @@ def sweep_plot(results_dir, x, y, by, where, output):
     done(output, f"{output}: {got['lines']} lines, {got['points']} points{extra}")
 
 
-class _model_file:
-    """A model path APPL can read: the file itself, or a temporary POMDPX of a configuration."""
-
-    def __init__(self, model, variant, overrides):
-        self.model, self.variant, self.overrides, self.tmp = model, variant, overrides, None
-
-    def __enter__(self):
-        p = Path(self.model)
-        if not io.is_config(self.model) and not (self.variant or self.overrides):
-            if not p.is_file():
-                raise MomdpError(f"{p}: no such file")
-            if io.appl_reads_as_is(p):
-                return str(p)
-            # a BOM, CRLF or no XML declaration: APPL gets a copy it reads as what it is
-        import tempfile
-        m = io.load_model(self.model, self.overrides, self.variant)
-        fd, self.tmp = tempfile.mkstemp(suffix=".pomdpx")
-        os.close(fd)
-        io.write_model(m, self.tmp, "pomdpx")
-        return self.tmp
-
-    def __exit__(self, *exc):
-        if self.tmp and os.path.exists(self.tmp):
-            os.unlink(self.tmp)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import write_text
-from .errors import ParseError, PolicyError
+from .errors import InputError, ParseError, PolicyError
 from .numtext import fmt
 
 
@@ -48,7 +48,7 @@ class Policy:
         """(vector index, value) of the best vector at x; first strict maximum wins."""
         sl = self.pool(x)
         if sl.start == sl.stop:
-            raise ValueError(f"the policy has no vector for observable state {x}")
+            raise InputError(f"the policy has no vector for observable state {x}")
         belief = np.asarray(belief)
         vals = self.vectors[sl] @ belief
         if self.support is not None:
