@@ -3,6 +3,7 @@ before allocation (checked here under a real memory limit), identity and uniform
 tables stay sparse, inputs that are not regular files or are too large are refused;
 values whose bound overflows are refused and no solver prints inf or nan."""
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -180,7 +181,8 @@ def test_large_finite_rewards_solve_without_inf_or_nan(tmp_path):
     r = run_limited("solve", f, "-o", tmp_path / "p.policy")
     assert r.returncode == 0, r.stderr
     text = r.stdout + r.stderr + (tmp_path / "p.policy").read_text()
-    assert "inf" not in text.lower().replace("information", "") and "nan" not in text.lower()
+    # as numbers: "inf"/"nan" tokens, not words such as "fast informed bound"
+    assert not re.search(r"(?<![a-z])[-+]?(inf|infinity|nan)(?![a-z])", text.lower()), text
 
 
 def test_configuration_rewards_that_overflow_are_refused():
