@@ -66,11 +66,28 @@ class Shots:
         (self.folder / f"{name}.png").write_bytes(base64.b64decode(shot["data"]))
 
 
-def click_and_wait(driver, element):
-    from selenium.webdriver.support import expected_conditions as EC
+def wait_stale(driver, element):
+    """Until the page that held `element` is gone. Chromedriver may say so with a stale
+    element error or, mid-navigation, with "does not belong to the document"."""
+    from selenium.common.exceptions import StaleElementReferenceException, WebDriverException
     from selenium.webdriver.support.ui import WebDriverWait
+
+    def gone(_):
+        try:
+            element.is_enabled()
+            return False
+        except StaleElementReferenceException:
+            return True
+        except WebDriverException as err:
+            if "does not belong to the document" in str(err):
+                return True
+            raise
+    WebDriverWait(driver, 20).until(gone)
+
+
+def click_and_wait(driver, element):
     element.click()
-    WebDriverWait(driver, 20).until(EC.staleness_of(element))
+    wait_stale(driver, element)
 
 
 def test_a_participant_plays_a_whole_session_by_clicking(selenium_mod, tmp_path):
@@ -117,9 +134,7 @@ policy = "{POL / 'compliance.policy'}"
                 button = driver.find_element(By.ID, "move-ccw")
                 if clicks % 3 == 1:  # the keyboard: the left arrow is counter-clockwise
                     driver.find_element(By.TAG_NAME, "body").send_keys(Keys.ARROW_LEFT)
-                    from selenium.webdriver.support import expected_conditions as EC
-                    from selenium.webdriver.support.ui import WebDriverWait
-                    WebDriverWait(driver, 20).until(EC.staleness_of(button))
+                    wait_stale(driver, button)
                 else:
                     click_and_wait(driver, button)
                 clicks += 1
