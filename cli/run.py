@@ -40,10 +40,6 @@ def _ask_move(modes) -> str:
         click.echo(f"{text.strip()!r} is not a move: type {', '.join(choices)}", err=True)
 
 
-def _hidden(text: str) -> dict:
-    return hidden_values(text, "--hidden")
-
-
 @click.group(cls=Commands)
 @version_option
 def main():
@@ -66,11 +62,11 @@ def main():
 @friendly
 def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, lookahead, jsonl):
     """Simulate one episode with a human of fixed true alpha and compliance."""
-    from momdp_gen.simulate import legend, run_episode, symbols, task_of
+    from momdp_gen.simulate import episode_table, first_moves, run_episode, task_of
     m, p = _load(model, policy)
     task = task_of(m, "simulate")
-    h = _hidden(hidden)
-    script = [s.strip() for s in human_script.split(",") if s.strip()]
+    h = hidden_values(hidden, "--hidden")
+    script = first_moves(task, human_script)
     run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,
                       np.random.default_rng(seed), steps, hidden_values(after_say_state, "--after-say-state") or None,
                       lookahead)
@@ -78,22 +74,7 @@ def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, 
         for st in run:
             click.echo(json.dumps(st.as_dict()))
         return
-    names = list(run[0].belief) if run else []
-    # the table shows its angle; another task, its state (as wide as its longest name)
-    where = [f"{st.angle:.0f}" if st.angle is not None else task.state_label(m.x_names.index(st.x)) for st in run]
-    head = "angle" if hasattr(task, "angle") else "state"
-    w = max([6, len(head)] + [len(s) for s in where])
-    hw = max([5] + [len(mode) for mode in task.modes])
-    aw = max([11] + [len(a) for a in task.actions])
-    click.echo(f"{'step':>4}  {head:>{w}}  {'human':>{hw}}  {'robot':<{aw}} " +
-               "  ".join(f"mean {n}" for n in names) + "  utterance")
-    for st, at in zip(run, where):
-        means = "  ".join(f"{np.dot(task.levels, st.belief[n]):>{5 + len(n)}.3f}" for n in names)
-        say = task.utterance(st.action) if st.action in task.verbal else ""
-        click.echo(f"{st.step:>4}  {at:>{w}}  {st.human:>{hw}}  {st.action:<{aw}} {means}  {say}")
-    end = run[-1].next_x if run else "start"
-    click.echo(f"end: {end} after {len(run)} steps; {symbols(run)}")
-    click.echo(legend(task))
+    click.echo(episode_table(m, run))
 
 
 @main.command()
@@ -236,7 +217,7 @@ def figure(model, policy, hidden, after_say_state, human_script, seed, output):
     outputs.check([output], [model, policy])
     m, p = _load(model, policy)
     task = task_of(m, "figure")
-    h, after = _hidden(hidden), hidden_values(after_say_state, "--after-say-state")
+    h, after = hidden_values(hidden, "--hidden"), hidden_values(after_say_state, "--after-say-state")
     script = first_moves(task, human_script)
     run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,
                       np.random.default_rng(seed), 100, after or None)

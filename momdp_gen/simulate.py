@@ -119,7 +119,7 @@ def first_moves(task, text: str | None) -> list[str]:
     table and none (drawn from p_start) on another task. Checked by run_episode."""
     if text is None:
         return ["ccw"] if task is not None and task.name == "table" else []
-    return [s.strip() for s in text.split(",") if s.strip()]
+    return parse_script(text, task)
 
 
 def legend(task) -> str:
@@ -136,3 +136,26 @@ def human_type(hidden: dict, script=()) -> str:
 def symbols(steps: list[Step]) -> str:
     """MODEL.md's notation: per step the human's then the robot's symbol."""
     return "  ".join(step_symbol(st) for st in steps)
+
+
+def episode_table(model: Model, run: list[Step]) -> str:
+    """`simulate`'s text: a row per step (the table's angle or the task's state, the moves,
+    the mean of each hidden variable, the utterance), the end and the symbols' legend."""
+    task = model.task
+    names = list(run[0].belief) if run else []
+    # the table shows its angle; another task, its state (as wide as its longest name)
+    where = [f"{st.angle:.0f}" if st.angle is not None else task.state_label(model.x_names.index(st.x))
+             for st in run]
+    head = "angle" if hasattr(task, "angle") else "state"
+    w = max([6, len(head)] + [len(s) for s in where])
+    hw = max([5] + [len(mode) for mode in task.modes])
+    aw = max([11] + [len(a) for a in task.actions])
+    lines = [f"{'step':>4}  {head:>{w}}  {'human':>{hw}}  {'robot':<{aw}} "
+             + "  ".join(f"mean {n}" for n in names) + "  utterance"]
+    for st, at in zip(run, where):
+        means = "  ".join(f"{np.dot(task.levels, st.belief[n]):>{5 + len(n)}.3f}" for n in names)
+        say = task.utterance(st.action) if st.action in task.verbal else ""
+        lines.append(f"{st.step:>4}  {at:>{w}}  {st.human:>{hw}}  {st.action:<{aw}} {means}  {say}")
+    end = run[-1].next_x if run else "start"
+    lines += [f"end: {end} after {len(run)} steps; {symbols(run)}", legend(task)]
+    return "\n".join(lines)
