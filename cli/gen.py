@@ -277,10 +277,7 @@ def report(model, policy, humans, human_script, seed, max_depth, output):
         raise MomdpError("--human needs a task model: a POMDPX that momdp-gen generated, a TOML configuration, "
                          "or `paper` (human types exist only there)")
     from momdp_gen.simulate import first_moves
-    script = first_moves(m.task, human_script)
-    for s in script:
-        if m.task is not None and s not in m.task.modes:
-            raise MomdpError(f"--human-script: {s!r} is not a mode ({', '.join(m.task.modes)})")
+    script = first_moves(m.task, human_script)  # each checked against the task's modes
     try:
         page = rp.build(m, p, model, policy, kinds or None, script, seed, max_depth)
     except ValueError as e:  # a level off the grid, found while the page is built
