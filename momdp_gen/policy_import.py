@@ -33,7 +33,6 @@ class Controller:
     actions: np.ndarray
     succ: np.ndarray
     start: int
-    lines: list[int]
     flat_vectors: np.ndarray | None = None  # (K, nX*nY): where to re-enter after a `-`
     vectors_from: str = ""  # the .alpha beside the .pg, or its policy evaluation
 
@@ -119,7 +118,7 @@ def read_alpha(path, n_states: int, n_actions: int):
     lines = [(ln, line.split()) for ln, line in enumerate(_text(path).splitlines(), 1) if line.strip()]
     if not lines:
         raise ParseError(path, None, "no vectors")
-    actions, vectors, where = [], [], []
+    actions, vectors = [], []
     for i in range(0, len(lines), 2):
         ln, toks = lines[i]
         if len(toks) != 1:
@@ -134,8 +133,7 @@ def read_alpha(path, n_states: int, n_actions: int):
             raise ParseError(path, vl, f"vector has {len(vals)} values, the model has {n_states} states")
         vectors.append([_float(t, path, vl) for t in vals])
         actions.append(a)
-        where.append(ln)
-    return np.array(vectors, dtype=float), np.array(actions, dtype=np.int64), where
+    return np.array(vectors, dtype=float), np.array(actions, dtype=np.int64)
 
 
 def read_pg(path, n_obs: int, n_actions: int) -> Controller:
@@ -163,7 +161,7 @@ def read_pg(path, n_obs: int, n_actions: int) -> Controller:
         k = int(bad[0][0])
         raise ParseError(path, rows[k][2], f"successor {int(succ[k, bad[0][1]])} is not a node "
                                            f"(the file has {len(rows)})")
-    return Controller(np.array([r[0] for r in rows], dtype=np.int64), succ, 0, [r[2] for r in rows])
+    return Controller(np.array([r[0] for r in rows], dtype=np.int64), succ, 0)
 
 
 # --- ZMDP --------------------------------------------------------------------
@@ -338,7 +336,7 @@ def load(path, model) -> Imported:
         return Imported(p, "appl", path)
     n_s, n_o = flat_sizes(model)
     if kind == "alpha":
-        vecs, acts, _ = read_alpha(path, n_s, model.n_a)
+        vecs, acts = read_alpha(path, n_s, model.n_a)
         return Imported(to_policy(model, vecs, acts, name=path.stem), "pomdp-solve .alpha", path,
                         flat_vectors=vecs, flat_actions=acts)
     if kind == "zmdp":
@@ -351,7 +349,7 @@ def load(path, model) -> Imported:
     ctrl = read_pg(path, n_o, model.n_a)
     alpha = path.with_suffix(".alpha")
     if alpha.is_file():
-        vecs, acts, _ = read_alpha(alpha, n_s, model.n_a)
+        vecs, acts = read_alpha(alpha, n_s, model.n_a)
         if len(acts) != len(ctrl.actions) or not np.array_equal(acts, ctrl.actions):
             raise ParseError(alpha, None, f"does not match {path.name}: {len(acts)} vectors for "
                                           f"{len(ctrl.actions)} nodes, or other actions")

@@ -429,9 +429,8 @@ class _Reader:
         if not cells:
             return None
         idx, val, when, lines = self.stacked(cells, with_lines=True)
-        last = np.lexsort((when, idx))
-        keep = last[np.r_[idx[last][1:] != idx[last][:-1], True]] if len(idx) else last
-        return idx[keep], val[keep], lines[keep]
+        i, j, _ = self.last_of(idx, np.arange(len(idx)), when)
+        return i, val[j], lines[j]
 
     def rewards(self, r_cells, transitions, obs, S, A, O):
         """Expected R(a, s) = sum over s', o of T O R(a, s, s', o), where each cell's R

@@ -15,11 +15,11 @@ import numpy as np
 from lxml import etree
 
 from . import limits
+from .io import BOM
 from . import sums as sums_
 from .errors import ParseError
 from .model import Factors, Model, Transition, Var
 
-BOM = b"\xef\xbb\xbf"
 FACTOR_CELLS = 5e6  # largest dense P(v' | a[, x], v) kept for the writer
 
 

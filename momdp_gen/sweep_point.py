@@ -37,6 +37,7 @@ def evaluate(config: dict, settings: dict) -> dict:
     from .task import build_model
 
     model = build_model(config)  # validated by the plan
+    from .sarsop.solver import TIMEOUT
     policy, lb, ub, reason, used = _solve(model, settings)
     g = graph.build(model, policy, AUDIT_DEPTH)
     types = audit.human_types(model, g, AUDIT_DEPTH)
@@ -44,7 +45,8 @@ def evaluate(config: dict, settings: dict) -> dict:
     x0 = int(np.flatnonzero(px > 0)[0])
     prior = model.initial[x0] / px[x0]
     goal = model.task.best_goal  # goal1 on the table; another task's goal of highest reward
-    return {"status": "timeout" if reason == "Preset timeout reached" else "ok",
+    # APPL's watchdog says "Preset timeout reached (loading included)"
+    return {"status": "timeout" if reason.startswith(TIMEOUT) else "ok",
             "lb": lb, "ub": ub, "reason": reason, "solver": used, "goal": goal,
             "goal1": float(sum(p * t[f"p_{goal}"] for p, t in zip(prior, types))),
             "verbal": float(sum(p * t["verbal"] for p, t in zip(prior, types))),

@@ -26,7 +26,7 @@ class Robot:
 
     def __init__(self, cond, max_steps: int = 40):
         from .. import io
-        from .. import policy as pol
+        from .. import policy_import
         self.cond, self.max_steps = cond, max_steps
         self.model = self.policy = self.dyn = None
         if cond.robot == "probe":
@@ -35,8 +35,7 @@ class Robot:
         else:
             from ..belief import Dynamics
             self.model = io.load_model(cond.model)
-            self.policy = pol.read(cond.policy)
-            self.policy.check_against(self.model, cond.policy)
+            self.policy = policy_import.load(cond.policy, self.model).policy  # APPL, pomdp-solve or ZMDP
             task = table_task(self.model)
             self.dyn = Dynamics(self.model)
         if task is None:
