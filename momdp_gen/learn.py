@@ -27,6 +27,7 @@ Estimators, for the history-1 human model:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -55,15 +56,13 @@ class Vocabulary:
         t = resolve(cfg)
         return cls(t.modes, dict(zip(t.actions, t.modes)), dict(zip(t.commands, t.modes)))
 
-    @property
+    @cached_property  # read on every simulated step
     def mode_of(self) -> dict:
         """Every robot action -> the mode it names (None for say_state)."""
         return {**self.task, **self.command, "say_state": None}
 
 
 TABLE = Vocabulary(("cw", "ccw"), {"rotate_cw": "cw", "rotate_ccw": "ccw"}, {"say_cw": "cw", "say_ccw": "ccw"})
-# the table's names, as the web study's robots use them
-MODE, TASK, COMMAND = TABLE.mode_of, set(TABLE.task), set(TABLE.command)
 
 
 @dataclass

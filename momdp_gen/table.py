@@ -12,9 +12,9 @@ import tomllib
 
 from .config import PAPER, to_toml, validate
 from .errors import ConfigError
-from .filetask import CONFIG_MARK, FileTask, state_name  # noqa: F401 (re-exported)
+from .filetask import CONFIG_MARK, FileTask
 from .model import Model
-from .task import DONE, NONE, Task, level_name, majority, max_states  # noqa: F401 (re-exported)
+from .task import Task, majority  # noqa: F401 (majority re-exported for the tests)
 
 CW, CCW = "cw", "ccw"
 UTTERANCES = {
