@@ -30,6 +30,7 @@ class Step:
     next_x: str
     belief: dict
     probability: float
+    xi: int = 0  # the index of x, for labels without a search of the names
 
     def as_dict(self):
         return {"step": self.step, "x": self.x, "angle": self.angle, "action": self.action,
@@ -102,7 +103,7 @@ def run_episode(model: Model, policy: Policy, alpha: float, compliance: float = 
             y = task.redraw(a, y, rng)
         p = ex.observe(x2)
         steps.append(Step(t + 1, model.x_names[x], angle(x), task.actions[a], task.modes[mode],
-                          model.x_names[x2], model.hidden_marginals(ex.b), p))
+                          model.x_names[x2], model.hidden_marginals(ex.b), p, x))
     return steps
 
 
@@ -144,7 +145,7 @@ def episode_table(model: Model, run: list[Step]) -> str:
     task = model.task
     names = list(run[0].belief) if run else []
     # the table shows its angle; another task, its state (as wide as its longest name)
-    where = [f"{st.angle:.0f}" if st.angle is not None else task.state_label(model.x_names.index(st.x))
+    where = [f"{st.angle:.0f}" if st.angle is not None else task.state_label(st.xi)
              for st in run]
     head = "angle" if hasattr(task, "angle") else "state"
     w = max([6, len(head)] + [len(s) for s in where])
