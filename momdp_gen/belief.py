@@ -78,6 +78,7 @@ class Dynamics:
         self.m = model
         self.starts = [np.searchsorted(t.x, np.arange(model.n_x + 1)) for t in model.transitions]
         self.cache: dict[tuple[int, int], list[Branch]] = {}
+        self.blocks: dict[int, Block] = {}
 
     def branches(self, a: int, x: int) -> list[Branch]:
         """Every (x2, o) that can follow (x, a) for some y, in (x2, o) order."""
@@ -85,25 +86,39 @@ class Dynamics:
         got = self.cache.get(key)
         if got is not None:
             return got
+        n_y = self.m.n_y
+        out = []
+        for x2, o, ys, y2s, w in self.parts(a, x):
+            if n_y <= DENSE_LIMIT:
+                mat = np.zeros((n_y, n_y))
+                np.add.at(mat, (ys, y2s), w)
+                out.append(Branch(x2, o, m=mat))
+            else:
+                out.append(Branch(x2, o, ys=ys, y2s=y2s, w=w, n_y=n_y))
+        self.cache[key] = out
+        return out
+
+    def parts(self, a: int, x: int):
+        """(x2, o, y, y2, w) per successor branch of (x, a), in (x2, o) order, w > 0 being
+        T(x, y, a, x2, y2) O(a, x2, y2, o): the branches as triples."""
         m, t = self.m, self.m.transitions[a]
         lo, hi = self.starts[a][x], self.starts[a][x + 1]
         ys, x2s, y2s, ps = t.y[lo:hi], t.x2[lo:hi], t.y2[lo:hi], t.p[lo:hi]
-        out = []
         for x2 in sorted(set(x2s.tolist())):  # not np.unique: it loads numpy.ma (8 ms at start-up)
             sel = x2s == x2
             for o in range(m.n_o):
                 w = ps[sel] if m.obs is None else ps[sel] * m.obs[a, x2, y2s[sel], o]
                 nz = w > 0
-                if not nz.any():
-                    continue
-                if m.n_y <= DENSE_LIMIT:
-                    mat = np.zeros((m.n_y, m.n_y))
-                    np.add.at(mat, (ys[sel][nz], y2s[sel][nz]), w[nz])
-                    out.append(Branch(int(x2), o, m=mat))
-                else:
-                    out.append(Branch(int(x2), o, ys=ys[sel][nz], y2s=y2s[sel][nz], w=w[nz], n_y=m.n_y))
-        self.cache[key] = out
-        return out
+                if nz.any():
+                    yield int(x2), o, ys[sel][nz], y2s[sel][nz], w[nz]
+
+    def block(self, x: int) -> "Block":
+        """Every branch of (x, a) for all a as one Block (the solver's batched form),
+        built on first use and kept; the per-action branches are not kept for it."""
+        got = self.blocks.get(x)
+        if got is None:
+            got = self.blocks[x] = Block(self, x)
+        return got
 
     def successors(self, x: int, b: np.ndarray, a: int) -> list[Successor]:
         """The successors of (x, b, a) of positive probability, each with its updated belief."""
@@ -123,6 +138,52 @@ class Dynamics:
                 p = float(bu.sum())
                 return (p, bu / p) if p > TINY else (p, None)
         return 0.0, None
+
+
+class Block:
+    """The successors of x under every action at once, for computing many at a time: branch
+    k is (act[k], x2[k], o[k]) in (a, x2, o) order, and its triples are kept concatenated,
+    (y, y2) as flat indices into an (n_br, nY) array (cols) and an (nA, nY) array (rows),
+    so that all successor beliefs of b are one bincount (`forward`), and so are all the
+    backed-up vectors of a backup (`back`)."""
+
+    def __init__(self, dyn: Dynamics, x: int):
+        m = dyn.m
+        self.n_y, self.n_a = n_y, n_a = m.n_y, m.n_a
+        act, x2s, os_, ys, rows, cols, ws = [], [], [], [], [], [], []
+        for a in range(n_a):
+            for x2, o, y, y2, w in dyn.parts(a, x):
+                k = len(act)
+                act.append(a), x2s.append(x2), os_.append(o)
+                ys.append(y), rows.append(a * n_y + y), cols.append(k * n_y + y2), ws.append(w)
+        self.n_br = len(act)
+        self.act = np.array(act, dtype=np.int64)
+        self.x2 = np.array(x2s, dtype=np.int64)
+        self.o = np.array(os_, dtype=np.int64)
+        cat = (lambda parts, dt: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt))  # noqa: E731
+        self.ys, self.rows, self.cols = cat(ys, np.int64), cat(rows, np.int64), cat(cols, np.int64)
+        self.w = cat(ws, np.float64)
+        self.reach: dict[int, np.ndarray] = {}  # forward(1) of branch k, computed on use
+
+    def forward(self, b: np.ndarray) -> np.ndarray:
+        """(n_br, nY): row k is sum_y b(y) M_k[y, y2], the unnormalised next belief."""
+        return np.bincount(self.cols, weights=self.w * b[self.ys],
+                           minlength=self.n_br * self.n_y).reshape(self.n_br, self.n_y)
+
+    def back(self, alphas: np.ndarray) -> np.ndarray:
+        """(nA, nY): row a is sum over a's branches k of M_k @ alphas[k], the vectors at the
+        successors carried back to x."""
+        return np.bincount(self.rows, weights=self.w * alphas.ravel()[self.cols],
+                           minlength=self.n_a * self.n_y).reshape(self.n_a, self.n_y)
+
+    def reach_of(self, k: int) -> np.ndarray:
+        """What arrives through branch k from every y: forward(1) of that branch alone."""
+        got = self.reach.get(k)
+        if got is None:
+            sel = (self.cols >= k * self.n_y) & (self.cols < (k + 1) * self.n_y)
+            got = self.reach[k] = np.bincount(self.cols[sel] - k * self.n_y, weights=self.w[sel],
+                                              minlength=self.n_y)
+        return got
 
 
 def roots(model: Model) -> list[tuple[float, int, np.ndarray]]:

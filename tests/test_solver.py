@@ -97,7 +97,7 @@ def test_backup_counts_successors_impossible_at_the_belief(tmp_path):
     with np.errstate(invalid="ignore"):
         s.start()
         vs = s.lower.at[0]
-        vs.vectors, vs.actions = np.array([[-1000.0, -1000.0]]), np.array([0])  # a poor pool
+        vs.replace(vectors=np.array([[-1000.0, -1000.0]]), actions=np.array([0]))  # a poor pool
         backup(s.tree, s.lower, s.upper, s.tree.node(0, np.array([1.0, 0.0])))  # o1 is impossible at this belief
     assert len(vs.vectors) == 2
     assert vs.vectors[-1][0] == pytest.approx(-910)

@@ -10,38 +10,100 @@ added since; a version per x voids the caches when a prune (vectors) or a corner
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from ..model import Model
 from . import initial
 from .params import Params
-from .tree import Node
+from .tree import GROW, Node, Slots, Tree
 
 
-@dataclass
-class VectorSet:
+SAWTOOTH_CHUNK = 1 << 16  # (point, belief) pairs x nY at once in the sawtooth: bounds its transient memory
+SAWTOOTH_DIRECT = 1 << 12  # below this many points x beliefs x nY, the sawtooth directly (no filter)
+TOPS = 4  # a point's largest entries, whose ratios bound its sawtooth ratio from above
+
+
+class Rows:
+    """An array grown along its first axis in place (capacity x1.5 when full), so that
+    adding a vector or a point costs O(1) amortised, not a copy of the whole set."""
+
+    __slots__ = ("buf", "n")
+
+    def __init__(self, a: np.ndarray):
+        self.buf, self.n = np.array(a), len(a)
+
+    @property
+    def view(self) -> np.ndarray:
+        return self.buf[:self.n]
+
+    def append(self, row) -> None:
+        if self.n == len(self.buf):
+            grown = np.empty((int(self.n * GROW) + 4,) + self.buf.shape[1:], dtype=self.buf.dtype)
+            grown[:self.n] = self.buf[:self.n]
+            self.buf = grown
+        self.buf[self.n] = row
+        self.n += 1
+
+
+class Grown:
+    """Fields kept in Rows, each readable as a plain array attribute (a view, renewed
+    when the rows change: reads are far more frequent than appends)."""
+
+    FIELDS: tuple[str, ...] = ()
+
+    def replace(self, **arrays) -> None:
+        for name, a in arrays.items():
+            setattr(self, "_" + name, Rows(a))
+        self._views()
+
+    def append(self, **rows) -> None:
+        for name, row in rows.items():
+            getattr(self, "_" + name).append(row)
+        self._views()
+
+    def keep(self, mask: np.ndarray) -> None:
+        self.replace(**{name: getattr(self, name)[mask] for name in self.FIELDS})
+
+    def _views(self) -> None:
+        for name in self.FIELDS:
+            setattr(self, name, getattr(self, "_" + name).view)
+
+
+class VectorSet(Grown):
     """The lower bound at one x: alpha vectors (k, nY) and the action of each."""
 
-    vectors: np.ndarray
-    actions: np.ndarray
-    version: int = 0  # bumped when vectors are pruned: the nodes' cached argmax is void
-    next_prune: int = 0  # prune again when there are more vectors than this
+    FIELDS = ("vectors", "actions")
+
+    def __init__(self, vectors: np.ndarray, actions: np.ndarray):
+        self.replace(vectors=vectors, actions=actions)
+        self.version = 0  # bumped when vectors are pruned: the cached argmax is void
+        self.next_prune = 0  # prune again when there are more vectors than this
 
 
-@dataclass
-class PointSet:
+class PointSet(Grown):
     """The upper bound at one x: the corner values and the belief points with their values.
-    `inv` is 1 / point (inf off its support), `gaps` value - corner . point."""
+    `inv` is 1 / point on its support and 0 off it, `off` 0 on it and inf off it (so the
+    ratio min over the support of b / point is min(b * inv + off), with no inf * 0: a
+    NaN costs the processor ten times a number), `gaps` value - corner . point, `top`
+    each point's largest entries."""
 
-    corner: np.ndarray
-    points: np.ndarray
-    inv: np.ndarray
-    values: np.ndarray
-    gaps: np.ndarray
-    version: int = 0  # bumped when a corner value changes: every cached sawtooth is void
-    next_prune: int = 0
+    FIELDS = ("points", "inv", "off", "values", "gaps", "top")
+
+    def __init__(self, corner: np.ndarray, n_y: int):
+        self.corner = corner
+        empty = np.zeros((0, n_y))
+        self.replace(points=empty, inv=empty, off=empty, values=np.zeros(0), gaps=np.zeros(0),
+                     top=np.zeros((0, min(TOPS, n_y)), dtype=np.int64))
+        self.version = 0  # bumped when a corner value changes: every cached sawtooth is void
+        self.next_prune = 0
+
+    def add(self, b: np.ndarray, supp: np.ndarray, value: float) -> None:
+        inv, off = np.zeros(len(b)), np.full(len(b), np.inf)
+        inv[supp], off[supp] = 1.0 / b[supp], 0.0
+        self.append(points=b, inv=inv, off=off, values=value, gaps=value - float(b @ self.corner),
+                    top=np.argsort(-b, kind="stable")[:self.top.shape[1]])
+
+
 
 
 class Lower:
@@ -50,28 +112,44 @@ class Lower:
     def __init__(self, sets: list[VectorSet]):
         self.at = sets
 
-    def value(self, n: Node) -> float:
-        """The bound at n, brought up to date; `n.l_idx` is the argmax vector."""
-        vs = self.at[n.x]
+    def update(self, t: Slots, x: int, slot: np.ndarray, beliefs: np.ndarray) -> None:
+        """Bring the slots' cached values (and argmax vectors) up to date with the vectors
+        added at x since each last looked; `beliefs` are theirs, one row each."""
+        vs = self.at[x]
         pool = vs.vectors
-        if n.l_ver != vs.version:
-            n.l_val, n.l_idx, n.l_seen, n.l_ver = -np.inf, 0, 0, vs.version
-        if n.l_seen < len(pool):
-            vals = pool[n.l_seen:] @ n.b
-            k = int(vals.argmax())
-            if vals[k] > n.l_val:
-                n.l_val, n.l_idx = float(vals[k]), n.l_seen + k
-            n.l_seen = len(pool)
-        return n.l_val
+        if len(slot) == 1:  # one belief (a node, or a child alone at its x): no batch work
+            s = int(slot[0])
+            if t.l_ver[s] != vs.version:
+                t.l_val[s], t.l_idx[s], t.l_seen[s], t.l_ver[s] = -np.inf, 0, 0, vs.version
+            s0 = int(t.l_seen[s])
+            if s0 < len(pool):
+                vals = pool[s0:] @ beliefs[0]
+                k = int(vals.argmax())
+                if vals[k] > t.l_val[s]:
+                    t.l_val[s], t.l_idx[s] = vals[k], k + s0
+                t.l_seen[s] = len(pool)
+            return
+        stale = t.l_ver[slot] != vs.version
+        if stale.any():
+            s = slot[stale]
+            t.l_val[s], t.l_idx[s], t.l_seen[s], t.l_ver[s] = -np.inf, 0, 0, vs.version
+        s0 = int(t.l_seen[slot].min())
+        if s0 < len(pool):
+            # from the earliest: a vector seen before gives the value already cached
+            vals = beliefs @ pool[s0:].T
+            k = vals.argmax(axis=1)
+            best = vals[np.arange(len(k)), k]
+            better = best > t.l_val[slot]
+            t.l_val[slot[better]], t.l_idx[slot[better]] = best[better], k[better] + s0
+            t.l_seen[slot] = len(pool)
 
-    def best_vector(self, n: Node) -> np.ndarray:
-        self.value(n)
-        return self.at[n.x].vectors[n.l_idx]
+    def value(self, n: Node) -> float:
+        """The bound at n, brought up to date."""
+        self.update(n.tab, n.x, np.array([n.slot]), n.b[None])
+        return float(n.tab.l_val[n.slot])
 
     def add(self, x: int, vector: np.ndarray, action: int) -> None:
-        vs = self.at[x]
-        vs.vectors = np.vstack([vs.vectors, vector])
-        vs.actions = np.append(vs.actions, action)
+        self.at[x].append(vectors=vector, actions=action)
 
     def count(self) -> int:
         return int(sum(len(vs.vectors) for vs in self.at))
@@ -83,20 +161,82 @@ class Upper:
     def __init__(self, sets: list[PointSet]):
         self.at = sets
 
+    def update(self, t: Slots, x: int, slot: np.ndarray, beliefs: np.ndarray) -> None:
+        """Bring the slots' cached values up to date with the points added at x since each
+        last looked (all of them after a corner changed); `beliefs` are theirs."""
+        ps = self.at[x]
+        if len(slot) == 1:  # one belief: no batch work
+            s = int(slot[0])
+            if t.u_ver[s] != ps.version:
+                t.u_val[s], t.u_seen[s], t.u_ver[s] = beliefs[0] @ ps.corner, 0, ps.version
+            if t.u_seen[s] < len(ps.points):
+                self.sawtooth(t, ps, slot, beliefs, int(t.u_seen[s]))
+                t.u_seen[s] = len(ps.points)
+            return
+        stale = t.u_ver[slot] != ps.version
+        if stale.any():
+            s = slot[stale]
+            t.u_val[s], t.u_seen[s], t.u_ver[s] = beliefs[stale] @ ps.corner, 0, ps.version
+        k = len(ps.points)
+        seen = t.u_seen[slot]
+        if seen.min() >= k:
+            return
+        # by the number of points seen (new children have seen none): each group from its own
+        order = np.argsort(seen, kind="stable")
+        cuts = [0, *(np.flatnonzero(np.diff(seen[order])) + 1).tolist(), len(order)]
+        for lo, hi in zip(cuts[:-1], cuts[1:]):
+            s0 = int(seen[order[lo]])
+            if s0 < k:
+                g = order[lo:hi]
+                self.sawtooth(t, ps, slot[g], beliefs[g], s0)
+        t.u_seen[slot] = k
+
+    @staticmethod
+    def sawtooth(t: Slots, ps: PointSet, slot: np.ndarray, beliefs: np.ndarray, s0: int) -> None:
+        """Lower the slots' values by the sawtooth of the points from s0 on: per belief, the
+        min over points of gap * ratio, ratio = min over the point's support of b / point."""
+        # A point counts at b only if its support lies in b's: its mass off b's support (a
+        # sum of non-negative terms, so exactly 0 only then) is 0. The ratio is at most
+        # b(top) / point(top), so gap * that bounds what a point can give: the exact ratio
+        # (the costly part, nY products) is computed first for each belief's most promising
+        # point, then only for the points whose bound beats the best found.
+        pts = slice(s0, None)
+        if (len(ps.points) - s0) * beliefs.size <= SAWTOOTH_DIRECT:
+            vals = ps.gaps[pts, None] * (ps.inv[pts, None, :] * beliefs[None] + ps.off[pts, None, :]).min(axis=2)
+            t.u_val[slot] = np.minimum(t.u_val[slot], beliefs @ ps.corner + np.minimum(vals.min(axis=0), 0.0))
+            return
+        inside = ps.points[pts] @ (beliefs == 0).T.astype(np.float64) == 0
+        if not inside.any():
+            return
+        top, inv = ps.top[pts], ps.inv[pts]
+        rows = np.arange(len(top))
+        ratio = np.min([beliefs[:, top[:, c]].T * inv[rows, top[:, c], None] for c in range(top.shape[1])], axis=0)
+        bound = np.where(inside, ps.gaps[pts, None] * ratio, 0.0)
+        cols = np.arange(len(beliefs))
+        first = bound.argmin(axis=0)
+        best = np.minimum(Upper.exact(ps, first + s0, beliefs, cols), 0.0)
+        bound[first, cols] = 0.0
+        pi, bj = np.nonzero(bound < best)
+        if len(pi):
+            vals = np.zeros(bound.shape)
+            vals[pi, bj] = Upper.exact(ps, pi + s0, beliefs, bj)
+            best = np.minimum(best, vals.min(axis=0))
+        t.u_val[slot] = np.minimum(t.u_val[slot], beliefs @ ps.corner + best)
+
+    @staticmethod
+    def exact(ps: PointSet, i: np.ndarray, beliefs: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """gap * ratio for the pairs (point i, belief j), in chunks (bounded memory)."""
+        out = np.empty(len(i))
+        step = max(1, SAWTOOTH_CHUNK // beliefs.shape[1])
+        for c in range(0, len(i), step):
+            ii, jj = i[c:c + step], j[c:c + step]
+            out[c:c + step] = ps.gaps[ii] * (ps.inv[ii] * beliefs[jj] + ps.off[ii]).min(axis=1)
+        return out
+
     def value(self, n: Node) -> float:
         """The bound at n, brought up to date with the points added since it last looked."""
-        ps, b = self.at[n.x], n.b
-        if n.u_ver != ps.version:
-            n.u_val, n.u_seen, n.u_ver = float(ps.corner @ b), 0, ps.version
-        k = len(ps.points)
-        if n.u_seen < k:
-            # min over the point's support of b / point; fmin skips the 0 * inf (off support)
-            ratio = np.fmin.reduce(ps.inv[n.u_seen:] * b, axis=1)
-            best = float((ps.gaps[n.u_seen:] * ratio).min())
-            if best < 0:
-                n.u_val = min(n.u_val, float(ps.corner @ b) + best)
-            n.u_seen = k
-        return n.u_val
+        self.update(n.tab, n.x, np.array([n.slot]), n.b[None])
+        return float(n.tab.u_val[n.slot])
 
     def add(self, x: int, b: np.ndarray, value: float) -> None:
         """A new upper-bound value at b: a corner value when b is a corner, else a point."""
@@ -105,14 +245,9 @@ class Upper:
         if len(supp) == 1:
             ps.corner[supp[0]] = min(ps.corner[supp[0]], value)
             ps.version += 1
-            ps.gaps = ps.values - ps.points @ ps.corner
+            ps.gaps[:] = ps.values - ps.points @ ps.corner
         else:
-            inv = np.full(len(b), np.inf)
-            inv[supp] = 1.0 / b[supp]
-            ps.points = np.vstack([ps.points, b])
-            ps.inv = np.vstack([ps.inv, inv])
-            ps.values = np.append(ps.values, value)
-            ps.gaps = np.append(ps.gaps, value - float(b @ ps.corner))
+            ps.add(b, supp, value)
 
     def count(self) -> int:
         return int(sum(len(ps.points) for ps in self.at))
@@ -143,8 +278,7 @@ def initial_bounds(model: Model, params: Params, halted=lambda: None, note=lambd
         keep = undominated(low[:, x]) if prune else np.ones(m.n_a, dtype=bool)
         vector_sets.append(VectorSet(low[keep, x], np.flatnonzero(keep)))
     corner = up.reshape(n_x, n_y).copy()
-    empty = np.zeros((0, n_y))
-    point_sets = [PointSet(corner[x], empty, empty, np.zeros(0), np.zeros(0)) for x in range(n_x)]
+    point_sets = [PointSet(corner[x], n_y) for x in range(n_x)]
     return Lower(vector_sets), Upper(point_sets)
 
 
@@ -158,3 +292,15 @@ def undominated(vecs: np.ndarray) -> np.ndarray:
                 keep[i] = False
                 break
     return keep
+
+
+def children(tree: Tree, lower: Lower, upper: Upper, n: Node) -> np.ndarray:
+    """Expand n if it is not yet, bring its children's cached bounds up to date (their
+    slots, n.kids.slot) and return their beliefs (one row each)."""
+    beliefs = tree.expand(n)
+    kids, t = n.kids, tree.slots
+    for x, lo, hi in kids.runs:
+        rows, slot = beliefs[lo:hi], kids.slot[lo:hi]
+        lower.update(t, x, slot, rows)
+        upper.update(t, x, slot, rows)
+    return beliefs

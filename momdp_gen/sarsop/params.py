@@ -28,10 +28,6 @@ class Params:
     points_regrow_factor: float = 1.5
     """The same for the upper bound's points: their prune is quadratic in the points, and
     the cached upper bounds survive it, so it can wait for more."""
-    settle_fraction: float = 0.1
-    """Beliefs met twice in a trial are backed up together until no bound moves by more
-    than settle_fraction * precision * (1 - discount): at that size a change is worth less
-    than a tenth of the precision at the root."""
     init_tol_fraction: float = 0.25
     """The blind-policy and MDP iterations that start the bounds stop when an iterate moves
     by less than this fraction of precision * (1 - discount): each iterate is a valid bound,

@@ -7,22 +7,21 @@ from __future__ import annotations
 
 import numpy as np
 
-from .bounds import Lower, Upper
+from .bounds import Lower, Upper, children
 from .tree import Node, Tree
 
 
 def q_values(tree: Tree, lower: Lower, upper: Upper, n: Node):
-    """Upper and lower Q per action at n, from the children's current bounds."""
-    tree.expand(n)
-    g = tree.m.discount
-    r = tree.m.reward[:, n.x, :] @ n.b
-    qu = r.copy()
-    ql = r.copy()
-    for a, kids in enumerate(n.children):
-        for _, p, c in kids:
-            qu[a] += g * p * upper.value(c)
-            ql[a] += g * p * lower.value(c)
-    return qu, ql
+    """Upper and lower Q per action at n, from the children's current bounds, with the
+    immediate rewards and the children's beliefs."""
+    beliefs = children(tree, lower, upper, n)
+    m, kids, t = tree.m, n.kids, tree.slots
+    g = m.discount
+    r = m.reward[:, n.x, :] @ n.b
+    u, lo = t.u_val[kids.slot], t.l_val[kids.slot]
+    qu = r + g * np.bincount(kids.act, weights=kids.p * u, minlength=m.n_a)
+    ql = r + g * np.bincount(kids.act, weights=kids.p * lo, minlength=m.n_a)
+    return qu, ql, r, u, lo, beliefs
 
 
 def root_bounds(tree: Tree, lower: Lower, upper: Upper) -> tuple[float, float]:
@@ -50,9 +49,9 @@ def sample(tree: Tree, lower: Lower, upper: Upper, improvement: float, max_depth
         rest_u = sum(p * upper.value(q) for i, (p, q) in enumerate(tree.roots) if i != k)
         L, U = (L - rest_l) / p0, (U - rest_u) / p0
     path = []
+    u_n, l_n = upper.value(n), lower.value(n)
     t = 0
     while t < max_depth:
-        u_n, l_n = upper.value(n), lower.value(n)
         thresh = eps * g ** (-t)
         # Departure from the paper: it stops when V^(b) <= L *and* V-(b) <= max(U, V_(b) +
         # eps g^-t), V^ being a prediction of the optimal value learnt by binning. There is
@@ -62,26 +61,29 @@ def sample(tree: Tree, lower: Lower, upper: Upper, improvement: float, max_depth
         # V-(b) <= L: trials would run until the upper bound met the lower target.
         if u_n <= max(U, l_n + thresh) or u_n - l_n <= 1e-12:
             break
-        qu, ql = q_values(tree, lower, upper, n)
+        qu, ql, r, u, lo, beliefs = q_values(tree, lower, upper, n)
         qlmax = float(ql.max())
         L2 = max(L, qlmax)
         U2 = max(U, qlmax + thresh)
         a = int(np.argmax(qu))
-        kids = n.children[a]
-        if not kids:
+        kids = n.kids
+        idx = np.flatnonzero(kids.act == a)
+        if not len(idx):
             break
+        p, lv, uv = kids.p[idx], lo[idx], u[idx]
         next_thresh = eps * g ** (-(t + 1))
-        scores = np.array([p * (upper.value(c) - lower.value(c) - next_thresh) for _, p, c in kids])
+        scores = p * (uv - lv - next_thresh)
         ties = np.flatnonzero(scores >= scores.max() - 1e-12)
         k = int(ties[0] if len(ties) == 1 else rng.choice(ties.tolist()))
-        _, pk, child = kids[k]
-        r = float(tree.m.reward[a, n.x, :] @ n.b)
-        sl = sum(p * lower.value(c) for i, (_, p, c) in enumerate(kids) if i != k)
-        su = sum(p * upper.value(c) for i, (_, p, c) in enumerate(kids) if i != k)
-        L = (L2 - r - g * sl) / (g * pk)
-        U = (U2 - r - g * su) / (g * pk)
+        pk = float(p[k])
+        others = np.arange(len(idx)) != k
+        sl = float(p[others] @ lv[others])
+        su = float(p[others] @ uv[others])
+        L = (L2 - float(r[a]) - g * sl) / (g * pk)
+        U = (U2 - float(r[a]) - g * su) / (g * pk)
         path.append(n)
-        n = child
+        u_n, l_n = float(uv[k]), float(lv[k])
+        n = tree.child(n, int(idx[k]), beliefs)
         t += 1
     path.append(n)
     return path

@@ -88,8 +88,7 @@ class Sarsop:
         """One SARSOP trial: a sample path from the initial belief, backed up."""
         p = self.params
         path = sample(self.tree, self.lower, self.upper, p.trial_improvement, p.max_depth, self.rng)
-        settle = p.settle_fraction * p.precision * (1 - self.m.discount)
-        self.backups += backup_path(self.tree, self.lower, self.upper, path, settle, p.max_depth)
+        self.backups += backup_path(self.tree, self.lower, self.upper, path)
         self.trials += 1
 
     def halted(self) -> str | None:
@@ -104,9 +103,11 @@ class Sarsop:
         """SIGINT or SIGTERM ends the solve after the trial under way (during set-up, at
         the next iteration of the bounds), as APPL does on Ctrl-C, and the policy so far
         is still returned; a second signal aborts (signals.py)."""
-        with stop_requests() as self.stop:
-            with np.errstate(invalid="ignore"):  # 0 * inf in the sawtooth: skipped by fmin
-                return self._solve()
+        from threadpoolctl import threadpool_limits
+        # one BLAS thread: the products here are small, and a second thread spinning on
+        # them doubled the CPU time (which the timeout counts, as APPL's does)
+        with stop_requests() as self.stop, threadpool_limits(1, "blas"):
+            return self._solve()
 
     def _solve(self) -> Result:
         self.t0 = t0 = time.process_time()

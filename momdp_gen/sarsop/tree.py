@@ -1,57 +1,137 @@
-"""The belief tree: a node is a belief b over y at a known x, its children per action
-are the successors of (x, b, a) (the `belief` module), and equal beliefs at the same
-x are one node, so the tree is a graph and a trial may go round a cycle."""
+"""The belief tree: a node is a belief b over y at a known x, its children are the
+successors of (x, b, a) for every a (the `belief` module), and equal beliefs at the same
+x are one node, so the tree is a graph and a trial may go round a cycle.
+
+Children are stored lazily. Every belief met, child or node, has a slot: an index into
+the tree's `Slots`, the table of cached bounds, found by a 16-byte digest of (x, b), so
+a belief met from two parents is evaluated once. An expanded node keeps, per child, the
+slot, probability and branch (`Kids`); the children's beliefs are computed again from
+the node's own belief whenever they are needed (one bincount for all of them). A child
+becomes a Node, with its belief stored, only when a trial descends into it; most never
+are, so the tree weighs about a belief per expanded node, not one per child.
+"""
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from ..belief import Dynamics, roots
+from ..belief import TINY, Block, Dynamics, roots
 from ..model import Model
+
+GROW = 1.5  # the slot table grows by this factor when full (amortised appends)
+
+
+class Slots:
+    """Cached bounds per belief, as columns: the lower value `l_val` is the best of the
+    first `l_seen` vectors at its x (of version `l_ver`), `l_idx` being that vector; the
+    upper value `u_val` the sawtooth over the first `u_seen` points (version `u_ver`)."""
+
+    FIELDS = (("x", np.int32), ("l_val", np.float64), ("l_idx", np.int32), ("l_seen", np.int32),
+              ("l_ver", np.int32), ("u_val", np.float64), ("u_seen", np.int32), ("u_ver", np.int32))
+    FRESH = {"l_val": -np.inf, "u_val": np.inf, "l_ver": -1, "u_ver": -1}
+
+    def __init__(self, capacity: int = 1024):
+        self.n = 0
+        for name, dt in self.FIELDS:
+            setattr(self, name, np.full(capacity, self.FRESH.get(name, 0), dtype=dt))
+
+    def new(self, x: int) -> int:
+        if self.n == len(self.x):
+            size = int(len(self.x) * GROW) + 1
+            for name, dt in self.FIELDS:
+                old = getattr(self, name)
+                grown = np.full(size, self.FRESH.get(name, 0), dtype=dt)
+                grown[:self.n] = old[:self.n]
+                setattr(self, name, grown)
+        self.x[self.n] = x
+        self.n += 1
+        return self.n - 1
+
+
+class Kids:
+    """The children of an expanded node, sorted by x: branch k of the node's Block, the
+    action, probability p and slot of each, and `runs`, the (x, lo, hi) of equal x."""
+
+    __slots__ = ("k", "act", "p", "slot", "runs", "nodes")
+
+    def __init__(self, k: np.ndarray, p: np.ndarray, slot: np.ndarray, block: Block):
+        self.k, self.act, self.p, self.slot = k, block.act[k], p, slot
+        xs = block.x2[k]
+        cuts = [0, *(np.flatnonzero(np.diff(xs)) + 1).tolist(), len(k)]
+        self.runs = [(int(xs[lo]), lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi > lo]
+        self.nodes: dict[int, Node] = {}  # child index -> its Node, once a trial went there
 
 
 @dataclass(eq=False, slots=True)
 class Node:
-    """A belief b over Y at x, with its cached bounds (see `bounds`)."""
+    """A belief b over Y at x with its slot and, once expanded, its Kids."""
 
     x: int
     b: np.ndarray
-    children: list | None = field(default=None, repr=False)  # per action: list of (branch, prob, Node)
-    l_val: float = -np.inf
-    l_idx: int = 0
-    l_seen: int = 0
-    l_ver: int = -1
-    u_val: float = np.inf
-    u_seen: int = 0
-    u_ver: int = -1
+    tab: Slots  # the tree's table, where slot's bounds are
+    slot: int
+    kids: Kids | None = None
 
 
 class Tree:
-    """The nodes met so far, by (x, belief) and by x, and the roots: the initial belief
+    """The slots and nodes met so far, the nodes by x, and the roots: the initial belief
     as a chance node over x (without reward or discount)."""
 
     def __init__(self, model: Model, dyn: Dynamics | None = None):
         self.m = model
         self.dyn = dyn or Dynamics(model)
-        self.nodes: dict[tuple, Node] = {}
+        self.slots = Slots()
+        self.keys: dict[tuple, int] = {}
+        self.nodes: dict[int, Node] = {}  # by slot
         self.nodes_at: dict[int, list[Node]] = {}
         self.roots = [(p, self.node(x, b)) for p, x, b in roots(model)]
 
-    def node(self, x: int, b: np.ndarray) -> Node:
-        """The node of (x, b), new or met before (beliefs equal to 12 decimals are one,
-        keyed by a 16-byte digest of their bytes rather than the bytes: a key per node
-        would weigh as much as its belief)."""
+    def slot(self, x: int, b: np.ndarray) -> int:
+        """The slot of (x, b), new or met before (beliefs equal to 12 decimals are one,
+        keyed by a 16-byte digest of their bytes rather than the bytes: a key per belief
+        would weigh as much as the belief)."""
         key = (x, hashlib.blake2b(np.round(b, 12).tobytes(), digest_size=16).digest())
-        n = self.nodes.get(key)
+        s = self.keys.get(key)
+        if s is None:
+            s = self.keys[key] = self.slots.new(x)
+        return s
+
+    def node(self, x: int, b: np.ndarray, slot: int | None = None) -> Node:
+        """The node of (x, b), new or met before."""
+        s = self.slot(x, b) if slot is None else slot
+        n = self.nodes.get(s)
         if n is None:
-            n = Node(x, b)
-            self.nodes[key] = n
+            n = self.nodes[s] = Node(x, np.array(b, dtype=np.float64), self.slots, s)
             self.nodes_at.setdefault(x, []).append(n)
         return n
 
-    def expand(self, n: Node) -> None:
-        if n.children is None:
-            n.children = [[(s.branch, s.p, self.node(s.x2, s.b)) for s in self.dyn.successors(n.x, n.b, a)]
-                          for a in range(self.m.n_a)]
+    def expand(self, n: Node) -> np.ndarray:
+        """The beliefs of n's children (one row each, in the order of n.kids), expanding n
+        the first time: its children are the successors of positive probability."""
+        block = self.dyn.block(n.x)
+        f = block.forward(n.b)
+        p = f.sum(axis=1)
+        if n.kids is None:
+            k = np.flatnonzero(p > TINY)
+            k = k[np.argsort(block.x2[k], kind="stable")]
+            beliefs = f[k] / p[k, None]
+            slot = np.array([self.slot(int(x2), b) for x2, b in zip(block.x2[k].tolist(), beliefs)],
+                            dtype=np.int64)
+            n.kids = Kids(k, p[k], slot, block)
+            return beliefs
+        k = n.kids.k
+        return f[k] / p[k, None]
+
+    def child(self, n: Node, i: int, beliefs: np.ndarray) -> Node:
+        """Child i of n as a node of its own (a trial goes there)."""
+        c = n.kids.nodes.get(i)
+        if c is None:
+            kids = n.kids
+            c = kids.nodes[i] = self.node(int(self.dyn.block(n.x).x2[kids.k[i]]), beliefs[i], int(kids.slot[i]))
+        return c
+
+    @property
+    def expanded(self) -> int:
+        return sum(n.kids is not None for n in self.nodes.values())
