@@ -179,7 +179,12 @@ class Upper:
             t.u_val[s], t.u_seen[s], t.u_ver[s] = beliefs[stale] @ ps.corner, 0, ps.version
         k = len(ps.points)
         seen = t.u_seen[slot]
-        if seen.min() >= k:
+        s0, s1 = int(seen.min()), int(seen.max())
+        if s0 >= k:
+            return
+        if s0 == s1:
+            self.sawtooth(t, ps, slot, beliefs, s0)
+            t.u_seen[slot] = k
             return
         # by the number of points seen (new children have seen none): each group from its own
         order = np.argsort(seen, kind="stable")
