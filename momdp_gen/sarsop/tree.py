@@ -88,11 +88,12 @@ class Tree:
         self.nodes_at: dict[int, list[Node]] = {}
         self.roots = [(p, self.node(x, b)) for p, x, b in roots(model)]
 
-    def slot(self, x: int, b: np.ndarray) -> int:
+    def slot(self, x: int, b: np.ndarray, rounded: np.ndarray | None = None) -> int:
         """The slot of (x, b), new or met before (beliefs equal to 12 decimals are one,
         keyed by a 16-byte digest of their bytes rather than the bytes: a key per belief
-        would weigh as much as the belief)."""
-        key = (x, hashlib.blake2b(np.round(b, 12).tobytes(), digest_size=16).digest())
+        would weigh as much as the belief). `rounded` is b rounded, if the caller has it."""
+        r = np.round(b, 12) if rounded is None else rounded
+        key = (x, hashlib.blake2b(r.tobytes(), digest_size=16).digest())
         s = self.keys.get(key)
         if s is None:
             s = self.keys[key] = self.slots.new(x)
@@ -117,7 +118,8 @@ class Tree:
             k = np.flatnonzero(p > TINY)
             k = k[np.argsort(block.x2[k], kind="stable")]
             beliefs = f[k] / p[k, None]
-            slot = np.array([self.slot(int(x2), b) for x2, b in zip(block.x2[k].tolist(), beliefs)],
+            rounded = np.round(beliefs, 12)  # at once, not row by row
+            slot = np.array([self.slot(x2, b, r) for x2, b, r in zip(block.x2[k].tolist(), beliefs, rounded)],
                             dtype=np.int64)
             n.kids = Kids(k, p[k], slot, block)
             return beliefs
