@@ -20,6 +20,7 @@ from .tree import GROW, Node, Slots, Tree
 
 SAWTOOTH_CHUNK = 1 << 16  # (point, belief) pairs x nY at once in the sawtooth: bounds its transient memory
 SAWTOOTH_DIRECT = 1 << 12  # below this many points x beliefs x nY, the sawtooth directly (no filter)
+SMALL_RUN = 4  # runs of at most this many beliefs are brought up to date one by one
 TOPS = 4  # a point's largest entries, whose ratios bound its sawtooth ratio from above
 
 
@@ -117,17 +118,18 @@ class Lower:
         added at x since each last looked; `beliefs` are theirs, one row each."""
         vs = self.at[x]
         pool = vs.vectors
-        if len(slot) == 1:  # one belief (a node, or a child alone at its x): no batch work
-            s = int(slot[0])
-            if t.l_ver[s] != vs.version:
-                t.l_val[s], t.l_idx[s], t.l_seen[s], t.l_ver[s] = -np.inf, 0, 0, vs.version
-            s0 = int(t.l_seen[s])
-            if s0 < len(pool):
-                vals = pool[s0:] @ beliefs[0]
-                k = int(vals.argmax())
-                if vals[k] > t.l_val[s]:
-                    t.l_val[s], t.l_idx[s] = vals[k], k + s0
-                t.l_seen[s] = len(pool)
+        if len(slot) <= SMALL_RUN:  # a node, or a few children at an x: one by one is cheaper
+            n_v = len(pool)
+            for r, s in enumerate(slot.tolist()):
+                if t.l_ver[s] != vs.version:
+                    t.l_val[s], t.l_idx[s], t.l_seen[s], t.l_ver[s] = -np.inf, 0, 0, vs.version
+                s0 = int(t.l_seen[s])
+                if s0 < n_v:
+                    vals = pool[s0:] @ beliefs[r]
+                    k = int(vals.argmax())
+                    if vals[k] > t.l_val[s]:
+                        t.l_val[s], t.l_idx[s] = vals[k], k + s0
+                    t.l_seen[s] = n_v
             return
         stale = t.l_ver[slot] != vs.version
         if stale.any():
@@ -165,13 +167,14 @@ class Upper:
         """Bring the slots' cached values up to date with the points added at x since each
         last looked (all of them after a corner changed); `beliefs` are theirs."""
         ps = self.at[x]
-        if len(slot) == 1:  # one belief: no batch work
-            s = int(slot[0])
-            if t.u_ver[s] != ps.version:
-                t.u_val[s], t.u_seen[s], t.u_ver[s] = beliefs[0] @ ps.corner, 0, ps.version
-            if t.u_seen[s] < len(ps.points):
-                self.sawtooth(t, ps, slot, beliefs, int(t.u_seen[s]))
-                t.u_seen[s] = len(ps.points)
+        if len(slot) <= SMALL_RUN:  # one by one
+            k = len(ps.points)
+            for r, s in enumerate(slot.tolist()):
+                if t.u_ver[s] != ps.version:
+                    t.u_val[s], t.u_seen[s], t.u_ver[s] = beliefs[r] @ ps.corner, 0, ps.version
+                if t.u_seen[s] < k:
+                    self.sawtooth(t, ps, slot[r:r + 1], beliefs[r:r + 1], int(t.u_seen[s]))
+                    t.u_seen[s] = k
             return
         stale = t.u_ver[slot] != ps.version
         if stale.any():
