@@ -19,7 +19,7 @@ from .tree import GROW, Node, Slots, Tree
 
 
 SAWTOOTH_CHUNK = 1 << 16  # (point, belief) pairs x nY at once in the sawtooth: bounds its transient memory
-SAWTOOTH_DIRECT = 1 << 12  # below this many points x beliefs x nY, the sawtooth directly (no filter)
+SAWTOOTH_DIRECT = 1 << 18  # below this many points x beliefs x nY, the sawtooth directly (no filter)
 SMALL_RUN = 4  # runs of at most this many beliefs are brought up to date one by one
 TOPS = 4  # a point's largest entries, whose ratios bound its sawtooth ratio from above
 
