@@ -3,7 +3,6 @@ checks where APPL is silently wrong. Tables are kept sparse (specified cells
 only), so large generated models read without dense blow-up."""
 from __future__ import annotations
 
-import bisect
 import math
 import re
 import warnings
@@ -59,75 +58,136 @@ class _Table:
 
 
 class _Rows:
-    """Partial joint rows while CondProbs are multiplied in: an index into a grid of
-    variables (mixed radix, last fastest) whose columns are derived on demand, plus
-    the columns added so far, and each row's probability."""
+    """Partial joint rows while CondProbs are multiplied in: each row is a cell of a grid
+    of variables (mixed radix, last fastest) with the values of the variables joined so
+    far and its probability. Until a join expands or drops a row, the rows are the grid
+    itself, and the joined columns and the probabilities stay arrays broadcast over the
+    grid's axes: a variable that depends on a few others costs a table of their size, not
+    one of the grid's (RockSample_11_11: 4M rows, 11 rocks of 3,904 cells each). The first
+    expansion or drop makes every column flat, one value per row."""
 
     def __init__(self, grid: list[tuple[str, int]], budget=None):
         self.budget = budget  # limits.Budget: expansions are refused before they are made
-        self.sizes = {name: size for name, size in grid}
         self.names = [name for name, _ in grid]
+        self.shape = tuple(size for _, size in grid)
+        self.axis = {name: i for i, name in enumerate(self.names)}
         self.strides, stride = {}, 1
         for name, size in reversed(grid):
             self.strides[name] = stride
             stride *= size
-        self.base = np.arange(stride, dtype=np.int64)
-        self.prob = np.ones(stride)
-        self.extra: dict[str, np.ndarray] = {}
-        self._identity = True  # base is still 0, 1, 2, ...
+        self.n = stride
+        self.grid = True  # the grid form: row k is grid cell k
+        self._base = None  # the flat form: each row's grid cell (non-decreasing)
+        self._prob = None  # None: all ones (grid form only)
+        self.extra: dict[str, np.ndarray] = {}  # the joined columns, in the current form
 
-    def col(self, name):
+    def _full(self, a) -> np.ndarray:
+        """A grid-form array as one value per row."""
+        return np.broadcast_to(a, self.shape).reshape(-1)
+
+    def _nd(self, name) -> np.ndarray:
         if name in self.extra:
             return self.extra[name]
-        return (self.base // self.strides[name]) % self.sizes[name]
+        i = self.axis[name]
+        return np.arange(self.shape[i], dtype=np.int64).reshape([-1 if k == i else 1 for k in range(len(self.shape))])
+
+    def _flatten(self):
+        if self.grid:
+            self._base = np.arange(self.n, dtype=np.int64)
+            self._prob = np.ones(self.n) if self._prob is None else self._full(self._prob)
+            self.extra = {k: self._full(v) for k, v in self.extra.items()}
+            self.grid = False
+
+    def _index(self, pairs) -> np.ndarray:
+        """Mixed-radix index over (column, size) pairs, in the current form."""
+        out = np.zeros((1,) * len(self.shape) if self.grid else len(self._base), dtype=np.int64)
+        for name, size in pairs:
+            out = out * size + (self._nd(name) if self.grid else self.col(name))
+        return out
+
+    @property
+    def base(self) -> np.ndarray:
+        return np.arange(self.n, dtype=np.int64) if self.grid else self._base
+
+    @property
+    def prob(self) -> np.ndarray:
+        if self.grid:
+            return np.ones(self.n) if self._prob is None else self._full(self._prob)
+        return self._prob
+
+    def col(self, name) -> np.ndarray:
+        if self.grid:
+            return self._full(self._nd(name))
+        if name in self.extra:
+            return self.extra[name]
+        return (self._base // self.strides[name]) % self.shape[self.axis[name]]
+
+    def index(self, pairs) -> np.ndarray:
+        """Each row's mixed-radix index over (column, size) pairs."""
+        out = self._index(pairs)
+        return self._full(out) if self.grid else out
 
     def key(self, t: "_Table") -> np.ndarray:
         """Each row's flat index over t's parents."""
-        if list(t.parents) == self.names and len(self.base) == len(self.prob) and self._identity:
-            return self.base  # the parents are the grid itself, in its order
-        key = np.zeros(len(self.base), dtype=np.int64)
-        for p, s in zip(t.parents, t.sizes):
-            key = key * s + self.col(p)
-        return key
+        return self.index(zip(t.parents, t.sizes))
 
     def merge(self, variables) -> np.ndarray:
         """Each row's joint index over variables (by their previous-slice names)."""
-        out = np.zeros(len(self.base), dtype=np.int64)
-        for v in variables:
-            out = out * v.size + self.col(v.prev)
-        return out
+        return self.index((v.prev, v.size) for v in variables)
 
     def join(self, t: "_Table", name: str):
         """Extend every row by the values of `name` that t gives it (a sparse join)."""
-        key = self.key(t)
         nz = t.vals != 0  # zero cells (an identity's off-diagonal, say) add no rows
         tk, tv, tp = t.keys[nz], t.vals_idx[nz], t.vals[nz]  # sorted by key (see _Reader.table)
-        n_keys = int(np.prod(t.sizes)) if t.sizes else 1
-        if n_keys <= 4 * len(key) + 1024:  # a lookup table of where each key's cells start
-            counts = np.bincount(tk, minlength=n_keys)
-            lo, cnt = (np.cumsum(counts) - counts)[key], counts[key]
+        n_keys = math.prod(t.sizes)
+        if self.grid and list(t.parents) == self.names:  # the key of row k is k
+            self._join_whole(t, name, tk, tv, tp)
         else:
-            lo = np.searchsorted(tk, key, "left")
-            cnt = np.searchsorted(tk, key, "right") - lo
-        if np.all(cnt == 1):  # one value per row: no expansion needed
-            cell = lo
-            self.extra[name] = tv[cell]
-            self.prob = self.prob * tp[cell]
-        else:
-            if self.budget is not None:
-                self.budget.cells(int(cnt.sum()) * (2 + len(self.extra)), f"the joint rows through {name}", t.line)
-            rows = np.repeat(np.arange(len(self.base)), cnt)
-            cell = lo[rows] + np.arange(len(rows)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-            self.base = self.base[rows]
-            self._identity = False
-            self.extra = {k: v[rows] for k, v in self.extra.items()}
-            self.extra[name] = tv[cell]
-            self.prob = self.prob[rows] * tp[cell]
-        nz = self.prob != 0
-        if not nz.all():
-            self._identity = False
-            self.base, self.prob = self.base[nz], self.prob[nz]
-            self.extra = {k: v[nz] for k, v in self.extra.items()}
+            key = self._index(zip(t.parents, t.sizes))
+            if n_keys <= 4 * key.size + 1024:  # a lookup table of where each key's cells start
+                counts = np.bincount(tk, minlength=n_keys)
+                lo, cnt = (np.cumsum(counts) - counts)[key], counts[key]
+            else:
+                lo = np.searchsorted(tk, key, "left")
+                cnt = np.searchsorted(tk, key, "right") - lo
+            if np.all(cnt == 1):  # one value per row: no expansion needed
+                self.extra[name] = tv[lo]
+                self._prob = tp[lo] if self._prob is None else self._prob * tp[lo]
+            else:
+                if self.grid:
+                    lo, cnt = self._full(lo), self._full(cnt)
+                if self.budget is not None:
+                    self.budget.cells(int(cnt.sum()) * (2 + len(self.extra)), f"the joint rows through {name}", t.line)
+                self._flatten()
+                rows = np.repeat(np.arange(len(self._base)), cnt)
+                cell = np.repeat(lo - (np.cumsum(cnt) - cnt), cnt) + np.arange(len(rows))
+                self._expand(rows, name, tv[cell], tp[cell])
+        self._drop_zeros()
+
+    def _join_whole(self, t, name, tk, tv, tp):
+        """A join whose parents are the grid: each key's cells, in order, are its rows."""
+        if len(tk) == self.n and np.all(np.bincount(tk, minlength=self.n) == 1):
+            self.extra[name] = tv.reshape(self.shape)
+            self._prob = tp.reshape(self.shape) if self._prob is None else self._prob * tp.reshape(self.shape)
+            return
+        if self.budget is not None:
+            self.budget.cells(len(tk) * (2 + len(self.extra)), f"the joint rows through {name}", t.line)
+        self._flatten()
+        self._expand(tk, name, tv, tp)
+
+    def _expand(self, rows, name, values, p):
+        self._base = self._base[rows]
+        self.extra = {k: v[rows] for k, v in self.extra.items()}
+        self.extra[name] = values
+        self._prob = self._prob[rows] * p
+
+    def _drop_zeros(self):
+        if self._prob.all():
+            return
+        self._flatten()
+        nz = self._prob != 0
+        self._base, self._prob = self._base[nz], self._prob[nz]
+        self.extra = {k: v[nz] for k, v in self.extra.items()}
 
 
 class _Reader:
@@ -310,16 +370,8 @@ class _Reader:
         target = self.vars[vname]
         dims = [self.vars[p] for p in parents] + ([] if is_func else [target])
         sizes = [d.size for d in dims]
-        cells, vals = [], []  # flat cell over (parents..., var) and its value, in entry order
-        small_c, small_v = [], []
-        starts, entries, ncells = [], [], 0  # where each entry's cells begin, for error lines
-
-        def flush():  # move the plain-Python run into the arrays, keeping entry order
-            if small_c:
-                cells.append(np.array(small_c, dtype=np.int64))
-                vals.append(np.array(small_v, dtype=float))
-                small_c.clear()
-                small_v.clear()
+        entries = []  # (fixed (dim, value index), free dims, "-" dims, cell steps, table, cells, identity)
+        bad = None  # the first entry with a value that is not finite (or, a probability, negative)
         strides = [int(np.prod(sizes[i + 1:])) for i in range(len(sizes))]
         for ent in param:
             if not isinstance(ent.tag, str):
@@ -335,7 +387,7 @@ class _Reader:
             if len(toks) != len(dims):
                 raise self.err(inst.sourceline, f"Instance has {len(toks)} tokens, expected {len(dims)} "
                                                 f"({' '.join(parents + ([] if is_func else [vname]))})")
-            base, free, dash, eff = 0, [], [], list(strides)  # eff: each free dim's step in the cell
+            fixed, free, dash, eff, diag = [], [], [], list(strides), False  # eff: each free dim's step in the cell
             for i, (tok, d) in enumerate(zip(toks, dims)):
                 if tok == "*" or tok == "-":
                     free.append(i)
@@ -345,7 +397,7 @@ class _Reader:
                     k = d.index.get(tok)
                     if k is None:
                         raise self.err(inst.sourceline, f"{tok!r} is not a value of {(parents + [vname])[i]}")
-                    base += k * strides[i]
+                    fixed.append((i, k))
             n_dash = 1
             for i in dash:
                 n_dash *= sizes[i]
@@ -355,7 +407,7 @@ class _Reader:
                     raise self.err(tab.sourceline, "'identity' needs exactly two '-', the last parent and "
                                                    "the Var, of equal sizes (as APPL does)")
                 # only the diagonal: the last '-' follows the one before it, never n x n cells
-                free, dash, table = free[:-1], dash[:-1], [1.0]
+                free, dash, table, diag = free[:-1], dash[:-1], [1.0], True
                 eff[-2] = strides[-2] + strides[-1]
             elif text == ["uniform"]:
                 if is_func:
@@ -370,51 +422,25 @@ class _Reader:
                     raise self.err(tab.sourceline, f"table has {len(table)} numbers, expected {n_dash}")
             if len(table) == 1:
                 dash = []  # one value for all the cells
-            starts.append(ncells)  # finite and non-negative values are checked at the end, at once
-            entries.append(tab)
+            if bad is None:  # every value of the table is in some cell: the first bad one names the entry
+                bad = _bad_value(table, is_func, tab)
             count = 1
             for i in free:
                 count *= sizes[i]
             self.budget.cells(count, f"this Entry of {vname}", ent.sourceline)  # before it is expanded
-            if count <= 512:  # small products in plain Python: most entries are like this
-                cs, ps = [base], [0]
-                for i in free:
-                    st, n = eff[i], sizes[i]
-                    cs = [c + k * st for c in cs for k in range(n)]
-                    ps = [q * n + k for q in ps for k in range(n)] if i in dash else [q for q in ps for _ in range(n)]
-                small_c.extend(cs)
-                small_v.extend([table[0]] * len(cs) if len(table) == 1 else [table[q] for q in ps])
-                ncells += len(cs)
-                continue
-            # a large product: numpy; the table runs over the '-' dims, row-major
-            flush()
-            cell = np.array([base], dtype=np.int64)
-            pos = np.zeros(1, dtype=np.int64)
-            for i in free:
-                r = np.arange(sizes[i], dtype=np.int64)
-                cell = (cell[:, None] + r[None, :] * eff[i]).ravel()
-                pos = (pos[:, None] * sizes[i] + r[None, :]).ravel() if i in dash else np.repeat(pos, sizes[i])
-            cells.append(cell)
-            vals.append(np.full(len(cell), table[0]) if len(table) == 1 else np.asarray(table)[pos])
-            ncells += len(cell)
-        flush()
-        if not cells:
+            entries.append((fixed, free, dash, eff, table, count, diag))
+        if not entries:
             raise self.err(param.sourceline, f"no Entry for {vname}")
-        cell = np.concatenate(cells).astype(np.int64)
-        vals = np.concatenate(vals).astype(float)
-        bad = ~np.isfinite(vals) if is_func else ~(np.isfinite(vals) & (vals >= 0))
-        if bad.any():
-            ent = entries[bisect.bisect_right(starts, int(np.argmax(bad))) - 1]
-            what = "a table entry is not finite" if not np.isfinite(vals[bad][0]) else "a probability is negative"
-            raise self.err(ent.sourceline, what)
+        if bad is not None:
+            raise self.err(bad[0].sourceline, bad[1])
+        total = math.prod(sizes)
+        if total <= 2 * sum(en[5] for en in entries):  # mostly specified: a dense table (9 bytes a cell, within the budget)
+            cell, vals = _dense_cells(entries, sizes)
+        else:
+            cell, vals = _sparse_cells(entries, sizes, strides)
         vsize = 1 if is_func else target.size
         keys, idx_v = np.divmod(cell, vsize)
-        # later entries override: keep the last occurrence of each cell (sorted by cell,
-        # so by parent key, as the joins need)
-        _, first = np.unique(cell[::-1], return_index=True)
-        keep = len(cell) - 1 - first
-        return _Table(vname, parents, [self.vars[p].size for p in parents],
-                      keys[keep], idx_v[keep], vals[keep], e.sourceline)
+        return _Table(vname, parents, [self.vars[p].size for p in parents], keys, idx_v, vals, e.sourceline)
 
     def check_rows(self, t: _Table, what: str):
         total = math.prod(t.sizes)
@@ -492,17 +518,17 @@ class _Reader:
                                            f"which is not determined before it")
             rows.join(t, v.curr)
             done.add(v.curr)
-        prob = rows.prob
-        s2 = np.zeros(len(prob), dtype=np.int64)
-        for v in order:
-            s2 = s2 * v.size + rows.extra[v.curr]
-        a_col, s_col = np.divmod(rows.base, n_x * n_y)
-        x, y = np.divmod(s_col, n_y)
-        x2, y2 = np.divmod(s2, n_y)
+        prob, base, n_s = rows.prob, rows.base, n_x * n_y
+        s2 = rows.index([(v.curr, v.size) for v in order])
+        del rows
+        # the rows are sorted by grid cell, so by action: each action's rows are one slice
+        bounds = np.searchsorted(base, np.arange(n_a + 1) * n_s)
         transitions = []
         for a in range(n_a):
-            sel = a_col == a
-            transitions.append(Transition.from_arrays(x[sel], y[sel], x2[sel], y2[sel], prob[sel], n_y, n_x))
+            sel = slice(bounds[a], bounds[a + 1])
+            x, y = np.divmod(base[sel] - a * n_s, n_y)
+            x2, y2 = np.divmod(s2[sel], n_y)
+            transitions.append(Transition.from_arrays(x, y, x2, y2, prob[sel], n_y, n_x))
 
         initial = np.ones(1)
         for v in order:
@@ -553,9 +579,9 @@ class _Reader:
         for v in self.obs:
             rows.join(tables[v.prev], v.prev)
         n_o = int(np.prod([v.size for v in self.obs]))
-        o = rows.merge(self.obs)
-        out = np.zeros((n_a * n_x * n_y, n_o))
-        np.add.at(out, (rows.base, o), rows.prob)
+        # each (row, o) once: a bincount (in row order, from 0.0) is what adding them up in place gives
+        cell = rows.base * n_o + rows.merge(self.obs)
+        out = np.bincount(cell, weights=rows.prob, minlength=n_a * n_x * n_y * n_o)
         return out.reshape(n_a, n_x, n_y, n_o)
 
     def reward(self, rewf, order, n_x, n_y, n_a, transitions):
@@ -639,6 +665,80 @@ class _Reader:
                 mat = mat[:, 0]
             mats.append(mat)
         return Factors(x=x_factor_from_joint(model) if xs else None, y=mats)
+
+
+def _bad_value(table, is_func, tab):
+    """(tab, what) when a value of an Entry's table is not finite (or a probability is negative)."""
+    arr = np.asarray(table, dtype=np.float64)
+    bad = ~np.isfinite(arr) if is_func else ~(np.isfinite(arr) & (arr >= 0))
+    if not bad.any():
+        return None
+    first = arr[int(np.argmax(bad))]
+    return tab, "a table entry is not finite" if not np.isfinite(first) else "a probability is negative"
+
+
+def _dense_cells(entries, sizes):
+    """The specified cells of a mostly specified table, sorted, with their values (a later
+    entry overrides), each entry written into a dense array through a view of its cells."""
+    total = math.prod(sizes)
+    value, given = np.zeros(total), np.zeros(total, dtype=bool)
+    for fixed, free, dash, _, table, _, diag in entries:
+        v, g = value.reshape(sizes), given.reshape(sizes)
+        if diag:  # identity: a view of the diagonal of the last two dims
+            v, g = (np.lib.stride_tricks.as_strided(a, a.shape[:-1], a.strides[:-2] + (a.strides[-2] + a.strides[-1],),
+                                                    writeable=True) for a in (v, g))
+        at = dict(fixed)
+        idx = tuple(at.get(i, slice(None)) for i in range(v.ndim))
+        if len(table) == 1:
+            v[idx] = table[0]
+        else:  # the table runs over the '-' dims, row-major, and repeats over the '*' ones
+            v[idx] = np.asarray(table, dtype=np.float64).reshape([sizes[i] if i in dash else 1 for i in free])
+        g[idx] = True
+    cell = np.flatnonzero(given)
+    return cell, value[cell]
+
+
+def _sparse_cells(entries, sizes, strides):
+    """The specified cells of a table, sorted, with their values (a later entry overrides):
+    each entry's cells listed, then the last occurrence of each cell kept."""
+    cells, vals = [], []  # flat cell over (parents..., var) and its value, in entry order
+    small_c, small_v = [], []
+
+    def flush():  # move the plain-Python run into the arrays, keeping entry order
+        if small_c:
+            cells.append(np.array(small_c, dtype=np.int64))
+            vals.append(np.array(small_v, dtype=float))
+            small_c.clear()
+            small_v.clear()
+    for fixed, free, dash, eff, table, count, _ in entries:
+        base = sum(k * strides[i] for i, k in fixed)
+        if count <= 512:  # small products in plain Python: most entries are like this
+            cs, ps = [base], [0]
+            for i in free:
+                st, n = eff[i], sizes[i]
+                cs = [c + k * st for c in cs for k in range(n)]
+                ps = [q * n + k for q in ps for k in range(n)] if i in dash else [q for q in ps for _ in range(n)]
+            small_c.extend(cs)
+            small_v.extend([table[0]] * len(cs) if len(table) == 1 else [table[q] for q in ps])
+            continue
+        # a large product: numpy; the table runs over the '-' dims, row-major
+        flush()
+        cell = np.array([base], dtype=np.int64)
+        pos = np.zeros(1, dtype=np.int64)
+        for i in free:
+            r = np.arange(sizes[i], dtype=np.int64)
+            cell = (cell[:, None] + r[None, :] * eff[i]).ravel()
+            pos = (pos[:, None] * sizes[i] + r[None, :]).ravel() if i in dash else np.repeat(pos, sizes[i])
+        cells.append(cell)
+        vals.append(np.full(len(cell), table[0]) if len(table) == 1 else np.asarray(table)[pos])
+    flush()
+    cell = np.concatenate(cells).astype(np.int64)
+    vals = np.concatenate(vals).astype(float)
+    if len(cell) > 1 and not np.all(cell[1:] > cell[:-1]):  # not already sorted and distinct
+        _, first = np.unique(cell[::-1], return_index=True)
+        keep = len(cell) - 1 - first
+        cell, vals = cell[keep], vals[keep]
+    return cell, vals
 
 
 def _stem(prev: str, curr: str) -> str:
