@@ -50,8 +50,11 @@ class Transition:
         x, y, x2, y2 = (np.asarray(v, dtype=np.int64) for v in (x, y, x2, y2))
         p = np.asarray(p, dtype=np.float64)
         key = ((x * n_y + y) * n_x + x2) * n_y + y2
-        uniq, inv = np.unique(key, return_inverse=True)
-        ps = np.bincount(inv, weights=p, minlength=len(uniq))
+        if np.all(key[1:] > key[:-1]):  # sorted and distinct already (a reader's usual order): no sort
+            uniq, ps = key, p + 0.0  # what summing each one from 0.0 gives
+        else:
+            uniq, inv = np.unique(key, return_inverse=True)
+            ps = np.bincount(inv, weights=p, minlength=len(uniq))
         keep = ps != 0.0
         uniq, ps = uniq[keep], ps[keep]
         y2 = uniq % n_y

@@ -100,9 +100,18 @@ class _Rows:
 
     def _index(self, pairs) -> np.ndarray:
         """Mixed-radix index over (column, size) pairs, in the current form."""
-        out = np.zeros((1,) * len(self.shape) if self.grid else len(self._base), dtype=np.int64)
+        out = None
         for name, size in pairs:
-            out = out * size + (self._nd(name) if self.grid else self.col(name))
+            c = self._nd(name) if self.grid else self.col(name)
+            if out is None:
+                out = np.array(c, dtype=np.int64)  # 0 * size + c, a copy to work in
+            elif out.shape != np.broadcast_shapes(out.shape, c.shape):
+                out = out * size + c  # the grid form: the index spans more axes
+            else:
+                out *= size
+                out += c
+        if out is None:
+            out = np.zeros((1,) * len(self.shape) if self.grid else len(self._base), dtype=np.int64)
         return out
 
     @property
@@ -172,6 +181,9 @@ class _Rows:
             return
         if self.budget is not None:
             self.budget.cells(len(tk) * (2 + len(self.extra)), f"the joint rows through {name}", t.line)
+        if self._prob is None and not self.extra:  # the first join: the rows are the cells themselves
+            self._base, self._prob, self.extra[name], self.grid = tk, tp, tv, False
+            return
         self._flatten()
         self._expand(tk, name, tv, tp)
 
@@ -529,6 +541,7 @@ class _Reader:
             x, y = np.divmod(base[sel] - a * n_s, n_y)
             x2, y2 = np.divmod(s2[sel], n_y)
             transitions.append(Transition.from_arrays(x, y, x2, y2, prob[sel], n_y, n_x))
+        del prob, base, s2, x, y, x2, y2  # the joint rows: freed before the observations are built
 
         initial = np.ones(1)
         for v in order:
@@ -580,7 +593,10 @@ class _Reader:
             rows.join(tables[v.prev], v.prev)
         n_o = int(np.prod([v.size for v in self.obs]))
         # each (row, o) once: a bincount (in row order, from 0.0) is what adding them up in place gives
-        cell = rows.base * n_o + rows.merge(self.obs)
+        obsf.clear(), tables.clear()  # their cells are in the rows now: freed before the observation array
+        t = None
+        cell = rows.base * n_o
+        cell += rows.merge(self.obs)
         out = np.bincount(cell, weights=rows.prob, minlength=n_a * n_x * n_y * n_o)
         return out.reshape(n_a, n_x, n_y, n_o)
 

@@ -310,14 +310,18 @@ def x_factor_from_joint(model: Model) -> dict:
     parts = {k: [] for k in ("a", "x", "y", "x2", "p")}
     for a, t in enumerate(model.transitions):
         key = (t.x * model.n_y + t.y) * model.n_x + t.x2
-        uniq, inv = np.unique(key, return_inverse=True)
+        if len(key) and np.all(key[1:] >= key[:-1]):  # sorted, as a Transition is: what np.unique gives, without a sort
+            new = np.concatenate(([True], key[1:] != key[:-1]))
+            uniq, inv = key[new], np.cumsum(new) - 1
+        else:
+            uniq, inv = np.unique(key, return_inverse=True)
         p = np.bincount(inv, weights=t.p)
         parts["a"].append(np.full(len(uniq), a))
         parts["x2"].append(uniq % model.n_x)
         parts["y"].append((uniq // model.n_x) % model.n_y)
         parts["x"].append(uniq // model.n_x // model.n_y)
         parts["p"].append(p)
-    return {k: np.concatenate(v) for k, v in parts.items()}
+    return {k: np.concatenate(parts.pop(k)) for k in list(parts)}  # each part freed once joined
 
 
 def to_bytes(model: Model) -> bytes:
