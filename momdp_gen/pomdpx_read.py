@@ -9,6 +9,7 @@ import warnings
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from lxml import etree
@@ -42,6 +43,18 @@ class _Var:
     @cached_property
     def index(self) -> dict:
         return {n: i for i, n in enumerate(self.values)}
+
+
+class _Entry(NamedTuple):
+    """One Entry of a table, parsed: where its cells are and the values they take."""
+
+    fixed: list  # (dim, value index) of the dims its Instance names
+    free: list  # the '*' and '-' dims, in order
+    dash: list  # the '-' dims, which the table runs over (row-major); empty: one value for all
+    eff: list  # each dim's step in the flat cell (an identity's diagonal steps over two dims)
+    table: list  # its values (a list, or an array for a long row)
+    count: int  # its cells
+    diag: bool  # an identity: only the diagonal of the last two dims
 
 
 @dataclass
@@ -382,7 +395,7 @@ class _Reader:
         target = self.vars[vname]
         dims = [self.vars[p] for p in parents] + ([] if is_func else [target])
         sizes = [d.size for d in dims]
-        entries = []  # (fixed (dim, value index), free dims, "-" dims, cell steps, table, cells, identity)
+        entries: list[_Entry] = []
         bad = None  # the first entry with a value that is not finite (or, a probability, negative)
         strides = [int(np.prod(sizes[i + 1:])) for i in range(len(sizes))]
         for ent in param:
@@ -440,13 +453,13 @@ class _Reader:
             for i in free:
                 count *= sizes[i]
             self.budget.cells(count, f"this Entry of {vname}", ent.sourceline)  # before it is expanded
-            entries.append((fixed, free, dash, eff, table, count, diag))
+            entries.append(_Entry(fixed, free, dash, eff, table, count, diag))
         if not entries:
             raise self.err(param.sourceline, f"no Entry for {vname}")
         if bad is not None:
             raise self.err(bad[0].sourceline, bad[1])
         total = math.prod(sizes)
-        if total <= 2 * sum(en[5] for en in entries):  # mostly specified: a dense table (9 bytes a cell, within the budget)
+        if total <= 2 * sum(en.count for en in entries):  # mostly specified: dense (9 bytes a cell, within budget)
             cell, vals = _dense_cells(entries, sizes)
         else:
             cell, vals = _sparse_cells(entries, sizes, strides)
@@ -592,11 +605,12 @@ class _Reader:
         for v in self.obs:
             rows.join(tables[v.prev], v.prev)
         n_o = int(np.prod([v.size for v in self.obs]))
-        # each (row, o) once: a bincount (in row order, from 0.0) is what adding them up in place gives
-        obsf.clear(), tables.clear()  # their cells are in the rows now: freed before the observation array
+        obsf.clear()  # the tables' cells are in the rows now: freed before the observation array is made
+        tables.clear()
         t = None
         cell = rows.base * n_o
         cell += rows.merge(self.obs)
+        # each (row, o) once: a bincount (in row order, from 0.0) is what adding them up in place gives
         out = np.bincount(cell, weights=rows.prob, minlength=n_a * n_x * n_y * n_o)
         return out.reshape(n_a, n_x, n_y, n_o)
 
