@@ -100,6 +100,17 @@ class Budget:
         """n table cells, each costing CELL_BYTES while the model is built."""
         self.take(n * CELL_BYTES, f"{what} ({int(n):,} cells)", line)
 
+    def cells_each(self, counts, what: str, line_of) -> None:
+        """`cells` for each of many counts in turn: the first beyond the cap is refused,
+        with `line_of(its position)`."""
+        used = self.used
+        for k, n in enumerate(counts.tolist() if hasattr(counts, "tolist") else counts):
+            if used + n * CELL_BYTES > self.cap:
+                self.used = used
+                self.cells(n, what, line_of(k))
+            used += n * CELL_BYTES
+        self.used = used
+
 
 def scan_value_bound(path, discount: float) -> None:
     """check_value_bound for a file handed to another solver unread (APPL): only a number

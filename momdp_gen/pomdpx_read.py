@@ -395,9 +395,21 @@ class _Reader:
         target = self.vars[vname]
         dims = [self.vars[p] for p in parents] + ([] if is_func else [target])
         sizes = [d.size for d in dims]
+        strides = [int(np.prod(sizes[i + 1:])) for i in range(len(sizes))]
+        got = self.bulk_cells(param, dims, sizes, strides, is_func, vname)
+        if got is not None:
+            cell, vals = got
+        else:
+            cell, vals = self.entry_cells(param, dims, sizes, strides, is_func, vname, parents)
+        vsize = 1 if is_func else target.size
+        keys, idx_v = np.divmod(cell, vsize)
+        return _Table(vname, parents, [self.vars[p].size for p in parents], keys, idx_v, vals, e.sourceline)
+
+    def entry_cells(self, param, dims, sizes, strides, is_func, vname, parents):
+        """(cells, values) of a table read entry by entry: the cells sorted, a later entry
+        overriding; every error names its line."""
         entries: list[_Entry] = []
         bad = None  # the first entry with a value that is not finite (or, a probability, negative)
-        strides = [int(np.prod(sizes[i + 1:])) for i in range(len(sizes))]
         for ent in param:
             if not isinstance(ent.tag, str):
                 continue
@@ -460,12 +472,74 @@ class _Reader:
             raise self.err(bad[0].sourceline, bad[1])
         total = math.prod(sizes)
         if total <= 2 * sum(en.count for en in entries):  # mostly specified: dense (9 bytes a cell, within budget)
-            cell, vals = _dense_cells(entries, sizes)
-        else:
-            cell, vals = _sparse_cells(entries, sizes, strides)
-        vsize = 1 if is_func else target.size
-        keys, idx_v = np.divmod(cell, vsize)
-        return _Table(vname, parents, [self.vars[p].size for p in parents], keys, idx_v, vals, e.sourceline)
+            return _dense_cells(entries, sizes)
+        return _sparse_cells(entries, sizes, strides)
+
+    def bulk_cells(self, param, dims, sizes, strides, is_func, vname):
+        """A table of many small entries at once, as arrays: (cells, values) as `_sparse_cells`
+        gives them, or None when an entry is anything but plain (no `identity` nor `uniform`,
+        every token known, every number readable, every length right) or the entries are few
+        and large: the entry-by-entry reading then does it, and names what is wrong."""
+        kids = list(param)
+        if not kids or len(dims) > 30 or math.prod(sizes) >= 2 ** 62:
+            return None
+        want = "ValueTable" if is_func else "ProbTable"
+        if any(k.tag != "Entry" for k in kids):
+            return None
+        inst = [k.findtext("Instance") for k in kids]
+        tabs = [k.findtext(want) for k in kids]
+        if None in inst or None in tabs:
+            return None
+        toks = [s.split() for s in inst]
+        if any(len(t) != len(dims) for t in toks):
+            return None
+        texts = [s.split() for s in tabs]
+        if any(len(t) >= 4096 for t in texts):
+            return None  # a long row: numpy's parser reads it, entry by entry
+        try:
+            nums = np.array([float(x) for t in texts for x in t], dtype=np.float64)
+        except ValueError:  # a keyword (identity, uniform) or not a number
+            return None
+        codes = np.empty((len(kids), len(dims)), dtype=np.int64)
+        for i, d in enumerate(dims):
+            known = {**d.index, "*": -1, "-": -2}
+            codes[:, i] = [known.get(t[i], -3) for t in toks]
+        if (codes == -3).any():
+            return None
+        size = np.array(sizes, dtype=np.int64)
+        free, dash = codes < 0, codes == -2
+        lens = np.array([len(t) for t in texts], dtype=np.int64)
+        n_dash = np.where(dash, size, 1).prod(axis=1)
+        if not np.all((lens == n_dash) | ((lens == 1) & ~dash.any(axis=1))):
+            return None
+        dash[lens == 1] = False  # one value for all the cells
+        counts = np.where(free, size, 1).prod(axis=1)
+        if counts.sum() > 64 * len(kids):
+            return None  # few large entries: one by one, each through numpy, costs no more
+        self.budget.cells_each(counts, f"this Entry of {vname}", lambda k: kids[k].sourceline)
+        bad = ~np.isfinite(nums) if is_func else ~(np.isfinite(nums) & (nums >= 0))
+        if bad.any():
+            j = int(np.argmax(bad))
+            k = int(np.searchsorted(np.cumsum(lens), j, "right"))
+            what = "a table entry is not finite" if not np.isfinite(nums[j]) else "a probability is negative"
+            raise self.err(kids[k].find(want).sourceline, what)
+        # the cells in entry order, each entry's row-major over its free dims (as _sparse_cells lists them)
+        base = (np.where(free, 0, codes) * np.array(strides, dtype=np.int64)).sum(axis=1)
+        starts, tstarts = np.cumsum(counts) - counts, np.cumsum(lens) - lens
+        cell, vals = np.empty(int(counts.sum()), dtype=np.int64), np.empty(int(counts.sum()))
+        pattern = (free * (1 << np.arange(len(dims)))).sum(axis=1) + ((dash * (1 << np.arange(len(dims)))).sum(axis=1) << 31)
+        for p in np.unique(pattern):
+            group = np.flatnonzero(pattern == p)
+            k0 = group[0]
+            off, pos = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64)
+            for i in np.flatnonzero(free[k0]):
+                r = np.arange(sizes[i], dtype=np.int64)
+                off = (off[:, None] + r[None, :] * strides[i]).ravel()
+                pos = (pos[:, None] * sizes[i] + r[None, :]).ravel() if dash[k0, i] else np.repeat(pos, sizes[i])
+            at = starts[group][:, None] + np.arange(len(off))
+            cell[at] = base[group][:, None] + off
+            vals[at] = nums[tstarts[group][:, None] + pos] if dash[k0].any() else nums[tstarts[group]][:, None]
+        return _last_of_each(cell, vals)
 
     def check_rows(self, t: _Table, what: str):
         total = math.prod(t.sizes)
@@ -699,6 +773,9 @@ class _Reader:
 
 def _bad_value(table, is_func, tab):
     """(tab, what) when a value of an Entry's table is not finite (or a probability is negative)."""
+    if isinstance(table, list) and (all(-math.inf < v < math.inf for v in table) if is_func
+                                    else all(0.0 <= v < math.inf for v in table)):  # NaN fails both
+        return None  # most entries: a few numbers, checked in plain Python
     arr = np.asarray(table, dtype=np.float64)
     bad = ~np.isfinite(arr) if is_func else ~(np.isfinite(arr) & (arr >= 0))
     if not bad.any():
@@ -762,8 +839,11 @@ def _sparse_cells(entries, sizes, strides):
         cells.append(cell)
         vals.append(np.full(len(cell), table[0]) if len(table) == 1 else np.asarray(table)[pos])
     flush()
-    cell = np.concatenate(cells).astype(np.int64)
-    vals = np.concatenate(vals).astype(float)
+    return _last_of_each(np.concatenate(cells).astype(np.int64), np.concatenate(vals).astype(float))
+
+
+def _last_of_each(cell, vals):
+    """Cells listed in entry order -> each cell once, sorted, with the value of its last listing."""
     if len(cell) > 1 and not np.all(cell[1:] > cell[:-1]):  # not already sorted and distinct
         _, first = np.unique(cell[::-1], return_index=True)
         keep = len(cell) - 1 - first
