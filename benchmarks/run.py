@@ -3,6 +3,7 @@ process so its peak memory is its own. `make bench` runs this."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -119,15 +120,19 @@ def main():
         flat = tmp / "RockSample_7_8.pomdp"  # the same model flat, 36 MB of Cassandra text
         child(f"from momdp_gen import io\nio.write_model(io.load_model({str(SHARED / 'appl/models/RockSample_7_8.pomdpx')!r}), "
               f"{str(flat)!r})\nextra = {{}}")
+        examples = os.environ.get("MOMDP_APPL_EXAMPLES")  # APPL's examples/POMDPX, kept outside the repo
+        appl_examples = [(f.stem, f) for f in sorted(Path(examples).glob("*.pomdpx"))] if examples else []
         for label, f in (("RockSample_7_8", SHARED / "appl/models/RockSample_7_8.pomdpx"),
                          ("full k=4 p=19", tmp / "full_k=4_p=19.pomdpx"),
-                         ("RockSample .pomdp", flat)):
+                         ("RockSample .pomdp", flat), *appl_examples):
             r = read(f)
             line = f"  {label:<18} read {r['seconds']:6.2f} s  peak {r['peak_mb']:6.0f} MB"
             if binary:
                 a = appl_solve(binary, f, timeout=1)
                 line += f"   APPL loading {a['load']:.2f} s  ratio {r['seconds'] / max(a['load'], 1e-9):.2f}"
             print(line)
+        if not examples:
+            print("  (set MOMDP_APPL_EXAMPLES to APPL's examples/POMDPX to read them too)")
         print("== solving, whole process from the model to the policy (issue 4; `momdp-gen solve` vs `pomdpsol`)")
         for label, ov in (("paper k=1", ["variant=compliance"]), ("paper k=3", ["variant=compliance", "history=3"]),
                           ("full k=4 p=19", BIG)):
