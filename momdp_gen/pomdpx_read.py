@@ -527,10 +527,11 @@ class _Reader:
         base = (np.where(free, 0, codes) * np.array(strides, dtype=np.int64)).sum(axis=1)
         starts, tstarts = np.cumsum(counts) - counts, np.cumsum(lens) - lens
         cell, vals = np.empty(int(counts.sum()), dtype=np.int64), np.empty(int(counts.sum()))
-        pattern = (free * (1 << np.arange(len(dims)))).sum(axis=1) + ((dash * (1 << np.arange(len(dims)))).sum(axis=1) << 31)
-        for p in np.unique(pattern):
-            group = np.flatnonzero(pattern == p)
-            k0 = group[0]
+        bit = 1 << np.arange(len(dims), dtype=np.int64)
+        _, pattern = np.unique((free * bit).sum(axis=1) + ((dash * bit).sum(axis=1) << 31), return_inverse=True)
+        by_pattern = np.argsort(pattern, kind="stable")
+        for group in np.split(by_pattern, np.flatnonzero(np.diff(pattern[by_pattern])) + 1):
+            k0 = group[0]  # the entries of one pattern of '*' and '-' expand alike
             off, pos = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64)
             for i in np.flatnonzero(free[k0]):
                 r = np.arange(sizes[i], dtype=np.int64)
