@@ -493,13 +493,6 @@ class _Reader:
         toks = [s.split() for s in inst]
         if any(len(t) != len(dims) for t in toks):
             return None
-        texts = [s.split() for s in tabs]
-        if any(len(t) >= 4096 for t in texts):
-            return None  # a long row: numpy's parser reads it, entry by entry
-        try:
-            nums = np.array([float(x) for t in texts for x in t], dtype=np.float64)
-        except ValueError:  # a keyword (identity, uniform) or not a number
-            return None
         codes = np.empty((len(kids), len(dims)), dtype=np.int64)
         for i, d in enumerate(dims):
             known = {**d.index, "*": -1, "-": -2}
@@ -508,14 +501,21 @@ class _Reader:
             return None
         size = np.array(sizes, dtype=np.int64)
         free, dash = codes < 0, codes == -2
+        counts = np.where(free, size, 1).prod(axis=1)
+        if counts.sum() > 64 * len(kids):
+            return None  # few large entries: one by one, each through numpy, costs no more
+        texts = [s.split() for s in tabs]
+        if any(len(t) >= 4096 for t in texts):
+            return None  # a long row: numpy's parser reads it, entry by entry
+        try:
+            nums = np.array([float(x) for t in texts for x in t], dtype=np.float64)
+        except ValueError:  # a keyword (identity, uniform) or not a number
+            return None
         lens = np.array([len(t) for t in texts], dtype=np.int64)
         n_dash = np.where(dash, size, 1).prod(axis=1)
         if not np.all((lens == n_dash) | ((lens == 1) & ~dash.any(axis=1))):
             return None
         dash[lens == 1] = False  # one value for all the cells
-        counts = np.where(free, size, 1).prod(axis=1)
-        if counts.sum() > 64 * len(kids):
-            return None  # few large entries: one by one, each through numpy, costs no more
         self.budget.cells_each(counts, f"this Entry of {vname}", lambda k: kids[k].sourceline)
         bad = ~np.isfinite(nums) if is_func else ~(np.isfinite(nums) & (nums >= 0))
         if bad.any():
