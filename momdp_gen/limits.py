@@ -101,10 +101,10 @@ class Budget:
         self.take(n * CELL_BYTES, f"{what} ({int(n):,} cells)", line)
 
     def cells_each(self, counts, what: str, line_of) -> None:
-        """`cells` for each of many counts in turn: the first beyond the cap is refused,
-        with `line_of(its position)`."""
+        """`cells` for each of many counts (an integer array) in turn: the first beyond the
+        cap is refused, with `line_of(its position)`."""
         used = self.used
-        for k, n in enumerate(counts.tolist() if hasattr(counts, "tolist") else counts):
+        for k, n in enumerate(counts.tolist()):
             if used + n * CELL_BYTES > self.cap:
                 self.used = used
                 self.cells(n, what, line_of(k))

@@ -149,9 +149,9 @@ class _Rows:
         out = self._index(pairs)
         return self._full(out) if self.grid else out
 
-    def key(self, t: "_Table") -> np.ndarray:
-        """Each row's flat index over t's parents."""
-        return self.index(zip(t.parents, t.sizes))
+    def grid_key(self, t: "_Table") -> np.ndarray:
+        """t's flat index over its parents, broadcast over the grid's axes (before any join)."""
+        return self._index(zip(t.parents, t.sizes))
 
     def merge(self, variables) -> np.ndarray:
         """Each row's joint index over variables (by their previous-slice names)."""
@@ -710,7 +710,7 @@ class _Reader:
             if any(self.vars[p].kind == "state" and p == self.vars[p].curr for p in t.parents):
                 total += self.expected_reward(t, full, order, n_x, n_y, n_a, transitions)
             else:
-                total += full[rows.key(t)]
+                total.reshape(rows.shape)[...] += full[rows.grid_key(t)]  # broadcast: no per-row key
             seen.add(t.var)
         for v in self.rewards:
             if v.prev not in seen:
