@@ -31,7 +31,6 @@ class Branch:
     y2s: np.ndarray | None = None
     w: np.ndarray | None = None
     n_y: int = 0
-    reach: np.ndarray | None = None  # forward(1): what arrives from every y, computed on use
 
     def forward(self, b):
         """sum_y b(y) M[y, y2]: the unnormalised next belief."""

@@ -133,7 +133,3 @@ class Tree:
             kids = n.kids
             c = kids.nodes[i] = self.node(int(self.dyn.block(n.x).x2[kids.k[i]]), beliefs[i], int(kids.slot[i]))
         return c
-
-    @property
-    def expanded(self) -> int:
-        return sum(n.kids is not None for n in self.nodes.values())
