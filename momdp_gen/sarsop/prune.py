@@ -10,7 +10,7 @@ from .bounds import Lower, Upper
 from .params import Params
 from .tree import Tree
 
-PRUNE_CHUNK = 2048  # beliefs per product when pruning vectors: bounds the transient memory
+PRUNE_CHUNK = 2048  # beliefs (or points) per product when pruning: bounds the transient memory
 
 
 class SlotsByX:
@@ -60,12 +60,17 @@ def prune_points(tree: Tree, upper: Upper, x: int, params: Params, by_x: SlotsBy
     ps = upper.at[x]
     pts, inv, off, gap, c = ps.points, ps.inv, ps.off, ps.gaps, ps.corner
     keep = np.ones(len(pts), dtype=bool)
-    for i in range(len(pts)):
-        keep[i] = False
-        b = pts[i]
-        others = (inv[keep] * b + off[keep]).min(axis=1) * gap[keep]
-        below = float(c @ b) + min(0.0, float(others.min()) if len(others) else 0.0)
-        keep[i] = ps.values[i] < below - 1e-10
+    zero = (pts == 0).astype(np.float64)
+    for lo in range(0, len(pts), PRUNE_CHUNK):
+        # inside[j, i - lo]: point j's support lies in point i's (only those count at it)
+        inside = pts @ zero[lo:lo + PRUNE_CHUNK].T == 0
+        for i in range(lo, min(lo + PRUNE_CHUNK, len(pts))):
+            keep[i] = False
+            b = pts[i]
+            j = np.flatnonzero(keep & inside[:, i - lo])
+            others = (inv[j] * b + off[j]).min(axis=1) * gap[j]
+            below = float(c @ b) + min(0.0, float(others.min()) if len(j) else 0.0)
+            keep[i] = ps.values[i] < below - 1e-10
     if not keep.all():
         # a belief that had seen the first s points has now seen the kept ones among them
         seen_map = np.concatenate([[0], np.cumsum(keep)])
