@@ -24,32 +24,34 @@ def q_values(tree: Tree, lower: Lower, upper: Upper, n: Node):
     return qu, ql, r, u, lo, beliefs
 
 
+def root_values(tree: Tree, lower: Lower, upper: Upper) -> np.ndarray:
+    """(P(x), lower, upper) per root, one row each: each root's bounds looked up once."""
+    return np.array([(p, lower.value(n), upper.value(n)) for p, n in tree.roots]).reshape(-1, 3)
+
+
 def root_bounds(tree: Tree, lower: Lower, upper: Upper) -> tuple[float, float]:
-    lb = sum(p * lower.value(n) for p, n in tree.roots)
-    ub = sum(p * upper.value(n) for p, n in tree.roots)
-    return lb, ub
+    v = root_values(tree, lower, upper)
+    return float(v[:, 0] @ v[:, 1]), float(v[:, 0] @ v[:, 2])
 
 
 def sample(tree: Tree, lower: Lower, upper: Upper, improvement: float, max_depth: int, rng) -> list[Node]:
     """One trial's path from a root, deepest node last. The trial aims at `improvement`
     times the current gap at the initial belief; `rng` breaks ties between children."""
     g = tree.m.discount
-    lb, ub = root_bounds(tree, lower, upper)
+    v = root_values(tree, lower, upper)
+    p, lv, uv = v[:, 0], v[:, 1], v[:, 2]
+    lb, ub = float(p @ lv), float(p @ uv)
     eps = improvement * (ub - lb)
     L, U = lb, lb + eps
     # the initial x is a chance node without reward or discount: descend into the root of
     # largest weighted excess gap, with the others' share taken off the targets
-    if len(tree.roots) == 1:
-        p0, n = tree.roots[0]
-    else:
-        gaps = [p * (upper.value(n) - lower.value(n) - eps) for p, n in tree.roots]
-        k = int(np.argmax(gaps))
-        p0, n = tree.roots[k]
-        rest_l = sum(p * lower.value(q) for i, (p, q) in enumerate(tree.roots) if i != k)
-        rest_u = sum(p * upper.value(q) for i, (p, q) in enumerate(tree.roots) if i != k)
-        L, U = (L - rest_l) / p0, (U - rest_u) / p0
+    k = int(np.argmax(p * (uv - lv - eps))) if len(p) > 1 else 0
+    p0, n = tree.roots[k]
+    if len(p) > 1:
+        others = np.arange(len(p)) != k
+        L, U = (L - float(p[others] @ lv[others])) / p0, (U - float(p[others] @ uv[others])) / p0
     path = []
-    u_n, l_n = upper.value(n), lower.value(n)
+    u_n, l_n = float(uv[k]), float(lv[k])
     t = 0
     while t < max_depth:
         thresh = eps * g ** (-t)
