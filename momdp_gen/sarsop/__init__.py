@@ -1,7 +1,7 @@
 """The embedded SARSOP solver (Kurniawati, Hsu and Lee 2008) on the MOMDP structure.
 
 Beliefs are over Y only, at a known x (as APPL does). One module per concern:
-- `tree`: the belief tree (nodes by (x, b), children from the `belief` module);
+- `tree`: the belief tree (slots of cached bounds per distinct belief, nodes where trials went);
 - `bounds`: the lower bound (alpha vectors per x, started from blind policies) and the
   upper bound (the sawtooth over belief points per x, started from the fast informed
   bound), each cached per node and brought up to date incrementally;

@@ -216,9 +216,11 @@ class Upper:
         inside = ps.points[pts] @ (beliefs == 0).T.astype(np.float64) == 0
         if not inside.any():
             return
-        top, inv = ps.top[pts], ps.inv[pts]
+        top, inv, off = ps.top[pts], ps.inv[pts], ps.off[pts]
         rows = np.arange(len(top))
-        ratio = np.min([beliefs[:, top[:, c]].T * inv[rows, top[:, c], None] for c in range(top.shape[1])], axis=0)
+        # (a top entry off the support, when the point has fewer, is inf through `off`)
+        ratio = np.min([beliefs[:, top[:, c]].T * inv[rows, top[:, c], None] + off[rows, top[:, c], None]
+                        for c in range(top.shape[1])], axis=0)
         bound = np.where(inside, ps.gaps[pts, None] * ratio, 0.0)
         cols = np.arange(len(beliefs))
         first = bound.argmin(axis=0)
