@@ -4,9 +4,9 @@ Below: a set of alpha vectors over y (the value of some policy from each, so the
 at b is a lower bound), started from blind policies (one action forever). Above: the
 sawtooth over belief points, `corner . b` improved by each point's gap scaled by
 min over its support of b / point, started from the fast informed bound at the corners.
-A node caches both bounds and brings them up to date with only the vectors and points
-added since; a version per x voids the caches when a prune (vectors) or a corner change
-(points) makes that impossible.
+Every belief's slot (`tree.Slots`) caches both bounds and brings them up to date with
+only the vectors and points added since; a version per x voids the caches when a prune
+(vectors) or a corner change (points) makes that impossible.
 """
 from __future__ import annotations
 
@@ -17,8 +17,7 @@ from . import initial
 from .params import Params
 from .tree import GROW, Node, Slots, Tree
 
-
-SAWTOOTH_CHUNK = 1 << 16  # (point, belief) pairs x nY at once in the sawtooth: bounds its transient memory
+SAWTOOTH_CHUNK = 1 << 16  # pairs x nY (or points x beliefs) at once in the sawtooth: bounded memory
 SAWTOOTH_DIRECT = 1 << 18  # below this many points x beliefs x nY, the sawtooth directly (no filter)
 SMALL_RUN = 4  # runs of at most this many beliefs are brought up to date one by one
 TOPS = 4  # a point's largest entries, whose ratios bound its sawtooth ratio from above
@@ -85,7 +84,7 @@ class PointSet(Grown):
     """The upper bound at one x: the corner values and the belief points with their values.
     `inv` is 1 / point on its support and 0 off it, `off` 0 on it and inf off it (so the
     ratio min over the support of b / point is min(b * inv + off), with no inf * 0: a
-    NaN costs the processor ten times a number), `gaps` value - corner . point, `top`
+    NaN costs the processor several times a number), `gaps` value - corner . point, `top`
     each point's largest entries."""
 
     FIELDS = ("points", "inv", "off", "values", "gaps", "top")
@@ -213,24 +212,29 @@ class Upper:
             vals = ps.gaps[pts, None] * (ps.inv[pts, None, :] * beliefs[None] + ps.off[pts, None, :]).min(axis=2)
             t.u_val[slot] = np.minimum(t.u_val[slot], beliefs @ ps.corner + np.minimum(vals.min(axis=0), 0.0))
             return
-        inside = ps.points[pts] @ (beliefs == 0).T.astype(np.float64) == 0
-        if not inside.any():
-            return
-        top, inv, off = ps.top[pts], ps.inv[pts], ps.off[pts]
-        rows = np.arange(len(top))
-        # (a top entry off the support, when the point has fewer, is inf through `off`)
-        ratio = np.min([beliefs[:, top[:, c]].T * inv[rows, top[:, c], None] + off[rows, top[:, c], None]
-                        for c in range(top.shape[1])], axis=0)
-        bound = np.where(inside, ps.gaps[pts, None] * ratio, 0.0)
+        zero = (beliefs == 0).T.astype(np.float64)
         cols = np.arange(len(beliefs))
-        first = bound.argmin(axis=0)
-        best = np.minimum(Upper.exact(ps, first + s0, beliefs, cols), 0.0)
-        bound[first, cols] = 0.0
-        pi, bj = np.nonzero(bound < best)
-        if len(pi):
-            vals = np.zeros(bound.shape)
-            vals[pi, bj] = Upper.exact(ps, pi + s0, beliefs, bj)
-            best = np.minimum(best, vals.min(axis=0))
+        best = np.zeros(len(beliefs))
+        step = max(1, SAWTOOTH_CHUNK // len(beliefs))  # points at a time: bounded memory
+        for lo in range(s0, len(ps.points), step):
+            pts = slice(lo, lo + step)
+            inside = ps.points[pts] @ zero == 0
+            if not inside.any():
+                continue
+            top, inv, off = ps.top[pts], ps.inv[pts], ps.off[pts]
+            rows = np.arange(len(top))
+            # (a top entry off the support, when the point has fewer, is inf through `off`)
+            ratio = np.min([beliefs[:, top[:, c]].T * inv[rows, top[:, c], None] + off[rows, top[:, c], None]
+                            for c in range(top.shape[1])], axis=0)
+            bound = np.where(inside, ps.gaps[pts, None] * ratio, 0.0)
+            first = bound.argmin(axis=0)
+            best = np.minimum(best, Upper.exact(ps, first + lo, beliefs, cols))
+            bound[first, cols] = 0.0
+            pi, bj = np.nonzero(bound < best)
+            if len(pi):
+                vals = np.zeros(bound.shape)
+                vals[pi, bj] = Upper.exact(ps, pi + lo, beliefs, bj)
+                best = np.minimum(best, vals.min(axis=0))
         t.u_val[slot] = np.minimum(t.u_val[slot], beliefs @ ps.corner + best)
 
     @staticmethod
