@@ -72,15 +72,15 @@ def sample(tree: Tree, lower: Lower, upper: Upper, improvement: float, max_depth
         idx = np.flatnonzero(kids.act == a)
         if not len(idx):
             break
-        p, lv, uv = kids.p[idx], lo[idx], u[idx]
+        pa, lv, uv = kids.p[idx], lo[idx], u[idx]
         next_thresh = eps * g ** (-(t + 1))
-        scores = p * (uv - lv - next_thresh)
+        scores = pa * (uv - lv - next_thresh)
         ties = np.flatnonzero(scores >= scores.max() - 1e-12)
         k = int(ties[0] if len(ties) == 1 else rng.choice(ties.tolist()))
-        pk = float(p[k])
+        pk = float(pa[k])
         others = np.arange(len(idx)) != k
-        sl = float(p[others] @ lv[others])
-        su = float(p[others] @ uv[others])
+        sl = float(pa[others] @ lv[others])
+        su = float(pa[others] @ uv[others])
         L = (L2 - float(r[a]) - g * sl) / (g * pk)
         U = (U2 - float(r[a]) - g * su) / (g * pk)
         path.append(n)
