@@ -61,10 +61,11 @@ def prune_points(tree: Tree, upper: Upper, x: int, params: Params, by_x: SlotsBy
     pts, inv, off, gap, c = ps.points, ps.inv, ps.off, ps.gaps, ps.corner
     keep = np.ones(len(pts), dtype=bool)
     zero = (pts == 0).astype(np.float64)
-    for lo in range(0, len(pts), PRUNE_CHUNK):
+    step = max(1, PRUNE_CHUNK * PRUNE_CHUNK // max(1, len(pts)))  # points x step products at once
+    for lo in range(0, len(pts), step):
         # inside[j, i - lo]: point j's support lies in point i's (only those count at it)
-        inside = pts @ zero[lo:lo + PRUNE_CHUNK].T == 0
-        for i in range(lo, min(lo + PRUNE_CHUNK, len(pts))):
+        inside = pts @ zero[lo:lo + step].T == 0
+        for i in range(lo, min(lo + step, len(pts))):
             keep[i] = False
             b = pts[i]
             j = np.flatnonzero(keep & inside[:, i - lo])
