@@ -62,7 +62,7 @@ def test_children_are_stored_only_where_trials_went():
     tr = s.tree
     assert len(tr.nodes) <= r.backups + len(tr.roots)  # every stored node was on a path
     assert tr.slots.n > 5 * len(tr.nodes)
-    reached = {id(c) for n in tr.nodes.values() if n.kids for c in n.kids.nodes.values()}
+    reached = {id(c) for n in tr.nodes.values() if n.kids and n.kids.nodes for c in n.kids.nodes.values()}
     roots = {id(n) for _, n in tr.roots}
     assert {id(n) for n in tr.nodes.values()} <= reached | roots
 

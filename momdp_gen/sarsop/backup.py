@@ -18,7 +18,7 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node) -> float:
     m, x, b, g = tree.m, n.x, n.b, tree.m.discount
     kids, block, t = n.kids, tree.dyn.block(n.x), tree.slots
     alphas = np.empty((block.n_br, m.n_y))
-    for x2, lo, hi in kids.runs:
+    for x2, lo, hi in kids.runs.tolist():
         alphas[kids.k[lo:hi]] = lower.at[x2].vectors[t.l_idx[kids.slot[lo:hi]]]
     if len(kids.k) < block.n_br:
         # Successors impossible at b still count at the hidden values outside its
@@ -35,7 +35,7 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node) -> float:
     if vals[best_a] > old_l + 1e-10:
         gain = float(vals[best_a]) - old_l
         lower.add(x, vecs[best_a], best_a)
-    qu = m.reward[:, x, :] @ b + g * np.bincount(kids.act, weights=kids.p * t.u_val[kids.slot], minlength=m.n_a)
+    qu = m.reward[:, x, :] @ b + g * np.bincount(block.act[kids.k], weights=kids.p * t.u_val[kids.slot], minlength=m.n_a)
     new_u = float(qu.max())
     old_u = upper.value(n)
     if new_u < old_u - 1e-10:

@@ -93,7 +93,7 @@ class PointSet(Grown):
         self.corner = corner
         empty = np.zeros((0, n_y))
         self.replace(points=empty, inv=empty, off=empty, values=np.zeros(0), gaps=np.zeros(0),
-                     top=np.zeros((0, min(TOPS, n_y)), dtype=np.int64))
+                     top=np.zeros((0, min(TOPS, n_y)), dtype=np.int32))
         self.version = 0  # bumped when a corner value changes: every cached sawtooth is void
         self.next_prune = 0
 
@@ -313,7 +313,7 @@ def children(tree: Tree, lower: Lower, upper: Upper, n: Node) -> np.ndarray:
     slots, n.kids.slot) and return their beliefs (one row each)."""
     beliefs = tree.expand(n)
     kids, t = n.kids, tree.slots
-    for x, lo, hi in kids.runs:
+    for x, lo, hi in kids.runs.tolist():
         rows, slot = beliefs[lo:hi], kids.slot[lo:hi]
         lower.update(t, x, slot, rows)
         upper.update(t, x, slot, rows)

@@ -18,10 +18,10 @@ def q_values(tree: Tree, lower: Lower, upper: Upper, n: Node):
     m, kids, t = tree.m, n.kids, tree.slots
     g = m.discount
     r = m.reward[:, n.x, :] @ n.b
-    u, lo = t.u_val[kids.slot], t.l_val[kids.slot]
-    qu = r + g * np.bincount(kids.act, weights=kids.p * u, minlength=m.n_a)
-    ql = r + g * np.bincount(kids.act, weights=kids.p * lo, minlength=m.n_a)
-    return qu, ql, r, u, lo, beliefs
+    u, lo, act = t.u_val[kids.slot], t.l_val[kids.slot], tree.dyn.block(n.x).act[kids.k]
+    qu = r + g * np.bincount(act, weights=kids.p * u, minlength=m.n_a)
+    ql = r + g * np.bincount(act, weights=kids.p * lo, minlength=m.n_a)
+    return qu, ql, r, u, lo, act, beliefs
 
 
 def root_values(tree: Tree, lower: Lower, upper: Upper) -> np.ndarray:
@@ -63,13 +63,13 @@ def sample(tree: Tree, lower: Lower, upper: Upper, improvement: float, max_depth
         # V-(b) <= L: trials would run until the upper bound met the lower target.
         if u_n <= max(U, l_n + thresh) or u_n - l_n <= 1e-12:
             break
-        qu, ql, r, u, lo, beliefs = q_values(tree, lower, upper, n)
+        qu, ql, r, u, lo, act, beliefs = q_values(tree, lower, upper, n)
         qlmax = float(ql.max())
         L2 = max(L, qlmax)
         U2 = max(U, qlmax + thresh)
         a = int(np.argmax(qu))
         kids = n.kids
-        idx = np.flatnonzero(kids.act == a)
+        idx = np.flatnonzero(act == a)
         if not len(idx):
             break
         pa, lv, uv = kids.p[idx], lo[idx], u[idx]

@@ -51,17 +51,20 @@ class Slots:
 
 
 class Kids:
-    """The children of an expanded node, sorted by x: branch k of the node's Block, the
-    action, probability p and slot of each, and `runs`, the (x, lo, hi) of equal x."""
+    """The children of an expanded node, sorted by x: branch k of the node's Block (its
+    action is block.act[k]), probability p and slot of each, and `runs`, one row
+    (x, lo, hi) per run of equal x. Small arrays, not objects: a node keeps its children
+    in about 16 bytes each."""
 
-    __slots__ = ("k", "act", "p", "slot", "runs", "nodes")
+    __slots__ = ("k", "p", "slot", "runs", "nodes")
 
     def __init__(self, k: np.ndarray, p: np.ndarray, slot: np.ndarray, block: Block):
-        self.k, self.act, self.p, self.slot = k, block.act[k], p, slot
+        self.k, self.p, self.slot = k.astype(np.int32), p, slot.astype(np.int32)
         xs = block.x2[k]
         cuts = [0, *(np.flatnonzero(np.diff(xs)) + 1).tolist(), len(k)]
-        self.runs = [(int(xs[lo]), lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi > lo]
-        self.nodes: dict[int, Node] = {}  # child index -> its Node, once a trial went there
+        self.runs = np.array([(xs[lo], lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi > lo],
+                             dtype=np.int64).reshape(-1, 3)
+        self.nodes: dict[int, Node] | None = None  # child index -> its Node, once a trial went there
 
 
 @dataclass(eq=False, slots=True)
@@ -83,17 +86,17 @@ class Tree:
         self.m = model
         self.dyn = dyn or Dynamics(model)
         self.slots = Slots()
-        self.keys: dict[tuple, int] = {}
+        self.keys: dict[bytes, int] = {}
         self.nodes: dict[int, Node] = {}  # by slot
         self.nodes_at: dict[int, list[Node]] = {}
         self.roots = [(p, self.node(x, b)) for p, x, b in roots(model)]
 
     def slot(self, x: int, b: np.ndarray, rounded: np.ndarray | None = None) -> int:
         """The slot of (x, b), new or met before (beliefs equal to 12 decimals are one,
-        keyed by a 16-byte digest of their bytes rather than the bytes: a key per belief
-        would weigh as much as the belief). `rounded` is b rounded, if the caller has it."""
+        keyed by a 16-byte digest of x and their bytes rather than the bytes: a key per
+        belief would weigh as much as the belief). `rounded` is b rounded, if the caller has it."""
         r = np.round(b, 12) if rounded is None else rounded
-        key = (x, hashlib.blake2b(r.tobytes(), digest_size=16).digest())
+        key = hashlib.blake2b(r.tobytes(), digest_size=16, salt=x.to_bytes(8, "little")).digest()
         s = self.keys.get(key)
         if s is None:
             s = self.keys[key] = self.slots.new(x)
@@ -128,8 +131,10 @@ class Tree:
 
     def child(self, n: Node, i: int, beliefs: np.ndarray) -> Node:
         """Child i of n as a node of its own (a trial goes there)."""
-        c = n.kids.nodes.get(i)
+        kids = n.kids
+        if kids.nodes is None:
+            kids.nodes = {}
+        c = kids.nodes.get(i)
         if c is None:
-            kids = n.kids
             c = kids.nodes[i] = self.node(int(self.dyn.block(n.x).x2[kids.k[i]]), beliefs[i], int(kids.slot[i]))
         return c
