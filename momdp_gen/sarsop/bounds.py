@@ -18,7 +18,7 @@ from .params import Params
 from .tree import GROW, Node, Slots, Tree
 
 SAWTOOTH_CHUNK = 1 << 16  # pairs x nY (or points x beliefs) at once in the sawtooth: bounded memory
-SAWTOOTH_DIRECT = 1 << 18  # below this many points x beliefs x nY, the sawtooth directly (no filter)
+SAWTOOTH_DIRECT = 1 << 16  # below this many points x beliefs x nY, the sawtooth directly (no filter)
 SMALL_RUN = 4  # runs of at most this many beliefs are brought up to date one by one
 TOPS = 4  # a point's largest entries, whose ratios bound its sawtooth ratio from above
 
@@ -82,28 +82,32 @@ class VectorSet(Grown):
 
 class PointSet(Grown):
     """The upper bound at one x: the corner values and the belief points with their values.
-    `inv` is 1 / point on its support and 0 off it, `off` 0 on it and inf off it (so the
-    ratio min over the support of b / point is min(b * inv + off), with no inf * 0: a
-    NaN costs the processor several times a number), `gaps` value - corner . point, `top`
-    each point's largest entries."""
+    A point p is kept as `inv`, 1 / p on its support (at most 1e300: a smaller ratio only
+    loosens the bound) and 0 off it, and `off`, 0 on it and inf off it, so that the ratio
+    min over the support of b / p is min(b * inv + off) with no inf * 0 (a NaN costs the
+    processor several times a number); `points` gives p back. `gaps` is value - corner . p,
+    `top` each point's largest entries."""
 
-    FIELDS = ("points", "inv", "off", "values", "gaps", "top")
+    FIELDS = ("inv", "off", "values", "gaps", "top")
 
     def __init__(self, corner: np.ndarray, n_y: int):
         self.corner = corner
         empty = np.zeros((0, n_y))
-        self.replace(points=empty, inv=empty, off=empty, values=np.zeros(0), gaps=np.zeros(0),
+        self.replace(inv=empty, off=empty, values=np.zeros(0), gaps=np.zeros(0),
                      top=np.zeros((0, min(TOPS, n_y)), dtype=np.int32))
         self.version = 0  # bumped when a corner value changes: every cached sawtooth is void
         self.next_prune = 0
 
+    @property
+    def points(self) -> np.ndarray:
+        """The points, from `inv` (not stored twice: they are a third of the upper bound's memory)."""
+        return np.divide(1.0, self.inv, out=np.zeros_like(self.inv), where=self.inv > 0)
+
     def add(self, b: np.ndarray, supp: np.ndarray, value: float) -> None:
         inv, off = np.zeros(len(b)), np.full(len(b), np.inf)
-        inv[supp], off[supp] = 1.0 / b[supp], 0.0
-        self.append(points=b, inv=inv, off=off, values=value, gaps=value - float(b @ self.corner),
+        inv[supp], off[supp] = 1.0 / np.maximum(b[supp], 1e-300), 0.0
+        self.append(inv=inv, off=off, values=value, gaps=value - float(b @ self.corner),
                     top=np.argsort(-b, kind="stable")[:self.top.shape[1]])
-
-
 
 
 class Lower:
@@ -167,7 +171,7 @@ class Upper:
         last looked (all of them after a corner changed); `beliefs` are theirs."""
         ps = self.at[x]
         if len(slot) <= SMALL_RUN:  # one by one
-            k = len(ps.points)
+            k = len(ps.values)
             for r, s in enumerate(slot.tolist()):
                 if t.u_ver[s] != ps.version:
                     t.u_val[s], t.u_seen[s], t.u_ver[s] = beliefs[r] @ ps.corner, 0, ps.version
@@ -179,7 +183,7 @@ class Upper:
         if stale.any():
             s = slot[stale]
             t.u_val[s], t.u_seen[s], t.u_ver[s] = beliefs[stale] @ ps.corner, 0, ps.version
-        k = len(ps.points)
+        k = len(ps.values)
         seen = t.u_seen[slot]
         s0, s1 = int(seen.min()), int(seen.max())
         if s0 >= k:
@@ -208,7 +212,7 @@ class Upper:
         # (the costly part, nY products) is computed first for each belief's most promising
         # point, then only for the points whose bound beats the best found.
         pts = slice(s0, None)
-        if (len(ps.points) - s0) * beliefs.size <= SAWTOOTH_DIRECT:
+        if (len(ps.values) - s0) * beliefs.size <= SAWTOOTH_DIRECT:
             vals = ps.gaps[pts, None] * (ps.inv[pts, None, :] * beliefs[None] + ps.off[pts, None, :]).min(axis=2)
             t.u_val[slot] = np.minimum(t.u_val[slot], beliefs @ ps.corner + np.minimum(vals.min(axis=0), 0.0))
             return
@@ -216,9 +220,9 @@ class Upper:
         cols = np.arange(len(beliefs))
         best = np.zeros(len(beliefs))
         step = max(1, SAWTOOTH_CHUNK // len(beliefs))  # points at a time: bounded memory
-        for lo in range(s0, len(ps.points), step):
+        for lo in range(s0, len(ps.values), step):
             pts = slice(lo, lo + step)
-            inside = ps.points[pts] @ zero == 0
+            inside = ps.inv[pts] @ zero == 0  # inv > 0 exactly on the support
             if not inside.any():
                 continue
             top, inv, off = ps.top[pts], ps.inv[pts], ps.off[pts]
@@ -264,7 +268,7 @@ class Upper:
             ps.add(b, supp, value)
 
     def count(self) -> int:
-        return int(sum(len(ps.points) for ps in self.at))
+        return int(sum(len(ps.values) for ps in self.at))
 
 
 def initial_bounds(model: Model, params: Params, halted=lambda: None, note=lambda what: None) -> tuple[Lower, Upper]:

@@ -29,7 +29,7 @@ class SlotsByX:
 def prune(tree: Tree, lower: Lower, upper: Upper, params: Params, final: bool = False) -> None:
     by_x = None
     for x, ps in enumerate(upper.at):
-        if len(ps.points) > ps.next_prune:
+        if len(ps.values) > ps.next_prune:
             by_x = by_x or SlotsByX(tree)
             prune_points(tree, upper, x, params, by_x)
     t = tree.slots
@@ -60,11 +60,11 @@ def prune_points(tree: Tree, upper: Upper, x: int, params: Params, by_x: SlotsBy
     ps = upper.at[x]
     pts, inv, off, gap, c = ps.points, ps.inv, ps.off, ps.gaps, ps.corner
     keep = np.ones(len(pts), dtype=bool)
-    zero = (pts == 0).astype(np.float64)
+    zero = (inv == 0).astype(np.float64)
     step = max(1, PRUNE_CHUNK * PRUNE_CHUNK // max(1, len(pts)))  # points x step products at once
     for lo in range(0, len(pts), step):
         # inside[j, i - lo]: point j's support lies in point i's (only those count at it)
-        inside = pts @ zero[lo:lo + step].T == 0
+        inside = inv @ zero[lo:lo + step].T == 0
         for i in range(lo, min(lo + step, len(pts))):
             keep[i] = False
             b = pts[i]
@@ -80,5 +80,5 @@ def prune_points(tree: Tree, upper: Upper, x: int, params: Params, by_x: SlotsBy
         s = s[t.u_ver[s] == ps.version]
         t.u_seen[s] = seen_map[t.u_seen[s]]
         ps.keep(keep)
-    ps.next_prune = max(len(ps.points) + params.points_regrow_add,
-                        int(len(ps.points) * params.points_regrow_factor))
+    ps.next_prune = max(len(ps.values) + params.points_regrow_add,
+                        int(len(ps.values) * params.points_regrow_factor))
