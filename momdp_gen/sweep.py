@@ -411,18 +411,34 @@ def run(plan: Plan, out, workers: int | None = None, scheduler: str | None = Non
 
 def _run_on(client, todo, plan, finish, write):
     """Submit the points (Dask retries a point whose worker died) and record each as it
-    comes back, in whatever order; `write` the tables now and then, for a look mid-sweep."""
+    comes back, in whatever order; `write` the tables now and then, for a look mid-sweep.
+    A task that fails in Dask itself rather than in the point (run_point records the
+    point's own failures) is submitted once more: distributed can raise, for a task that
+    was moving off a killed worker, an error of its own event loop."""
     from distributed import as_completed
 
     from .sweep_point import run_point
-    futures = {}
-    for p in todo:
+
+    def submit(p):
         job = {"hash": p.hash, "config": p.config, "settings": plan.settings}
         key = f"point-{p.hash}-{os.urandom(4).hex()}"  # unique: a killed sweep's tasks may still run
-        futures[client.submit(run_point, job, retries=1, pure=False, key=key)] = p
+        return client.submit(run_point, job, retries=1, pure=False, key=key)
+
+    futures = {submit(p): p for p in todo}
+    again = set()
+    done = as_completed(list(futures))
     due = time.perf_counter() + 5
-    for fut in as_completed(futures):
-        finish(futures.pop(fut), _result(fut))
+    for fut in done:
+        p = futures.pop(fut)
+        rec = _result(fut)
+        if rec.get("retry") and p.hash not in again:
+            again.add(p.hash)
+            nxt = submit(p)
+            futures[nxt] = p
+            done.add(nxt)
+            continue
+        rec.pop("retry", None)
+        finish(p, rec)
         if time.perf_counter() > due:  # every 5 s, or less often when the tables are large
             t = time.perf_counter()
             write()
@@ -437,4 +453,4 @@ def _result(fut) -> dict:
     except KilledWorker:
         return {"status": "lost", "error": "the workers running it died each time (Dask gave up after its retries)"}
     except Exception as err:  # noqa: BLE001 - one point's failure is recorded, the sweep goes on
-        return {"status": "error", "error": f"{type(err).__name__}: {_one_line(err)}"}
+        return {"status": "error", "error": f"{type(err).__name__}: {_one_line(err)}", "retry": True}

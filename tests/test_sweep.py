@@ -332,3 +332,32 @@ def test_hash_follows_what_changes_a_result(tmp_path):
     d = sweep.load_plan(write(tmp_path, "[grid]\nverbal_cost = [0, -1]\n"), {"memory": 512})
     assert not {p.hash for p in c.points} & {p.hash for p in a.points}
     assert [p.hash for p in d.points] == [p.hash for p in a.points]  # a resource bound, not a parameter
+
+
+def test_a_task_that_fails_in_dask_is_submitted_once_more(tmp_path, monkeypatch):
+    """A task error that is not the point's (run_point records those) gets one more
+    submission after Dask's own retry: a point whose first two runs fail so is solved;
+    one that always fails is recorded with the error, once."""
+    from distributed import Client, LocalCluster
+
+    from momdp_gen import sweep_point
+    real, log = sweep_point.run_point, tmp_path / "calls"  # (the task is a copy: it counts in a file)
+
+    def flaky(job):
+        with open(log, "a") as f:
+            f.write(job["hash"] + "\n")
+        if log.read_text().split().count(job["hash"]) <= 2 or job["config"]["verbal_cost"] == -1:
+            raise RuntimeError("<asyncio.locks.Event object> is bound to a different event loop")
+        return real(job)
+    monkeypatch.setattr(sweep_point, "run_point", flaky)
+    text = GRID.replace('variant = ["baseline", "compliance", "state_conveying", "full"]', 'variant = ["compliance"]')
+    plan = sweep.load_plan(write(tmp_path, text))
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None,
+                      silence_logs=logging.ERROR) as c, Client(c):
+        records = sweep.run(plan, tmp_path / "out", scheduler=c.scheduler_address)
+    by_cost = {r["config"]["verbal_cost"]: r for r in records.values()}
+    assert by_cost[0]["status"] == by_cost[-0.5]["status"] == "ok"
+    assert by_cost[-1]["status"] == "error" and "different event loop" in by_cost[-1]["error"]
+    calls = log.read_text().split()
+    assert sorted(calls.count(p.hash) for p in plan.points) == [3, 3, 4]  # Dask's retry, then ours
+    assert "retry" not in by_cost[-1]
