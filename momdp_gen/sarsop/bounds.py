@@ -175,8 +175,15 @@ class Upper:
             for r, s in enumerate(slot.tolist()):
                 if t.u_ver[s] != ps.version:
                     t.u_val[s], t.u_seen[s], t.u_ver[s] = beliefs[r] @ ps.corner, 0, ps.version
-                if t.u_seen[s] < k:
-                    self.sawtooth(t, ps, slot[r:r + 1], beliefs[r:r + 1], int(t.u_seen[s]))
+                s0 = int(t.u_seen[s])
+                if s0 < k:
+                    b = beliefs[r]
+                    if (k - s0) * len(b) <= SAWTOOTH_DIRECT:  # the formula, for one belief
+                        best = float(((ps.inv[s0:] * b + ps.off[s0:]).min(axis=1) * ps.gaps[s0:]).min())
+                        if best < 0:
+                            t.u_val[s] = min(t.u_val[s], float(b @ ps.corner) + best)
+                    else:
+                        self.sawtooth(t, ps, slot[r:r + 1], beliefs[r:r + 1], s0)
                     t.u_seen[s] = k
             return
         stale = t.u_ver[slot] != ps.version
