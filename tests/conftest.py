@@ -1,8 +1,15 @@
 import os
 import shutil
+import signal
 from pathlib import Path
 
 import pytest
+
+# Run from a background job (`make test &`, nohup, cron), the suite inherits SIGINT
+# ignored, and so would every solver it starts: the Ctrl-C tests would then wait for a
+# signal that cannot arrive. Python's own handler is put back, and children get the default.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 APPL_MODELS = SHARED / "appl" / "models"
