@@ -108,11 +108,12 @@ def test_sighup_stops_like_sigterm_unless_ignored():
     import signal
 
     from momdp_gen.signals import stop_requests
-    with stop_requests() as stop:
-        os.kill(os.getpid(), signal.SIGHUP)
-    assert stop and stop.name == "SIGHUP"
-    previous = signal.signal(signal.SIGHUP, signal.SIG_IGN)  # as under nohup
+    previous = signal.signal(signal.SIGHUP, signal.SIG_DFL)  # (a suite run under nohup starts with it ignored)
     try:
+        with stop_requests() as stop:
+            os.kill(os.getpid(), signal.SIGHUP)
+        assert stop and stop.name == "SIGHUP"
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)  # as under nohup
         with stop_requests() as stop:
             assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
             os.kill(os.getpid(), signal.SIGHUP)
