@@ -15,7 +15,7 @@ import numpy as np
 from ..model import Model
 from . import initial
 from .params import Params
-from .tree import GROW, Node, Slots, Tree
+from .tree import Node, Slots, Tree, grown
 
 SAWTOOTH_CHUNK = 1 << 16  # pairs x nY (or points x beliefs) at once in the sawtooth: bounded memory
 SAWTOOTH_DIRECT = 1 << 16  # below this many points x beliefs x nY, the sawtooth directly (no filter)
@@ -38,9 +38,7 @@ class Rows:
 
     def append(self, row) -> None:
         if self.n == len(self.buf):
-            grown = np.empty((int(self.n * GROW) + 4,) + self.buf.shape[1:], dtype=self.buf.dtype)
-            grown[:self.n] = self.buf[:self.n]
-            self.buf = grown
+            self.buf = grown(self.buf, self.n)
         self.buf[self.n] = row
         self.n += 1
 
@@ -102,6 +100,11 @@ class PointSet(Grown):
     def points(self) -> np.ndarray:
         """The points, from `inv` (not stored twice: they are a third of the upper bound's memory)."""
         return np.divide(1.0, self.inv, out=np.zeros_like(self.inv), where=self.inv > 0)
+
+    def improvement(self, rows, b: np.ndarray) -> np.ndarray:
+        """gap * ratio of the points `rows` at b (one belief, or one per row): what each
+        takes off corner . b; below 0 only where the point's support lies in b's."""
+        return self.gaps[rows] * (self.inv[rows] * b + self.off[rows]).min(axis=1)
 
     def add(self, b: np.ndarray, supp: np.ndarray, value: float) -> None:
         inv, off = np.zeros(len(b)), np.full(len(b), np.inf)
@@ -179,7 +182,7 @@ class Upper:
                 if s0 < k:
                     b = beliefs[r]
                     if (k - s0) * len(b) <= SAWTOOTH_DIRECT:  # the formula, for one belief
-                        best = float(((ps.inv[s0:] * b + ps.off[s0:]).min(axis=1) * ps.gaps[s0:]).min())
+                        best = float(ps.improvement(slice(s0, None), b).min())
                         if best < 0:
                             t.u_val[s] = min(t.u_val[s], float(b @ ps.corner) + best)
                     else:
@@ -255,7 +258,7 @@ class Upper:
         step = max(1, SAWTOOTH_CHUNK // beliefs.shape[1])
         for c in range(0, len(i), step):
             ii, jj = i[c:c + step], j[c:c + step]
-            out[c:c + step] = ps.gaps[ii] * (ps.inv[ii] * beliefs[jj] + ps.off[ii]).min(axis=1)
+            out[c:c + step] = ps.improvement(ii, beliefs[jj])
         return out
 
     def value(self, n: Node) -> float:

@@ -58,7 +58,7 @@ def prune_points(tree: Tree, upper: Upper, x: int, params: Params, by_x: SlotsBy
     gives at its belief (as ZMDP and APPL do). Fewer points only raise the sawtooth, so
     it stays an upper bound; beliefs keep their cached values, which are no looser."""
     ps = upper.at[x]
-    pts, inv, off, gap, c = ps.points, ps.inv, ps.off, ps.gaps, ps.corner
+    pts, inv, c = ps.points, ps.inv, ps.corner
     keep = np.ones(len(pts), dtype=bool)
     zero = (inv == 0).astype(np.float64)
     step = max(1, PRUNE_CHUNK * PRUNE_CHUNK // max(1, len(pts)))  # points x step products at once
@@ -69,7 +69,7 @@ def prune_points(tree: Tree, upper: Upper, x: int, params: Params, by_x: SlotsBy
             keep[i] = False
             b = pts[i]
             j = np.flatnonzero(keep & inside[:, i - lo])
-            others = (inv[j] * b + off[j]).min(axis=1) * gap[j]
+            others = ps.improvement(j, b)
             below = float(c @ b) + min(0.0, float(others.min()) if len(j) else 0.0)
             keep[i] = ps.values[i] < below - 1e-10
     if not keep.all():

@@ -20,7 +20,15 @@ import numpy as np
 from ..belief import TINY, Block, Dynamics, roots
 from ..model import Model
 
-GROW = 1.5  # the slot table grows by this factor when full (amortised appends)
+GROW = 1.5  # growable arrays (the slot table, vectors, points) grow by this factor when full
+
+
+def grown(buf: np.ndarray, n: int, fill=None) -> np.ndarray:
+    """buf's first n rows in an array GROW times longer (the rest `fill`, or unset)."""
+    size = (int(n * GROW) + 4,) + buf.shape[1:]
+    out = np.empty(size, dtype=buf.dtype) if fill is None else np.full(size, fill, dtype=buf.dtype)
+    out[:n] = buf[:n]
+    return out
 
 
 class Slots:
@@ -39,12 +47,8 @@ class Slots:
 
     def new(self, x: int) -> int:
         if self.n == len(self.x):
-            size = int(len(self.x) * GROW) + 1
-            for name, dt in self.FIELDS:
-                old = getattr(self, name)
-                grown = np.full(size, self.FRESH.get(name, 0), dtype=dt)
-                grown[:self.n] = old[:self.n]
-                setattr(self, name, grown)
+            for name, _ in self.FIELDS:
+                setattr(self, name, grown(getattr(self, name), self.n, self.FRESH.get(name, 0)))
         self.x[self.n] = x
         self.n += 1
         return self.n - 1
