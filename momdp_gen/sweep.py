@@ -430,14 +430,13 @@ def _run_on(client, todo, plan, finish, write):
     due = time.perf_counter() + 5
     for fut in done:
         p = futures.pop(fut)
-        rec = _result(fut)
-        if rec.get("retry") and p.hash not in again:
+        rec, in_dask = _result(fut)
+        if in_dask and p.hash not in again:
             again.add(p.hash)
             nxt = submit(p)
             futures[nxt] = p
             done.add(nxt)
             continue
-        rec.pop("retry", None)
         finish(p, rec)
         if time.perf_counter() > due:  # every 5 s, or less often when the tables are large
             t = time.perf_counter()
@@ -445,12 +444,13 @@ def _run_on(client, todo, plan, finish, write):
             due = time.perf_counter() + max(5, 20 * (time.perf_counter() - t))
 
 
-def _result(fut) -> dict:
-    """What the point's task returned, or why the task itself failed."""
+def _result(fut) -> tuple[dict, bool]:
+    """What the point's task returned, or why the task itself failed, and whether it
+    failed in Dask (not in the point, whose failures run_point records)."""
     from distributed.scheduler import KilledWorker
     try:
-        return fut.result()
+        return fut.result(), False
     except KilledWorker:
-        return {"status": "lost", "error": "the workers running it died each time (Dask gave up after its retries)"}
+        return {"status": "lost", "error": "the workers running it died each time (Dask gave up after its retries)"}, False
     except Exception as err:  # noqa: BLE001 - one point's failure is recorded, the sweep goes on
-        return {"status": "error", "error": f"{type(err).__name__}: {_one_line(err)}", "retry": True}
+        return {"status": "error", "error": f"{type(err).__name__}: {_one_line(err)}"}, True
