@@ -8,13 +8,13 @@ from .bounds import Lower, Upper, children
 from .tree import Node, Tree
 
 
-def backup(tree: Tree, lower: Lower, upper: Upper, n: Node) -> float:
+def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = False) -> float:
     """Back up both bounds at n: the best new alpha vector (one per action, from the
     children's best vectors) joins the lower bound if it raises the value at b; the best
     upper Q joins the upper bound if it lowers it. Returns how much either bound moved.
     All children at once: their vectors are carried back through every branch by one
     bincount (Block.back)."""
-    children(tree, lower, upper, n)
+    children(tree, lower, None if lower_only else upper, n)
     m, x, b, g = tree.m, n.x, n.b, tree.m.discount
     kids, block, t = n.kids, tree.dyn.block(n.x), tree.slots
     alphas = np.empty((block.n_br, m.n_y))
@@ -35,6 +35,8 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node) -> float:
     if vals[best_a] > old_l + 1e-10:
         gain = float(vals[best_a]) - old_l
         lower.add(x, vecs[best_a], best_a)
+    if lower_only:
+        return gain
     qu = m.reward[:, x, :] @ b + g * np.bincount(block.act[kids.k], weights=kids.p * t.u_val[kids.slot], minlength=m.n_a)
     new_u = float(qu.max())
     old_u = upper.value(n)
@@ -57,3 +59,15 @@ def backup_path(tree: Tree, lower: Lower, upper: Upper, path: list[Node]) -> int
     for node in reversed(path):
         backup(tree, lower, upper, node)
     return len(path)
+
+
+def backup_roots(tree: Tree, lower: Lower, upper: Upper, but: Node) -> int:
+    """After a trial, the lower bound at every other root whose bounds have not met, as
+    APPL does: the bound at the initial belief is their mean, and a trial descends into
+    one root only. Returns the number of backups."""
+    done = 0
+    for _, n in tree.roots:
+        if n is not but and upper.value(n) - lower.value(n) > 0:
+            backup(tree, lower, upper, n, lower_only=True)
+            done += 1
+    return done

@@ -322,13 +322,14 @@ def undominated(vecs: np.ndarray) -> np.ndarray:
     return keep
 
 
-def children(tree: Tree, lower: Lower, upper: Upper, n: Node) -> np.ndarray:
+def children(tree: Tree, lower: Lower, upper: Upper | None, n: Node) -> np.ndarray:
     """Expand n if it is not yet, bring its children's cached bounds up to date (their
-    slots, n.kids.slot) and return their beliefs (one row each)."""
+    slots, n.kids.slot; the lower only if `upper` is None) and return their beliefs (one row each)."""
     beliefs = tree.expand(n)
     kids, t = n.kids, tree.slots
     for x, lo, hi in kids.runs.tolist():
         rows, slot = beliefs[lo:hi], kids.slot[lo:hi]
         lower.update(t, x, slot, rows)
-        upper.update(t, x, slot, rows)
+        if upper is not None:
+            upper.update(t, x, slot, rows)
     return beliefs

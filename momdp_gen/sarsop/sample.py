@@ -1,12 +1,14 @@
 """A SARSOP trial's descent (Kurniawati, Hsu and Lee 2008, Algorithm 2): from the
 initial belief, follow the action of best upper bound and the child of largest
-weighted excess gap, until the node's bounds meet the trial's targets. The targets L
-and U are carried down as in the paper (each child's share of the parent's target).
-V_ is the lower bound, V- the upper bound."""
+weighted excess gap, until the node's bounds meet the trial's targets and the binned
+prediction V^ (`bins.py`) says the lower bound below cannot rise above its target. The
+targets L and U are carried down as in the paper (each child's share of the parent's
+target). V_ is the lower bound, V- the upper bound."""
 from __future__ import annotations
 
 import numpy as np
 
+from .bins import Bins
 from .bounds import Lower, Upper, children
 from .tree import Node, Tree
 
@@ -34,35 +36,29 @@ def root_bounds(tree: Tree, lower: Lower, upper: Upper) -> tuple[float, float]:
     return float(v[:, 0] @ v[:, 1]), float(v[:, 0] @ v[:, 2])
 
 
-def sample(tree: Tree, lower: Lower, upper: Upper, improvement: float, max_depth: int, rng) -> list[Node]:
+def sample(tree: Tree, lower: Lower, upper: Upper, bins: Bins, improvement: float, max_depth: int,
+           rng, turn: int = 0) -> list[Node]:
     """One trial's path from a root, deepest node last. The trial aims at `improvement`
-    times the current gap at the initial belief; `rng` breaks ties between children."""
+    times its root's current gap; `rng` breaks ties between children. The initial x is a
+    chance node over the roots: they take trials in turn (`turn`, the trial's number),
+    skipping those whose bounds have met, as APPL does. Choosing the root of largest
+    weighted gap instead starved the others: on TagAvoid (29 roots) the bound at the
+    initial belief, their mean, rose far more slowly."""
     g = tree.m.discount
     v = root_values(tree, lower, upper)
-    p, lv, uv = v[:, 0], v[:, 1], v[:, 2]
-    lb, ub = float(p @ lv), float(p @ uv)
-    eps = improvement * (ub - lb)
-    L, U = lb, lb + eps
-    # the initial x is a chance node without reward or discount: descend into the root of
-    # largest weighted excess gap, with the others' share taken off the targets
-    k = int(np.argmax(p * (uv - lv - eps))) if len(p) > 1 else 0
-    p0, n = tree.roots[k]
-    if len(p) > 1:
-        others = np.arange(len(p)) != k
-        L, U = (L - float(p[others] @ lv[others])) / p0, (U - float(p[others] @ uv[others])) / p0
+    open_ = np.flatnonzero(v[:, 2] - v[:, 1] > 0)
+    k = int(open_[np.searchsorted(open_, turn % len(v)) % len(open_)]) if len(open_) else 0
+    n = tree.roots[k][1]
+    l_n, u_n = float(v[k, 1]), float(v[k, 2])
+    eps = improvement * (u_n - l_n)
+    L, U = l_n, l_n + eps
     path = []
-    u_n, l_n = float(uv[k]), float(lv[k])
     t = 0
     while t < max_depth:
         thresh = eps * g ** (-t)
-        # Departure from the paper: it stops when V^(b) <= L *and* V-(b) <= max(U, V_(b) +
-        # eps g^-t), V^ being a prediction of the optimal value learnt by binning. There is
-        # no binning here, so the first term is left out and the trial stops on the bound
-        # test alone (HSVI's excess-uncertainty test, with SARSOP's targets). Taking V^ as
-        # the upper bound instead (as NativeSARSOP.jl does) would reduce the conjunction to
-        # V-(b) <= L: trials would run until the upper bound met the lower target.
-        if u_n <= max(U, l_n + thresh) or u_n - l_n <= 1e-12:
-            break
+        bins.visit(n.slot, n.x, n.b, l_n, u_n)
+        if u_n - l_n <= max(0.5 * thresh, 1e-12):
+            break  # this far down, the node's gap is a fraction of the trial's target
         qu, ql, r, u, lo, act, beliefs = q_values(tree, lower, upper, n)
         qlmax = float(ql.max())
         L2 = max(L, qlmax)
@@ -81,11 +77,18 @@ def sample(tree: Tree, lower: Lower, upper: Upper, improvement: float, max_depth
         others = np.arange(len(idx)) != k
         sl = float(pa[others] @ lv[others])
         su = float(pa[others] @ uv[others])
+        c = int(idx[k])
+        predicted = float(r[a]) + g * (sl + pk * bins.predict(int(kids.slot[c]), int(tree.dyn.block(n.x).x2[kids.k[c]]),
+                                                                beliefs[c], float(lv[k]), float(uv[k])))
+        # The paper's test: stop when V^(b) <= L and V-(b) <= max(U, V_(b) + eps g^-t),
+        # V^ from the bins, here taken through the chosen child as the paper does.
+        if predicted <= L2 and u_n <= max(U, l_n + thresh):
+            break
         L = (L2 - float(r[a]) - g * sl) / (g * pk)
         U = (U2 - float(r[a]) - g * su) / (g * pk)
         path.append(n)
+        n = tree.child(n, c, beliefs)
         u_n, l_n = float(uv[k]), float(lv[k])
-        n = tree.child(n, int(idx[k]), beliefs)
         t += 1
     path.append(n)
     return path

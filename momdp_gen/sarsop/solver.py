@@ -12,7 +12,8 @@ import numpy as np
 from ..model import Model
 from ..policy import Policy
 from ..signals import StopRequest, stop_requests
-from .backup import backup_path
+from .backup import backup_path, backup_roots
+from .bins import Bins
 from .bounds import initial_bounds
 from .params import Params
 from .prune import prune
@@ -75,6 +76,7 @@ class Sarsop:
         """The initial bounds and the roots of the tree."""
         self.lower, self.upper = initial_bounds(self.m, self.params, self.halted, self.note)
         self.tree = Tree(self.m)
+        self.bins = Bins([ps.corner for ps in self.upper.at])
 
     def note(self, what: str) -> None:
         if self.notes is not None:
@@ -87,8 +89,11 @@ class Sarsop:
     def trial(self) -> None:
         """One SARSOP trial: a sample path from the initial belief, backed up."""
         p = self.params
-        path = sample(self.tree, self.lower, self.upper, p.trial_improvement, p.max_depth, self.rng)
+        path = sample(self.tree, self.lower, self.upper, self.bins, p.trial_improvement, p.max_depth, self.rng,
+                      self.trials)
         self.backups += backup_path(self.tree, self.lower, self.upper, path)
+        if len(self.tree.roots) > 1:
+            self.backups += backup_roots(self.tree, self.lower, self.upper, path[0])
         self.trials += 1
 
     def halted(self) -> str | None:

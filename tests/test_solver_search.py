@@ -1,0 +1,76 @@
+"""The trial's search: the binned prediction V^ (what it predicts, and from which
+resolution), the roots taking trials in turn, and the other roots' lower bounds backed
+up after each trial."""
+import numpy as np
+from test_solver_exact import exact_at, exact_values, random_model
+
+from momdp_gen import sarsop
+from momdp_gen.sarsop import sample as sample_mod
+from momdp_gen.sarsop import solver as solver_mod
+from momdp_gen.sarsop.bins import Bins
+
+CORNERS = [np.array([0.0, 10.0])]  # the upper-bound axis at x = 0 spans [0, 10]
+
+
+def test_a_belief_alone_in_its_bins_is_predicted_at_its_upper_bound():
+    bins = Bins(CORNERS)
+    b = np.array([0.5, 0.5])
+    assert bins.predict(7, 0, b, 1.0, 6.0) == 6.0  # nothing binned yet
+    bins.visit(7, 0, b, 1.0, 6.0)
+    assert bins.predict(7, 0, b, 1.0, 6.0) == 6.0  # only itself
+
+
+def test_the_prediction_is_the_mean_lower_bound_of_the_bin_within_the_bounds():
+    bins = Bins(CORNERS)
+    b = np.array([0.5, 0.5])
+    bins.visit(1, 0, b, 2.0, 6.0)
+    bins.visit(2, 0, b, 4.0, 6.0)
+    # a third belief in the same bins (same upper bound and entropy), not yet visited
+    assert bins.predict(3, 0, b, 0.0, 6.0) == 3.0
+    assert bins.predict(3, 0, b, 3.5, 6.0) == 3.5  # not below its own lower bound
+    assert bins.predict(3, 0, b, 0.0, 2.5) == 2.5  # nor above its upper bound
+    bins.visit(2, 0, b, 5.0, 6.0)  # a member's lower bound rose: the mean follows
+    assert bins.predict(3, 0, b, 0.0, 6.0) == 3.5
+
+
+def test_the_finer_bins_are_used_where_they_predicted_better():
+    """Two beliefs with upper bounds 6.1 and 6.9 share a coarse bin (width 2) but not a
+    fine one (width 1): their lower bounds differ, so the coarse bin's mean was a poor
+    guess for them, and a third belief beside the second is predicted by the fine bin."""
+    bins = Bins(CORNERS)
+    b = np.array([0.5, 0.5])
+    bins.visit(1, 0, b, 0.0, 6.1)
+    bins.visit(2, 0, b, 5.0, 7.9)
+    bins.visit(1, 0, b, 0.0, 6.1)  # its error is now measured against the two-member bin
+    assert bins.predict(3, 0, b, -10.0, 7.8) == 5.0  # the fine bin: the second alone
+    # and where the fine bin predicted worse (the first belief alone, guessed at its upper
+    # bound), the coarse one predicts
+    assert bins.predict(4, 0, b, -10.0, 6.2) == 2.5
+
+
+def test_roots_take_trials_in_turn_and_all_lower_bounds_rise(monkeypatch):
+    """Several initial x: a trial starts at each root in turn, and after each trial the
+    lower bound at every other open root is backed up; the bounds still bracket the
+    exact value."""
+    m, (T, O, R, px, ph) = random_model(seed=9, n_x=3, n_o=2, initial_x=[0, 1, 2])
+    starts = []
+    real = sample_mod.sample
+
+    def spy(tree, *args, **kwargs):
+        path = real(tree, *args, **kwargs)
+        starts.append(next(i for i, (_, n) in enumerate(tree.roots) if n is path[0]))
+        return path
+
+    monkeypatch.setattr(solver_mod, "sample", spy)
+    s = sarsop.Sarsop(m, 1e-4)
+    s.start()
+    first = [s.lower.value(n) for _, n in s.tree.roots]
+    for _ in range(6):
+        s.trial()
+    assert starts[:3] == [0, 1, 2] and starts[3:6] == [0, 1, 2]
+    # each root's lower bound rose, though a trial went down from it only twice
+    assert all(s.lower.value(n) > f for f, (_, n) in zip(first, s.tree.roots))
+    assert s.backups > sum(1 for _ in starts)  # the roots' backups are counted
+    res = sarsop.solve(m, 1e-4)
+    exact = exact_at(exact_values(T, O, R), px, ph)
+    assert res.lower <= exact + 1e-6 and exact <= res.upper + 1e-9 and res.upper - res.lower <= 1e-4
