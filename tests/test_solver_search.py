@@ -1,12 +1,15 @@
 """The trial's search: the binned prediction V^ (what it predicts, and from which
 resolution), the roots taking trials in turn, and the other roots' lower bounds backed
 up after each trial."""
+import dataclasses
+
 import numpy as np
 from test_solver_exact import exact_at, exact_values, random_model
 
 from momdp_gen import sarsop
 from momdp_gen.sarsop import sample as sample_mod
 from momdp_gen.sarsop import solver as solver_mod
+from momdp_gen.sarsop.backup import backup_path
 from momdp_gen.sarsop.bins import Bins
 
 CORNERS = [np.array([0.0, 10.0])]  # the upper-bound axis at x = 0 spans [0, 10]
@@ -74,3 +77,40 @@ def test_roots_take_trials_in_turn_and_all_lower_bounds_rise(monkeypatch):
     res = sarsop.solve(m, 1e-4)
     exact = exact_at(exact_values(T, O, R), px, ph)
     assert res.lower <= exact + 1e-6 and exact <= res.upper + 1e-9 and res.upper - res.lower <= 1e-4
+
+
+def _tree_of(m):
+    s = sarsop.Sarsop(m, 1e-4)
+    s.start()
+    return s
+
+
+def test_a_trial_does_not_go_round_a_loop_more_than_max_visits_times():
+    """Listening that tells nothing (one observation) brings the belief back to itself:
+    at discount 0.99, without the limit, the trial backs up that one belief 138 times."""
+    m, _ = random_model(seed=3, n_x=1, n_o=1)
+    m = dataclasses.replace(m, discount=0.99)
+    s = _tree_of(m)
+    unlimited = sample_mod.sample(s.tree, s.lower, s.upper, s.bins, 0.5, 500, s.rng, max_visits=10**6)
+    assert np.unique([n.slot for n in unlimited], return_counts=True)[1].max() > 100
+    for limit in (2, 10):
+        path = sample_mod.sample(s.tree, s.lower, s.upper, s.bins, 0.5, 500, s.rng, max_visits=limit)
+        assert np.unique([n.slot for n in path], return_counts=True)[1].max() <= limit
+
+
+def test_a_halted_trial_ends_its_descent_and_backups_where_it_is():
+    m, _ = random_model(seed=3, n_x=1, n_o=2)
+    s = _tree_of(m)
+    calls = []
+
+    def halted_after(k):
+        def halted():
+            calls.append(1)
+            return len(calls) > k
+        return halted
+
+    path = sample_mod.sample(s.tree, s.lower, s.upper, s.bins, 0.5, 500, s.rng, halted=halted_after(2))
+    assert len(path) <= 3  # two steps down at most, then the node it reached
+    calls.clear()
+    done = backup_path(s.tree, s.lower, s.upper, path * 4, halted_after(2))
+    assert done == 3  # the first backup always, then until halted

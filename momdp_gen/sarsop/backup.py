@@ -53,20 +53,26 @@ def unseen_vector(lower: Lower, block: Block, k: int) -> np.ndarray:
     return pool[int((pool @ block.reach_of(k)).argmax())]
 
 
-def backup_path(tree: Tree, lower: Lower, upper: Upper, path: list[Node]) -> int:
+def backup_path(tree: Tree, lower: Lower, upper: Upper, path: list[Node], halted=lambda: False) -> int:
     """Back up a trial's path, deepest first, a belief met more than once (the trial went
-    round a cycle) once per visit, as APPL does. Returns the number of backups."""
+    round a cycle) once per visit, as APPL does, until `halted()`. Returns the number of backups."""
+    done = 0
     for node in reversed(path):
+        if done and halted():
+            break
         backup(tree, lower, upper, node)
-    return len(path)
+        done += 1
+    return done
 
 
-def backup_roots(tree: Tree, lower: Lower, upper: Upper, but: Node) -> int:
+def backup_roots(tree: Tree, lower: Lower, upper: Upper, but: Node, halted=lambda: False) -> int:
     """After a trial, the lower bound at every other root whose bounds have not met, as
     APPL does: the bound at the initial belief is their mean, and a trial descends into
     one root only. Returns the number of backups."""
     done = 0
     for _, n in tree.roots:
+        if halted():
+            break
         if n is not but and upper.value(n) - lower.value(n) > 0:
             backup(tree, lower, upper, n, lower_only=True)
             done += 1

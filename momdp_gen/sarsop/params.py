@@ -14,6 +14,12 @@ class Params:
     """Breaks ties between children of equal excess gap, so a run is reproducible."""
     max_depth: int = 500
     """The deepest a trial goes: a trial on a cycle stops here even if its target is not met."""
+    max_visits: int = 10
+    """A trial does not choose again a belief it has been at this many times: on a model
+    whose belief comes back to itself (pomdp-solve's aloha-10max, discount 0.999) the
+    trials went round one loop to max_depth, backing up one belief that no longer
+    moved, and never tried the other children. At 3 (instead of 10) Hallway's bound at
+    10 s fell below APPL's."""
     trial_improvement: float = 0.5
     """A trial's target is this fraction of the current gap at the initial belief, not the
     final precision (APPL's default): deep trials toward a tiny target waste backups early."""

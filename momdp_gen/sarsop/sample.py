@@ -37,13 +37,15 @@ def root_bounds(tree: Tree, lower: Lower, upper: Upper) -> tuple[float, float]:
 
 
 def sample(tree: Tree, lower: Lower, upper: Upper, bins: Bins, improvement: float, max_depth: int,
-           rng, turn: int = 0) -> list[Node]:
+           rng, turn: int = 0, max_visits: int = 10, halted=lambda: False) -> list[Node]:
     """One trial's path from a root, deepest node last. The trial aims at `improvement`
     times its root's current gap; `rng` breaks ties between children. The initial x is a
     chance node over the roots: they take trials in turn (`turn`, the trial's number),
     skipping those whose bounds have met, as APPL does. Choosing the root of largest
     weighted gap instead starved the others: on TagAvoid (29 roots) the bound at the
-    initial belief, their mean, rose far more slowly."""
+    initial belief, their mean, rose far more slowly. A belief the trial has been at
+    `max_visits` times is not chosen again (Params.max_visits); `halted()` ends the
+    descent where it is."""
     g = tree.m.discount
     v = root_values(tree, lower, upper)
     open_ = np.flatnonzero(v[:, 2] - v[:, 1] > 0)
@@ -53,8 +55,9 @@ def sample(tree: Tree, lower: Lower, upper: Upper, bins: Bins, improvement: floa
     eps = improvement * (u_n - l_n)
     L, U = l_n, l_n + eps
     path = []
+    visits, worn = {n.slot: 1}, set()
     t = 0
-    while t < max_depth:
+    while t < max_depth and not halted():
         thresh = eps * g ** (-t)
         bins.visit(n.slot, n.x, n.b, l_n, u_n)
         if u_n - l_n <= max(0.5 * thresh, 1e-12):
@@ -71,6 +74,11 @@ def sample(tree: Tree, lower: Lower, upper: Upper, bins: Bins, improvement: floa
         pa, lv, uv = kids.p[idx], lo[idx], u[idx]
         next_thresh = eps * g ** (-(t + 1))
         scores = pa * (uv - lv - next_thresh)
+        if worn:  # beliefs this trial has been at max_visits times are not chosen again
+            on_path = np.array([q in worn for q in kids.slot[idx].tolist()])
+            if on_path.all():
+                break
+            scores[on_path] = -np.inf
         ties = np.flatnonzero(scores >= scores.max() - 1e-12)
         k = int(ties[0] if len(ties) == 1 else rng.choice(ties.tolist()))
         pk = float(pa[k])
@@ -88,6 +96,9 @@ def sample(tree: Tree, lower: Lower, upper: Upper, bins: Bins, improvement: floa
         U = (U2 - float(r[a]) - g * su) / (g * pk)
         path.append(n)
         n = tree.child(n, c, beliefs)
+        visits[n.slot] = visits.get(n.slot, 0) + 1
+        if visits[n.slot] >= max_visits:
+            worn.add(n.slot)
         u_n, l_n = float(uv[k]), float(lv[k])
         t += 1
     path.append(n)

@@ -87,13 +87,15 @@ class Sarsop:
         return root_bounds(self.tree, self.lower, self.upper)
 
     def trial(self) -> None:
-        """One SARSOP trial: a sample path from the initial belief, backed up."""
+        """One SARSOP trial: a sample path from the initial belief, backed up. A signal or
+        the timeout cuts the descent and the backups short (each backup is valid alone):
+        a trial on a slow model can take seconds."""
         p = self.params
         path = sample(self.tree, self.lower, self.upper, self.bins, p.trial_improvement, p.max_depth, self.rng,
-                      self.trials)
-        self.backups += backup_path(self.tree, self.lower, self.upper, path)
+                      self.trials, p.max_visits, self.halted)
+        self.backups += backup_path(self.tree, self.lower, self.upper, path, self.halted)
         if len(self.tree.roots) > 1:
-            self.backups += backup_roots(self.tree, self.lower, self.upper, path[0])
+            self.backups += backup_roots(self.tree, self.lower, self.upper, path[0], self.halted)
         self.trials += 1
 
     def halted(self) -> str | None:
@@ -105,8 +107,8 @@ class Sarsop:
         return None
 
     def solve(self) -> Result:
-        """SIGINT or SIGTERM ends the solve after the trial under way (during set-up, at
-        the next iteration of the bounds), as APPL does on Ctrl-C, and the policy so far
+        """SIGINT or SIGTERM ends the solve within a step of the trial under way (during
+        set-up, at the next iteration of the bounds), as APPL does on Ctrl-C, and the policy so far
         is still returned; a second signal aborts (signals.py)."""
         from threadpoolctl import threadpool_limits
         # one BLAS thread: the products here are small, and a second thread spinning on
