@@ -21,8 +21,8 @@ class Params:
     moved, and never tried the other children. At 3 (instead of 10) Hallway's bound at
     10 s fell below APPL's."""
     trial_improvement: float = 0.5
-    """A trial's target is this fraction of the current gap at the initial belief, not the
-    final precision (APPL's default): deep trials toward a tiny target waste backups early."""
+    """A trial's target is this fraction of the current gap at its root, not the final
+    precision (APPL's default): deep trials toward a tiny target waste backups early."""
     prune_every: int = 20
     """Trials between prunes: a prune costs a pass over the tree's beliefs at each x."""
     vectors_regrow_add: int = 10
