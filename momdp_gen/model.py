@@ -50,11 +50,8 @@ class Transition:
         x, y, x2, y2 = (np.asarray(v, dtype=np.int64) for v in (x, y, x2, y2))
         p = np.asarray(p, dtype=np.float64)
         key = ((x * n_y + y) * n_x + x2) * n_y + y2
-        if np.all(key[1:] > key[:-1]):  # sorted and distinct already (a reader's usual order): no sort
-            uniq, ps = key, p + 0.0  # what summing each one from 0.0 gives
-        else:
-            uniq, inv = np.unique(key, return_inverse=True)
-            ps = np.bincount(inv, weights=p, minlength=len(uniq))
+        uniq, inv = unique_inverse(key)
+        ps = np.bincount(inv, weights=p, minlength=len(uniq))
         keep = ps != 0.0
         uniq, ps = uniq[keep], ps[keep]
         y2 = uniq % n_y
@@ -64,6 +61,15 @@ class Transition:
         y = rest % n_y
         x = rest // n_y
         return cls(x, y, x2, y2, ps)
+
+
+def unique_inverse(key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """np.unique(key, return_inverse=True), without its sort when key is in order already
+    (a reader's usual order, and a Transition's own)."""
+    if len(key) and np.all(key[1:] >= key[:-1]):
+        new = np.concatenate(([True], key[1:] != key[:-1]))
+        return key[new], np.cumsum(new) - 1
+    return np.unique(key, return_inverse=True)
 
 
 @dataclass

@@ -17,7 +17,7 @@ from lxml import etree
 from . import sums
 from .atomic import write_bytes
 from .errors import ModelError
-from .model import Model, Var, joint_names
+from .model import Model, Var, joint_names, unique_inverse
 from .numtext import fmt
 
 
@@ -310,11 +310,7 @@ def x_factor_from_joint(model: Model) -> dict:
     parts = {k: [] for k in ("a", "x", "y", "x2", "p")}
     for a, t in enumerate(model.transitions):
         key = (t.x * model.n_y + t.y) * model.n_x + t.x2
-        if len(key) and np.all(key[1:] >= key[:-1]):  # sorted, as a Transition is: what np.unique gives, without a sort
-            new = np.concatenate(([True], key[1:] != key[:-1]))
-            uniq, inv = key[new], np.cumsum(new) - 1
-        else:
-            uniq, inv = np.unique(key, return_inverse=True)
+        uniq, inv = unique_inverse(key)  # sorted already, as a Transition is
         p = np.bincount(inv, weights=t.p)
         parts["a"].append(np.full(len(uniq), a))
         parts["x2"].append(uniq % model.n_x)

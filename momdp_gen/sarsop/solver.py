@@ -94,8 +94,7 @@ class Sarsop:
         path = sample(self.tree, self.lower, self.upper, self.bins, p.trial_improvement, p.max_depth, self.rng,
                       self.trials, p.max_visits, self.halted)
         self.backups += backup_path(self.tree, self.lower, self.upper, path, self.halted)
-        if len(self.tree.roots) > 1:
-            self.backups += backup_roots(self.tree, self.lower, self.upper, path[0], self.halted)
+        self.backups += backup_roots(self.tree, self.lower, self.upper, path[0], self.halted)
         self.trials += 1
 
     def halted(self) -> str | None:
