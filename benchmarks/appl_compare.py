@@ -93,7 +93,7 @@ def run_child(cmd: list[str], cwd: str) -> tuple[str, float, float]:
 
 
 def parse(out: str, peak: float, wall: float) -> Run:
-    from external.appl import parse_output
+    from momdp_gen.external.appl import parse_output
     run = parse_output(out)
     init = run.rows[0].time if run.rows else None  # the first row is printed when set-up ends
     setup = None if init is None else (run.load_seconds or 0.0) + init
@@ -176,8 +176,8 @@ def compare_examples(binary, folder: Path, models, budgets):
 
 
 def native_cli(model_args: list[str], out: str) -> float:
-    """Wall seconds of `momdp-gen solve` (run as `python -m cli.gen`, this checkout's code)."""
-    cmd = [sys.executable, "-m", "cli.gen", "solve", *model_args, "--solver", "native", "--quiet", "-o", out]
+    """Wall seconds of `momdp-gen solve` (run as `python -m momdp_gen.cli.gen`, this checkout's code)."""
+    cmd = [sys.executable, "-m", "momdp_gen.cli.gen", "solve", *model_args, "--solver", "native", "--quiet", "-o", out]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True, cwd=ROOT)
     return time.perf_counter() - t0
@@ -193,9 +193,9 @@ def table_models_pairwise(binary, pairs: int):
     """Whole process, model file to policy, alternating native and APPL run by run."""
     print(f"== the paper's `full` model, whole process from the model file to the policy, "
           f"{pairs} pairs (native, APPL) run alternately; wall seconds, medians")
-    from momdp_gen import pomdpx_write
-    from momdp_gen.config import build_config
-    from momdp_gen.table import build_model
+    from momdp_gen.formats.pomdpx import write as pomdpx_write
+    from momdp_gen.tasks.config import build_config
+    from momdp_gen.tasks.table import build_model
     for history in (3, 4):
         with tempfile.TemporaryDirectory() as tmp:
             f = str(Path(tmp) / f"full_h{history}.pomdpx")
@@ -263,7 +263,7 @@ def main(argv=None):
     ap.add_argument("--pairs", type=int, default=5, help="paired whole-process runs per table-carrying model")
     ap.add_argument("--only", choices=["examples", "table", "small"], help="one part only")
     args = ap.parse_args(argv)
-    from external.appl import find_pomdpsol
+    from momdp_gen.external.appl import find_pomdpsol
     binary = find_pomdpsol()
     folder = examples_dir(args.examples)
     budgets = [float(s) for s in args.seconds.split(",")]

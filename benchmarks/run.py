@@ -32,8 +32,8 @@ def child(body: str) -> dict:
 
 def gen(overrides, path):
     return child(f"""
-from momdp_gen.config import build_config
-from momdp_gen.table import build_model
+from momdp_gen.tasks.config import build_config
+from momdp_gen.tasks.table import build_model
 from momdp_gen import pomdpx_write
 m = build_model(build_config(overrides={overrides!r}))
 pomdpx_write.write(m, {str(path)!r})
@@ -97,7 +97,7 @@ def appl_solve(binary, model, timeout=None, repeat: int = 1):
             times.append(time.perf_counter() - t0)
     secs = sorted(times)[len(times) // 2]
     sys.path.insert(0, str(ROOT))
-    from external.appl import parse_output
+    from momdp_gen.external.appl import parse_output
     run = parse_output(out.stdout)
     solve = run.rows[-1].time if run.rows else 0.0
     return {"seconds": secs, "lower": run.lower, "load": run.load_seconds, "work": (run.load_seconds or 0) + solve}
@@ -105,7 +105,7 @@ def appl_solve(binary, model, timeout=None, repeat: int = 1):
 
 def main():
     sys.path.insert(0, str(ROOT))
-    from external.appl import find_pomdpsol
+    from momdp_gen.external.appl import find_pomdpsol
     binary = find_pomdpsol()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -184,8 +184,8 @@ extra = dict(read=time.perf_counter() - t, n=len(p.actions))
     print(f"  read {r['n']} vectors x 256: {r['read']:.3f} s ({big.stat().st_size / 1e6:.1f} MB)")
     r = child("""
 from momdp_gen import graph, sarsop
-from momdp_gen.config import build_config
-from momdp_gen.table import build_model
+from momdp_gen.tasks.config import build_config
+from momdp_gen.tasks.table import build_model
 times = {}
 for v in ("baseline", "compliance", "state_conveying", "full"):
     m = build_model(build_config(variant=v)); p = sarsop.solve(m).policy
@@ -198,10 +198,10 @@ extra = dict(times=times)
     r = child("""
 import numpy as np
 from momdp_gen import sarsop
-from momdp_gen.config import build_config
-from momdp_gen.executor import Executor
-from momdp_gen.study import run_study
-from momdp_gen.table import build_model
+from momdp_gen.tasks.config import build_config
+from momdp_gen.online.executor import Executor
+from momdp_gen.online.study import run_study
+from momdp_gen.tasks.table import build_model
 out = {}
 for v in ("baseline", "compliance", "state_conveying", "full"):
     m = build_model(build_config(variant=v)); p = sarsop.solve(m).policy
@@ -245,8 +245,8 @@ def tasks(tmp: Path):
              ("doors (3 modes), full k=3", [str(doors)], ["variant=full", "history=3"]))
     for label, files, overrides in cases:
         r = child(f"""
-from momdp_gen.config import build_config
-from momdp_gen.task import build_model
+from momdp_gen.tasks.config import build_config
+from momdp_gen.tasks.base import build_model
 cfg = build_config(files={files!r}, overrides={overrides!r})
 t1, c1 = time.perf_counter(), time.process_time()
 m = build_model(cfg)
@@ -264,7 +264,7 @@ def learning(tmp: Path):
     logs = tmp / "logs.csv"
     child(f"""
 from momdp_gen import learn
-from momdp_gen.config import PAPER
+from momdp_gen.tasks.config import PAPER
 df = learn.simulate_logs(3750, PAPER["prior_alpha"], PAPER["prior_compliance"], PAPER["t_alpha"], PAPER["levels"], steps=200)
 learn.write_logs(df, {str(logs)!r})
 extra = dict(rows=len(df))
@@ -325,7 +325,7 @@ def sweeps(tmp: Path):
     wall = {}
     for n in (1, 2):
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "cli.gen", "sweep", str(f), "-o", str(tmp / f"sweep{n}"),
+        subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "sweep", str(f), "-o", str(tmp / f"sweep{n}"),
                         "--workers", str(n), "--quiet"], cwd=ROOT, check=True, capture_output=True)
         wall[n] = time.perf_counter() - t0
     import csv
@@ -347,7 +347,7 @@ def signals(tmp: Path):
     for what, path, marker in (("during set-up", model, "set-up:"),
                                ("during the solve", SHARED / "appl" / "models" / "RockSample_7_8.pomdpx", " LB ")):
         out = tmp / "sig.policy"
-        proc = subprocess.Popen([sys.executable, "-m", "cli.gen", "solve", str(path), "--solver", "native",
+        proc = subprocess.Popen([sys.executable, "-m", "momdp_gen.cli.gen", "solve", str(path), "--solver", "native",
                                  "--precision", "1e-9", "-o", str(out)], cwd=ROOT, text=True,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         for line in proc.stderr:

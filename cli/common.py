@@ -16,7 +16,7 @@ class Commands(click.Group):
 
     def main(self, args=None, prog_name=None, **extra):
         extra.pop("standalone_mode", None)
-        from momdp_gen.signals import terminate_as_interrupt
+        from momdp_gen.runtime.signals import terminate_as_interrupt
         terminate_as_interrupt()  # SIGTERM (timeout, schedulers, service managers) acts as Ctrl-C
         if not (sys.argv[1:] if args is None else list(args)):  # a bare command: its help, exit 0
             from click.utils import _detect_program_name  # the name click itself would show
@@ -72,7 +72,7 @@ def friendly(fn):
 def quiet_option(fn):
     """--quiet: no progress display (it is shown on a terminal only, on stderr)."""
     def set_quiet(ctx, param, value):
-        from momdp_gen.progress import set_quiet as quiet
+        from momdp_gen.runtime.progress import set_quiet as quiet
         quiet(bool(value))
     return click.option("--quiet", is_flag=True, expose_value=False, is_eager=True, callback=set_quiet,
                         help="No progress display.")(fn)
@@ -102,7 +102,7 @@ def done(output, text: str) -> None:
 
 def hidden_values(text: str, option: str) -> dict:
     """`alpha=0,compliance=1` (an option's value) as {name: number}, or a one-line error."""
-    from momdp_gen.simulate import parse_hidden
+    from momdp_gen.online.simulate import parse_hidden
     return parse_hidden(text, option)
 
 

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import click
 
-from momdp_gen import io, outputs
-from momdp_gen.config import build_config
+from momdp_gen import io
+from momdp_gen.runtime import outputs
+from momdp_gen.tasks.config import build_config
 from momdp_gen.errors import MomdpError
 
 from .common import Commands, done, friendly, hidden_values, model_options, quiet_option, version_option
@@ -29,7 +30,7 @@ def main():
 @friendly
 def generate(preset, configs, variant, overrides, fmt, output):
     """Generate a task's MOMDP (the table's by default) as POMDPX or Cassandra .pomdp."""
-    from momdp_gen.task import build_model
+    from momdp_gen.tasks.base import build_model
     fmt = io.format_for(output, fmt)
     outputs.check([output], configs)
     model = build_model(build_config(preset, configs, overrides, variant))
@@ -48,7 +49,7 @@ def generate(preset, configs, variant, overrides, fmt, output):
 def info(model, configs, variant, overrides):
     """Counts of a model: a file, a TOML configuration, or `paper`."""
     if configs:
-        from momdp_gen.task import build_model
+        from momdp_gen.tasks.base import build_model
         m = build_model(build_config("paper", configs, overrides, variant))
         size = None
     else:
@@ -56,7 +57,7 @@ def info(model, configs, variant, overrides):
         size = os.path.getsize(model) if os.path.isfile(model) else None
     where = f"{model}" if size is not None else "as POMDPX"
     if size is None:
-        from momdp_gen import pomdpx_write
+        from momdp_gen.formats.pomdpx import write as pomdpx_write
         size = len(pomdpx_write.to_bytes(m))
     click.echo(f"name: {m.name}")
     if m.task is not None:
@@ -117,7 +118,7 @@ def validate(path):
 def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed, quiet, output):
     """Solve a model with SARSOP: APPL's pomdpsol when found, else the embedded solver."""
     from momdp_gen import solve as sv
-    from momdp_gen.progress import set_quiet
+    from momdp_gen.runtime.progress import set_quiet
     sv.check_options(precision, timeout)
     outputs.check([output], [model])
     set_quiet(quiet)
@@ -173,8 +174,8 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
 @friendly
 def graph(model, policy, fmt, max_depth, min_prob, lookahead, max_drawn, output):
     """The policy graph from the initial belief, every observation edge kept."""
-    from momdp_gen import graph as gr
-    from momdp_gen import policy_import
+    from momdp_gen.policygraph import graph as gr
+    from momdp_gen.formats.policy import imported as policy_import
     fmt = outputs.format_for(output, fmt, GRAPH_EXTENSIONS, text=("dot", "json", "graphml", "svg"), default="dot")
     outputs.check([output], [model, policy])
     m = io.load_model(model)
@@ -182,7 +183,7 @@ def graph(model, policy, fmt, max_depth, min_prob, lookahead, max_drawn, output)
     g = gr.build(m, p, max_depth, min_prob, lookahead)
     note = ""
     if fmt in ("svg", "png"):
-        from momdp_gen.progress import working
+        from momdp_gen.runtime.progress import working
         with working(f"drawing {g.number_of_nodes()} nodes"):
             view = gr.render(m, g, output, fmt, max_drawn)
         note = f"; the picture is {view.note()}" if view.note() else ""
@@ -207,8 +208,8 @@ def audit(model, policy, max_depth, other, as_json):
     """What the policy does: graph, action use, terminal reachability, outcomes per human type."""
     import json as js
 
-    from momdp_gen import audit as au
-    from momdp_gen import policy_import
+    from momdp_gen.policygraph import audit as au
+    from momdp_gen.formats.policy import imported as policy_import
     m = io.load_model(model)
     imp = policy_import.load(policy, m)
     q = policy_import.load(other, m).policy if other else None
@@ -232,7 +233,7 @@ def import_policy(model, policy, output):
     import numpy as np
 
     from momdp_gen import policy as pol
-    from momdp_gen import policy_import
+    from momdp_gen.formats.policy import imported as policy_import
     outputs.check([output], [model, policy])
     m = io.load_model(model)
     imp = policy_import.load(policy, m)
@@ -265,9 +266,9 @@ def import_policy(model, policy, output):
 @friendly
 def report(model, policy, humans, human_script, seed, max_depth, output):
     """The audit as one self-contained web page: summary, interactive policy graph, tables, sample runs."""
-    from momdp_gen import policy_import
-    from momdp_gen import report as rp
-    from momdp_gen.atomic import write_text
+    from momdp_gen.formats.policy import imported as policy_import
+    from momdp_gen.policygraph import report as rp
+    from momdp_gen.runtime.atomic import write_text
     outputs.format_for(output, None, {".html": "html", ".htm": "html"}, text=("html",), default="html", option=None)
     outputs.check([output], [model, policy])
     m = io.load_model(model)
@@ -276,7 +277,7 @@ def report(model, policy, humans, human_script, seed, max_depth, output):
     if kinds and m.task is None:
         raise MomdpError("--human needs a task model: a POMDPX that momdp-gen generated, a TOML configuration, "
                          "or `paper` (human types exist only there)")
-    from momdp_gen.simulate import first_moves
+    from momdp_gen.online.simulate import first_moves
     script = first_moves(m.task, human_script)  # each checked against the task's modes
     try:
         page = rp.build(m, p, model, policy, kinds or None, script, seed, max_depth)
@@ -299,7 +300,7 @@ def report(model, policy, humans, human_script, seed, max_depth, output):
 def learn(logs, task_file, levels, delta, report_dir, output):
     """Learn prior_alpha, prior_compliance, t_alpha (and t_compliance) from interaction logs (CSV)."""
     from momdp_gen import learn as ln
-    from momdp_gen.atomic import outputs as all_or_none
+    from momdp_gen.runtime.atomic import outputs as all_or_none
     cfg = build_config(files=[task_file] if task_file else [])
     if levels is None:
         grid = cfg["levels"]
@@ -307,7 +308,7 @@ def learn(logs, task_file, levels, delta, report_dir, output):
         grid = ln.parse_levels(levels)
     report = ([Path(report_dir) / "estimates.csv"] + ln.report_paths(None, report_dir)) if report_dir else []
     outputs.check([output, *report], [logs] + ([task_file] if task_file else []))
-    from momdp_gen.progress import working
+    from momdp_gen.runtime.progress import working
     vocabulary = ln.Vocabulary.of(cfg)
     with working(f"reading {logs}"):
         df = ln.read_logs(logs, vocabulary)
@@ -345,8 +346,8 @@ def learn(logs, task_file, levels, delta, report_dir, output):
 @friendly
 def polgraph_import(dot, output):
     """Read APPL polgraph's DOT into the same graph form (JSON), e.g. to compare with ours."""
-    from momdp_gen import graph as gr
-    from momdp_gen.atomic import write_text
+    from momdp_gen.policygraph import graph as gr
+    from momdp_gen.runtime.atomic import write_text
     if output:
         outputs.format_for(output, None, {".json": "json"}, text=("json",), default="json", option=None)
         outputs.check([output], [dot])
@@ -374,7 +375,7 @@ def polgraph_import(dot, output):
 def sweep(sweep_file, output, workers, scheduler, solver, pomdpsol, precision, timeout, memory, seed,
           dry_run, quiet):
     """Generate, solve and evaluate every point of a sweep; one results table."""
-    from momdp_gen import sweep as sw
+    from momdp_gen.sweep import plan as sw
     if workers and scheduler:
         raise MomdpError("--workers and --scheduler: give one (a cluster has its own workers)")
     plan = sw.load_plan(sweep_file, dict(solver=solver, pomdpsol=pomdpsol, precision=precision,
@@ -429,7 +430,7 @@ def sweep(sweep_file, output, workers, scheduler, solver, pomdpsol, precision, t
 @friendly
 def sweep_plot(results_dir, x, y, by, where, output):
     """Plot a metric of a sweep against one key, one line per value of another."""
-    from momdp_gen import sweep_plot as sp
+    from momdp_gen.sweep import plot as sp
     got = sp.plot(results_dir, x, y, output, by, where)
     extra = (f" (lines also split by {', '.join(got['split'])}, which also varies; --where fixes a value)"
              if got["split"] else "")

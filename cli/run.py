@@ -9,7 +9,8 @@ from pathlib import Path
 import click
 import numpy as np
 
-from momdp_gen import io, outputs
+from momdp_gen import io
+from momdp_gen.runtime import outputs
 from momdp_gen.errors import MomdpError
 
 from .common import Commands, done, friendly, hidden_values, quiet_option, version_option
@@ -17,7 +18,7 @@ from .common import Commands, done, friendly, hidden_values, quiet_option, versi
 
 def _load(model_path, policy_path):
     """The model and its policy: APPL's, pomdp-solve's .alpha or .pg, or ZMDP's."""
-    from momdp_gen import policy_import
+    from momdp_gen.formats.policy import imported as policy_import
     m = io.load_model(model_path)
     return m, policy_import.load(policy_path, m).policy
 
@@ -62,7 +63,7 @@ def main():
 @friendly
 def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, lookahead, jsonl):
     """Simulate one episode with a human of fixed true alpha and compliance."""
-    from momdp_gen.simulate import episode_table, first_moves, run_episode, task_of
+    from momdp_gen.online.simulate import episode_table, first_moves, run_episode, task_of
     m, p = _load(model, policy)
     task = task_of(m, "simulate")
     h = hidden_values(hidden, "--hidden")
@@ -84,7 +85,7 @@ def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, 
 @friendly
 def serve(model, policy, lookahead):
     """JSON lines on stdin/stdout for a robot controller: reset, act, observe."""
-    from momdp_gen.serve import Session, run
+    from momdp_gen.online.serve import Session, run
     m, p = _load(model, policy)
     run(Session(m, p, lookahead), sys.stdin.buffer, sys.stdout)
 
@@ -95,8 +96,8 @@ def serve(model, policy, lookahead):
 @friendly
 def interactive(model, policy):
     """Play the human at the terminal: type your mode (cw or ccw on the table) each step."""
-    from momdp_gen.executor import Executor
-    from momdp_gen.simulate import task_of
+    from momdp_gen.online.executor import Executor
+    from momdp_gen.online.simulate import task_of
     m, p = _load(model, policy)
     task = task_of(m, "interactive")
     ex = Executor(m, p)
@@ -133,8 +134,8 @@ def study(models, policies, episodes, population, seed, png):
     """A simulated user study: humans drawn from a population, per policy the rate of the
     best goal (goal 1 on the table)."""
     from momdp_gen import sarsop
-    from momdp_gen.simulate import task_of
-    from momdp_gen.study import bar_chart, goal_header, run_study
+    from momdp_gen.online.simulate import task_of
+    from momdp_gen.online.study import bar_chart, goal_header, run_study
     if policies and len(models) != len(policies):
         raise MomdpError(f"{len(models)} models but {len(policies)} --policy options")
     if png:
@@ -180,8 +181,8 @@ def study(models, policies, episodes, population, seed, png):
 def collect(users, population, steps, conditions, task_file, state_commands, seed, output):
     """Simulated data collection: interaction logs in `momdp-gen learn`'s format."""
     from momdp_gen import learn as ln
-    from momdp_gen.config import build_config
-    from momdp_gen.taskfile import resolve
+    from momdp_gen.tasks.config import build_config
+    from momdp_gen.tasks.spec import resolve
     # the population is a configuration: its priors, t_alpha and t_compliance, checked as
     # for `full`, after the task's configuration
     files = ([task_file] if task_file else []) + ([] if population == "prior" else [population])
@@ -211,8 +212,8 @@ def collect(users, population, steps, conditions, task_file, state_commands, see
 @friendly
 def figure(model, policy, hidden, after_say_state, human_script, seed, output):
     """The paper's figure of a sample run: beliefs over alpha and c and the moves (PNG)."""
-    from momdp_gen.simulate import first_moves, human_type, run_episode, task_of
-    from momdp_gen.study import sample_run_figure
+    from momdp_gen.online.simulate import first_moves, human_type, run_episode, task_of
+    from momdp_gen.online.study import sample_run_figure
     fmt = outputs.format_for(output, None, FIGURE_EXTENSIONS, text=("svg",), default="svg", option=None)
     outputs.check([output], [model, policy])
     m, p = _load(model, policy)

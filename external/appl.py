@@ -17,10 +17,10 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from momdp_gen.atomic import install
+from momdp_gen.runtime.atomic import install
 from momdp_gen.errors import SolverError
 from momdp_gen.io import peek_discount
-from momdp_gen.limits import scan_value_bound
+from momdp_gen.runtime.limits import scan_value_bound
 
 ENV = "MOMDP_POMDPSOL"
 ROW = re.compile(r"^\s*([\d.eE+-]+)\s+(\d+)\s+(\d+)\s+(\S+)\s+(\S+)\s+(\S+)\s+(\d+)\s+(\d+)\s*$")
@@ -139,7 +139,7 @@ def _die_with(parent: int):
 
 def _run(cmd, cwd, errfile, run: ApplRun, on_row, binary, timeout) -> int:
     """Run pomdpsol so that it never outlives momdp-gen: Ctrl-C and SIGTERM (as
-    KeyboardInterrupt, see momdp_gen.signals) are forwarded as SIGINT, on which APPL
+    KeyboardInterrupt, see momdp_gen.runtime.signals) are forwarded as SIGINT, on which APPL
     writes its policy, with GRACE seconds to do so; a second one, any error here, or
     the death of momdp-gen (parent-death signal) kills it. With a timeout, a watchdog
     interrupts it at timeout + 1 s of wall time, so that loading, which APPL's own

@@ -9,7 +9,7 @@ import re
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .config import build_config
+from .tasks.config import build_config
 from .errors import MomdpError
 
 if TYPE_CHECKING:  # the model (and numpy) load with the first model, not with `--help`
@@ -74,24 +74,24 @@ def load_model(path, overrides=(), variant=None) -> Model:
     `paper` (the preset)."""
     p = Path(str(path))
     if is_config(path):
-        from .task import build_model
+        from .tasks.base import build_model
         files = () if str(path) == "paper" else (p,)
         return build_model(build_config("paper", files, overrides, variant))
     if overrides or variant:
         raise MomdpError(f"{path}: --set and --variant apply to configurations, not to model files")
-    from .limits import check_input
+    from .runtime.limits import check_input
     check_input(p)  # a regular file within the size cap: never a device, a fifo or a folder
     try:
         fmt = detect_format(p)
     except OSError as e:
         raise MomdpError(f"{path}: cannot read: {e.strerror}") from None
-    from .progress import working
+    from .runtime.progress import working
     if fmt == "pomdp":
-        from . import pomdp_read
+        from .formats.cassandra import read as pomdp_read
         with working(f"reading {path}"):
             return pomdp_read.read(p)
     if fmt == "pomdpx":
-        from . import pomdpx_read
+        from .formats.pomdpx import read as pomdpx_read
         with working(f"reading {path}"):
             return pomdpx_read.read(p)
     raise MomdpError(f"{path}: unknown model format (neither POMDPX, an XML document whose root is "
@@ -103,15 +103,15 @@ MODEL_EXTENSIONS = {".pomdpx": "pomdpx", ".xml": "pomdpx", ".pomdp": "pomdp"}
 
 def format_for(path, fmt: str | None) -> str:
     """The model format to write: --format, else the extension (`-`: POMDPX on stdout)."""
-    from .outputs import format_for as choose
+    from .runtime.outputs import format_for as choose
     return choose(path, fmt, MODEL_EXTENSIONS, text=FORMATS, default="pomdpx")
 
 
 def write_model(model: Model, path, fmt: str | None = None) -> str:
     fmt = format_for(path, fmt)
     if fmt == "pomdp":
-        from . import pomdp_write as writer
+        from .formats.cassandra import write as writer
     else:
-        from . import pomdpx_write as writer
+        from .formats.pomdpx import write as writer
     writer.write(model, path)
     return fmt

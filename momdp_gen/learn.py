@@ -52,7 +52,7 @@ class Vocabulary:
     @classmethod
     def of(cls, cfg: dict) -> "Vocabulary":
         """The vocabulary of a configuration's task (the table's without a [task])."""
-        from .taskfile import resolve
+        from .tasks.spec import resolve
         t = resolve(cfg)
         return cls(t.modes, dict(zip(t.actions, t.modes)), dict(zip(t.commands, t.modes)))
 
@@ -96,7 +96,7 @@ def _list(v) -> str:
 
 def parse_levels(text: str, option: str = "--levels") -> list[float]:
     """`0,0.25,0.5` as a grid, checked as a configuration's levels are; errors name the option."""
-    from .config import check_levels
+    from .tasks.config import check_levels
     from .errors import InputError
     try:
         grid = [float(v) for v in text.split(",")]
@@ -107,7 +107,7 @@ def parse_levels(text: str, option: str = "--levels") -> list[float]:
 
 def read_logs(path, vocabulary: Vocabulary = TABLE) -> pd.DataFrame:
     """Read and check a log in the task's names; errors name the CSV line (the header is line 1)."""
-    from .limits import check_input
+    from .runtime.limits import check_input
     path = Path(path)
     check_input(path)  # a regular file within the size cap
     try:
@@ -260,7 +260,7 @@ def report_paths(res: Learned, folder) -> list[Path]:
 def report_plots(res: Learned, folder, out=None) -> list[Path]:
     """Histograms of the per-user estimates and the T_alpha matrix, as the paper's figure;
     `out`: the command's atomic.Outputs, so that they are written with its other outputs."""
-    from .plots import pyplot, save
+    from .runtime.plots import pyplot, save
     plt = pyplot()
     folder = Path(folder)
     paths = []
@@ -322,8 +322,8 @@ def simulate_logs(n_users: int, prior_alpha, prior_compliance, t_alpha, levels, 
     `p_start` (a distribution over the modes; for two modes, default: the second with
     probability `p_start_suboptimal`), as in the model. Users are spread over the
     conditions in turn."""
-    from .limits import Budget
-    from .task import NONE, draw, human_model
+    from .runtime.limits import Budget
+    from .tasks.base import NONE, draw, human_model
     # the rows, as Python lists then a DataFrame, before any is drawn (two rounds in `state`)
     Budget("collect").take(200 * n_users * steps * 2, f"{n_users:,} users x {steps:,} steps of logs")
     rng = np.random.default_rng(seed)
@@ -396,5 +396,5 @@ def simulate_logs(n_users: int, prior_alpha, prior_compliance, t_alpha, levels, 
 
 
 def write_logs(df: pd.DataFrame, path) -> None:
-    from .atomic import write_text
+    from .runtime.atomic import write_text
     write_text(path, df[list(COLUMNS)].to_csv(index=False))

@@ -17,7 +17,7 @@ import numpy as np
 from .errors import ModelError
 
 if TYPE_CHECKING:  # the task module builds models: imported for the annotation only
-    from .task import Task
+    from .tasks.base import Task
 
 
 @dataclass(frozen=True)

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_text
+from .runtime.atomic import write_text
 from .errors import InputError, ParseError, PolicyError
-from .numtext import fmt
+from .formats.numtext import fmt
 
 
 @dataclass
@@ -111,7 +111,7 @@ def read(path) -> Policy:
     """Read `Vector` and `SparseVector` entries; errors name the file and line."""
     from lxml import etree  # only here: writing a policy needs no XML library
 
-    from . import limits
+    from .runtime import limits
     path = Path(path)
     budget = limits.Budget(path)
     budget.take(limits.check_input(path) * limits.PARSE_BYTES["pomdpx"], "parsing the XML")

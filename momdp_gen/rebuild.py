@@ -6,13 +6,14 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from . import audit as au
-from . import graph as gr
+from .policygraph import audit as au
+from .policygraph import graph as gr
 from . import policy as pol
-from . import pomdpx_write, sarsop
-from .atomic import write_bytes
-from .config import VARIANTS, build_config
-from .table import build_model
+from .formats.pomdpx import write as pomdpx_write
+from . import sarsop
+from .runtime.atomic import write_bytes
+from .tasks.config import VARIANTS, build_config
+from .tasks.table import build_model
 
 SVG_DEPTH = 8  # the picture shows the first steps; the DOT and JSON hold the whole graph
 

@@ -37,7 +37,7 @@ def check_options(precision: float, timeout: float | None) -> None:
 
 def pick(solver: str, pomdpsol: str | None = None) -> str | None:
     """The pomdpsol binary to run, or None for the embedded solver."""
-    from external import appl
+    from momdp_gen.external import appl
     if solver not in SOLVERS:
         raise InputError(f"solver {solver!r}: one of {', '.join(SOLVERS)}")
     if solver == "native":
@@ -82,7 +82,7 @@ def solve(model, output, solver: str = "auto", pomdpsol: str | None = None, prec
     check_options(precision, timeout)
     binary = pick(solver, pomdpsol)
     if binary:
-        from external import appl
+        from momdp_gen.external import appl
         if on_start:
             on_start("appl", binary)
         with appl_model_path(model, variant, overrides) as path:

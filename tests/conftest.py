@@ -72,8 +72,8 @@ needs_appl = pytest.mark.skipif(real_pomdpsol() is None,
 
 @pytest.fixture(scope="session")
 def paper_models():
-    from momdp_gen.config import build_config
-    from momdp_gen.table import build_model
+    from momdp_gen.tasks.config import build_config
+    from momdp_gen.tasks.table import build_model
     return {v: build_model(build_config(variant=v)) for v in VARIANTS}
 
 
@@ -86,7 +86,8 @@ def paper_policies(paper_models):
 @pytest.fixture(scope="session")
 def compliance_report():
     """The report page of policies/compliance (both the page's tests and the browser's)."""
-    from momdp_gen import io, policy, report
+    from momdp_gen import io, policy
+    from momdp_gen.policygraph import report
     pols = Path(__file__).resolve().parents[1] / "policies"
     return report.build(io.load_model(pols / "compliance.pomdpx"), policy.read(pols / "compliance.policy"),
                         "compliance.pomdpx", "compliance.policy")

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from conftest import APPL_MODELS, APPL_OUT, needs_appl, real_pomdpsol
 
-from external import appl
+from momdp_gen.external import appl
 from momdp_gen import policy as pol
 from momdp_gen.errors import SolverError
 
@@ -83,16 +83,16 @@ def test_find_pomdpsol_order(tmp_path, monkeypatch):
 def test_cli_auto_says_which_solver(tmp_path):
     binary = fake(tmp_path, APPL_OUT / "tiger.sol.out", APPL_OUT / "tiger.policy")
     env = dict(os.environ, MOMDP_POMDPSOL=binary)
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", str(APPL_MODELS / "Tiger.pomdpx"),
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "solve", str(APPL_MODELS / "Tiger.pomdpx"),
                         "-o", str(tmp_path / "a.policy")], capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr
     assert "solver: APPL pomdpsol" in r.stderr and "19.3711" in r.stdout
     env.pop("MOMDP_POMDPSOL")
     env["PATH"] = os.path.dirname(sys.executable)
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", str(APPL_MODELS / "Tiger.pomdpx"),
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "solve", str(APPL_MODELS / "Tiger.pomdpx"),
                         "-o", str(tmp_path / "b.policy")], capture_output=True, text=True, env=env)
     assert r.returncode == 0 and "solver: native SARSOP" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", "--solver", "appl", str(APPL_MODELS / "Tiger.pomdpx"),
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "solve", "--solver", "appl", str(APPL_MODELS / "Tiger.pomdpx"),
                         "-o", str(tmp_path / "c.policy")], capture_output=True, text=True, env=env)
     assert r.returncode == 2 and "pomdpsol not found" in r.stderr
 
@@ -104,7 +104,7 @@ def test_both_solvers_show_the_same_progress_display(tmp_path):
     line = re.compile(r"^ +[\d.]+s  backups \d+ +LB \S+ +UB \S+ +gap \S+ +vectors \d+$")
     env = dict(os.environ, MOMDP_POMDPSOL=fake(tmp_path, APPL_OUT / "tiger.sol.out", APPL_OUT / "tiger.policy"))
     for solver in ("appl", "native"):
-        r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", str(APPL_MODELS / "Tiger.pomdpx"),
+        r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "solve", str(APPL_MODELS / "Tiger.pomdpx"),
                             "--solver", solver, "-o", str(tmp_path / f"{solver}.policy")],
                            capture_output=True, text=True, env=env)
         assert r.returncode == 0, r.stderr
@@ -125,7 +125,7 @@ MDP = Path(__file__).parent / "models" / "mdp.pomdpx"  # no hidden variable
 
 def test_native_solves_a_fully_observable_model(tmp_path):
     """From the start state the best is to go and then stay: 0.9 / (1 - 0.9) = 9."""
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", str(MDP), "--solver", "native", "--quiet",
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "solve", str(MDP), "--solver", "native", "--quiet",
                         "-o", str(tmp_path / "n.policy")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert abs(float(r.stdout.split("[")[1].split(",")[0]) - 9) < 1e-3
@@ -134,7 +134,7 @@ def test_native_solves_a_fully_observable_model(tmp_path):
 @needs_appl
 def test_appl_on_a_fully_observable_model(tmp_path):
     """APPL solves it as an MDP and prints no table; the adapter says so."""
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", str(MDP), "--solver", "appl",
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "solve", str(MDP), "--solver", "appl",
                         "--pomdpsol", real_pomdpsol(), "-o", str(tmp_path / "a.policy")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert "MDP policy (the model is fully observable), no bounds in its output" in r.stdout
@@ -143,7 +143,7 @@ def test_appl_on_a_fully_observable_model(tmp_path):
 
 def test_native_progress_shows_loading_and_set_up(tmp_path):
     """Before the first row: a line when loading ends, and one per step of set-up."""
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", str(APPL_MODELS / "Tiger.pomdpx"),
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "solve", str(APPL_MODELS / "Tiger.pomdpx"),
                         "--solver", "native", "-o", str(tmp_path / "n.policy")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     lines = r.stderr.splitlines()

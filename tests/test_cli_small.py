@@ -8,8 +8,8 @@ import click
 import pytest
 from click.testing import CliRunner
 
-from cli.gen import main as gen
-from cli.run import main as run
+from momdp_gen.cli.gen import main as gen
+from momdp_gen.cli.run import main as run
 
 ROOT = Path(__file__).resolve().parents[1]
 POL = ROOT / "policies"
@@ -107,7 +107,7 @@ def test_sighup_stops_like_sigterm_unless_ignored():
     import os
     import signal
 
-    from momdp_gen.signals import stop_requests
+    from momdp_gen.runtime.signals import stop_requests
     previous = signal.signal(signal.SIGHUP, signal.SIG_DFL)  # (a suite run under nohup starts with it ignored)
     try:
         with stop_requests() as stop:

@@ -5,9 +5,9 @@ import sys
 import numpy as np
 import pytest
 
-from momdp_gen.executor import Executor
-from momdp_gen.serve import Session
-from momdp_gen.simulate import run_episode, symbols
+from momdp_gen.online.executor import Executor
+from momdp_gen.online.serve import Session
+from momdp_gen.online.simulate import run_episode, symbols
 
 # MODEL.md's five simulated users
 RUNS = [
@@ -127,12 +127,12 @@ def test_serve_session_handles_bad_lines(paper_models, paper_policies):
 
 
 def test_cli_simulate_jsonl_and_serve(tmp_path):
-    run = [sys.executable, "-m", "cli.gen"]
+    run = [sys.executable, "-m", "momdp_gen.cli.gen"]
     subprocess.run(run + ["generate", "--variant", "compliance", "-o", str(tmp_path / "c.pomdpx")], check=True,
                    capture_output=True)
     subprocess.run(run + ["solve", str(tmp_path / "c.pomdpx"), "--solver", "native", "-o",
                           str(tmp_path / "c.policy")], check=True, capture_output=True)
-    r = subprocess.run([sys.executable, "-m", "cli.run", "simulate", str(tmp_path / "c.pomdpx"),
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.run", "simulate", str(tmp_path / "c.pomdpx"),
                         str(tmp_path / "c.policy"), "--hidden", "alpha=0,compliance=1", "--human-script", "ccw",
                         "--jsonl"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
@@ -141,7 +141,7 @@ def test_cli_simulate_jsonl_and_serve(tmp_path):
     assert rows[2]["action"] == "say_cw" and rows[-1]["next_x"] == "goal1"
     assert set(rows[0]) >= {"step", "x", "action", "next_x", "human", "belief"}
     assert abs(sum(rows[0]["belief"]["compliance"]) - 1) < 1e-9
-    r = subprocess.run([sys.executable, "-m", "cli.run", "serve", str(tmp_path / "c.pomdpx"),
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.run", "serve", str(tmp_path / "c.pomdpx"),
                         str(tmp_path / "c.policy")], input='{"cmd":"act"}\nbad\n{"cmd":"belief"}\n',
                        capture_output=True, text=True)
     replies = [json.loads(line) for line in r.stdout.splitlines()]
@@ -149,7 +149,7 @@ def test_cli_simulate_jsonl_and_serve(tmp_path):
 
 
 def test_study_rates(paper_models, paper_policies):
-    from momdp_gen.study import run_study
+    from momdp_gen.online.study import run_study
     r = run_study(paper_models["compliance"], paper_policies["compliance"].policy, 400, seed=1)
     b = run_study(paper_models["baseline"], paper_policies["baseline"].policy, 400, seed=1)
     assert r["interval"][0] <= r["rate"] <= r["interval"][1]
@@ -161,7 +161,7 @@ POL = __import__("pathlib").Path(__file__).resolve().parents[1] / "policies"
 
 
 def test_interactive_person_at_the_terminal():
-    r = subprocess.run([sys.executable, "-m", "cli.run", "interactive", str(POL / "compliance.pomdpx"),
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.run", "interactive", str(POL / "compliance.pomdpx"),
                         str(POL / "compliance.policy")], input="ccw\nccw\nccw\n" + "cw\n" * 6,
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
@@ -170,7 +170,7 @@ def test_interactive_person_at_the_terminal():
 
 
 def test_cli_study_and_figures(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "cli.run", "study", str(POL / "baseline.pomdpx"),
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.run", "study", str(POL / "baseline.pomdpx"),
                         str(POL / "compliance.pomdpx"), "--policy", str(POL / "baseline.policy"),
                         "--policy", str(POL / "compliance.policy"), "--episodes", "300",
                         "--png", str(tmp_path / "s.png")], capture_output=True, text=True)
@@ -178,11 +178,11 @@ def test_cli_study_and_figures(tmp_path):
     lines = r.stdout.splitlines()
     assert lines[1].startswith("baseline") and lines[2].startswith("compliance")
     assert (tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"
-    r = subprocess.run([sys.executable, "-m", "cli.run", "figure", str(POL / "state_conveying.pomdpx"),
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.run", "figure", str(POL / "state_conveying.pomdpx"),
                         str(POL / "state_conveying.policy"), "--hidden", "alpha=0", "--after-say-state",
                         "alpha=1", "-o", str(tmp_path / "f.png")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "f.png").read_bytes()[:4] == b"\x89PNG"
-    r = subprocess.run([sys.executable, "-m", "cli.run", "simulate", str(POL / "compliance.pomdpx"),
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.run", "simulate", str(POL / "compliance.pomdpx"),
                         str(POL / "compliance.policy"), "--hidden", "alpha=0.3"], capture_output=True, text=True)
     assert r.returncode == 2 and "not one of the levels" in r.stderr

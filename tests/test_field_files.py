@@ -12,10 +12,12 @@ from click.testing import CliRunner
 from conftest import APPL_MODELS, SHARED, needs_appl, real_pomdpsol
 from test_readers import assert_same_flat
 
-from cli.gen import main as gen
-from momdp_gen import io, pomdp_read, pomdp_write, pomdpx_read, pomdpx_write
+from momdp_gen.cli.gen import main as gen
+from momdp_gen import io
+from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
+from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
 from momdp_gen.errors import MomdpError, SolverError
-from momdp_gen.sums import SumWarning
+from momdp_gen.formats.sums import SumWarning
 
 CORPUS = SHARED / "corpus" / "pomdp-solve"
 FILES = sorted(CORPUS.glob("*.POMDP"))
@@ -107,7 +109,7 @@ def test_both_solvers_refuse_discount_one_before_any_work(tmp_path):
     r = CliRunner().invoke(gen, ["solve", str(path), "--solver", "native", "-o", str(tmp_path / "p.policy")])
     assert r.exit_code == 2 and "discount 1: the embedded SARSOP solver needs a discount below 1" in r.output
     assert not (tmp_path / "p.policy").exists()
-    from external import appl
+    from momdp_gen.external import appl
     # the adapter refuses before it starts the binary: a missing one would fail otherwise
     with pytest.raises(SolverError, match=r"concert.POMDP: discount 1: APPL's pomdpsol needs a discount below 1"):
         appl.solve(str(tmp_path / "no-such-pomdpsol"), path, tmp_path / "a.policy")
@@ -143,7 +145,7 @@ def test_round_trip_pomdp_pomdpx_pomdp_keeps_the_model(tmp_path, path):
 
 def first_row(path, cwd):
     """APPL's initial bounds: the first row of its table (the run is stopped there)."""
-    from external.appl import ApplRun, parse_line
+    from momdp_gen.external.appl import ApplRun, parse_line
     proc = subprocess.Popen([real_pomdpsol(), str(path), "-o", "out.policy"], cwd=cwd, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, errors="replace")
     run = ApplRun()

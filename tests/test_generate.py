@@ -6,10 +6,11 @@ import pytest
 from conftest import EXPECTED, SHARED, VARIANTS
 from lxml import etree
 
-from momdp_gen import pomdp_write, pomdpx_write
-from momdp_gen.config import build_config
+from momdp_gen.formats.cassandra import write as pomdp_write
+from momdp_gen.formats.pomdpx import write as pomdpx_write
+from momdp_gen.tasks.config import build_config
 from momdp_gen.errors import ConfigError
-from momdp_gen.table import TableTask, build_model, majority
+from momdp_gen.tasks.table import TableTask, build_model, majority
 
 def schema():
     """APPL's POMDPX schema, from ../shared (tests that use it skip without it: conftest)."""
@@ -134,7 +135,7 @@ def test_unused_keys_are_not_checked():
 
 def test_cli_generate_error_is_one_line_and_writes_nothing(tmp_path):
     out = tmp_path / "m.pomdpx"
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "generate", "--set", "prior_alpha=[1, 1, 0, 0, 0]",
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "generate", "--set", "prior_alpha=[1, 1, 0, 0, 0]",
                         "-o", str(out)], capture_output=True, text=True)
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "prior_alpha" in r.stderr and "Traceback" not in r.stderr
@@ -145,15 +146,15 @@ def test_cli_config_file_and_info(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text('variant = "state_conveying"\nhistory = 2\n')
     out = tmp_path / "m.pomdp"
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "generate", "--config", str(cfg), "-o", str(out)],
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "generate", "--config", str(cfg), "-o", str(out)],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert out.read_text().startswith("# ")
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "info", "--config", str(cfg)], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "info", "--config", str(cfg)], capture_output=True, text=True)
     assert "actions: 3 (rotate_cw rotate_ccw say_state)" in r.stdout
     bad = tmp_path / "bad.toml"
     bad.write_text("variant = \n")
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "info", "--config", str(bad)], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "info", "--config", str(bad)], capture_output=True, text=True)
     assert r.returncode == 2 and str(bad) in r.stderr and "Traceback" not in r.stderr
 
 
@@ -164,16 +165,16 @@ def test_both_commands_report_the_installed_version():
         want = f"version {version('momdp-gen')}"
     except PackageNotFoundError:
         want = "version unknown (not installed: pip install .)"
-    for module in ("cli.gen", "cli.run"):
+    for module in ("momdp_gen.cli.gen", "momdp_gen.cli.run"):
         r = subprocess.run([sys.executable, "-m", module, "--version"], capture_output=True, text=True)
         assert r.returncode == 0 and r.stdout.strip().endswith(want), r.stderr
 
 
 @pytest.mark.parametrize("args, text", [
-    (["cli.gen", "generate"], "error: Missing option '-o' / '--output'. (see "),
-    (["cli.gen", "solve", "paper", "--seed", "x", "-o", "p.policy"], "error: Invalid value for '--seed'"),
-    (["cli.run", "study", "paper", "--episodes", "0"], "error: Invalid value for '--episodes': 0 is not in the range"),
-    (["cli.gen", "bogus"], "error: No such command 'bogus'.")])
+    (["momdp_gen.cli.gen", "generate"], "error: Missing option '-o' / '--output'. (see "),
+    (["momdp_gen.cli.gen", "solve", "paper", "--seed", "x", "-o", "p.policy"], "error: Invalid value for '--seed'"),
+    (["momdp_gen.cli.run", "study", "paper", "--episodes", "0"], "error: Invalid value for '--episodes': 0 is not in the range"),
+    (["momdp_gen.cli.gen", "bogus"], "error: No such command 'bogus'.")])
 def test_usage_errors_are_one_line(tmp_path, args, text):
     r = subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 2 and r.stdout == ""
@@ -185,7 +186,7 @@ def test_a_model_too_large_to_generate_is_refused_early(tmp_path, monkeypatch):
     """history multiplies the states by about four a step; past the cap the generator stops
     at once with the keys to change, and writes nothing."""
     out = tmp_path / "big.pomdpx"
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "generate", "--variant", "full", "--set", "history=12",
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "generate", "--variant", "full", "--set", "history=12",
                         "-o", str(out)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and not out.exists()
     assert r.stderr.startswith("error: key 'history': history=12 with positions=10 gives more than 5,000,000")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from momdp_gen import learn
-from momdp_gen.config import PAPER, build_config
+from momdp_gen.tasks.config import PAPER, build_config
 from momdp_gen.errors import ParseError
 
 HAND = """user,condition,round,step,robot,human
@@ -84,7 +84,7 @@ def test_cli_bad_log_writes_nothing(tmp_path):
     f = tmp_path / "bad.csv"
     f.write_text(HAND.replace("B,action,1,3,", "B,action,1,7,"))
     out = tmp_path / "p.toml"
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "learn", str(f), "-o", str(out)],
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "learn", str(f), "-o", str(out)],
                        capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and ":8:" in r.stderr
     assert not out.exists()
@@ -117,11 +117,11 @@ def test_simulated_population_is_learned_back():
 def test_cli_collect_learn_generate_solve_loop(tmp_path):
     logs, pri = tmp_path / "l.csv", tmp_path / "p.toml"
     run = lambda *a: subprocess.run([sys.executable, "-m", *a], capture_output=True, text=True)
-    r = run("cli.run", "collect", "--users", "90", "--steps", "60", "-o", str(logs))
+    r = run("momdp_gen.cli.run", "collect", "--users", "90", "--steps", "60", "-o", str(logs))
     assert r.returncode == 0, r.stderr
-    r = run("cli.gen", "learn", str(logs), "-o", str(pri), "--report", str(tmp_path / "rep"))
+    r = run("momdp_gen.cli.gen", "learn", str(logs), "-o", str(pri), "--report", str(tmp_path / "rep"))
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "rep" / "histograms.png").read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "rep" / "estimates.csv").exists()
-    r = run("cli.gen", "solve", str(pri), "--variant", "full", "--solver", "native", "-o", str(tmp_path / "x.policy"))
+    r = run("momdp_gen.cli.gen", "solve", str(pri), "--variant", "full", "--solver", "native", "-o", str(tmp_path / "x.policy"))
     assert r.returncode == 0, r.stderr

@@ -17,7 +17,7 @@ LIMIT = 1 << 30  # address space for the child: 1 GiB
 def run_limited(*args, env=None, limit=LIMIT):
     """A momdp-gen command in a child whose address space is capped (RLIMIT_AS)."""
     code = ("import resource, sys; resource.setrlimit(resource.RLIMIT_AS, ({0}, {0})); "
-            "sys.argv = ['momdp-gen'] + sys.argv[1:]; from cli.gen import main; main()").format(limit)
+            "sys.argv = ['momdp-gen'] + sys.argv[1:]; from momdp_gen.cli.gen import main; main()").format(limit)
     e = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", **(env or {}))
     return subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True,
                           cwd=ROOT, env=e, timeout=60)
@@ -104,7 +104,8 @@ def test_identity_and_uniform_tables_stay_sparse(tmp_path):
     g.write_text(POMDPX.format(n=20_000, o=2, t="identity", r=1))
     r = run_limited("validate", g, limit=LIMIT // 2)
     assert r.returncode == 0, r.stderr
-    from momdp_gen import pomdp_read, pomdpx_read
+    from momdp_gen.formats.cassandra import read as pomdp_read
+    from momdp_gen.formats.pomdpx import read as pomdpx_read
     for m in (pomdp_read.read(f), pomdpx_read.read(g)):
         assert [len(t.p) for t in m.transitions] == [20_000, 20_000]
         assert all((t.y == t.y2).all() for t in m.transitions)
@@ -128,7 +129,7 @@ def test_validate_dev_zero_is_refused_at_once():
 def test_inputs_that_are_not_regular_files_are_refused(path, tmp_path):
     from click.testing import CliRunner
 
-    from cli.gen import main
+    from momdp_gen.cli.gen import main
     for args in (["validate", path], ["learn", path, "-o", tmp_path / "p.toml"],
                  ["generate", "--config", path, "-o", tmp_path / "m.pomdpx"],
                  ["audit", "policies/compliance.pomdpx", path], ["polgraph-import", path]):
@@ -186,7 +187,7 @@ def test_large_finite_rewards_solve_without_inf_or_nan(tmp_path):
 
 
 def test_configuration_rewards_that_overflow_are_refused():
-    from momdp_gen.config import build_config
+    from momdp_gen.tasks.config import build_config
     from momdp_gen.errors import MomdpError
     with pytest.raises(MomdpError, match="bound the value by"):
         build_config(overrides=["reward_optimal=1e308"])
@@ -195,9 +196,9 @@ def test_configuration_rewards_that_overflow_are_refused():
 def test_a_policy_graph_stops_at_the_node_cap(monkeypatch):
     """A deep graph of a large policy (RockSample's took 6.7 GB) stops at a cap derived
     from the memory cap, in one line; here the cap is lowered to show it."""
-    from momdp_gen import graph as gr
+    from momdp_gen.policygraph import graph as gr
     from momdp_gen import io as mio
-    from momdp_gen import limits
+    from momdp_gen.runtime import limits
     from momdp_gen import policy as pol
     from momdp_gen.errors import MomdpError
     m = mio.load_model(ROOT / "policies" / "compliance.pomdpx")

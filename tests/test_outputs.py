@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from cli.gen import main as gen
-from cli.run import main as run
-from momdp_gen import atomic
+from momdp_gen.cli.gen import main as gen
+from momdp_gen.cli.run import main as run
+from momdp_gen.runtime import atomic
 from momdp_gen.errors import MomdpError
 
 POL = Path(__file__).resolve().parents[1] / "policies"
@@ -65,7 +65,7 @@ def test_devices_are_refused_and_kept(device):
 
 
 def test_dev_stdout_on_a_pipe_is_refused():
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "generate", "-o", "/dev/stdout"],
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "generate", "-o", "/dev/stdout"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and r.stdout == ""
     assert r.stderr == ("error: /dev/stdout: exists and is a fifo or pipe; an output replaces only a regular "

@@ -11,12 +11,14 @@ import numpy as np
 import pytest
 from conftest import APPL_MODELS, APPL_OUT
 
-from cli.gen import main as gen
-from cli.run import main as runner
-from momdp_gen import graph, io as mio, policy as pol, progress, report
-from momdp_gen.graph_view import View, render
-from momdp_gen.simulate import LEGEND, run_episode
-from momdp_gen.study import sample_run_figure
+from momdp_gen.cli.gen import main as gen
+from momdp_gen.cli.run import main as runner
+from momdp_gen.policygraph import graph, report
+from momdp_gen import io as mio, policy as pol
+from momdp_gen.runtime import progress
+from momdp_gen.policygraph.view import View, render
+from momdp_gen.online.simulate import LEGEND, run_episode
+from momdp_gen.online.study import sample_run_figure
 
 POLICIES = Path(__file__).resolve().parents[1] / "policies"
 
@@ -177,9 +179,10 @@ def test_report_command_errors(tmp_path):
 def test_history_2_audit_and_graph_words():
     """At history 2 a move of no probability leads outside the reachable states: the audit,
     the simulated runs and the graph's edge words still work (a KeyError before)."""
-    from momdp_gen import audit, sarsop
-    from momdp_gen.config import build_config
-    from momdp_gen.table import build_model
+    from momdp_gen.policygraph import audit
+    from momdp_gen import sarsop
+    from momdp_gen.tasks.config import build_config
+    from momdp_gen.tasks.table import build_model
     m = build_model(build_config(variant="full", overrides=["history=2"]))
     p = sarsop.solve(m, 1e-2).policy
     report = audit.audit(m, p)

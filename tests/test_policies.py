@@ -9,7 +9,9 @@ from conftest import APPL_MODELS, APPL_OUT, VARIANTS, shared_bytes
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from momdp_gen import audit, graph, pomdpx_read, sarsop
+from momdp_gen.policygraph import audit, graph
+from momdp_gen.formats.pomdpx import read as pomdpx_read
+from momdp_gen import sarsop
 from momdp_gen import policy as pol
 from momdp_gen.errors import MomdpError, ParseError
 from momdp_gen.rebuild import build_variant
@@ -77,12 +79,12 @@ def test_audit_per_human_type(paper_models, paper_policies):
 
 
 def test_cli_graph_and_audit(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "graph", str(POLICIES / "compliance.pomdpx"),
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "graph", str(POLICIES / "compliance.pomdpx"),
                         str(POLICIES / "compliance.policy"), "-o", str(tmp_path / "g.json")],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "g.json").read_text())["nodes"]
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "audit", str(POLICIES / "compliance.pomdpx"),
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "audit", str(POLICIES / "compliance.pomdpx"),
                         str(POLICIES / "compliance.policy")], capture_output=True, text=True)
     assert r.returncode == 0 and "checks: passed" in r.stdout
 
@@ -126,7 +128,7 @@ def test_polgraph_import_loses_edges_ours_keeps():
 @pytest.mark.parametrize("fmt, magic", [("png", b"\x89PNG"), ("svg", b"<?xml")])
 def test_graph_pictures(tmp_path, fmt, magic):
     out = tmp_path / f"g.{fmt}"
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "graph", str(POLICIES / "state_conveying.pomdpx"),
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "graph", str(POLICIES / "state_conveying.pomdpx"),
                         str(POLICIES / "state_conveying.policy"), "--max-depth", "5", "-o", str(out)],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
@@ -150,7 +152,7 @@ def test_audit_fails_for_a_robot_that_never_moves_the_table(tmp_path, paper_mode
     stuck = pol.Policy(p.vectors.copy(), p.actions.copy(), p.obs_values.copy(), p.n_x)
     stuck.actions[:] = paper_models["compliance"].action_names.index("say_cw")
     pol.write(stuck, tmp_path / "stuck.policy")
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "audit", str(POLICIES / "compliance.pomdpx"),
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "audit", str(POLICIES / "compliance.pomdpx"),
                         str(tmp_path / "stuck.policy")], capture_output=True, text=True)
     assert r.returncode == 1
     assert "checks: FAILED" in r.stdout
@@ -160,7 +162,7 @@ def test_audit_fails_for_a_robot_that_never_moves_the_table(tmp_path, paper_mode
 
 
 def test_cli_polgraph_import(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "polgraph-import", str(APPL_OUT / "rs13.dot"),
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "polgraph-import", str(APPL_OUT / "rs13.dot"),
                         "-o", str(tmp_path / "g.json")], capture_output=True, text=True)
     assert r.returncode == 0 and "6 nodes, 7 edges" in r.stdout
     doc = json.loads((tmp_path / "g.json").read_text())
@@ -219,7 +221,7 @@ def test_the_same_seed_gives_the_same_policy(tmp_path):
     out = []
     for k in range(2):
         f = tmp_path / f"s{k}.policy"
-        r = subprocess.run([sys.executable, "-m", "cli.gen", "solve", "paper", "--variant", "full", "--solver",
+        r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "solve", "paper", "--variant", "full", "--solver",
                             "native", "--seed", "5", "--precision", "1e-4", "--quiet", "-o", str(f)],
                            capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
@@ -234,8 +236,8 @@ def test_lookahead_on_the_table_models(paper_models, paper_policies, variant):
     precision of it; its graph reaches both goals; it plays MODEL.md's sample runs as the
     argmax does."""
     from momdp_gen.belief import Dynamics
-    from momdp_gen.executor import Executor
-    from momdp_gen.simulate import run_episode, symbols
+    from momdp_gen.online.executor import Executor
+    from momdp_gen.online.simulate import run_episode, symbols
     m, res = paper_models[variant], paper_policies[variant]
     p = res.policy
     dyn = Dynamics(m)
@@ -264,7 +266,7 @@ def test_graphml_output(tmp_path):
     """GraphML that networkx reads back: the JSON's nodes and edges, with their names."""
     import networkx as nx
     for fmt in ("graphml", "json"):
-        r = subprocess.run([sys.executable, "-m", "cli.gen", "graph", str(POLICIES / "compliance.pomdpx"),
+        r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "graph", str(POLICIES / "compliance.pomdpx"),
                             str(POLICIES / "compliance.policy"), "-o", str(tmp_path / f"g.{fmt}")],
                            capture_output=True, text=True)
         assert r.returncode == 0, r.stderr

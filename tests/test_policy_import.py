@@ -12,12 +12,13 @@ import pytest
 from click.testing import CliRunner
 from conftest import SHARED
 
-from cli.gen import main as gen
-from cli.run import main as run
-from momdp_gen import io, policy, policy_import
-from momdp_gen.controller import evaluate
+from momdp_gen.cli.gen import main as gen
+from momdp_gen.cli.run import main as run
+from momdp_gen import io, policy
+from momdp_gen.formats.policy import imported as policy_import
+from momdp_gen.fsc import evaluate
 from momdp_gen.errors import MomdpError
-from momdp_gen.executor import Executor
+from momdp_gen.online.executor import Executor
 
 OUT = SHARED / "corpus" / "outputs"
 TIGER = SHARED / "corpus" / "pomdp-solve" / "tiger.95.POMDP"
@@ -234,7 +235,7 @@ def test_zmdp_planes_that_cover_no_reached_belief_are_a_clean_error(tmp_path, mo
 
 def test_controller_evaluation_is_bounded(monkeypatch, models):
     """Memory stays bounded whatever a .pg declares: beyond the cap, a one-line refusal."""
-    from momdp_gen import controller
+    from momdp_gen import fsc as controller
     imp = policy_import.load(PS / "tiger.95.pg", models["tiger"])
     monkeypatch.setattr(controller, "MAX_UNKNOWNS", 10)
     with pytest.raises(MomdpError, match="a controller of 9 nodes on 2 states"):

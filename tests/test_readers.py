@@ -11,7 +11,9 @@ from conftest import APPL_MODELS, APPL_OUT, VARIANTS, needs_appl, real_pomdpsol,
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from momdp_gen import io, pomdp_read, pomdp_write, pomdpx_read, pomdpx_write
+from momdp_gen import io
+from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
+from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
 from momdp_gen.errors import MomdpError
 
 BROKEN = Path(__file__).parent / "broken"
@@ -105,12 +107,12 @@ def test_broken_file_rejected_with_specific_message(name, message):
 
 
 def test_validate_cli_exit_status_and_line(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "validate", str(BROKEN / "row_not_one.pomdpx")],
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "validate", str(BROKEN / "row_not_one.pomdpx")],
                        capture_output=True, text=True)
     assert r.returncode == 2
     assert r.stderr.startswith("error: ") and "row_not_one.pomdpx:" in r.stderr
     assert "Traceback" not in r.stderr and r.stderr.count("\n") == 1
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "validate", str(APPL_MODELS / "Tiger.pomdpx")],
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "validate", str(APPL_MODELS / "Tiger.pomdpx")],
                        capture_output=True, text=True)
     assert r.returncode == 0 and "valid" in r.stdout
 
@@ -265,7 +267,7 @@ def test_appl_solves_converted_tiger(tmp_path):
     m = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")
     pomdp_write.write(m, tmp_path / "t.pomdp")
     pomdpx_write.write(pomdp_read.read(tmp_path / "t.pomdp"), tmp_path / "t.pomdpx")
-    from external.appl import parse_output
+    from momdp_gen.external.appl import parse_output
     for f in ("t.pomdp", "t.pomdpx"):
         out = subprocess.run([real_pomdpsol(), f, "-o", "t.policy"], capture_output=True, text=True, cwd=tmp_path)
         assert out.returncode == 0
@@ -315,7 +317,7 @@ def test_multi_variable_round_trip(tmp_path):
 
 @needs_appl
 def test_multi_variable_model_solves_as_appl(tmp_path):
-    from external.appl import parse_output
+    from momdp_gen.external.appl import parse_output
     from momdp_gen import sarsop
     out = subprocess.run([real_pomdpsol(), str(MULTI), "--precision", "0.01", "-o", "a.policy"],
                          capture_output=True, text=True, cwd=tmp_path)

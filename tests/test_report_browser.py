@@ -10,8 +10,9 @@ from pathlib import Path
 import pytest
 from conftest import APPL_MODELS, APPL_OUT
 
-from momdp_gen import io as mio, policy as pol, report
-from momdp_gen.atomic import write_text
+from momdp_gen import io as mio, policy as pol
+from momdp_gen.policygraph import report
+from momdp_gen.runtime.atomic import write_text
 
 POLICIES = Path(__file__).resolve().parents[1] / "policies"
 

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from momdp_gen import io as mio
 from momdp_gen import policy as pol
-from momdp_gen.serve import MAX_LINE, Session, lines, run
+from momdp_gen.online.serve import MAX_LINE, Session, lines, run
 
 POL = Path(__file__).resolve().parents[1] / "policies"
 MODEL, POLICY = POL / "compliance.pomdpx", POL / "compliance.policy"
@@ -148,7 +148,7 @@ def test_replies_say_when_the_episode_is_over():
 def test_cli_serve_under_a_strict_locale():
     data = b'{"cmd":"act"}\n\xff\n\n' + b"[" * 5000 + b'\n{"cmd":"belief"}'
     env = dict(os.environ, LC_ALL="C", LANG="C", PYTHONIOENCODING="")
-    r = subprocess.run([sys.executable, "-m", "cli.run", "serve", str(MODEL), str(POLICY)], input=data,
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.run", "serve", str(MODEL), str(POLICY)], input=data,
                        capture_output=True, env=env)
     assert r.returncode == 0 and r.stderr == b""
     got = [json.loads(line) for line in r.stdout.splitlines()]

@@ -13,10 +13,11 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from cli.gen import main as gen
+from momdp_gen.cli.gen import main as gen
 from conftest import APPL_MODELS, needs_appl, real_pomdpsol
 from momdp_gen import policy as pol
-from momdp_gen import pomdpx_read, sarsop
+from momdp_gen.formats.pomdpx import read as pomdpx_read
+from momdp_gen import sarsop
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -99,7 +100,7 @@ def test_sigterm_during_the_solve_finishes_the_trial():
 
 def test_cli_sigterm_during_set_up_writes_a_policy_audit_accepts(slow, tmp_path):
     out = tmp_path / "slow.policy"
-    proc = subprocess.Popen([sys.executable, "-m", "cli.gen", "solve", str(slow), "--solver", "native", "-o", str(out)],
+    proc = subprocess.Popen([sys.executable, "-m", "momdp_gen.cli.gen", "solve", str(slow), "--solver", "native", "-o", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     for line in proc.stderr:  # the model is read: the solver is setting up
         if line.startswith("set-up:"):
@@ -121,7 +122,7 @@ def test_cli_sigterm_while_loading_writes_nothing(tmp_path):
         fh.writelines(f"T: a0 : s{i} : s{(i + 1) % n} 1\n" for i in range(n))
         fh.write("O: * uniform\nR: * : * : * : * 1\n")
     out = tmp_path / "big.policy"
-    proc = subprocess.Popen([sys.executable, "-m", "cli.gen", "solve", str(big), "--solver", "native", "-o", str(out)],
+    proc = subprocess.Popen([sys.executable, "-m", "momdp_gen.cli.gen", "solve", str(big), "--solver", "native", "-o", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     for line in proc.stderr:
         if line.startswith("solver:"):
@@ -143,7 +144,7 @@ def test_no_pomdpsol_outlives_the_adapter(tmp_path, sig):
     binary = os.path.abspath(real_pomdpsol())
     before = _pids_of(binary)
     out = tmp_path / "r.policy"
-    proc = subprocess.Popen([sys.executable, "-m", "cli.gen", "solve", str(APPL_MODELS / "RockSample_7_8.pomdpx"),
+    proc = subprocess.Popen([sys.executable, "-m", "momdp_gen.cli.gen", "solve", str(APPL_MODELS / "RockSample_7_8.pomdpx"),
                              "--solver", "appl", "--pomdpsol", binary, "--precision", "1e-9", "-o", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     deadline = time.time() + 60

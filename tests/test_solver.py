@@ -5,8 +5,10 @@ import pytest
 from conftest import APPL_MODELS, EXPECTED, VARIANTS, needs_appl, real_pomdpsol
 
 from momdp_gen import policy as pol
-from momdp_gen import pomdp_read, pomdp_write, pomdpx_read, pomdpx_write, sarsop
-from momdp_gen.executor import Executor
+from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
+from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
+from momdp_gen import sarsop
+from momdp_gen.online.executor import Executor
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
@@ -155,7 +157,7 @@ def test_appl_on_generated_models(tmp_path, paper_models, variant):
     out = subprocess.run([real_pomdpsol(), str(f), "--precision", "1e-3", "-o", str(tmp_path / "a.policy")],
                          capture_output=True, text=True, cwd=tmp_path)
     assert out.returncode == 0, out.stdout[-500:]
-    from external.appl import parse_output
+    from momdp_gen.external.appl import parse_output
     run = parse_output(out.stdout)
     assert abs(run.lower - EXPECTED[variant][2]) < 1.5e-3
     # the policy APPL wrote for our model reads back and acts as ours at the initial belief
@@ -194,7 +196,7 @@ def test_ctrl_c_still_writes_a_policy(tmp_path):
     import sys
     import time
     out = tmp_path / "r.policy"
-    proc = subprocess.Popen([sys.executable, "-m", "cli.gen", "solve", str(APPL_MODELS / "RockSample_7_8.pomdpx"),
+    proc = subprocess.Popen([sys.executable, "-m", "momdp_gen.cli.gen", "solve", str(APPL_MODELS / "RockSample_7_8.pomdpx"),
                              "--solver", "native", "--precision", "1e-9", "-o", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(6)

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from conftest import APPL_MODELS
 
-from momdp_gen import pomdp_read, sarsop
+from momdp_gen.formats.cassandra import read as pomdp_read
+from momdp_gen import sarsop
 from momdp_gen.sarsop import bounds, tree
 
 

@@ -14,11 +14,12 @@ import psutil
 import pytest
 from click.testing import CliRunner
 
-from cli.gen import main
+from momdp_gen.cli.gen import main
 from conftest import needs_appl, real_pomdpsol
-from momdp_gen import sarsop, sweep
-from momdp_gen.config import PAPER, build_config
-from momdp_gen.table import build_model
+from momdp_gen import sarsop
+from momdp_gen.sweep import plan as sweep
+from momdp_gen.tasks.config import PAPER, build_config
+from momdp_gen.tasks.table import build_model
 
 ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = ("baseline", "compliance", "state_conveying", "full")
@@ -133,7 +134,7 @@ def test_sweep_plot(twelve, tmp_path):
 def test_a_point_past_its_time_is_killed_and_reported(monkeypatch):
     """The point's process is killed at its limit (3 x timeout + 60 s; 0.5 s here), and the
     task returns a record saying so instead of failing."""
-    from momdp_gen import sweep_point
+    from momdp_gen.sweep import point as sweep_point
     monkeypatch.setattr(sweep_point, "kill_after", lambda timeout: 0.5)
     cfg = build_config(overrides=["history=4", "variant=full"])  # seconds to generate alone
     t0 = time.perf_counter()
@@ -168,7 +169,7 @@ pomdpsol = "{real_pomdpsol()}"
 def _point_children(pid):
     """The point processes running under a worker process."""
     return [p for p in psutil.Process(pid).children(recursive=True)
-            if "momdp_gen.sweep_point" in " ".join(p.cmdline())]
+            if "momdp_gen.sweep.point" in " ".join(p.cmdline())]
 
 
 def test_a_worker_killed_mid_sweep_costs_only_its_point(cluster, tmp_path):
@@ -209,7 +210,7 @@ def test_a_killed_sweep_reruns_only_what_was_missing(cluster, tmp_path):
     c, _ = cluster
     f = write(tmp_path, GRID.replace('"baseline", "compliance", "state_conveying", "full"', '"compliance", "full"'))
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "cli.gen", "sweep", str(f), "-o", str(out), "--scheduler", c.scheduler_address]
+    cmd = [sys.executable, "-m", "momdp_gen.cli.gen", "sweep", str(f), "-o", str(out), "--scheduler", c.scheduler_address]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 60
     while len(list((out / "points").glob("*.json"))) < 2 and time.time() < deadline:
@@ -340,7 +341,7 @@ def test_a_task_that_fails_in_dask_is_submitted_once_more(tmp_path, monkeypatch)
     one that always fails is recorded with the error, once."""
     from distributed import Client, LocalCluster
 
-    from momdp_gen import sweep_point
+    from momdp_gen.sweep import point as sweep_point
     real, log = sweep_point.run_point, tmp_path / "calls"  # (the task is a copy: it counts in a file)
 
     def flaky(job):

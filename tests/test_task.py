@@ -4,9 +4,10 @@ one human model."""
 import numpy as np
 import pytest
 
-from momdp_gen import graph, io, learn, sarsop
-from momdp_gen.config import PAPER, build_config
-from momdp_gen.task import DONE, NONE, Task, draw
+from momdp_gen.policygraph import graph
+from momdp_gen import io, learn, sarsop
+from momdp_gen.tasks.config import PAPER, build_config
+from momdp_gen.tasks.base import DONE, NONE, Task, draw
 
 
 class Line(Task):

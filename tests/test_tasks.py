@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 from conftest import EXPECTED, VARIANTS, needs_appl, real_pomdpsol
 
-from momdp_gen import io, pomdpx_write, sarsop
-from momdp_gen.config import build_config
+from momdp_gen import io, sarsop
+from momdp_gen.formats.pomdpx import write as pomdpx_write
+from momdp_gen.tasks.config import build_config
 from momdp_gen.errors import ConfigError
-from momdp_gen.task import build_model
+from momdp_gen.tasks.base import build_model
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
@@ -220,7 +221,7 @@ def test_a_task_past_the_state_cap_is_refused(monkeypatch, tmp_path):
                                           r"3 modes\) gives more than 2,000 states"):
         doors("compliance")
     out = tmp_path / "big.pomdpx"
-    r = subprocess.run([sys.executable, "-m", "cli.gen", "generate", "--config", str(EXAMPLES / "doors.toml"),
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "generate", "--config", str(EXAMPLES / "doors.toml"),
                         "--set", "history=2", "-o", str(out)], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert r.returncode == 2 and not out.exists()
     assert r.stderr.startswith("error: key 'history': history=2 with the task 'doors'") and r.stderr.count("\n") == 1
@@ -243,7 +244,7 @@ def test_broken_task_file(name, message):
 def test_cli_broken_task_file_is_one_line_and_writes_nothing(tmp_path):
     out = tmp_path / "m.pomdpx"
     for name in ("missing_move.toml", "unreachable_goal.toml", "one_mode.toml"):
-        r = subprocess.run([sys.executable, "-m", "cli.gen", "generate", "--config", str(BROKEN / name),
+        r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "generate", "--config", str(BROKEN / name),
                             "-o", str(out)], capture_output=True, text=True, cwd=ROOT)
         assert r.returncode == 2 and r.stderr.startswith("error: ") and r.stderr.count("\n") == 1
         assert "key 'task." in r.stderr and "Traceback" not in r.stderr
@@ -266,7 +267,7 @@ def solved_examples():
 
 @pytest.mark.parametrize("name", EXAMPLE_TASKS)
 def test_example_solves_and_audits(solved_examples, name):
-    from momdp_gen import audit as au
+    from momdp_gen.policygraph import audit as au
     m, res = solved_examples[name]
     m.check(1e-9)
     assert res.upper - res.lower < 1e-3
@@ -278,7 +279,7 @@ def test_example_solves_and_audits(solved_examples, name):
 @needs_appl
 @pytest.mark.parametrize("name", EXAMPLE_TASKS)
 def test_example_appl_agrees_on_the_value(tmp_path, solved_examples, name):
-    from external.appl import parse_output
+    from momdp_gen.external.appl import parse_output
     m, res = solved_examples[name]
     f = tmp_path / f"{name}.pomdpx"
     pomdpx_write.write(m, f)
@@ -309,7 +310,7 @@ def test_three_mode_population_is_learned_back():
     from test_learn import expected_t_alpha
 
     from momdp_gen import learn
-    from momdp_gen.taskfile import resolve
+    from momdp_gen.tasks.spec import resolve
     cfg = build_config(files=[EXAMPLES / "doors.toml"], variant="full")
     words = learn.Vocabulary.of(cfg)
     pa, pc, ta, lv = cfg["prior_alpha"], cfg["prior_compliance"], cfg["t_alpha"], cfg["levels"]
@@ -339,18 +340,18 @@ def test_cli_collect_and_learn_a_task(tmp_path):
     def run(*a):
         r = in_process(*a)
         return subprocess.CompletedProcess(a, r.exit_code, r.stdout, r.stderr)
-    r = run("cli.run", "collect", "--task", doors, "--population", str(pop), "--state-commands", "--users", "60",
+    r = run("momdp_gen.cli.run", "collect", "--task", doors, "--population", str(pop), "--state-commands", "--users", "60",
             "--steps", "40", "-o", str(logs))
     assert r.returncode == 0, r.stderr
     assert "carry_ahead" in logs.read_text()
-    r = run("cli.gen", "learn", str(logs), "--task", doors, "-o", str(pri))
+    r = run("momdp_gen.cli.gen", "learn", str(logs), "--task", doors, "-o", str(pri))
     assert r.returncode == 0, r.stderr
     assert "compliance round 1: " in r.stdout and "t_compliance = [" in pri.read_text()
     # the learned configuration goes with the task file into the generator
-    r = run("cli.gen", "info", "--config", doors, "--config", str(pri), "--variant", "full")
+    r = run("momdp_gen.cli.gen", "info", "--config", doors, "--config", str(pri), "--variant", "full")
     assert r.returncode == 0 and "actions: 7 (carry_left" in r.stdout
     # logs in other names than the task's: the line and the names
-    r = run("cli.gen", "learn", str(logs), "-o", str(tmp_path / "q.toml"))
+    r = run("momdp_gen.cli.gen", "learn", str(logs), "-o", str(tmp_path / "q.toml"))
     assert r.returncode == 2 and ":2: unknown robot action" in r.stderr and r.stderr.count("\n") == 1
 
 
@@ -363,8 +364,8 @@ def test_cli_collect_and_learn_a_task(tmp_path):
     ("ramp", (0.0, 0.0), ["down"], "floor"),
 ])
 def test_example_simulated(solved_examples, name, hidden, script, goal):
-    from momdp_gen.simulate import run_episode, symbols
-    from momdp_gen.study import run_study
+    from momdp_gen.online.simulate import run_episode, symbols
+    from momdp_gen.online.study import run_study
     m, res = solved_examples[name]
     fixed = {"alpha": hidden[0], "compliance": hidden[1]}
     run = run_episode(m, res.policy, *hidden, script=script, rng=np.random.default_rng(1), after_say_state=fixed)
@@ -384,17 +385,17 @@ def test_cli_on_a_task_speaks_its_names(tmp_path):
         r = in_process(*a, stdin=stdin)
         assert r.exit_code == 0, r.output
         return r.stdout
-    run("cli.gen", "generate", "--config", doors, "-o", str(model))
-    assert "task: doors (3 modes: left, ahead, right; goals: door_left 15" in run("cli.gen", "info", str(model))
-    run("cli.gen", "solve", str(model), "--solver", "native", "--quiet", "-o", str(policy))
-    out = run("cli.run", "simulate", str(model), str(policy), "--hidden", "alpha=0,compliance=1",
+    run("momdp_gen.cli.gen", "generate", "--config", doors, "-o", str(model))
+    assert "task: doors (3 modes: left, ahead, right; goals: door_left 15" in run("momdp_gen.cli.gen", "info", str(model))
+    run("momdp_gen.cli.gen", "solve", str(model), "--solver", "native", "--quiet", "-o", str(policy))
+    out = run("momdp_gen.cli.run", "simulate", str(model), str(policy), "--hidden", "alpha=0,compliance=1",
               "--human-script", "left")
     assert "Let's take the table through the door ahead." in out and "end: door_ahead" in out
     assert "left/say_ahead" in out
     dot = tmp_path / "d.dot"
-    run("cli.gen", "graph", str(model), str(policy), "--max-depth", "2", "-o", str(dot))
+    run("momdp_gen.cli.gen", "graph", str(model), str(policy), "--max-depth", "2", "-o", str(dot))
     assert "hall\\l" in dot.read_text() and "door ahead" in dot.read_text()
-    out = run("cli.gen", "audit", str(model), str(policy))
+    out = run("momdp_gen.cli.gen", "audit", str(model), str(policy))
     assert "P(door_ahead)" in out and "checks: passed" in out
-    out = run("cli.run", "interactive", str(model), str(policy), stdin="left\nahead\nahead\nahead\nahead\n")
+    out = run("momdp_gen.cli.run", "interactive", str(model), str(policy), stdin="left\nahead\nahead\nahead\nahead\n")
     assert out.startswith("You and the robot do the task 'doors'") and "the task reached door_ahead." in out

@@ -152,7 +152,7 @@ def test_sessions_through_the_api_balanced_and_acted_by_the_executor(server):
     serve's Session gives the recorded actions; assignment is balanced."""
     from momdp_gen import io as mio
     from momdp_gen import policy as pol
-    from momdp_gen.serve import Session
+    from momdp_gen.online.serve import Session
     app, store = server
     c = app.test_client()
     rng = random.Random(3)
@@ -290,7 +290,7 @@ def test_probe_study_export_is_learns_format(tmp_path):
 
 
 def test_report_measures_match_the_participants_table(server, tmp_path):
-    from momdp_gen.study import wilson
+    from momdp_gen.online.study import wilson
     app, store = server
     c = app.test_client()
     rng = random.Random(11)
@@ -333,7 +333,7 @@ def test_report_measures_match_the_participants_table(server, tmp_path):
 def test_cli_export_and_report(server, tmp_path):
     from click.testing import CliRunner
 
-    from cli.run import main
+    from momdp_gen.cli.run import main
     app, store = server
     c = app.test_client()
     h, _ = start(c)

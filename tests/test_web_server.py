@@ -69,7 +69,7 @@ def test_killed_mid_session_and_restarted_the_participant_continues(tmp_path):
         # a second server on the same database, or on the same port: a one-line error, the first goes on
         for db, p, what in ((url, "0", "another `momdp-run web` is serving this database"),
                             (f"sqlite:///{tmp_path / 'other.db'}", str(port), "error: --host 127.0.0.1 --port")):
-            r = subprocess.run([os.sys.executable, "-m", "cli.run", "web", str(PROBE), "--db", db, "--port", p,
+            r = subprocess.run([os.sys.executable, "-m", "momdp_gen.cli.run", "web", str(PROBE), "--db", db, "--port", p,
                                 "--admin-secret", "x" * 16], cwd=ROOT, capture_output=True, text=True, timeout=60)
             assert r.returncode == 2 and what in r.stderr and r.stderr.count("\n") == 1, r.stderr
         # a body far over the limit is refused before it is read whole, and the session is untouched

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..model import Model
 from ..policy import Policy
-from ..signals import StopRequest, stop_requests
+from ..runtime.signals import StopRequest, stop_requests
 from .backup import backup_path, backup_roots
 from .bins import Bins
 from .bounds import initial_bounds
@@ -161,7 +161,7 @@ def solve(model: Model, precision: float = 1e-3, timeout: float | None = None,
     steps of set-up; `params` overrides the others. A model whose value bound overflows
     is refused; a result that is not finite is an error, never a policy."""
     from ..errors import SolverError
-    from ..limits import check_value_bound
+    from ..runtime.limits import check_value_bound
     check_value_bound(model.meta.get("source", model.name), model.reward, model.discount)
     res = Sarsop(model, precision, timeout, progress, seed, params=params, notes=notes).solve()
     if not (math.isfinite(res.lower) and math.isfinite(res.upper) and np.isfinite(res.policy.vectors).all()):

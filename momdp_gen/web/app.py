@@ -19,7 +19,7 @@ from collections import OrderedDict
 from flask import Flask, Response, abort, jsonify, make_response, redirect, render_template, request, url_for
 from werkzeug.exceptions import HTTPException
 
-from ..table import UTTERANCES
+from ..tasks.table import UTTERANCES
 from . import export
 from .conditions import Study
 from .db import AlreadyStarted, Store

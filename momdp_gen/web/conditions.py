@@ -6,7 +6,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..config import parse_toml
+from ..tasks.config import parse_toml
 from ..errors import ConfigError
 from ..learn import CONDITIONS as LOG_CONDITIONS
 

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..atomic import write_text
+from ..runtime.atomic import write_text
 from ..learn import COLUMNS
-from ..study import wilson
+from ..online.study import wilson
 from . import db
 
 FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
@@ -192,7 +192,7 @@ def _markdown(res: dict) -> str:
 def _plots(res: dict, folder: Path) -> list[Path]:
     import numpy as np
 
-    from ..plots import pyplot, save
+    from ..runtime.plots import pyplot, save
     plt = pyplot()
     conds = list(res["conditions"])
     n_rounds = max(len(c["rounds"]) for c in res["conditions"].values())

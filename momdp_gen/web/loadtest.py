@@ -181,7 +181,7 @@ def start_server(conditions, db_url: str, *extra, timeout: float = 60.0):
     import subprocess
     import sys
     import tempfile
-    cmd = [sys.executable, "-m", "cli.run", "web", str(conditions), "--db", db_url, "--port", "0",
+    cmd = [sys.executable, "-m", "momdp_gen.cli.run", "web", str(conditions), "--db", db_url, "--port", "0",
            "--admin-secret", "bench-secret-123", *extra]
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))

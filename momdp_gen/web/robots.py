@@ -3,10 +3,10 @@ belief update `serve` uses), or the probing data-collection robot of `collect`.
 A round is rebuilt after a restart by replaying its recorded moves."""
 from __future__ import annotations
 
-from ..config import build_config
+from ..tasks.config import build_config
 from ..errors import MomdpError
 from ..learn import TABLE
-from ..table import CCW, CW, TableTask, angle
+from ..tasks.table import CCW, CW, TableTask, angle
 from .conditions import LOG_OF_VARIANT
 
 GOAL_ANGLE = {"goal1": -90.0, "goal2": 90.0}
@@ -26,7 +26,7 @@ class Robot:
 
     def __init__(self, cond, max_steps: int = 40):
         from .. import io
-        from .. import policy_import
+        from ..formats.policy import imported as policy_import
         self.cond, self.max_steps = cond, max_steps
         self.model = self.policy = self.dyn = None
         if cond.robot == "probe":
@@ -70,7 +70,7 @@ class Round:
         self.steps = 0
         self.outcome = None
         if robot.model is not None:
-            from ..executor import Executor
+            from ..online.executor import Executor
             self.ex = Executor(robot.model, robot.policy, robot.cond.lookahead, robot.dyn)
             self.s = self.task.states[self.ex.x]
         else:

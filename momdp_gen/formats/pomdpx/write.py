@@ -1,0 +1,329 @@
+"""POMDPX writer with APPL's conventions (APPL.md): XML declaration on line one,
+`fullyObs="true"` on the observable part, value names as tokens, probabilities in
+shortest round-trip form, and rows compressed with `*` and `-` where they repeat.
+
+A model that carries factors (`Model.factors`: P(x'|a,x,y) as COO and, per hidden
+variable, P(v'|a,[x,]v)) is written one CondProb per variable, keeping its names.
+Otherwise the hidden part is written as one variable from the joint transition.
+"""
+from __future__ import annotations
+
+import warnings
+from collections import defaultdict
+
+import numpy as np
+from lxml import etree
+
+from .. import sums
+from ...runtime.atomic import write_bytes
+from ...errors import ModelError
+from ...model import Model, Var, joint_names, unique_inverse
+from ..numtext import fmt
+
+
+def _join(values) -> str:
+    """Numbers as `fmt` prints them, space-separated. A long row is formatted once per
+    distinct value (a flat model's observation table has millions of entries, nearly all
+    0 or 1): 16.7M numbers of the flat RockSample in 2 s instead of 60 s."""
+    arr = np.asarray(values, dtype=np.float64).ravel()
+    if len(arr) < 256:
+        return " ".join(fmt(v) for v in arr)
+    return " ".join(_words(arr).tolist())
+
+
+def _words(arr: np.ndarray) -> np.ndarray:
+    """`fmt` of each number, as an object array, computed once per distinct value (the
+    zeros, most of a sparse row, without sorting them)."""
+    out = np.full(len(arr), "0", dtype=object)
+    nz = np.flatnonzero(arr)
+    if len(nz):
+        uniq, inv = np.unique(arr[nz], return_inverse=True)
+        out[nz] = np.array([fmt(u) for u in uniq], dtype=object)[inv.ravel()]
+    return out
+
+
+class _Writer:
+    def __init__(self, model: Model):
+        self.m = model
+        factors = model.factors
+        self.factored = factors is not None
+        if self.factored:
+            self.fx = factors.x
+            self.y_vars = model.y_vars
+            self.y_mats = factors.y
+        else:
+            self.fx = x_factor_from_joint(model) if model.x_vars else None
+            self.y_vars = (_merged(model.y_vars, "y"),) if model.y_vars else ()
+        self.x_var = _merged(model.x_vars, "x") if model.x_vars else None
+        self.a_var = _merged(model.action_vars, "action")
+        self.o_var = _merged(model.obs_vars, "obs") if model.obs_vars else None
+
+    # names ---------------------------------------------------------------
+    @staticmethod
+    def prev(v: Var) -> str:
+        return v.prev or f"{v.name}_0"
+
+    @staticmethod
+    def curr(v: Var) -> str:
+        return v.curr or f"{v.name}_1"
+
+    def build(self) -> etree._Element:
+        m = self.m
+        root = etree.Element("pomdpx", version="0.1", id=m.name)
+        etree.SubElement(root, "Description").text = (
+            m.task.description() if m.task is not None else f"{m.name}: written by momdp-gen")
+        etree.SubElement(root, "Discount").text = fmt(m.discount)
+        var = etree.SubElement(root, "Variable")
+        state_vars = ([(self.x_var, True)] if self.x_var else []) + [(v, False) for v in self.y_vars]
+        for v, obs in state_vars:
+            e = etree.SubElement(var, "StateVar", vnamePrev=self.prev(v), vnameCurr=self.curr(v),
+                                 fullyObs="true" if obs else "false")
+            etree.SubElement(e, "ValueEnum").text = " ".join(v.values)
+        if self.o_var:
+            e = etree.SubElement(var, "ObsVar", vname=self.o_var.name)
+            etree.SubElement(e, "ValueEnum").text = " ".join(self.o_var.values)
+        e = etree.SubElement(var, "ActionVar", vname=self.a_var.name)
+        etree.SubElement(e, "ValueEnum").text = " ".join(self.a_var.values)
+        etree.SubElement(var, "RewardVar", vname=m.reward_names[0])
+        self.initial(etree.SubElement(root, "InitialStateBelief"))
+        trans = etree.SubElement(root, "StateTransitionFunction")
+        if self.x_var:
+            self.x_transition(trans)
+        if self.factored:
+            for v, mat in zip(self.y_vars, self.y_mats):
+                self.y_factor(trans, v, mat)
+        elif self.y_vars:
+            self.y_joint(trans)
+        if self.o_var:
+            self.observations(etree.SubElement(root, "ObsFunction"))
+        self.rewards(etree.SubElement(root, "RewardFunction"))
+        return root
+
+    # helpers ---------------------------------------------------------------
+    @staticmethod
+    def cond(parent, tag, var, parents):
+        cp = etree.SubElement(parent, tag)
+        etree.SubElement(cp, "Var").text = var
+        etree.SubElement(cp, "Parent").text = " ".join(parents) if parents else "null"
+        return etree.SubElement(cp, "Parameter", type="TBL")
+
+    @staticmethod
+    def entry(param, instance, table, kind="ProbTable"):
+        e = etree.SubElement(param, "Entry")
+        etree.SubElement(e, "Instance").text = " ".join(instance)
+        etree.SubElement(e, kind).text = table
+
+    def compress_y(self, vec):
+        """A vector over joint Y -> (`*`/`-` tokens per hidden variable, the table)."""
+        shape = tuple(v.size for v in self.y_vars)
+        arr = np.asarray(vec).reshape(shape)
+        tokens = []
+        for k in range(len(shape)):
+            first = arr.take([0], axis=k)
+            if np.all(arr == first):
+                arr = first
+                tokens.append("*")
+            else:
+                tokens.append("-")
+        return tokens, _join(arr.ravel())
+
+    # sections --------------------------------------------------------------
+    def initial(self, parent):
+        """As written when it sums to 1 within APPL's POMDPX tolerance (1e-6); otherwise
+        (a .pomdp start off by up to 1e-5) divided by its sum, the smallest change APPL
+        accepts, which moves values at the start belief by the same relative amount."""
+        m = self.m
+        init, total = m.initial, float(m.initial.sum())
+        if abs(total - 1) > sums.POMDPX_INITIAL:
+            init = init / total
+            warnings.warn(sums.SumWarning(
+                f"{m.meta.get('source', m.name)}: the start belief sums to {total:.9g}, and APPL's POMDPX "
+                f"reader refuses an initial belief off 1 by more than {sums.POMDPX_INITIAL:g}: written "
+                f"divided by its sum (values at the start belief change by {abs(1 - 1 / total):.1g} "
+                "relative); every other number is written as read"), stacklevel=3)
+        px = init.sum(axis=1)
+        py = init.sum(axis=0)
+        if self.x_var and not np.allclose(init, np.outer(px, py), atol=1e-12):
+            raise ModelError("the initial belief is not a product over x and y: POMDPX cannot hold it")
+        if self.x_var:
+            param = self.cond(parent, "CondProb", self.prev(self.x_var), None)
+            nz = np.flatnonzero(px)
+            if len(nz) == 1:
+                self.entry(param, [self.x_var.values[nz[0]]], "1")
+            else:
+                self.entry(param, ["-"], _join(px))
+        marginals = ([m.hidden_marginals(py)[v.name] for v in m.y_vars] if self.factored
+                     else [py] if self.y_vars else [])
+        for v, marg in zip(self.y_vars, marginals):
+            param = self.cond(parent, "CondProb", self.prev(v), None)
+            self.entry(param, ["-"], _join(marg))
+
+    def x_transition(self, parent):
+        m, fx = self.m, self.fx
+        parents = [self.a_var.name, self.prev(self.x_var)] + [self.prev(v) for v in self.y_vars]
+        param = self.cond(parent, "CondProb", self.curr(self.x_var), parents)
+        n_x, n_y = m.n_x, m.n_y
+        key = (fx["a"] * n_x + fx["x"]) * n_x + fx["x2"]
+        order = np.lexsort((fx["y"], key))
+        key, ys, ps = key[order], fx["y"][order], fx["p"][order]
+        bounds = np.flatnonzero(np.diff(key)) + 1
+        groups = defaultdict(list)  # (x, x2) -> [(a, vec)]
+        for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, len(key)]):
+            k = int(key[lo])
+            a, rest = divmod(k, n_x * n_x)
+            x, x2 = divmod(rest, n_x)
+            vec = np.zeros(n_y)
+            vec[ys[lo:hi]] = ps[lo:hi]
+            groups[(x, x2)].append((a, vec))
+        names = self.x_var.values
+        actions = self.a_var.values
+        for (x, x2), items in sorted(groups.items()):
+            same = len(items) == m.n_a and all(np.array_equal(items[0][1], v) for _, v in items)
+            for a, vec in (items[:1] if same else items):
+                tokens, table = self.compress_y(vec) if self.y_vars else ([], fmt(vec[0]))
+                self.entry(param, ["*" if same else actions[a], names[x], *tokens, names[x2]], table)
+
+    def y_factor(self, parent, v: Var, mat: np.ndarray):
+        """P(v' | a, v), shape (nA, n, n), or P(v' | a, x, v), shape (nA, nX, n, n)."""
+        by_x = mat.ndim == 4
+        parents = [self.a_var.name] + ([self.prev(self.x_var)] if by_x else []) + [self.prev(v)]
+        param = self.cond(parent, "CondProb", self.curr(v), parents)
+        eye = np.eye(v.size)
+        mats = mat if by_x else mat[:, None]
+        xtok = ["*"] if by_x else []
+        self.entry(param, ["*"] + xtok + ["-", "-"], "identity")
+        for a, name in enumerate(self.a_var.values):
+            for xi in range(mats.shape[1]):
+                if not np.array_equal(mats[a, xi], eye):
+                    inst = [name] + ([self.x_var.values[xi]] if by_x else []) + ["-", "-"]
+                    self.entry(param, inst, _join(mats[a, xi].ravel()))
+
+    def y_joint(self, parent):
+        """The hidden part as one variable: P(y' | a, x, x', y) = T / P(x' | a, x, y).
+        With an observed part, an identity default covers the (x, y, x') that cannot
+        happen, as APPL needs an entry for every parent combination."""
+        m = self.m
+        v = self.y_vars[0]
+        xs = [self.prev(self.x_var), self.curr(self.x_var)] if self.x_var else []
+        parents = [self.a_var.name] + xs + [self.prev(v)]
+        param = self.cond(parent, "CondProb", self.curr(v), parents)
+        actions, ynames = self.a_var.values, v.values
+        xnames = self.x_var.values if self.x_var else None
+        if xnames:
+            self.entry(param, ["*", "*", "*", "-", "-"], "identity")
+        yarr = np.array(ynames, dtype=object)
+        xarr = np.array(xnames, dtype=object) if xnames else None
+        for a, t in enumerate(m.transitions):
+            if xnames:
+                px = np.zeros((m.n_x, m.n_y, m.n_x))
+                np.add.at(px, (t.x, t.y, t.x2), t.p)
+                cond = t.p / px[t.x, t.y, t.x2]
+            else:  # a flat model: its rows exactly as read (not renormalised)
+                cond = t.p
+            # the instance texts and numbers of every nonzero at once; one Entry each
+            inst = yarr[t.y] + " " + yarr[t.y2]
+            if xnames:
+                inst = xarr[t.x] + " " + xarr[t.x2] + " " + inst
+            inst = (actions[a] + " ") + inst
+            for text, p in zip(inst.tolist(), _words(cond).tolist() if len(cond) else []):
+                e = etree.SubElement(param, "Entry")
+                etree.SubElement(e, "Instance").text = text
+                etree.SubElement(e, "ProbTable").text = p
+            same = t.y == t.y2
+            diagonal = set(zip(t.x[same].tolist(), t.x2[same].tolist(), t.y[same].tolist()))
+            if xnames:  # clear the default's 1 where the row has no mass on y' = y
+                for x, x2, y in sorted(set(zip(t.x.tolist(), t.x2.tolist(), t.y.tolist())) - diagonal):
+                    self.entry(param, [actions[a], xnames[x], xnames[x2], ynames[y], ynames[y]], "0")
+
+    def observations(self, parent):
+        m = self.m
+        xc = [self.curr(self.x_var)] if self.x_var else []
+        yc = [self.curr(v) for v in self.y_vars]
+        param = self.cond(parent, "CondProb", self.o_var.name, [self.a_var.name] + xc + yc)
+        actions = self.a_var.values
+        xs = range(m.n_x) if self.x_var else [0]
+        for x in xs:
+            tables = [m.obs[a, x] for a in range(m.n_a)]  # (nY, nO)
+            same = all(np.array_equal(tables[0], t) for t in tables)
+            for a in ([0] if same else range(m.n_a)):
+                t = tables[a]
+                head = ["*" if same else actions[a]] + ([self.x_var.values[x]] if self.x_var else [])
+                if np.all(t == t[:1]):
+                    self.entry(param, head + ["*"] * len(yc) + ["-"], _join(t[0]))
+                else:
+                    self.entry(param, head + ["-"] * len(yc) + ["-"], _join(t.ravel()))
+
+    def rewards(self, parent):
+        m = self.m
+        r = m.reward  # (nA, nX, nY)
+        y_dep = bool(self.y_vars) and not np.all(r == r[:, :, :1])
+        xp = [self.prev(self.x_var)] if self.x_var else []
+        yp = [self.prev(v) for v in self.y_vars] if y_dep else []
+        cp = etree.SubElement(parent, "Func")
+        etree.SubElement(cp, "Var").text = m.reward_names[0]
+        etree.SubElement(cp, "Parent").text = " ".join([self.a_var.name] + xp + yp)
+        param = etree.SubElement(cp, "Parameter", type="TBL")
+        actions = self.a_var.values
+        ystar = ["*"] * len(yp)
+        xstar = ["*"] if xp else []
+        default = []
+        for a in range(m.n_a):
+            const = r[a][np.all(r[a] == r[a][:, :1], axis=1), 0]
+            if len(const):
+                vals, counts = np.unique(const, return_counts=True)
+                default.append(float(vals[np.argmax(counts)]))
+            else:
+                default.append(0.0)
+        if len(set(default)) == 1:
+            if default[0] != 0:
+                self.entry(param, ["*"] + xstar + ystar, fmt(default[0]), "ValueTable")
+        else:
+            for a in range(m.n_a):
+                if default[a] != 0:
+                    self.entry(param, [actions[a]] + xstar + ystar, fmt(default[a]), "ValueTable")
+        for x in range(m.n_x):
+            block = r[:, x, :]
+            if all(np.all(block[a] == default[a]) for a in range(m.n_a)):
+                continue
+            xname = [self.x_var.values[x]] if self.x_var else []
+            if np.all(block == block[0, 0]):
+                self.entry(param, ["*"] + xname + ystar, fmt(block[0, 0]), "ValueTable")
+                continue
+            for a in range(m.n_a):
+                if np.all(block[a] == default[a]):
+                    continue
+                if np.all(block[a] == block[a, 0]):
+                    self.entry(param, [actions[a]] + xname + ystar, fmt(block[a, 0]), "ValueTable")
+                else:
+                    self.entry(param, [actions[a]] + xname + ["-"] * len(yp), _join(block[a]), "ValueTable")
+
+
+def _merged(variables, name) -> Var:
+    """One variable standing for several (joint names); a single one is kept as it is."""
+    if len(variables) == 1:
+        return variables[0]
+    return Var(name, tuple(joint_names(tuple(variables))))
+
+
+def x_factor_from_joint(model: Model) -> dict:
+    """P(x' | a, x, y) summed out of the joint transition, as COO."""
+    parts = {k: [] for k in ("a", "x", "y", "x2", "p")}
+    for a, t in enumerate(model.transitions):
+        key = (t.x * model.n_y + t.y) * model.n_x + t.x2
+        uniq, inv = unique_inverse(key)  # sorted already, as a Transition is
+        p = np.bincount(inv, weights=t.p)
+        parts["a"].append(np.full(len(uniq), a))
+        parts["x2"].append(uniq % model.n_x)
+        parts["y"].append((uniq // model.n_x) % model.n_y)
+        parts["x"].append(uniq // model.n_x // model.n_y)
+        parts["p"].append(p)
+    return {k: np.concatenate(parts.pop(k)) for k in list(parts)}  # each part freed once joined
+
+
+def to_bytes(model: Model) -> bytes:
+    root = _Writer(model).build()
+    return etree.tostring(root, xml_declaration=True, encoding="ISO-8859-1", pretty_print=True)
+
+
+def write(model: Model, path) -> None:
+    write_bytes(path, to_bytes(model))

@@ -1,0 +1,162 @@
+"""Simulated humans on a model's task: the human follows the task's human model with
+fixed true alpha and c (or a script of moves while it lasts), the robot runs the
+Executor. Used by `momdp-run simulate`, `figure` and the study."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError, MomdpError
+from .executor import Executor
+from ..model import Model
+from ..policy import Policy
+from ..tasks.base import Task
+
+SYMBOL = {"rotate_cw": "-", "rotate_ccw": "+", "say_cw": "C", "say_ccw": "C'", "say_state": "S"}
+# MODEL.md's step symbols, explained wherever they are shown (simulate, figure, README)
+LEGEND = ("symbols per step: the human's move, then the robot's action; human: + ccw, - cw; "
+          "robot: - rotate_cw, + rotate_ccw, C say_cw, C' say_ccw, S say_state")
+TASK_LEGEND = "symbols per step: the human's mode / the robot's action"
+
+
+@dataclass
+class Step:
+    step: int
+    x: str
+    angle: float | None
+    action: str
+    human: str
+    next_x: str
+    belief: dict
+    probability: float
+    xi: int = 0  # the index of x, for labels without a search of the names
+
+    def as_dict(self):
+        return {"step": self.step, "x": self.x, "angle": self.angle, "action": self.action,
+                "human": self.human, "next_x": self.next_x,
+                "belief": {k: [float(p) for p in v] for k, v in self.belief.items()},
+                "probability": self.probability}
+
+
+def task_of(model: Model, what: str) -> Task:
+    """The model's task, or a one-line error saying that `what` needs one."""
+    if model.task is None:
+        raise MomdpError(f"{what} needs a task model: a POMDPX that momdp-gen generated, "
+                         "a TOML configuration, or `paper`")
+    return model.task
+
+
+def parse_hidden(text: str, option: str = "--hidden") -> dict:
+    """`alpha=0,compliance=1` as {"alpha": 0.0, "compliance": 1.0}; an error names the option."""
+    out = {}
+    for part in filter(None, (text or "").split(",")):
+        k, eq, v = part.partition("=")
+        k = k.strip()
+        if not eq:
+            raise InputError(f"{option} {text!r}: expected NAME=VALUE[,NAME=VALUE]")
+        if k not in ("alpha", "compliance"):
+            raise InputError(f"{option}: unknown hidden variable {k!r} (alpha, compliance)")
+        try:
+            out[k] = float(v)
+        except ValueError:
+            raise InputError(f"{option}: {v!r} is not a number") from None
+    return out
+
+
+def parse_script(text: str, task: Task | None = None, option: str = "--human-script") -> list[str]:
+    """`ccw,ccw` as ["ccw", "ccw"], each a mode of the task (the table's when none is given)."""
+    modes = task.modes if task is not None else ("cw", "ccw")
+    script = [s.strip() for s in (text or "").split(",") if s.strip()]
+    for s in script:
+        if s not in modes:
+            raise InputError(f"{option}: {s!r} is not a mode ({', '.join(modes)})")
+    return script
+
+
+def run_episode(model: Model, policy: Policy, alpha: float, compliance: float = 1.0,
+                script=(), rng=None, max_steps: int = 100, after_say_state: dict | None = None,
+                lookahead: bool = False) -> list[Step]:
+    """One episode until a terminal state (or max_steps). `script` fixes the human's first
+    moves (mode names); `after_say_state` fixes the true values after a say_state (e.g.
+    {"alpha": 1.0}); otherwise they are drawn from t_alpha/t_compliance."""
+    task = task_of(model, "a simulated human")
+    parse_script(",".join(script), task, "human script")
+    rng = rng or np.random.default_rng(0)
+    ex = Executor(model, policy, lookahead)
+    y = task.hidden_index(alpha, compliance)
+    if after_say_state:
+        fixed = task.hidden_index(after_say_state.get("alpha", task.alpha_of_y[y]),
+                                  after_say_state.get("compliance", task.c_of_y[y]))
+    angle = getattr(task, "angle", lambda x: None)
+    steps = []
+    for t in range(max_steps):
+        x = ex.x
+        if task.is_terminal(x):
+            break
+        a = ex.act()
+        mode = task.modes.index(script[t]) if t < len(script) else task.human_step(x, y, rng)
+        x2 = task.next_x(x, a, mode)
+        if task.actions[a] == "say_state" and after_say_state:
+            y = fixed
+        else:
+            y = task.redraw(a, y, rng)
+        p = ex.observe(x2)
+        steps.append(Step(t + 1, model.x_names[x], angle(x), task.actions[a], task.modes[mode],
+                          model.x_names[x2], model.hidden_marginals(ex.b), p, x))
+    return steps
+
+
+def step_symbol(st: Step) -> str:
+    """The human's then the robot's move: MODEL.md's symbols on the table (`+-`, `+C`, ...),
+    `mode/action` in any other task's names."""
+    if st.human in ("cw", "ccw") and st.action in SYMBOL:
+        return ("+" if st.human == "ccw" else "-") + SYMBOL[st.action]
+    return f"{st.human}/{st.action}"
+
+
+def first_moves(task, text: str | None) -> list[str]:
+    """The human's scripted first moves, `ccw,ccw`; by default the paper's `ccw` on the
+    table and none (drawn from p_start) on another task. Checked by run_episode."""
+    if text is None:
+        return ["ccw"] if task is not None and task.name == "table" else []
+    return parse_script(text, task)
+
+
+def legend(task) -> str:
+    """What the step symbols mean: MODEL.md's on the table, the names on another task."""
+    return LEGEND if task is not None and task.name == "table" and task.modes == ("cw", "ccw") else TASK_LEGEND
+
+
+def human_type(hidden: dict, script=()) -> str:
+    """`alpha 0, compliance 1` (and the scripted first moves): the figure's title."""
+    text = ", ".join(f"{k} {v:g}" for k, v in hidden.items())
+    return text + (f", first moves {','.join(script)}" if script else "")
+
+
+def symbols(steps: list[Step]) -> str:
+    """MODEL.md's notation: per step the human's then the robot's symbol."""
+    return "  ".join(step_symbol(st) for st in steps)
+
+
+def episode_table(model: Model, run: list[Step]) -> str:
+    """`simulate`'s text: a row per step (the table's angle or the task's state, the moves,
+    the mean of each hidden variable, the utterance), the end and the symbols' legend."""
+    task = model.task
+    names = list(run[0].belief) if run else []
+    # the table shows its angle; another task, its state (as wide as its longest name)
+    where = [f"{st.angle:.0f}" if st.angle is not None else task.state_label(st.xi)
+             for st in run]
+    head = "angle" if hasattr(task, "angle") else "state"
+    w = max([6, len(head)] + [len(s) for s in where])
+    hw = max([5] + [len(mode) for mode in task.modes])
+    aw = max([11] + [len(a) for a in task.actions])
+    lines = [f"{'step':>4}  {head:>{w}}  {'human':>{hw}}  {'robot':<{aw}} "
+             + "  ".join(f"mean {n}" for n in names) + "  utterance"]
+    for st, at in zip(run, where):
+        means = "  ".join(f"{np.dot(task.levels, st.belief[n]):>{5 + len(n)}.3f}" for n in names)
+        say = task.utterance(st.action) if st.action in task.verbal else ""
+        lines.append(f"{st.step:>4}  {at:>{w}}  {st.human:>{hw}}  {st.action:<{aw}} {means}  {say}")
+    end = run[-1].next_x if run else "start"
+    lines += [f"end: {end} after {len(run)} steps; {symbols(run)}", legend(task)]
+    return "\n".join(lines)

@@ -1,0 +1,178 @@
+"""Write files whole or not at all, and never replace what an output name points at.
+
+Each output goes to a temporary file in the folder of the file it finally names (a
+symlink is written through to its target, which stays a link), and is renamed
+over it only when every output of the command is ready. An output that exists
+and is not a regular file (a device, a fifo, a folder) is refused; `-` is
+standard output. Errors name the path the user gave, never the temporary file.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import stat
+import sys
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+from ..errors import MomdpError
+
+STDOUT = "-"
+
+
+def is_stdout(path) -> bool:
+    return str(path) == STDOUT
+
+
+def kind_of(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a fifo or pipe"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def check_target(path) -> None:
+    """Refuse an output that exists (through any links) and is not a regular file."""
+    if is_stdout(path):
+        return
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return  # absent, or a link to a file still to be made
+    except OSError as e:
+        raise MomdpError(f"{path}: cannot write: {e.strerror}") from None
+    if not stat.S_ISREG(st.st_mode):
+        hint = " (use - for standard output)" if not stat.S_ISDIR(st.st_mode) else ""
+        raise MomdpError(f"{path}: exists and is {kind_of(st.st_mode)}; an output replaces only "
+                         f"a regular file{hint}")
+
+
+def resolve(path) -> Path:
+    """The file a write to `path` lands in: a symlink's final target, even a dangling one."""
+    return Path(os.path.realpath(path))
+
+
+def missing_folders(folder: Path) -> list[Path]:
+    """The folders above a path that do not exist yet, outermost first."""
+    out = []
+    while not folder.exists() and folder != folder.parent:
+        out.append(folder)
+        folder = folder.parent
+    return out[::-1]
+
+
+class Outputs:
+    """A command's outputs, all or none: `path()` gives a temporary file per output,
+    `commit()` renames them all over their targets, `abort()` removes them (and the
+    folders made for them)."""
+
+    def __init__(self):
+        self.pending: list[tuple[Path, Path | None, str]] = []  # (tmp, target or None for stdout, user's name)
+        self.made: list[Path] = []
+
+    def path(self, target) -> Path:
+        user = str(target)
+        check_target(user)
+        if is_stdout(user):
+            fd, tmp = tempfile.mkstemp(prefix="momdp-stdout-")
+            os.close(fd)
+            self.pending.append((Path(tmp), None, user))
+            return Path(tmp)
+        real = resolve(user)
+        try:
+            for d in missing_folders(real.parent):
+                d.mkdir()
+                self.made.append(d)
+            fd, tmp = tempfile.mkstemp(prefix=f".{real.name}.", suffix=".tmp", dir=real.parent)
+            os.close(fd)
+            try:
+                mode = stat.S_IMODE(os.stat(real).st_mode)  # replacing a file keeps its mode
+            except FileNotFoundError:
+                umask = os.umask(0)
+                os.umask(umask)
+                mode = 0o666 & ~umask  # as an ordinary new file, not mkstemp's 0600
+            os.chmod(tmp, mode)
+        except OSError as e:
+            raise MomdpError(f"{user}: cannot write: {e.strerror}") from None
+        self.pending.append((Path(tmp), real, user))
+        return Path(tmp)
+
+    def write_bytes(self, target, data: bytes) -> None:
+        tmp = self.path(target)
+        try:
+            tmp.write_bytes(data)
+        except OSError as e:
+            raise MomdpError(f"{target}: cannot write: {e.strerror}") from None
+
+    def write_text(self, target, text: str) -> None:
+        self.write_bytes(target, text.encode("utf-8"))
+
+    def commit(self) -> None:
+        for tmp, real, user in self.pending:
+            try:
+                if real is None:
+                    with open(tmp, "rb") as fh:
+                        sys.stdout.flush()
+                        shutil.copyfileobj(fh, sys.stdout.buffer)
+                        sys.stdout.buffer.flush()
+                    os.unlink(tmp)
+                else:
+                    os.replace(tmp, real)
+            except OSError as e:
+                if e.errno == 32:  # EPIPE: the reader went away
+                    raise BrokenPipeError from None
+                raise MomdpError(f"{user}: cannot write: {e.strerror}") from None
+        self.pending.clear()
+
+    def abort(self) -> None:
+        for tmp, _, _ in self.pending:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+        self.pending.clear()
+        for d in reversed(self.made):
+            try:
+                d.rmdir()
+            except OSError:
+                pass
+
+
+@contextmanager
+def outputs():
+    """`with outputs() as out: out.write_text(a, ...); out.write_text(b, ...)`: both or neither."""
+    out = Outputs()
+    try:
+        yield out
+        out.commit()
+    except BaseException:
+        out.abort()
+        raise
+
+
+@contextmanager
+def atomic_path(target):
+    """Yield a temporary path; it replaces the target (or goes to stdout for `-`) on success."""
+    with outputs() as out:
+        yield out.path(target)
+
+
+def write_bytes(target, data: bytes) -> None:
+    with outputs() as out:
+        out.write_bytes(target, data)
+
+
+def write_text(target, text: str) -> None:
+    write_bytes(target, text.encode("utf-8"))
+
+
+def install(source, target) -> None:
+    """Copy a finished file (a solver's output) to the target, atomically."""
+    with atomic_path(target) as tmp:
+        try:
+            shutil.copyfile(source, tmp)
+        except OSError as e:
+            raise MomdpError(f"{target}: cannot write: {e.strerror}") from None

@@ -1,0 +1,1 @@
+"""momdp_gen.tasks."""
