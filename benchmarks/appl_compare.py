@@ -36,10 +36,10 @@ MODELS = ("Tiger", "Hallway", "Hallway2", "TagAvoid", "RockSample_7_8", "RockSam
 NATIVE = r"""
 import sys, time
 sys.path.insert(0, {root!r})
-from momdp_gen import io, sarsop, policy
+from momdp_gen import load_model, sarsop, policy
 t0 = time.process_time()
 print("Loading the model ...", flush=True)
-m = io.load_model({model!r})
+m = load_model({model!r})
 print(f"  loading time : {{time.process_time() - t0:.2f}}s", flush=True)
 def row(r):  # a Progress record as a row of APPL's table
     print(f" {{r.time:.4f}} {{r.trials}} {{r.backups}} {{r.lower:.6g}} {{r.upper:.6g}} {{r.gap:.6g}} "
@@ -195,7 +195,7 @@ def table_models_pairwise(binary, pairs: int):
           f"{pairs} pairs (native, APPL) run alternately; wall seconds, medians")
     from momdp_gen.formats.pomdpx import write as pomdpx_write
     from momdp_gen.tasks.config import build_config
-    from momdp_gen.tasks.table import build_model
+    from momdp_gen.tasks import build_model
     for history in (3, 4):
         with tempfile.TemporaryDirectory() as tmp:
             f = str(Path(tmp) / f"full_h{history}.pomdpx")
@@ -218,9 +218,9 @@ SMALL = r"""
 import sys, time
 sys.path.insert(0, {root!r})
 t0 = time.perf_counter()
-from momdp_gen import io, sarsop
+from momdp_gen import load_model, sarsop
 t1 = time.perf_counter()
-m = io.load_model({model!r}, {overrides!r}, {variant!r})
+m = load_model({model!r}, {overrides!r}, {variant!r})
 t2 = time.perf_counter()
 times = []
 for _ in range(7):
@@ -248,9 +248,10 @@ def small_models(binary, folder: Path):
             if binary:
                 f = model
                 if model == "paper":
-                    from momdp_gen import io
+                    from momdp_gen import formats
+                    from momdp_gen.load import load_model
                     f = str(Path(tmp) / "k1.pomdpx")
-                    io.write_model(io.load_model("paper", [], variant), f)
+                    formats.write_model(load_model("paper", [], variant), f)
                 line += f"; APPL whole process {statistics.median(appl_cli(binary, f, tmp) for _ in range(7)):.2f} s"
             print(line)
 

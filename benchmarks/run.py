@@ -33,7 +33,7 @@ def child(body: str) -> dict:
 def gen(overrides, path):
     return child(f"""
 from momdp_gen.tasks.config import build_config
-from momdp_gen.tasks.table import build_model
+from momdp_gen.tasks import build_model
 from momdp_gen import pomdpx_write
 m = build_model(build_config(overrides={overrides!r}))
 pomdpx_write.write(m, {str(path)!r})
@@ -43,8 +43,8 @@ extra = dict(states=m.n_states)
 
 def read(path):
     return child(f"""
-from momdp_gen import io
-m = io.load_model({str(path)!r})
+from momdp_gen import load_model
+m = load_model({str(path)!r})
 extra = dict(states=m.n_states)
 """)
 
@@ -76,9 +76,9 @@ def startup_floor() -> float:
 
 def native_solve(model, overrides=(), timeout=None):
     return child(f"""
-from momdp_gen import io, sarsop
+from momdp_gen import load_model, sarsop
 t1 = time.perf_counter()
-m = io.load_model({str(model)!r}, {list(overrides)!r})
+m = load_model({str(model)!r}, {list(overrides)!r})
 r = sarsop.solve(m, 1e-3, {timeout!r})
 extra = dict(lower=r.lower, upper=r.upper, work=time.perf_counter() - t1)
 """)
@@ -118,7 +118,7 @@ def main():
         tasks(tmp)
         print("== reading (issue 3; target: faster than APPL's loading)")
         flat = tmp / "RockSample_7_8.pomdp"  # the same model flat, 36 MB of Cassandra text
-        child(f"from momdp_gen import io\nio.write_model(io.load_model({str(SHARED / 'appl/models/RockSample_7_8.pomdpx')!r}), "
+        child(f"from momdp_gen import load_model, write_model\nwrite_model(load_model({str(SHARED / 'appl/models/RockSample_7_8.pomdpx')!r}), "
               f"{str(flat)!r})\nextra = {{}}")
         examples = os.environ.get("MOMDP_APPL_EXAMPLES")  # APPL's examples/POMDPX, kept outside the repo
         appl_examples = [(f.stem, f) for f in sorted(Path(examples).glob("*.pomdpx"))] if examples else []
@@ -173,19 +173,19 @@ def policies_and_execution(tmp: Path):
     big = tmp / "rs78.policy"
     r = child(f"""
 import numpy as np
-from momdp_gen import policy as pol
+from momdp_gen import Policy, read_policy, write_policy
 rng = np.random.default_rng(0)
-pol.write(pol.Policy(rng.normal(size=(7000, 256)) * 10, rng.integers(0, 13, 7000), rng.integers(0, 50, 7000), 50), {str(big)!r})
+write_policy(Policy(rng.normal(size=(7000, 256)) * 10, rng.integers(0, 13, 7000), rng.integers(0, 50, 7000), 50), {str(big)!r})
 import pandas  # imported once per process by the reader; not the reading itself
 t = time.perf_counter()
-p = pol.read({str(big)!r})
+p = read_policy({str(big)!r})
 extra = dict(read=time.perf_counter() - t, n=len(p.actions))
 """)
     print(f"  read {r['n']} vectors x 256: {r['read']:.3f} s ({big.stat().st_size / 1e6:.1f} MB)")
     r = child("""
 from momdp_gen import graph, sarsop
 from momdp_gen.tasks.config import build_config
-from momdp_gen.tasks.table import build_model
+from momdp_gen.tasks import build_model
 times = {}
 for v in ("baseline", "compliance", "state_conveying", "full"):
     m = build_model(build_config(variant=v)); p = sarsop.solve(m).policy
@@ -201,7 +201,7 @@ from momdp_gen import sarsop
 from momdp_gen.tasks.config import build_config
 from momdp_gen.online.executor import Executor
 from momdp_gen.online.study import run_study
-from momdp_gen.tasks.table import build_model
+from momdp_gen.tasks import build_model
 out = {}
 for v in ("baseline", "compliance", "state_conveying", "full"):
     m = build_model(build_config(variant=v)); p = sarsop.solve(m).policy
@@ -246,7 +246,7 @@ def tasks(tmp: Path):
     for label, files, overrides in cases:
         r = child(f"""
 from momdp_gen.tasks.config import build_config
-from momdp_gen.tasks.base import build_model
+from momdp_gen.tasks import build_model
 cfg = build_config(files={files!r}, overrides={overrides!r})
 t1, c1 = time.perf_counter(), time.process_time()
 m = build_model(cfg)
@@ -283,19 +283,21 @@ def pictures(tmp: Path):
     print("== pictures (issue 14; targets: a 400-node graph drawn in < 10 s; the report's size said)")
     for fmt in ("png", "svg"):
         r = child(f"""
-from momdp_gen import graph as gr, io, policy as pol
-m = io.load_model({str(ROOT / "policies" / "compliance.pomdpx")!r})
-p = pol.read({str(ROOT / "policies" / "compliance.policy")!r})
+from momdp_gen import load_model, read_policy
+from momdp_gen.policygraph import graph as gr, view
+m = load_model({str(ROOT / "policies" / "compliance.pomdpx")!r})
+p = read_policy({str(ROOT / "policies" / "compliance.policy")!r})
 g = gr.build(m, p, max_depth=60)
 t = time.perf_counter(); c = time.process_time()
-gr.render(m, g, {str(tmp / "g.")!r} + {fmt!r}, {fmt!r})
+view.render(m, g, {str(tmp / "g.")!r} + {fmt!r}, {fmt!r})
 extra = dict(nodes=g.number_of_nodes(), draw=time.perf_counter() - t, cpu=time.process_time() - c)
 """)
         print(f"  compliance graph, {r['nodes']} nodes, as {fmt.upper()}: {r['draw']:.2f} s ({r['cpu']:.2f} s CPU)")
     r = child(f"""
-from momdp_gen import io, policy as pol, report
-m = io.load_model({str(ROOT / "policies" / "compliance.pomdpx")!r})
-p = pol.read({str(ROOT / "policies" / "compliance.policy")!r})
+from momdp_gen import load_model, read_policy
+from momdp_gen.policygraph import report
+m = load_model({str(ROOT / "policies" / "compliance.pomdpx")!r})
+p = read_policy({str(ROOT / "policies" / "compliance.policy")!r})
 page = report.build(m, p, "m", "p")
 extra = dict(mb=len(page.encode()) / 1e6)
 """)

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import click
 
-from momdp_gen import io
+from momdp_gen import formats
+from momdp_gen.load import load_model
 from momdp_gen.runtime import outputs
 from momdp_gen.tasks.config import build_config
 from momdp_gen.errors import MomdpError
@@ -25,16 +26,16 @@ def main():
 @click.option("--preset", default="paper", show_default=True, help="Built-in preset.")
 @click.option("--config", "configs", multiple=True, type=click.Path(), help="TOML configuration (repeatable).")
 @model_options
-@click.option("--format", "fmt", type=click.Choice(io.FORMATS), help="Output format (default: from -o).")
+@click.option("--format", "fmt", type=click.Choice(formats.FORMATS), help="Output format (default: from -o).")
 @click.option("-o", "--output", required=True, type=click.Path(), help="Output file.")
 @friendly
 def generate(preset, configs, variant, overrides, fmt, output):
     """Generate a task's MOMDP (the table's by default) as POMDPX or Cassandra .pomdp."""
-    from momdp_gen.tasks.base import build_model
-    fmt = io.format_for(output, fmt)
+    from momdp_gen.tasks import build_model
+    fmt = formats.format_for(output, fmt)
     outputs.check([output], configs)
     model = build_model(build_config(preset, configs, overrides, variant))
-    written = io.write_model(model, output, fmt)
+    written = formats.write_model(model, output, fmt)
     size = "" if output == "-" else f", {os.path.getsize(output)} bytes"
     done(output, f"{output}: {written}, {model.n_x} observable states x {model.n_y} hidden values, "
                  f"{model.n_a} actions{size}")
@@ -49,11 +50,11 @@ def generate(preset, configs, variant, overrides, fmt, output):
 def info(model, configs, variant, overrides):
     """Counts of a model: a file, a TOML configuration, or `paper`."""
     if configs:
-        from momdp_gen.tasks.base import build_model
+        from momdp_gen.tasks import build_model
         m = build_model(build_config("paper", configs, overrides, variant))
         size = None
     else:
-        m = io.load_model(model, overrides, variant)
+        m = load_model(model, overrides, variant)
         size = os.path.getsize(model) if os.path.isfile(model) else None
     where = f"{model}" if size is not None else "as POMDPX"
     if size is None:
@@ -77,16 +78,16 @@ def info(model, configs, variant, overrides):
 
 @main.command()
 @click.argument("source")
-@click.option("--format", "fmt", type=click.Choice(io.FORMATS), help="Output format (default: from -o).")
+@click.option("--format", "fmt", type=click.Choice(formats.FORMATS), help="Output format (default: from -o).")
 @click.option("-o", "--output", required=True, type=click.Path())
 @quiet_option
 @friendly
 def convert(source, fmt, output):
     """Convert between POMDPX and .pomdp (or from a TOML configuration)."""
-    fmt = io.format_for(output, fmt)
+    fmt = formats.format_for(output, fmt)
     outputs.check([output], [source])
-    m = io.load_model(source)
-    written = io.write_model(m, output, fmt)
+    m = load_model(source)
+    written = formats.write_model(m, output, fmt)
     done(output, f"{output}: {written}, {m.n_states} states, {m.n_a} actions")
 
 
@@ -96,7 +97,7 @@ def convert(source, fmt, output):
 @friendly
 def validate(path):
     """Check a model file strictly; exit 2 with the file and line when it is wrong."""
-    m = io.load_model(path)
+    m = load_model(path)
     m.check()
     if m.discount >= 1:
         click.echo(f"{path}: note: discount 1 (a finite horizon): valid, but SARSOP (APPL's and the "
@@ -174,21 +175,22 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
 @friendly
 def graph(model, policy, fmt, max_depth, min_prob, lookahead, max_drawn, output):
     """The policy graph from the initial belief, every observation edge kept."""
-    from momdp_gen.policygraph import graph as gr
     from momdp_gen.formats.policy import imported as policy_import
+    from momdp_gen.policygraph import export, view
+    from momdp_gen.policygraph import graph as gr
     fmt = outputs.format_for(output, fmt, GRAPH_EXTENSIONS, text=("dot", "json", "graphml", "svg"), default="dot")
     outputs.check([output], [model, policy])
-    m = io.load_model(model)
+    m = load_model(model)
     p = policy_import.load(policy, m).policy
     g = gr.build(m, p, max_depth, min_prob, lookahead)
     note = ""
     if fmt in ("svg", "png"):
         from momdp_gen.runtime.progress import working
         with working(f"drawing {g.number_of_nodes()} nodes"):
-            view = gr.render(m, g, output, fmt, max_drawn)
-        note = f"; the picture is {view.note()}" if view.note() else ""
+            drawn = view.render(m, g, output, fmt, max_nodes=max_drawn)
+        note = f"; the picture is {drawn.note()}" if drawn.note() else ""
     else:
-        gr.write(m, g, output, fmt)
+        export.write(m, g, output, fmt)
     done(output, f"{output}: {fmt}, {g.number_of_nodes()} nodes, {g.number_of_edges()} edges{note}")
 
 
@@ -210,7 +212,7 @@ def audit(model, policy, max_depth, other, as_json):
 
     from momdp_gen.policygraph import audit as au
     from momdp_gen.formats.policy import imported as policy_import
-    m = io.load_model(model)
+    m = load_model(model)
     imp = policy_import.load(policy, m)
     q = policy_import.load(other, m).policy if other else None
     report = au.audit(m, imp.policy, max_depth, q)
@@ -232,13 +234,13 @@ def import_policy(model, policy, output):
     """A pomdp-solve .alpha or .pg, or a ZMDP policy, as APPL's .policy for MODEL."""
     import numpy as np
 
-    from momdp_gen import policy as pol
+    from momdp_gen.formats.policy import appl as appl_policy
     from momdp_gen.formats.policy import imported as policy_import
     outputs.check([output], [model, policy])
-    m = io.load_model(model)
+    m = load_model(model)
     imp = policy_import.load(policy, m)
     p = imp.for_appl(m)
-    pol.write(p, output)
+    appl_policy.write(p, output)
     b0 = m.initial.sum(axis=1)
     value = sum(b0[x] * p.value(x, m.initial[x] / b0[x]) for x in np.flatnonzero(b0 > 0))
     notes = []
@@ -271,7 +273,7 @@ def report(model, policy, humans, human_script, seed, max_depth, output):
     from momdp_gen.runtime.atomic import write_text
     outputs.format_for(output, None, {".html": "html", ".htm": "html"}, text=("html",), default="html", option=None)
     outputs.check([output], [model, policy])
-    m = io.load_model(model)
+    m = load_model(model)
     p = policy_import.load(policy, m).policy
     kinds = [hidden_values(h, "--human") for h in humans]
     if kinds and m.task is None:
@@ -346,16 +348,16 @@ def learn(logs, task_file, levels, delta, report_dir, output):
 @friendly
 def polgraph_import(dot, output):
     """Read APPL polgraph's DOT into the same graph form (JSON), e.g. to compare with ours."""
-    from momdp_gen.policygraph import graph as gr
+    from momdp_gen.formats.policy import polgraph
     from momdp_gen.runtime.atomic import write_text
     if output:
         outputs.format_for(output, None, {".json": "json"}, text=("json",), default="json", option=None)
         outputs.check([output], [dot])
-    g = gr.import_polgraph_dot(dot)
+    g = polgraph.import_polgraph_dot(dot)
     done(output, f"{dot}: {g.number_of_nodes()} nodes, {g.number_of_edges()} edges (polgraph keeps one edge "
                  "per node pair)")
     if output:
-        write_text(output, gr.polgraph_to_json(g))
+        write_text(output, polgraph.polgraph_to_json(g))
 
 
 @main.command()

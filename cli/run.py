@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from momdp_gen import io
+from momdp_gen.load import load_model
 from momdp_gen.runtime import outputs
 from momdp_gen.errors import MomdpError
 
@@ -19,7 +19,7 @@ from .common import Commands, done, friendly, hidden_values, quiet_option, versi
 def _load(model_path, policy_path):
     """The model and its policy: APPL's, pomdp-solve's .alpha or .pg, or ZMDP's."""
     from momdp_gen.formats.policy import imported as policy_import
-    m = io.load_model(model_path)
+    m = load_model(model_path)
     return m, policy_import.load(policy_path, m).policy
 
 
@@ -143,7 +143,7 @@ def study(models, policies, episodes, population, seed, png):
         outputs.check([png], [*models, *policies, population])
     rows = []
     for k, mp in enumerate(models):
-        m, p = _load(mp, policies[k]) if policies else (io.load_model(mp), None)
+        m, p = _load(mp, policies[k]) if policies else (load_model(mp), None)
         task_of(m, "study")
         if p is None:
             click.echo(f"{mp}: solving with the embedded solver (give --policy to use your own)", err=True)

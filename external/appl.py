@@ -19,7 +19,7 @@ from pathlib import Path
 
 from momdp_gen.runtime.atomic import install
 from momdp_gen.errors import SolverError
-from momdp_gen.io import peek_discount
+from momdp_gen.formats.sniff import peek_discount
 from momdp_gen.runtime.limits import scan_value_bound
 
 ENV = "MOMDP_POMDPSOL"
@@ -120,9 +120,10 @@ GRACE = 5.0  # seconds pomdpsol gets to write its policy after SIGINT before it 
 PR_SET_PDEATHSIG = 1
 
 
-def _die_with(parent: int):
-    """A preexec_fn: the child gets SIGKILL when momdp-gen dies, even by SIGKILL (Linux
-    prctl(PR_SET_PDEATHSIG)); if the parent is already gone, it exits at once."""
+def die_with(parent: int):
+    """A preexec_fn: the child gets SIGKILL when its parent dies, even by SIGKILL (Linux
+    prctl(PR_SET_PDEATHSIG)); if the parent is already gone, it exits at once. The one
+    guard of the project's children: pomdpsol here, a sweep's point process too."""
     import ctypes
     try:
         libc = ctypes.CDLL(None, use_errno=True)
@@ -147,7 +148,7 @@ def _run(cmd, cwd, errfile, run: ApplRun, on_row, binary, timeout) -> int:
     import threading
     try:
         proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=errfile, text=True,
-                                errors="replace", start_new_session=True, preexec_fn=_die_with(os.getpid()))
+                                errors="replace", start_new_session=True, preexec_fn=die_with(os.getpid()))
     except OSError as e:
         raise SolverError(f"cannot run {binary}: {e.strerror}") from None
     timers = []

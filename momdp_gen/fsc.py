@@ -1,7 +1,12 @@
-"""A finite-state controller (pomdp-solve's `.pg`) on the model: its exact value by
-policy evaluation, V_k(s) = R(s, a_k) + discount * sum T(s'|s, a_k) O(o|s', a_k)
-V_succ(k, o)(s'), over flat states s = (x, y) and flat observations (x', o)."""
+"""Finite-state controllers, the one thing the project calls a "controller": the type
+(pomdp-solve's `.pg`, read by `formats.policy.imported`; a `Policy` can carry one, and
+the executor then follows it) and its exact value on a model by policy evaluation,
+V_k(s) = R(s, a_k) + discount * sum T(s'|s, a_k) O(o|s', a_k) V_succ(k, o)(s'), over
+flat states s = (x, y) and flat observations (x', o). (The audit's view of a vector
+policy as a controller is `policygraph.audit.vector_fsc`.)"""
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -9,6 +14,25 @@ from .errors import MomdpError
 
 DENSE = 3000  # unknowns (nodes x states) solved exactly; more are iterated to 1e-10
 MAX_UNKNOWNS = 2e7  # memory stays bounded whatever a .pg declares
+
+
+@dataclass
+class Controller:
+    """A finite-state controller: node k takes `actions[k]`; after the flat observation
+    j it moves to `succ[k, j]` (-1: the file names no successor, pomdp-solve's `-`)."""
+
+    actions: np.ndarray
+    succ: np.ndarray
+    start: int
+    flat_vectors: np.ndarray | None = None  # (K, nX*nY): where to re-enter after a `-`
+    vectors_from: str = ""  # the .alpha beside the .pg, or its policy evaluation
+
+    def reenter(self, model, x: int, belief) -> int:
+        """The node whose vector is best at (x, belief): where execution goes on after an
+        observation the file names no successor for."""
+        b = np.zeros(model.n_x * model.n_y)
+        b[x * model.n_y:(x + 1) * model.n_y] = belief
+        return int(np.argmax(self.flat_vectors @ b))
 
 
 def _branches(model, a):

@@ -323,7 +323,8 @@ def simulate_logs(n_users: int, prior_alpha, prior_compliance, t_alpha, levels, 
     probability `p_start_suboptimal`), as in the model. Users are spread over the
     conditions in turn."""
     from .runtime.limits import Budget
-    from .tasks.base import NONE, draw, human_model
+    from .tasks.human import draw, human_model
+    from .tasks.spec import NONE
     # the rows, as Python lists then a DataFrame, before any is drawn (two rounds in `state`)
     Budget("collect").take(200 * n_users * steps * 2, f"{n_users:,} users x {steps:,} steps of logs")
     rng = np.random.default_rng(seed)

@@ -103,8 +103,9 @@ class Model:
     - reward (nA, nX, nY): expected immediate reward R(x, y, a);
     - obs (nA, nX, nY, nO) or None: P(o | a, x', y'); None means no ObsVar.
 
-    `task` is the task behind a generated model (the generator sets it, and so does the
-    POMDPX reader for a file momdp-gen wrote), else None; `factors` the factored
+    `task` is the task behind a generated model (the generator sets it, and so does
+    `load_model` for a file momdp-gen wrote), else None; `description` a POMDPX file's
+    <Description> text as read (None for other sources); `factors` the factored
     transition when the source had one. `meta` holds provenance only (`source`).
     """
 
@@ -120,6 +121,7 @@ class Model:
     name: str = "model"
     reward_names: tuple[str, ...] = ("reward",)
     task: Task | None = None
+    description: str | None = None
     factors: Factors | None = None
     meta: dict = field(default_factory=dict)
 
@@ -159,6 +161,50 @@ class Model:
     @property
     def n_states(self) -> int:
         return self.n_x * self.n_y
+
+    def x_factor(self) -> dict:
+        """P(x' | a, x, y) summed out of the joint transition, as COO arrays (a, x, y, x2, p):
+        the factored x transition that the POMDPX writer and reader keep."""
+        parts = {k: [] for k in ("a", "x", "y", "x2", "p")}
+        for a, t in enumerate(self.transitions):
+            key = (t.x * self.n_y + t.y) * self.n_x + t.x2
+            uniq, inv = unique_inverse(key)  # sorted already, as a Transition is
+            p = np.bincount(inv, weights=t.p)
+            parts["a"].append(np.full(len(uniq), a))
+            parts["x2"].append(uniq % self.n_x)
+            parts["y"].append((uniq // self.n_x) % self.n_y)
+            parts["x"].append(uniq // self.n_x // self.n_y)
+            parts["p"].append(p)
+        return {k: np.concatenate(parts.pop(k)) for k in list(parts)}  # each part freed once joined
+
+    def terminal_states(self) -> set[int]:
+        """Observable states where an episode is over, the one definition the executor's
+        users share: the task's (the table's goals and `done`) when the model has one;
+        else an x that every action keeps, whatever y (an absorbing exit); none in a
+        model without observable states."""
+        if self.task is not None:
+            return {x for x in range(self.n_x) if self.task.is_terminal(x)}
+        if not self.x_vars:
+            return set()
+        stay = None
+        for t in self.transitions:
+            leaves = np.unique(t.x[(t.x2 != t.x) & (t.p > 0)])
+            here = set(range(self.n_x)) - set(leaves.tolist())
+            stay = here if stay is None else stay & here
+        return stay or set()
+
+    def has_absorbing_state(self) -> bool:
+        """Whether some state (x, y) stays put under every action: a goal, an exit. Without
+        one (Tiger, say) no policy-graph node can reach a terminal state, and the audit's
+        check of that says nothing."""
+        if self.task is not None:
+            return True
+        stay = None
+        for t in self.transitions:
+            here = (t.x == t.x2) & (t.y == t.y2) & (t.p > 1 - 1e-9)
+            keys = np.unique(t.x[here] * self.n_y + t.y[here])
+            stay = keys if stay is None else np.intersect1d(stay, keys)
+        return stay is not None and len(stay) > 0
 
     def hidden_marginals(self, belief: np.ndarray) -> dict[str, np.ndarray]:
         """Belief over joint Y -> one marginal per hidden variable."""

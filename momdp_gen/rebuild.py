@@ -7,13 +7,14 @@ import sys
 from pathlib import Path
 
 from .policygraph import audit as au
+from .policygraph import export, view
 from .policygraph import graph as gr
-from . import policy as pol
+from .formats.policy import appl as appl_policy
 from .formats.pomdpx import write as pomdpx_write
 from . import sarsop
 from .runtime.atomic import write_bytes
 from .tasks.config import VARIANTS, build_config
-from .tasks.table import build_model
+from .tasks import build_model
 
 SVG_DEPTH = 8  # the picture shows the first steps; the DOT and JSON hold the whole graph
 
@@ -25,12 +26,12 @@ def build_variant(variant: str) -> dict[str, bytes]:
     g = gr.build(m, res.policy)
     with tempfile.TemporaryDirectory() as tmp:
         svg = Path(tmp) / "g.svg"
-        gr.render(m, gr.build(m, res.policy, max_depth=SVG_DEPTH), svg, "svg")
+        view.render(m, gr.build(m, res.policy, max_depth=SVG_DEPTH), svg, "svg")
         svg_bytes = svg.read_bytes()
     return {f"{variant}.svg": svg_bytes,f"{variant}.pomdpx": pomdpx_write.to_bytes(m),
-            f"{variant}.policy": pol.to_text(res.policy).encode(),
-            f"{variant}.dot": gr.to_dot(m, g).encode(),
-            f"{variant}.graph.json": gr.to_json(m, g).encode(),
+            f"{variant}.policy": appl_policy.to_text(res.policy).encode(),
+            f"{variant}.dot": export.to_dot(m, g).encode(),
+            f"{variant}.graph.json": export.to_json(m, g).encode(),
             f"{variant}.audit.txt": au.to_text(m, au.audit(m, res.policy)).encode()}
 
 

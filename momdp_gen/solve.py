@@ -1,7 +1,9 @@
-"""Solving a model file with either solver: which one runs (`auto` takes APPL's
+"""Solving with either solver, written once: which one runs (`auto` takes APPL's
 pomdpsol when it is found, else the embedded one), the checks on the options, the
-model file APPL is given, and one summary of the outcome whichever ran. The CLI's
-`solve` is this, plus printing."""
+model file APPL is given, and one summary of the outcome whichever ran.
+`solve` takes a model file or configuration and writes the policy (the CLI's `solve`
+is this, plus printing); `solve_model` solves a Model in memory (what a sweep's
+point calls). Both choose through `pick`."""
 from __future__ import annotations
 
 import os
@@ -11,8 +13,16 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import io
+from typing import TYPE_CHECKING
+
+from . import formats
 from .errors import InputError, SolverError
+from .formats import sniff
+from .load import is_config, load_model
+
+if TYPE_CHECKING:
+    from .model import Model
+    from .policy import Policy
 
 SOLVERS = ("auto", "native", "appl")
 
@@ -26,6 +36,19 @@ class Outcome:
     vectors: int | None = None
     seconds: float | None = None
     binary: str | None = None  # APPL's pomdpsol, when it ran
+    policy: Policy | None = None  # solve_model's, in memory
+
+
+@dataclass(frozen=True)
+class SolveSettings:
+    """How to solve, whichever solver runs (the CLI's options, a sweep's [solve] table)."""
+
+    solver: str = "auto"  # auto | native | appl
+    pomdpsol: str | None = None  # APPL's binary; else $MOMDP_POMDPSOL, then PATH
+    precision: float = 1e-3  # the gap at the initial belief to stop at
+    timeout: float | None = None  # CPU seconds
+    seed: int = 0  # the embedded solver's
+    memory: float | None = None  # MB, APPL's --memory
 
 
 def check_options(precision: float, timeout: float | None) -> None:
@@ -44,7 +67,8 @@ def pick(solver: str, pomdpsol: str | None = None) -> str | None:
         return None
     binary = appl.find_pomdpsol(pomdpsol)
     if binary is None and solver == "appl":
-        raise SolverError(f"pomdpsol not found (give --pomdpsol PATH, set {appl.ENV}, or put it on PATH)")
+        raise SolverError(f"pomdpsol not found (give --pomdpsol PATH or a sweep's [solve] pomdpsol, "
+                          f"set {appl.ENV}, or put it on PATH)")
     return binary
 
 
@@ -53,18 +77,18 @@ def appl_model_path(model, variant=None, overrides=()):
     """A model path APPL can read: the file itself, or a temporary POMDPX of a
     configuration (removed afterwards)."""
     p = Path(str(model))
-    if not io.is_config(model) and not (variant or overrides):
+    if not is_config(model) and not (variant or overrides):
         if not p.is_file():
             raise InputError(f"{p}: no such file")
-        if io.appl_reads_as_is(p):
+        if sniff.appl_reads_as_is(p):
             yield str(p)
             return
         # a BOM, CRLF or no XML declaration: APPL gets a copy it reads as what it is
-    m = io.load_model(model, overrides, variant)
+    m = load_model(model, overrides, variant)
     fd, tmp = tempfile.mkstemp(suffix=".pomdpx")
     os.close(fd)
     try:
-        io.write_model(m, tmp, "pomdpx")
+        formats.write_model(m, tmp, "pomdpx")
         yield tmp
     finally:
         if os.path.exists(tmp):
@@ -88,14 +112,49 @@ def solve(model, output, solver: str = "auto", pomdpsol: str | None = None, prec
         with appl_model_path(model, variant, overrides) as path:
             run = appl.solve(binary, path, output, precision, timeout, on_row=progress, label=str(model))
         return Outcome("appl", run.reason or "finished", run.lower, run.upper, binary=binary)
-    from . import policy as pol
+    from .formats.policy import appl as appl_policy
     from . import sarsop
     if on_start:
         on_start("native", None)
     t0 = time.process_time()
-    m = io.load_model(model, overrides, variant)
+    m = load_model(model, overrides, variant)
     if on_setup:
         on_setup(m, time.process_time() - t0)
     res = sarsop.solve(m, precision, timeout, progress=progress, seed=seed, notes=notes)
-    pol.write(res.policy, output)
+    appl_policy.write(res.policy, output)
     return Outcome("native", res.reason, res.lower, res.upper, len(res.policy.actions), res.seconds)
+
+
+def solve_model(model: Model, settings: SolveSettings = SolveSettings(), progress=None) -> Outcome:
+    """Solve a Model in memory with the solver `settings` choose; the outcome's `policy`
+    is checked against the model whichever solver made it.
+
+    Args:
+        model: the model (a task's `build_model`, or `load_model` of a file).
+        settings: the solver and its options.
+        progress: called with the solvers' progress records, as for `solve`.
+
+    Returns:
+        An `Outcome` with `policy`, the bounds at the initial belief and the stop reason.
+    """
+    check_options(settings.precision, settings.timeout)
+    binary = pick(settings.solver, settings.pomdpsol)
+    if binary is None:
+        from . import sarsop
+        res = sarsop.solve(model, settings.precision, settings.timeout, progress=progress, seed=settings.seed)
+        return Outcome("native", res.reason, res.lower, res.upper, len(res.policy.actions), res.seconds,
+                       policy=res.policy)
+    from momdp_gen.external import appl
+
+    from .formats.policy import appl as appl_policy
+    with tempfile.TemporaryDirectory(prefix="momdp-solve-") as tmp:
+        path, out = Path(tmp) / "model.pomdpx", Path(tmp) / "model.policy"
+        formats.write_model(model, path, "pomdpx")
+        run = appl.solve(binary, path, out, settings.precision, settings.timeout, on_row=progress,
+                         memory=settings.memory)
+        policy = appl_policy.read(out)
+    policy.check_against(model, "pomdpsol's policy")
+    if run.lower is None:
+        raise SolverError("pomdpsol printed no bounds")
+    return Outcome("appl", run.reason or "finished", run.lower, run.upper, len(policy.actions),
+                   binary=binary, policy=policy)

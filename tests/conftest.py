@@ -73,7 +73,7 @@ needs_appl = pytest.mark.skipif(real_pomdpsol() is None,
 @pytest.fixture(scope="session")
 def paper_models():
     from momdp_gen.tasks.config import build_config
-    from momdp_gen.tasks.table import build_model
+    from momdp_gen.tasks import build_model
     return {v: build_model(build_config(variant=v)) for v in VARIANTS}
 
 
@@ -86,8 +86,9 @@ def paper_policies(paper_models):
 @pytest.fixture(scope="session")
 def compliance_report():
     """The report page of policies/compliance (both the page's tests and the browser's)."""
-    from momdp_gen import io, policy
+    from momdp_gen.formats.policy import appl as appl_policy
+    from momdp_gen.load import load_model
     from momdp_gen.policygraph import report
     pols = Path(__file__).resolve().parents[1] / "policies"
-    return report.build(io.load_model(pols / "compliance.pomdpx"), policy.read(pols / "compliance.policy"),
+    return report.build(load_model(pols / "compliance.pomdpx"), appl_policy.read(pols / "compliance.policy"),
                         "compliance.pomdpx", "compliance.policy")

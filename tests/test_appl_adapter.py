@@ -9,7 +9,7 @@ import pytest
 from conftest import APPL_MODELS, APPL_OUT, needs_appl, real_pomdpsol
 
 from momdp_gen.external import appl
-from momdp_gen import policy as pol
+from momdp_gen.formats.policy import appl as appl_policy
 from momdp_gen.errors import SolverError
 
 FAKE = """#!{python}
@@ -50,7 +50,7 @@ def test_solve_with_fake_binary_moves_policy(tmp_path):
     out = tmp_path / "res" / "t.policy"
     run = appl.solve(binary, APPL_MODELS / "Tiger.pomdpx", out, precision=1e-3, on_row=rows.append)
     assert out.exists() and len(rows) == len(run.rows) == 21
-    p = pol.read(out)
+    p = appl_policy.read(out)
     assert len(p.actions) == 5
     assert [f.name for f in out.parent.iterdir()] == ["t.policy"]  # nothing stale or temporary
 
@@ -117,7 +117,7 @@ def test_both_solvers_show_the_same_progress_display(tmp_path):
 def test_real_pomdpsol_through_adapter(tmp_path):
     run = appl.solve(real_pomdpsol(), APPL_MODELS / "Tiger.pomdpx", tmp_path / "t.policy", precision=1e-3)
     assert abs(run.lower - 19.3711) < 2e-3
-    assert pol.read(tmp_path / "t.policy").n_y == 2
+    assert appl_policy.read(tmp_path / "t.policy").n_y == 2
 
 
 MDP = Path(__file__).parent / "models" / "mdp.pomdpx"  # no hidden variable
@@ -138,7 +138,7 @@ def test_appl_on_a_fully_observable_model(tmp_path):
                         "--pomdpsol", real_pomdpsol(), "-o", str(tmp_path / "a.policy")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert "MDP policy (the model is fully observable), no bounds in its output" in r.stdout
-    assert pol.read(tmp_path / "a.policy").n_x == 2
+    assert appl_policy.read(tmp_path / "a.policy").n_x == 2
 
 
 def test_native_progress_shows_loading_and_set_up(tmp_path):

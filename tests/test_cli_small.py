@@ -93,11 +93,11 @@ def test_hostile_inputs_found_by_probing_are_one_line(tmp_path):
 
 
 def test_an_unexpected_error_is_one_line(monkeypatch):
-    import momdp_gen.io as mio
+    import momdp_gen.cli.gen as cli_gen
 
     def boom(*a, **k):
         raise ZeroDivisionError("division by zero")
-    monkeypatch.setattr(mio, "load_model", boom)
+    monkeypatch.setattr(cli_gen, "load_model", boom)
     r = CliRunner().invoke(gen, ["validate", "x.pomdpx"])
     assert r.exit_code == 3 and r.stderr.count("\n") == 1
     assert r.stderr.startswith("error: unexpected ZeroDivisionError: division by zero (a bug")

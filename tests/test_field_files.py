@@ -13,7 +13,8 @@ from conftest import APPL_MODELS, SHARED, needs_appl, real_pomdpsol
 from test_readers import assert_same_flat
 
 from momdp_gen.cli.gen import main as gen
-from momdp_gen import io
+from momdp_gen.load import load_model
+from momdp_gen.formats import sniff
 from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
 from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
 from momdp_gen.errors import MomdpError, SolverError
@@ -29,12 +30,12 @@ MODELS = Path(__file__).parent / "models"
 def quiet_load(path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", SumWarning)
-        return io.load_model(path)
+        return load_model(path)
 
 
 def appl_reads(path) -> bool:
     """APPL reads every corpus file with a discount below 1 and a valid grammar."""
-    return path.stem not in REFUSED and io.peek_discount(path) < 1
+    return path.stem not in REFUSED and sniff.peek_discount(path) < 1
 
 
 @pytest.mark.parametrize("path", FILES, ids=lambda p: p.name)
@@ -51,7 +52,7 @@ def test_validate_takes_the_corpus_under_its_own_name(path):
 
 def test_sums_within_tolerance_warn_and_stay_as_written():
     with pytest.warns(SumWarning, match=r"aloha-10max.POMDP:\d+: T: 192 rows sum to 1 only within 1e-05"):
-        m = io.load_model(CORPUS / "aloha-10max.POMDP")
+        m = load_model(CORPUS / "aloha-10max.POMDP")
     t = m.transitions[m.action_names.index("a1")]
     row = t.p[t.y == m.y_names.index("s3")]
     assert row.sum() == pytest.approx(0.999996, abs=1e-9)  # not renormalised
@@ -70,8 +71,8 @@ def test_format_by_content_with_bom_and_crlf(tmp_path, name, bom, crlf):
         f.write_bytes(data)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            m = io.load_model(f)
-        assert_same_flat(m, io.load_model(APPL_MODELS / "Tiger.pomdpx"))
+            m = load_model(f)
+        assert_same_flat(m, load_model(APPL_MODELS / "Tiger.pomdpx"))
 
 
 def test_pomdpx_without_declaration_warns_that_appl_would_misread_it(tmp_path):
@@ -79,9 +80,9 @@ def test_pomdpx_without_declaration_warns_that_appl_would_misread_it(tmp_path):
     f = tmp_path / "t.pomdpx"
     f.write_text("\n\n" + text)  # the declaration on line 3: APPL reads it as Cassandra
     with pytest.warns(UserWarning, match="would read this file as a Cassandra .pomdp"):
-        m = io.load_model(f)
-    assert_same_flat(m, io.load_model(APPL_MODELS / "Tiger.pomdpx"))
-    assert not io.appl_reads_as_is(f) and io.appl_reads_as_is(APPL_MODELS / "Tiger.pomdpx")
+        m = load_model(f)
+    assert_same_flat(m, load_model(APPL_MODELS / "Tiger.pomdpx"))
+    assert not sniff.appl_reads_as_is(f) and sniff.appl_reads_as_is(APPL_MODELS / "Tiger.pomdpx")
 
 
 def test_unknown_format_is_one_line_naming_the_file(tmp_path):
@@ -101,7 +102,7 @@ def test_discount_one_passes_validate_info_and_convert(tmp_path):
         out = tmp_path / (path.stem + ".pomdpx")
         r = CliRunner().invoke(gen, ["convert", str(path), "-o", str(out)])
         assert r.exit_code == 0, r.output
-        assert io.load_model(out).discount == 1
+        assert load_model(out).discount == 1
 
 
 def test_both_solvers_refuse_discount_one_before_any_work(tmp_path):
@@ -176,7 +177,7 @@ def test_appl_reads_the_pomdpx_conversion_with_the_same_initial_bounds(tmp_path,
 def test_negative_probability_refused_in_both_formats():
     for name, line in (("negative_row.pomdp", 16), ("negative_prob.pomdpx", None)):
         with pytest.raises(MomdpError, match="negative") as err:
-            io.load_model(Path(__file__).parent / "broken" / name)
+            load_model(Path(__file__).parent / "broken" / name)
         if line:
             assert f"{name}:{line}:" in str(err.value)
 
@@ -186,11 +187,11 @@ START_OFF = MODELS / "tiger_start_off.pomdp"  # start 0.5 0.500008: Cassandra ta
 
 def test_convert_says_when_it_normalises_a_start_vector(tmp_path):
     with pytest.warns(SumWarning, match=r"tiger_start_off.pomdp:9: start: a row sums to 1 only within 1e-05"):
-        m = io.load_model(START_OFF)
+        m = load_model(START_OFF)
     r = CliRunner().invoke(gen, ["convert", str(START_OFF), "-o", str(tmp_path / "t.pomdpx")])
     assert r.exit_code == 0
     assert "the start belief sums to 1.000008" in r.output and "written divided by its sum" in r.output
-    m2 = io.load_model(tmp_path / "t.pomdpx")
+    m2 = load_model(tmp_path / "t.pomdpx")
     assert np.allclose(m2.initial, m.initial / m.initial.sum(), rtol=0, atol=1e-15)
     assert abs(m2.initial.sum() - 1) < 1e-12
 
@@ -218,15 +219,15 @@ def test_pomdpx_reward_on_the_next_state_is_its_expectation(tmp_path):
     listening (identity) it never moves; after opening (uniform) it moves half the time."""
     f = tiger_with_next_state_reward(tmp_path, "action_agent state_0 state_1", [
         ("* tiger-left tiger-right", 8), ("* tiger-right tiger-left", 8), ("* tiger-right tiger-right", -2)])
-    m = io.load_model(f)
-    base = io.load_model(APPL_MODELS / "Tiger.pomdpx")
+    m = load_model(f)
+    base = load_model(APPL_MODELS / "Tiger.pomdpx")
     extra = m.reward - base.reward  # (a, x, y)
     li, ol = m.action_names.index("listen"), m.action_names.index("open-left")
     assert extra[li, 0].tolist() == [0, -2]
     assert extra[ol, 0].tolist() == [4, 0.5 * 8 + 0.5 * -2]
     # only the next state as a parent, too
     g = tiger_with_next_state_reward(tmp_path, "state_1", [("tiger-right", 3)])
-    assert (io.load_model(g).reward - base.reward)[ol, 0].tolist() == [1.5, 1.5]
+    assert (load_model(g).reward - base.reward)[ol, 0].tolist() == [1.5, 1.5]
 
 
 @needs_appl
@@ -234,7 +235,7 @@ def test_appl_reads_next_state_rewards_as_we_do(tmp_path):
     """The same initial bounds from APPL on R(s, a, s') and on our expected R(s, a)."""
     f = tiger_with_next_state_reward(tmp_path, "action_agent state_0 state_1", [
         ("* tiger-left tiger-right", 8), ("* tiger-right tiger-left", 8), ("* tiger-right tiger-right", -2)])
-    pomdpx_write.write(io.load_model(f), tmp_path / "expected.pomdpx")
+    pomdpx_write.write(load_model(f), tmp_path / "expected.pomdpx")
     a, _ = first_row(f, tmp_path)
     b, _ = first_row(tmp_path / "expected.pomdpx", tmp_path)
     assert abs(a.lower - b.lower) <= 1e-5 * abs(a.lower) and abs(a.upper - b.upper) <= 1e-5 * abs(a.upper)
@@ -250,7 +251,7 @@ def test_next_state_reward_over_observed_and_hidden_variables(tmp_path):
     f = tmp_path / "m.pomdpx"
     f.write_text(text.replace('<RewardVar vname="r2"/>', '<RewardVar vname="r2"/><RewardVar vname="r3"/>')
                  .replace("</RewardFunction>", func + "</RewardFunction>"))
-    m, base = io.load_model(f), io.load_model(MODELS / "multi.pomdpx")
+    m, base = load_model(f), load_model(MODELS / "multi.pomdpx")
     want = np.zeros_like(m.reward)
     for a, t in enumerate(m.transitions):
         act1, pos, pos2, h1 = a // 2, t.x // 2, t.x2 // 2, t.y2 // 2  # last declared varies fastest

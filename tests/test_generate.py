@@ -10,7 +10,9 @@ from momdp_gen.formats.cassandra import write as pomdp_write
 from momdp_gen.formats.pomdpx import write as pomdpx_write
 from momdp_gen.tasks.config import build_config
 from momdp_gen.errors import ConfigError
-from momdp_gen.tasks.table import TableTask, build_model, majority
+from momdp_gen.tasks import build_model
+from momdp_gen.tasks.human import majority
+from momdp_gen.tasks.table import TableTask
 
 def schema():
     """APPL's POMDPX schema, from ../shared (tests that use it skip without it: conftest)."""

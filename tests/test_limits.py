@@ -74,9 +74,9 @@ def huge_results(tmp_path_factory):
         assert (d / name).stat().st_size < 3000
         paths.append(str(d / name))
     code = ("import resource, sys; resource.setrlimit(resource.RLIMIT_AS, ({0}, {0}))\n"
-            "from momdp_gen import io\nfrom momdp_gen.errors import MomdpError\n"
+            "from momdp_gen import load_model\nfrom momdp_gen.errors import MomdpError\n"
             "for p in sys.argv[1:]:\n"
-            "    try:\n        io.load_model(p).check(); print('ok')\n"
+            "    try:\n        load_model(p).check(); print('ok')\n"
             "    except MomdpError as e:\n        print(f'error: {{e}}')\n").format(LIMIT)
     r = subprocess.run([sys.executable, "-c", code, *paths], capture_output=True, text=True, cwd=ROOT, timeout=120,
                        env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
@@ -197,12 +197,12 @@ def test_a_policy_graph_stops_at_the_node_cap(monkeypatch):
     """A deep graph of a large policy (RockSample's took 6.7 GB) stops at a cap derived
     from the memory cap, in one line; here the cap is lowered to show it."""
     from momdp_gen.policygraph import graph as gr
-    from momdp_gen import io as mio
+    from momdp_gen.load import load_model
     from momdp_gen.runtime import limits
-    from momdp_gen import policy as pol
+    from momdp_gen.formats.policy import appl as appl_policy
     from momdp_gen.errors import MomdpError
-    m = mio.load_model(ROOT / "policies" / "compliance.pomdpx")
-    p = pol.read(ROOT / "policies" / "compliance.policy")
+    m = load_model(ROOT / "policies" / "compliance.pomdpx")
+    p = appl_policy.read(ROOT / "policies" / "compliance.policy")
     assert limits.graph_node_cap(m.n_y) > 100_000
     monkeypatch.setattr(limits, "graph_node_cap", lambda n_y: 50)
     with pytest.raises(MomdpError, match="the policy graph passes 50 nodes .* lower --max-depth"):

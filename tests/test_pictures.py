@@ -14,7 +14,8 @@ from conftest import APPL_MODELS, APPL_OUT
 from momdp_gen.cli.gen import main as gen
 from momdp_gen.cli.run import main as runner
 from momdp_gen.policygraph import graph, report
-from momdp_gen import io as mio, policy as pol
+from momdp_gen.formats.policy import appl as appl_policy
+from momdp_gen.load import load_model
 from momdp_gen.runtime import progress
 from momdp_gen.policygraph.view import View, render
 from momdp_gen.online.simulate import LEGEND, run_episode
@@ -35,15 +36,15 @@ def svg_text(path) -> list[str]:
 
 @pytest.fixture(scope="module")
 def compliance():
-    m = mio.load_model(POLICIES / "compliance.pomdpx")
-    p = pol.read(POLICIES / "compliance.policy")
+    m = load_model(POLICIES / "compliance.pomdpx")
+    p = appl_policy.read(POLICIES / "compliance.policy")
     return m, p, graph.build(m, p, max_depth=60)
 
 
 @pytest.fixture(scope="module")
 def tiger():
-    m = mio.load_model(APPL_MODELS / "Tiger.pomdpx")
-    return m, pol.read(APPL_OUT / "tiger.policy")
+    m = load_model(APPL_MODELS / "Tiger.pomdpx")
+    return m, appl_policy.read(APPL_OUT / "tiger.policy")
 
 
 def test_view_says_the_moves_marks_terminals_and_lays_out_without_overlap(compliance):
@@ -182,7 +183,7 @@ def test_history_2_audit_and_graph_words():
     from momdp_gen.policygraph import audit
     from momdp_gen import sarsop
     from momdp_gen.tasks.config import build_config
-    from momdp_gen.tasks.table import build_model
+    from momdp_gen.tasks import build_model
     m = build_model(build_config(variant="full", overrides=["history=2"]))
     p = sarsop.solve(m, 1e-2).policy
     report = audit.audit(m, p)

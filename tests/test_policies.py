@@ -9,10 +9,12 @@ from conftest import APPL_MODELS, APPL_OUT, VARIANTS, shared_bytes
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from momdp_gen.policygraph import audit, graph
+from momdp_gen.formats.policy import polgraph
+from momdp_gen.policygraph import audit, export, graph
 from momdp_gen.formats.pomdpx import read as pomdpx_read
 from momdp_gen import sarsop
 from momdp_gen import policy as pol
+from momdp_gen.formats.policy import appl as appl_policy
 from momdp_gen.errors import MomdpError, ParseError
 from momdp_gen.rebuild import build_variant
 
@@ -21,36 +23,36 @@ POLICIES = Path(__file__).resolve().parents[1] / "policies"
 
 @pytest.mark.parametrize("name", ["tiger.policy", "rs13.policy"])
 def test_reads_real_appl_policies(name):
-    p = pol.read(APPL_OUT / name)
+    p = appl_policy.read(APPL_OUT / name)
     assert len(p.actions) == {"tiger.policy": 5, "rs13.policy": 6}[name]
 
 
 def test_policy_checked_against_model(tmp_path):
     m = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")
     with pytest.raises(ParseError, match="vectorLength 2 but the model has 256"):
-        pol.read(APPL_OUT / "tiger.policy").check_against(pomdpx_read.read(APPL_MODELS / "RockSample_7_8.pomdpx"))
+        appl_policy.read(APPL_OUT / "tiger.policy").check_against(pomdpx_read.read(APPL_MODELS / "RockSample_7_8.pomdpx"))
     bad = tmp_path / "b.policy"
     bad.write_text((APPL_OUT / "tiger.policy").read_text().replace('obsValue="0">3.01448', 'obsValue="4">3.01448'))
     with pytest.raises(ParseError, match="obsValue 4 out of range"):
-        pol.read(bad)
+        appl_policy.read(bad)
     sparse = tmp_path / "s.policy"
     sparse.write_text('<?xml version="1.0"?>\n<Policy><AlphaVector vectorLength="2" numObsValue="1" numVectors="1">'
                       '<SparseVector action="1" obsValue="0"><Entry>1 5.5</Entry></SparseVector></AlphaVector></Policy>')
-    p = pol.read(sparse)
+    p = appl_policy.read(sparse)
     assert list(p.vectors[0]) == [0.0, 5.5]
     assert p.action(0, [0.2, 0.8]) == 1 and m.n_a == 3
 
 
 def test_tiger_graph_keeps_both_observation_edges():
     m = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")
-    p = pol.read(APPL_OUT / "tiger.policy")
+    p = appl_policy.read(APPL_OUT / "tiger.policy")
     g = graph.build(m, p, lookahead=True)
     assert g.number_of_nodes() == 5  # as polgraph's DOT
     opens = [n for n, d in g.nodes(data=True) if m.action_names[d["action"]] == "open-right"]
     root = g.graph["roots"][0]
     edges = [d for _, v, d in g.out_edges(opens[0], data=True) if v == root]
     assert sorted(m.obs_names[d["obs"]] for d in edges) == ["obs-left", "obs-right"]  # polgraph drew one
-    doc = json.loads(graph.to_json(m, g))
+    doc = json.loads(export.to_json(m, g))
     assert set(doc["nodes"][0]) >= {"id", "x", "action", "belief"}
     assert doc["nodes"][0]["x"] is None and doc["nodes"][0]["belief"] == {"state": [0.5, 0.5]}
     assert set(doc["edges"][0]) >= {"source", "target", "next_x", "observation", "probability"}
@@ -109,20 +111,20 @@ def test_policies_folder_is_not_stale(variant):
 def test_controller_value_matches_bound(paper_models, paper_policies, variant):
     m, r = paper_models[variant], paper_policies[variant]
     g = graph.build(m, r.policy)
-    fsc = graph.controller(m, r.policy, g)
+    fsc = audit.vector_fsc(m, r.policy, g)
     assert fsc["nodes"] <= len(r.policy.actions)
     assert abs(fsc["value"] - r.lower) < 1e-3
 
 
 def test_polgraph_import_loses_edges_ours_keeps():
-    ours = graph.build(pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx"), pol.read(APPL_OUT / "tiger.policy"),
+    ours = graph.build(pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx"), appl_policy.read(APPL_OUT / "tiger.policy"),
                        lookahead=True)
-    theirs = graph.import_polgraph_dot(APPL_OUT / "tiger.dot")
+    theirs = polgraph.import_polgraph_dot(APPL_OUT / "tiger.dot")
     assert theirs.number_of_nodes() == ours.number_of_nodes() == 5
     assert theirs.number_of_edges() == 8 and ours.number_of_edges() == 10
     assert theirs.nodes["root"]["action"] == "listen" and theirs.graph["roots"] == ["root"]
     with pytest.raises(ParseError):
-        graph.import_polgraph_dot(APPL_OUT / "tiger.sol.out")
+        polgraph.import_polgraph_dot(APPL_OUT / "tiger.sol.out")
 
 
 @pytest.mark.parametrize("fmt, magic", [("png", b"\x89PNG"), ("svg", b"<?xml")])
@@ -139,10 +141,10 @@ def test_compare_native_and_other_policy(paper_models, paper_policies):
     m = paper_models["compliance"]
     p = paper_policies["compliance"].policy
     g = graph.build(m, p)
-    assert graph.compare(m, p, p, g) == []
+    assert audit.compare(m, p, p, g) == []
     baseline_like = pol.Policy(p.vectors.copy(), p.actions.copy(), p.obs_values.copy(), p.n_x)
     baseline_like.actions[:] = 0  # always rotate_cw
-    diffs = graph.compare(m, p, baseline_like, g)
+    diffs = audit.compare(m, p, baseline_like, g)
     assert any(d["action"] == "say_cw" and d["other"] == "rotate_cw" for d in diffs)
 
 
@@ -151,7 +153,7 @@ def test_audit_fails_for_a_robot_that_never_moves_the_table(tmp_path, paper_mode
     p = paper_policies["compliance"].policy
     stuck = pol.Policy(p.vectors.copy(), p.actions.copy(), p.obs_values.copy(), p.n_x)
     stuck.actions[:] = paper_models["compliance"].action_names.index("say_cw")
-    pol.write(stuck, tmp_path / "stuck.policy")
+    appl_policy.write(stuck, tmp_path / "stuck.policy")
     r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "audit", str(POLICIES / "compliance.pomdpx"),
                         str(tmp_path / "stuck.policy")], capture_output=True, text=True)
     assert r.returncode == 1
@@ -174,11 +176,11 @@ def test_terminal_check_needs_an_absorbing_state():
     """Tiger never ends: the terminal check does not apply there (and does not fail);
     RockSample's exit stays put under every action, so there it does."""
     tiger = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")
-    assert not audit.has_absorbing_state(tiger)
+    assert not tiger.has_absorbing_state()
     report = audit.audit(tiger, sarsop.solve(tiger, 1e-2).policy)
     assert report["nodes_not_reaching_terminal"] is None and report["ok"]
     assert "not checked (the model has no absorbing state)" in audit.to_text(tiger, report)
-    assert audit.has_absorbing_state(pomdpx_read.read(APPL_OUT / "rs13.pomdpx"))
+    assert pomdpx_read.read(APPL_OUT / "rs13.pomdpx").has_absorbing_state()
 
 
 
@@ -200,7 +202,7 @@ def test_random_policy_corruptions_give_clean_errors(tmp_path, data):
     f = tmp_path / "c.policy"
     f.write_bytes(bytes(buf))
     try:
-        pol.read(f).check_against(pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx"), f)
+        appl_policy.read(f).check_against(pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx"), f)
     except MomdpError as e:
         assert "\n" not in str(e) and "c.policy" in str(e)
 
@@ -212,7 +214,7 @@ def test_non_finite_policy_entry_is_refused_with_its_line(tmp_path):
     f = tmp_path / "nan.policy"
     f.write_text("".join(text))
     with pytest.raises(ParseError, match=rf"nan.policy:{k + 1}: a vector entry is not a finite number"):
-        pol.read(f)
+        appl_policy.read(f)
 
 
 def test_the_same_seed_gives_the_same_policy(tmp_path):

@@ -14,7 +14,8 @@ from conftest import SHARED
 
 from momdp_gen.cli.gen import main as gen
 from momdp_gen.cli.run import main as run
-from momdp_gen import io, policy
+from momdp_gen.formats.policy import appl as appl_policy
+from momdp_gen.load import load_model
 from momdp_gen.formats.policy import imported as policy_import
 from momdp_gen.fsc import evaluate
 from momdp_gen.errors import MomdpError
@@ -31,7 +32,7 @@ CASES = [line.rstrip("\n").split("\t") for line in open(BROKEN / "EXPECTED.tsv")
 def load(path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return io.load_model(path)
+        return load_model(path)
 
 
 @pytest.fixture(scope="module")
@@ -165,7 +166,7 @@ def test_simulate_and_convert_on_the_momdp(tmp_path, momdp, path):
     r = CliRunner().invoke(gen, ["import-policy", str(momdp), str(path), "-o", str(out)])
     assert r.exit_code == 0 and "value 10.4848 at the initial belief" in r.output, r.output
     m = load(momdp)
-    appl = policy.read(out)
+    appl = appl_policy.read(out)
     appl.check_against(m)
     r2 = CliRunner().invoke(run, ["simulate", str(momdp), str(out), "--hidden", "alpha=0", "--jsonl"])
     assert [json.loads(line)["action"] for line in r2.output.splitlines()] == [s["action"] for s in steps]
@@ -178,7 +179,7 @@ def test_tiger_conversions_to_appl_policy(tmp_path, models):
         out = tmp_path / "t.policy"
         r = CliRunner().invoke(gen, ["import-policy", str(TIGER), str(path), "-o", str(out)])
         assert r.exit_code == 0, r.output
-        p = policy.read(out)
+        p = appl_policy.read(out)
         assert round(start_value(m, p), 4) == value
         # the same actions as the imported policy along every belief of its graph
         imp = policy_import.load(path, m).policy

@@ -11,7 +11,7 @@ from conftest import APPL_MODELS, APPL_OUT, VARIANTS, needs_appl, real_pomdpsol,
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from momdp_gen import io
+from momdp_gen.load import load_model
 from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
 from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
 from momdp_gen.errors import MomdpError
@@ -50,7 +50,7 @@ MODELS = [APPL_MODELS / "Tiger.pomdpx", APPL_MODELS / "Tiger.pomdp", APPL_MODELS
 
 @pytest.mark.parametrize("path", MODELS, ids=lambda p: p.name)
 def test_round_trip_through_both_formats(tmp_path, path):
-    m = io.load_model(path)
+    m = load_model(path)
     m.check()
     pomdp_write.write(m, tmp_path / "a.pomdp")
     m2 = pomdp_read.read(tmp_path / "a.pomdp")
@@ -76,6 +76,9 @@ def test_generated_models_read_back_exactly(tmp_path, paper_models, variant):
     m = paper_models[variant]
     pomdpx_write.write(m, tmp_path / "m.pomdpx")
     r = pomdpx_read.read(tmp_path / "m.pomdpx")
+    assert r.task is None and "[momdp-gen configuration]" in r.description  # formats know no tasks
+    assert_same_flat(m, r)
+    r = load_model(tmp_path / "m.pomdpx")  # the loader, above both, restores the task
     assert r.task is not None and r.task.cfg["variant"] == variant
     assert_same_flat(m, r)
     pomdp_write.write(m, tmp_path / "m.pomdp")
@@ -97,7 +100,7 @@ def test_corpus_has_25_distinct_faults():
 @pytest.mark.parametrize("name, message", CASES, ids=[c[0] for c in CASES])
 def test_broken_file_rejected_with_specific_message(name, message):
     with pytest.raises(MomdpError) as err:
-        m = io.load_model(BROKEN / name)
+        m = load_model(BROKEN / name)
         m.check()
     text = str(err.value)
     assert message in text
@@ -257,7 +260,7 @@ def test_random_corruptions_give_clean_errors(tmp_path, data):
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            io.load_model(f).check()
+            load_model(f).check()
     except MomdpError as e:
         assert "\n" not in str(e)
 

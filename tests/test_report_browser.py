@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 from conftest import APPL_MODELS, APPL_OUT
 
-from momdp_gen import io as mio, policy as pol
+from momdp_gen.formats.policy import appl as appl_policy
+from momdp_gen.load import load_model
 from momdp_gen.policygraph import report
 from momdp_gen.runtime.atomic import write_text
 
@@ -111,8 +112,8 @@ def test_report_in_chromium(tmp_path, browser, compliance_report):
 
 
 def test_report_of_a_flat_pomdp_in_chromium(tmp_path, browser):
-    m = mio.load_model(APPL_MODELS / "Tiger.pomdpx")
-    p = pol.read(APPL_OUT / "tiger.policy")
+    m = load_model(APPL_MODELS / "Tiger.pomdpx")
+    p = appl_policy.read(APPL_OUT / "tiger.policy")
     out = tmp_path / "tiger.html"
     write_text(out, report.build(m, p, "Tiger.pomdpx", "tiger.policy"))
     urls, console = _load(browser, out)

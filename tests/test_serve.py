@@ -10,14 +10,14 @@ from pathlib import Path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from momdp_gen import io as mio
-from momdp_gen import policy as pol
+from momdp_gen.load import load_model
+from momdp_gen.formats.policy import appl as appl_policy
 from momdp_gen.online.serve import MAX_LINE, Session, lines, run
 
 POL = Path(__file__).resolve().parents[1] / "policies"
 MODEL, POLICY = POL / "compliance.pomdpx", POL / "compliance.policy"
-_M = mio.load_model(MODEL)
-_P = pol.read(POLICY)
+_M = load_model(MODEL)
+_P = appl_policy.read(POLICY)
 
 
 def session():

@@ -15,7 +15,7 @@ from click.testing import CliRunner
 
 from momdp_gen.cli.gen import main as gen
 from conftest import APPL_MODELS, needs_appl, real_pomdpsol
-from momdp_gen import policy as pol
+from momdp_gen.formats.policy import appl as appl_policy
 from momdp_gen.formats.pomdpx import read as pomdpx_read
 from momdp_gen import sarsop
 
@@ -162,4 +162,4 @@ def test_no_pomdpsol_outlives_the_adapter(tmp_path, sig):
         time.sleep(0.1)
     assert not (_pids_of(binary) - before), "pomdpsol outlived momdp-gen"
     if sig != signal.SIGKILL:  # forwarded as SIGINT: APPL writes the policy so far
-        assert proc.returncode == 0 and pol.read(out).n_y == 256
+        assert proc.returncode == 0 and appl_policy.read(out).n_y == 256

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from conftest import APPL_MODELS, EXPECTED, VARIANTS, needs_appl, real_pomdpsol
 
-from momdp_gen import policy as pol
+from momdp_gen.formats.policy import appl as appl_policy
 from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
 from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
 from momdp_gen import sarsop
@@ -143,8 +143,8 @@ def test_policy_evaluates_to_its_bound(paper_models, paper_policies):
 
 def test_policy_file_round_trip(tmp_path, paper_policies):
     p = paper_policies["full"].policy
-    pol.write(p, tmp_path / "p.policy")
-    q = pol.read(tmp_path / "p.policy")
+    appl_policy.write(p, tmp_path / "p.policy")
+    q = appl_policy.read(tmp_path / "p.policy")
     assert np.array_equal(p.vectors, q.vectors) and np.array_equal(p.actions, q.actions)
     assert np.array_equal(p.obs_values, q.obs_values)
 
@@ -161,7 +161,7 @@ def test_appl_on_generated_models(tmp_path, paper_models, variant):
     run = parse_output(out.stdout)
     assert abs(run.lower - EXPECTED[variant][2]) < 1.5e-3
     # the policy APPL wrote for our model reads back and acts as ours at the initial belief
-    theirs = pol.read(tmp_path / "a.policy")
+    theirs = appl_policy.read(tmp_path / "a.policy")
     m = paper_models[variant]
     theirs.check_against(m)
     x0 = int(np.argmax(m.initial.sum(axis=1)))
@@ -180,7 +180,7 @@ def test_appl_simulator_accepts_native_policy(tmp_path, paper_models, paper_poli
     import os
     f = tmp_path / "c.pomdpx"
     pomdpx_write.write(paper_models["compliance"], f)
-    pol.write(paper_policies["compliance"].policy, tmp_path / "c.policy")
+    appl_policy.write(paper_policies["compliance"].policy, tmp_path / "c.policy")
     sim = os.path.join(os.path.dirname(real_pomdpsol()), "pomdpsim")
     if not os.access(sim, os.X_OK):
         pytest.skip("no pomdpsim beside pomdpsol")
@@ -204,7 +204,7 @@ def test_ctrl_c_still_writes_a_policy(tmp_path):
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 0, stderr
     assert "interrupted (SIGINT)" in stdout
-    assert pol.read(out).n_y == 256
+    assert appl_policy.read(out).n_y == 256
 
 
 def test_sigint_is_deferred_to_the_end_of_a_trial(monkeypatch):
@@ -262,7 +262,7 @@ def test_pomdpeval_scores_native_as_appl(tmp_path, paper_models, paper_policies,
         f = tmp_path / "c.pomdpx"
         pomdpx_write.write(paper_models[model], f)
         native = paper_policies[model].policy
-    pol.write(native, tmp_path / "n.policy")
+    appl_policy.write(native, tmp_path / "n.policy")
     subprocess.run([real_pomdpsol(), str(f), "-o", str(tmp_path / "a.policy")], check=True,
                    capture_output=True, cwd=tmp_path)
     scores = []

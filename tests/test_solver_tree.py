@@ -25,9 +25,9 @@ def _sawtooth(ps, b):
 def test_cached_child_bounds_are_the_bounds_at_the_recomputed_beliefs(name, monkeypatch):
     """Flat (Hallway), factored with many x (RockSample), the paper's full model. Point
     pruning is off: a pruned point may leave a cache tighter than the kept points give."""
-    from momdp_gen import io
+    from momdp_gen.load import load_model
     from momdp_gen.sarsop import prune
-    m = io.load_model("paper", ["history=2"], "full") if name == "paper" else io.load_model(str(APPL_MODELS / name))
+    m = load_model("paper", ["history=2"], "full") if name == "paper" else load_model(str(APPL_MODELS / name))
     monkeypatch.setattr(prune, "prune_points", lambda *args: None)
     s = sarsop.Sarsop(m, 1e-6, timeout=1.0)
     s.solve()

@@ -19,7 +19,7 @@ from conftest import needs_appl, real_pomdpsol
 from momdp_gen import sarsop
 from momdp_gen.sweep import plan as sweep
 from momdp_gen.tasks.config import PAPER, build_config
-from momdp_gen.tasks.table import build_model
+from momdp_gen.tasks import build_model
 
 ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = ("baseline", "compliance", "state_conveying", "full")

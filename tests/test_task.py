@@ -4,10 +4,14 @@ one human model."""
 import numpy as np
 import pytest
 
-from momdp_gen.policygraph import graph
-from momdp_gen import io, learn, sarsop
+from momdp_gen.policygraph import export, graph
+from momdp_gen import learn, sarsop
+from momdp_gen.load import load_model
+from momdp_gen import formats
 from momdp_gen.tasks.config import PAPER, build_config
-from momdp_gen.tasks.base import DONE, NONE, Task, draw
+from momdp_gen.tasks.base import Task
+from momdp_gen.tasks.human import draw
+from momdp_gen.tasks.spec import DONE, NONE
 
 
 class Line(Task):
@@ -73,7 +77,7 @@ def test_another_task_builds_a_valid_model_that_solves():
     res = sarsop.solve(m, 1e-3)
     assert res.upper - res.lower <= 1e-3
     g = graph.build(m, res.policy)
-    assert graph.label(m, g.nodes[g.graph["roots"][0]]).startswith("at 2")
+    assert export.label(m, g.nodes[g.graph["roots"][0]]).startswith("at 2")
 
 
 def test_human_step_draws_the_move_distribution():
@@ -87,17 +91,17 @@ def test_human_step_draws_the_move_distribution():
 
 
 def test_the_task_is_set_once_by_the_generator_and_the_reader(tmp_path):
-    m = io.load_model("paper")
+    m = load_model("paper")
     assert m.task is not None and m.task.cfg["variant"] == "compliance"
-    io.write_model(m, tmp_path / "c.pomdpx")
-    r = io.load_model(tmp_path / "c.pomdpx")
+    formats.write_model(m, tmp_path / "c.pomdpx")
+    r = load_model(tmp_path / "c.pomdpx")
     assert r.task is not None and r.task.cfg == m.task.cfg and r.factors is not None
-    io.write_model(m, tmp_path / "c.pomdp")
-    assert io.load_model(tmp_path / "c.pomdp").task is None  # the flat export names no task
+    formats.write_model(m, tmp_path / "c.pomdp")
+    assert load_model(tmp_path / "c.pomdp").task is None  # the flat export names no task
 
 
 def test_next_x_follows_the_move_rule():
-    m = io.load_model("paper")
+    m = load_model("paper")
     task = m.task
     x0 = task.index[task.start_state]
     cw = task.modes.index("cw")

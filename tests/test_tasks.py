@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 from conftest import EXPECTED, VARIANTS, needs_appl, real_pomdpsol
 
-from momdp_gen import io, sarsop
+from momdp_gen import sarsop
+from momdp_gen.load import load_model
 from momdp_gen.formats.pomdpx import write as pomdpx_write
 from momdp_gen.tasks.config import build_config
 from momdp_gen.errors import ConfigError
-from momdp_gen.tasks.base import build_model
+from momdp_gen.tasks import build_model
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
@@ -118,7 +119,7 @@ def test_a_task_keeps_its_names_through_pomdpx(tmp_path):
     out = tmp_path / "doors.pomdpx"
     pomdpx_write.write(m, out)
     assert b"[task.move]" in out.read_bytes() and b"door_ahead = 20.0" in out.read_bytes()
-    back = io.load_model(out)
+    back = load_model(out)
     assert back.x_names == m.x_names and back.action_names == m.action_names
     assert back.task is not None and back.task.cfg["task"] == cfg["task"] and back.task.name == "doors"
     assert pomdpx_write.to_bytes(back) == out.read_bytes()

@@ -150,8 +150,8 @@ def test_a_policy_without_say_state_cannot_open_with_it(tmp_path):
 def test_sessions_through_the_api_balanced_and_acted_by_the_executor(server):
     """Each condition's robot is the Executor of `serve`: replaying the moves through
     serve's Session gives the recorded actions; assignment is balanced."""
-    from momdp_gen import io as mio
-    from momdp_gen import policy as pol
+    from momdp_gen.load import load_model
+    from momdp_gen.formats.policy import appl as appl_policy
     from momdp_gen.online.serve import Session
     app, store = server
     c = app.test_client()
@@ -166,10 +166,10 @@ def test_sessions_through_the_api_balanced_and_acted_by_the_executor(server):
     assert conds == ["baseline", "baseline", "compliance", "compliance", "state", "state"]
     files = {"baseline": "baseline", "compliance": "compliance", "state": "state_conveying"}
     for p, moves in played:
-        m = mio.load_model(POL / f"{files[p['condition']]}.pomdpx")
+        m = load_model(POL / f"{files[p['condition']]}.pomdpx")
         task = m.task
         for rnd, seq in moves.items():
-            sess = Session(m, pol.read(POL / f"{files[p['condition']]}.policy"))
+            sess = Session(m, appl_policy.read(POL / f"{files[p['condition']]}.policy"))
             s = task.states[sess.ex.x]
             for k, (move, action) in enumerate(seq):
                 if p["condition"] == "state" and rnd == 2 and k == 0:

@@ -1,1 +1,63 @@
-"""momdp_gen.formats."""
+"""Every file format another tool defines, read into the one `Model` and written from it
+(as networkx's readwrite/: functions per format, no registry). Formats never import
+tasks: restoring a task from a generated file's Description is `load.py`'s, above.
+
+- `sniff`: a file's format from its content (never its name); what APPL makes of it;
+- `pomdpx/`: APPL's factored XML: `read` (XML, variables, tables -> Model), `write`;
+- `cassandra/`: the `.pomdp` of pomdp-solve, ZMDP, POMDPs.jl and R: `read`, `write`;
+- `policy/`: solved policies: APPL's `.policy`, pomdp-solve's `.alpha` and `.pg`,
+  ZMDP's, and APPL polgraph's DOT;
+- `sums`: the row-sum check both model readers apply; `numtext`: numbers as text.
+
+Here: `read_model` (a model file by content) and `write_model` (by --format or the
+extension).
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from ..errors import MomdpError
+from .sniff import detect_format
+
+if TYPE_CHECKING:  # the model (and numpy) load with the first model, not with `--help`
+    from ..model import Model
+
+FORMATS = ("pomdpx", "pomdp")
+MODEL_EXTENSIONS = {".pomdpx": "pomdpx", ".xml": "pomdpx", ".pomdp": "pomdp"}
+
+
+def read_model(path) -> Model:
+    """A POMDPX or a Cassandra .pomdp, under any name: the format is read from the content."""
+    from ..runtime.limits import check_input
+    from ..runtime.progress import working
+    check_input(path)  # a regular file within the size cap: never a device, a fifo or a folder
+    try:
+        fmt = detect_format(path)
+    except OSError as e:
+        raise MomdpError(f"{path}: cannot read: {e.strerror}") from None
+    if fmt == "pomdp":
+        from .cassandra import read as reader
+    elif fmt == "pomdpx":
+        from .pomdpx import read as reader
+    else:
+        raise MomdpError(f"{path}: unknown model format (neither POMDPX, an XML document whose root is "
+                         "<pomdpx>, nor a Cassandra .pomdp starting with its preamble such as 'discount:')")
+    with working(f"reading {path}"):
+        return reader.read(path)
+
+
+def format_for(path, fmt: str | None) -> str:
+    """The model format to write: --format, else the extension (`-`: POMDPX on stdout)."""
+    from ..runtime.outputs import format_for as choose
+    return choose(path, fmt, MODEL_EXTENSIONS, text=FORMATS, default="pomdpx")
+
+
+def write_model(model: Model, path, fmt: str | None = None) -> str:
+    """Write `model` as POMDPX or .pomdp (whole or not at all); returns the format written."""
+    fmt = format_for(path, fmt)
+    if fmt == "pomdp":
+        from .cassandra import write as writer
+    else:
+        from .pomdpx import write as writer
+    writer.write(model, path)
+    return fmt

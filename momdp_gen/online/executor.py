@@ -17,7 +17,7 @@ class Executor:
         """`dyn`: the model's belief dynamics, when the caller already has them."""
         policy.check_against(model)
         self.m, self.policy, self.lookahead = model, policy, lookahead
-        self.ctrl = policy.controller  # a finite-state controller (a .pg) chooses by its node
+        self.controller = policy.controller  # a finite-state controller (a .pg) chooses by its node
         self.dyn = dyn or Dynamics(model)
         self.starts = roots(model)
         self.reset()
@@ -40,8 +40,8 @@ class Executor:
         self.b = b.copy()
         self.last_action = None
         self.surprise = False
-        if self.ctrl is not None:
-            self.node = self.ctrl.start if x is None and belief is None else self.ctrl.reenter(self.m, self.x, self.b)
+        if self.controller is not None:
+            self.node = self.controller.start if x is None and belief is None else self.controller.reenter(self.m, self.x, self.b)
         else:
             self.node = None
         self.reentered = 0  # times a controller had no successor for what was seen
@@ -57,7 +57,7 @@ class Executor:
         if self.lookahead:
             return self._lookahead(x, b)
         if node is not None:
-            return int(self.ctrl.actions[node])
+            return int(self.controller.actions[node])
         return self.policy.action(x, b)
 
     def _lookahead(self, x: int, b: np.ndarray) -> int:
@@ -95,8 +95,8 @@ class Executor:
         """A controller's node after (next x, observation); None without a controller."""
         if node is None:
             return None
-        nxt = int(self.ctrl.succ[node, next_x * self.m.n_o + obs])
+        nxt = int(self.controller.succ[node, next_x * self.m.n_o + obs])
         if nxt < 0:
             self.reentered += 1
-            nxt = self.ctrl.reenter(self.m, next_x, belief)
+            nxt = self.controller.reenter(self.m, next_x, belief)
         return nxt

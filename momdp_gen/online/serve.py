@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 
 from .executor import Executor
 
@@ -78,28 +77,13 @@ def parse(line: bytes | str) -> dict:
     return req
 
 
-def terminal_states(model) -> set[int]:
-    """Observable states where the episode is over: the table task's goals and `done`;
-    in other models an x that every action keeps, whatever y (an absorbing exit)."""
-    if model.task is not None:
-        return {x for x in range(model.n_x) if model.task.is_terminal(x)}
-    if not model.x_vars:
-        return set()
-    stay = None
-    for t in model.transitions:
-        leaves = np.unique(t.x[(t.x2 != t.x) & (t.p > 0)])
-        here = set(range(model.n_x)) - set(leaves.tolist())
-        stay = here if stay is None else stay & here
-    return stay or set()
-
-
 class Session:
     def __init__(self, model, policy, lookahead=False):
         self.m = model
         self.ex = Executor(model, policy, lookahead)
         self.x_index = {n: i for i, n in enumerate(model.x_names)}
         self.o_index = {n: i for i, n in enumerate(model.obs_names)}
-        self.terminal = terminal_states(model)
+        self.terminal = model.terminal_states()
         self.pending = None  # the action of the last act, until its observe
 
     @property

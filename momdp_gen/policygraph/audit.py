@@ -11,25 +11,6 @@ from . import graph as gr
 from ..belief import Dynamics, roots
 
 
-def has_absorbing_state(model) -> bool:
-    """Whether some state (x, y) stays put under every action: a goal, an exit. Without
-    one (Tiger, say) no node can reach a terminal state, and the check says nothing."""
-    if model.task is not None:
-        return True
-    stay = None
-    for t in model.transitions:
-        here = (t.x == t.x2) & (t.y == t.y2) & (t.p > 1 - 1e-9)
-        keys = np.unique(t.x[here] * model.n_y + t.y[here])
-        stay = keys if stay is None else np.intersect1d(stay, keys)
-    return stay is not None and len(stay) > 0
-
-
-def terminal_nodes(model, g):
-    if model.task is not None:
-        return {n for n, d in g.nodes(data=True) if model.task.is_terminal(d["x"])}
-    return {n for n in g.nodes if all(v == n for _, v in g.out_edges(n))}
-
-
 def audit(model, policy, max_depth: int = 60, other=None) -> dict:
     dyn = Dynamics(model)  # the successor branches, built once for the three views below
     g = gr.build(model, policy, max_depth=max_depth, dyn=dyn)
@@ -37,12 +18,12 @@ def audit(model, policy, max_depth: int = 60, other=None) -> dict:
     for _, d in g.nodes(data=True):
         a = model.action_names[d["action"]]
         counts[a] = counts.get(a, 0) + 1
-    term = terminal_nodes(model, g)
+    term = gr.terminal_nodes(model, g)
     truncated = {n for n, d in g.nodes(data=True) if d["depth"] >= max_depth}
     reach = term | truncated  # nodes cut by the depth limit are not judged, nor what leads to them
     for t in term | truncated:
         reach |= nx.ancestors(g, t)
-    checked = has_absorbing_state(model)
+    checked = model.has_absorbing_state()
     stuck = sorted(set(g.nodes) - reach) if checked else []
     used = set()
     for _, d in g.nodes(data=True):
@@ -59,7 +40,7 @@ def audit(model, policy, max_depth: int = 60, other=None) -> dict:
     else:  # the controller of the vectors used (graph nodes merged by vector)
         from ..runtime.progress import working
         with working("audit: the controller's value"):
-            fsc = gr.controller(model, policy, g, dyn)
+            fsc = vector_fsc(model, policy, g, dyn)
         report["controller_nodes"] = fsc["nodes"]
         # the controller is closed: besides the vectors used at reachable nodes it has those its
         # successors reach outside the graph (past the depth limit, at impossible branches)
@@ -68,7 +49,7 @@ def audit(model, policy, max_depth: int = 60, other=None) -> dict:
     if model.task is not None:
         report["human_types"] = human_types(model, g, max_depth)
     if other is not None:
-        report["differences"] = gr.compare(model, policy, other, g, dyn)
+        report["differences"] = compare(model, policy, other, g, dyn)
     report["ok"] = not stuck
     return report
 
@@ -177,3 +158,78 @@ def to_text(model, report) -> str:
     lines.append("")
     lines.append("checks: " + ("passed" if report["ok"] else "FAILED"))
     return "\n".join(lines) + "\n"
+
+
+def vector_fsc(model, policy, g, dyn=None):
+    """The finite-state-controller view: graph nodes merged by the alpha vector they use.
+    Each controller node k keeps one successor per (x', o), taken at its first graph
+    belief; its value is computed by policy evaluation (a linear solve over (k, y))."""
+    dyn = dyn or Dynamics(model)
+    vec_of = {n: policy.best(d["x"], d["belief"])[0] for n, d in g.nodes(data=True)}
+    seen_at = {}  # vector -> the belief it is followed from: its first graph node's
+    for n in sorted(g.nodes):
+        seen_at.setdefault(vec_of[n], g.nodes[n]["belief"])
+    uniform = np.full(model.n_y, 1.0 / model.n_y)
+    ks = sorted(seen_at)
+    index = {k: i for i, k in enumerate(ks)}
+    edges = {}
+    i = 0
+    while i < len(ks):  # successors outside the graph are followed from the uniform belief
+        k = ks[i]
+        i += 1
+        x, a = int(policy.obs_values[k]), int(policy.actions[k])
+        b = seen_at.get(k, uniform)
+        for br in dyn.branches(a, x):
+            bu = br.forward(b)
+            p = bu.sum()
+            succ = policy.best(br.x2, bu / p if p > 0 else uniform)[0]
+            if succ not in index:
+                index[succ] = len(ks)
+                ks.append(succ)
+            edges[(k, br.x2, br.o)] = (br, succ)
+    n_y, K = model.n_y, len(ks)
+    A = np.eye(K * n_y)
+    r = np.zeros(K * n_y)
+    for k in ks:
+        i = index[k]
+        x, a = int(policy.obs_values[k]), int(policy.actions[k])
+        r[i * n_y:(i + 1) * n_y] = model.reward[a, x]
+    for (k, _, _), (br, succ) in edges.items():
+        i, j = index[k], index[succ]
+        mat = br.dense()
+        A[i * n_y:(i + 1) * n_y, j * n_y:(j + 1) * n_y] -= model.discount * mat
+    try:
+        v = np.linalg.solve(A, r).reshape(K, n_y)
+    except np.linalg.LinAlgError:  # discount 1: the controller's value has no finite limit
+        return {"nodes": K, "edges": len(edges), "value": None, "values": None, "index": index}
+    roots = g.graph["roots"]
+    value = 0.0
+    px = model.initial.sum(axis=1)
+    for n in roots:
+        d = g.nodes[n]
+        value += px[d["x"]] * float(v[index[vec_of[n]]] @ d["belief"])
+    return {"nodes": K, "edges": len(edges), "value": value if np.isfinite(value) else None,
+            "values": v, "index": index}
+
+
+def compare(model, policy, other, g, dyn=None):
+    """Graph nodes (beliefs this policy reaches) where the other policy acts differently,
+    leaving out states where the two actions do exactly the same (a goal, say)."""
+    dyn = dyn or Dynamics(model)
+
+    def same(a1, a2, x):
+        if not np.array_equal(model.reward[a1, x], model.reward[a2, x]):
+            return False
+        b1, b2 = dyn.branches(a1, x), dyn.branches(a2, x)
+        return len(b1) == len(b2) and all(
+            u.x2 == v.x2 and u.o == v.o and np.array_equal(u.dense(), v.dense())
+            for u, v in zip(b1, b2))
+
+    rows = []
+    for n, d in sorted(g.nodes(data=True)):
+        a2 = other.action(d["x"], d["belief"])
+        if a2 != d["action"] and not same(d["action"], a2, d["x"]):
+            rows.append({"node": n, "x": model.x_names[d["x"]] if model.x_vars else None,
+                         "belief": gr.belief_summary(model, d["belief"]),
+                         "action": model.action_names[d["action"]], "other": model.action_names[a2]})
+    return rows

@@ -69,7 +69,7 @@ class View:
 
     # --- what the graph says ------------------------------------------------
     def _terminals(self) -> set:
-        from .audit import terminal_nodes
+        from .graph import terminal_nodes
         return terminal_nodes(self.model, self.g)
 
     def _reachable(self):

@@ -13,7 +13,6 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -34,7 +33,7 @@ def evaluate(config: dict, settings: dict) -> dict:
     import numpy as np
 
     from ..policygraph import audit, graph
-    from ..tasks.base import build_model
+    from ..tasks import build_model
 
     model = build_model(config)  # validated by the plan
     from ..sarsop.solver import TIMEOUT
@@ -54,31 +53,13 @@ def evaluate(config: dict, settings: dict) -> dict:
 
 
 def _solve(model, settings):
-    """(policy, lb, ub, reason, solver used) with the chosen solver."""
-    from momdp_gen.external import appl
+    """(policy, lb, ub, reason, solver used): the CLI's path, `solve.solve_model`."""
+    from dataclasses import fields
 
-    from .. import policy as pol
-    from .. import sarsop
-    from ..errors import SolverError
-    binary = None
-    if settings["solver"] in ("auto", "appl"):
-        binary = appl.find_pomdpsol(settings.get("pomdpsol"))
-        if binary is None and settings["solver"] == "appl":
-            raise SolverError(f"pomdpsol not found on this worker (set [solve] pomdpsol, {appl.ENV}, or PATH)")
-    if binary is None:
-        r = sarsop.solve(model, settings["precision"], settings.get("timeout"), seed=settings.get("seed", 0))
-        return r.policy, float(r.lower), float(r.upper), r.reason, "native"
-    from ..formats.pomdpx import write as pomdpx_write
-    with tempfile.TemporaryDirectory(prefix="momdp-sweep-") as tmp:
-        path, out = Path(tmp) / "model.pomdpx", Path(tmp) / "model.policy"
-        pomdpx_write.write(model, path)
-        run = appl.solve(binary, path, out, settings["precision"], settings.get("timeout"),
-                         memory=settings.get("memory"))
-        policy = pol.read(out)
-    policy.check_against(model, "pomdpsol's policy")
-    if run.lower is None:
-        raise SolverError("pomdpsol printed no bounds")
-    return policy, float(run.lower), float(run.upper), run.reason or "finished", "appl"
+    from ..solve import SolveSettings, solve_model
+    known = {f.name for f in fields(SolveSettings)}
+    out = solve_model(model, SolveSettings(**{k: v for k, v in settings.items() if k in known}))
+    return out.policy, float(out.lower), float(out.upper), out.reason, out.solver
 
 
 def run_point(job: dict) -> dict:
@@ -89,11 +70,13 @@ def run_point(job: dict) -> dict:
                OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     timeout = settings.get("timeout")
     limit = kill_after(timeout) if timeout else None
+    from ..external.appl import die_with
     t0 = time.perf_counter()
     try:
         proc = subprocess.run([sys.executable, "-c", "from momdp_gen.sweep.point import child; child()"],
                               input=json.dumps(job), capture_output=True, text=True, env=env,
-                              timeout=limit, start_new_session=True)  # Ctrl-C at the terminal is the sweep's
+                              timeout=limit, start_new_session=True,  # Ctrl-C at the terminal is the sweep's
+                              preexec_fn=die_with(os.getpid()))  # and it dies with this worker
     except subprocess.TimeoutExpired:
         return _failed("timeout", f"killed after {limit:g} s (its solver timeout is {timeout:g} s)", t0)
     lines = proc.stdout.strip().splitlines()
@@ -121,20 +104,9 @@ def _worker_name():
         return None
 
 
-def _die_with_parent():
-    """Linux: this process is killed when the worker that started it dies."""
-    try:
-        import ctypes
-        import signal
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
 def child():
     """The point's process: read the job on stdin, print its record as one JSON line."""
     import resource
-    _die_with_parent()
     job = json.load(sys.stdin)
     settings = job["settings"]
     t0 = time.perf_counter()

@@ -7,12 +7,11 @@ from functools import cached_property
 
 import numpy as np
 
-from .config import to_toml, uses_compliance, uses_say_state
 from ..errors import ConfigError
-from .base import ACTIONS_IN_CAP, DONE, NONE, Task
-from .spec import resolve
-
-CONFIG_MARK = "[momdp-gen configuration]"
+from .base import ACTIONS_IN_CAP, Task
+from .config import to_toml, uses_compliance, uses_say_state
+from .description import CONFIG_MARK
+from .spec import DONE, NONE, resolve
 
 
 def _name(here) -> str:

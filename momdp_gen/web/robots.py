@@ -25,16 +25,16 @@ class Robot:
     """What a condition shares between its participants: the model, policy and task."""
 
     def __init__(self, cond, max_steps: int = 40):
-        from .. import io
+        from ..load import load_model
         from ..formats.policy import imported as policy_import
         self.cond, self.max_steps = cond, max_steps
         self.model = self.policy = self.dyn = None
         if cond.robot == "probe":
             task = (TableTask(build_config(variant="full")) if cond.model == "paper"
-                    else table_task(io.load_model(cond.model)))
+                    else table_task(load_model(cond.model)))
         else:
             from ..belief import Dynamics
-            self.model = io.load_model(cond.model)
+            self.model = load_model(cond.model)
             self.policy = policy_import.load(cond.policy, self.model).policy  # APPL, pomdp-solve or ZMDP
             task = table_task(self.model)
             self.dyn = Dynamics(self.model)

@@ -18,30 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ... import policy as pol
+from . import appl as appl_policy
 from ...errors import ParseError
+from ...fsc import Controller, evaluate, start_node
 from ...policy import Policy
 
 MAX_BYTES = 1 << 30  # a policy file is read whole; beyond this it is refused
-
-
-@dataclass
-class Controller:
-    """A finite-state controller: node k takes `actions[k]`; after the flat observation
-    j it moves to `succ[k, j]` (-1: the file names no successor, pomdp-solve's `-`)."""
-
-    actions: np.ndarray
-    succ: np.ndarray
-    start: int
-    flat_vectors: np.ndarray | None = None  # (K, nX*nY): where to re-enter after a `-`
-    vectors_from: str = ""  # the .alpha beside the .pg, or its policy evaluation
-
-    def reenter(self, model, x: int, belief) -> int:
-        """The node whose vector is best at (x, belief): where execution goes on after an
-        observation the file names no successor for."""
-        b = np.zeros(model.n_x * model.n_y)
-        b[x * model.n_y:(x + 1) * model.n_y] = belief
-        return int(np.argmax(self.flat_vectors @ b))
 
 
 @dataclass
@@ -325,7 +307,7 @@ def load(path, model) -> Imported:
     check_input(path)  # a regular file within the size cap: never a device, a fifo or a folder
     kind = detect(path)
     if kind == "appl":
-        p = pol.read(path)
+        p = appl_policy.read(path)
         try:
             p.check_against(model, path)
         except ParseError as e:  # name the line: the AlphaVector's, or the first bad action's
@@ -345,7 +327,6 @@ def load(path, model) -> Imported:
         bounds, log = zmdp_log_bounds(path)
         return Imported(to_policy(model, vecs, acts, mask, path.stem), "zmdp", path, solver_bounds=bounds,
                         bounds_from=log, flat_vectors=vecs, flat_actions=acts, flat_mask=mask)
-    from ...fsc import evaluate, start_node
     ctrl = read_pg(path, n_o, model.n_a)
     alpha = path.with_suffix(".alpha")
     if alpha.is_file():

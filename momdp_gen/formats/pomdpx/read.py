@@ -15,7 +15,7 @@ import numpy as np
 from lxml import etree
 
 from ...runtime import limits
-from ...io import BOM
+from ..sniff import BOM
 from .. import sums as sums_
 from ...errors import ParseError
 from ...model import Factors, Model, Transition, Var
@@ -655,7 +655,8 @@ class _Reader:
             name=root.get("id") or self.path.stem,
             reward_names=tuple(v.prev for v in self.rewards) or ("reward",),
             meta={"source": str(self.path)})
-        model.task = self.restore_task(root, model)
+        desc = root.find("Description")
+        model.description = desc.text if desc is not None else None  # load.py restores a task from it
         model.factors = self.factors(by_var, xs, ys, model)
         return model
 
@@ -737,17 +738,8 @@ class _Reader:
             np.add.at(out, (a * n_x + tr.x) * n_y + tr.y, tr.p * full[key])
         return out
 
-    def restore_task(self, root, model):
-        """A file momdp-gen generated names its task (the configuration in its Description):
-        the task, when its states and actions are the file's, else None."""
-        from ...tasks.table import task_from_description
-        desc = root.find("Description")
-        task = task_from_description(desc.text if desc is not None else None)
-        return task if task is not None and task.matches(model) else None
-
     def factors(self, by_var, xs, ys, model):
         """Per hidden variable P(v'|a[,x],v) when its parents allow it (for the writer)."""
-        from .write import x_factor_from_joint
         if len(self.actions) != 1:
             return None
         aname = self.actions[0].prev
@@ -769,7 +761,7 @@ class _Reader:
             if not extra:
                 mat = mat[:, 0]
             mats.append(mat)
-        return Factors(x=x_factor_from_joint(model) if xs else None, y=mats)
+        return Factors(x=model.x_factor() if xs else None, y=mats)
 
 
 def _bad_value(table, is_func, tab):

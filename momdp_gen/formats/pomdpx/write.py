@@ -17,7 +17,7 @@ from lxml import etree
 from .. import sums
 from ...runtime.atomic import write_bytes
 from ...errors import ModelError
-from ...model import Model, Var, joint_names, unique_inverse
+from ...model import Model, Var, joint_names
 from ..numtext import fmt
 
 
@@ -52,7 +52,7 @@ class _Writer:
             self.y_vars = model.y_vars
             self.y_mats = factors.y
         else:
-            self.fx = x_factor_from_joint(model) if model.x_vars else None
+            self.fx = model.x_factor() if model.x_vars else None
             self.y_vars = (_merged(model.y_vars, "y"),) if model.y_vars else ()
         self.x_var = _merged(model.x_vars, "x") if model.x_vars else None
         self.a_var = _merged(model.action_vars, "action")
@@ -303,21 +303,6 @@ def _merged(variables, name) -> Var:
     if len(variables) == 1:
         return variables[0]
     return Var(name, tuple(joint_names(tuple(variables))))
-
-
-def x_factor_from_joint(model: Model) -> dict:
-    """P(x' | a, x, y) summed out of the joint transition, as COO."""
-    parts = {k: [] for k in ("a", "x", "y", "x2", "p")}
-    for a, t in enumerate(model.transitions):
-        key = (t.x * model.n_y + t.y) * model.n_x + t.x2
-        uniq, inv = unique_inverse(key)  # sorted already, as a Transition is
-        p = np.bincount(inv, weights=t.p)
-        parts["a"].append(np.full(len(uniq), a))
-        parts["x2"].append(uniq % model.n_x)
-        parts["y"].append((uniq // model.n_x) % model.n_y)
-        parts["x"].append(uniq // model.n_x // model.n_y)
-        parts["p"].append(p)
-    return {k: np.concatenate(parts.pop(k)) for k in list(parts)}  # each part freed once joined
 
 
 def to_bytes(model: Model) -> bytes:

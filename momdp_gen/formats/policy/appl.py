@@ -1,0 +1,125 @@
+"""APPL's `.policy` file (its POMDPX-like XML of alpha vectors, one per observable
+value): read into the one `Policy` type and written from it, as pomdpsol writes it."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ...errors import ParseError
+from ...policy import Policy
+from ...runtime.atomic import write_text
+from ..numtext import fmt
+
+
+def to_text(p: Policy) -> str:
+    lines = ['<?xml version="1.0" encoding="ISO-8859-1"?>',
+             f'<Policy version="0.1" type="value" model="{p.model_name}" '
+             'xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" xsi:noNamespaceSchemaLocation="policyx.xsd">',
+             f'<AlphaVector vectorLength="{p.n_y}" numObsValue="{p.n_x}" numVectors="{len(p.actions)}">']
+    for vec, a, x in zip(p.vectors, p.actions, p.obs_values):
+        lines.append(f'<Vector action="{a}" obsValue="{x}">' + "".join(fmt(v) + " " for v in vec) + "</Vector>")
+    lines.append("</AlphaVector> </Policy>")
+    return "\n".join(lines) + "\n"
+
+
+def write(p: Policy, path) -> None:
+    write_text(path, to_text(p))
+
+
+def _parse_rows(texts: list[str], n: int) -> np.ndarray | None:
+    """All vectors in one pass of pandas' C float parser; None when any row is off."""
+    import io
+
+    import pandas as pd
+    if not texts or any(not t for t in texts):
+        return None
+    try:
+        df = pd.read_csv(io.StringIO("\n".join(texts)), sep=" ", header=None, dtype=float, engine="c")
+    except (ValueError, pd.errors.ParserError):
+        return None
+    if df.shape != (len(texts), n) or df.isna().any().any():
+        return None
+    return df.to_numpy().ravel()
+
+
+def read(path) -> Policy:
+    """Read `Vector` and `SparseVector` entries; errors name the file and line."""
+    from lxml import etree  # only here: writing a policy needs no XML library
+
+    from ...runtime import limits
+    path = Path(path)
+    budget = limits.Budget(path)
+    budget.take(limits.check_input(path) * limits.PARSE_BYTES["pomdpx"], "parsing the XML")
+    try:
+        tree = etree.parse(str(path), etree.XMLParser(huge_tree=True, remove_comments=True))
+    except OSError:
+        raise ParseError(path, None, "cannot read the file") from None
+    except etree.XMLSyntaxError as err:
+        raise ParseError(path, err.lineno, f"not well-formed XML: {err.msg}") from None
+    av = tree.getroot().find("AlphaVector")
+    if av is None:
+        raise ParseError(path, tree.getroot().sourceline, "no <AlphaVector> element: not an APPL policy")
+    try:
+        n_y = int(av.get("vectorLength"))
+        n_x = int(av.get("numObsValue", "1"))
+    except (TypeError, ValueError):
+        raise ParseError(path, av.sourceline, "vectorLength and numObsValue must be integers") from None
+    if n_y < 1 or n_x < 1:
+        raise ParseError(path, av.sourceline, "vectorLength and numObsValue must be positive")
+    limits.check_states(path, n_x * n_y, av.sourceline, f"numObsValue {n_x:,} x vectorLength {n_y:,}: ")
+    budget.take(16 * n_y * sum(1 for e in av if isinstance(e.tag, str)),
+                f"the vectors of length {n_y:,}", av.sourceline)
+    dense, acts, xs, sparse, elements = [], [], [], {}, []
+    for e in av:
+        if not isinstance(e.tag, str):
+            continue
+        try:
+            a, x = int(e.get("action")), int(e.get("obsValue", "0"))
+        except (TypeError, ValueError):
+            raise ParseError(path, e.sourceline, "action and obsValue must be integers") from None
+        if not 0 <= x < n_x:
+            raise ParseError(path, e.sourceline, f"obsValue {x} out of range (numObsValue is {n_x})")
+        if a < 0:
+            raise ParseError(path, e.sourceline, f"action {a} is negative")
+        if e.tag == "Vector":
+            dense.append((len(acts), e))
+        elif e.tag == "SparseVector":
+            v = np.zeros(n_y)
+            for ent in e.iter("Entry"):
+                parts = (ent.text or "").split()
+                try:
+                    i, val = int(parts[0]), float(parts[1])
+                    v[i] = val
+                except (ValueError, IndexError):
+                    raise ParseError(path, ent.sourceline, "an Entry must be 'index value' with index < vectorLength") from None
+            sparse[len(acts)] = v
+        else:
+            raise ParseError(path, e.sourceline, f"unexpected element <{e.tag}>")
+        acts.append(a); xs.append(x); elements.append(e)
+    vectors = np.zeros((len(acts), n_y))
+    if dense:
+        # one parse of all dense vectors; on any mismatch, find the culprit vector
+        flat = _parse_rows([(e.text or "").strip() for _, e in dense], n_y)
+        if flat is None:  # irregular spacing or a bad row: one vector at a time, naming the line
+            rows = []
+            for _, e in dense:
+                try:
+                    v = np.array((e.text or "").split(), dtype=float)
+                except ValueError:
+                    raise ParseError(path, e.sourceline, "a vector entry is not a number") from None
+                if len(v) != n_y:
+                    raise ParseError(path, e.sourceline, f"vector has {len(v)} entries, vectorLength is {n_y}")
+                rows.append(v)
+            flat = np.concatenate(rows)
+        vectors[[k for k, _ in dense]] = flat.reshape(len(dense), n_y)
+    for k, v in sparse.items():
+        vectors[k] = v
+    bad = np.flatnonzero(~np.isfinite(vectors).all(axis=1))
+    if len(bad):
+        raise ParseError(path, elements[bad[0]].sourceline, "a vector entry is not a finite number")
+    vecs = vectors
+    declared = av.get("numVectors")
+    if declared is not None and declared.isdigit() and int(declared) != len(vecs):
+        raise ParseError(path, av.sourceline, f"numVectors is {declared} but {len(vecs)} vectors follow")
+    return Policy(vectors, np.array(acts), np.array(xs), n_x, tree.getroot().get("model", "model"))
