@@ -8,7 +8,7 @@ VARIANTS := baseline compliance state_conveying full
 
 .PHONY: demo test bench bench-appl bench-sweep policies check-policies clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml setup.py
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --disable-pip-version-check -e '.[test]'
 	touch $(STAMP)

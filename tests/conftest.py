@@ -11,7 +11,10 @@ import pytest
 if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+ROOT = Path(__file__).resolve().parents[1]  # the repository
+POLICIES = ROOT / "policies"
+EXAMPLES = ROOT / "examples"
+SHARED = ROOT.parent / "shared"
 APPL_MODELS = SHARED / "appl" / "models"
 APPL_OUT = SHARED / "appl" / "outputs"
 VARIANTS = ("baseline", "compliance", "state_conveying", "full")
