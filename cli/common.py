@@ -106,9 +106,27 @@ def hidden_values(text: str, option: str) -> dict:
     return parse_hidden(text, option)
 
 
+def config_sources(model: str, preset: str | None, configs) -> tuple[str, tuple]:
+    """(preset, configuration files) of a command that builds a model: MODEL spelled as
+    everywhere (`paper`, or a TOML file) or, as an alias, `--preset NAME`."""
+    from momdp_gen.load import is_config
+    from momdp_gen.tasks.config import PRESETS
+    if preset is not None:
+        if model != "paper":
+            raise MomdpError(f"give MODEL or --preset, not both ({model!r} and --preset {preset})")
+        return preset, tuple(configs)
+    if model in PRESETS:
+        return model, tuple(configs)
+    if not is_config(model):
+        raise MomdpError(f"{model}: MODEL is a preset ({', '.join(PRESETS)}) or a .toml configuration here; "
+                         "a model file is converted with `momdp-gen convert`")
+    return "paper", (model, *configs)
+
+
 def model_options(fn):
     fn = click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
                       help="Override a configuration key (TOML value).")(fn)
-    fn = click.option("--variant", type=click.Choice(["baseline", "compliance", "state_conveying", "full"]),
+    from momdp_gen.tasks.config import VARIANTS
+    fn = click.option("--variant", type=click.Choice(VARIANTS),
                       help="Model variant (configurations only).")(fn)
     return fn

@@ -13,7 +13,8 @@ from momdp_gen.runtime import outputs
 from momdp_gen.tasks.config import build_config
 from momdp_gen.errors import MomdpError
 
-from .common import Commands, done, friendly, hidden_values, model_options, quiet_option, version_option
+from .common import (Commands, config_sources, done, friendly, hidden_values, model_options, quiet_option,
+                     version_option)
 
 
 @click.group(cls=Commands)
@@ -23,15 +24,18 @@ def main():
 
 
 @main.command()
-@click.option("--preset", default="paper", show_default=True, help="Built-in preset.")
+@click.argument("model", default="paper")
+@click.option("--preset", help="The same as MODEL for a preset (an alias: `--preset paper`).")
 @click.option("--config", "configs", multiple=True, type=click.Path(), help="TOML configuration (repeatable).")
 @model_options
 @click.option("--format", "fmt", type=click.Choice(formats.FORMATS), help="Output format (default: from -o).")
 @click.option("-o", "--output", required=True, type=click.Path(), help="Output file.")
 @friendly
-def generate(preset, configs, variant, overrides, fmt, output):
-    """Generate a task's MOMDP (the table's by default) as POMDPX or Cassandra .pomdp."""
+def generate(model, preset, configs, variant, overrides, fmt, output):
+    """Generate a task's MOMDP as POMDPX or Cassandra .pomdp. MODEL is `paper` (the
+    default: the table) or a TOML configuration, as for info and solve."""
     from momdp_gen.tasks import build_model
+    preset, configs = config_sources(model, preset, configs)
     fmt = formats.format_for(output, fmt)
     outputs.check([output], configs)
     model = build_model(build_config(preset, configs, overrides, variant))

@@ -149,7 +149,7 @@ def study(models, policies, episodes, population, seed, png):
             click.echo(f"{mp}: solving with the embedded solver (give --policy to use your own)", err=True)
             p = sarsop.solve(m).policy
         variant = m.task.cfg["variant"]
-        label = variant if m.task.name == "table" else f"{m.task.name} {variant}"
+        label = m.task.policy_label(variant)
         rows.append(run_study(m, p, episodes, population, seed, label=label))
     rate = f"{goal_header(rows)} rate"
     w = max([16] + [len(r["label"]) for r in rows])

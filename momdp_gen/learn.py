@@ -34,6 +34,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import ParseError
+from .tasks.config import PAPER
 
 COLUMNS = ("user", "condition", "round", "step", "robot", "human")
 CONDITIONS = ("action", "verbal", "state")
@@ -62,7 +63,7 @@ class Vocabulary:
         return {**self.task, **self.command, "say_state": None}
 
 
-TABLE = Vocabulary(("cw", "ccw"), {"rotate_cw": "cw", "rotate_ccw": "ccw"}, {"say_cw": "cw", "say_ccw": "ccw"})
+PAPER_VOCABULARY = Vocabulary.of(PAPER)  # the preset's task (the table): logs without a --task
 
 
 @dataclass
@@ -105,7 +106,7 @@ def parse_levels(text: str, option: str = "--levels") -> list[float]:
     return check_levels(grid, f"{option} {text}")
 
 
-def read_logs(path, vocabulary: Vocabulary = TABLE) -> pd.DataFrame:
+def read_logs(path, vocabulary: Vocabulary = PAPER_VOCABULARY) -> pd.DataFrame:
     """Read and check a log in the task's names; errors name the CSV line (the header is line 1)."""
     from .runtime.limits import check_input
     path = Path(path)
@@ -152,7 +153,7 @@ def read_logs(path, vocabulary: Vocabulary = TABLE) -> pd.DataFrame:
     return df
 
 
-def opportunities(df: pd.DataFrame, vocabulary: Vocabulary = TABLE) -> pd.DataFrame:
+def opportunities(df: pd.DataFrame, vocabulary: Vocabulary = PAPER_VOCABULARY) -> pd.DataFrame:
     """Per row: adaptability / compliance opportunity and switch flags."""
     keys = ["user", "condition", "round"]
     nxt = df.groupby(keys, sort=False)["human"].shift(-1)
@@ -198,7 +199,7 @@ def transition(before: pd.DataFrame, after: pd.DataFrame, levels, delta: float):
 
 
 def learn(df: pd.DataFrame, levels=(0.0, 0.25, 0.5, 0.75, 1.0), delta: float = 0.25,
-          vocabulary: Vocabulary = TABLE) -> Learned:
+          vocabulary: Vocabulary = PAPER_VOCABULARY) -> Learned:
     levels = [float(v) for v in levels]
     ops = opportunities(df, vocabulary)
     sums = ops.groupby(["user", "condition", "round"], sort=True)[["a_opp", "a_sw", "c_opp", "c_sw"]].sum()
@@ -306,7 +307,7 @@ def report_plots(res: Learned, folder, out=None) -> list[Path]:
 
 def simulate_logs(n_users: int, prior_alpha, prior_compliance, t_alpha, levels, steps: int = 200,
                   seed: int = 0, conditions=CONDITIONS, p_start_suboptimal: float = 0.5,
-                  noise: float = 0.0, vocabulary: Vocabulary = TABLE, p_start=None, t_compliance=None,
+                  noise: float = 0.0, vocabulary: Vocabulary = PAPER_VOCABULARY, p_start=None, t_compliance=None,
                   state_commands: bool = False) -> pd.DataFrame:
     """Logs of simulated humans (MODEL.md's human model, `task.human_model`, history 1)
     with a probing robot, in a task's names (`vocabulary`; the table's by default).

@@ -23,7 +23,7 @@ RUNS = [
 def test_paper_sample_runs(paper_models, paper_policies, variant, alpha, c, after, expected, goal):
     steps = run_episode(paper_models[variant], paper_policies[variant].policy, alpha, c,
                         script=["ccw"], after_say_state=after)
-    assert symbols(steps) == expected
+    assert symbols(paper_models[variant].task, steps) == expected
     assert steps[-1].next_x == goal
 
 

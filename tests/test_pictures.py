@@ -18,7 +18,8 @@ from momdp_gen.formats.policy import appl as appl_policy
 from momdp_gen.load import load_model
 from momdp_gen.runtime import progress
 from momdp_gen.policygraph.view import View, render
-from momdp_gen.online.simulate import LEGEND, run_episode
+from momdp_gen.online.simulate import run_episode
+from momdp_gen.tasks.spec import TABLE_LEGEND as LEGEND
 from momdp_gen.online.study import sample_run_figure
 
 POLICIES = Path(__file__).resolve().parents[1] / "policies"

@@ -259,7 +259,7 @@ def test_lookahead_on_the_table_models(paper_models, paper_policies, variant):
     assert {m.x_names[d["x"]] for _, d in ahead.nodes(data=True)} >= {"goal1", "goal2"}
     for alpha, c in ((1, 1), (0, 1)):
         after = {"alpha": 1.0} if variant == "state_conveying" and alpha == 0 else None
-        runs = [symbols(run_episode(m, p, alpha, c, ["ccw"], after_say_state=after, lookahead=look))
+        runs = [symbols(m.task, run_episode(m, p, alpha, c, ["ccw"], after_say_state=after, lookahead=look))
                 for look in (False, True)]
         assert runs[0] == runs[1]
 

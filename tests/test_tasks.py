@@ -370,7 +370,7 @@ def test_example_simulated(solved_examples, name, hidden, script, goal):
     m, res = solved_examples[name]
     fixed = {"alpha": hidden[0], "compliance": hidden[1]}
     run = run_episode(m, res.policy, *hidden, script=script, rng=np.random.default_rng(1), after_say_state=fixed)
-    assert run[-1].next_x == goal, symbols(run)
+    assert run[-1].next_x == goal, symbols(m.task, run)
     assert all(st.human in m.task.modes and st.action in m.action_names for st in run)
     study = run_study(m, res.policy, 300, seed=2)
     assert study["goal"] == ("door_ahead" if name == "doors" else "dock") and 0 < study["rate"] <= 1

@@ -13,11 +13,6 @@ from ..model import Model
 from ..policy import Policy
 from ..tasks.base import Task
 
-SYMBOL = {"rotate_cw": "-", "rotate_ccw": "+", "say_cw": "C", "say_ccw": "C'", "say_state": "S"}
-# MODEL.md's step symbols, explained wherever they are shown (simulate, figure, README)
-LEGEND = ("symbols per step: the human's move, then the robot's action; human: + ccw, - cw; "
-          "robot: - rotate_cw, + rotate_ccw, C say_cw, C' say_ccw, S say_state")
-TASK_LEGEND = "symbols per step: the human's mode / the robot's action"
 
 
 @dataclass
@@ -107,25 +102,12 @@ def run_episode(model: Model, policy: Policy, alpha: float, compliance: float = 
     return steps
 
 
-def step_symbol(st: Step) -> str:
-    """The human's then the robot's move: MODEL.md's symbols on the table (`+-`, `+C`, ...),
-    `mode/action` in any other task's names."""
-    if st.human in ("cw", "ccw") and st.action in SYMBOL:
-        return ("+" if st.human == "ccw" else "-") + SYMBOL[st.action]
-    return f"{st.human}/{st.action}"
-
-
 def first_moves(task, text: str | None) -> list[str]:
     """The human's scripted first moves, `ccw,ccw`; by default the paper's `ccw` on the
     table and none (drawn from p_start) on another task. Checked by run_episode."""
     if text is None:
-        return ["ccw"] if task is not None and task.name == "table" else []
+        return task.default_script() if task is not None else []
     return parse_script(text, task)
-
-
-def legend(task) -> str:
-    """What the step symbols mean: MODEL.md's on the table, the names on another task."""
-    return LEGEND if task is not None and task.name == "table" and task.modes == ("cw", "ccw") else TASK_LEGEND
 
 
 def human_type(hidden: dict, script=()) -> str:
@@ -134,9 +116,10 @@ def human_type(hidden: dict, script=()) -> str:
     return text + (f", first moves {','.join(script)}" if script else "")
 
 
-def symbols(steps: list[Step]) -> str:
-    """MODEL.md's notation: per step the human's then the robot's symbol."""
-    return "  ".join(step_symbol(st) for st in steps)
+def symbols(task, steps: list[Step]) -> str:
+    """Per step the human's then the robot's symbol, in the task's notation (MODEL.md's on
+    the table)."""
+    return "  ".join(task.step_symbol(st.human, st.action) for st in steps)
 
 
 def episode_table(model: Model, run: list[Step]) -> str:
@@ -158,5 +141,5 @@ def episode_table(model: Model, run: list[Step]) -> str:
         say = task.utterance(st.action) if st.action in task.verbal else ""
         lines.append(f"{st.step:>4}  {at:>{w}}  {st.human:>{hw}}  {st.action:<{aw}} {means}  {say}")
     end = run[-1].next_x if run else "start"
-    lines += [f"end: {end} after {len(run)} steps; {symbols(run)}", legend(task)]
+    lines += [f"end: {end} after {len(run)} steps; {symbols(task, run)}", task.legend()]
     return "\n".join(lines)

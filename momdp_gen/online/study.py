@@ -99,12 +99,11 @@ def sample_run_figure(model, steps, path, fmt: str = "png", human: str = ""):
     column of grey cells, a colour scale, the step numbers, and the step symbols
     (the human's move, the robot's action) explained under the plot."""
     from ..runtime.plots import pyplot, save
-    from .simulate import legend, step_symbol
     plt = pyplot()
     names = list(steps[0].belief) if steps else ["alpha"]
     levels = model.task.levels
     n = max(1, len(steps))
-    ticks = [step_symbol(st).replace("/", "\n") for st in steps]  # a task's names: mode over action
+    ticks = [model.task.step_symbol(st.human, st.action).replace("/", "\n") for st in steps]  # a task's names: mode over action
     per_step = max([0.55] + [0.075 * len(line) for t in ticks for line in t.split("\n")])
     fig, axes = plt.subplots(len(names), 1, figsize=(max(6.5, per_step * n + 2.5), 1.7 * len(names) + 1.7),
                              squeeze=False)
@@ -126,7 +125,7 @@ def sample_run_figure(model, steps, path, fmt: str = "png", human: str = ""):
     end = model.task.goal_label(end)
     fig.suptitle(f"sample run, human {human}: {end} after {len(steps)} steps" if human else
                  f"sample run: {end} after {len(steps)} steps", fontsize=10)
-    text = legend(model.task).replace("; human:", ";\nhuman:")
+    text = model.task.legend().replace("; human:", ";\nhuman:")
     fig.text(0.01, 0.01, text, fontsize=7.5, ha="left", va="bottom", color="#333333")
     fig.subplots_adjust(left=0.14, right=0.86, top=0.86, bottom=0.36 if len(names) == 1 else 0.24, hspace=0.25)
     save(fig, path, fmt, dpi=120)

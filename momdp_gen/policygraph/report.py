@@ -141,9 +141,9 @@ def _audit(model, report) -> str:
 
 def _runs(model, policy, humans, script, seed) -> str:
     from ..runtime.progress import bar
-    from ..online.simulate import human_type, legend, run_episode, symbols
+    from ..online.simulate import human_type, run_episode, symbols
     from ..online.study import sample_run_figure
-    words = legend(model.task)
+    words = model.task.legend()
     out = ["<h2>Sample runs</h2>",
            f"<p class=\"help\">One simulated episode per human type (seed {seed}, the human's first moves "
            f"{html.escape(','.join(script) or 'drawn')}), as the paper's figure. "
@@ -161,7 +161,7 @@ def _runs(model, policy, humans, script, seed) -> str:
             sample_run_figure(model, steps, path, human=human_type(shown, script))
             data = base64.b64encode(path.read_bytes()).decode()
             out.append(f"<h3>human {html.escape(human_type(shown))}</h3>"
-                       f"<p>{html.escape(symbols(steps))}</p>"
+                       f"<p>{html.escape(symbols(model.task, steps))}</p>"
                        f'<img alt="sample run, human {html.escape(human_type(shown))}" '
                        f'src="data:image/png;base64,{data}">')
     out.append("</div>")

@@ -17,7 +17,6 @@ KINDS = {"start": ("#f6d8a8", "the initial belief (start)"),
          "act": ("#dbe6f6", "the policy's action"),
          "terminal": ("#cfe8cf", "terminal state: the episode ends")}
 WRAP = 26  # characters per line in a node's box
-TERMINAL_WORDS = {"goal1": "goal 1 (the door side)", "goal2": "goal 2", "done": "done"}  # the table's
 MAX_NODES = 500  # drawn in a few seconds; beyond, the picture is cut at a depth
 MAX_LAYER = 40  # nodes side by side at one depth (the picture's width)
 MAX_ROWS = 250  # depths drawn (the picture's height stays under matplotlib's 65,536 px)
@@ -109,7 +108,7 @@ class View:
             task = self.task
             if n in self.terminals:
                 name = m.x_names[d["x"]]
-                name = TERMINAL_WORDS.get(name, name) if task.name == "table" else task.goal_label(name)
+                name = task.terminal_word(name)
                 return Node(n, depth, "terminal", [name], None, None, belief, m.x_names[d["x"]])
             state = task.state_label(d["x"])
             utterance = task.utterance(action) if action in task.verbal else None

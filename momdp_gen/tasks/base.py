@@ -90,6 +90,26 @@ class Task(ABC):
         """A goal in a person's words (column headers, charts)."""
         return goal
 
+    def step_symbol(self, mode: str, action: str) -> str:
+        """One step of a run, the human's mode then the robot's action, as `mode/action`."""
+        return f"{mode}/{action}"
+
+    def legend(self) -> str:
+        """What `step_symbol`'s symbols mean."""
+        return "symbols per step: the human's mode / the robot's action"
+
+    def default_script(self) -> list[str]:
+        """The human's first moves when a run names none: none (drawn from p_start)."""
+        return []
+
+    def terminal_word(self, name: str) -> str:
+        """A terminal state in a policy-graph picture."""
+        return self.goal_label(name)
+
+    def policy_label(self, variant: str) -> str:
+        """A policy of this task in a study's table: the task and the variant."""
+        return f"{self.name} {variant}"
+
     def introduction(self) -> str:
         """What a person playing the human is told first."""
         goals = ", ".join(f"{g} ({self.goal_reward(g):g})" for g in self.goals)

@@ -11,7 +11,7 @@ from ..errors import ConfigError
 from .base import ACTIONS_IN_CAP, Task
 from .config import to_toml, uses_compliance, uses_say_state
 from .description import CONFIG_MARK
-from .spec import DONE, NONE, resolve
+from .spec import DONE, NONE, TABLE, TABLE_LEGEND, TABLE_SCRIPT, TABLE_SYMBOLS, TABLE_TERMINALS, resolve
 
 
 def _name(here) -> str:
@@ -86,6 +86,30 @@ class FileTask(Task):
 
     def utterance(self, action: str) -> str:
         return self.words[action]
+
+    @property
+    def is_table(self) -> bool:
+        """The table (the preset, or a task file that names itself so): the table's words."""
+        return self.name == TABLE["name"]
+
+    def step_symbol(self, mode: str, action: str) -> str:
+        """MODEL.md's symbols (`+-`, `+C`, ...) where the mode and the action are the
+        table's; else `mode/action`."""
+        if mode in TABLE["modes"] and action in TABLE_SYMBOLS:
+            return TABLE_SYMBOLS[mode] + TABLE_SYMBOLS[action]
+        return super().step_symbol(mode, action)
+
+    def legend(self) -> str:
+        return TABLE_LEGEND if self.is_table and list(self.modes) == TABLE["modes"] else super().legend()
+
+    def default_script(self) -> list[str]:
+        return list(TABLE_SCRIPT) if self.is_table else super().default_script()
+
+    def terminal_word(self, name: str) -> str:
+        return TABLE_TERMINALS.get(name, name) if self.is_table else super().terminal_word(name)
+
+    def policy_label(self, variant: str) -> str:
+        return variant if self.is_table else super().policy_label(variant)
 
     def description(self) -> str:
         """The POMDPX Description: a sentence, then the configuration with its [task]."""

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 from ..errors import ConfigError
 
-NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
+NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")  # a mode, state or action: a token in every model format
+TASK_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]*\Z")  # the task's own (`three-doors`): only ever a value
 NONE, DONE = "none", "done"  # the empty history slot, the absorbing observable state
 FAMILIES = ("line",)
 TASK_KEYS = ("name", "family", "modes", "start", "goals", "actions", "say", "say_state", "p_start",
@@ -28,6 +29,15 @@ TABLE = {"name": "table", "family": "line", "modes": ["cw", "ccw"],
          "actions": {"cw": "rotate_cw", "ccw": "rotate_ccw"},
          "say": {"cw": "Let's rotate the table clockwise.", "ccw": "Let's rotate the table counter-clockwise."},
          "say_state": SAY_STATE}
+# The table's other words, for a task that is the table (the preset, or a task file that
+# spells it): MODEL.md's step symbols (the human's move: + ccw, - cw; then the robot's
+# action), their legend, and the terminal states in the policy graph's pictures.
+TABLE_SYMBOLS = {"cw": "-", "ccw": "+", "rotate_cw": "-", "rotate_ccw": "+", "say_cw": "C", "say_ccw": "C'",
+                 "say_state": "S"}
+TABLE_LEGEND = ("symbols per step: the human's move, then the robot's action; human: + ccw, - cw; "
+                "robot: - rotate_cw, + rotate_ccw, C say_cw, C' say_ccw, S say_state")
+TABLE_TERMINALS = {"goal1": "goal 1 (the door side)", "goal2": "goal 2", "done": "done"}
+TABLE_SCRIPT = ("ccw",)  # the paper's sample runs: the human first pushes counter-clockwise
 TOL = 1e-9
 
 
@@ -66,6 +76,14 @@ def _err(key: str, what: str) -> ConfigError:
 def _name(key: str, v, what: str) -> str:
     if not isinstance(v, str) or not NAME.match(v):
         raise _err(key, f"{v!r} is not a valid {what} name (a letter, then letters, digits or _)")
+    return v
+
+
+def _task_name(v) -> str:
+    """The task's name: also `-` (`three-doors`), as people write names; it only appears as a
+    value (the model's name, quoted in the XML and TOML that carry it), never as a token."""
+    if not isinstance(v, str) or not TASK_NAME.match(v):
+        raise _err("name", f"{v!r} is not a valid task name (a letter, then letters, digits, _ or -)")
     return v
 
 
@@ -113,7 +131,7 @@ def _per_mode(data, key: str, modes, default, check) -> dict:
 
 def _names(data, modes) -> dict:
     """name, modes, actions, say, say_state: what every task has, with defaults."""
-    out = {"name": _name("name", data.get("name", "task"), "task")}
+    out = {"name": _task_name(data.get("name", "task"))}
     out["modes"] = modes
     out["actions"] = _per_mode(data, "actions", modes, lambda m: f"do_{m}",
                                lambda k, v: _name(k, v, "action"))

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from ..tasks.config import build_config
 from ..errors import MomdpError
-from ..learn import TABLE
+from ..learn import PAPER_VOCABULARY as TABLE
 from ..tasks.table import CCW, CW, TableTask, angle
 from .conditions import LOG_OF_VARIANT
 
