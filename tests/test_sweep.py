@@ -16,7 +16,7 @@ from click.testing import CliRunner
 
 from momdp_gen.cli.gen import main
 from conftest import needs_appl, real_pomdpsol
-from momdp_gen import sarsop
+from momdp_gen import MomdpError, sarsop
 from momdp_gen.sweep import plan as sweep
 from momdp_gen.tasks.config import PAPER, build_config
 from momdp_gen.tasks import build_model
@@ -362,3 +362,19 @@ def test_a_task_that_fails_in_dask_is_submitted_once_more(tmp_path, monkeypatch)
     calls = log.read_text().split()
     assert sorted(calls.count(p.hash) for p in plan.points) == [3, 3, 4]  # Dask's retry, then ours
     assert "retry" not in by_cost[-1]
+
+
+def test_the_tables_are_written_all_or_none(twelve, tmp_path):
+    """results.csv and types.csv together or not at all: a target that cannot be written
+    (types.csv a folder) leaves results.csv as it was."""
+    plan, _, records = twelve
+    out = tmp_path / "out"
+    (out / "types.csv").mkdir(parents=True)
+    (out / "results.csv").write_text("old\n")
+    with pytest.raises(MomdpError):
+        sweep.write_tables(out, plan, records)
+    assert (out / "results.csv").read_text() == "old\n" and sorted(p.name for p in out.iterdir()) == [
+        "results.csv", "types.csv"]
+    (out / "types.csv").rmdir()
+    written = sweep.write_tables(out, plan, records)
+    assert written[:2] == [out / "results.csv", out / "types.csv"] and all(p.stat().st_size > 100 for p in written)

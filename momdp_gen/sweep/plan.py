@@ -21,7 +21,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..runtime.atomic import atomic_path, write_text
+from ..runtime.atomic import outputs as all_or_none
+from ..runtime.atomic import write_text
 from ..tasks.config import KEYS, PRESETS, from_sources, parse_toml
 from ..errors import ConfigError, MomdpError
 
@@ -240,19 +241,22 @@ def tables(plan: Plan, records: dict):
 
 
 def write_tables(out, plan: Plan, records: dict) -> list[Path]:
-    """results.csv and types.csv (and results.parquet when pyarrow is present), whole or not at all."""
+    """results.csv and types.csv (and results.parquet when pyarrow is present), all of
+    them or none (the outputs' one rule)."""
     df, types = tables(plan, records)
     out = Path(out)
-    write_text(out / "results.csv", df.to_csv(index=False))
-    write_text(out / "types.csv", types.to_csv(index=False))
     written = [out / "results.csv", out / "types.csv"]
     try:
         import pyarrow  # noqa: F401
     except ImportError:
-        return written
-    with atomic_path(out / "results.parquet") as tmp:
-        df.to_parquet(tmp, index=False)
-    return written + [out / "results.parquet"]
+        pyarrow = None
+    with all_or_none() as files:
+        files.write_text(written[0], df.to_csv(index=False))
+        files.write_text(written[1], types.to_csv(index=False))
+        if pyarrow is not None:
+            written.append(out / "results.parquet")
+            df.to_parquet(files.path(written[2]), index=False)
+    return written
 
 
 def check_output(out, inputs=()) -> Path:
