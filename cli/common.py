@@ -100,12 +100,6 @@ def done(output, text: str) -> None:
     click.echo(text, err=str(output) == "-")
 
 
-def hidden_values(text: str, option: str) -> dict:
-    """`alpha=0,compliance=1` (an option's value) as {name: number}, or a one-line error."""
-    from momdp_gen.online.simulate import parse_hidden
-    return parse_hidden(text, option)
-
-
 def config_sources(model: str, preset: str | None, configs) -> tuple[str, tuple]:
     """(preset, configuration files) of a command that builds a model: MODEL spelled as
     everywhere (`paper`, or a TOML file) or, as an alias, `--preset NAME`."""

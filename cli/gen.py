@@ -13,8 +13,7 @@ from momdp_gen.runtime import outputs
 from momdp_gen.tasks.config import build_config
 from momdp_gen.errors import MomdpError
 
-from .common import (Commands, config_sources, done, friendly, hidden_values, model_options, quiet_option,
-                     version_option)
+from .common import Commands, config_sources, done, friendly, model_options, quiet_option, version_option
 
 
 @click.group(cls=Commands)
@@ -273,13 +272,14 @@ def import_policy(model, policy, output):
 def report(model, policy, humans, human_script, seed, max_depth, output):
     """The audit as one self-contained web page: summary, interactive policy graph, tables, sample runs."""
     from momdp_gen.formats.policy import imported as policy_import
+    from momdp_gen.online.simulate import parse_hidden
     from momdp_gen.policygraph import report as rp
     from momdp_gen.runtime.atomic import write_text
     outputs.format_for(output, None, {".html": "html", ".htm": "html"}, text=("html",), default="html", option=None)
     outputs.check([output], [model, policy])
     m = load_model(model)
     p = policy_import.load(policy, m).policy
-    kinds = [hidden_values(h, "--human") for h in humans]
+    kinds = [parse_hidden(h, "--human") for h in humans]
     if kinds and m.task is None:
         raise MomdpError("--human needs a task model: a POMDPX that momdp-gen generated, a TOML configuration, "
                          "or `paper` (human types exist only there)")

@@ -13,7 +13,7 @@ from momdp_gen.load import load_model
 from momdp_gen.runtime import outputs
 from momdp_gen.errors import MomdpError
 
-from .common import Commands, done, friendly, hidden_values, quiet_option, version_option
+from .common import Commands, done, friendly, quiet_option, version_option
 
 
 def _load(model_path, policy_path):
@@ -63,13 +63,13 @@ def main():
 @friendly
 def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, lookahead, jsonl):
     """Simulate one episode with a human of fixed true alpha and compliance."""
-    from momdp_gen.online.simulate import episode_table, first_moves, run_episode, task_of
+    from momdp_gen.online.simulate import episode_table, first_moves, parse_hidden, run_episode, task_of
     m, p = _load(model, policy)
     task = task_of(m, "simulate")
-    h = hidden_values(hidden, "--hidden")
+    h = parse_hidden(hidden, "--hidden")
     script = first_moves(task, human_script)
     run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,
-                      np.random.default_rng(seed), steps, hidden_values(after_say_state, "--after-say-state") or None,
+                      np.random.default_rng(seed), steps, parse_hidden(after_say_state, "--after-say-state") or None,
                       lookahead)
     if jsonl:
         for st in run:
@@ -212,13 +212,13 @@ def collect(users, population, steps, conditions, task_file, state_commands, see
 @friendly
 def figure(model, policy, hidden, after_say_state, human_script, seed, output):
     """The paper's figure of a sample run: beliefs over alpha and c and the moves (PNG)."""
-    from momdp_gen.online.simulate import first_moves, human_type, run_episode, task_of
+    from momdp_gen.online.simulate import first_moves, human_type, parse_hidden, run_episode, task_of
     from momdp_gen.online.study import sample_run_figure
     fmt = outputs.format_for(output, None, FIGURE_EXTENSIONS, text=("svg",), default="svg", option=None)
     outputs.check([output], [model, policy])
     m, p = _load(model, policy)
     task = task_of(m, "figure")
-    h, after = hidden_values(hidden, "--hidden"), hidden_values(after_say_state, "--after-say-state")
+    h, after = parse_hidden(hidden, "--hidden"), parse_hidden(after_say_state, "--after-say-state")
     script = first_moves(task, human_script)
     run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,
                       np.random.default_rng(seed), 100, after or None)

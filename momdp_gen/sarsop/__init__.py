@@ -12,8 +12,7 @@ Beliefs are over Y only, at a known x (as APPL does). One module per concern:
 - `params`: the tuning constants, each with its reason;
 - `solver`: the loop, sample; back up; prune, with progress records and Ctrl-C.
 """
-from ..belief import Branch, Dynamics  # noqa: F401 (importable from here, as before the split)
 from .params import Params
 from .solver import Progress, Result, Sarsop, solve
 
-__all__ = ["Branch", "Dynamics", "Params", "Progress", "Result", "Sarsop", "solve"]
+__all__ = ["Params", "Progress", "Result", "Sarsop", "solve"]
