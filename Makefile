@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml setup.py
 ## demo: generate the paper's compliance model, solve it with the embedded solver, run a simulated user
 demo: $(STAMP)
 	mkdir -p $(OUT)
-	$(BIN)/momdp-gen generate --preset paper --variant compliance -o $(OUT)/compliance.pomdpx
+	$(BIN)/momdp-gen generate paper --variant compliance -o $(OUT)/compliance.pomdpx
 	$(BIN)/momdp-gen solve $(OUT)/compliance.pomdpx --solver native -o $(OUT)/compliance.policy
 	$(BIN)/momdp-run simulate $(OUT)/compliance.pomdpx $(OUT)/compliance.policy --hidden alpha=0,compliance=1 --human-script ccw
 

@@ -381,7 +381,7 @@ def polgraph_import(dot, output):
 def sweep(sweep_file, output, workers, scheduler, solver, pomdpsol, precision, timeout, memory, seed,
           dry_run, quiet):
     """Generate, solve and evaluate every point of a sweep; one results table."""
-    from momdp_gen.sweep import plan as sw
+    from momdp_gen import sweep as sw
     if workers and scheduler:
         raise MomdpError("--workers and --scheduler: give one (a cluster has its own workers)")
     plan = sw.load_plan(sweep_file, dict(solver=solver, pomdpsol=pomdpsol, precision=precision,

@@ -12,7 +12,7 @@ from .policygraph import graph as gr
 from .formats.policy import appl as appl_policy
 from .formats.pomdpx import write as pomdpx_write
 from . import sarsop
-from .runtime.atomic import write_bytes
+from .runtime.atomic import outputs as all_or_none
 from .tasks.config import VARIANTS, build_config
 from .tasks import build_model
 
@@ -28,7 +28,7 @@ def build_variant(variant: str) -> dict[str, bytes]:
         svg = Path(tmp) / "g.svg"
         view.render(m, gr.build(m, res.policy, max_depth=SVG_DEPTH), svg, "svg")
         svg_bytes = svg.read_bytes()
-    return {f"{variant}.svg": svg_bytes,f"{variant}.pomdpx": pomdpx_write.to_bytes(m),
+    return {f"{variant}.svg": svg_bytes, f"{variant}.pomdpx": pomdpx_write.to_bytes(m),
             f"{variant}.policy": appl_policy.to_text(res.policy).encode(),
             f"{variant}.dot": export.to_dot(m, g).encode(),
             f"{variant}.graph.json": export.to_json(m, g).encode(),
@@ -37,10 +37,13 @@ def build_variant(variant: str) -> dict[str, bytes]:
 
 def main(folder="policies"):
     out = Path(folder)
-    for v in VARIANTS:
-        for name, data in build_variant(v).items():
-            write_bytes(out / name, data)
-            print(out / name)
+    written = []
+    with all_or_none() as files:  # the whole folder rebuilt, or none of it
+        for v in VARIANTS:
+            for name, data in build_variant(v).items():
+                files.write_bytes(out / name, data)
+                written.append(out / name)
+    print("\n".join(map(str, written)))
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ from click.testing import CliRunner
 from momdp_gen.cli.gen import main
 from conftest import needs_appl, real_pomdpsol
 from momdp_gen import MomdpError, sarsop
-from momdp_gen.sweep import plan as sweep
+from momdp_gen import sweep
 from momdp_gen.tasks.config import PAPER, build_config
 from momdp_gen.tasks import build_model
 
@@ -142,7 +142,7 @@ def test_a_point_past_its_time_is_killed_and_reported(monkeypatch):
     assert rec["status"] == "timeout" and "killed after 0.5 s" in rec["error"]
     assert time.perf_counter() - t0 < 5
     time.sleep(0.2)
-    assert not [p for p in psutil.Process().children(recursive=True) if "sweep_point" in " ".join(p.cmdline())]
+    assert not [p for p in psutil.Process().children(recursive=True) if "momdp_gen.sweep.point" in " ".join(p.cmdline())]
 
 
 @needs_appl

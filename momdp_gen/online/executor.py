@@ -13,8 +13,21 @@ from ..policy import Policy
 
 
 class Executor:
+    """The robot's side of an episode: (x, belief over the hidden values), the action the
+    policy takes there, and the belief update after each observed next x (and o).
+
+    Args:
+        model: the model the policy was solved for.
+        policy: the solved policy (any solver's, see `read_policy`); a pomdp-solve `.pg`
+            is followed node by node through its controller.
+        lookahead: choose by a one-step lookahead on the vectors instead of the argmax.
+        dyn: the model's belief dynamics, when the caller already has them.
+
+    `act()` returns the action's index, `observe(next_x, obs)` the probability of what was
+    seen; `x`, `b` (the belief), `surprise` and `reset(x, belief)` are the state.
+    """
+
     def __init__(self, model: Model, policy: Policy, lookahead: bool = False, dyn: Dynamics | None = None):
-        """`dyn`: the model's belief dynamics, when the caller already has them."""
         policy.check_against(model)
         self.m, self.policy, self.lookahead = model, policy, lookahead
         self.controller = policy.controller  # a finite-state controller (a .pg) chooses by its node
