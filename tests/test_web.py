@@ -471,7 +471,7 @@ def test_hostile_requests_get_a_clear_4xx_and_change_nothing(server):
             assert set(r.json) == {"error"} and r.json["error"]
     # B's cookie, A's form token: refused
     c.set_cookie("momdp_token", tok_b)
-    from momdp_gen.web.app import csrf_of
+    from momdp_gen.web.context import csrf_of
     r = c.post("/play", data={"csrf": csrf_of(tok_a), "round": "1", "step": "2", "move": "cw"})
     assert r.status_code == 403
     assert snapshot(store) == before

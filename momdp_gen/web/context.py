@@ -1,0 +1,80 @@
+"""What every page, API call and admin view reaches for during a request: the
+study's state that `create_app` hangs on the app, the participant a request's
+token names, the form token that goes with it, and the error reply (JSON for the
+API and the exports, a page for a browser)."""
+from __future__ import annotations
+
+import hashlib
+import re
+from dataclasses import dataclass
+
+from flask import current_app, jsonify, render_template, request
+
+from .rounds import Bad, Live
+
+COOKIE = "momdp_token"
+TOKEN = re.compile(r"^[A-Za-z0-9_-]{20,64}$")
+EXTERNAL = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
+
+
+@dataclass(frozen=True)
+class State:
+    """One study's server state, built once by `create_app`: the rounds in play (which
+    hold the study, the database and the robots) and the two start-up settings."""
+
+    live: Live
+    admin_secret: str
+    secure_cookies: bool
+
+    @property
+    def study(self):
+        return self.live.study
+
+    @property
+    def store(self):
+        return self.live.store
+
+
+def state() -> State:
+    """The state of the app serving this request (a process may hold several apps: the tests)."""
+    return current_app.extensions["momdp"]
+
+
+def csrf_of(token: str) -> str:
+    return hashlib.sha256(b"csrf:" + token.encode()).hexdigest()[:32]
+
+
+def token_from_request(api: bool) -> str | None:
+    auth = request.headers.get("Authorization", "")
+    if api and auth.startswith("Bearer "):
+        return auth[7:].strip()
+    return request.cookies.get(COOKIE)
+
+
+def participant(api: bool = False) -> dict | None:
+    """The participant the request's token names (the cookie; with `api`, a bearer token
+    first), or None; a condition the study no longer runs is a 410."""
+    tok = token_from_request(api)
+    if not tok or not TOKEN.match(tok):
+        return None
+    s = state()
+    p = s.store.participant(tok)
+    if p is not None:
+        p["token"] = tok
+        if p["condition"] not in s.live.robots:
+            raise Bad(410, "this study no longer runs your condition; thank you for taking part")
+    return p
+
+
+def new_participant(external_id: str | None) -> tuple[str, dict]:
+    """A new participant, assigned to a condition, as the consent page and the API make one."""
+    study = state().study
+    return state().store.create_participant({c.name: c.log for c in study.conditions}, external_id,
+                                            study.completion_code)
+
+
+def error_response(status: int, message: str):
+    """The API and the exports answer in JSON; a browser gets the error page."""
+    if request.path.startswith("/api/") or request.path.startswith("/admin/export"):
+        return jsonify(error=message), status
+    return render_template("error.html", study=state().study, status=status, message=message), status

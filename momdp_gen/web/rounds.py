@@ -1,0 +1,208 @@
+"""The rules of a session, shared by the pages and the JSON API: the rounds in
+play (kept in memory, replayed from the database when not), a step, the goal
+choice, the answers, and what a participant is shown about their own session.
+A request the rules refuse raises Bad with the status and the message to show."""
+from __future__ import annotations
+
+import threading
+import time
+import unicodedata
+from collections import OrderedDict
+
+from ..tasks.table import UTTERANCES
+from .conditions import Study
+from .db import Store
+
+MOVES = ("cw", "ccw")
+GOALS = ("goal1", "goal2")
+DIRECTION = {"cw": "clockwise", "ccw": "counter-clockwise"}
+
+
+class Bad(Exception):
+    """A request the participant's client got wrong: status and a message safe to show."""
+
+    def __init__(self, status: int, message: str):
+        super().__init__(message)
+        self.status, self.message = status, message
+
+
+class Live:
+    """The rounds in play, one lock per participant; the database is the truth."""
+
+    def __init__(self, store: Store, study: Study, robots: dict, cache: int = 20000):
+        self.store, self.study, self.robots, self.cache = store, study, robots, cache
+        self.rounds: OrderedDict = OrderedDict()
+        self.guard = threading.Lock()
+        self.locks: dict = {}
+
+    def lock(self, pid: int) -> threading.Lock:
+        with self.guard:
+            return self.locks.setdefault(pid, threading.Lock())
+
+    def round(self, p: dict):
+        """The participant's current round, replayed from its committed steps when not cached."""
+        key = (p["id"], p["round"])
+        with self.guard:
+            r = self.rounds.get(key)
+            if r is not None:
+                self.rounds.move_to_end(key)
+                return r
+        prev = self.store.outcomes(p["id"]).get(p["round"] - 1)
+        r = self.robots[p["condition"]].new_round(p["round"], prev)
+        for st in self.store.steps(p["id"], p["round"]):
+            r.play(st["human"], st["action"])
+            r.last = st | {"agreed": None}
+        with self.guard:
+            self.rounds[key] = r
+            while len(self.rounds) > self.cache:
+                self.rounds.popitem(last=False)
+        return r
+
+    def forget(self, p: dict):
+        with self.guard:
+            self.rounds.pop((p["id"], p["round"]), None)
+
+    # --- the rules, shared by the pages and the API -----------------------------
+    def after_round(self, rnd: int) -> dict:
+        if self.study.questions_after("round"):
+            return {"phase": "questions"}
+        return self.after_questions(rnd)
+
+    def after_questions(self, rnd: int) -> dict:
+        if rnd < self.study.rounds:
+            return {"phase": "play", "round": rnd + 1}
+        if self.study.questions_after("end"):
+            return {"phase": "final"}
+        return {"phase": "done", "finished_at": time.time()}
+
+    def goal(self, p: dict, goal) -> None:
+        need_phase(p, "instructions")
+        if goal not in GOALS:
+            raise Bad(400, "choose goal1 or goal2")
+        self.store.set_participant(p["id"], goal_pref=goal, phase="play")
+
+    def step(self, p: dict, rnd, step, move) -> dict:
+        for name, v in (("round", rnd), ("step", step)):
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise Bad(400, f"{name} must be a whole number")
+        if move not in MOVES:
+            raise Bad(400, "move must be cw or ccw")
+        with self.lock(p["id"]):
+            p = self.store.participant_by_id(p["id"])
+            if p["phase"] != "play" or rnd != p["round"]:
+                raise Bad(409, "that round is not being played")
+            r = self.round(p)
+            if step <= r.steps:  # a retried or repeated request: what was recorded stands
+                raise Bad(409, f"step {step} was already played")
+            if step != r.steps + 1:
+                raise Bad(409, f"the next step is {r.steps + 1}")
+            try:
+                rec = r.play(move)
+                after = self.after_round(rnd) if rec["outcome"] else None
+                stored = self.store.add_step(p["id"], rnd, rec, after)
+            except BaseException:
+                self.forget(p)  # the round in memory moved on; the database did not
+                raise
+            if not stored:
+                self.forget(p)
+                raise Bad(409, f"step {step} was already played")
+            r.last = rec
+            if rec["outcome"]:
+                self.forget(p)
+        return rec
+
+    def answer(self, p: dict, rnd, values) -> None:
+        if isinstance(rnd, bool) or not isinstance(rnd, int):
+            raise Bad(400, "round must be a whole number")
+        if p["phase"] not in ("questions", "final"):
+            raise Bad(409, "no questions are open")
+        want = p["round"] if p["phase"] == "questions" else 0
+        if rnd != want:
+            raise Bad(409, "those questions are not open")
+        if not isinstance(values, dict):
+            raise Bad(400, "answers must be an object of item: value")
+        items = self.study.questions_after("round" if p["phase"] == "questions" else "end")
+        known = {q.id for q in items}
+        extra = sorted(set(values) - known)
+        if extra:
+            raise Bad(400, f"unknown question {str(extra[0])[:40]!r}")
+        clean = {}
+        for q in items:
+            v = values.get(q.id)
+            if v is None or v == "":
+                if q.required:
+                    raise Bad(400, f"please answer: {q.text}")
+                continue
+            clean[q.id] = check_answer(q, v)
+        fields = (self.after_questions(p["round"]) if p["phase"] == "questions"
+                  else {"phase": "done", "finished_at": time.time()})
+        with self.lock(p["id"]):
+            cur = self.store.participant_by_id(p["id"])
+            if (cur["phase"], cur["round"]) != (p["phase"], p["round"]):
+                raise Bad(409, "those questions were already answered")
+            self.store.add_answers(p["id"], want, clean, fields)
+
+    def view(self, p: dict) -> dict:
+        """Everything a page or the API shows a participant about their own session."""
+        out = {"phase": p["phase"], "round": p["round"], "rounds": self.study.rounds}
+        if p["phase"] == "play":
+            r = self.round(p)
+            out.update(step=r.steps, next_step=r.steps + 1, angle=r.angle, max_steps=self.study.max_steps)
+            last = getattr(r, "last", None)
+            out["last"] = describe(last) if last else None
+            if r.steps == 0 and r.opening == "say_state":
+                out["bubble"] = UTTERANCES["say_state"]
+            elif last and last["action"].startswith("say"):
+                out["bubble"] = UTTERANCES[last["action"]]
+            if r.steps == 0 and p["round"] > 1:
+                out["previous"] = self.store.outcomes(p["id"]).get(p["round"] - 1)
+        elif p["phase"] in ("questions", "final"):
+            if p["phase"] == "questions":
+                out["outcome"] = self.store.outcomes(p["id"]).get(p["round"])
+            out["questions"] = [q.__dict__ for q in self.study.questions_after(
+                "round" if p["phase"] == "questions" else "end")]
+        elif p["phase"] == "done":
+            out["completion_code"] = p["completion_code"]
+        return out
+
+
+def need_phase(p, phase):
+    if p["phase"] != phase:
+        raise Bad(409, f"this session is at {p['phase']}, not {phase}")
+
+
+def describe(rec: dict) -> dict:
+    """The last step in words, as the paper's interface told it."""
+    a, h = rec["action"], rec["human"]
+    if a.startswith("rotate_"):
+        mode = a[len("rotate_"):]
+        if mode == h:
+            text = f"You and the robot rotated the table {DIRECTION[h]}."
+        else:
+            text = (f"You tried to rotate the table {DIRECTION[h]}, the robot {DIRECTION[mode]}: "
+                    "you pushed in different directions, and the table did not move.")
+        robot = f"The robot rotated {DIRECTION[mode]}."
+    else:
+        text = f"You rotated {DIRECTION[h]}; the robot spoke instead, and the table did not move."
+        robot = f'The robot said: "{UTTERANCES[a]}"'
+    return {"action": a, "human": h, "text": text, "robot": robot, "step": rec["step"]}
+
+
+def check_answer(q, v):
+    if q.kind == "likert":
+        if isinstance(v, str) and v.isdigit():
+            v = int(v)
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= q.scale:
+            raise Bad(400, f"{q.id}: a rating from 1 to {q.scale}")
+        return str(v)
+    if q.kind == "choice":
+        if v not in q.choices:
+            raise Bad(400, f"{q.id}: not one of the choices")
+        return v
+    if not isinstance(v, str):
+        raise Bad(400, f"{q.id}: text expected")
+    v = unicodedata.normalize("NFC", v)
+    v = "".join(ch for ch in v if ch in "\n\t" or unicodedata.category(ch)[0] != "C").strip()
+    if len(v) > q.max_length:
+        raise Bad(400, f"{q.id}: at most {q.max_length} characters")
+    return v
