@@ -257,6 +257,22 @@ def test_pages_with_cookies_reload_and_continue(server):
     assert list(p["comments"]) == ["It <b>insisted</b>."]
 
 
+
+def test_the_pages_have_an_icon_and_favicon_ico_answers(server):
+    """A browser asks for the page's icon, or for /favicon.ico by convention: either is a
+    small PNG, so its console shows no 404."""
+    app, _ = server
+    c = app.test_client()
+    page = c.get("/").get_data(as_text=True)
+    link = re.search(r'<link rel="icon" type="image/png" href="([^"]+)">', page).group(1)
+    icon = c.get(link)
+    assert icon.status_code == 200 and icon.mimetype == "image/png"
+    assert icon.data.startswith(b"\x89PNG\r\n\x1a\n") and len(icon.data) < 2048
+    r = c.get("/favicon.ico")
+    assert r.status_code == 200 and r.mimetype == "image/png" and r.data == icon.data
+    assert r.headers["X-Content-Type-Options"] == "nosniff"
+    assert link in c.get("/no/such/page").get_data(as_text=True)  # the error page links it too
+
 # --- export, learn, report ----------------------------------------------------------------
 
 def test_probe_study_export_is_learns_format(tmp_path):

@@ -9,7 +9,7 @@ import hmac
 import math
 import re
 
-from flask import Blueprint, abort, make_response, redirect, render_template, request, url_for
+from flask import Blueprint, abort, current_app, make_response, redirect, render_template, request, url_for
 
 from .context import COOKIE, EXTERNAL, csrf_of, new_participant, participant, state
 from .rounds import Bad
@@ -159,3 +159,10 @@ def questions():
 def done():
     p, go = at_phase("done")
     return go or render("done.html", p)
+
+
+@bp.get("/favicon.ico")
+def favicon():
+    """The pages link their icon (static/favicon.png); a browser or a crawler that asks
+    for /favicon.ico by convention gets the same picture, not a 404 in its console."""
+    return current_app.send_static_file("favicon.png")
