@@ -124,6 +124,9 @@ def test_protocol_is_strict():
     assert "an act before it" in s.handle('{"cmd": "observe", "next_x": "t5_h-ccw_r-cw_b0"}')["error"]
     assert "observe needs next_x" in (s.handle('{"cmd": "act"}') and s.handle('{"cmd": "observe"}'))["error"]
     assert s.handle('{"cmd": "reset", "x": 0, "belief": ' + json.dumps([1 / 25] * 25) + "}")["ok"]
+    # the shared strict parser's refusals, in this protocol's words
+    assert s.handle('{"cmd": "act", "cmd": "act"}')["error"] == "key 'cmd' given twice"
+    assert s.handle('{"cmd": "reset", "x": -Infinity}')["error"] == "-Infinity is not a JSON number"
 
 
 def test_replies_say_when_the_episode_is_over():

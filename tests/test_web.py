@@ -485,6 +485,11 @@ def test_hostile_requests_get_a_clear_4xx_and_change_nothing(server):
         assert "Traceback" not in body and "sqlalchemy" not in body.lower() and "File \"" not in body
         if path.startswith("/api/"):
             assert set(r.json) == {"error"} and r.json["error"]
+    # the shared strict parser's refusals, in the API's words
+    for data, error in (('{"round": 1, "round": 1}', "a key is given twice in the JSON object"),
+                        ('{"round": 1, "step": Infinity}', "Infinity is not a JSON number")):
+        r = c.post("/api/v1/step", data=data, content_type="application/json", headers=ha)
+        assert (r.status_code, r.json) == (400, {"error": error})
     # B's cookie, A's form token: refused
     c.set_cookie("momdp_token", tok_b)
     from momdp_gen.web.context import csrf_of

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 
-
+from ..runtime import strictjson
 from .executor import Executor
 
 MAX_LINE = 1 << 20  # bytes per request line, newline excluded
@@ -34,18 +34,6 @@ def _show(value) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def _pairs(pairs):
-    keys = [k for k, _ in pairs]
-    if len(set(keys)) != len(keys):
-        dup = next(k for k in keys if keys.count(k) > 1)
-        raise BadRequest(f"key {_show(dup)} given twice")
-    return dict(pairs)
-
-
-def _constant(name):
-    raise BadRequest(f"{name} is not a JSON number")
-
-
 def parse(line: bytes | str) -> dict:
     """One request line into a dict; BadRequest with a one-line reason otherwise."""
     if isinstance(line, bytes):
@@ -56,9 +44,9 @@ def parse(line: bytes | str) -> dict:
     if not line.strip():
         raise BadRequest("empty line: a request is a JSON object with a 'cmd'")
     try:
-        req = json.loads(line, object_pairs_hook=_pairs, parse_constant=_constant)
-    except BadRequest:
-        raise
+        req = strictjson.loads(line)
+    except strictjson.Refused as e:
+        raise BadRequest(f"key {_show(e.key)} given twice" if e.key is not None else str(e)) from None
     except RecursionError:
         raise BadRequest("not JSON: nested too deeply") from None
     except json.JSONDecodeError as e:

@@ -4,10 +4,9 @@ and unknown fields refused), so no request can name another participant; and
 /healthz for a load balancer."""
 from __future__ import annotations
 
-import json
-
 from flask import Blueprint, jsonify, request
 
+from ..runtime import strictjson
 from .context import EXTERNAL, new_participant, participant, state
 from .rounds import Bad, describe
 
@@ -18,10 +17,11 @@ def body() -> dict:
     if not request.is_json:
         raise Bad(415, "send JSON (Content-Type: application/json)")
     try:  # bounded by MAX_CONTENT_LENGTH; deep nesting, NaN and repeated keys refused
-        data = json.loads(request.get_data(cache=False), object_pairs_hook=_unique_keys,
-                          parse_constant=_no_constant)
-    except (ValueError, RecursionError) as err:
-        raise Bad(400, str(err) if isinstance(err, _BadJSON) else "the body is not valid JSON") from None
+        data = strictjson.loads(request.get_data(cache=False))
+    except strictjson.Refused as err:
+        raise Bad(400, "a key is given twice in the JSON object" if err.key is not None else str(err)) from None
+    except (ValueError, RecursionError):
+        raise Bad(400, "the body is not valid JSON") from None
     if not isinstance(data, dict):
         raise Bad(400, "the body is not a JSON object")
     return data
@@ -90,18 +90,3 @@ def answers():
 @bp.get("/healthz")
 def health():
     return jsonify(ok=True)
-
-
-class _BadJSON(ValueError):
-    pass
-
-
-def _unique_keys(pairs):
-    keys = [k for k, _ in pairs]
-    if len(set(keys)) != len(keys):
-        raise _BadJSON("a key is given twice in the JSON object")
-    return dict(pairs)
-
-
-def _no_constant(name):
-    raise _BadJSON(f"{name} is not a JSON number")
