@@ -346,6 +346,63 @@ def test_report_measures_match_the_participants_table(server, tmp_path):
     assert {p.name: p.read_bytes() for p in paths} == first  # deterministic
 
 
+
+def contents(folder: Path) -> dict:
+    """Every entry of a folder, temporary files too: a file's bytes, or None for a folder."""
+    if not folder.exists():
+        return {}
+    return {p.name: None if p.is_dir() else p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def test_export_writes_both_files_or_neither(server, tmp_path):
+    app, store = server
+    c = app.test_client()
+    play_session(c, start(c)[0], random.Random(6))
+    out = tmp_path / "out"  # the database is in tmp_path
+    export.export(store, out / "l.csv")
+    (out / "folder").mkdir()
+    before = contents(out)
+    assert set(before) == {"l.csv", "l.participants.csv", "folder"}
+    play_session(c, start(c)[0], random.Random(7))  # the database moves on: an export would differ
+    for logs in ("l.csv", "new.csv"):  # the log is written first; then the table cannot be
+        with pytest.raises(MomdpError, match="folder"):
+            export.export(store, out / logs, people_path=out / "folder")
+        assert contents(out) == before  # neither replaced nor created, no temporary file left
+    export.export(store, out / "l.csv")
+    after = contents(out)
+    assert after["l.csv"] != before["l.csv"] and after["l.participants.csv"] != before["l.participants.csv"]
+
+
+def test_report_writes_every_file_or_none(server, tmp_path, monkeypatch):
+    from momdp_gen.runtime import plots
+    app, store = server
+    c = app.test_client()
+    play_session(c, start(c)[0], random.Random(8))
+    export.report(store, tmp_path / "rep")
+    before = contents(tmp_path / "rep")
+    assert set(before) == {"report.json", "report.md", "goal1.png", "rating_trust.png"}
+    play_session(c, start(c)[0], random.Random(9))  # the database moves on: a report would differ
+    real, saved = plots.save, []
+
+    def fails_after_the_first(fig, path, *a, **kw):
+        if saved:
+            plots.pyplot().close(fig)
+            raise MomdpError(f"{path}: cannot write: No space left on device")
+        saved.append(path)
+        real(fig, path, *a, **kw)
+    monkeypatch.setattr(plots, "save", fails_after_the_first)
+    for folder in ("rep", "new/rep"):  # goal1.png saved, then rating_trust.png fails
+        saved.clear()
+        with pytest.raises(MomdpError, match="rating_trust.png: cannot write"):
+            export.report(store, tmp_path / folder)
+        assert [p.name for p in saved] == ["goal1.png"]
+        assert contents(tmp_path / "rep") == before  # nothing replaced, no temporary file left
+    assert not (tmp_path / "new").exists()  # nor a folder made for it
+    monkeypatch.undo()
+    export.report(store, tmp_path / "rep")
+    after = contents(tmp_path / "rep")
+    assert set(after) == set(before) and after["report.json"] != before["report.json"]
+
 def test_cli_export_and_report(server, tmp_path):
     from click.testing import CliRunner
 

@@ -16,9 +16,11 @@ def save(fig, path, fmt: str = "png", dpi: int = 110, out=None) -> None:
     `out` (an atomic.Outputs), as one of a command's outputs, renamed with the others."""
     from .atomic import atomic_path
     meta = {"Date": None} if fmt == "svg" else {"Software": None}
-    if out is not None:
-        fig.savefig(out.path(path), format=fmt, dpi=dpi, metadata=meta)
-    else:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format=fmt, dpi=dpi, metadata=meta)
-    pyplot().close(fig)
+    try:
+        if out is not None:
+            fig.savefig(out.path(path), format=fmt, dpi=dpi, metadata=meta)
+        else:
+            with atomic_path(path) as tmp:
+                fig.savefig(tmp, format=fmt, dpi=dpi, metadata=meta)
+    finally:
+        pyplot().close(fig)  # a figure that failed to save is not kept open either

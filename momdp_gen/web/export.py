@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..runtime.atomic import write_text
+from ..runtime.atomic import Outputs, outputs
 from ..learn import COLUMNS
 from ..online.study import wilson
 from . import db
@@ -90,14 +90,16 @@ def participants_path(output) -> Path:
 
 
 def export(store, output, people_path=None, only_done: bool = False) -> tuple[Path, Path, int, int]:
+    """The step log and the participants table, both written or neither."""
     output = Path(output)
     ppath = Path(people_path) if people_path else participants_path(output)
     logs = logs_frame(store, only_done)
     people = participants_frame(store)
     if only_done:
         people = people[people["complete"]]
-    write_text(output, logs.to_csv(index=False, lineterminator="\n"))
-    write_text(ppath, people.to_csv(index=False, lineterminator="\n"))
+    with outputs() as out:
+        out.write_text(output, logs.to_csv(index=False, lineterminator="\n"))
+        out.write_text(ppath, people.to_csv(index=False, lineterminator="\n"))
     return output, ppath, len(logs), len(people)
 
 
@@ -152,14 +154,16 @@ REPORT_FILES = ("report.json", "report.md", "goal1.png")
 
 
 def report(store, folder, include_incomplete: bool = False) -> list[Path]:
-    """report.json, report.md and the two plots of the paper's figure."""
+    """report.json, report.md and the plots of the paper's figure (goal 1, one per rating
+    item): all written or none, so a failed report never leaves a mix of old and new."""
     folder = Path(folder)
     res = measures(store, include_incomplete)
     paths = [folder / "report.json", folder / "report.md"]
-    write_text(paths[0], json.dumps(res, indent=2) + "\n")
-    write_text(paths[1], _markdown(res))
-    if res["conditions"]:
-        paths += _plots(res, folder)
+    with outputs() as out:
+        out.write_text(paths[0], json.dumps(res, indent=2) + "\n")
+        out.write_text(paths[1], _markdown(res))
+        if res["conditions"]:
+            paths += _plots(res, folder, out)
     return paths
 
 
@@ -189,7 +193,7 @@ def _markdown(res: dict) -> str:
     return out.getvalue()
 
 
-def _plots(res: dict, folder: Path) -> list[Path]:
+def _plots(res: dict, folder: Path, out: Outputs) -> list[Path]:
     import numpy as np
 
     from ..runtime.plots import pyplot, save
@@ -215,7 +219,7 @@ def _plots(res: dict, folder: Path) -> list[Path]:
     ax.legend(fontsize=8, loc="upper center", ncol=n_rounds, frameon=False)
     fig.tight_layout()
     paths.append(folder / "goal1.png")
-    save(fig, paths[-1])
+    save(fig, paths[-1], out=out)
     items = sorted({i for c in res["conditions"].values() for rd in c["rounds"].values() for i in rd["ratings"]})
     for item in items:
         fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(conds), 3.4))
@@ -235,5 +239,5 @@ def _plots(res: dict, folder: Path) -> list[Path]:
         ax.legend(fontsize=8, loc="upper center", ncol=n_rounds, frameon=False)
         fig.tight_layout()
         paths.append(folder / f"rating_{item}.png")
-        save(fig, paths[-1])
+        save(fig, paths[-1], out=out)
     return paths
