@@ -116,43 +116,42 @@ def give_consent():
     return resp
 
 
-@bp.route("/instructions", methods=["GET", "POST"])
-def instructions():
+def form_page(phases: tuple, template: str, record, then: str):
+    """A page with a form: GET shows it at one of `phases`; POST records the form
+    (`record(p)`, nothing when it is stale) and sends the participant on to `then`."""
     if request.method == "POST":
         p = form_participant()
         with stale_form_goes_on(p):
-            state().live.goal(p, request.form.get("goal"))
-        return redirect(url_for("pages.play"), 303)
-    p, go = at_phase("instructions")
-    return go or render("instructions.html", p)
+            record(p)
+        return redirect(url_for(then), 303)
+    p, go = at_phase(*phases)
+    return go or render(template, p)
+
+
+@bp.route("/instructions", methods=["GET", "POST"])
+def instructions():
+    return form_page(("instructions",), "instructions.html",
+                     lambda p: state().live.goal(p, request.form.get("goal")), "pages.play")
 
 
 @bp.route("/play", methods=["GET", "POST"])
 def play():
-    if request.method == "POST":
-        p = form_participant()
-        with stale_form_goes_on(p):
-            state().live.step(p, _int(request.form.get("round")), _int(request.form.get("step")),
-                              request.form.get("move"))
-        return redirect(url_for("pages.play"), 303)
-    p, go = at_phase("play")
-    return go or render("play.html", p)
+    def record(p):
+        state().live.step(p, _int(request.form.get("round")), _int(request.form.get("step")),
+                          request.form.get("move"))
+    return form_page(("play",), "play.html", record, "pages.play")
 
 
 @bp.route("/questions", methods=["GET", "POST"])
 def questions():
-    if request.method == "POST":
-        p = form_participant()
+    def record(p):
         items = state().study.questions_after("round" if p["phase"] == "questions" else "end")
         values = {q.id: request.form.get(q.id) for q in items if request.form.get(q.id) not in (None, "")}
         extra = set(request.form) - {q.id for q in items} - {"csrf", "round"}
-        if extra:
+        if extra:  # a 400, never taken for a stale form
             raise Bad(400, "unknown field in the form")
-        with stale_form_goes_on(p):
-            state().live.answer(p, _int(request.form.get("round")), values)
-        return redirect(url_for("pages.consent"), 303)
-    p, go = at_phase("questions", "final")
-    return go or render("questions.html", p)
+        state().live.answer(p, _int(request.form.get("round")), values)
+    return form_page(("questions", "final"), "questions.html", record, "pages.consent")
 
 
 @bp.get("/done")
