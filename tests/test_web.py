@@ -257,6 +257,22 @@ def test_pages_with_cookies_reload_and_continue(server):
     assert list(p["comments"]) == ["It <b>insisted</b>."]
 
 
+
+def test_the_pages_have_an_icon_and_favicon_ico_answers(server):
+    """A browser asks for the page's icon, or for /favicon.ico by convention: either is a
+    small PNG, so its console shows no 404."""
+    app, _ = server
+    c = app.test_client()
+    page = c.get("/").get_data(as_text=True)
+    link = re.search(r'<link rel="icon" type="image/png" href="([^"]+)">', page).group(1)
+    icon = c.get(link)
+    assert icon.status_code == 200 and icon.mimetype == "image/png"
+    assert icon.data.startswith(b"\x89PNG\r\n\x1a\n") and len(icon.data) < 2048
+    r = c.get("/favicon.ico")
+    assert r.status_code == 200 and r.mimetype == "image/png" and r.data == icon.data
+    assert r.headers["X-Content-Type-Options"] == "nosniff"
+    assert link in c.get("/no/such/page").get_data(as_text=True)  # the error page links it too
+
 # --- export, learn, report ----------------------------------------------------------------
 
 def test_probe_study_export_is_learns_format(tmp_path):
@@ -329,6 +345,63 @@ def test_report_measures_match_the_participants_table(server, tmp_path):
     export.report(store, tmp_path / "rep")
     assert {p.name: p.read_bytes() for p in paths} == first  # deterministic
 
+
+
+def contents(folder: Path) -> dict:
+    """Every entry of a folder, temporary files too: a file's bytes, or None for a folder."""
+    if not folder.exists():
+        return {}
+    return {p.name: None if p.is_dir() else p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def test_export_writes_both_files_or_neither(server, tmp_path):
+    app, store = server
+    c = app.test_client()
+    play_session(c, start(c)[0], random.Random(6))
+    out = tmp_path / "out"  # the database is in tmp_path
+    export.export(store, out / "l.csv")
+    (out / "folder").mkdir()
+    before = contents(out)
+    assert set(before) == {"l.csv", "l.participants.csv", "folder"}
+    play_session(c, start(c)[0], random.Random(7))  # the database moves on: an export would differ
+    for logs in ("l.csv", "new.csv"):  # the log is written first; then the table cannot be
+        with pytest.raises(MomdpError, match="folder"):
+            export.export(store, out / logs, people_path=out / "folder")
+        assert contents(out) == before  # neither replaced nor created, no temporary file left
+    export.export(store, out / "l.csv")
+    after = contents(out)
+    assert after["l.csv"] != before["l.csv"] and after["l.participants.csv"] != before["l.participants.csv"]
+
+
+def test_report_writes_every_file_or_none(server, tmp_path, monkeypatch):
+    from momdp_gen.runtime import plots
+    app, store = server
+    c = app.test_client()
+    play_session(c, start(c)[0], random.Random(8))
+    export.report(store, tmp_path / "rep")
+    before = contents(tmp_path / "rep")
+    assert set(before) == {"report.json", "report.md", "goal1.png", "rating_trust.png"}
+    play_session(c, start(c)[0], random.Random(9))  # the database moves on: a report would differ
+    real, saved = plots.save, []
+
+    def fails_after_the_first(fig, path, *a, **kw):
+        if saved:
+            plots.pyplot().close(fig)
+            raise MomdpError(f"{path}: cannot write: No space left on device")
+        saved.append(path)
+        real(fig, path, *a, **kw)
+    monkeypatch.setattr(plots, "save", fails_after_the_first)
+    for folder in ("rep", "new/rep"):  # goal1.png saved, then rating_trust.png fails
+        saved.clear()
+        with pytest.raises(MomdpError, match="rating_trust.png: cannot write"):
+            export.report(store, tmp_path / folder)
+        assert [p.name for p in saved] == ["goal1.png"]
+        assert contents(tmp_path / "rep") == before  # nothing replaced, no temporary file left
+    assert not (tmp_path / "new").exists()  # nor a folder made for it
+    monkeypatch.undo()
+    export.report(store, tmp_path / "rep")
+    after = contents(tmp_path / "rep")
+    assert set(after) == set(before) and after["report.json"] != before["report.json"]
 
 def test_cli_export_and_report(server, tmp_path):
     from click.testing import CliRunner
@@ -469,9 +542,14 @@ def test_hostile_requests_get_a_clear_4xx_and_change_nothing(server):
         assert "Traceback" not in body and "sqlalchemy" not in body.lower() and "File \"" not in body
         if path.startswith("/api/"):
             assert set(r.json) == {"error"} and r.json["error"]
+    # the shared strict parser's refusals, in the API's words
+    for data, error in (('{"round": 1, "round": 1}', "a key is given twice in the JSON object"),
+                        ('{"round": 1, "step": Infinity}', "Infinity is not a JSON number")):
+        r = c.post("/api/v1/step", data=data, content_type="application/json", headers=ha)
+        assert (r.status_code, r.json) == (400, {"error": error})
     # B's cookie, A's form token: refused
     c.set_cookie("momdp_token", tok_b)
-    from momdp_gen.web.app import csrf_of
+    from momdp_gen.web.context import csrf_of
     r = c.post("/play", data={"csrf": csrf_of(tok_a), "round": "1", "step": "2", "move": "cw"})
     assert r.status_code == 403
     assert snapshot(store) == before
