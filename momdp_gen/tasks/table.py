@@ -20,6 +20,7 @@ UTTERANCES = {
     "say_ccw": "Let's rotate the table counter-clockwise.",
     "say_state": "I know the best way of doing the task.",
 }
+DIRECTION = {CW: "clockwise", CCW: "counter-clockwise"}
 
 
 def angle(cfg, theta: int) -> float:
@@ -38,6 +39,26 @@ class TableTask(FileTask):
         """The table's angle at x in degrees; None at a terminal state."""
         s = self.states[x]
         return None if isinstance(s, str) else angle(self.cfg, s[0])
+
+    def angle_of(self, s) -> float:
+        """The angle the study's page draws at a task state: goal 1 at -90, goal 2 at +90,
+        `done` level."""
+        if isinstance(s, str):
+            return {"goal1": -90.0, "goal2": 90.0}.get(s, 0.0)
+        return angle(self.cfg, s[0])
+
+    def step_words(self, human: str, action: str) -> tuple[str, str]:
+        """One step told as the paper's interface told it: (what happened, what the robot did)."""
+        if action.startswith("rotate_"):
+            mode = action[len("rotate_"):]
+            if mode == human:
+                text = f"You and the robot rotated the table {DIRECTION[human]}."
+            else:
+                text = (f"You tried to rotate the table {DIRECTION[human]}, the robot {DIRECTION[mode]}: "
+                        "you pushed in different directions, and the table did not move.")
+            return text, f"The robot rotated {DIRECTION[mode]}."
+        return (f"You rotated {DIRECTION[human]}; the robot spoke instead, and the table did not move.",
+                f'The robot said: "{UTTERANCES[action]}"')
 
     def state_label(self, x: int) -> str:
         s = self.states[x]

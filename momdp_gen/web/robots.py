@@ -5,14 +5,13 @@ from __future__ import annotations
 
 from ..tasks.config import build_config
 from ..errors import MomdpError
-from ..learn import PAPER_VOCABULARY as TABLE
-from ..tasks.table import CCW, CW, TableTask, angle
+from ..learn import PAPER_VOCABULARY
+from ..tasks.table import CCW, CW, TableTask
 from .conditions import LOG_OF_VARIANT
 
-GOAL_ANGLE = {"goal1": -90.0, "goal2": 90.0}
-MODE = TABLE.mode_of          # robot action -> the mode it stands for (None: say_state)
-TASK = frozenset(TABLE.task)  # the rotations
-COMMAND = frozenset(TABLE.command)
+MODE = PAPER_VOCABULARY.mode_of          # robot action -> the mode it stands for (None: say_state)
+TASK = frozenset(PAPER_VOCABULARY.task)  # the rotations
+COMMAND = frozenset(PAPER_VOCABULARY.command)
 
 
 def table_task(model) -> TableTask | None:
@@ -83,9 +82,7 @@ class Round:
 
     @property
     def angle(self) -> float:
-        if isinstance(self.s, str):
-            return GOAL_ANGLE.get(self.s, 0.0)
-        return angle(self.task.cfg, self.s[0])
+        return self.task.angle_of(self.s)
 
     def _probe_action(self) -> str:
         if self.steps == 0 and self.opening:

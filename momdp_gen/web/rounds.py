@@ -9,13 +9,13 @@ import time
 import unicodedata
 from collections import OrderedDict
 
-from ..tasks.table import UTTERANCES
+from ..tasks.config import build_config
+from ..tasks.table import TableTask
 from .conditions import Study
 from .db import Store
 
-MOVES = ("cw", "ccw")
-GOALS = ("goal1", "goal2")
-DIRECTION = {"cw": "clockwise", "ccw": "counter-clockwise"}
+TABLE = TableTask(build_config())  # the study is the paper's: the table's moves, goals and words
+MOVES, GOALS = TABLE.modes, TABLE.goals
 
 
 class Bad(Exception):
@@ -78,7 +78,7 @@ class Live:
     def goal(self, p: dict, goal) -> None:
         need_phase(p, "instructions")
         if goal not in GOALS:
-            raise Bad(400, "choose goal1 or goal2")
+            raise Bad(400, f"choose {' or '.join(GOALS)}")
         self.store.set_participant(p["id"], goal_pref=goal, phase="play")
 
     def step(self, p: dict, rnd, step, move) -> dict:
@@ -86,7 +86,7 @@ class Live:
             if isinstance(v, bool) or not isinstance(v, int):
                 raise Bad(400, f"{name} must be a whole number")
         if move not in MOVES:
-            raise Bad(400, "move must be cw or ccw")
+            raise Bad(400, f"move must be {' or '.join(MOVES)}")
         with self.lock(p["id"]):
             p = self.store.participant_by_id(p["id"])
             if p["phase"] != "play" or rnd != p["round"]:
@@ -151,9 +151,9 @@ class Live:
             last = getattr(r, "last", None)
             out["last"] = describe(last) if last else None
             if r.steps == 0 and r.opening == "say_state":
-                out["bubble"] = UTTERANCES["say_state"]
+                out["bubble"] = TABLE.utterance("say_state")
             elif last and last["action"].startswith("say"):
-                out["bubble"] = UTTERANCES[last["action"]]
+                out["bubble"] = TABLE.utterance(last["action"])
             if r.steps == 0 and p["round"] > 1:
                 out["previous"] = self.store.outcomes(p["id"]).get(p["round"] - 1)
         elif p["phase"] in ("questions", "final"):
@@ -172,20 +172,9 @@ def need_phase(p, phase):
 
 
 def describe(rec: dict) -> dict:
-    """The last step in words, as the paper's interface told it."""
-    a, h = rec["action"], rec["human"]
-    if a.startswith("rotate_"):
-        mode = a[len("rotate_"):]
-        if mode == h:
-            text = f"You and the robot rotated the table {DIRECTION[h]}."
-        else:
-            text = (f"You tried to rotate the table {DIRECTION[h]}, the robot {DIRECTION[mode]}: "
-                    "you pushed in different directions, and the table did not move.")
-        robot = f"The robot rotated {DIRECTION[mode]}."
-    else:
-        text = f"You rotated {DIRECTION[h]}; the robot spoke instead, and the table did not move."
-        robot = f'The robot said: "{UTTERANCES[a]}"'
-    return {"action": a, "human": h, "text": text, "robot": robot, "step": rec["step"]}
+    """The last step in words, the table's own (`TableTask.step_words`)."""
+    text, robot = TABLE.step_words(rec["human"], rec["action"])
+    return {"action": rec["action"], "human": rec["human"], "text": text, "robot": robot, "step": rec["step"]}
 
 
 def check_answer(q, v):
