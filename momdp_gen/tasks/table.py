@@ -60,6 +60,11 @@ class TableTask(FileTask):
         return (f"You rotated {DIRECTION[human]}; the robot spoke instead, and the table did not move.",
                 f'The robot said: "{UTTERANCES[action]}"')
 
+    def outcome_words(self, goal) -> str:
+        """How a round ended, in the study's words (`none`: the step limit)."""
+        return {"goal1": "Goal 1 (the robot faces the door)", "goal2": "Goal 2 (you face the door)",
+                "none": "the step limit, before either goal"}.get(goal, "no goal")
+
     def state_label(self, x: int) -> str:
         s = self.states[x]
         return s if isinstance(s, str) else f"table {angle(self.cfg, s[0]):.0f} deg"

@@ -12,11 +12,9 @@ import re
 from flask import Blueprint, abort, current_app, make_response, redirect, render_template, request, url_for
 
 from .context import COOKIE, EXTERNAL, csrf_of, new_participant, participant, state
-from .rounds import Bad
+from .rounds import TABLE, Bad
 
 PLATFORM_KEYS = ("PROLIFIC_PID", "workerId", "participant")
-GOAL_TEXT = {"goal1": "Goal 1 (the robot faces the door)", "goal2": "Goal 2 (you face the door)",
-             "none": "the step limit, before either goal"}
 PAGE_OF_PHASE = {"instructions": "pages.instructions", "play": "pages.play", "questions": "pages.questions",
                  "final": "pages.questions", "done": "pages.done"}
 
@@ -39,7 +37,7 @@ def geometry(angle_deg: float) -> dict:
 
 @bp.app_template_global()
 def goal_text(goal) -> str:
-    return GOAL_TEXT.get(goal, "no goal")
+    return TABLE.outcome_words(goal)
 
 
 def form_participant() -> dict:

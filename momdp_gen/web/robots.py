@@ -76,7 +76,7 @@ class Round:
             self.ex = None
             self.s = self.task.start_state
             # the paper's round 2: toward the goal other than the one reached before
-            self.mode = CCW if (self.opening and previous_goal == "goal1") else CW
+            self.mode = CCW if (self.opening and previous_goal == self.task.goals[0]) else CW
             self.agreed = False
             self.h_prev = None
 
