@@ -103,6 +103,9 @@ def solve(model, output, solver: str = "auto", pomdpsol: str | None = None, prec
     `on_start(solver, binary)` is called once the solver is chosen, `on_setup(model, seconds)`
     once the native solver has loaded the model (from then on a stop signal still writes a
     policy), `notes(step, seconds)` as the native solver's set-up steps finish."""
+    if not isinstance(model, (str, os.PathLike)):
+        raise InputError(f"solve takes a model file, a .toml configuration or 'paper', not a "
+                         f"{type(model).__name__}; a Model in memory is solve_model's")
     check_options(precision, timeout)
     binary = pick(solver, pomdpsol)
     if binary:

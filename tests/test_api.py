@@ -79,3 +79,11 @@ def test_a_task_name_as_people_write_it(tmp_path):
     bad.write_text(text.replace('name = "three-doors"', 'name = "three doors"'))
     r = run(gen, ["generate", str(bad), "-o", str(tmp_path / "x.pomdpx")])
     assert r.exit_code == 2 and "'three doors' is not a valid task name" in r.stderr
+
+
+def test_solve_names_solve_model_for_a_model_in_memory(tmp_path):
+    from momdp_gen import MomdpError, load_model
+    from momdp_gen.solve import solve
+    with pytest.raises(MomdpError, match="not a Model; a Model in memory is solve_model's"):
+        solve(load_model("paper"), tmp_path / "p.policy", solver="native")
+    assert not (tmp_path / "p.policy").exists()
