@@ -1,9 +1,9 @@
-import os
-import shutil
 import signal
 from pathlib import Path
 
 import pytest
+
+from tests.helpers import POLICIES, SHARED, VARIANTS
 
 # Run from a background job (`make test &`, nohup, cron), the suite inherits SIGINT
 # ignored, and so would every solver it starts: the Ctrl-C tests would then wait for a
@@ -11,25 +11,7 @@ import pytest
 if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
-ROOT = Path(__file__).resolve().parents[1]  # the repository
-POLICIES = ROOT / "policies"
-EXAMPLES = ROOT / "examples"
-SHARED = ROOT.parent / "shared"
-APPL_MODELS = SHARED / "appl" / "models"
-APPL_OUT = SHARED / "appl" / "outputs"
-VARIANTS = ("baseline", "compliance", "state_conveying", "full")
-# MODEL.md's table: observable states and APPL's value at precision 1e-3
-EXPECTED = {"baseline": (34, 5, 10.485), "compliance": (66, 25, 10.565),
-            "state_conveying": (38, 5, 10.486), "full": (70, 25, 10.565)}
-
-
 SHARED_NAMES = ("SHARED", "APPL_MODELS", "APPL_OUT", "schema()", "shared_bytes(")
-
-
-def shared_bytes(path) -> bytes:
-    """A shared file's bytes, read when a test asks (not at collection: a clone without
-    ../shared must collect cleanly)."""
-    return Path(path).read_bytes()
 
 
 def pytest_collection_modifyitems(config, items):
@@ -64,15 +46,6 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(skip)
 
 
-def real_pomdpsol():
-    cand = os.environ.get("MOMDP_POMDPSOL") or shutil.which("pomdpsol")
-    return cand if cand and os.access(cand, os.X_OK) else None
-
-
-needs_appl = pytest.mark.skipif(real_pomdpsol() is None,
-                                reason="no real APPL pomdpsol (set MOMDP_POMDPSOL or put it on PATH)")
-
-
 @pytest.fixture(scope="session")
 def paper_models():
     from momdp_gen.tasks.config import build_config
@@ -92,6 +65,5 @@ def compliance_report():
     from momdp_gen.formats.policy import appl as appl_policy
     from momdp_gen.load import load_model
     from momdp_gen.policygraph import report
-    pols = Path(__file__).resolve().parents[1] / "policies"
-    return report.build(load_model(pols / "compliance.pomdpx"), appl_policy.read(pols / "compliance.policy"),
+    return report.build(load_model(POLICIES / "compliance.pomdpx"), appl_policy.read(POLICIES / "compliance.policy"),
                         "compliance.pomdpx", "compliance.policy")

@@ -3,14 +3,14 @@ import os
 import stat
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
-from conftest import APPL_MODELS, APPL_OUT, needs_appl, real_pomdpsol
 
 from momdp_gen.external import appl
 from momdp_gen.formats.policy import appl as appl_policy
 from momdp_gen.errors import SolverError
+
+from tests.helpers import APPL_MODELS, APPL_OUT, MODELS, needs_appl, real_pomdpsol
 
 FAKE = """#!{python}
 import shutil, sys
@@ -120,7 +120,7 @@ def test_real_pomdpsol_through_adapter(tmp_path):
     assert appl_policy.read(tmp_path / "t.policy").n_y == 2
 
 
-MDP = Path(__file__).parent / "models" / "mdp.pomdpx"  # no hidden variable
+MDP = MODELS / "mdp.pomdpx"  # no hidden variable
 
 
 def test_native_solves_a_fully_observable_model(tmp_path):

@@ -2,7 +2,6 @@
 play is forgiving, one population keyword, --levels checked as the configuration is,
 audit's counts agree, and the README lists every option of every command."""
 import re
-from pathlib import Path
 
 import click
 import pytest
@@ -11,8 +10,7 @@ from click.testing import CliRunner
 from momdp_gen.cli.gen import main as gen
 from momdp_gen.cli.run import main as run
 
-ROOT = Path(__file__).resolve().parents[1]
-POL = ROOT / "policies"
+from tests.helpers import POLICIES, ROOT
 
 
 @pytest.mark.parametrize("cli", [gen, run])
@@ -22,8 +20,8 @@ def test_bare_commands_print_help_and_exit_0(cli):
 
 
 def test_interactive_takes_spaced_any_case_moves_and_eof_quits():
-    r = CliRunner().invoke(run, ["interactive", str(POL / "compliance.pomdpx"), str(POL / "compliance.policy")],
-                           input=" CCW \nCw\nsideways\n")
+    r = CliRunner().invoke(run, ["interactive", str(POLICIES / "compliance.pomdpx"),
+                                 str(POLICIES / "compliance.policy")], input=" CCW \nCw\nsideways\n")
     assert r.exit_code == 0, r.output
     assert r.stdout.count("robot:") == 2 and "'sideways' is not a move" in r.stderr
     assert r.stdout.rstrip().endswith("quit.")
@@ -50,10 +48,10 @@ def test_learn_levels_are_checked_as_the_configuration_checks_them(tmp_path, lev
 
 
 def test_audit_counts_agree():
-    r = CliRunner().invoke(gen, ["audit", str(POL / "full.pomdpx"), str(POL / "full.policy"), "--json"])
+    r = CliRunner().invoke(gen, ["audit", str(POLICIES / "full.pomdpx"), str(POLICIES / "full.policy"), "--json"])
     import json
     rep = json.loads(r.stdout)
-    text = CliRunner().invoke(gen, ["audit", str(POL / "full.pomdpx"), str(POL / "full.policy")]).stdout
+    text = CliRunner().invoke(gen, ["audit", str(POLICIES / "full.pomdpx"), str(POLICIES / "full.policy")]).stdout
     used = int(re.search(r"\((\d+) used by reachable nodes\)", text).group(1))
     m = re.search(r"controller: (\d+) nodes, one per vector: (\d+) used by reachable nodes and (\d+)", text)
     assert int(m.group(1)) == rep["controller_nodes"] == int(m.group(2)) + int(m.group(3))

@@ -9,6 +9,8 @@ from momdp_gen.online.executor import Executor
 from momdp_gen.online.serve import Session
 from momdp_gen.online.simulate import run_episode, symbols
 
+from tests.helpers import POLICIES
+
 # MODEL.md's five simulated users
 RUNS = [
     ("compliance", 1, 1, None, "+-  --  --  --  --  --", "goal1"),
@@ -157,12 +159,9 @@ def test_study_rates(paper_models, paper_policies):
     assert r["verbal"] > 0 and b["verbal"] == 0
 
 
-POL = __import__("pathlib").Path(__file__).resolve().parents[1] / "policies"
-
-
 def test_interactive_person_at_the_terminal():
-    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.run", "interactive", str(POL / "compliance.pomdpx"),
-                        str(POL / "compliance.policy")], input="ccw\nccw\nccw\n" + "cw\n" * 6,
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.run", "interactive", str(POLICIES / "compliance.pomdpx"),
+                        str(POLICIES / "compliance.policy")], input="ccw\nccw\nccw\n" + "cw\n" * 6,
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert "robot: \"Let's rotate the table clockwise.\"" in r.stdout
@@ -170,19 +169,19 @@ def test_interactive_person_at_the_terminal():
 
 
 def test_cli_study_and_figures(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.run", "study", str(POL / "baseline.pomdpx"),
-                        str(POL / "compliance.pomdpx"), "--policy", str(POL / "baseline.policy"),
-                        "--policy", str(POL / "compliance.policy"), "--episodes", "300",
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.run", "study", str(POLICIES / "baseline.pomdpx"),
+                        str(POLICIES / "compliance.pomdpx"), "--policy", str(POLICIES / "baseline.policy"),
+                        "--policy", str(POLICIES / "compliance.policy"), "--episodes", "300",
                         "--png", str(tmp_path / "s.png")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     assert lines[1].startswith("baseline") and lines[2].startswith("compliance")
     assert (tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"
-    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.run", "figure", str(POL / "state_conveying.pomdpx"),
-                        str(POL / "state_conveying.policy"), "--hidden", "alpha=0", "--after-say-state",
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.run", "figure", str(POLICIES / "state_conveying.pomdpx"),
+                        str(POLICIES / "state_conveying.policy"), "--hidden", "alpha=0", "--after-say-state",
                         "alpha=1", "-o", str(tmp_path / "f.png")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "f.png").read_bytes()[:4] == b"\x89PNG"
-    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.run", "simulate", str(POL / "compliance.pomdpx"),
-                        str(POL / "compliance.policy"), "--hidden", "alpha=0.3"], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.run", "simulate", str(POLICIES / "compliance.pomdpx"),
+                        str(POLICIES / "compliance.policy"), "--hidden", "alpha=0.3"], capture_output=True, text=True)
     assert r.returncode == 2 and "not one of the levels" in r.stderr

@@ -4,13 +4,10 @@ import shutil
 import signal
 import subprocess
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import APPL_MODELS, SHARED, needs_appl, real_pomdpsol
-from test_readers import assert_same_flat
 
 from momdp_gen.cli.gen import main as gen
 from momdp_gen.load import load_model
@@ -20,11 +17,13 @@ from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
 from momdp_gen.errors import MomdpError, SolverError
 from momdp_gen.formats.sums import SumWarning
 
+from tests.helpers import APPL_MODELS, BROKEN, MODELS, SHARED, needs_appl, real_pomdpsol
+from .test_readers import assert_same_flat
+
 CORPUS = SHARED / "corpus" / "pomdp-solve"
 FILES = sorted(CORPUS.glob("*.POMDP"))
 REFUSED = {"ejs4", "ejs5", "ejs6", "ejs7"}  # `values: rewards`: every reader refuses them
 READABLE = [f for f in FILES if f.stem not in REFUSED]
-MODELS = Path(__file__).parent / "models"
 
 
 def quiet_load(path):
@@ -177,7 +176,7 @@ def test_appl_reads_the_pomdpx_conversion_with_the_same_initial_bounds(tmp_path,
 def test_negative_probability_refused_in_both_formats():
     for name, line in (("negative_row.pomdp", 16), ("negative_prob.pomdpx", None)):
         with pytest.raises(MomdpError, match="negative") as err:
-            load_model(Path(__file__).parent / "broken" / name)
+            load_model(BROKEN / name)
         if line:
             assert f"{name}:{line}:" in str(err.value)
 

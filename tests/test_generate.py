@@ -3,7 +3,6 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import EXPECTED, SHARED, VARIANTS
 from lxml import etree
 
 from momdp_gen.formats.cassandra import write as pomdp_write
@@ -13,6 +12,9 @@ from momdp_gen.errors import ConfigError
 from momdp_gen.tasks import build_model
 from momdp_gen.tasks.human import majority
 from momdp_gen.tasks.table import TableTask
+
+from tests.helpers import EXPECTED, SHARED, VARIANTS
+
 
 def schema():
     """APPL's POMDPX schema, from ../shared (tests that use it skip without it: conftest)."""

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import networkx as nx
 import pytest
-from conftest import ROOT
+
+from tests.helpers import ROOT
 
 FOLDERS = {"momdp_gen": "momdp_gen", "cli": "momdp_gen.cli", "external": "momdp_gen.external"}
 

@@ -6,11 +6,11 @@ import os
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import POLICIES, ROOT
+
 LIMIT = 1 << 30  # address space for the child: 1 GiB
 
 
@@ -132,7 +132,7 @@ def test_inputs_that_are_not_regular_files_are_refused(path, tmp_path):
     from momdp_gen.cli.gen import main
     for args in (["validate", path], ["learn", path, "-o", tmp_path / "p.toml"],
                  ["generate", "--config", path, "-o", tmp_path / "m.pomdpx"],
-                 ["audit", "policies/compliance.pomdpx", path], ["polgraph-import", path]):
+                 ["audit", POLICIES / "compliance.pomdpx", path], ["polgraph-import", path]):
         r = CliRunner().invoke(main, [str(a) for a in args])
         assert r.exit_code == 2 and r.stderr.startswith(f"error: {path}: is a ") and "not a regular file" in r.stderr
     assert list(tmp_path.iterdir()) == []
@@ -151,7 +151,7 @@ def test_inputs_beyond_the_size_cap_are_refused_unread(tmp_path):
         fh.truncate(400_000_000)
     r = run_limited("validate", f)
     assert r.returncode == 2 and "is 400 MB, beyond the input size cap of 320 MB" in r.stderr
-    r = run_limited("audit", "policies/compliance.pomdpx", f)
+    r = run_limited("audit", POLICIES / "compliance.pomdpx", f)
     assert r.returncode == 2 and "beyond the input size cap" in r.stderr
 
 
@@ -159,7 +159,7 @@ def test_policy_declaring_huge_vectors_is_refused(tmp_path):
     p = tmp_path / "p.policy"
     p.write_text('<?xml version="1.0"?><Policy><AlphaVector vectorLength="1000000000" numObsValue="1" '
                  'numVectors="1"><Vector action="0" obsValue="0">1</Vector></AlphaVector></Policy>')
-    r = run_limited("audit", "policies/compliance.pomdpx", p)
+    r = run_limited("audit", POLICIES / "compliance.pomdpx", p)
     assert r.returncode == 2 and "vectorLength 1,000,000,000: 1,000,000,000 states, beyond the cap" in r.stderr
 
 
@@ -201,8 +201,8 @@ def test_a_policy_graph_stops_at_the_node_cap(monkeypatch):
     from momdp_gen.runtime import limits
     from momdp_gen.formats.policy import appl as appl_policy
     from momdp_gen.errors import MomdpError
-    m = load_model(ROOT / "policies" / "compliance.pomdpx")
-    p = appl_policy.read(ROOT / "policies" / "compliance.policy")
+    m = load_model(POLICIES / "compliance.pomdpx")
+    p = appl_policy.read(POLICIES / "compliance.policy")
     assert limits.graph_node_cap(m.n_y) > 100_000
     monkeypatch.setattr(limits, "graph_node_cap", lambda n_y: 50)
     with pytest.raises(MomdpError, match="the policy graph passes 50 nodes .* lower --max-depth"):

@@ -15,8 +15,9 @@ from momdp_gen.cli.run import main as run
 from momdp_gen.runtime import atomic
 from momdp_gen.errors import MomdpError
 
-POL = Path(__file__).resolve().parents[1] / "policies"
-MODEL, POLICY = POL / "compliance.pomdpx", POL / "compliance.policy"
+from tests.helpers import POLICIES
+
+MODEL, POLICY = POLICIES / "compliance.pomdpx", POLICIES / "compliance.policy"
 
 
 def call(cli, *args):

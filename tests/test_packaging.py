@@ -10,7 +10,8 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
+
+from tests.helpers import ROOT
 
 # folders of the repository -> where they install (pyproject.toml and setup.py)
 INSTALLED_AS = {"momdp_gen": "momdp_gen", "cli": "momdp_gen/cli", "external": "momdp_gen/external"}

@@ -1,6 +1,6 @@
 """The pictures a person reads: the static policy graph, the sample-run figure, the
 learning report's plots, the progress display and the HTML report (without a browser;
-tests/test_report_browser.py loads it in Chromium)."""
+tests/policygraph/test_report_browser.py loads it in Chromium)."""
 import io
 import re
 import sys
@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import APPL_MODELS, APPL_OUT
 
 from momdp_gen.cli.gen import main as gen
 from momdp_gen.cli.run import main as runner
@@ -21,7 +20,7 @@ from momdp_gen.policygraph.view import View, render
 from momdp_gen.online.simulate import LEGEND, run_episode
 from momdp_gen.online.study import sample_run_figure
 
-POLICIES = Path(__file__).resolve().parents[1] / "policies"
+from tests.helpers import APPL_MODELS, APPL_OUT, POLICIES
 
 
 def run(cli, args):

@@ -2,10 +2,8 @@ import json
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
-from conftest import APPL_MODELS, APPL_OUT, VARIANTS, shared_bytes
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -18,7 +16,7 @@ from momdp_gen.formats.policy import appl as appl_policy
 from momdp_gen.errors import MomdpError, ParseError
 from momdp_gen.rebuild import build_variant
 
-POLICIES = Path(__file__).resolve().parents[1] / "policies"
+from tests.helpers import APPL_MODELS, APPL_OUT, POLICIES, VARIANTS, shared_bytes
 
 
 @pytest.mark.parametrize("name", ["tiger.policy", "rs13.policy"])

@@ -5,12 +5,10 @@ import json
 import re
 import shutil
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import SHARED
 
 from momdp_gen.cli.gen import main as gen
 from momdp_gen.cli.run import main as run
@@ -21,12 +19,13 @@ from momdp_gen.fsc import evaluate
 from momdp_gen.errors import MomdpError
 from momdp_gen.online.executor import Executor
 
+from tests.helpers import BROKEN_POLICIES, SHARED
+
 OUT = SHARED / "corpus" / "outputs"
 TIGER = SHARED / "corpus" / "pomdp-solve" / "tiger.95.POMDP"
 BASELINE = OUT / "baseline.pomdp"
 PS, ZM = OUT / "pomdp-solve", OUT / "zmdp"
-BROKEN = Path(__file__).parent / "broken_policies"
-CASES = [line.rstrip("\n").split("\t") for line in open(BROKEN / "EXPECTED.tsv")]
+CASES = [line.rstrip("\n").split("\t") for line in open(BROKEN_POLICIES / "EXPECTED.tsv")]
 
 
 def load(path):
@@ -201,14 +200,14 @@ def test_discount_one_model_graph_and_audit(tmp_path):
 @pytest.mark.parametrize("name, model, message", CASES, ids=[c[0] for c in CASES])
 def test_broken_policy_one_line_with_its_line(models, name, model, message):
     with pytest.raises(MomdpError) as err:
-        policy_import.load(BROKEN / name, models[model])
+        policy_import.load(BROKEN_POLICIES / name, models[model])
     text = str(err.value)
     assert message in text and "\n" not in text
     assert re.search(re.escape(name) + r":\d+: ", text), text
 
 
 def test_broken_policy_through_the_cli_is_one_line():
-    r = CliRunner().invoke(gen, ["audit", str(TIGER), str(BROKEN / "short_vector.alpha")])
+    r = CliRunner().invoke(gen, ["audit", str(TIGER), str(BROKEN_POLICIES / "short_vector.alpha")])
     assert r.exit_code == 2 and r.output.count("\n") == 1
     assert r.output.startswith("error: ") and "short_vector.alpha:5: vector has 1 values" in r.output
 

@@ -3,11 +3,9 @@ import re
 import subprocess
 import sys
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import APPL_MODELS, APPL_OUT, VARIANTS, needs_appl, real_pomdpsol, shared_bytes
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -16,7 +14,8 @@ from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
 from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
 from momdp_gen.errors import MomdpError
 
-BROKEN = Path(__file__).parent / "broken"
+from tests.helpers import APPL_MODELS, APPL_OUT, BROKEN, MODELS, VARIANTS, needs_appl, real_pomdpsol, shared_bytes
+
 CASES = [line.rstrip("\n").split("\t") for line in open(BROKEN / "EXPECTED.tsv")]
 
 
@@ -44,11 +43,11 @@ def assert_same_flat(a, b):
         assert np.allclose(u, v, atol=1e-12)
 
 
-MODELS = [APPL_MODELS / "Tiger.pomdpx", APPL_MODELS / "Tiger.pomdp", APPL_MODELS / "Hallway.pomdp",
+APPL_FILES = [APPL_MODELS / "Tiger.pomdpx", APPL_MODELS / "Tiger.pomdp", APPL_MODELS / "Hallway.pomdp",
           APPL_MODELS / "RockSample_7_8.pomdpx", APPL_OUT / "rs13.pomdpx"]
 
 
-@pytest.mark.parametrize("path", MODELS, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", APPL_FILES, ids=lambda p: p.name)
 def test_round_trip_through_both_formats(tmp_path, path):
     m = load_model(path)
     m.check()
@@ -277,7 +276,7 @@ def test_appl_solves_converted_tiger(tmp_path):
         assert abs(parse_output(out.stdout).lower - 19.3711) < 2e-3
 
 
-MULTI = Path(__file__).parent / "models" / "multi.pomdpx"
+MULTI = MODELS / "multi.pomdpx"
 
 
 def test_multi_variable_model_by_hand():

@@ -5,17 +5,15 @@ import json
 import os
 import shutil
 import time
-from pathlib import Path
 
 import pytest
-from conftest import APPL_MODELS, APPL_OUT
 
 from momdp_gen.formats.policy import appl as appl_policy
 from momdp_gen.load import load_model
 from momdp_gen.policygraph import report
 from momdp_gen.runtime.atomic import write_text
 
-POLICIES = Path(__file__).resolve().parents[1] / "policies"
+from tests.helpers import APPL_MODELS, APPL_OUT
 
 
 def _find(env, *names):

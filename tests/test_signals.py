@@ -8,18 +8,16 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
 
 from momdp_gen.cli.gen import main as gen
-from conftest import APPL_MODELS, needs_appl, real_pomdpsol
 from momdp_gen.formats.policy import appl as appl_policy
 from momdp_gen.formats.pomdpx import read as pomdpx_read
 from momdp_gen import sarsop
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import APPL_MODELS, POLICIES, ROOT, needs_appl, real_pomdpsol
 
 # Set-up heavy, quick to read: 30,000 observable x 2 hidden states, identity dynamics and a
 # discount of 0.999, so that the bounds' value iterations take 5,000 rounds (seconds).
@@ -87,7 +85,7 @@ def test_timeout_covers_set_up(slow_model):
 
 
 def test_sigterm_during_the_solve_finishes_the_trial():
-    m = pomdpx_read.read(ROOT / "policies" / "full.pomdpx")
+    m = pomdpx_read.read(POLICIES / "full.pomdpx")
     sent = []
 
     def progress(rec):  # at the first progress record after some trials, as a scheduler's SIGTERM

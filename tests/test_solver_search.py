@@ -4,13 +4,14 @@ up after each trial."""
 import dataclasses
 
 import numpy as np
-from test_solver_exact import exact_at, exact_values, random_model
 
 from momdp_gen import sarsop
 from momdp_gen.sarsop import sample as sample_mod
 from momdp_gen.sarsop import solver as solver_mod
 from momdp_gen.sarsop.backup import backup_path
 from momdp_gen.sarsop.bins import Bins
+
+from .test_solver_exact import exact_at, exact_values, random_model
 
 CORNERS = [np.array([0.0, 10.0])]  # the upper-bound axis at x = 0 spans [0, 10]
 

@@ -4,11 +4,12 @@ as nodes until a trial goes there, and the sawtooth's filtered path must give wh
 direct formula gives."""
 import numpy as np
 import pytest
-from conftest import APPL_MODELS
 
 from momdp_gen.formats.cassandra import read as pomdp_read
 from momdp_gen import sarsop
 from momdp_gen.sarsop import bounds, tree
+
+from tests.helpers import APPL_MODELS
 
 
 def _sawtooth(ps, b):

@@ -7,7 +7,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pandas as pd
 import psutil
@@ -15,14 +14,13 @@ import pytest
 from click.testing import CliRunner
 
 from momdp_gen.cli.gen import main
-from conftest import needs_appl, real_pomdpsol
 from momdp_gen import sarsop
 from momdp_gen.sweep import plan as sweep
 from momdp_gen.tasks.config import PAPER, build_config
 from momdp_gen.tasks import build_model
 
-ROOT = Path(__file__).resolve().parents[1]
-VARIANTS = ("baseline", "compliance", "state_conveying", "full")
+from tests.helpers import EXAMPLES, ROOT, needs_appl, real_pomdpsol
+
 GRID = """
 [base]
 preset = "paper"
@@ -255,7 +253,7 @@ positions = 12
 solver = "native"
 timeout = 1e-6
 memory = 300
-""".replace("DOORS", str(ROOT / "examples" / "doors.toml")))
+""".replace("DOORS", str(EXAMPLES / "doors.toml")))
     out = tmp_path / "out"
     r = CliRunner().invoke(main, ["sweep", str(f), "-o", str(out), "--scheduler", c.scheduler_address])
     assert r.exit_code == 1 and "5 points, 2 solved, 3 failed" in r.output

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import EXPECTED, VARIANTS, needs_appl, real_pomdpsol
 
 from momdp_gen import sarsop
 from momdp_gen.load import load_model
@@ -15,9 +14,7 @@ from momdp_gen.tasks.config import build_config
 from momdp_gen.errors import ConfigError
 from momdp_gen.tasks import build_model
 
-ROOT = Path(__file__).resolve().parents[1]
-EXAMPLES = ROOT / "examples"
-BROKEN = Path(__file__).resolve().parent / "broken_tasks"
+from tests.helpers import BROKEN_TASKS, EXAMPLES, EXPECTED, ROOT, VARIANTS, needs_appl, real_pomdpsol
 
 
 def line_task(tmp_path, positions=10, start=5, rewards=(20.0, 15.0), p_ccw=0.5) -> Path:
@@ -230,12 +227,12 @@ def test_a_task_past_the_state_cap_is_refused(monkeypatch, tmp_path):
 
 # --- broken task files ---------------------------------------------------------------------
 
-CASES = [line.split("\t") for line in (BROKEN / "EXPECTED.tsv").read_text().splitlines()[1:]]
+CASES = [line.split("\t") for line in (BROKEN_TASKS / "EXPECTED.tsv").read_text().splitlines()[1:]]
 
 
 @pytest.mark.parametrize("name, message", CASES, ids=[c[0] for c in CASES])
 def test_broken_task_file(name, message):
-    path = BROKEN / name
+    path = BROKEN_TASKS / name
     with pytest.raises(ConfigError) as err:
         build_config(files=[path])
     text = str(err.value)
@@ -245,7 +242,7 @@ def test_broken_task_file(name, message):
 def test_cli_broken_task_file_is_one_line_and_writes_nothing(tmp_path):
     out = tmp_path / "m.pomdpx"
     for name in ("missing_move.toml", "unreachable_goal.toml", "one_mode.toml"):
-        r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "generate", "--config", str(BROKEN / name),
+        r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "generate", "--config", str(BROKEN_TASKS / name),
                             "-o", str(out)], capture_output=True, text=True, cwd=ROOT)
         assert r.returncode == 2 and r.stderr.startswith("error: ") and r.stderr.count("\n") == 1
         assert "key 'task." in r.stderr and "Traceback" not in r.stderr
@@ -308,7 +305,7 @@ def within_sampling_error(got, exp, est, key, levels, delta=0.25):
 def test_three_mode_population_is_learned_back():
     """Logs in the doors task's names, from a known population: priors, t_alpha and
     t_compliance (state rounds with commands in both) come back within sampling error."""
-    from test_learn import expected_t_alpha
+    from tests.test_learn import expected_t_alpha
 
     from momdp_gen import learn
     from momdp_gen.tasks.spec import resolve

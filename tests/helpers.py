@@ -1,0 +1,46 @@
+"""What the test modules share, imported as `from tests.helpers import ...`: every path
+(the repository, the data folders of tests/, ../shared beside the clone), the paper's
+variants with MODEL.md's numbers, and the real APPL binary when there is one. Hooks and
+fixtures are in conftest.py; a test that reads ../shared is marked `shared`
+(`@pytest.mark.shared`, or `pytestmark` for a module) and skips without it."""
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+TESTS = Path(__file__).resolve().parent
+ROOT = TESTS.parent  # the repository
+POLICIES = ROOT / "policies"
+EXAMPLES = ROOT / "examples"
+
+# the data folders of tests/
+MODELS = TESTS / "models"  # small models written by hand
+BROKEN = TESTS / "broken"  # broken model files; EXPECTED.tsv: file, message
+BROKEN_POLICIES = TESTS / "broken_policies"  # EXPECTED.tsv: file, model, message
+BROKEN_TASKS = TESTS / "broken_tasks"  # EXPECTED.tsv: a header, then file, message
+
+# ../shared, beside the clone: not in a clone of the repository alone
+SHARED = ROOT.parent / "shared"
+APPL_MODELS = SHARED / "appl" / "models"
+APPL_OUT = SHARED / "appl" / "outputs"
+
+VARIANTS = ("baseline", "compliance", "state_conveying", "full")
+# MODEL.md's table: observable states and APPL's value at precision 1e-3
+EXPECTED = {"baseline": (34, 5, 10.485), "compliance": (66, 25, 10.565),
+            "state_conveying": (38, 5, 10.486), "full": (70, 25, 10.565)}
+
+
+def shared_bytes(path) -> bytes:
+    """A shared file's bytes, read when a test asks (not at collection: a clone without
+    ../shared must collect cleanly)."""
+    return Path(path).read_bytes()
+
+
+def real_pomdpsol():
+    cand = os.environ.get("MOMDP_POMDPSOL") or shutil.which("pomdpsol")
+    return cand if cand and os.access(cand, os.X_OK) else None
+
+
+needs_appl = pytest.mark.skipif(real_pomdpsol() is None,
+                                reason="no real APPL pomdpsol (set MOMDP_POMDPSOL or put it on PATH)")
