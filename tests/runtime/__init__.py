@@ -1,0 +1,2 @@
+"""Tests of momdp_gen.runtime: outputs (atomic, never replacing what they name), memory
+and input limits, signals."""
