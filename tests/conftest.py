@@ -3,7 +3,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import POLICIES, SHARED, VARIANTS
+from tests.helpers import SHARED, VARIANTS
 
 # Run from a background job (`make test &`, nohup, cron), the suite inherits SIGINT
 # ignored, and so would every solver it starts: the Ctrl-C tests would then wait for a
@@ -57,13 +57,3 @@ def paper_models():
 def paper_policies(paper_models):
     from momdp_gen import sarsop
     return {v: sarsop.solve(m) for v, m in paper_models.items()}
-
-
-@pytest.fixture(scope="session")
-def compliance_report():
-    """The report page of policies/compliance (both the page's tests and the browser's)."""
-    from momdp_gen.formats.policy import appl as appl_policy
-    from momdp_gen.load import load_model
-    from momdp_gen.policygraph import report
-    return report.build(load_model(POLICIES / "compliance.pomdpx"), appl_policy.read(POLICIES / "compliance.policy"),
-                        "compliance.pomdpx", "compliance.policy")
