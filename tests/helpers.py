@@ -20,7 +20,9 @@ BROKEN = TESTS / "broken"  # broken model files; EXPECTED.tsv: file, message
 BROKEN_POLICIES = TESTS / "broken_policies"  # EXPECTED.tsv: file, model, message
 BROKEN_TASKS = TESTS / "broken_tasks"  # EXPECTED.tsv: a header, then file, message
 
-# ../shared, beside the clone: not in a clone of the repository alone
+# ../shared, beside the clone, not in a clone of the repository alone: a test that reads
+# it is marked `shared`, and reads it when it runs, never at import (such a clone must
+# still collect cleanly)
 SHARED = ROOT.parent / "shared"
 APPL_MODELS = SHARED / "appl" / "models"
 APPL_OUT = SHARED / "appl" / "outputs"
@@ -29,12 +31,6 @@ VARIANTS = ("baseline", "compliance", "state_conveying", "full")
 # MODEL.md's table: observable states and APPL's value at precision 1e-3
 EXPECTED = {"baseline": (34, 5, 10.485), "compliance": (66, 25, 10.565),
             "state_conveying": (38, 5, 10.486), "full": (70, 25, 10.565)}
-
-
-def shared_bytes(path) -> bytes:
-    """A shared file's bytes, read when a test asks (not at collection: a clone without
-    ../shared must collect cleanly)."""
-    return Path(path).read_bytes()
 
 
 def real_pomdpsol():

@@ -32,6 +32,7 @@ def fake(tmp_path, log, policy=None, code=0, err=""):
     return str(path)
 
 
+@pytest.mark.shared
 def test_parses_recorded_tables():
     run = appl.parse_output((APPL_OUT / "tiger.sol.out").read_text())
     assert run.reason == "target precision reached"
@@ -44,6 +45,7 @@ def test_parses_recorded_tables():
     assert run.rows[-1].time == 30.02
 
 
+@pytest.mark.shared
 def test_solve_with_fake_binary_moves_policy(tmp_path):
     binary = fake(tmp_path, APPL_OUT / "tiger.sol.out", APPL_OUT / "tiger.policy")
     rows = []
@@ -55,6 +57,7 @@ def test_solve_with_fake_binary_moves_policy(tmp_path):
     assert [f.name for f in out.parent.iterdir()] == ["t.policy"]  # nothing stale or temporary
 
 
+@pytest.mark.shared
 @pytest.mark.parametrize("code, err, text", [
     (1, "ERROR\n  Could not load pomdpX file\n  Line2:Error reading end tag.\n", "malformed XML"),
     (255, "ERROR: line 12 instance 'a b' missing transitions\n", "exit code 255"),
@@ -69,6 +72,7 @@ def test_errors_map_to_one_line_and_no_policy(tmp_path, code, err, text):
     assert out.read_text() == "old"
 
 
+@pytest.mark.shared
 def test_find_pomdpsol_order(tmp_path, monkeypatch):
     binary = fake(tmp_path, APPL_OUT / "tiger.sol.out")
     monkeypatch.setenv("MOMDP_POMDPSOL", binary)
@@ -80,6 +84,7 @@ def test_find_pomdpsol_order(tmp_path, monkeypatch):
     assert appl.find_pomdpsol() == binary
 
 
+@pytest.mark.shared
 def test_cli_auto_says_which_solver(tmp_path):
     binary = fake(tmp_path, APPL_OUT / "tiger.sol.out", APPL_OUT / "tiger.policy")
     env = dict(os.environ, MOMDP_POMDPSOL=binary)
@@ -97,6 +102,7 @@ def test_cli_auto_says_which_solver(tmp_path):
     assert r.returncode == 2 and "pomdpsol not found" in r.stderr
 
 
+@pytest.mark.shared
 def test_both_solvers_show_the_same_progress_display(tmp_path):
     """Progress lines of `momdp-gen solve` have one form whichever solver runs, and the
     last one is the bound the summary reports."""
@@ -113,6 +119,7 @@ def test_both_solvers_show_the_same_progress_display(tmp_path):
         assert f"[{rows[-1].split()[4]}," in r.stdout  # the final LB, as the summary says
 
 
+@pytest.mark.shared
 @needs_appl
 def test_real_pomdpsol_through_adapter(tmp_path):
     run = appl.solve(real_pomdpsol(), APPL_MODELS / "Tiger.pomdpx", tmp_path / "t.policy", precision=1e-3)
@@ -141,6 +148,7 @@ def test_appl_on_a_fully_observable_model(tmp_path):
     assert appl_policy.read(tmp_path / "a.policy").n_x == 2
 
 
+@pytest.mark.shared
 def test_native_progress_shows_loading_and_set_up(tmp_path):
     """Before the first row: a line when loading ends, and one per step of set-up."""
     r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "solve", str(APPL_MODELS / "Tiger.pomdpx"),

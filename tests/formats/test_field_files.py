@@ -37,6 +37,7 @@ def appl_reads(path) -> bool:
     return path.stem not in REFUSED and sniff.peek_discount(path) < 1
 
 
+@pytest.mark.shared
 @pytest.mark.parametrize("path", FILES, ids=lambda p: p.name)
 def test_validate_takes_the_corpus_under_its_own_name(path):
     r = CliRunner().invoke(gen, ["validate", str(path)])
@@ -49,6 +50,7 @@ def test_validate_takes_the_corpus_under_its_own_name(path):
         assert f"{path}: valid" in r.output
 
 
+@pytest.mark.shared
 def test_sums_within_tolerance_warn_and_stay_as_written():
     with pytest.warns(SumWarning, match=r"aloha-10max.POMDP:\d+: T: 192 rows sum to 1 only within 1e-05"):
         m = load_model(CORPUS / "aloha-10max.POMDP")
@@ -57,6 +59,7 @@ def test_sums_within_tolerance_warn_and_stay_as_written():
     assert row.sum() == pytest.approx(0.999996, abs=1e-9)  # not renormalised
 
 
+@pytest.mark.shared
 @pytest.mark.parametrize("name", ["x", "tiger.TXT", "tiger.xml", "tiger.POMDP", "tiger.dat"])
 @pytest.mark.parametrize("bom, crlf", [(False, False), (True, False), (False, True), (True, True)])
 def test_format_by_content_with_bom_and_crlf(tmp_path, name, bom, crlf):
@@ -74,6 +77,7 @@ def test_format_by_content_with_bom_and_crlf(tmp_path, name, bom, crlf):
         assert_same_flat(m, load_model(APPL_MODELS / "Tiger.pomdpx"))
 
 
+@pytest.mark.shared
 def test_pomdpx_without_declaration_warns_that_appl_would_misread_it(tmp_path):
     text = (APPL_MODELS / "Tiger.pomdpx").read_text()
     f = tmp_path / "t.pomdpx"
@@ -92,6 +96,7 @@ def test_unknown_format_is_one_line_naming_the_file(tmp_path):
     assert r.output.count("\n") == 1
 
 
+@pytest.mark.shared
 def test_discount_one_passes_validate_info_and_convert(tmp_path):
     for path in (CORPUS / "concert.POMDP", MODELS / "discount_one.pomdpx", MODELS / "discount_one.pomdp"):
         r = CliRunner().invoke(gen, ["validate", str(path)])
@@ -104,6 +109,7 @@ def test_discount_one_passes_validate_info_and_convert(tmp_path):
         assert load_model(out).discount == 1
 
 
+@pytest.mark.shared
 def test_both_solvers_refuse_discount_one_before_any_work(tmp_path):
     path = CORPUS / "concert.POMDP"
     r = CliRunner().invoke(gen, ["solve", str(path), "--solver", "native", "-o", str(tmp_path / "p.policy")])
@@ -118,6 +124,7 @@ def test_both_solvers_refuse_discount_one_before_any_work(tmp_path):
     assert not (tmp_path / "a.policy").exists()
 
 
+@pytest.mark.shared
 @pytest.mark.parametrize("path", READABLE, ids=lambda p: p.name)
 def test_round_trip_pomdp_pomdpx_pomdp_keeps_the_model(tmp_path, path):
     """Every number as read, except a start vector off 1 by more than POMDPX's 1e-6,
@@ -160,6 +167,7 @@ def first_row(path, cwd):
     return run.rows[0], run.lines
 
 
+@pytest.mark.shared
 @needs_appl
 @pytest.mark.parametrize("path", [f for f in READABLE if appl_reads(f)], ids=lambda p: p.name)
 def test_appl_reads_the_pomdpx_conversion_with_the_same_initial_bounds(tmp_path, path):
@@ -213,6 +221,7 @@ def tiger_with_next_state_reward(tmp_path, parents, entries):
     return f
 
 
+@pytest.mark.shared
 def test_pomdpx_reward_on_the_next_state_is_its_expectation(tmp_path):
     """R(s, a, s') = 8 when the tiger moves, -2 when it stays at the right: after
     listening (identity) it never moves; after opening (uniform) it moves half the time."""
@@ -229,6 +238,7 @@ def test_pomdpx_reward_on_the_next_state_is_its_expectation(tmp_path):
     assert (load_model(g).reward - base.reward)[ol, 0].tolist() == [1.5, 1.5]
 
 
+@pytest.mark.shared
 @needs_appl
 def test_appl_reads_next_state_rewards_as_we_do(tmp_path):
     """The same initial bounds from APPL on R(s, a, s') and on our expected R(s, a)."""

@@ -21,6 +21,7 @@ from momdp_gen.online.executor import Executor
 
 from tests.helpers import BROKEN_POLICIES, SHARED
 
+pytestmark = pytest.mark.shared  # every test reads the corpus's models or policies
 OUT = SHARED / "corpus" / "outputs"
 TIGER = SHARED / "corpus" / "pomdp-solve" / "tiger.95.POMDP"
 BASELINE = OUT / "baseline.pomdp"

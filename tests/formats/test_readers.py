@@ -14,7 +14,7 @@ from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
 from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
 from momdp_gen.errors import MomdpError
 
-from tests.helpers import APPL_MODELS, APPL_OUT, BROKEN, MODELS, VARIANTS, needs_appl, real_pomdpsol, shared_bytes
+from tests.helpers import APPL_MODELS, APPL_OUT, BROKEN, MODELS, VARIANTS, needs_appl, real_pomdpsol
 
 CASES = [line.rstrip("\n").split("\t") for line in open(BROKEN / "EXPECTED.tsv")]
 
@@ -47,6 +47,7 @@ APPL_FILES = [APPL_MODELS / "Tiger.pomdpx", APPL_MODELS / "Tiger.pomdp", APPL_MO
           APPL_MODELS / "RockSample_7_8.pomdpx", APPL_OUT / "rs13.pomdpx"]
 
 
+@pytest.mark.shared
 @pytest.mark.parametrize("path", APPL_FILES, ids=lambda p: p.name)
 def test_round_trip_through_both_formats(tmp_path, path):
     m = load_model(path)
@@ -59,6 +60,7 @@ def test_round_trip_through_both_formats(tmp_path, path):
     assert_same_flat(m, m3)
 
 
+@pytest.mark.shared
 def test_rocksample_pomdpx_round_trip_keeps_factors(tmp_path):
     m = pomdpx_read.read(APPL_MODELS / "RockSample_7_8.pomdpx")
     assert (m.n_x, m.n_y, m.n_a, m.n_o) == (50, 256, 13, 2)
@@ -85,6 +87,7 @@ def test_generated_models_read_back_exactly(tmp_path, paper_models, variant):
     assert_same_flat(m, f)
 
 
+@pytest.mark.shared
 def test_joint_indices_follow_appl_order():
     m = pomdpx_read.read(APPL_MODELS / "RockSample_7_8.pomdpx")
     assert m.x_vars[0].name == "robot"
@@ -108,6 +111,7 @@ def test_broken_file_rejected_with_specific_message(name, message):
         assert re.search(re.escape(name) + r":\d+: ", text), text
 
 
+@pytest.mark.shared
 def test_validate_cli_exit_status_and_line(tmp_path):
     r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "validate", str(BROKEN / "row_not_one.pomdpx")],
                        capture_output=True, text=True)
@@ -119,6 +123,7 @@ def test_validate_cli_exit_status_and_line(tmp_path):
     assert r.returncode == 0 and "valid" in r.stdout
 
 
+@pytest.mark.shared
 def test_fullyobs_capitalised_warns_and_is_hidden(tmp_path):
     text = (APPL_OUT / "rs13.pomdpx").read_text().replace('fullyObs="true"', 'fullyObs="True"')
     f = tmp_path / "w.pomdpx"
@@ -130,6 +135,7 @@ def test_fullyobs_capitalised_warns_and_is_hidden(tmp_path):
     assert m.n_x == 1 and m.n_y == 6
 
 
+@pytest.mark.shared
 def test_later_entries_override_and_numvalues():
     m = pomdpx_read.read(APPL_OUT / "rs13.pomdpx")
     assert m.x_names == ["s0", "s1", "s2"]
@@ -140,6 +146,7 @@ def test_later_entries_override_and_numvalues():
     assert list(t.y2[sel]) == [1]
 
 
+@pytest.mark.shared
 def test_cost_values_negate(tmp_path):
     text = (APPL_MODELS / "Tiger.pomdp").read_text().replace("values: reward", "values: cost")
     f = tmp_path / "c.pomdp"
@@ -220,6 +227,7 @@ def test_rewards_on_next_state_and_observation_follow_statement_order(tmp_path):
     assert not np.allclose(expected, expected[0, 0])  # the statements do change the rewards
 
 
+@pytest.mark.shared
 @pytest.mark.parametrize("start, expected", [
     ("start: uniform", [0.5, 0.5]), ("start: tiger-right", [0, 1]), ("start: 0.25 0.75", [0.25, 0.75]),
     ("start include: tiger-left", [1, 0]), ("start exclude: tiger-left", [0, 1])])
@@ -235,10 +243,11 @@ def test_start_forms(tmp_path, start, expected):
 def tiger_sources():
     """Tiger as POMDPX, as .pomdp and in our one-line .pomdp export's form."""
     one_line = pomdp_write.to_text(pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")).encode()
-    return [(shared_bytes(APPL_MODELS / "Tiger.pomdpx"), ".pomdpx"), (shared_bytes(APPL_MODELS / "Tiger.pomdp"), ".pomdp"),
+    return [((APPL_MODELS / "Tiger.pomdpx").read_bytes(), ".pomdpx"), ((APPL_MODELS / "Tiger.pomdp").read_bytes(), ".pomdp"),
             (one_line, ".pomdp")]
 
 
+@pytest.mark.shared
 @settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_random_corruptions_give_clean_errors(tmp_path, data):
@@ -264,6 +273,7 @@ def test_random_corruptions_give_clean_errors(tmp_path, data):
         assert "\n" not in str(e)
 
 
+@pytest.mark.shared
 @needs_appl
 def test_appl_solves_converted_tiger(tmp_path):
     m = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")

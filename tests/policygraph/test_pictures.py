@@ -73,6 +73,7 @@ def test_view_cuts_a_large_graph_at_a_depth_and_says_so(compliance):
     assert view.continues  # the nodes whose successors are not drawn are marked
 
 
+@pytest.mark.shared
 def test_static_graph_has_edge_labels_legend_and_terminals(tmp_path, compliance, tiger):
     m, p, g = compliance
     out = tmp_path / "g.svg"
@@ -143,6 +144,7 @@ def test_progress_shows_on_a_terminal_only_and_not_with_quiet(monkeypatch):
         progress.set_quiet(False)
 
 
+@pytest.mark.shared
 def test_report_page(compliance_report, compliance, tiger):
     page = compliance_report
     m, p, _ = compliance
@@ -164,6 +166,7 @@ def test_report_page(compliance_report, compliance, tiger):
     assert "Not checked: the model has no absorbing state" in outside
 
 
+@pytest.mark.shared
 def test_report_command_errors(tmp_path):
     r = run(gen, ["report", str(APPL_MODELS / "Tiger.pomdpx"), str(APPL_OUT / "tiger.policy"), "--human",
                   "alpha=0", "-o", str(tmp_path / "r.html")])

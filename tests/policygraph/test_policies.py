@@ -16,15 +16,17 @@ from momdp_gen.formats.policy import appl as appl_policy
 from momdp_gen.errors import MomdpError, ParseError
 from momdp_gen.rebuild import build_variant
 
-from tests.helpers import APPL_MODELS, APPL_OUT, POLICIES, VARIANTS, shared_bytes
+from tests.helpers import APPL_MODELS, APPL_OUT, POLICIES, VARIANTS
 
 
+@pytest.mark.shared
 @pytest.mark.parametrize("name", ["tiger.policy", "rs13.policy"])
 def test_reads_real_appl_policies(name):
     p = appl_policy.read(APPL_OUT / name)
     assert len(p.actions) == {"tiger.policy": 5, "rs13.policy": 6}[name]
 
 
+@pytest.mark.shared
 def test_policy_checked_against_model(tmp_path):
     m = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")
     with pytest.raises(ParseError, match="vectorLength 2 but the model has 256"):
@@ -41,6 +43,7 @@ def test_policy_checked_against_model(tmp_path):
     assert p.action(0, [0.2, 0.8]) == 1 and m.n_a == 3
 
 
+@pytest.mark.shared
 def test_tiger_graph_keeps_both_observation_edges():
     m = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")
     p = appl_policy.read(APPL_OUT / "tiger.policy")
@@ -114,6 +117,7 @@ def test_controller_value_matches_bound(paper_models, paper_policies, variant):
     assert abs(fsc["value"] - r.lower) < 1e-3
 
 
+@pytest.mark.shared
 def test_polgraph_import_loses_edges_ours_keeps():
     ours = graph.build(pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx"), appl_policy.read(APPL_OUT / "tiger.policy"),
                        lookahead=True)
@@ -161,6 +165,7 @@ def test_audit_fails_for_a_robot_that_never_moves_the_table(tmp_path, paper_mode
     assert all(t["p_goal1"] == 0 for t in report["human_types"])
 
 
+@pytest.mark.shared
 def test_cli_polgraph_import(tmp_path):
     r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "polgraph-import", str(APPL_OUT / "rs13.dot"),
                         "-o", str(tmp_path / "g.json")], capture_output=True, text=True)
@@ -170,6 +175,7 @@ def test_cli_polgraph_import(tmp_path):
     assert root["x"] == "s1" and root["action"] == "amw"
 
 
+@pytest.mark.shared
 def test_terminal_check_needs_an_absorbing_state():
     """Tiger never ends: the terminal check does not apply there (and does not fail);
     RockSample's exit stays put under every action, so there it does."""
@@ -183,11 +189,12 @@ def test_terminal_check_needs_an_absorbing_state():
 
 
 
+@pytest.mark.shared
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_random_policy_corruptions_give_clean_errors(tmp_path, data):
     """A damaged APPL policy is read, or refused with one line naming the file."""
-    buf = bytearray(shared_bytes(APPL_OUT / "tiger.policy"))
+    buf = bytearray((APPL_OUT / "tiger.policy").read_bytes())
     for _ in range(data.draw(st.integers(1, 3))):
         i = data.draw(st.integers(0, len(buf) - 1))
         op = data.draw(st.sampled_from(["flip", "delete", "insert"]))
@@ -205,6 +212,7 @@ def test_random_policy_corruptions_give_clean_errors(tmp_path, data):
         assert "\n" not in str(e) and "c.policy" in str(e)
 
 
+@pytest.mark.shared
 def test_non_finite_policy_entry_is_refused_with_its_line(tmp_path):
     text = (APPL_OUT / "tiger.policy").read_text().splitlines(keepends=True)
     k = next(i for i, line in enumerate(text) if "<Vector" in line)

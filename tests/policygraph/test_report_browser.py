@@ -109,6 +109,7 @@ def test_report_in_chromium(tmp_path, browser, compliance_report):
     assert [e for e in browser.get_log("browser") if e["level"] == "SEVERE"] == []
 
 
+@pytest.mark.shared
 def test_report_of_a_flat_pomdp_in_chromium(tmp_path, browser):
     m = load_model(APPL_MODELS / "Tiger.pomdpx")
     p = appl_policy.read(APPL_OUT / "tiger.policy")

@@ -136,6 +136,7 @@ def _pids_of(binary):
     return {int(line.split()[0]) for line in out.splitlines() if line.split()[1:2] == [binary]}
 
 
+@pytest.mark.shared
 @needs_appl
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT])
 def test_no_pomdpsol_outlives_the_adapter(tmp_path, sig):

@@ -20,6 +20,7 @@ def test_native_reaches_model_md_values(paper_policies, variant):
     assert abs(r.lower - EXPECTED[variant][2]) < 1.5e-3
 
 
+@pytest.mark.shared
 def test_tiger_value():
     m = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")
     r = sarsop.solve(m, 1e-3)
@@ -27,6 +28,7 @@ def test_tiger_value():
     assert r.lower <= 19.3711 + 1e-3 <= r.upper + 2e-3
 
 
+@pytest.mark.shared
 def test_bounds_are_valid_throughout():
     """Lower bound below upper bound at every progress row; the policy's value is the lower bound."""
     m = pomdpx_read.read(APPL_MODELS / "Tiger.pomdpx")
@@ -53,6 +55,7 @@ def _sawtooth(corner, pts, vals, b):
     return best
 
 
+@pytest.mark.shared
 def test_pruning_upper_bound_points_keeps_a_valid_bound(monkeypatch):
     """Points the others already imply at their belief go; the sawtooth can only rise, and
     the nodes' cached bounds (which are no looser) still update with later points."""
@@ -107,6 +110,7 @@ def test_backup_counts_successors_impossible_at_the_belief(tmp_path):
     assert vs.vectors[-1][1] <= -100
 
 
+@pytest.mark.shared
 def test_timeout_stops():
     """Hallway starts its bounds in a fraction of a second and is far from 1e-6 after one:
     the solve runs trials, then stops at the timeout with valid bounds."""
@@ -191,6 +195,7 @@ def test_appl_simulator_accepts_native_policy(tmp_path, paper_models, paper_poli
     assert "Exp Total Reward" in out.stdout
 
 
+@pytest.mark.shared
 def test_ctrl_c_still_writes_a_policy(tmp_path):
     """SIGINT to a long native solve: the policy is written, the reason says so."""
     import signal
@@ -208,6 +213,7 @@ def test_ctrl_c_still_writes_a_policy(tmp_path):
     assert appl_policy.read(out).n_y == 256
 
 
+@pytest.mark.shared
 def test_sigint_is_deferred_to_the_end_of_a_trial(monkeypatch):
     """In-process: a SIGINT that lands in the middle of a trial (between its descent and its
     backups) ends the solve after that trial, with a policy; two abort it at once. The
@@ -252,7 +258,7 @@ def _tool(name):
 
 
 @needs_appl
-@pytest.mark.parametrize("model", ["compliance", "tiger"])
+@pytest.mark.parametrize("model", ["compliance", pytest.param("tiger", marks=pytest.mark.shared)])
 def test_pomdpeval_scores_native_as_appl(tmp_path, paper_models, paper_policies, model):
     """APPL's evaluator, same seed: the native policy scores as APPL's own policy does."""
     import re

@@ -22,7 +22,8 @@ def _sawtooth(ps, b):
     return best
 
 
-@pytest.mark.parametrize("name", ["Hallway.pomdp", "RockSample_7_8.pomdpx", "paper"])
+@pytest.mark.parametrize("name", [pytest.param("Hallway.pomdp", marks=pytest.mark.shared),
+                                  pytest.param("RockSample_7_8.pomdpx", marks=pytest.mark.shared), "paper"])
 def test_cached_child_bounds_are_the_bounds_at_the_recomputed_beliefs(name, monkeypatch):
     """Flat (Hallway), factored with many x (RockSample), the paper's full model. Point
     pruning is off: a pruned point may leave a cache tighter than the kept points give."""
@@ -55,6 +56,7 @@ def test_cached_child_bounds_are_the_bounds_at_the_recomputed_beliefs(name, monk
     assert checked > 50
 
 
+@pytest.mark.shared
 def test_children_are_stored_only_where_trials_went():
     """Hallway's nodes (beliefs stored) are those trials reached; the slots (every distinct
     child met, with only its cached bounds) are many times more."""

@@ -17,7 +17,7 @@ from tests.helpers import EXPECTED, SHARED, VARIANTS
 
 
 def schema():
-    """APPL's POMDPX schema, from ../shared (tests that use it skip without it: conftest)."""
+    """APPL's POMDPX schema, from ../shared (a test that uses it is marked `shared`)."""
     return etree.XMLSchema(etree.parse(str(SHARED / "appl" / "pomdpx.xsd")))
 
 
@@ -29,6 +29,7 @@ def test_counts_match_model_md(paper_models, variant):
     m.check(1e-12)
 
 
+@pytest.mark.shared
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_pomdpx_validates_and_follows_appl_conventions(paper_models, variant):
     data = pomdpx_write.to_bytes(paper_models[variant])
