@@ -1,0 +1,1 @@
+"""Tests of momdp_gen.web."""
