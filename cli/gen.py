@@ -150,8 +150,9 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
         say(f"loaded {model}: {m.n_states:,} states ({m.n_x} observed x {m.n_y} hidden), {m.n_a} actions, "
             f"{m.n_o} observations, {seconds:.2f}s")
         say(f"set-up: {m.n_states:,} states, {m.n_a} actions (Ctrl-C or SIGTERM from here on still writes a policy)")
-    res = sv.solve(model, output, solver, pomdpsol, precision, timeout, seed, variant, overrides, show, started,
-                   setup, notes=lambda what, secs: say(f"  {what}: done at {secs:.2f}s"))
+    settings = sv.SolveSettings(solver, pomdpsol, precision, timeout, seed)
+    res = sv.solve(model, output, settings, variant, overrides, show, started, setup,
+                   notes=lambda what, secs: say(f"  {what}: done at {secs:.2f}s"))
     if live:
         click.echo("", err=True)
     if res.solver == "appl":

@@ -12,7 +12,6 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-
 from typing import TYPE_CHECKING
 
 from . import formats
@@ -95,37 +94,35 @@ def appl_model_path(model, variant=None, overrides=()):
             os.unlink(tmp)
 
 
-def solve(model, output, solver: str = "auto", pomdpsol: str | None = None, precision: float = 1e-3,
-          timeout: float | None = None, seed: int = 0, variant=None, overrides=(), progress=None,
+def solve(model, output, settings: SolveSettings = SolveSettings(), variant=None, overrides=(), progress=None,
           on_start=None, on_setup=None, notes=None) -> Outcome:
-    """Solve `model` (a path, a configuration or `paper`) and write the policy to `output`.
-    `progress` gets records with time, lower, upper, gap and alphas from either solver;
-    `on_start(solver, binary)` is called once the solver is chosen, `on_setup(model, seconds)`
-    once the native solver has loaded the model (from then on a stop signal still writes a
-    policy), `notes(step, seconds)` as the native solver's set-up steps finish."""
+    """Solve `model` (a model file, a .toml configuration or `paper`) and write the policy
+    to `output`, as `momdp-gen solve` does. APPL is given the user's file itself when it
+    reads it as what it is. `progress` gets records with time, lower, upper, gap and
+    alphas from either solver; `on_start(solver, binary)` is called once the solver is
+    chosen, `on_setup(model, seconds)` once the native solver has loaded the model (from
+    then on a stop signal still writes a policy), `notes(step, seconds)` as the native
+    solver's set-up steps finish."""
     if not isinstance(model, (str, os.PathLike)):
         raise InputError(f"solve takes a model file, a .toml configuration or 'paper', not a "
                          f"{type(model).__name__}; a Model in memory is solve_model's")
-    check_options(precision, timeout)
-    binary = pick(solver, pomdpsol)
+    check_options(settings.precision, settings.timeout)
+    binary = pick(settings.solver, settings.pomdpsol)
     if binary:
-        from momdp_gen.external import appl
         if on_start:
             on_start("appl", binary)
         with appl_model_path(model, variant, overrides) as path:
-            run = appl.solve(binary, path, output, precision, timeout, on_row=progress, label=str(model))
-        return Outcome("appl", run.reason or "finished", run.lower, run.upper, binary=binary)
+            return _appl(binary, path, output, settings, progress, str(model))
     from .formats.policy import appl as appl_policy
-    from . import sarsop
     if on_start:
         on_start("native", None)
     t0 = time.process_time()
     m = load_model(model, overrides, variant)
     if on_setup:
         on_setup(m, time.process_time() - t0)
-    res = sarsop.solve(m, precision, timeout, progress=progress, seed=seed, notes=notes)
-    appl_policy.write(res.policy, output)
-    return Outcome("native", res.reason, res.lower, res.upper, len(res.policy.actions), res.seconds)
+    out = _native(m, settings, progress, notes)
+    appl_policy.write(out.policy, output)
+    return out
 
 
 def solve_model(model: Model, settings: SolveSettings = SolveSettings(), progress=None) -> Outcome:
@@ -143,21 +140,30 @@ def solve_model(model: Model, settings: SolveSettings = SolveSettings(), progres
     check_options(settings.precision, settings.timeout)
     binary = pick(settings.solver, settings.pomdpsol)
     if binary is None:
-        from . import sarsop
-        res = sarsop.solve(model, settings.precision, settings.timeout, progress=progress, seed=settings.seed)
-        return Outcome("native", res.reason, res.lower, res.upper, len(res.policy.actions), res.seconds,
-                       policy=res.policy)
-    from momdp_gen.external import appl
-
+        return _native(model, settings, progress)
     from .formats.policy import appl as appl_policy
     with tempfile.TemporaryDirectory(prefix="momdp-solve-") as tmp:
         path, out = Path(tmp) / "model.pomdpx", Path(tmp) / "model.policy"
         formats.write_model(model, path, "pomdpx")
-        run = appl.solve(binary, path, out, settings.precision, settings.timeout, on_row=progress,
-                         memory=settings.memory)
-        policy = appl_policy.read(out)
-    policy.check_against(model, "pomdpsol's policy")
-    if run.lower is None:
+        res = _appl(binary, path, out, settings, progress, model.name)
+        res.policy = appl_policy.read(out)
+    res.policy.check_against(model, "pomdpsol's policy")
+    if res.lower is None:
         raise SolverError("pomdpsol printed no bounds")
-    return Outcome("appl", run.reason or "finished", run.lower, run.upper, len(policy.actions),
-                   binary=binary, policy=policy)
+    res.vectors = len(res.policy.actions)
+    return res
+
+
+def _native(model: Model, settings: SolveSettings, progress=None, notes=None) -> Outcome:
+    from . import sarsop
+    res = sarsop.solve(model, settings.precision, settings.timeout, progress=progress, seed=settings.seed,
+                       notes=notes)
+    return Outcome("native", res.reason, res.lower, res.upper, len(res.policy.actions), res.seconds,
+                   policy=res.policy)
+
+
+def _appl(binary, path, output, settings: SolveSettings, progress, label: str) -> Outcome:
+    from momdp_gen.external import appl
+    run = appl.solve(binary, path, output, settings.precision, settings.timeout, memory=settings.memory,
+                     on_row=progress, label=label)
+    return Outcome("appl", run.reason or "finished", run.lower, run.upper, binary=binary)

@@ -1,9 +1,8 @@
-import os
-import shutil
 import signal
-from pathlib import Path
 
 import pytest
+
+from tests.helpers import SHARED, VARIANTS
 
 # Run from a background job (`make test &`, nohup, cron), the suite inherits SIGINT
 # ignored, and so would every solver it starts: the Ctrl-C tests would then wait for a
@@ -11,66 +10,17 @@ import pytest
 if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
-ROOT = Path(__file__).resolve().parents[1]  # the repository
-POLICIES = ROOT / "policies"
-EXAMPLES = ROOT / "examples"
-SHARED = ROOT.parent / "shared"
-APPL_MODELS = SHARED / "appl" / "models"
-APPL_OUT = SHARED / "appl" / "outputs"
-VARIANTS = ("baseline", "compliance", "state_conveying", "full")
-# MODEL.md's table: observable states and APPL's value at precision 1e-3
-EXPECTED = {"baseline": (34, 5, 10.485), "compliance": (66, 25, 10.565),
-            "state_conveying": (38, 5, 10.486), "full": (70, 25, 10.565)}
-
-
-SHARED_NAMES = ("SHARED", "APPL_MODELS", "APPL_OUT", "schema()", "shared_bytes(")
-
-
-def shared_bytes(path) -> bytes:
-    """A shared file's bytes, read when a test asks (not at collection: a clone without
-    ../shared must collect cleanly)."""
-    return Path(path).read_bytes()
-
 
 def pytest_collection_modifyitems(config, items):
-    """A clone of the repository alone, without ../shared: the tests that read shared data
-    (they name SHARED, APPL_MODELS or APPL_OUT, or take a path under it as a parameter)
-    are skipped with the reason, and the rest run."""
+    """A clone of the repository alone, without ../shared: the tests marked `shared` skip
+    with the reason (that reason first, also where another skip applies), the rest run."""
     if SHARED.is_dir():
         return
-    import inspect
-    skip = pytest.mark.skip(reason=f"needs the shared data folder {SHARED} (not in a clone of the repository alone)")
-
-    def source(fn):
-        try:
-            return inspect.getsource(inspect.unwrap(fn))
-        except (OSError, TypeError):
-            return ""
-    helpers = {}  # per test module: its helper functions that read shared data
+    skip = pytest.mark.skipif(True, reason=f"needs the shared data folder {SHARED} "
+                                           "(not in a clone of the repository alone)")
     for item in items:
-        mod = item.module
-        if mod not in helpers:  # and its constants that are shared paths (CORPUS = SHARED / ...)
-            consts = tuple(name for name, v in vars(mod).items()
-                           if isinstance(v, (str, Path)) and str(v).startswith(str(SHARED)))
-            helpers[mod] = consts + tuple(f"{name}(" for name, fn in vars(mod).items()
-                                 if callable(fn) and not name.startswith("test_")
-                                 and getattr(fn, "__module__", None) == mod.__name__
-                                 and any(n in source(inspect.unwrap(fn)) for n in SHARED_NAMES))
-        src = source(item.function)
-        for defs in getattr(getattr(item, "_fixtureinfo", None), "name2fixturedefs", {}).values():
-            src += source(defs[-1].func)  # the fixtures it uses, which may read shared data
-        params = getattr(getattr(item, "callspec", None), "params", {}).values()
-        if any(n in src for n in SHARED_NAMES + helpers[mod]) or any(str(v).startswith(str(SHARED)) for v in params):
-            item.add_marker(skip)
-
-
-def real_pomdpsol():
-    cand = os.environ.get("MOMDP_POMDPSOL") or shutil.which("pomdpsol")
-    return cand if cand and os.access(cand, os.X_OK) else None
-
-
-needs_appl = pytest.mark.skipif(real_pomdpsol() is None,
-                                reason="no real APPL pomdpsol (set MOMDP_POMDPSOL or put it on PATH)")
+        if item.get_closest_marker("shared"):
+            item.add_marker(skip, append=False)
 
 
 @pytest.fixture(scope="session")
@@ -84,14 +34,3 @@ def paper_models():
 def paper_policies(paper_models):
     from momdp_gen import sarsop
     return {v: sarsop.solve(m) for v, m in paper_models.items()}
-
-
-@pytest.fixture(scope="session")
-def compliance_report():
-    """The report page of policies/compliance (both the page's tests and the browser's)."""
-    from momdp_gen.formats.policy import appl as appl_policy
-    from momdp_gen.load import load_model
-    from momdp_gen.policygraph import report
-    pols = Path(__file__).resolve().parents[1] / "policies"
-    return report.build(load_model(pols / "compliance.pomdpx"), appl_policy.read(pols / "compliance.policy"),
-                        "compliance.pomdpx", "compliance.policy")

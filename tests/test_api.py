@@ -5,7 +5,7 @@ import sys
 
 import pytest
 from click.testing import CliRunner
-from conftest import EXAMPLES
+from tests.helpers import EXAMPLES
 
 import momdp_gen
 from momdp_gen.cli.gen import main as gen
@@ -85,5 +85,5 @@ def test_solve_names_solve_model_for_a_model_in_memory(tmp_path):
     from momdp_gen import MomdpError, load_model
     from momdp_gen.solve import solve
     with pytest.raises(MomdpError, match="not a Model; a Model in memory is solve_model's"):
-        solve(load_model("paper"), tmp_path / "p.policy", solver="native")
+        solve(load_model("paper"), tmp_path / "p.policy")
     assert not (tmp_path / "p.policy").exists()

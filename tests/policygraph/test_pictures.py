@@ -1,6 +1,6 @@
 """The pictures a person reads: the static policy graph, the sample-run figure, the
 learning report's plots, the progress display and the HTML report (without a browser;
-tests/test_report_browser.py loads it in Chromium)."""
+tests/policygraph/test_report_browser.py loads it in Chromium)."""
 import io
 import re
 import sys
@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import APPL_MODELS, APPL_OUT
 
 from momdp_gen.cli.gen import main as gen
 from momdp_gen.cli.run import main as runner
@@ -22,7 +21,7 @@ from momdp_gen.online.simulate import run_episode
 from momdp_gen.tasks.spec import TABLE_LEGEND as LEGEND
 from momdp_gen.online.study import sample_run_figure
 
-POLICIES = Path(__file__).resolve().parents[1] / "policies"
+from tests.helpers import APPL_MODELS, APPL_OUT, POLICIES
 
 
 def run(cli, args):
@@ -75,6 +74,7 @@ def test_view_cuts_a_large_graph_at_a_depth_and_says_so(compliance):
     assert view.continues  # the nodes whose successors are not drawn are marked
 
 
+@pytest.mark.shared
 def test_static_graph_has_edge_labels_legend_and_terminals(tmp_path, compliance, tiger):
     m, p, g = compliance
     out = tmp_path / "g.svg"
@@ -145,6 +145,7 @@ def test_progress_shows_on_a_terminal_only_and_not_with_quiet(monkeypatch):
         progress.set_quiet(False)
 
 
+@pytest.mark.shared
 def test_report_page(compliance_report, compliance, tiger):
     page = compliance_report
     m, p, _ = compliance
@@ -166,6 +167,7 @@ def test_report_page(compliance_report, compliance, tiger):
     assert "Not checked: the model has no absorbing state" in outside
 
 
+@pytest.mark.shared
 def test_report_command_errors(tmp_path):
     r = run(gen, ["report", str(APPL_MODELS / "Tiger.pomdpx"), str(APPL_OUT / "tiger.policy"), "--human",
                   "alpha=0", "-o", str(tmp_path / "r.html")])

@@ -5,7 +5,6 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -14,7 +13,7 @@ from momdp_gen.load import load_model
 from momdp_gen.formats.policy import appl as appl_policy
 from momdp_gen.online.serve import MAX_LINE, Session, lines, run
 
-POL = Path(__file__).resolve().parents[1] / "policies"
+from tests.helpers import POLICIES as POL
 MODEL, POLICY = POL / "compliance.pomdpx", POL / "compliance.policy"
 _M = load_model(MODEL)
 _P = appl_policy.read(POLICY)

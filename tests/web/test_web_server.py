@@ -23,7 +23,7 @@ from momdp_gen.errors import MomdpError  # noqa: E402
 from momdp_gen.web import loadtest  # noqa: E402
 from momdp_gen.web.db import Store  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import ROOT  # noqa: E402
 STUDY = ROOT / "examples" / "study.toml"
 PROBE = ROOT / "examples" / "collect.toml"  # no model to load: a quicker start
 

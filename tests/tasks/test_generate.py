@@ -3,7 +3,6 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import EXPECTED, SHARED, VARIANTS
 from lxml import etree
 
 from momdp_gen.formats.cassandra import write as pomdp_write
@@ -14,8 +13,11 @@ from momdp_gen.tasks import build_model
 from momdp_gen.tasks.human import majority
 from momdp_gen.tasks.table import TableTask
 
+from tests.helpers import EXPECTED, SHARED, VARIANTS
+
+
 def schema():
-    """APPL's POMDPX schema, from ../shared (tests that use it skip without it: conftest)."""
+    """APPL's POMDPX schema, from ../shared (a test that uses it is marked `shared`)."""
     return etree.XMLSchema(etree.parse(str(SHARED / "appl" / "pomdpx.xsd")))
 
 
@@ -27,6 +29,7 @@ def test_counts_match_model_md(paper_models, variant):
     m.check(1e-12)
 
 
+@pytest.mark.shared
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_pomdpx_validates_and_follows_appl_conventions(paper_models, variant):
     data = pomdpx_write.to_bytes(paper_models[variant])

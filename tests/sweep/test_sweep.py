@@ -7,7 +7,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pandas as pd
 import psutil
@@ -15,14 +14,13 @@ import pytest
 from click.testing import CliRunner
 
 from momdp_gen.cli.gen import main
-from conftest import needs_appl, real_pomdpsol
 from momdp_gen import MomdpError, sarsop
 from momdp_gen import sweep
 from momdp_gen.tasks.config import PAPER, build_config
 from momdp_gen.tasks import build_model
 
-ROOT = Path(__file__).resolve().parents[1]
-VARIANTS = ("baseline", "compliance", "state_conveying", "full")
+from tests.helpers import EXAMPLES, ROOT, needs_appl, real_pomdpsol
+
 GRID = """
 [base]
 preset = "paper"
@@ -255,7 +253,7 @@ positions = 12
 solver = "native"
 timeout = 1e-6
 memory = 300
-""".replace("DOORS", str(ROOT / "examples" / "doors.toml")))
+""".replace("DOORS", str(EXAMPLES / "doors.toml")))
     out = tmp_path / "out"
     r = CliRunner().invoke(main, ["sweep", str(f), "-o", str(out), "--scheduler", c.scheduler_address])
     assert r.exit_code == 1 and "5 points, 2 solved, 3 failed" in r.output
@@ -378,3 +376,23 @@ def test_the_tables_are_written_all_or_none(twelve, tmp_path):
     (out / "types.csv").rmdir()
     written = sweep.write_tables(out, plan, records)
     assert written[:2] == [out / "results.csv", out / "types.csv"] and all(p.stat().st_size > 100 for p in written)
+
+
+def test_a_point_solves_through_the_path_the_cli_takes(monkeypatch):
+    """One owner of the solver choice: a point (in this process here) goes through
+    `solve.pick` and `solve_model`, and a missing pomdpsol reads as it does in the CLI."""
+    from momdp_gen import SolveSettings, solve
+    from momdp_gen.errors import SolverError
+    from momdp_gen.sweep import point
+    calls = []
+    real = solve.pick
+    monkeypatch.setattr(solve, "pick", lambda *a: calls.append(a) or real(*a))
+    rec = point.evaluate(build_config(variant="baseline"), {**sweep.SETTINGS, "solver": "native"})
+    assert calls == [("native", None)] and rec["solver"] == "native" and rec["status"] == "ok"
+    monkeypatch.setenv("MOMDP_POMDPSOL", "/nonexistent/pomdpsol")
+    monkeypatch.setenv("PATH", "/nonexistent")
+    with pytest.raises(SolverError) as sweep_err:
+        point.evaluate(build_config(variant="baseline"), {**sweep.SETTINGS, "solver": "appl"})
+    with pytest.raises(SolverError) as cli_err:
+        solve.solve("paper", "unused.policy", SolveSettings(solver="appl"))
+    assert str(sweep_err.value) == str(cli_err.value) and "pomdpsol not found" in str(cli_err.value)

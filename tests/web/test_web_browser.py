@@ -13,8 +13,7 @@ import pytest
 
 from momdp_gen.web import loadtest
 
-ROOT = Path(__file__).resolve().parents[1]
-POL = ROOT / "policies"
+from tests.helpers import POLICIES as POL
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 DRIVER = shutil.which("chromedriver")
 

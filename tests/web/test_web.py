@@ -8,7 +8,6 @@ import io
 import json
 import random
 import re
-from pathlib import Path
 
 import pytest
 
@@ -21,8 +20,7 @@ from momdp_gen.web.app import create_app  # noqa: E402
 from momdp_gen.web.db import SCHEMA_VERSION, Store, meta_t  # noqa: E402
 from momdp_gen.web.robots import Robot  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-POL = ROOT / "policies"
+from tests.helpers import POLICIES as POL, ROOT  # noqa: E402
 SECRET = "admin-secret-for-tests"
 
 STUDY = f"""
