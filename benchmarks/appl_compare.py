@@ -194,8 +194,8 @@ def table_models_pairwise(binary, pairs: int):
     print(f"== the paper's `full` model, whole process from the model file to the policy, "
           f"{pairs} pairs (native, APPL) run alternately; wall seconds, medians")
     from momdp_gen.formats.pomdpx import write as pomdpx_write
-    from momdp_gen.tasks.config import build_config
     from momdp_gen.tasks import build_model
+    from momdp_gen.tasks.config import build_config
     for history in (3, 4):
         with tempfile.TemporaryDirectory() as tmp:
             f = str(Path(tmp) / f"full_h{history}.pomdpx")

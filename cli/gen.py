@@ -8,10 +8,10 @@ from pathlib import Path
 import click
 
 from momdp_gen import formats
+from momdp_gen.errors import MomdpError
 from momdp_gen.load import load_model
 from momdp_gen.runtime import outputs
 from momdp_gen.tasks.config import build_config
-from momdp_gen.errors import MomdpError
 
 from .common import Commands, config_sources, done, friendly, model_options, quiet_option, version_option
 
@@ -180,8 +180,7 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
 def graph(model, policy, fmt, max_depth, min_prob, lookahead, max_drawn, output):
     """The policy graph from the initial belief, every observation edge kept."""
     from momdp_gen.formats.policy import imported as policy_import
-    from momdp_gen.policygraph import export, view
-    from momdp_gen.policygraph import graph as gr
+    from momdp_gen.policygraph import export, graph as gr, view
     fmt = outputs.format_for(output, fmt, GRAPH_EXTENSIONS, text=("dot", "json", "graphml", "svg"), default="dot")
     outputs.check([output], [model, policy])
     m = load_model(model)
@@ -214,8 +213,8 @@ def audit(model, policy, max_depth, other, as_json):
     """What the policy does: graph, action use, terminal reachability, outcomes per human type."""
     import json as js
 
-    from momdp_gen.policygraph import audit as au
     from momdp_gen.formats.policy import imported as policy_import
+    from momdp_gen.policygraph import audit as au
     m = load_model(model)
     imp = policy_import.load(policy, m)
     q = policy_import.load(other, m).policy if other else None
@@ -238,8 +237,7 @@ def import_policy(model, policy, output):
     """A pomdp-solve .alpha or .pg, or a ZMDP policy, as APPL's .policy for MODEL."""
     import numpy as np
 
-    from momdp_gen.formats.policy import appl as appl_policy
-    from momdp_gen.formats.policy import imported as policy_import
+    from momdp_gen.formats.policy import appl as appl_policy, imported as policy_import
     outputs.check([output], [model, policy])
     m = load_model(model)
     imp = policy_import.load(policy, m)

@@ -9,9 +9,9 @@ from pathlib import Path
 import click
 import numpy as np
 
+from momdp_gen.errors import MomdpError
 from momdp_gen.load import load_model
 from momdp_gen.runtime import outputs
-from momdp_gen.errors import MomdpError
 
 from .common import Commands, done, friendly, quiet_option, version_option
 
@@ -183,6 +183,7 @@ def collect(users, population, steps, conditions, task_file, state_commands, see
     from momdp_gen import learn as ln
     from momdp_gen.tasks.config import build_config
     from momdp_gen.tasks.spec import resolve
+
     # the population is a configuration: its priors, t_alpha and t_compliance, checked as
     # for `full`, after the task's configuration
     files = ([task_file] if task_file else []) + ([] if population == "prior" else [population])

@@ -17,9 +17,9 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from momdp_gen.runtime.atomic import install
 from momdp_gen.errors import SolverError
 from momdp_gen.formats.sniff import peek_discount
+from momdp_gen.runtime.atomic import install
 from momdp_gen.runtime.limits import scan_value_bound
 
 ENV = "MOMDP_POMDPSOL"

@@ -97,8 +97,8 @@ def _list(v) -> str:
 
 def parse_levels(text: str, option: str = "--levels") -> list[float]:
     """`0,0.25,0.5` as a grid, checked as a configuration's levels are; errors name the option."""
-    from .tasks.config import check_levels
     from .errors import InputError
+    from .tasks.config import check_levels
     try:
         grid = [float(v) for v in text.split(",")]
     except ValueError:
@@ -326,6 +326,7 @@ def simulate_logs(n_users: int, prior_alpha, prior_compliance, t_alpha, levels, 
     from .runtime.limits import Budget
     from .tasks.human import draw, human_model
     from .tasks.spec import NONE
+
     # the rows, as Python lists then a DataFrame, before any is drawn (two rounds in `state`)
     Budget("collect").take(200 * n_users * steps * 2, f"{n_users:,} users x {steps:,} steps of logs")
     rng = np.random.default_rng(seed)

@@ -6,15 +6,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .policygraph import audit as au
-from .policygraph import export, view
-from .policygraph import graph as gr
+from . import sarsop
 from .formats.policy import appl as appl_policy
 from .formats.pomdpx import write as pomdpx_write
-from . import sarsop
+from .policygraph import audit as au, export, graph as gr, view
 from .runtime.atomic import outputs as all_or_none
-from .tasks.config import VARIANTS, build_config
 from .tasks import build_model
+from .tasks.config import VARIANTS, build_config
 
 SVG_DEPTH = 8  # the picture shows the first steps; the DOT and JSON hold the whole graph
 

@@ -25,8 +25,8 @@ def pytest_collection_modifyitems(config, items):
 
 @pytest.fixture(scope="session")
 def paper_models():
-    from momdp_gen.tasks.config import build_config
     from momdp_gen.tasks import build_model
+    from momdp_gen.tasks.config import build_config
     return {v: build_model(build_config(variant=v)) for v in VARIANTS}
 
 

@@ -5,10 +5,11 @@ import sys
 
 import pytest
 from click.testing import CliRunner
-from tests.helpers import EXAMPLES
 
 import momdp_gen
 from momdp_gen.cli.gen import main as gen
+
+from tests.helpers import EXAMPLES
 
 
 def test_every_public_name_resolves_and_the_import_is_light():

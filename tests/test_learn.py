@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from momdp_gen import learn
-from momdp_gen.tasks.config import PAPER, build_config
 from momdp_gen.errors import ParseError
+from momdp_gen.tasks.config import PAPER, build_config
 
 HAND = """user,condition,round,step,robot,human
 A,action,1,1,rotate_cw,ccw

@@ -8,11 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError, MomdpError
-from .executor import Executor
 from ..model import Model
 from ..policy import Policy
 from ..tasks.base import Task
-
+from .executor import Executor
 
 
 @dataclass

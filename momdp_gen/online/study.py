@@ -5,8 +5,8 @@ import math
 
 import numpy as np
 
-from ..tasks.config import parse_toml, validate
 from ..errors import ConfigError
+from ..tasks.config import parse_toml, validate
 from .executor import Executor
 from .simulate import task_of
 

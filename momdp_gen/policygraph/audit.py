@@ -7,8 +7,8 @@ from __future__ import annotations
 import networkx as nx
 import numpy as np
 
-from . import graph as gr
 from ..belief import Dynamics, roots
+from . import graph as gr
 
 
 def audit(model, policy, max_depth: int = 60, other=None) -> dict:

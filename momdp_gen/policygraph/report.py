@@ -15,8 +15,7 @@ from string import Template
 
 import numpy as np
 
-from . import audit as au
-from . import graph as gr
+from . import audit as au, graph as gr
 from .view import KINDS, View
 
 MAX_NODES = 3000  # the interactive graph stays responsive; beyond, it is cut at a depth
@@ -140,9 +139,9 @@ def _audit(model, report) -> str:
 
 
 def _runs(model, policy, humans, script, seed) -> str:
-    from ..runtime.progress import bar
     from ..online.simulate import human_type, run_episode, symbols
     from ..online.study import sample_run_figure
+    from ..runtime.progress import bar
     words = model.task.legend()
     out = ["<h2>Sample runs</h2>",
            f"<p class=\"help\">One simulated episode per human type (seed {seed}, the human's first moves "

@@ -8,8 +8,8 @@ import os
 import tempfile
 from pathlib import Path
 
-from .atomic import check_target, is_stdout, missing_folders, resolve
 from ..errors import MomdpError
+from .atomic import check_target, is_stdout, missing_folders, resolve
 
 
 def same_file(a, b) -> bool:

@@ -110,6 +110,7 @@ class Sarsop:
         set-up, at the next iteration of the bounds), as APPL does on Ctrl-C, and the policy so far
         is still returned; a second signal aborts (signals.py)."""
         from threadpoolctl import threadpool_limits
+
         # one BLAS thread: the products here are small, and a second thread spinning on
         # them doubled the CPU time (which the timeout counts, as APPL's does)
         with stop_requests() as self.stop, threadpool_limits(1, "blas"):

@@ -7,8 +7,7 @@ import json
 from pathlib import Path
 
 from ..errors import MomdpError
-from ..runtime.atomic import outputs as all_or_none
-from ..runtime.atomic import write_text
+from ..runtime.atomic import outputs as all_or_none, write_text
 from .plan import COLUMNS, Plan
 
 

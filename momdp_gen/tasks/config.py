@@ -8,8 +8,7 @@ import tomllib
 from pathlib import Path
 
 from ..errors import ConfigError
-from .spec import LINE_CONFIG_KEYS, check_task
-from .spec import to_toml as task_toml
+from .spec import LINE_CONFIG_KEYS, check_task, to_toml as task_toml
 
 VARIANTS = ("baseline", "compliance", "state_conveying", "full")
 

@@ -8,8 +8,8 @@ same task, so the robot plans against exactly the human it is tested on.
 """
 from __future__ import annotations
 
-from .description import CONFIG_MARK
 from .config import to_toml
+from .description import CONFIG_MARK
 from .file import FileTask
 
 CW, CCW = "cw", "ccw"

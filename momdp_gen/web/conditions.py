@@ -6,9 +6,9 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..tasks.config import parse_toml
 from ..errors import ConfigError
 from ..learn import CONDITIONS as LOG_CONDITIONS
+from ..tasks.config import parse_toml
 
 NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,31}$")
 # learn's condition label for a policy's variant (the paper's three conditions)

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..runtime.atomic import Outputs, outputs
 from ..learn import COLUMNS
 from ..online.study import wilson
+from ..runtime.atomic import Outputs, outputs
 from . import db
 
 FORMULA_START = ("=", "+", "-", "@", "\t", "\r")

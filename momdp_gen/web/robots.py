@@ -3,9 +3,9 @@ belief update `serve` uses), or the probing data-collection robot of `collect`.
 A round is rebuilt after a restart by replaying its recorded moves."""
 from __future__ import annotations
 
-from ..tasks.config import build_config
 from ..errors import MomdpError
 from ..learn import PAPER_VOCABULARY
+from ..tasks.config import build_config
 from ..tasks.table import CCW, CW, TableTask
 from .conditions import LOG_OF_VARIANT
 
@@ -24,8 +24,8 @@ class Robot:
     """What a condition shares between its participants: the model, policy and task."""
 
     def __init__(self, cond, max_steps: int = 40):
-        from ..load import load_model
         from ..formats.policy import imported as policy_import
+        from ..load import load_model
         self.cond, self.max_steps = cond, max_steps
         self.model = self.policy = self.dyn = None
         if cond.robot == "probe":

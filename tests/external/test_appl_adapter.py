@@ -6,9 +6,9 @@ import sys
 
 import pytest
 
+from momdp_gen.errors import SolverError
 from momdp_gen.external import appl
 from momdp_gen.formats.policy import appl as appl_policy
-from momdp_gen.errors import SolverError
 
 from tests.helpers import APPL_MODELS, APPL_OUT, MODELS, needs_appl, real_pomdpsol
 

@@ -10,15 +10,15 @@ import pytest
 from click.testing import CliRunner
 
 from momdp_gen.cli.gen import main as gen
-from momdp_gen.load import load_model
-from momdp_gen.formats import sniff
-from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
-from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
 from momdp_gen.errors import MomdpError, SolverError
+from momdp_gen.formats import sniff
+from momdp_gen.formats.cassandra import write as pomdp_write
+from momdp_gen.formats.pomdpx import write as pomdpx_write
 from momdp_gen.formats.sums import SumWarning
+from momdp_gen.load import load_model
 
-from tests.helpers import APPL_MODELS, BROKEN, MODELS, SHARED, needs_appl, real_pomdpsol
 from .test_readers import assert_same_flat
+from tests.helpers import APPL_MODELS, BROKEN, MODELS, SHARED, needs_appl, real_pomdpsol
 
 CORPUS = SHARED / "corpus" / "pomdp-solve"
 FILES = sorted(CORPUS.glob("*.POMDP"))
@@ -116,6 +116,7 @@ def test_both_solvers_refuse_discount_one_before_any_work(tmp_path):
     assert r.exit_code == 2 and "discount 1: the embedded SARSOP solver needs a discount below 1" in r.output
     assert not (tmp_path / "p.policy").exists()
     from momdp_gen.external import appl
+
     # the adapter refuses before it starts the binary: a missing one would fail otherwise
     with pytest.raises(SolverError, match=r"concert.POMDP: discount 1: APPL's pomdpsol needs a discount below 1"):
         appl.solve(str(tmp_path / "no-such-pomdpsol"), path, tmp_path / "a.policy")

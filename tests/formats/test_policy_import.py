@@ -12,11 +12,10 @@ from click.testing import CliRunner
 
 from momdp_gen.cli.gen import main as gen
 from momdp_gen.cli.run import main as run
-from momdp_gen.formats.policy import appl as appl_policy
-from momdp_gen.load import load_model
-from momdp_gen.formats.policy import imported as policy_import
-from momdp_gen.fsc import evaluate
 from momdp_gen.errors import MomdpError
+from momdp_gen.formats.policy import appl as appl_policy, imported as policy_import
+from momdp_gen.fsc import evaluate
+from momdp_gen.load import load_model
 from momdp_gen.online.executor import Executor
 
 from tests.helpers import BROKEN_POLICIES, SHARED

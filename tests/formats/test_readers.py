@@ -6,13 +6,12 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
-from momdp_gen.load import load_model
+from momdp_gen.errors import MomdpError
 from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
 from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
-from momdp_gen.errors import MomdpError
+from momdp_gen.load import load_model
 
 from tests.helpers import APPL_MODELS, APPL_OUT, BROKEN, MODELS, VARIANTS, needs_appl, real_pomdpsol
 
@@ -329,8 +328,8 @@ def test_multi_variable_round_trip(tmp_path):
 
 @needs_appl
 def test_multi_variable_model_solves_as_appl(tmp_path):
-    from momdp_gen.external.appl import parse_output
     from momdp_gen import sarsop
+    from momdp_gen.external.appl import parse_output
     out = subprocess.run([real_pomdpsol(), str(MULTI), "--precision", "0.01", "-o", "a.policy"],
                          capture_output=True, text=True, cwd=tmp_path)
     assert out.returncode == 0, out.stdout[-400:]

@@ -6,14 +6,14 @@ import os
 import subprocess
 import sys
 
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
-from momdp_gen.load import load_model
 from momdp_gen.formats.policy import appl as appl_policy
+from momdp_gen.load import load_model
 from momdp_gen.online.serve import MAX_LINE, Session, lines, run
 
 from tests.helpers import POLICIES as POL
+
 MODEL, POLICY = POL / "compliance.pomdpx", POL / "compliance.policy"
 _M = load_model(MODEL)
 _P = appl_policy.read(POLICY)

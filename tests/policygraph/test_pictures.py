@@ -12,14 +12,14 @@ import pytest
 
 from momdp_gen.cli.gen import main as gen
 from momdp_gen.cli.run import main as runner
-from momdp_gen.policygraph import graph, report
 from momdp_gen.formats.policy import appl as appl_policy
 from momdp_gen.load import load_model
-from momdp_gen.runtime import progress
-from momdp_gen.policygraph.view import View, render
 from momdp_gen.online.simulate import run_episode
-from momdp_gen.tasks.spec import TABLE_LEGEND as LEGEND
 from momdp_gen.online.study import sample_run_figure
+from momdp_gen.policygraph import graph, report
+from momdp_gen.policygraph.view import View, render
+from momdp_gen.runtime import progress
+from momdp_gen.tasks.spec import TABLE_LEGEND as LEGEND
 
 from tests.helpers import APPL_MODELS, APPL_OUT, POLICIES
 
@@ -183,10 +183,10 @@ def test_report_command_errors(tmp_path):
 def test_history_2_audit_and_graph_words():
     """At history 2 a move of no probability leads outside the reachable states: the audit,
     the simulated runs and the graph's edge words still work (a KeyError before)."""
-    from momdp_gen.policygraph import audit
     from momdp_gen import sarsop
-    from momdp_gen.tasks.config import build_config
+    from momdp_gen.policygraph import audit
     from momdp_gen.tasks import build_model
+    from momdp_gen.tasks.config import build_config
     m = build_model(build_config(variant="full", overrides=["history=2"]))
     p = sarsop.solve(m, 1e-2).policy
     report = audit.audit(m, p)

@@ -4,16 +4,13 @@ import subprocess
 import sys
 
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
-from momdp_gen.formats.policy import polgraph
-from momdp_gen.policygraph import audit, export, graph
-from momdp_gen.formats.pomdpx import read as pomdpx_read
-from momdp_gen import sarsop
-from momdp_gen import policy as pol
-from momdp_gen.formats.policy import appl as appl_policy
+from momdp_gen import policy as pol, sarsop
 from momdp_gen.errors import MomdpError, ParseError
+from momdp_gen.formats.policy import appl as appl_policy, polgraph
+from momdp_gen.formats.pomdpx import read as pomdpx_read
+from momdp_gen.policygraph import audit, export, graph
 from momdp_gen.rebuild import build_variant
 
 from tests.helpers import APPL_MODELS, APPL_OUT, POLICIES, VARIANTS

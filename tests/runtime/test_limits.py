@@ -187,8 +187,8 @@ def test_large_finite_rewards_solve_without_inf_or_nan(tmp_path):
 
 
 def test_configuration_rewards_that_overflow_are_refused():
-    from momdp_gen.tasks.config import build_config
     from momdp_gen.errors import MomdpError
+    from momdp_gen.tasks.config import build_config
     with pytest.raises(MomdpError, match="bound the value by"):
         build_config(overrides=["reward_optimal=1e308"])
 
@@ -196,11 +196,11 @@ def test_configuration_rewards_that_overflow_are_refused():
 def test_a_policy_graph_stops_at_the_node_cap(monkeypatch):
     """A deep graph of a large policy (RockSample's took 6.7 GB) stops at a cap derived
     from the memory cap, in one line; here the cap is lowered to show it."""
-    from momdp_gen.policygraph import graph as gr
-    from momdp_gen.load import load_model
-    from momdp_gen.runtime import limits
-    from momdp_gen.formats.policy import appl as appl_policy
     from momdp_gen.errors import MomdpError
+    from momdp_gen.formats.policy import appl as appl_policy
+    from momdp_gen.load import load_model
+    from momdp_gen.policygraph import graph as gr
+    from momdp_gen.runtime import limits
     m = load_model(POLICIES / "compliance.pomdpx")
     p = appl_policy.read(POLICIES / "compliance.policy")
     assert limits.graph_node_cap(m.n_y) > 100_000

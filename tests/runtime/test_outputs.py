@@ -12,8 +12,8 @@ from click.testing import CliRunner
 
 from momdp_gen.cli.gen import main as gen
 from momdp_gen.cli.run import main as run
-from momdp_gen.runtime import atomic
 from momdp_gen.errors import MomdpError
+from momdp_gen.runtime import atomic
 
 from tests.helpers import POLICIES
 

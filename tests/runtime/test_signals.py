@@ -12,10 +12,10 @@ import time
 import pytest
 from click.testing import CliRunner
 
+from momdp_gen import sarsop
 from momdp_gen.cli.gen import main as gen
 from momdp_gen.formats.policy import appl as appl_policy
 from momdp_gen.formats.pomdpx import read as pomdpx_read
-from momdp_gen import sarsop
 
 from tests.helpers import APPL_MODELS, POLICIES, ROOT, needs_appl, real_pomdpsol
 

@@ -3,10 +3,10 @@ import subprocess
 import numpy as np
 import pytest
 
-from momdp_gen.formats.policy import appl as appl_policy
-from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
-from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
 from momdp_gen import sarsop
+from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
+from momdp_gen.formats.policy import appl as appl_policy
+from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
 from momdp_gen.online.executor import Executor
 
 from tests.helpers import APPL_MODELS, EXPECTED, VARIANTS, needs_appl, real_pomdpsol

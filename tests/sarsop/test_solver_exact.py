@@ -6,11 +6,11 @@ over p, and the upper envelope of lines is found exactly, so value iteration is 
 import numpy as np
 import pytest
 
-from momdp_gen.policygraph import graph
 from momdp_gen import sarsop
 from momdp_gen.belief import DENSE_LIMIT, Dynamics
-from momdp_gen.online.executor import Executor
 from momdp_gen.model import Model, Transition, Var
+from momdp_gen.online.executor import Executor
+from momdp_gen.policygraph import graph
 
 G = 0.6  # gamma^50 = 8e-12: value iteration's 50 steps are exact to far below the tolerances
 

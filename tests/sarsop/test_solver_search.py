@@ -6,8 +6,7 @@ import dataclasses
 import numpy as np
 
 from momdp_gen import sarsop
-from momdp_gen.sarsop import sample as sample_mod
-from momdp_gen.sarsop import solver as solver_mod
+from momdp_gen.sarsop import sample as sample_mod, solver as solver_mod
 from momdp_gen.sarsop.backup import backup_path
 from momdp_gen.sarsop.bins import Bins
 

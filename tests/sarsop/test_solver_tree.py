@@ -5,8 +5,8 @@ direct formula gives."""
 import numpy as np
 import pytest
 
-from momdp_gen.formats.cassandra import read as pomdp_read
 from momdp_gen import sarsop
+from momdp_gen.formats.cassandra import read as pomdp_read
 from momdp_gen.sarsop import bounds, tree
 
 from tests.helpers import APPL_MODELS

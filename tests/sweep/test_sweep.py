@@ -13,11 +13,10 @@ import psutil
 import pytest
 from click.testing import CliRunner
 
+from momdp_gen import MomdpError, sarsop, sweep
 from momdp_gen.cli.gen import main
-from momdp_gen import MomdpError, sarsop
-from momdp_gen import sweep
-from momdp_gen.tasks.config import PAPER, build_config
 from momdp_gen.tasks import build_model
+from momdp_gen.tasks.config import PAPER, build_config
 
 from tests.helpers import EXAMPLES, ROOT, needs_appl, real_pomdpsol
 
@@ -389,7 +388,7 @@ def test_a_point_solves_through_the_path_the_cli_takes(monkeypatch):
     monkeypatch.setattr(solve, "pick", lambda *a: calls.append(a) or real(*a))
     rec = point.evaluate(build_config(variant="baseline"), {**sweep.SETTINGS, "solver": "native"})
     assert calls == [("native", None)] and rec["solver"] == "native" and rec["status"] == "ok"
-    monkeypatch.setenv("MOMDP_POMDPSOL", "/nonexistent/pomdpsol")
+    monkeypatch.delenv("MOMDP_POMDPSOL", raising=False)
     monkeypatch.setenv("PATH", "/nonexistent")
     with pytest.raises(SolverError) as sweep_err:
         point.evaluate(build_config(variant="baseline"), {**sweep.SETTINGS, "solver": "appl"})

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 from lxml import etree
 
+from momdp_gen.errors import ConfigError
 from momdp_gen.formats.cassandra import write as pomdp_write
 from momdp_gen.formats.pomdpx import write as pomdpx_write
-from momdp_gen.tasks.config import build_config
-from momdp_gen.errors import ConfigError
 from momdp_gen.tasks import build_model
+from momdp_gen.tasks.config import build_config
 from momdp_gen.tasks.human import majority
 from momdp_gen.tasks.table import TableTask
 

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from momdp_gen import sarsop
-from momdp_gen.load import load_model
-from momdp_gen.formats.pomdpx import write as pomdpx_write
-from momdp_gen.tasks.config import build_config
 from momdp_gen.errors import ConfigError
+from momdp_gen.formats.pomdpx import write as pomdpx_write
+from momdp_gen.load import load_model
 from momdp_gen.tasks import build_model
+from momdp_gen.tasks.config import build_config
 
 from tests.helpers import BROKEN_TASKS, EXAMPLES, EXPECTED, ROOT, VARIANTS, needs_appl, real_pomdpsol
 
@@ -305,10 +305,10 @@ def within_sampling_error(got, exp, est, key, levels, delta=0.25):
 def test_three_mode_population_is_learned_back():
     """Logs in the doors task's names, from a known population: priors, t_alpha and
     t_compliance (state rounds with commands in both) come back within sampling error."""
-    from tests.test_learn import expected_t_alpha
-
     from momdp_gen import learn
     from momdp_gen.tasks.spec import resolve
+
+    from tests.test_learn import expected_t_alpha
     cfg = build_config(files=[EXAMPLES / "doors.toml"], variant="full")
     words = learn.Vocabulary.of(cfg)
     pa, pc, ta, lv = cfg["prior_alpha"], cfg["prior_compliance"], cfg["t_alpha"], cfg["levels"]

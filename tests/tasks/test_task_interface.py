@@ -4,12 +4,11 @@ one human model."""
 import numpy as np
 import pytest
 
-from momdp_gen.policygraph import export, graph
-from momdp_gen import learn, sarsop
+from momdp_gen import formats, learn, sarsop
 from momdp_gen.load import load_model
-from momdp_gen import formats
-from momdp_gen.tasks.config import PAPER, build_config
+from momdp_gen.policygraph import export, graph
 from momdp_gen.tasks.base import Task
+from momdp_gen.tasks.config import PAPER, build_config
 from momdp_gen.tasks.human import draw
 from momdp_gen.tasks.spec import DONE, NONE
 

@@ -8,6 +8,7 @@ import io
 import json
 import random
 import re
+from pathlib import Path
 
 import pytest
 
@@ -21,6 +22,7 @@ from momdp_gen.web.db import SCHEMA_VERSION, Store, meta_t  # noqa: E402
 from momdp_gen.web.robots import Robot  # noqa: E402
 
 from tests.helpers import POLICIES as POL, ROOT  # noqa: E402
+
 SECRET = "admin-secret-for-tests"
 
 STUDY = f"""
@@ -148,8 +150,8 @@ def test_a_policy_without_say_state_cannot_open_with_it(tmp_path):
 def test_sessions_through_the_api_balanced_and_acted_by_the_executor(server):
     """Each condition's robot is the Executor of `serve`: replaying the moves through
     serve's Session gives the recorded actions; assignment is balanced."""
-    from momdp_gen.load import load_model
     from momdp_gen.formats.policy import appl as appl_policy
+    from momdp_gen.load import load_model
     from momdp_gen.online.serve import Session
     app, store = server
     c = app.test_client()

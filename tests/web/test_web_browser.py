@@ -14,6 +14,7 @@ import pytest
 from momdp_gen.web import loadtest
 
 from tests.helpers import POLICIES as POL
+
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 DRIVER = shutil.which("chromedriver")
 

@@ -24,6 +24,7 @@ from momdp_gen.web import loadtest  # noqa: E402
 from momdp_gen.web.db import Store  # noqa: E402
 
 from tests.helpers import ROOT  # noqa: E402
+
 STUDY = ROOT / "examples" / "study.toml"
 PROBE = ROOT / "examples" / "collect.toml"  # no model to load: a quicker start
 

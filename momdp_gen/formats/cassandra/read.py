@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ...runtime import limits
-from .. import sums
 from ...errors import ParseError
 from ...model import Model, Transition, Var
+from ...runtime import limits
+from .. import sums
 
 TOL = sums.CASSANDRA
 TOKEN = re.compile(r":|[^\s:]+")

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...runtime.atomic import write_text
 from ...model import Model
+from ...runtime.atomic import write_text
 from ..numtext import fmt
 
 SEP = "__"

@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import appl as appl_policy
 from ...errors import ParseError
 from ...fsc import Controller, evaluate, start_node
 from ...policy import Policy
+from . import appl as appl_policy
 
 MAX_BYTES = 1 << 30  # a policy file is read whole; beyond this it is refused
 

@@ -14,11 +14,11 @@ from typing import NamedTuple
 import numpy as np
 from lxml import etree
 
-from ...runtime import limits
-from ..sniff import BOM
-from .. import sums as sums_
 from ...errors import ParseError
 from ...model import Factors, Model, Transition, Var
+from ...runtime import limits
+from .. import sums as sums_
+from ..sniff import BOM
 
 FACTOR_CELLS = 5e6  # largest dense P(v' | a[, x], v) kept for the writer
 

@@ -14,10 +14,10 @@ from collections import defaultdict
 import numpy as np
 from lxml import etree
 
-from .. import sums
-from ...runtime.atomic import write_bytes
 from ...errors import ModelError
 from ...model import Model, Var, joint_names
+from ...runtime.atomic import write_bytes
+from .. import sums
 from ..numtext import fmt
 
 
