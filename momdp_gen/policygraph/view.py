@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .graph import terminal_nodes
+
 # Kinds of node, each drawn in its own colour (the legend's entries, in order).
 KINDS = {"start": ("#f6d8a8", "the initial belief (start)"),
          "move": ("#dbe6f6", "the robot moves the table"),
@@ -68,7 +70,6 @@ class View:
 
     # --- what the graph says ------------------------------------------------
     def _terminals(self) -> set:
-        from .graph import terminal_nodes
         return terminal_nodes(self.model, self.g)
 
     def _reachable(self):
