@@ -191,6 +191,8 @@ def collect(users, population, steps, conditions, task_file, state_commands, see
     cfg = build_config("paper", files, variant="full")
     spec = resolve(cfg)
     conds = tuple(c.strip() for c in conditions.split(",") if c.strip())
+    if not conds:
+        raise MomdpError("--conditions: name at least one of action, verbal, state")
     for c in conds:
         if c not in ln.CONDITIONS:
             raise MomdpError(f"--conditions: unknown condition {c!r} (action, verbal, state)")

@@ -24,6 +24,7 @@ if TYPE_CHECKING:
     from .policy import Policy
 
 SOLVERS = ("auto", "native", "appl")
+MAX_TIMEOUT = 1e8  # seconds (three years): beyond, the clocks and timers that enforce it overflow
 
 
 @dataclass
@@ -53,8 +54,8 @@ class SolveSettings:
 def check_options(precision: float, timeout: float | None) -> None:
     if not precision > 0:
         raise InputError(f"--precision {precision}: must be a positive number")
-    if timeout is not None and not timeout > 0:
-        raise InputError(f"--timeout {timeout}: must be a positive number of seconds")
+    if timeout is not None and not 0 < timeout <= MAX_TIMEOUT:
+        raise InputError(f"--timeout {timeout:g}: must be a positive number of seconds, at most {MAX_TIMEOUT:g}")
 
 
 def pick(solver: str, pomdpsol: str | None = None) -> str | None:

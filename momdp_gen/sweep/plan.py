@@ -19,12 +19,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import ConfigError, MomdpError
-from ..solve import SOLVERS
+from ..solve import MAX_TIMEOUT, SOLVERS
 from ..tasks.config import KEYS, PRESETS, from_sources, parse_toml
 
 SETTINGS = {"solver": "auto", "precision": 1e-3, "timeout": None, "seed": 0, "memory": 2048.0, "pomdpsol": None}
 HASHED = ("solver", "precision", "timeout", "seed")  # what changes a result (memory and paths do not)
 MAX_POINTS = 100_000
+# beyond these a point's kill timer or its address-space limit overflows
+LARGEST = {"timeout": MAX_TIMEOUT, "memory": 1e9}
+UNITS = {"timeout": "seconds", "memory": "MB"}
 DONE = ("ok", "timeout")  # statuses a rerun keeps; failed points are tried again
 COLUMNS = ("hash", "status", "lb", "ub", "goal1", "verbal", "seconds", "solver", "error")
 SALT = "momdp-gen sweep 1"
@@ -78,6 +81,8 @@ def check_settings(settings: dict, where: str) -> dict:
         if key in ("precision", "timeout", "memory") and (
                 isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0):
             raise ConfigError(f"{named}: not a positive number")
+        if key in LARGEST and v > LARGEST[key]:
+            raise ConfigError(f"{named}: more than {LARGEST[key]:g} ({UNITS[key]})")
         if key == "seed" and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
             raise ConfigError(f"{named}: not a non-negative integer")
         if key == "pomdpsol" and not isinstance(v, str):

@@ -63,6 +63,8 @@ def parse_toml(path) -> dict:
         raise ConfigError(f"{path}: no such file") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    except RecursionError:  # tomllib recurses once per level of nesting
+        raise ConfigError(f"{path}: not valid TOML here: nested more deeply than Python's parser can follow") from None
     except UnicodeDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: not UTF-8 (byte {err.start})") from None
 
@@ -74,7 +76,7 @@ def parse_set(item: str) -> tuple[str, object]:
     key, raw = (s.strip() for s in item.split("=", 1))
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, RecursionError):
         value = raw
     return key, value
 

@@ -16,7 +16,7 @@ def config_from_description(text: str | None) -> dict | None:
         return None
     try:
         data = tomllib.loads(text.split(CONFIG_MARK, 1)[1])
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, RecursionError):  # a file from elsewhere: no task, not a crash
         return None
     cfg = dict(PAPER)
     cfg.update({k: v for k, v in data.items() if k in PAPER})

@@ -117,6 +117,9 @@ def _modes(data) -> list[str]:
             raise _err(f"modes[{i}]", f"{NONE!r} is reserved (an empty history slot)")
         if m in modes[:i]:
             raise _err(f"modes[{i}]", f"duplicate mode {m!r}")
+        if m == "state":  # its command would be `say_state`, the state-conveying action's name
+            raise _err(f"modes[{i}]", "'state' cannot be a mode: its command say_state would be the "
+                                      "state-conveying action's name")
     return modes
 
 

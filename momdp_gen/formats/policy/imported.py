@@ -89,6 +89,8 @@ def _float(tok, path, ln):
 def _int(tok, path, ln, what):
     if not re.fullmatch(r"\d+", tok):
         raise ParseError(path, ln, f"{what} {tok!r} is not a non-negative integer")
+    if len(tok) > 18:  # beyond any count a file can mean (and than an int64 holds)
+        raise ParseError(path, ln, f"{what} {tok[:20]}... is out of range ({len(tok)} digits)")
     return int(tok)
 
 
@@ -147,6 +149,7 @@ def read_pg(path, n_obs: int, n_actions: int) -> Controller:
 
 
 # --- ZMDP --------------------------------------------------------------------
+ZMDP_DEPTH = 32  # ZMDP writes 4 levels ({planes => [{entries => [...]}]}); deeper is not a policy
 _ZTOK = re.compile(r'\s*(?:(=>)|([{}\[\],])|"([^"]*)"|([A-Za-z_][A-Za-z0-9_]*)|([-+0-9.eE]+|nan|inf))')
 
 
@@ -177,8 +180,10 @@ def read_zmdp(path, n_states: int, n_actions: int):
         cur[0] = next(it, (None, ln))
         return tok, ln
 
-    def value():
+    def value(depth=0):
         tok, ln = cur[0]
+        if depth > ZMDP_DEPTH:
+            raise ParseError(path, ln, f"nested more than {ZMDP_DEPTH} levels deep: not a ZMDP policy")
         if tok == "{":
             take("{")
             out = {}
@@ -187,7 +192,7 @@ def read_zmdp(path, n_states: int, n_actions: int):
                 if key is None or not re.fullmatch(r"[A-Za-z_]\w*", key):
                     raise ParseError(path, kl, f"expected a key, found {key!r}")
                 take("=>")
-                out[key] = value()
+                out[key] = value(depth + 1)
                 if cur[0][0] == ",":
                     take(",")
             take("}")
@@ -196,7 +201,7 @@ def read_zmdp(path, n_states: int, n_actions: int):
             take("[")
             out = []
             while cur[0][0] != "]":
-                out.append(value())
+                out.append(value(depth + 1))
                 if cur[0][0] == ",":
                     take(",")
             take("]")

@@ -35,12 +35,15 @@ def import_polgraph_dot(path) -> nx.MultiDiGraph:
     g = nx.MultiDiGraph()
     g.graph["roots"] = []
 
-    def fields(lbl):
+    def fields(lbl, ln):
         out = {}
         for part in lbl.replace("\\n", "").split("\\l"):
             m = field_re.match(part.strip())
             if m:
-                out[m[1]] = (m[2], float(m[3]) if m[3] else None)
+                try:
+                    out[m[1]] = (m[2], float(m[3]) if m[3] else None)
+                except ValueError:
+                    raise ParseError(path, ln, f"{m[3][:20]!r} is not a number") from None
         return out
 
     for ln, line in enumerate(text.splitlines(), 1):
@@ -48,7 +51,7 @@ def import_polgraph_dot(path) -> nx.MultiDiGraph:
             m = edge_re.match(line)
             if not m:
                 raise ParseError(path, ln, "cannot read this edge")
-            f = fields(m[3])
+            f = fields(m[3], ln)
             prob = (f.get("o") or f.get("X") or (None, None))[1]
             g.add_edge(m[1], m[2], next_x=f.get("X", (None,))[0], observation=f.get("o", (None,))[0],
                        probability=prob)
@@ -56,7 +59,7 @@ def import_polgraph_dot(path) -> nx.MultiDiGraph:
             m = node_re.match(line)
             if not m:
                 raise ParseError(path, ln, "cannot read this node")
-            f = fields(m[2])
+            f = fields(m[2], ln)
             g.add_node(m[1], x=f.get("X", (None,))[0], action=f.get("A", (None,))[0],
                        belief_label=f.get("Y", (None, None)))
             if "doublecircle" in m[3]:

@@ -1,0 +1,66 @@
+"""Input that used to crash (exit 3) gets one line and exit 2, and writes nothing: a
+DOT with a malformed number, empty conditions, timeouts and memory bounds past what
+the timers hold, a Description whose TOML is nested past Python's parser."""
+import pytest
+from click.testing import CliRunner
+
+from momdp_gen.cli.gen import main as gen
+from momdp_gen.cli.run import main as run
+from momdp_gen.formats.pomdpx import write as pomdpx_write
+from momdp_gen.load import load_model
+from momdp_gen.tasks import build_model
+from momdp_gen.tasks.config import build_config
+
+DOT = ('digraph G {\nroot [label="X (s1) 1\\lY (good) 0.5.5\\lA (amw)\\l" shape=doublecircle];\n'
+       'n1 [label="X (s0)\\lY (good) 0.5\\lA (ac)\\l"];\nroot -> n1 [label="X (s0) 1"];\n}\n')
+
+
+def one_line_error(r, *words):
+    assert r.exit_code == 2, (r.exit_code, r.output, r.stderr)
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith("error: "), r.stderr
+    for w in words:
+        assert w in r.stderr, r.stderr
+
+
+def test_a_polgraph_dot_with_a_malformed_number(tmp_path):
+    dot = tmp_path / "bad.dot"
+    dot.write_text(DOT)
+    out = tmp_path / "out.json"
+    one_line_error(CliRunner().invoke(gen, ["polgraph-import", str(dot), "-o", str(out)]),
+                   f"{dot}:2:", "'0.5.5' is not a number")
+    assert not out.exists()
+
+
+def test_collect_with_no_condition(tmp_path):
+    out = tmp_path / "logs.csv"
+    for conditions in ("", " , "):
+        one_line_error(CliRunner().invoke(run, ["collect", "--conditions", conditions, "--users", "2", "-o", str(out)]),
+                       "--conditions: name at least one of action, verbal, state")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("args, words", [
+    (["solve", "paper", "--timeout", "1e300"], ["--timeout 1e+300", "at most 1e+08"]),
+    (["sweep", "SWEEP", "--timeout", "1e300", "--dry-run"], ["more than 1e+08 (seconds)"]),
+    (["sweep", "SWEEP", "--memory", "1e300", "--dry-run"], ["more than 1e+09 (MB)"])])
+def test_bounds_past_what_the_timers_hold(tmp_path, args, words):
+    sweep = tmp_path / "s.toml"
+    sweep.write_text("[grid]\nverbal_cost = [0]\n")
+    out = tmp_path / "out"
+    args = [str(sweep) if a == "SWEEP" else a for a in args]
+    one_line_error(CliRunner().invoke(gen, [*args, "-o", str(out)]), *words)
+    assert not out.exists()
+
+
+def test_a_description_nested_past_the_parser_is_a_model_without_its_task(tmp_path):
+    """A file from elsewhere: its Description is text; TOML too deep to read restores no task."""
+    path = tmp_path / "m.pomdpx"
+    pomdpx_write.write(build_model(build_config(variant="baseline")), path)
+    text = path.read_text(encoding="iso-8859-1")
+    deep = "[momdp-gen configuration]\nx = " + "[" * 5000 + "]" * 5000
+    a, b = text.index("<Description>") + len("<Description>"), text.index("</Description>")
+    path.write_text(text[:a] + deep + text[b:], encoding="iso-8859-1")
+    m = load_model(path)
+    assert m.task is None and m.n_x == 34
+    r = CliRunner().invoke(gen, ["info", str(path)])
+    assert r.exit_code == 0 and "observable states: 34" in r.output
