@@ -336,6 +336,14 @@ def sweeps(tmp: Path):
     work = sum(float(r["seconds"]) for r in rows)
     print(f"  {len(rows)} points ({work:.1f} s of work in the points' processes): --workers 1 {wall[1]:.1f} s, "
           f"--workers 2 {wall[2]:.1f} s, ratio {wall[2] / wall[1]:.2f}")
+    big = tmp / "big.toml"  # the documented maximum: 100,000 points, planned and listed
+    big.write_text("[grid]\nverbal_cost = " + str([-i / 1000 for i in range(400)])
+                   + "\nnoise = " + str([i / 10000 for i in range(250)]) + "\n")
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "sweep", str(big), "--dry-run", "-o",
+                        str(tmp / "big")], cwd=ROOT, check=True, capture_output=True, text=True)
+    print(f"  --dry-run of {r.stdout.splitlines()[-1].split()[0]} points: {time.perf_counter() - t0:.1f} s "
+          "(target: linear in the points; 20,000 took 54 s before, 4 s after)")
 
 def signals(tmp: Path):
     """Issue 12: SIGTERM during set-up and during the solve, to the policy written (< 2 s)."""

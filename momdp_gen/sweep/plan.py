@@ -16,6 +16,7 @@ import itertools
 import json
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 from ..errors import ConfigError, MomdpError
@@ -50,9 +51,16 @@ class Plan:
     points: list[Point]
     settings: dict = field(default_factory=dict)
 
+    @cached_property
+    def columns(self) -> tuple[bool, bool]:
+        """Whether the table has a label and a files column: looked at once, not per row
+        (per row made a 100,000-point dry run quadratic)."""
+        return any(q.label is not None for q in self.points), any(q.files for q in self.points)
+
     def row(self, p: Point) -> dict:
-        out = {"label": p.label} if any(q.label is not None for q in self.points) else {}
-        if any(q.files for q in self.points):
+        labels, files = self.columns
+        out = {"label": p.label} if labels else {}
+        if files:
             out["files"] = " ".join(p.files or [])
         for k in self.keys:
             v = p.raw.get(k)
