@@ -4,6 +4,8 @@ results.csv and types.csv (and results.parquet with pyarrow), all or none."""
 from __future__ import annotations
 
 import json
+import os
+from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import MomdpError
@@ -67,6 +69,24 @@ def write_tables(out, plan: Plan, records: dict) -> list[Path]:
             written.append(out / "results.parquet")
             df.to_parquet(files.path(written[2]), index=False)
     return written
+
+
+@contextmanager
+def locked(out):
+    """One sweep at a time in a RESULTS_DIR: two would overwrite each other's tables. The
+    lock (flock on RESULTS_DIR/.sweep.lock) follows the folder however it is named and
+    goes with the process, however that ends."""
+    import fcntl
+    fd = os.open(Path(out) / ".sweep.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise MomdpError(f"{out}: another sweep is running in this folder; wait for it to end, "
+                             "or give another RESULTS_DIR") from None
+        yield
+    finally:
+        os.close(fd)
 
 
 def check_output(out, inputs=()) -> Path:

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 from ..errors import MomdpError
 from .plan import DONE, HASHED, Plan, one_line
-from .records import check_output, read_records, write_record, write_tables
+from .records import check_output, locked, read_records, write_record, write_tables
 
 
 @dataclass
@@ -111,6 +111,11 @@ def run(plan: Plan, out, workers: int | None = None, scheduler: str | None = Non
     `on_start(progress, where)` (where is None when no point needs a worker) and
     `on_point(progress, record)` report progress."""
     out = check_output(out, [plan.path])
+    with locked(out):
+        return _run_locked(plan, out, workers, scheduler, on_start, on_point)
+
+
+def _run_locked(plan: Plan, out, workers, scheduler, on_start, on_point) -> dict[str, dict]:
     records = {h: r for h, r in read_records(out, plan).items() if r.get("status") in DONE}
     todo = [p for p in plan.points if p.hash not in records]
     valid = [p for p in todo if p.config is not None]

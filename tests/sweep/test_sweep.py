@@ -395,3 +395,19 @@ def test_a_point_solves_through_the_path_the_cli_takes(monkeypatch):
     with pytest.raises(SolverError) as cli_err:
         solve.solve("paper", "unused.policy", SolveSettings(solver="appl"))
     assert str(sweep_err.value) == str(cli_err.value) and "pomdpsol not found" in str(cli_err.value)
+
+
+def test_one_sweep_at_a_time_in_a_folder(tmp_path):
+    """A second sweep into a folder a sweep is writing is refused in one line, the first's
+    tables untouched (the lock follows the folder through a link too)."""
+    from momdp_gen.sweep.records import check_output, locked
+    plan = sweep.load_plan(write(tmp_path, "[grid]\nverbal_cost = [0]\n"))
+    out = check_output(tmp_path / "out")
+    link = tmp_path / "link"
+    link.symlink_to(out)
+    with locked(out):
+        with pytest.raises(MomdpError, match="another sweep is running in this folder"):
+            sweep.run(plan, link)
+        r = CliRunner().invoke(main, ["sweep", str(tmp_path / "sweep.toml"), "-o", str(out)])
+        assert r.exit_code == 2 and "another sweep is running" in r.stderr
+    assert not (out / "results.csv").exists()
