@@ -19,10 +19,13 @@ def same_file(a, b) -> bool:
         return resolve(a) == resolve(b)
 
 
-def check(outputs, inputs=()) -> None:
-    """Refuse, before any work, what the command could not write or should not replace."""
+def check(outputs, inputs=(), owned=()) -> None:
+    """Refuse, before any work, what the command could not write or should not replace.
+    `owned`: files an input owns beside it (an SQLite database's -wal, -shm, -journal),
+    refused as outputs whether or not they exist yet: the input may make them meanwhile."""
     outs = [str(o) for o in outputs if o is not None]
     ins = [str(i) for i in inputs if i is not None and not is_stdout(i) and os.path.exists(str(i))]
+    owned = [str(o) for o in owned if o is not None]
     seen = []
     for out in outs:
         if not out:
@@ -36,6 +39,9 @@ def check(outputs, inputs=()) -> None:
         for inp in ins:
             if same_file(out, inp):
                 raise MomdpError(f"{out}: is the input {inp}; an output never replaces an input")
+        for own in owned:
+            if same_file(out, own):
+                raise MomdpError(f"{out}: is {own}, a file an input keeps beside it; an output never replaces it")
         for other in seen:
             if other is not STDOUT_TAKEN and same_file(out, other):
                 raise MomdpError(f"{out}: given twice as an output (also as {other})")

@@ -597,3 +597,18 @@ def test_an_internal_error_leaks_nothing(server, monkeypatch):
     # the failed step was not kept in memory either: the same step can be played now
     r = c.post("/api/v1/step", json={"round": 1, "step": 1, "move": "cw"}, headers=h)
     assert r.status_code == 200 and len(store.steps(store.participant(h["Authorization"][7:])["id"])) == 1
+
+
+@pytest.mark.parametrize("suffix", ["-wal", "-shm", "-journal", ".lock"])
+def test_export_never_replaces_a_file_the_database_keeps(tmp_path, suffix):
+    from click.testing import CliRunner
+    """An SQLite database's sidecars are part of it: as -o or --participants they are refused,
+    whether or not they exist yet, and nothing is written."""
+    from momdp_gen.cli.run import main as run_cli
+    db = tmp_path / "study.db"
+    Store(f"sqlite:///{db}").close()
+    side = tmp_path / f"study.db{suffix}"
+    for args in (["-o", str(side)], ["-o", str(tmp_path / "logs.csv"), "--participants", str(side)]):
+        r = CliRunner().invoke(run_cli, ["web-export", "--db", f"sqlite:///{db}", *args])
+        assert r.exit_code == 2 and "a file an input keeps beside it" in r.stderr, r.stderr
+    assert not (tmp_path / "logs.csv").exists() and (not side.exists() or side.stat().st_size == 0)
