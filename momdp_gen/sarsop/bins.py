@@ -50,8 +50,9 @@ class Bins:
             st[1] += lower - old
             # how far the bin's mean (the upper bound when alone) is from this member now
             guess = upper if st[0] == 1 else st[1] / st[0]
-            st[2] += (guess - lower) ** 2 - errs[i]
-            errs[i] = (guess - lower) ** 2
+            d = guess - lower
+            st[2] += d * d - errs[i]  # (d * d, not d ** 2: at values past 1e154 it is inf, not OverflowError)
+            errs[i] = d * d
         mem[1] = lower
 
     def predict(self, slot: int, x: int, b: np.ndarray, lower: float, upper: float) -> float:

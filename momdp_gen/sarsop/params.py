@@ -41,5 +41,12 @@ class Params:
     fib_budget: float = 2e8
     """The fast informed bound's iterations are capped at this many multiply-adds (every
     iterate is valid): on large flat models a full run would cost more than the search."""
+    stall_trials: int = 1000
+    stall_relative: float = 1e-9
+    """A gap within stall_relative of the values' magnitude that has not narrowed in
+    stall_trials trials is floating point's limit, not the search's: with rewards of 1e10
+    to 1e12 the gap stalled one step above a precision of 1e-3 and, without --timeout,
+    the solve never ended. It stops there, saying so. (At the paper's values, 10, that
+    gap is 1e-8, far below any precision asked.)"""
     progress_every: int = 50
     """Backups between two progress records (APPL prints a row about as often)."""

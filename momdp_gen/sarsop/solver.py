@@ -105,6 +105,15 @@ class Sarsop:
             return TIMEOUT
         return None
 
+    def stalled(self, lb: float, ub: float, best_gap: float, since: int) -> str | None:
+        """Why to stop at floating point's limit, if the gap is there (Params.stall_*)."""
+        p = self.params
+        scale = max(abs(lb), abs(ub))
+        if self.trials - since < p.stall_trials or best_gap > p.stall_relative * scale:
+            return None
+        return (f"the gap stopped at {ub - lb:.3g}: floating point cannot narrow it further at values of "
+                f"{scale:.3g} (the precision {p.precision:g} is below what they allow; ask for {ub - lb:.2g} or more)")
+
     def solve(self) -> Result:
         """SIGINT or SIGTERM ends the solve within a step of the trial under way (during
         set-up, at the next iteration of the bounds), as APPL does on Ctrl-C, and the policy so far
@@ -124,11 +133,14 @@ class Sarsop:
         self.report(t0, lb, ub)
         last_report = 0
         reason = REACHED
+        best_gap, since = ub - lb, 0
         while ub - lb > p.precision:
-            halt = self.halted()
+            halt = self.halted() or self.stalled(lb, ub, best_gap, since)
             if halt:
                 reason = halt
                 break
+            if ub - lb < best_gap:
+                best_gap, since = ub - lb, self.trials
             self.trial()
             if self.trials % p.prune_every == 0:
                 prune(self.tree, self.lower, self.upper, p)

@@ -1,4 +1,5 @@
 import subprocess
+import warnings
 
 import numpy as np
 import pytest
@@ -280,3 +281,24 @@ def test_pomdpeval_scores_native_as_appl(tmp_path, paper_models, paper_policies,
         scores.append(tuple(float(v) for v in m[-1]))
     (n, nlo, nhi), (a, alo, ahi) = scores
     assert abs(n - a) <= max(nhi - nlo, ahi - alo) / 2, scores
+
+
+@pytest.mark.parametrize("scale", [1e11, 1e160])
+def test_values_too_large_for_the_precision_stop_saying_so(tmp_path, scale):
+    """Rewards of 1e11 stalled the gap one floating-point step above 1e-3, forever; past 1e154
+    the bins' squared errors overflowed (exit 3). Both stop, with the reason and a policy."""
+    from momdp_gen.formats.cassandra import read as pomdp_read
+    from momdp_gen.sarsop import Params
+    from tests.helpers import MODELS
+    text = (MODELS / "tiger_start_off.pomdp").read_text()
+    for a, b in (("* -1\n", f"* {-scale:g}\n"), ("-100", f"{-100 * scale:g}"), ("* 10 ", f"* {10 * scale:g} ")):
+        assert a in text
+        text = text.replace(a, b)
+    path = tmp_path / "scaled.pomdp"
+    path.write_text(text)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        m = pomdp_read.read(path)
+    res = sarsop.solve(m, params=Params(precision=1e-3, stall_trials=50))
+    assert res.reason.startswith("the gap stopped at") and "floating point cannot narrow it" in res.reason
+    assert 0 < res.upper - res.lower <= 1e-9 * abs(res.lower) and np.isfinite(res.policy.vectors).all()
