@@ -13,6 +13,7 @@ import re
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -120,7 +121,7 @@ GRACE = 5.0  # seconds pomdpsol gets to write its policy after SIGINT before it 
 PR_SET_PDEATHSIG = 1
 
 
-def die_with(parent: int):
+def die_with(parent: int, sig=signal.SIGKILL):
     """A preexec_fn: the child gets SIGKILL when its parent dies, even by SIGKILL (Linux
     prctl(PR_SET_PDEATHSIG)); if the parent is already gone, it exits at once. The one
     guard of the project's children: pomdpsol here, a sweep's point process too."""
@@ -132,23 +133,35 @@ def die_with(parent: int):
         return None
 
     def preexec():
-        prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        prctl(PR_SET_PDEATHSIG, sig, 0, 0, 0)
         if os.getppid() != parent:
             os._exit(1)
     return preexec
 
 
+def _signal_group(proc, sig) -> None:
+    """`sig` to pomdpsol's whole process group (it leads one of its own): a wrapper script
+    (module and env wrappers look like this) and everything it started get it too."""
+    try:
+        os.killpg(proc.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
 def _run(cmd, cwd, errfile, run: ApplRun, on_row, binary, timeout) -> int:
-    """Run pomdpsol so that it never outlives momdp-gen: Ctrl-C and SIGTERM (as
-    KeyboardInterrupt, see momdp_gen.runtime.signals) are forwarded as SIGINT, on which APPL
-    writes its policy, with GRACE seconds to do so; a second one, any error here, or
-    the death of momdp-gen (parent-death signal) kills it. With a timeout, a watchdog
+    """Run pomdpsol so that neither it nor anything it starts outlives momdp-gen: Ctrl-C
+    and SIGTERM (as KeyboardInterrupt, see momdp_gen.runtime.signals) are forwarded to
+    its process group as SIGINT, on which APPL writes its policy, with GRACE seconds to
+    do so; a second one, any error here, or the death of momdp-gen (a parent-death signal
+    to a guard that then kills the group) kills the group. With a timeout, a watchdog
     interrupts it at timeout + 1 s of wall time, so that loading, which APPL's own
-    timeout does not bound, is covered too."""
+    timeout does not bound, is covered too. The output is read by a thread: a grandchild
+    that holds the pipe open cannot keep this waiting once pomdpsol has ended."""
     import threading
     try:
-        proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=errfile, text=True,
-                                errors="replace", start_new_session=True, preexec_fn=die_with(os.getpid()))
+        proc = subprocess.Popen([sys.executable, "-c", GUARD, *cmd], cwd=cwd, stdout=subprocess.PIPE,
+                                stderr=errfile, text=True, errors="replace", start_new_session=True,
+                                preexec_fn=die_with(os.getpid(), signal.SIGTERM))
     except OSError as e:
         raise SolverError(f"cannot run {binary}: {e.strerror}") from None
     timers = []
@@ -156,12 +169,20 @@ def _run(cmd, cwd, errfile, run: ApplRun, on_row, binary, timeout) -> int:
     def interrupt(by_timeout=False):
         if proc.poll() is None:
             run.timed_out = by_timeout
-            proc.send_signal(signal.SIGINT)
+            _signal_group(proc, signal.SIGINT)
             run.interrupted = True
-            kill = threading.Timer(GRACE, proc.kill)
+            kill = threading.Timer(GRACE, _signal_group, (proc, signal.SIGKILL))
             kill.daemon = True
             kill.start()
             timers.append(kill)
+
+    def read():
+        for line in proc.stdout:
+            row = parse_line(run, line.rstrip("\n"))
+            if row is not None and on_row is not None and not run.interrupted:
+                on_row(row)
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
     try:
         if timeout is not None:
             watchdog = threading.Timer(float(timeout) + 1.0, interrupt, kwargs={"by_timeout": True})
@@ -169,22 +190,41 @@ def _run(cmd, cwd, errfile, run: ApplRun, on_row, binary, timeout) -> int:
             watchdog.start()
             timers.append(watchdog)
         try:
-            for line in proc.stdout:
-                row = parse_line(run, line.rstrip("\n"))
-                if row is not None and on_row is not None:
-                    on_row(row)
+            code = proc.wait()
         except KeyboardInterrupt:
             interrupt()  # APPL writes its policy on SIGINT; a second Ctrl-C ends up in `finally`
-            for line in proc.stdout:
-                parse_line(run, line.rstrip("\n"))
+            code = proc.wait()
             run.interrupted = True
-        return proc.wait()
+        reader.join(READ_AFTER_EXIT)
+        return code
     finally:
         for t in timers:
             t.cancel()
+        _signal_group(proc, signal.SIGKILL)  # what is left of the group: nothing outlives the run
         if proc.poll() is None:
-            proc.kill()
             proc.wait()
+
+
+READ_AFTER_EXIT = 2.0  # seconds the last output may take to arrive once pomdpsol has ended
+# The process between momdp-gen and pomdpsol: it gets SIGTERM when momdp-gen dies (even
+# by SIGKILL) and then kills the group, which a parent-death signal on pomdpsol alone
+# would not (a wrapper's children do not inherit it). It passes SIGINT on, as a shell
+# would, and exits with pomdpsol's status.
+GUARD = """
+import os, signal, subprocess, sys
+try:
+    child = subprocess.Popen(sys.argv[1:])
+except OSError as e:
+    sys.exit(f"cannot run {sys.argv[1]}: {e.strerror}")
+signal.signal(signal.SIGTERM, lambda s, f: os.killpg(0, signal.SIGKILL))
+signal.signal(signal.SIGINT, lambda s, f: None)  # the group's SIGINT reaches pomdpsol itself
+rc = child.wait()
+if rc < 0:  # die as pomdpsol died, so the status reads the same
+    if -rc not in (signal.SIGKILL, signal.SIGSTOP):
+        signal.signal(-rc, signal.SIG_DFL)
+    os.kill(os.getpid(), -rc)
+sys.exit(rc)
+"""
 
 
 def solve(binary: str, model_path, out_path, precision=None, timeout=None, memory=None,
@@ -215,7 +255,7 @@ def solve(binary: str, model_path, out_path, precision=None, timeout=None, memor
             errfile.seek(0)
             err = errfile.read()
         if run.timed_out and not policy.exists():
-            raise SolverError(f"{model_path}: --timeout {timeout:g} reached before pomdpsol had a policy "
+            raise SolverError(f"{label}: --timeout {timeout:g} reached before pomdpsol had a policy "
                               "(still loading or setting up); no policy was written")
         if run.timed_out:
             run.reason = "Preset timeout reached (loading included)"

@@ -161,3 +161,53 @@ def test_native_progress_shows_loading_and_set_up(tmp_path):
     steps = [ln for ln in lines[:first_row] if ln.endswith("s") and ": done at " in ln]
     assert [s.split(": done at ")[0].strip() for s in steps] == [
         "lower bound (blind policies)", "upper bound (fully observable MDP)", "upper bound (fast informed bound)"]
+
+
+WRAPPER = "#!/bin/sh\n# a module or env wrapper: pomdpsol is its child, not the process itself\nsleep {marker}\n"
+
+
+def _left(marker):
+    import psutil
+    return [p for p in psutil.process_iter(["cmdline"]) if marker in " ".join(p.info["cmdline"] or [])]
+
+
+def _gone(marker, within=10.0):
+    import time
+    end = time.monotonic() + within
+    while _left(marker) and time.monotonic() < end:
+        time.sleep(0.2)
+    return not _left(marker)
+
+
+def test_a_wrapper_script_is_stopped_with_all_it_started(tmp_path):
+    """--timeout and the signals reach the wrapper's whole process group; the output reader
+    does not wait on the grandchild that holds the pipe."""
+    marker = "1000.4242"
+    binary = tmp_path / "pomdpsol"
+    binary.write_text(WRAPPER.format(marker=marker))
+    binary.chmod(0o755)
+    r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "solve", "paper", "--solver", "appl",
+                        "--pomdpsol", str(binary), "--timeout", "1", "-o", str(tmp_path / "p.policy")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--timeout 1 reached before pomdpsol had a policy" in r.stderr, r.stderr
+    assert r.stderr.startswith("solver: APPL") and "paper: --timeout" in r.stderr  # the user's name, not a temp file
+    assert _gone(marker) and not (tmp_path / "p.policy").exists()
+
+
+def test_a_wrapper_script_dies_with_momdp_gen_even_by_sigkill(tmp_path):
+    import signal
+    import time
+    marker = "1000.4343"
+    binary = tmp_path / "pomdpsol"
+    binary.write_text(WRAPPER.format(marker=marker))
+    binary.chmod(0o755)
+    proc = subprocess.Popen([sys.executable, "-m", "momdp_gen.cli.gen", "solve", "paper", "--solver", "appl",
+                             "--pomdpsol", str(binary), "-o", str(tmp_path / "p.policy")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    end = time.monotonic() + 30
+    while not _left(marker) and time.monotonic() < end:
+        time.sleep(0.1)
+    assert _left(marker), "the wrapper never started"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    assert _gone(marker)
