@@ -106,11 +106,28 @@ def parse_levels(text: str, option: str = "--levels") -> list[float]:
     return check_levels(grid, f"{option} {text}")
 
 
+MAX_FIELDS = 256  # a log row has 6 columns (and those a tool adds); a row of a million made pandas take 4 GB
+
+
+def _check_widths(path) -> None:
+    """Refuse a row far wider than a log before pandas builds a column for each field."""
+    try:
+        with open(path, "rb") as fh:
+            for ln, line in enumerate(fh, 1):
+                n = line.count(b",") + 1
+                if n > MAX_FIELDS:
+                    raise ParseError(path, ln, f"{n:,} fields: not a log (its rows have {len(COLUMNS)} columns; "
+                                               f"at most {MAX_FIELDS} are read)")
+    except FileNotFoundError:
+        raise ParseError(path, None, "no such file") from None
+
+
 def read_logs(path, vocabulary: Vocabulary = PAPER_VOCABULARY) -> pd.DataFrame:
     """Read and check a log in the task's names; errors name the CSV line (the header is line 1)."""
     from .runtime.limits import check_input
     path = Path(path)
     check_input(path)  # a regular file within the size cap
+    _check_widths(path)
     try:
         df = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
     except FileNotFoundError:

@@ -71,6 +71,8 @@ def test_hand_made_log_gives_hand_counts(tmp_path):
     (lambda t: t.replace("A,action,1,2,rotate_cw,ccw", "A,action,1,2,rotate_cw,left"), 3, "'left' is not cw or ccw"),
     (lambda t: t.replace("C,action,1,1", "C,action,x,1"), 10, "round 'x' is not an integer"),
     (lambda t: t.replace("E,state,1,1", "E,talk,1,1"), 18, "unknown condition 'talk'"),
+    # a row of a million fields: refused before pandas makes a column of each (it took 4 GB)
+    (lambda t: t.replace("C,action,1,1", "C,action,1,1" + ",x" * 1_000_000), 10, "1,000,00"),
 ])
 def test_malformed_logs(tmp_path, edit, line, message):
     f = tmp_path / "bad.csv"
