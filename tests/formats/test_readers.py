@@ -337,3 +337,25 @@ def test_multi_variable_model_solves_as_appl(tmp_path):
     r = sarsop.solve(pomdpx_read.read(MULTI), 0.01, timeout=60)
     assert r.lower <= appl_lb + 0.01 + 1e-6 and r.upper >= appl_lb - 1e-6
     assert abs(r.lower - appl_lb) < 0.02
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("tiger-left", "left:x", "the state name 'left:x' cannot be written in a .pomdp"),
+    ("listen", "#listen", "the action name '#listen' cannot be written in a .pomdp")])
+def test_names_a_pomdp_cannot_hold_are_refused_not_changed(tmp_path, old, new, message):
+    """A POMDPX may name a value `left:x` or `#listen`; a .pomdp would read them back as two
+    fields or a comment. convert refuses in one line, naming the output, and writes nothing."""
+    from click.testing import CliRunner
+
+    from momdp_gen.cli.gen import main as gen
+    from tests.helpers import MODELS
+    src = (MODELS / "tiger_start_off.pomdp").read_text()
+    base = tmp_path / "t.pomdpx"
+    assert CliRunner().invoke(gen, ["convert", str(MODELS / "tiger_start_off.pomdp"), "-o", str(base)]).exit_code == 0
+    assert old in src
+    bad = tmp_path / "bad.pomdpx"
+    bad.write_text(base.read_text().replace(old, new))
+    out = tmp_path / "out.pomdp"
+    r = CliRunner().invoke(gen, ["convert", str(bad), "-o", str(out)])
+    assert r.exit_code == 2 and r.stderr.startswith(f"error: {out}: {message}"), r.stderr
+    assert not out.exists()

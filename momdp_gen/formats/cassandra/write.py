@@ -3,13 +3,17 @@ named `x__y`, and the observation is the next x (paired with the model's own
 observation, `x__o`, when it has one)."""
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
+from ...errors import ModelError
 from ...model import Model
 from ...runtime.atomic import write_text
 from ..numtext import fmt
 
 SEP = "__"
+NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*\Z")  # a name the .pomdp readers take (ours, pomdp-solve's)
 
 
 def flat_state_names(m: Model) -> list[str]:
@@ -30,8 +34,25 @@ def flat_obs_names(m: Model) -> list[str]:
     return ["none"]
 
 
+def _checked(kind: str, names: list[str]) -> list[str]:
+    """Names as a .pomdp can hold them, or a one-line refusal: a POMDPX may name a value `*`
+    or `1`, which a .pomdp would read back as a wildcard or an index."""
+    for n in names:
+        if not NAME.match(n):
+            raise ModelError(f"the {kind} name {n[:40]!r} cannot be written in a .pomdp (its names are a letter, "
+                             "then letters, digits, _ or -); write POMDPX instead")
+    seen = set()
+    for n in names:
+        if n in seen:
+            raise ModelError(f"two {kind}s would both be named {n!r} in the .pomdp (x{SEP}y joins the names); "
+                             "write POMDPX instead")
+        seen.add(n)
+    return names
+
+
 def to_text(m: Model) -> str:
-    states, obs, actions = flat_state_names(m), flat_obs_names(m), m.action_names
+    states, obs = _checked("state", flat_state_names(m)), _checked("observation", flat_obs_names(m))
+    actions = _checked("action", m.action_names)
     n_y, n_o = m.n_y, m.n_o
     out = [f"# {m.name}: written by momdp-gen (flat export of a MOMDP)",
            f"discount: {fmt(m.discount)}", "values: reward",
@@ -69,4 +90,8 @@ def to_text(m: Model) -> str:
 
 
 def write(m: Model, path) -> None:
-    write_text(path, to_text(m))
+    try:
+        text = to_text(m)
+    except ModelError as err:
+        raise ModelError(f"{path}: {err}") from None
+    write_text(path, text)
