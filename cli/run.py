@@ -250,7 +250,13 @@ FIGURE_EXTENSIONS = {".png": "png", ".svg": "svg"}
 @friendly
 def web(conditions, db_url, host, port, admin_secret, threads, secure_cookies):
     """The online study: participants play in a browser; every step goes to the database."""
+    import socket
+
     from momdp_gen.web.server import run
+    try:  # before the database and the study load: a name that resolves to nothing is one line
+        socket.getaddrinfo(host, None)
+    except (socket.gaierror, UnicodeError) as err:
+        raise MomdpError(f"--host {host[:80]!r}: not an address this machine can listen on ({err})") from None
     run(conditions, db_url, host, port, admin_secret, threads, secure_cookies, echo=click.echo)
 
 

@@ -64,3 +64,13 @@ def test_a_description_nested_past_the_parser_is_a_model_without_its_task(tmp_pa
     assert m.task is None and m.n_x == 34
     r = CliRunner().invoke(gen, ["info", str(path)])
     assert r.exit_code == 0 and "observable states: 34" in r.output
+
+
+@pytest.mark.parametrize("host", ["no.such.host.invalid", "", "a" * 300])
+def test_web_with_a_host_that_resolves_to_nothing(tmp_path, host):
+    from tests.helpers import EXAMPLES
+    db = tmp_path / "s.db"
+    r = CliRunner().invoke(run, ["web", str(EXAMPLES / "collect.toml"), "--db", f"sqlite:///{db}", "--host", host,
+                                 "--port", "0", "--admin-secret", "x" * 16])
+    one_line_error(r, "--host", "not an address this machine can listen on")
+    assert not db.exists()
