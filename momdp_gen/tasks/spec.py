@@ -74,7 +74,7 @@ def _err(key: str, what: str) -> ConfigError:
 
 
 def _name(key: str, v, what: str) -> str:
-    if not isinstance(v, str) or not NAME.match(v):
+    if not isinstance(v, str) or not NAME.fullmatch(v):
         raise _err(key, f"{v!r} is not a valid {what} name (a letter, then letters, digits or _)")
     return v
 
@@ -82,7 +82,7 @@ def _name(key: str, v, what: str) -> str:
 def _task_name(v) -> str:
     """The task's name: also `-` (`three-doors`), as people write names; it only appears as a
     value (the model's name, quoted in the XML and TOML that carry it), never as a token."""
-    if not isinstance(v, str) or not TASK_NAME.match(v):
+    if not isinstance(v, str) or not TASK_NAME.fullmatch(v):
         raise _err("name", f"{v!r} is not a valid task name (a letter, then letters, digits, _ or -)")
     return v
 
@@ -296,4 +296,4 @@ def to_toml(t: dict, value) -> str:
 
 
 def _key(k: str) -> str:
-    return k if NAME.match(k) else '"' + k + '"'
+    return k if NAME.fullmatch(k) else '"' + k + '"'

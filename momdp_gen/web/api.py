@@ -52,7 +52,7 @@ def start():
     if data.get("consent") is not True:
         raise Bad(400, "consent must be true")
     ext = data.get("external_id")
-    if ext is not None and (not isinstance(ext, str) or not EXTERNAL.match(ext)):
+    if ext is not None and (not isinstance(ext, str) or not EXTERNAL.fullmatch(ext)):
         raise Bad(400, "external_id: 1 to 64 letters, digits or _.:-")
     tok, p = new_participant(ext)
     return jsonify(token=tok, **state().live.view(p)), 201

@@ -10,7 +10,7 @@ from ..errors import ConfigError
 from ..learn import CONDITIONS as LOG_CONDITIONS
 from ..tasks.config import parse_toml
 
-NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,31}$")
+NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,31}")  # fullmatch only
 # learn's condition label for a policy's variant (the paper's three conditions)
 LOG_OF_VARIANT = {"baseline": "action", "compliance": "verbal", "state_conveying": "state"}
 KINDS = ("likert", "choice", "text")
@@ -157,7 +157,7 @@ def _tables(path, raw: list, key: str, allowed: set, id_key: str):
             raise ConfigError(f"{_where(path, pre[:-1])}: expected a table")
         _unknown(path, t, allowed, pre)
         ident = t.get(id_key)
-        if not isinstance(ident, str) or not NAME.match(ident):
+        if not isinstance(ident, str) or not NAME.fullmatch(ident):
             raise ConfigError(f"{_where(path, pre + id_key)}: a {id_key} of letters, digits, _ or - "
                               "(at most 32, starting with a letter) is required")
         if ident in seen:

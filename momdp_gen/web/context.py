@@ -13,8 +13,8 @@ from flask import current_app, jsonify, render_template, request
 from .rounds import Bad, Live
 
 COOKIE = "momdp_token"
-TOKEN = re.compile(r"^[A-Za-z0-9_-]{20,64}$")
-EXTERNAL = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
+TOKEN = re.compile(r"[A-Za-z0-9_-]{20,64}")  # always fullmatch: `$` matches before a final "\n"
+EXTERNAL = re.compile(r"[A-Za-z0-9_.:-]{1,64}")
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,7 @@ def participant(api: bool = False) -> dict | None:
     """The participant the request's token names (the cookie; with `api`, a bearer token
     first), or None; a condition the study no longer runs is a 410."""
     tok = token_from_request(api)
-    if not tok or not TOKEN.match(tok):
+    if not tok or not TOKEN.fullmatch(tok):
         return None
     s = state()
     p = s.store.participant(tok)

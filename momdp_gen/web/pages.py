@@ -94,7 +94,7 @@ def consent():
     if p is not None:
         return redirect(page_for(p), 303)
     ext = next((request.args[k] for k in PLATFORM_KEYS if k in request.args), "")
-    if ext and not EXTERNAL.match(ext):
+    if ext and not EXTERNAL.fullmatch(ext):
         raise Bad(400, "the worker id in the link is not valid")
     return render("consent.html", external_id=ext)
 
@@ -104,7 +104,7 @@ def give_consent():
     if request.form.get("agree") != "yes":
         raise Bad(400, "please tick the box to agree before you start")
     ext = request.form.get("external_id", "") or None
-    if ext is not None and not EXTERNAL.match(ext):
+    if ext is not None and not EXTERNAL.fullmatch(ext):
         raise Bad(400, "the worker id is not valid")
     p = participant()
     tok = new_participant(ext)[0] if p is None else p["token"]

@@ -17,7 +17,7 @@ from .. import sums
 TOL = sums.CASSANDRA
 TOKEN = re.compile(r":|[^\s:]+")
 KEYWORDS = {"discount", "values", "states", "actions", "observations", "start", "T", "O", "R"}
-NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*$")
+NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*")  # fullmatch only
 # A whole one-cell statement on one line (`T: a : s : s' p`, `O: a : s' : o p`,
 # `R: a : s : s' : o r`), the bulk of large files: read in runs, without tokens.
 _SLOT = r"[ \t]*([A-Za-z0-9_\-]+)[ \t]*"
@@ -183,7 +183,7 @@ class _Reader:
         if not names:
             raise self.err(ln, f"{what}: no names given")
         for nm in names:
-            if not NAME.match(nm):
+            if not NAME.fullmatch(nm):
                 raise self.err(ln, f"{what}: {nm!r} is not a valid name ([A-Za-z][A-Za-z0-9_-]*)")
         if len(set(names)) != len(names):
             raise self.err(ln, f"{what}: a name appears twice")
