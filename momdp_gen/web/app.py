@@ -7,6 +7,7 @@ security headers on every reply, the error replies, and the three blueprints."""
 from __future__ import annotations
 
 import json
+from urllib.parse import urlsplit
 
 from flask import Flask, Response, current_app, request
 from werkzeug.exceptions import HTTPException
@@ -31,6 +32,7 @@ def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bo
     robots = robots or {c.name: Robot(c, study.max_steps) for c in study.conditions}
     app.extensions["momdp"] = State(Live(store, study, robots), admin_secret, secure_cookies)
     describe_study(store, study)
+    app.before_request(same_origin)
     app.after_request(headers)
     for kind, handler in ((Bad, bad), (AlreadyStarted, twice), (HTTPException, http_error), (Exception, crash)):
         app.register_error_handler(kind, handler)
@@ -47,11 +49,43 @@ def describe_study(store: Store, study: Study) -> None:
                                                       for q in study.questions]}))
 
 
+def same_origin() -> None:
+    """A POST (any method that changes something) comes from the study's own pages: its
+    Origin, or without one its Referer, names this host (the Host header, as
+    request.host has it). A browser sends Origin on every cross-site POST, so a request
+    with neither is not a forged one from a foreign page (curl, an API client) and
+    passes; `Origin: null` (a sandboxed frame, a data: page) does not."""
+    if request.method in ("GET", "HEAD", "OPTIONS"):
+        return None
+    origin = request.headers.get("Origin")
+    source = origin if origin is not None else request.headers.get("Referer")
+    if source is None:
+        return None
+    try:
+        parts = urlsplit(source.strip())
+        ok = parts.scheme in ("http", "https") and _host(parts.netloc) == _host(request.host)
+    except ValueError:
+        ok = False
+    if not ok:
+        raise Bad(403, "this form was sent from another site; open the study's own page and try again")
+    return None
+
+
+def _host(netloc: str) -> str:
+    netloc = netloc.lower()
+    for default in (":80", ":443"):
+        if netloc.endswith(default):
+            return netloc[:-len(default)]
+    return netloc
+
+
 def headers(resp: Response) -> Response:
     resp.headers["Content-Security-Policy"] = CSP
     resp.headers["X-Content-Type-Options"] = "nosniff"
     resp.headers["X-Frame-Options"] = "DENY"
-    resp.headers["Referrer-Policy"] = "no-referrer"
+    # same-origin, not no-referrer: under no-referrer a browser sends `Origin: null` with the
+    # study's own forms, and same_origin could not tell them from a foreign page's
+    resp.headers["Referrer-Policy"] = "same-origin"
     if not request.path.startswith("/static/"):
         resp.headers["Cache-Control"] = "no-store"
     return resp

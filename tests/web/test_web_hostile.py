@@ -41,3 +41,32 @@ def test_a_study_file_name_with_a_trailing_newline_is_refused(tmp_path):
     with pytest.raises(ConfigError) as err:
         conditions.load(p)
     assert "condition[0].name" in str(err.value)
+
+
+# --- 2. a form is posted from the study's own pages -----------------------------------
+
+def test_a_cross_site_post_is_refused_and_records_nothing(server):
+    app, store = server
+    c = app.test_client()
+    foreign = [{"Origin": "https://evil.example"}, {"Origin": "null"}, {"Origin": "http://localhost.evil.example"},
+               {"Referer": "https://evil.example/page"}, {"Origin": "javascript:1"}]
+    for h in foreign:
+        r = c.post("/consent", data={"agree": "yes", "external_id": "VICTIM"}, headers=h)
+        assert r.status_code == 403 and "another site" in r.get_data(as_text=True), h
+        r = c.post("/api/v1/session", json={"consent": True, "external_id": "VICTIM"}, headers=h)
+        assert r.status_code == 403 and set(r.json) == {"error"}, h
+    assert len(export.participants_frame(store)) == 0 and c.get_cookie("momdp_token") is None
+    # the study's own page (Origin, or Referer alone) and a client that sends neither: accepted
+    for h in ({"Origin": "http://localhost"}, {"Referer": "http://localhost/?PROLIFIC_PID=V1"}, {}):
+        own = app.test_client()
+        assert own.post("/consent", data={"agree": "yes"}, headers=h).status_code == 303, h
+    # a session's own form, with its right form token, from a foreign page: refused too
+    import re
+    page = own.get("/instructions").get_data(as_text=True)
+    csrf = re.search(r'name="csrf" value="([0-9a-f]+)"', page).group(1)
+    before = snapshot(store)
+    r = own.post("/instructions", data={"csrf": csrf, "goal": "goal2"}, headers={"Origin": "https://evil.example"})
+    assert r.status_code == 403 and snapshot(store) == before
+    r = own.post("/instructions", data={"csrf": csrf, "goal": "goal2"}, headers={"Origin": "http://localhost:80"})
+    assert r.status_code == 303 and snapshot(store) != before
+    assert own.get("/").headers["Referrer-Policy"] == "same-origin"
