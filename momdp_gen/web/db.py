@@ -274,6 +274,19 @@ class Store:
             self._changed(pid, after)
         return True
 
+    def end_round(self, pid: int, rnd: int, outcome: str, n_steps: int, after: dict) -> bool:
+        """Record a round's end without a step (a replay found it over by the study's
+        present step limit). False when it is already recorded (another request did)."""
+        try:
+            with self._write, self.engine.begin() as conn:
+                conn.execute(insert(rounds).values(participant_id=pid, round=rnd, outcome=outcome,
+                                                   steps=n_steps, ended_at=time.time()))
+                conn.execute(update(participants).where(participants.c.id == pid).values(**after))
+        except IntegrityError:
+            return False
+        self._changed(pid, after)
+        return True
+
     def add_answers(self, pid: int, rnd: int, values: dict, fields: dict) -> None:
         now = time.time()
         with self._write, self.engine.begin() as conn:

@@ -56,6 +56,8 @@ def page_for(p) -> str:
 
 def render(name, p=None, **kw):
     view = state().live.view(p) if p else {}
+    if p and view["phase"] != p["phase"]:  # the round ended as it was replayed (a lowered max_steps)
+        return redirect(url_for(PAGE_OF_PHASE[view["phase"]]), 303)
     return make_response(render_template(name, study=state().study, view=view,
                                          csrf=csrf_of(p["token"]) if p else "", **kw))
 
@@ -83,7 +85,7 @@ def at_phase(*phases):
 
 
 def _int(text):
-    if text is None or not re.fullmatch(r"\d{1,6}", text):
+    if text is None or not re.fullmatch(r"[0-9]{1,6}", text):  # not \d: that takes "٣" (any Unicode digit)
         raise Bad(400, "a whole number is expected")
     return int(text)
 

@@ -4,6 +4,7 @@ choice, the answers, and what a participant is shown about their own session.
 A request the rules refuse raises Bad with the status and the message to show."""
 from __future__ import annotations
 
+import re
 import threading
 import time
 import unicodedata
@@ -40,7 +41,9 @@ class Live:
             return self.locks.setdefault(pid, threading.Lock())
 
     def round(self, p: dict):
-        """The participant's current round, replayed from its committed steps when not cached."""
+        """The participant's current round, replayed from its committed steps when not cached.
+        A replay that ends the round (the study's max_steps was lowered, and the server
+        restarted) records its end: the round returned is over (its `outcome` set)."""
         key = (p["id"], p["round"])
         with self.guard:
             r = self.rounds.get(key)
@@ -50,8 +53,15 @@ class Live:
         prev = self.store.outcomes(p["id"]).get(p["round"] - 1)
         r = self.robots[p["condition"]].new_round(p["round"], prev)
         for st in self.store.steps(p["id"], p["round"]):
+            if r.outcome is not None:  # more steps than the study's max_steps, lowered since
+                break
             r.play(st["human"], st["action"])
             r.last = st | {"agreed": None}
+        if r.outcome is not None:
+            # the round is over by the study's present step limit: it ends as the limit
+            # ends one (outcome none), and the participant goes on to what follows it
+            self.store.end_round(p["id"], p["round"], r.outcome, r.steps, self.after_round(p["round"]))
+            return r
         with self.guard:
             self.rounds[key] = r
             while len(self.rounds) > self.cache:
@@ -92,6 +102,8 @@ class Live:
             if p["phase"] != "play" or rnd != p["round"]:
                 raise Bad(409, "that round is not being played")
             r = self.round(p)
+            if r.outcome is not None:
+                raise Bad(409, "that round is over")
             if step <= r.steps:  # a retried or repeated request: what was recorded stands
                 raise Bad(409, f"step {step} was already played")
             if step != r.steps + 1:
@@ -147,6 +159,8 @@ class Live:
         out = {"phase": p["phase"], "round": p["round"], "rounds": self.study.rounds}
         if p["phase"] == "play":
             r = self.round(p)
+            if r.outcome is not None:  # ended just now, on replay: show what follows it
+                return self.view(self.store.participant_by_id(p["id"]))
             out.update(step=r.steps, next_step=r.steps + 1, angle=r.angle, max_steps=self.study.max_steps)
             last = getattr(r, "last", None)
             out["last"] = describe(last) if last else None
@@ -179,7 +193,9 @@ def describe(rec: dict) -> dict:
 
 def check_answer(q, v):
     if q.kind == "likert":
-        if isinstance(v, str) and v.isdigit():
+        if isinstance(v, str):  # ASCII digits only: "²".isdigit() and "٣".isdecimal() are true too
+            if not re.fullmatch(r"[0-9]{1,3}", v):
+                raise Bad(400, f"{q.id}: a rating from 1 to {q.scale}")
             v = int(v)
         if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= q.scale:
             raise Bad(400, f"{q.id}: a rating from 1 to {q.scale}")

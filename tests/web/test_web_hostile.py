@@ -70,3 +70,95 @@ def test_a_cross_site_post_is_refused_and_records_nothing(server):
     r = own.post("/instructions", data={"csrf": csrf, "goal": "goal2"}, headers={"Origin": "http://localhost:80"})
     assert r.status_code == 303 and snapshot(store) != before
     assert own.get("/").headers["Referrer-Policy"] == "same-origin"
+
+
+# --- 3. odd input is a 4xx with a message, never a server error -------------------------
+
+ODD_JSON = ["²", "٣", "9" * 5000, None, [], {}, ["cw"], {"a": 1}, 1e308, -1, 0, 2 ** 63, "", " 1", "1\n",
+            "\x00", "\ud800", True, 1.5, "goal3", "cw", "3 "]
+ODD_FORM = ["²", "٣", "9" * 5000, "", "\x00", "1\n", "-1", "1.0", "goal1", "cw", "３"]
+
+
+def to_questions(c, h):
+    c.post("/api/v1/goal", json={"goal": "goal1"}, headers=h)
+    v = c.get("/api/v1/session", headers=h).json
+    while v["phase"] == "play":
+        v = c.post("/api/v1/step", json={"round": v["round"], "step": v["next_step"], "move": "cw"}, headers=h).json
+    assert v["phase"] == "questions"
+    return v
+
+
+def test_odd_values_anywhere_are_a_4xx_and_record_nothing(server):
+    import json
+    import re
+    app, store = server
+    c = app.test_client()
+    h, tok = start(c)
+    for path, fields in (("/api/v1/goal", ["goal"]), ("/api/v1/step", ["round", "step", "move"]),
+                         ("/api/v1/answers", ["round", "answers"]), ("/api/v1/session", ["consent", "external_id"])):
+        for f in fields:
+            for v in ODD_JSON:
+                if path == "/api/v1/session" and v is True:
+                    continue  # consent given: a session
+                r = c.post(path, data=json.dumps({f: v}), content_type="application/json", headers=h)
+                assert 400 <= r.status_code < 500 and r.json["error"], (path, f, repr(v)[:30], r.status_code)
+    to_questions(c, h)
+    before = snapshot(store)
+    for v in ODD_JSON:  # a rating: 1 to 5, as a number or ASCII digits, nothing else
+        for body in ({"round": 1, "answers": {"trust": v}}, {"round": v, "answers": {"trust": 3}},
+                     {"round": 1, "answers": v}):
+            r = c.post("/api/v1/answers", data=json.dumps(body), content_type="application/json", headers=h)
+            assert 400 <= r.status_code < 500 and r.json["error"], (body.__repr__()[:60], r.status_code)
+    assert snapshot(store) == before
+    # the same through the pages' forms
+    p = app.test_client()
+    p.set_cookie("momdp_token", tok)
+    csrf = re.search(r'name="csrf" value="([0-9a-f]+)"', p.get("/questions").get_data(as_text=True)).group(1)
+    for v in ODD_FORM:
+        for data in ({"round": "1", "trust": v}, {"round": v, "trust": "3"}):
+            r = p.post("/questions", data={"csrf": csrf, **data})
+            assert 400 <= r.status_code < 500 and "went wrong" not in r.get_data(as_text=True), (data, r.status_code)
+    assert snapshot(store) == before
+    assert p.post("/questions", data={"csrf": csrf, "round": "1", "trust": "3"}).status_code == 303
+
+
+def test_a_lowered_max_steps_ends_the_rounds_in_progress_cleanly(robots, tmp_path):
+    from momdp_gen.web.app import create_app
+    from momdp_gen.web.db import Store
+    from momdp_gen.web.robots import Robot
+    from tests.web.test_web import SECRET, STUDY
+    st, rb = robots
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    store = Store(url)
+    app = create_app(st, store, SECRET, robots=rb)
+    c = app.test_client()
+    tokens = []
+    while len(tokens) < 2:  # sessions with 4 steps played in round 1, still going
+        h, tok = start(c)
+        c.post("/api/v1/goal", json={"goal": "goal2"}, headers=h)
+        for step in range(1, 5):
+            v = c.post("/api/v1/step", json={"round": 1, "step": step, "move": "cw" if step % 2 else "ccw"},
+                       headers=h).json
+        if v["phase"] == "play":
+            tokens.append(tok)
+    store.close()
+    # the study file now says 3 steps at most, and the server restarts
+    p = tmp_path / "lower.toml"
+    p.write_text(STUDY.replace("max_steps = 25", "max_steps = 3"))
+    st3 = __import__("momdp_gen.web.conditions", fromlist=["load"]).load(p)
+    store = Store(url)
+    app = create_app(st3, store, SECRET, robots={c.name: Robot(c, st3.max_steps) for c in st3.conditions})
+    api, page = app.test_client(), app.test_client()
+    page.set_cookie("momdp_token", tokens[0])
+    r = page.get("/play")  # the page: the round is over, on to its questions
+    assert r.status_code == 303 and r.headers["Location"].endswith("/questions")
+    assert page.get("/questions").status_code == 200
+    h = {"Authorization": "Bearer " + tokens[1]}
+    r = api.post("/api/v1/step", json={"round": 1, "step": 5, "move": "cw"}, headers=h)
+    assert r.status_code == 409 and r.json["error"]
+    v = api.get("/api/v1/session", headers=h)
+    assert v.status_code == 200 and v.json["phase"] == "questions" and v.json["outcome"] == "none"
+    from momdp_gen.web import db
+    ends = store.all(db.rounds, ["participant_id"])
+    assert [(e["round"], e["outcome"], e["steps"]) for e in ends] == [(1, "none", 3)] * 2
+    store.close()
