@@ -166,7 +166,8 @@ class Store:
         busy = MomdpError(f"--db {self.shown}: another `momdp-run web` is serving this database")
         if self.sqlite:
             import fcntl
-            self._claim = open(self.engine.url.database + ".lock", "a")
+            # the real file's lock: a symlink (or another relative path) to it is the same database
+            self._claim = open(os.path.realpath(self.engine.url.database) + ".lock", "a")
             try:
                 fcntl.flock(self._claim, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:

@@ -162,3 +162,30 @@ def test_a_lowered_max_steps_ends_the_rounds_in_progress_cleanly(robots, tmp_pat
     ends = store.all(db.rounds, ["participant_id"])
     assert [(e["round"], e["outcome"], e["steps"]) for e in ends] == [(1, "none", 3)] * 2
     store.close()
+
+
+# --- 4. the one-server lock follows the real file ---------------------------------------
+
+def test_the_one_server_lock_follows_a_symlink_to_the_database(tmp_path):
+    import os
+
+    from momdp_gen.errors import MomdpError
+    from momdp_gen.web.db import Store
+    real = tmp_path / "real" / "study.db"
+    real.parent.mkdir()
+    first = Store(f"sqlite:///{real}")
+    first.claim()
+    link = tmp_path / "link.db"
+    link.symlink_to(real)
+    os.symlink(real.parent, tmp_path / "dir")
+    try:
+        for other in (link, tmp_path / "dir" / "study.db", tmp_path / "real" / ".." / "real" / "study.db"):
+            second = Store(f"sqlite:///{other}")
+            with pytest.raises(MomdpError, match="another `momdp-run web` is serving"):
+                second.claim()
+            second.close()
+    finally:
+        first.close()
+    again = Store(f"sqlite:///{link}")  # the first server gone: a server through the link may start
+    again.claim()
+    again.close()
