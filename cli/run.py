@@ -245,11 +245,22 @@ FIGURE_EXTENSIONS = {".png": "png", ".svg": "svg"}
 @click.option("--threads", type=click.IntRange(1, 64), default=8, show_default=True,
               help="Requests served at once (waitress worker threads).")
 @click.option("--secure-cookies", is_flag=True, help="Send the session cookie over HTTPS only (behind a TLS proxy).")
+@click.option("--sessions-per-client", type=click.IntRange(0), default=30, show_default=True,
+              help="New sessions one client address may start per hour (429 beyond; 0: no bound).")
+@click.option("--trusted-proxy", metavar="ADDR",
+              help="The reverse proxy's address: a client's address is then its X-Forwarded-For.")
+@click.option("--channel-timeout", type=click.IntRange(1, 3600), default=20, show_default=True,
+              help="Seconds an idle connection stays open.")
+@click.option("--connection-limit", type=click.IntRange(1, 100000), default=1000, show_default=True,
+              help="Connections open at once (beyond: new ones wait).")
 @friendly
-def web(conditions, db_url, host, port, admin_secret, threads, secure_cookies):
+def web(conditions, db_url, host, port, admin_secret, threads, secure_cookies, sessions_per_client, trusted_proxy,
+        channel_timeout, connection_limit):
     """The online study: participants play in a browser; every step goes to the database."""
     from momdp_gen.web.server import run
-    run(conditions, db_url, host, port, admin_secret, threads, secure_cookies, echo=click.echo)
+    run(conditions, db_url, host, port, admin_secret, threads, secure_cookies, echo=click.echo,
+        sessions_per_client=sessions_per_client, trusted_proxy=trusted_proxy, channel_timeout=channel_timeout,
+        connection_limit=connection_limit)
 
 
 @main.command("web-export")

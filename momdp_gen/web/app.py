@@ -14,7 +14,7 @@ from werkzeug.exceptions import HTTPException
 
 from . import admin, api, pages
 from .conditions import Study
-from .context import State, error_response
+from .context import SessionLimit, State, error_response
 from .db import AlreadyStarted, Store
 from .robots import Robot
 from .rounds import Bad, Live
@@ -24,13 +24,17 @@ CSP = ("default-src 'self'; img-src 'self' data:; style-src 'self'; script-src '
        "frame-ancestors 'none'; form-action 'self'; base-uri 'none'")
 
 
+SESSIONS_PER_CLIENT = 30  # new sessions per client address and hour (a lab behind one NAT: raise it)
+
+
 def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bool = False,
-               robots: dict | None = None) -> Flask:
+               robots: dict | None = None, sessions_per_client: int = SESSIONS_PER_CLIENT) -> Flask:
     app = Flask(__name__)
     app.config.update(MAX_CONTENT_LENGTH=MAX_BODY, MAX_FORM_MEMORY_SIZE=MAX_BODY, MAX_FORM_PARTS=50,
                       JSON_SORT_KEYS=False, TEMPLATES_AUTO_RELOAD=False)
     robots = robots or {c.name: Robot(c, study.max_steps) for c in study.conditions}
-    app.extensions["momdp"] = State(Live(store, study, robots), admin_secret, secure_cookies)
+    app.extensions["momdp"] = State(Live(store, study, robots), admin_secret, secure_cookies,
+                                    SessionLimit(sessions_per_client))
     describe_study(store, study)
     app.before_request(same_origin)
     app.after_request(headers)

@@ -6,7 +6,10 @@ from __future__ import annotations
 
 import hashlib
 import re
-from dataclasses import dataclass
+import threading
+import time
+from collections import OrderedDict, deque
+from dataclasses import dataclass, field
 
 from flask import current_app, jsonify, render_template, request
 
@@ -17,6 +20,34 @@ TOKEN = re.compile(r"[A-Za-z0-9_-]{20,64}")  # always fullmatch: `$` matches bef
 EXTERNAL = re.compile(r"[A-Za-z0-9_.:-]{1,64}")
 
 
+class SessionLimit:
+    """At most `n` new sessions per client address in any `window` seconds (n 0: no
+    bound), so one client cannot fill the database and the server's memory with
+    sessions. Its own memory is bounded: the `clients` addresses seen last."""
+
+    def __init__(self, n: int, window: float = 3600.0, clients: int = 100_000, clock=time.monotonic):
+        self.n, self.window, self.clients, self.clock = n, window, clients, clock
+        self.seen: OrderedDict = OrderedDict()
+        self.guard = threading.Lock()
+
+    def take(self, client: str) -> bool:
+        """True, and one new session counted, when `client` is under its bound."""
+        if not self.n:
+            return True
+        now = self.clock()
+        with self.guard:
+            times = self.seen.pop(client, None) or deque()
+            while times and times[0] <= now - self.window:
+                times.popleft()
+            ok = len(times) < self.n
+            if ok:
+                times.append(now)
+            self.seen[client] = times
+            while len(self.seen) > self.clients:
+                self.seen.popitem(last=False)
+        return ok
+
+
 @dataclass(frozen=True)
 class State:
     """One study's server state, built once by `create_app`: the rounds in play (which
@@ -25,6 +56,7 @@ class State:
     live: Live
     admin_secret: str
     secure_cookies: bool
+    limit: SessionLimit = field(default_factory=lambda: SessionLimit(0))
 
     @property
     def study(self):
@@ -67,7 +99,10 @@ def participant(api: bool = False) -> dict | None:
 
 
 def new_participant(external_id: str | None) -> tuple[str, dict]:
-    """A new participant, assigned to a condition, as the consent page and the API make one."""
+    """A new participant, assigned to a condition, as the consent page and the API make
+    one; a client over its bound of new sessions is a 429."""
+    if not state().limit.take(request.remote_addr or "unknown"):
+        raise Bad(429, "too many new sessions from your network in the last hour; please try again later")
     study = state().study
     return state().store.create_participant({c.name: c.log for c in study.conditions}, external_id,
                                             study.completion_code)

@@ -11,6 +11,7 @@ import os
 import secrets
 import threading
 import time
+from collections import OrderedDict
 
 from sqlalchemy import (Column, Float, ForeignKey, Integer, MetaData, String, Table, Text, UniqueConstraint,
                         create_engine, event, func, insert, select, update)
@@ -126,7 +127,8 @@ class Store:
         else:
             self.engine = create_engine(u, pool_size=8, max_overflow=8, pool_pre_ping=True)
         self._cache_lock = threading.Lock()
-        self._by_id: dict = {}
+        self._by_id: OrderedDict = OrderedDict()  # the participants seen last, at most `cached`
+        self.cached = 20000
         self._by_hash: dict = {}
         self._insert_step = insert(steps)
         # SQLite has one writer: one lock per process keeps threads from waiting on its file lock
@@ -193,6 +195,9 @@ class Store:
         with self._cache_lock:
             self._by_id[row["id"]] = row
             self._by_hash[row["token_hash"]] = row
+            while len(self._by_id) > self.cached:  # the oldest seen: read from the database again
+                _, old = self._by_id.popitem(last=False)
+                self._by_hash.pop(old["token_hash"], None)
         return row
 
     def create_participant(self, conditions: dict, external_id: str | None, code: str | None) -> tuple[str, dict]:

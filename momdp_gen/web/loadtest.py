@@ -182,7 +182,7 @@ def start_server(conditions, db_url: str, *extra, timeout: float = 60.0):
     import sys
     import tempfile
     cmd = [sys.executable, "-m", "momdp_gen.cli.run", "web", str(conditions), "--db", db_url, "--port", "0",
-           "--admin-secret", "bench-secret-123", *extra]
+           "--admin-secret", "bench-secret-123", "--sessions-per-client", "0", *extra]  # all from loopback
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
     err = tempfile.TemporaryFile(mode="w+")

@@ -8,6 +8,7 @@ import re
 import threading
 import time
 import unicodedata
+import weakref
 from collections import OrderedDict
 
 from ..tasks.config import build_config
@@ -28,17 +29,33 @@ class Bad(Exception):
 
 
 class Live:
-    """The rounds in play, one lock per participant; the database is the truth."""
+    """The rounds in play, one lock per participant; the database is the truth. A round
+    not used for `idle` seconds (or beyond the `cache` used last) leaves memory and is
+    replayed from the database when its participant comes back; a participant's lock
+    lives while a request holds it."""
 
-    def __init__(self, store: Store, study: Study, robots: dict, cache: int = 20000):
-        self.store, self.study, self.robots, self.cache = store, study, robots, cache
-        self.rounds: OrderedDict = OrderedDict()
+    def __init__(self, store: Store, study: Study, robots: dict, cache: int = 20000, idle: float = 1800.0,
+                 clock=time.monotonic):
+        self.store, self.study, self.robots, self.cache, self.idle, self.clock = (
+            store, study, robots, cache, idle, clock)
+        self.rounds: OrderedDict = OrderedDict()  # (participant, round) -> [Round, last used], oldest first
         self.guard = threading.Lock()
-        self.locks: dict = {}
+        self.locks: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
 
     def lock(self, pid: int) -> threading.Lock:
         with self.guard:
-            return self.locks.setdefault(pid, threading.Lock())
+            lock = self.locks.get(pid)
+            if lock is None:
+                lock = self.locks[pid] = threading.Lock()
+            return lock
+
+    def _evict(self, now: float) -> None:
+        """Under the guard: the rounds idle too long, and the oldest beyond the cache."""
+        while self.rounds:
+            key, (_, used) = next(iter(self.rounds.items()))
+            if len(self.rounds) <= self.cache and used > now - self.idle:
+                break
+            del self.rounds[key]
 
     def round(self, p: dict):
         """The participant's current round, replayed from its committed steps when not cached.
@@ -46,10 +63,14 @@ class Live:
         restarted) records its end: the round returned is over (its `outcome` set)."""
         key = (p["id"], p["round"])
         with self.guard:
-            r = self.rounds.get(key)
-            if r is not None:
+            now = self.clock()
+            entry = self.rounds.get(key)
+            if entry is not None:
+                entry[1] = now
                 self.rounds.move_to_end(key)
-                return r
+            self._evict(now)
+            if entry is not None:
+                return entry[0]
         prev = self.store.outcomes(p["id"]).get(p["round"] - 1)
         r = self.robots[p["condition"]].new_round(p["round"], prev)
         for st in self.store.steps(p["id"], p["round"]):
@@ -63,9 +84,8 @@ class Live:
             self.store.end_round(p["id"], p["round"], r.outcome, r.steps, self.after_round(p["round"]))
             return r
         with self.guard:
-            self.rounds[key] = r
-            while len(self.rounds) > self.cache:
-                self.rounds.popitem(last=False)
+            self.rounds[key] = [r, self.clock()]
+            self._evict(self.clock())
         return r
 
     def forget(self, p: dict):

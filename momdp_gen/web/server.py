@@ -10,7 +10,7 @@ import sys
 
 from ..errors import MomdpError
 from . import conditions
-from .app import create_app
+from .app import SESSIONS_PER_CLIENT, create_app
 from .db import Store
 
 
@@ -23,8 +23,16 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+# waitress: a connection idle (no byte read or written) this long is closed, checked every
+# CLEANUP seconds; beyond LIMIT open connections no new one is accepted. Slow clients
+# (slowloris) can still fill it: a public study has a reverse proxy in front (README).
+CHANNEL_TIMEOUT, CLEANUP, CONNECTION_LIMIT = 20, 5, 1000
+
+
 def run(conditions_path, db_url: str, host: str = "127.0.0.1", port: int = 8000, admin_secret: str | None = None,
-        threads: int = 8, secure_cookies: bool = False, echo=print) -> None:
+        threads: int = 8, secure_cookies: bool = False, echo=print, sessions_per_client: int | None = None,
+        trusted_proxy: str | None = None, channel_timeout: int = CHANNEL_TIMEOUT,
+        connection_limit: int = CONNECTION_LIMIT) -> None:
     study = conditions.load(conditions_path)
     if admin_secret is not None and len(admin_secret) < 12:
         raise MomdpError("--admin-secret: at least 12 characters")
@@ -34,7 +42,8 @@ def run(conditions_path, db_url: str, host: str = "127.0.0.1", port: int = 8000,
     store = Store(db_url)
     try:
         store.claim()
-        app = create_app(study, store, admin_secret, secure_cookies)
+        app = create_app(study, store, admin_secret, secure_cookies,
+                         sessions_per_client=SESSIONS_PER_CLIENT if sessions_per_client is None else sessions_per_client)
     except BaseException:
         store.close()
         raise
@@ -42,9 +51,13 @@ def run(conditions_path, db_url: str, host: str = "127.0.0.1", port: int = 8000,
     # waitress warns at every queued task under load: one line per request, not news to an operator
     logging.getLogger("waitress.queue").setLevel(logging.ERROR)
     try:
+        # behind --trusted-proxy, the client's address (the bound on new sessions) is its X-Forwarded-For
+        proxy = ({"trusted_proxy": trusted_proxy, "trusted_proxy_count": 1,
+                  "trusted_proxy_headers": {"x-forwarded-for", "x-forwarded-proto"}} if trusted_proxy else {})
         server = create_server(app, host=host, port=port, threads=threads, ident="momdp-web",
                                max_request_body_size=64 * 1024, max_request_header_size=16 * 1024,
-                               channel_timeout=60, connection_limit=1000, clear_untrusted_proxy_headers=True)
+                               channel_timeout=channel_timeout, cleanup_interval=min(CLEANUP, channel_timeout),
+                               connection_limit=connection_limit, clear_untrusted_proxy_headers=True, **proxy)
     except OSError as err:
         store.close()
         raise MomdpError(f"--host {host} --port {port}: {err.strerror}") from None

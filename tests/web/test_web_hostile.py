@@ -189,3 +189,127 @@ def test_the_one_server_lock_follows_a_symlink_to_the_database(tmp_path):
     again = Store(f"sqlite:///{link}")  # the first server gone: a server through the link may start
     again.claim()
     again.close()
+
+
+# --- 5. one client cannot fill the server ----------------------------------------------
+
+def test_new_sessions_per_client_are_bounded_with_a_clear_429(robots, tmp_path):
+    from momdp_gen.web.app import create_app
+    from momdp_gen.web.context import SessionLimit
+    from momdp_gen.web.db import Store
+    from tests.web.test_web import SECRET
+    st, rb = robots
+    store = Store(f"sqlite:///{tmp_path / 'study.db'}")
+    app = create_app(st, store, SECRET, robots=rb, sessions_per_client=3)
+    c = app.test_client()
+    for _ in range(2):
+        assert c.post("/api/v1/session", json={"consent": True}).status_code == 201
+    assert app.test_client().post("/consent", data={"agree": "yes"}).status_code == 303
+    r = c.post("/api/v1/session", json={"consent": True})
+    assert r.status_code == 429 and "too many new sessions" in r.json["error"]
+    r = app.test_client().post("/consent", data={"agree": "yes"})
+    assert r.status_code == 429 and "too many new sessions" in r.get_data(as_text=True)
+    r = c.post("/api/v1/session", json={"consent": True}, environ_base={"REMOTE_ADDR": "192.0.2.7"})
+    assert r.status_code == 201  # another client
+    assert len(export.participants_frame(store)) == 4
+    store.close()
+    # the window slides; the addresses remembered are bounded
+    now = [0.0]
+    lim = SessionLimit(2, window=60, clients=100, clock=lambda: now[0])
+    assert [lim.take("a") for _ in range(3)] == [True, True, False]
+    now[0] = 61
+    assert lim.take("a")
+    for i in range(1000):
+        lim.take(f"10.0.{i // 256}.{i % 256}")
+    assert len(lim.seen) == 100
+
+
+def test_idle_rounds_leave_memory_and_are_replayed(server):
+    import gc
+    app, store = server
+    live = app.extensions["momdp"].live
+    now = [1000.0]
+    live.clock = lambda: now[0]
+    c = app.test_client()
+    ha, _ = start(c)
+    hb, _ = start(c)
+    for h in (ha, hb):
+        c.post("/api/v1/goal", json={"goal": "goal2"}, headers=h)
+    a1 = c.post("/api/v1/step", json={"round": 1, "step": 1, "move": "ccw"}, headers=ha).json
+    assert len(live.rounds) == 2
+    now[0] += live.idle + 1
+    c.post("/api/v1/step", json={"round": 1, "step": 1, "move": "ccw"}, headers=hb)
+    assert len(live.rounds) == 1  # A's round, idle, left memory; B's is there
+    assert c.get("/api/v1/session", headers=ha).json["last"] == a1["last"]  # A's, replayed from the database
+    r = c.post("/api/v1/step", json={"round": 1, "step": 2, "move": "cw"}, headers=ha)
+    assert r.status_code == 200 and r.json["played"]["step"] == 2
+    gc.collect()
+    assert len(live.locks) == 0  # a participant's lock lives while a request holds it
+    # the participants the database layer keeps in memory are bounded too
+    store.cached = 3
+    toks = [start(c)[1] for _ in range(6)]
+    assert len(store._by_id) <= 3 and len(store._by_hash) <= 3
+    for t in toks:
+        assert c.get("/api/v1/session", headers={"Authorization": "Bearer " + t}).status_code == 200
+
+
+def test_half_open_connections_are_closed_and_others_served(tmp_path):
+    """Slowloris over loopback, bounded: more half-sent requests than the connection
+    limit; the server closes them after --channel-timeout and answers a new client."""
+    import socket
+    import time
+    import urllib.request
+
+    pytest.importorskip("waitress")
+    from momdp_gen.web import loadtest
+    from tests.helpers import ROOT
+    from tests.web.test_web_server import stop
+    proc, port = loadtest.start_server(ROOT / "examples" / "collect.toml", f"sqlite:///{tmp_path / 'study.db'}",
+                                       "--channel-timeout", "2", "--connection-limit", "20")
+    socks = []
+    try:
+        for _ in range(30):
+            s = socket.create_connection(("127.0.0.1", port), timeout=5)
+            s.sendall(b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n")  # and never the end of it
+            socks.append(s)
+        t0 = time.monotonic()
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=20) as r:
+            assert r.status == 200
+        assert time.monotonic() - t0 < 15
+        s = socks[0]
+        s.settimeout(10)
+        try:
+            assert s.recv(100) == b""  # closed by the server, idle too long
+        except ConnectionResetError:
+            pass
+    finally:
+        for s in socks:
+            s.close()
+        stop(proc)
+
+
+def test_behind_a_trusted_proxy_the_bound_counts_the_forwarded_client(tmp_path):
+    import json
+    import urllib.error
+    import urllib.request
+
+    pytest.importorskip("waitress")
+    from momdp_gen.web import loadtest
+    from tests.helpers import ROOT
+    from tests.web.test_web_server import stop
+    proc, port = loadtest.start_server(ROOT / "examples" / "collect.toml", f"sqlite:///{tmp_path / 'study.db'}",
+                                       "--trusted-proxy", "127.0.0.1", "--sessions-per-client", "1")
+
+    def new_session(client):
+        req = urllib.request.Request(f"http://127.0.0.1:{port}/api/v1/session", method="POST",
+                                     data=json.dumps({"consent": True}).encode(),
+                                     headers={"Content-Type": "application/json", "X-Forwarded-For": client})
+        try:
+            with urllib.request.urlopen(req, timeout=20) as r:
+                return r.status
+        except urllib.error.HTTPError as e:
+            return e.code
+    try:
+        assert [new_session(c) for c in ("198.51.100.1", "198.51.100.2", "198.51.100.1")] == [201, 201, 429]
+    finally:
+        stop(proc)
