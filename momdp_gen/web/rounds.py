@@ -76,7 +76,11 @@ class Live:
         for st in self.store.steps(p["id"], p["round"]):
             if r.outcome is not None:  # more steps than the study's max_steps, lowered since
                 break
-            r.play(st["human"], st["action"])
+            try:
+                r.play(st["human"], st["action"])
+            except ValueError:  # the condition's model changed under its recorded steps
+                raise Bad(410, "your round cannot go on: the study's robot has changed since it began; "
+                               "thank you for taking part") from None
             r.last = st | {"agreed": None}
         if r.outcome is not None:
             # the round is over by the study's present step limit: it ends as the limit

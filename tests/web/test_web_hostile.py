@@ -313,3 +313,25 @@ def test_behind_a_trusted_proxy_the_bound_counts_the_forwarded_client(tmp_path):
         assert [new_session(c) for c in ("198.51.100.1", "198.51.100.2", "198.51.100.1")] == [201, 201, 429]
     finally:
         stop(proc)
+
+
+def test_a_round_whose_recorded_moves_the_robot_no_longer_knows_is_a_410(server):
+    from sqlalchemy import update
+
+    from momdp_gen.web import db
+    app, store = server
+    c = app.test_client()
+    h, tok = start(c)
+    c.post("/api/v1/goal", json={"goal": "goal2"}, headers=h)
+    c.post("/api/v1/step", json={"round": 1, "step": 1, "move": "cw"}, headers=h)
+    # the study file now names another model for this condition: its steps' actions are not the model's
+    with store.engine.begin() as conn:
+        conn.execute(update(db.steps).values(action="not_an_action"))
+    app.extensions["momdp"].live.rounds.clear()  # a restart
+    r = c.get("/api/v1/session", headers=h)
+    assert r.status_code == 410 and "robot has changed" in r.json["error"]
+    r = c.post("/api/v1/step", json={"round": 1, "step": 2, "move": "cw"}, headers=h)
+    assert r.status_code == 410
+    page = app.test_client()
+    page.set_cookie("momdp_token", tok)
+    assert page.get("/play").status_code == 410
