@@ -133,6 +133,10 @@ class Store:
         self._insert_step = insert(steps)
         # SQLite has one writer: one lock per process keeps threads from waiting on its file lock
         self._write = threading.Lock() if self.sqlite else contextlib.nullcontext()
+        # a platform id's check and its insert in one step: PostgreSQL's transactions would
+        # let two requests both see no row and both insert (nobody plays twice); one server
+        # owns the database (claim), so a lock in this process is enough
+        self._create = threading.Lock()
         try:
             self.migrate(create)
         except SQLAlchemyError as err:
@@ -204,7 +208,7 @@ class Store:
         """A new participant in one of the least-filled conditions (balanced, ties at random)."""
         token = secrets.token_urlsafe(24)
         rng = secrets.SystemRandom()
-        with self._write, self.engine.begin() as conn:
+        with self._create, self._write, self.engine.begin() as conn:
             if external_id is not None and conn.execute(
                     select(participants.c.id).where(participants.c.external_id == external_id)).first():
                 raise AlreadyStarted(external_id)

@@ -335,3 +335,44 @@ def test_a_round_whose_recorded_moves_the_robot_no_longer_knows_is_a_410(server)
     page = app.test_client()
     page.set_cookie("momdp_token", tok)
     assert page.get("/play").status_code == 410
+
+
+# --- 1b. nobody plays twice, even with two requests at once ------------------------------
+
+from tests.web.test_web_server import postgres  # noqa: E402,F401
+
+
+@pytest.mark.parametrize("backend", ["sqlite", "postgresql"])
+def test_one_platform_id_sent_twice_at_once_makes_one_session(backend, request, tmp_path, monkeypatch):
+    import threading
+
+    from momdp_gen.web import db
+    from momdp_gen.web.db import AlreadyStarted, Store
+    url = request.getfixturevalue("postgres") if backend == "postgresql" else f"sqlite:///{tmp_path / 's.db'}"
+    store = Store(url)
+    meet = threading.Barrier(2, timeout=2)
+
+    class Slow:  # the two requests meet between the platform id's check and the insert
+        def choice(self, seq):
+            try:
+                meet.wait()
+            except threading.BrokenBarrierError:
+                pass
+            return seq[0]
+    monkeypatch.setattr(db.secrets, "SystemRandom", Slow)
+    ext = f"RACE-{backend}"
+    made, twice = [], []
+
+    def consent():
+        try:
+            made.append(store.create_participant({"a": "action"}, ext, None))
+        except AlreadyStarted:
+            twice.append(ext)
+    threads = [threading.Thread(target=consent) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(20)
+    rows = [r for r in store.all(db.participants, [db.participants.c.id]) if r["external_id"] == ext]
+    store.close()
+    assert (len(made), len(twice), len(rows)) == (1, 1, 1)
