@@ -11,6 +11,7 @@ import os
 import secrets
 import threading
 import time
+from collections import OrderedDict
 
 from sqlalchemy import (Column, Float, ForeignKey, Integer, MetaData, String, Table, Text, UniqueConstraint,
                         create_engine, event, func, insert, select, update)
@@ -126,11 +127,16 @@ class Store:
         else:
             self.engine = create_engine(u, pool_size=8, max_overflow=8, pool_pre_ping=True)
         self._cache_lock = threading.Lock()
-        self._by_id: dict = {}
+        self._by_id: OrderedDict = OrderedDict()  # the participants seen last, at most `cached`
+        self.cached = 20000
         self._by_hash: dict = {}
         self._insert_step = insert(steps)
         # SQLite has one writer: one lock per process keeps threads from waiting on its file lock
         self._write = threading.Lock() if self.sqlite else contextlib.nullcontext()
+        # a platform id's check and its insert in one step: PostgreSQL's transactions would
+        # let two requests both see no row and both insert (nobody plays twice); one server
+        # owns the database (claim), so a lock in this process is enough
+        self._create = threading.Lock()
         try:
             self.migrate(create)
         except SQLAlchemyError as err:
@@ -166,7 +172,8 @@ class Store:
         busy = MomdpError(f"--db {self.shown}: another `momdp-run web` is serving this database")
         if self.sqlite:
             import fcntl
-            self._claim = open(self.engine.url.database + ".lock", "a")
+            # the real file's lock: a symlink (or another relative path) to it is the same database
+            self._claim = open(os.path.realpath(self.engine.url.database) + ".lock", "a")
             try:
                 fcntl.flock(self._claim, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
@@ -192,13 +199,16 @@ class Store:
         with self._cache_lock:
             self._by_id[row["id"]] = row
             self._by_hash[row["token_hash"]] = row
+            while len(self._by_id) > self.cached:  # the oldest seen: read from the database again
+                _, old = self._by_id.popitem(last=False)
+                self._by_hash.pop(old["token_hash"], None)
         return row
 
     def create_participant(self, conditions: dict, external_id: str | None, code: str | None) -> tuple[str, dict]:
         """A new participant in one of the least-filled conditions (balanced, ties at random)."""
         token = secrets.token_urlsafe(24)
         rng = secrets.SystemRandom()
-        with self._write, self.engine.begin() as conn:
+        with self._create, self._write, self.engine.begin() as conn:
             if external_id is not None and conn.execute(
                     select(participants.c.id).where(participants.c.external_id == external_id)).first():
                 raise AlreadyStarted(external_id)
@@ -272,6 +282,19 @@ class Store:
             return False
         if rec["outcome"] is not None:
             self._changed(pid, after)
+        return True
+
+    def end_round(self, pid: int, rnd: int, outcome: str, n_steps: int, after: dict) -> bool:
+        """Record a round's end without a step (a replay found it over by the study's
+        present step limit). False when it is already recorded (another request did)."""
+        try:
+            with self._write, self.engine.begin() as conn:
+                conn.execute(insert(rounds).values(participant_id=pid, round=rnd, outcome=outcome,
+                                                   steps=n_steps, ended_at=time.time()))
+                conn.execute(update(participants).where(participants.c.id == pid).values(**after))
+        except IntegrityError:
+            return False
+        self._changed(pid, after)
         return True
 
     def add_answers(self, pid: int, rnd: int, values: dict, fields: dict) -> None:

@@ -56,6 +56,8 @@ def page_for(p) -> str:
 
 def render(name, p=None, **kw):
     view = state().live.view(p) if p else {}
+    if p and view["phase"] != p["phase"]:  # the round ended as it was replayed (a lowered max_steps)
+        return redirect(url_for(PAGE_OF_PHASE[view["phase"]]), 303)
     return make_response(render_template(name, study=state().study, view=view,
                                          csrf=csrf_of(p["token"]) if p else "", **kw))
 
@@ -83,7 +85,7 @@ def at_phase(*phases):
 
 
 def _int(text):
-    if text is None or not re.fullmatch(r"\d{1,6}", text):
+    if text is None or not re.fullmatch(r"[0-9]{1,6}", text):  # not \d: that takes "٣" (any Unicode digit)
         raise Bad(400, "a whole number is expected")
     return int(text)
 
@@ -94,7 +96,7 @@ def consent():
     if p is not None:
         return redirect(page_for(p), 303)
     ext = next((request.args[k] for k in PLATFORM_KEYS if k in request.args), "")
-    if ext and not EXTERNAL.match(ext):
+    if ext and not EXTERNAL.fullmatch(ext):
         raise Bad(400, "the worker id in the link is not valid")
     return render("consent.html", external_id=ext)
 
@@ -104,7 +106,7 @@ def give_consent():
     if request.form.get("agree") != "yes":
         raise Bad(400, "please tick the box to agree before you start")
     ext = request.form.get("external_id", "") or None
-    if ext is not None and not EXTERNAL.match(ext):
+    if ext is not None and not EXTERNAL.fullmatch(ext):
         raise Bad(400, "the worker id is not valid")
     p = participant()
     tok = new_participant(ext)[0] if p is None else p["token"]

@@ -4,9 +4,11 @@ choice, the answers, and what a participant is shown about their own session.
 A request the rules refuse raises Bad with the status and the message to show."""
 from __future__ import annotations
 
+import re
 import threading
 import time
 import unicodedata
+import weakref
 from collections import OrderedDict
 
 from ..tasks.config import build_config
@@ -27,35 +29,67 @@ class Bad(Exception):
 
 
 class Live:
-    """The rounds in play, one lock per participant; the database is the truth."""
+    """The rounds in play, one lock per participant; the database is the truth. A round
+    not used for `idle` seconds (or beyond the `cache` used last) leaves memory and is
+    replayed from the database when its participant comes back; a participant's lock
+    lives while a request holds it."""
 
-    def __init__(self, store: Store, study: Study, robots: dict, cache: int = 20000):
-        self.store, self.study, self.robots, self.cache = store, study, robots, cache
-        self.rounds: OrderedDict = OrderedDict()
+    def __init__(self, store: Store, study: Study, robots: dict, cache: int = 20000, idle: float = 1800.0,
+                 clock=time.monotonic):
+        self.store, self.study, self.robots, self.cache, self.idle, self.clock = (
+            store, study, robots, cache, idle, clock)
+        self.rounds: OrderedDict = OrderedDict()  # (participant, round) -> [Round, last used], oldest first
         self.guard = threading.Lock()
-        self.locks: dict = {}
+        self.locks: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
 
     def lock(self, pid: int) -> threading.Lock:
         with self.guard:
-            return self.locks.setdefault(pid, threading.Lock())
+            lock = self.locks.get(pid)
+            if lock is None:
+                lock = self.locks[pid] = threading.Lock()
+            return lock
+
+    def _evict(self, now: float) -> None:
+        """Under the guard: the rounds idle too long, and the oldest beyond the cache."""
+        while self.rounds:
+            key, (_, used) = next(iter(self.rounds.items()))
+            if len(self.rounds) <= self.cache and used > now - self.idle:
+                break
+            del self.rounds[key]
 
     def round(self, p: dict):
-        """The participant's current round, replayed from its committed steps when not cached."""
+        """The participant's current round, replayed from its committed steps when not cached.
+        A replay that ends the round (the study's max_steps was lowered, and the server
+        restarted) records its end: the round returned is over (its `outcome` set)."""
         key = (p["id"], p["round"])
         with self.guard:
-            r = self.rounds.get(key)
-            if r is not None:
+            now = self.clock()
+            entry = self.rounds.get(key)
+            if entry is not None:
+                entry[1] = now
                 self.rounds.move_to_end(key)
-                return r
+            self._evict(now)
+            if entry is not None:
+                return entry[0]
         prev = self.store.outcomes(p["id"]).get(p["round"] - 1)
         r = self.robots[p["condition"]].new_round(p["round"], prev)
         for st in self.store.steps(p["id"], p["round"]):
-            r.play(st["human"], st["action"])
+            if r.outcome is not None:  # more steps than the study's max_steps, lowered since
+                break
+            try:
+                r.play(st["human"], st["action"])
+            except ValueError:  # the condition's model changed under its recorded steps
+                raise Bad(410, "your round cannot go on: the study's robot has changed since it began; "
+                               "thank you for taking part") from None
             r.last = st | {"agreed": None}
+        if r.outcome is not None:
+            # the round is over by the study's present step limit: it ends as the limit
+            # ends one (outcome none), and the participant goes on to what follows it
+            self.store.end_round(p["id"], p["round"], r.outcome, r.steps, self.after_round(p["round"]))
+            return r
         with self.guard:
-            self.rounds[key] = r
-            while len(self.rounds) > self.cache:
-                self.rounds.popitem(last=False)
+            self.rounds[key] = [r, self.clock()]
+            self._evict(self.clock())
         return r
 
     def forget(self, p: dict):
@@ -92,6 +126,8 @@ class Live:
             if p["phase"] != "play" or rnd != p["round"]:
                 raise Bad(409, "that round is not being played")
             r = self.round(p)
+            if r.outcome is not None:
+                raise Bad(409, "that round is over")
             if step <= r.steps:  # a retried or repeated request: what was recorded stands
                 raise Bad(409, f"step {step} was already played")
             if step != r.steps + 1:
@@ -147,6 +183,8 @@ class Live:
         out = {"phase": p["phase"], "round": p["round"], "rounds": self.study.rounds}
         if p["phase"] == "play":
             r = self.round(p)
+            if r.outcome is not None:  # ended just now, on replay: show what follows it
+                return self.view(self.store.participant_by_id(p["id"]))
             out.update(step=r.steps, next_step=r.steps + 1, angle=r.angle, max_steps=self.study.max_steps)
             last = getattr(r, "last", None)
             out["last"] = describe(last) if last else None
@@ -179,7 +217,9 @@ def describe(rec: dict) -> dict:
 
 def check_answer(q, v):
     if q.kind == "likert":
-        if isinstance(v, str) and v.isdigit():
+        if isinstance(v, str):  # ASCII digits only: "²".isdigit() and "٣".isdecimal() are true too
+            if not re.fullmatch(r"[0-9]{1,3}", v):
+                raise Bad(400, f"{q.id}: a rating from 1 to {q.scale}")
             v = int(v)
         if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= q.scale:
             raise Bad(400, f"{q.id}: a rating from 1 to {q.scale}")

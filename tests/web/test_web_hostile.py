@@ -1,0 +1,378 @@
+"""The public study treats every request as hostile (issue 24): a validating pattern
+matches the whole input, a form comes from the study's own pages, odd input is a 4xx
+and never a 500, the one-server lock follows the real file, and one client cannot
+fill the server with sessions."""
+from __future__ import annotations
+
+import pytest
+
+pytest.importorskip("flask")
+pytest.importorskip("sqlalchemy")
+
+from momdp_gen.errors import ConfigError  # noqa: E402
+from momdp_gen.web import conditions, export  # noqa: E402
+
+from tests.web.test_web import robots, server, snapshot, start, study_file  # noqa: E402,F401
+
+
+# --- 1. a pattern validates the whole input (`$` matches before a final newline) --------
+
+def test_a_trailing_newline_does_not_make_a_second_worker(server):
+    app, store = server
+    c = app.test_client()
+    assert c.post("/consent", data={"agree": "yes", "external_id": "W1"}).status_code == 303
+    other = app.test_client()
+    r = other.post("/consent", data={"agree": "yes", "external_id": "W1\n"})
+    assert r.status_code == 400 and "not valid" in r.get_data(as_text=True)
+    assert app.test_client().get("/?PROLIFIC_PID=W1%0A").status_code == 400
+    r = app.test_client().post("/api/v1/session", json={"consent": True, "external_id": "W1\n"})
+    assert r.status_code == 400
+    assert list(export.participants_frame(store)["external_id"]) == ["W1"]
+    # a token with a trailing newline is not the token
+    _, tok = start(app.test_client())
+    c2 = app.test_client()
+    c2.set_cookie("momdp_token", tok + "\n")
+    assert c2.get("/instructions").status_code == 303  # no session: back to the consent page
+
+
+def test_a_study_file_name_with_a_trailing_newline_is_refused(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_text('[[condition]]\nname = "a\\n"\nrobot = "probe"\n')
+    with pytest.raises(ConfigError) as err:
+        conditions.load(p)
+    assert "condition[0].name" in str(err.value)
+
+
+# --- 2. a form is posted from the study's own pages -----------------------------------
+
+def test_a_cross_site_post_is_refused_and_records_nothing(server):
+    app, store = server
+    c = app.test_client()
+    foreign = [{"Origin": "https://evil.example"}, {"Origin": "null"}, {"Origin": "http://localhost.evil.example"},
+               {"Referer": "https://evil.example/page"}, {"Origin": "javascript:1"}]
+    for h in foreign:
+        r = c.post("/consent", data={"agree": "yes", "external_id": "VICTIM"}, headers=h)
+        assert r.status_code == 403 and "another site" in r.get_data(as_text=True), h
+        r = c.post("/api/v1/session", json={"consent": True, "external_id": "VICTIM"}, headers=h)
+        assert r.status_code == 403 and set(r.json) == {"error"}, h
+    assert len(export.participants_frame(store)) == 0 and c.get_cookie("momdp_token") is None
+    # the study's own page (Origin, or Referer alone) and a client that sends neither: accepted
+    for h in ({"Origin": "http://localhost"}, {"Referer": "http://localhost/?PROLIFIC_PID=V1"}, {}):
+        own = app.test_client()
+        assert own.post("/consent", data={"agree": "yes"}, headers=h).status_code == 303, h
+    # a session's own form, with its right form token, from a foreign page: refused too
+    import re
+    page = own.get("/instructions").get_data(as_text=True)
+    csrf = re.search(r'name="csrf" value="([0-9a-f]+)"', page).group(1)
+    before = snapshot(store)
+    r = own.post("/instructions", data={"csrf": csrf, "goal": "goal2"}, headers={"Origin": "https://evil.example"})
+    assert r.status_code == 403 and snapshot(store) == before
+    r = own.post("/instructions", data={"csrf": csrf, "goal": "goal2"}, headers={"Origin": "http://localhost:80"})
+    assert r.status_code == 303 and snapshot(store) != before
+    assert own.get("/").headers["Referrer-Policy"] == "same-origin"
+
+
+# --- 3. odd input is a 4xx with a message, never a server error -------------------------
+
+ODD_JSON = ["²", "٣", "9" * 5000, None, [], {}, ["cw"], {"a": 1}, 1e308, -1, 0, 2 ** 63, "", " 1", "1\n",
+            "\x00", "\ud800", True, 1.5, "goal3", "cw", "3 "]
+ODD_FORM = ["²", "٣", "9" * 5000, "", "\x00", "1\n", "-1", "1.0", "goal1", "cw", "３"]
+
+
+def to_questions(c, h):
+    c.post("/api/v1/goal", json={"goal": "goal1"}, headers=h)
+    v = c.get("/api/v1/session", headers=h).json
+    while v["phase"] == "play":
+        v = c.post("/api/v1/step", json={"round": v["round"], "step": v["next_step"], "move": "cw"}, headers=h).json
+    assert v["phase"] == "questions"
+    return v
+
+
+def test_odd_values_anywhere_are_a_4xx_and_record_nothing(server):
+    import json
+    import re
+    app, store = server
+    c = app.test_client()
+    h, tok = start(c)
+    for path, fields in (("/api/v1/goal", ["goal"]), ("/api/v1/step", ["round", "step", "move"]),
+                         ("/api/v1/answers", ["round", "answers"]), ("/api/v1/session", ["consent", "external_id"])):
+        for f in fields:
+            for v in ODD_JSON:
+                if path == "/api/v1/session" and v is True:
+                    continue  # consent given: a session
+                r = c.post(path, data=json.dumps({f: v}), content_type="application/json", headers=h)
+                assert 400 <= r.status_code < 500 and r.json["error"], (path, f, repr(v)[:30], r.status_code)
+    to_questions(c, h)
+    before = snapshot(store)
+    for v in ODD_JSON:  # a rating: 1 to 5, as a number or ASCII digits, nothing else
+        for body in ({"round": 1, "answers": {"trust": v}}, {"round": v, "answers": {"trust": 3}},
+                     {"round": 1, "answers": v}):
+            r = c.post("/api/v1/answers", data=json.dumps(body), content_type="application/json", headers=h)
+            assert 400 <= r.status_code < 500 and r.json["error"], (body.__repr__()[:60], r.status_code)
+    assert snapshot(store) == before
+    # the same through the pages' forms
+    p = app.test_client()
+    p.set_cookie("momdp_token", tok)
+    csrf = re.search(r'name="csrf" value="([0-9a-f]+)"', p.get("/questions").get_data(as_text=True)).group(1)
+    for v in ODD_FORM:
+        for data in ({"round": "1", "trust": v}, {"round": v, "trust": "3"}):
+            r = p.post("/questions", data={"csrf": csrf, **data})
+            assert 400 <= r.status_code < 500 and "went wrong" not in r.get_data(as_text=True), (data, r.status_code)
+    assert snapshot(store) == before
+    assert p.post("/questions", data={"csrf": csrf, "round": "1", "trust": "3"}).status_code == 303
+
+
+def test_a_lowered_max_steps_ends_the_rounds_in_progress_cleanly(robots, tmp_path):
+    from momdp_gen.web.app import create_app
+    from momdp_gen.web.db import Store
+    from momdp_gen.web.robots import Robot
+    from tests.web.test_web import SECRET, STUDY
+    st, rb = robots
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    store = Store(url)
+    app = create_app(st, store, SECRET, robots=rb)
+    c = app.test_client()
+    tokens = []
+    while len(tokens) < 2:  # sessions with 4 steps played in round 1, still going
+        h, tok = start(c)
+        c.post("/api/v1/goal", json={"goal": "goal2"}, headers=h)
+        for step in range(1, 5):
+            v = c.post("/api/v1/step", json={"round": 1, "step": step, "move": "cw" if step % 2 else "ccw"},
+                       headers=h).json
+        if v["phase"] == "play":
+            tokens.append(tok)
+    store.close()
+    # the study file now says 3 steps at most, and the server restarts
+    p = tmp_path / "lower.toml"
+    p.write_text(STUDY.replace("max_steps = 25", "max_steps = 3"))
+    st3 = __import__("momdp_gen.web.conditions", fromlist=["load"]).load(p)
+    store = Store(url)
+    app = create_app(st3, store, SECRET, robots={c.name: Robot(c, st3.max_steps) for c in st3.conditions})
+    api, page = app.test_client(), app.test_client()
+    page.set_cookie("momdp_token", tokens[0])
+    r = page.get("/play")  # the page: the round is over, on to its questions
+    assert r.status_code == 303 and r.headers["Location"].endswith("/questions")
+    assert page.get("/questions").status_code == 200
+    h = {"Authorization": "Bearer " + tokens[1]}
+    r = api.post("/api/v1/step", json={"round": 1, "step": 5, "move": "cw"}, headers=h)
+    assert r.status_code == 409 and r.json["error"]
+    v = api.get("/api/v1/session", headers=h)
+    assert v.status_code == 200 and v.json["phase"] == "questions" and v.json["outcome"] == "none"
+    from momdp_gen.web import db
+    ends = store.all(db.rounds, ["participant_id"])
+    assert [(e["round"], e["outcome"], e["steps"]) for e in ends] == [(1, "none", 3)] * 2
+    store.close()
+
+
+# --- 4. the one-server lock follows the real file ---------------------------------------
+
+def test_the_one_server_lock_follows_a_symlink_to_the_database(tmp_path):
+    import os
+
+    from momdp_gen.errors import MomdpError
+    from momdp_gen.web.db import Store
+    real = tmp_path / "real" / "study.db"
+    real.parent.mkdir()
+    first = Store(f"sqlite:///{real}")
+    first.claim()
+    link = tmp_path / "link.db"
+    link.symlink_to(real)
+    os.symlink(real.parent, tmp_path / "dir")
+    try:
+        for other in (link, tmp_path / "dir" / "study.db", tmp_path / "real" / ".." / "real" / "study.db"):
+            second = Store(f"sqlite:///{other}")
+            with pytest.raises(MomdpError, match="another `momdp-run web` is serving"):
+                second.claim()
+            second.close()
+    finally:
+        first.close()
+    again = Store(f"sqlite:///{link}")  # the first server gone: a server through the link may start
+    again.claim()
+    again.close()
+
+
+# --- 5. one client cannot fill the server ----------------------------------------------
+
+def test_new_sessions_per_client_are_bounded_with_a_clear_429(robots, tmp_path):
+    from momdp_gen.web.app import create_app
+    from momdp_gen.web.context import SessionLimit
+    from momdp_gen.web.db import Store
+    from tests.web.test_web import SECRET
+    st, rb = robots
+    store = Store(f"sqlite:///{tmp_path / 'study.db'}")
+    app = create_app(st, store, SECRET, robots=rb, sessions_per_client=3)
+    c = app.test_client()
+    for _ in range(2):
+        assert c.post("/api/v1/session", json={"consent": True}).status_code == 201
+    assert app.test_client().post("/consent", data={"agree": "yes"}).status_code == 303
+    r = c.post("/api/v1/session", json={"consent": True})
+    assert r.status_code == 429 and "too many new sessions" in r.json["error"]
+    r = app.test_client().post("/consent", data={"agree": "yes"})
+    assert r.status_code == 429 and "too many new sessions" in r.get_data(as_text=True)
+    r = c.post("/api/v1/session", json={"consent": True}, environ_base={"REMOTE_ADDR": "192.0.2.7"})
+    assert r.status_code == 201  # another client
+    assert len(export.participants_frame(store)) == 4
+    store.close()
+    # the window slides; the addresses remembered are bounded
+    now = [0.0]
+    lim = SessionLimit(2, window=60, clients=100, clock=lambda: now[0])
+    assert [lim.take("a") for _ in range(3)] == [True, True, False]
+    now[0] = 61
+    assert lim.take("a")
+    for i in range(1000):
+        lim.take(f"10.0.{i // 256}.{i % 256}")
+    assert len(lim.seen) == 100
+
+
+def test_idle_rounds_leave_memory_and_are_replayed(server):
+    import gc
+    app, store = server
+    live = app.extensions["momdp"].live
+    now = [1000.0]
+    live.clock = lambda: now[0]
+    c = app.test_client()
+    ha, _ = start(c)
+    hb, _ = start(c)
+    for h in (ha, hb):
+        c.post("/api/v1/goal", json={"goal": "goal2"}, headers=h)
+    a1 = c.post("/api/v1/step", json={"round": 1, "step": 1, "move": "ccw"}, headers=ha).json
+    assert len(live.rounds) == 2
+    now[0] += live.idle + 1
+    c.post("/api/v1/step", json={"round": 1, "step": 1, "move": "ccw"}, headers=hb)
+    assert len(live.rounds) == 1  # A's round, idle, left memory; B's is there
+    assert c.get("/api/v1/session", headers=ha).json["last"] == a1["last"]  # A's, replayed from the database
+    r = c.post("/api/v1/step", json={"round": 1, "step": 2, "move": "cw"}, headers=ha)
+    assert r.status_code == 200 and r.json["played"]["step"] == 2
+    gc.collect()
+    assert len(live.locks) == 0  # a participant's lock lives while a request holds it
+    # the participants the database layer keeps in memory are bounded too
+    store.cached = 3
+    toks = [start(c)[1] for _ in range(6)]
+    assert len(store._by_id) <= 3 and len(store._by_hash) <= 3
+    for t in toks:
+        assert c.get("/api/v1/session", headers={"Authorization": "Bearer " + t}).status_code == 200
+
+
+def test_half_open_connections_are_closed_and_others_served(tmp_path):
+    """Slowloris over loopback, bounded: more half-sent requests than the connection
+    limit; the server closes them after --channel-timeout and answers a new client."""
+    import socket
+    import time
+    import urllib.request
+
+    pytest.importorskip("waitress")
+    from momdp_gen.web import loadtest
+    from tests.helpers import ROOT
+    from tests.web.test_web_server import stop
+    proc, port = loadtest.start_server(ROOT / "examples" / "collect.toml", f"sqlite:///{tmp_path / 'study.db'}",
+                                       "--channel-timeout", "2", "--connection-limit", "20")
+    socks = []
+    try:
+        for _ in range(30):
+            s = socket.create_connection(("127.0.0.1", port), timeout=5)
+            s.sendall(b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n")  # and never the end of it
+            socks.append(s)
+        t0 = time.monotonic()
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=20) as r:
+            assert r.status == 200
+        assert time.monotonic() - t0 < 15
+        s = socks[0]
+        s.settimeout(10)
+        try:
+            assert s.recv(100) == b""  # closed by the server, idle too long
+        except ConnectionResetError:
+            pass
+    finally:
+        for s in socks:
+            s.close()
+        stop(proc)
+
+
+def test_behind_a_trusted_proxy_the_bound_counts_the_forwarded_client(tmp_path):
+    import json
+    import urllib.error
+    import urllib.request
+
+    pytest.importorskip("waitress")
+    from momdp_gen.web import loadtest
+    from tests.helpers import ROOT
+    from tests.web.test_web_server import stop
+    proc, port = loadtest.start_server(ROOT / "examples" / "collect.toml", f"sqlite:///{tmp_path / 'study.db'}",
+                                       "--trusted-proxy", "127.0.0.1", "--sessions-per-client", "1")
+
+    def new_session(client):
+        req = urllib.request.Request(f"http://127.0.0.1:{port}/api/v1/session", method="POST",
+                                     data=json.dumps({"consent": True}).encode(),
+                                     headers={"Content-Type": "application/json", "X-Forwarded-For": client})
+        try:
+            with urllib.request.urlopen(req, timeout=20) as r:
+                return r.status
+        except urllib.error.HTTPError as e:
+            return e.code
+    try:
+        assert [new_session(c) for c in ("198.51.100.1", "198.51.100.2", "198.51.100.1")] == [201, 201, 429]
+    finally:
+        stop(proc)
+
+
+def test_a_round_whose_recorded_moves_the_robot_no_longer_knows_is_a_410(server):
+    from sqlalchemy import update
+
+    from momdp_gen.web import db
+    app, store = server
+    c = app.test_client()
+    h, tok = start(c)
+    c.post("/api/v1/goal", json={"goal": "goal2"}, headers=h)
+    c.post("/api/v1/step", json={"round": 1, "step": 1, "move": "cw"}, headers=h)
+    # the study file now names another model for this condition: its steps' actions are not the model's
+    with store.engine.begin() as conn:
+        conn.execute(update(db.steps).values(action="not_an_action"))
+    app.extensions["momdp"].live.rounds.clear()  # a restart
+    r = c.get("/api/v1/session", headers=h)
+    assert r.status_code == 410 and "robot has changed" in r.json["error"]
+    r = c.post("/api/v1/step", json={"round": 1, "step": 2, "move": "cw"}, headers=h)
+    assert r.status_code == 410
+    page = app.test_client()
+    page.set_cookie("momdp_token", tok)
+    assert page.get("/play").status_code == 410
+
+
+# --- 1b. nobody plays twice, even with two requests at once ------------------------------
+
+from tests.web.test_web_server import postgres  # noqa: E402,F401
+
+
+@pytest.mark.parametrize("backend", ["sqlite", "postgresql"])
+def test_one_platform_id_sent_twice_at_once_makes_one_session(backend, request, tmp_path, monkeypatch):
+    import threading
+
+    from momdp_gen.web import db
+    from momdp_gen.web.db import AlreadyStarted, Store
+    url = request.getfixturevalue("postgres") if backend == "postgresql" else f"sqlite:///{tmp_path / 's.db'}"
+    store = Store(url)
+    meet = threading.Barrier(2, timeout=2)
+
+    class Slow:  # the two requests meet between the platform id's check and the insert
+        def choice(self, seq):
+            try:
+                meet.wait()
+            except threading.BrokenBarrierError:
+                pass
+            return seq[0]
+    monkeypatch.setattr(db.secrets, "SystemRandom", Slow)
+    ext = f"RACE-{backend}"
+    made, twice = [], []
+
+    def consent():
+        try:
+            made.append(store.create_participant({"a": "action"}, ext, None))
+        except AlreadyStarted:
+            twice.append(ext)
+    threads = [threading.Thread(target=consent) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(20)
+    rows = [r for r in store.all(db.participants, [db.participants.c.id]) if r["external_id"] == ext]
+    store.close()
+    assert (len(made), len(twice), len(rows)) == (1, 1, 1)
