@@ -24,6 +24,13 @@ def to_json(model, g) -> str:
     return json.dumps({"nodes": nodes, "edges": edges}, indent=1) + "\n"
 
 
+def dot_text(s) -> str:
+    """Text for inside a double-quoted DOT string: a backslash and a double quote escaped, so
+    a name or utterance can neither end the string (adding nodes or attributes such as
+    `image=`) nor write Graphviz escapes (`\\N`, `\\l`)."""
+    return str(s).replace("\\", "\\\\").replace('"', '\\"')
+
+
 def label(model, d) -> str:
     """Domain words when the model has a task: the action or utterance, the task state,
     the belief summary as means over the levels; else the names of x, y and the action."""
@@ -32,7 +39,7 @@ def label(model, d) -> str:
     if task is not None:
         parts.append(task.state_label(d["x"]))
         a = model.action_names[d["action"]]
-        parts.append(f'says "{task.utterance(a)}"' if a in task.verbal else a)
+        parts.append(f"says '{task.utterance(a)}'" if a in task.verbal else a)
         for k, v in model.hidden_marginals(d["belief"]).items():
             parts.append(f"mean {k} {float(task.levels @ v):.2f}")
     else:
@@ -43,7 +50,7 @@ def label(model, d) -> str:
         parts.append(f"A {model.action_names[d['action']]}")
     if d.get("node") is not None:
         parts.append(f"controller node {d['node']}")
-    return "\\l".join(p.replace('"', "'") for p in parts) + "\\l"
+    return "\\l".join(dot_text(p) for p in parts) + "\\l"  # the line ends: Graphviz's, on purpose
 
 
 def to_dot(model, g) -> str:
@@ -57,7 +64,7 @@ def to_dot(model, g) -> str:
             what.append(model.x_names[d["next_x"]])
         if model.obs_vars:
             what.append(f"o {model.obs_names[d['obs']]}")
-        lines.append(f'  n{u} -> n{v} [label="{" ".join(what)} {d["probability"]:.3g}"];')
+        lines.append(f'  n{u} -> n{v} [label="{dot_text(" ".join(what))} {d["probability"]:.3g}"];')
     lines.append("}")
     return "\n".join(lines) + "\n"
 
