@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..runtime.plots import clip
 from .graph import terminal_nodes
 
 # Kinds of node, each drawn in its own colour (the legend's entries, in order).
@@ -22,6 +23,7 @@ WRAP = 26  # characters per line in a node's box
 MAX_NODES = 500  # drawn in a few seconds; beyond, the picture is cut at a depth
 MAX_LAYER = 40  # nodes side by side at one depth (the picture's width)
 MAX_ROWS = 250  # depths drawn (the picture's height stays under matplotlib's 65,536 px)
+MAX_SAID = 200  # characters of an utterance in a box (about 8 lines); longer, cut with an ellipsis
 
 
 @dataclass
@@ -110,35 +112,35 @@ class View:
             if n in self.terminals:
                 name = m.x_names[d["x"]]
                 name = task.terminal_word(name)
-                return Node(n, depth, "terminal", [name], None, None, belief, m.x_names[d["x"]])
+                return Node(n, depth, "terminal", [clip(name)], None, None, belief, m.x_names[d["x"]])
             state = task.state_label(d["x"])
             utterance = task.utterance(action) if action in task.verbal else None
-            lines = [state, action + (":" if utterance else "")]
+            lines = [clip(state), clip(action) + (":" if utterance else "")]
             if utterance:
-                lines += textwrap.wrap(f'"{utterance}"', WRAP)
+                lines += textwrap.wrap(f'"{clip(utterance, MAX_SAID)}"', WRAP)
             means = [f"mean {k} {float(task.levels @ np.array([p for _, p in v])):.2f}" for k, v in belief.items()]
             lines += means
             kind = "verbal" if action in task.verbal else "move"
-            short = [f"{state.removeprefix('table ')} {action}",  # "-30 deg rotate_cw", "alpha 0.45 c 0.81"
+            short = [clip(f"{state.removeprefix('table ')} {action}"),  # "-30 deg rotate_cw", "alpha 0.45 c 0.81"
                      " ".join(means).replace("mean compliance", "c").replace("mean ", "")]
             return Node(n, depth, "start" if n in self.g.graph["roots"] else kind, lines, action, utterance,
                         belief, state, short)
         else:
             state = m.x_names[d["x"]] if m.x_vars else ""
             if n in self.terminals:
-                return Node(n, depth, "terminal", textwrap.wrap(f"absorbing {state}".strip(), WRAP), action,
+                return Node(n, depth, "terminal", textwrap.wrap(clip(f"absorbing {state}".strip()), WRAP), action,
                             None, belief, state)
             j = int(np.argmax(d["belief"]))
             lines = ([f"x {state}"] if m.x_vars else []) + [f"y {m.y_names[j]} {d['belief'][j]:.2f}",
                                                             f"does {action}"]
-            lines = [ln for part in lines for ln in textwrap.wrap(part, WRAP)]
+            lines = [ln for part in lines for ln in textwrap.wrap(clip(part), WRAP)]
             kind = "act"
         if n in self.g.graph["roots"]:
             kind = "start"
         return Node(n, depth, kind, lines, action, utterance, belief, state)
 
     def _edge(self, u, v, d) -> Edge:
-        return Edge(u, v, f"{self._why(u, d)} {d['probability']:.2f}", float(d["probability"]))
+        return Edge(u, v, f"{clip(self._why(u, d))} {d['probability']:.2f}", float(d["probability"]))
 
     def _why(self, u, d) -> str:
         """What happened between two nodes: the human's move (table models) or the
@@ -279,7 +281,7 @@ def render(model, g, path, fmt: str, view: View | None = None, max_nodes: int | 
     if view.edges and any(e in arcs for e in view.edges):
         handles.append(Patch(fc="#b07a3a", ec="#b07a3a", label="arc: an edge back to an earlier depth"))
     source = model.meta.get("source")
-    name = model.name + (f" ({Path(source).name})" if source and Path(source).stem != model.name else "")
+    name = clip(model.name + (f" ({Path(source).name})" if source and Path(source).stem != model.name else ""))
     title = f"policy graph of {name}: {_count(len(view.nodes), 'node')}, {_count(len(view.edges), 'edge')}"
     if view.note():
         title = f"policy graph of {name}: {view.note()}"

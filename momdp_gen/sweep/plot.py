@@ -84,7 +84,8 @@ def plot(results_dir, x: str, y: str, output, by: str | None = None, where=(), f
                 linestyle=("-", "--", ":", "-.")[lines % 4], label=label)
         lines += 1
     if not numeric:
-        ax.set_xticks(range(len(ticks)), ticks, rotation=20 if max(map(len, ticks)) > 8 else 0)
+        ax.set_xticks(range(len(ticks)), [plots.clip(t) for t in ticks],
+                      rotation=20 if max(map(len, ticks)) > 8 else 0)
         ax.margins(x=0.1)
     ax.set_xlabel(x)
     ax.set_ylabel(LABELS.get(y, y))

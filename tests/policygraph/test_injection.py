@@ -123,3 +123,51 @@ def test_report_page_keeps_names_text(which, request, tmp_path):
     assert "<b>" not in text and "<!--" not in text and "<script" not in text
     if which == "hostile":
         assert "&lt;/script&gt;&lt;b&gt;y" in text
+
+
+# --- pictures: text drawn as written, and bounded -------------------------------------
+
+def hostile_variant(tmp_path, old: str, new: str) -> Path:
+    p = tmp_path / "variant.pomdpx"
+    p.write_text((MODELS / "hostile.pomdpx").read_text().replace(old, new))
+    return p
+
+
+@pytest.mark.parametrize("fmt", ["svg", "png"])
+def test_picture_draws_dollars_as_written(tmp_path, fmt):
+    """`$x^{$` is a mathtext syntax error: matplotlib raised on it; now it is drawn as text."""
+    from momdp_gen.policygraph.view import render
+    m = load_model(hostile_variant(tmp_path, "$x^2$", "$x^{$"))
+    g = graph.build(m, solve_model(m, SolveSettings(solver="native")).policy, max_depth=3)
+    render(m, g, tmp_path / f"g.{fmt}", fmt)
+    if fmt == "svg":
+        assert "$x^{$" in (tmp_path / "g.svg").read_text()
+
+
+def test_picture_of_a_long_name_is_bounded(tmp_path):
+    """A 9,000-character name once made a picture some 200,000 px high; now cut with an ellipsis."""
+    from PIL import Image
+
+    from momdp_gen.policygraph.view import render
+    from momdp_gen.runtime.plots import ELLIPSIS, MAX_DRAWN
+    long = "w" * 9000
+    m = load_model(hostile_variant(tmp_path, "q\\", long))
+    g = graph.build(m, solve_model(m, SolveSettings(solver="native")).policy, max_depth=3)
+    render(m, g, tmp_path / "g.png", "png")
+    with Image.open(tmp_path / "g.png") as im:
+        assert im.width < 4000 and im.height < 4000, im.size
+    render(m, g, tmp_path / "g.svg", "svg")
+    svg = (tmp_path / "g.svg").read_text()
+    assert ELLIPSIS in svg and "w" * MAX_DRAWN not in svg
+
+
+def test_every_figure_is_guarded(tmp_path):
+    """Any figure saved through runtime.plots: mathtext off, long lines and many lines cut."""
+    from momdp_gen.runtime import plots
+    plt = plots.pyplot()
+    fig, ax = plt.subplots()
+    ax.set_title("$\\frac{$ " + "t" * 10_000)
+    ax.text(0, 0, "\n".join(["line"] * 1000))
+    plots.save(fig, tmp_path / "f.svg", "svg")
+    svg = (tmp_path / "f.svg").read_text()
+    assert "$\\frac{$ " in svg and "t" * (plots.MAX_DRAWN + 1) not in svg and svg.count(">line<") < plots.MAX_LINES
