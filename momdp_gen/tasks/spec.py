@@ -16,6 +16,11 @@ from ..errors import ConfigError
 
 NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")  # a mode, state or action: a token in every model format
 TASK_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]*\Z")  # the task's own (`three-doors`): only ever a value
+# Bounds on the text a task file brings (its authors are not trusted: a 9 KB utterance once
+# made a 929 MB picture); longer is refused, in one line naming the key (README, "Tasks
+# beyond the table").
+MAX_NAME = 64  # characters of a mode, state, action or task name
+MAX_SAY = 300  # characters of an utterance (`say`, `say_state`)
 NONE, DONE = "none", "done"  # the empty history slot, the absorbing observable state
 FAMILIES = ("line",)
 TASK_KEYS = ("name", "family", "modes", "start", "goals", "actions", "say", "say_state", "p_start",
@@ -70,10 +75,21 @@ class TaskSpec:
 # --- checking a [task] table ----------------------------------------------------
 
 def _err(key: str, what: str) -> ConfigError:
+    key, what = _cut(key, 100), _cut(what, 400)  # a key or a value quoted from the file: one short line
     return ConfigError(f"key 'task.{key}': {what}" if key else f"key 'task': {what}")
 
 
+def _cut(text: str, n: int) -> str:
+    return text if len(text) <= n else text[:n - 3] + "..."
+
+
+def _too_long(key: str, v, limit: int, what: str) -> None:
+    if isinstance(v, str) and len(v) > limit:
+        raise _err(key, f"{what} of {len(v):,} characters, over the limit of {limit} ({v[:20]!r}...)")
+
+
 def _name(key: str, v, what: str) -> str:
+    _too_long(key, v, MAX_NAME, f"a {what} name")
     if not isinstance(v, str) or not NAME.match(v):
         raise _err(key, f"{v!r} is not a valid {what} name (a letter, then letters, digits or _)")
     return v
@@ -82,6 +98,7 @@ def _name(key: str, v, what: str) -> str:
 def _task_name(v) -> str:
     """The task's name: also `-` (`three-doors`), as people write names; it only appears as a
     value (the model's name, quoted in the XML and TOML that carry it), never as a token."""
+    _too_long("name", v, MAX_NAME, "a task name")
     if not isinstance(v, str) or not TASK_NAME.match(v):
         raise _err("name", f"{v!r} is not a valid task name (a letter, then letters, digits, _ or -)")
     return v
@@ -94,6 +111,7 @@ def _table(key: str, v) -> dict:
 
 
 def _text(key: str, v) -> str:
+    _too_long(key, v, MAX_SAY, "an utterance")
     if not isinstance(v, str) or not v.strip() or any(ord(c) < 32 for c in v):
         raise _err(key, f"expected one line of text, got {v!r}")
     return v

@@ -397,3 +397,19 @@ def test_cli_on_a_task_speaks_its_names(tmp_path):
     assert "P(door_ahead)" in out and "checks: passed" in out
     out = run("momdp_gen.cli.run", "interactive", str(model), str(policy), stdin="left\nahead\nahead\nahead\nahead\n")
     assert out.startswith("You and the robot do the task 'doors'") and "the task reached door_ahead." in out
+
+
+def test_task_text_limits_and_short_errors(tmp_path):
+    """Issue 24: an utterance or a name past the documented limits is refused, and an error
+    that quotes a value from the file stays one short line, whatever the file holds."""
+    from momdp_gen.tasks.spec import MAX_NAME, MAX_SAY
+    door = (EXAMPLES / "doors.toml").read_text()
+    ok = door.replace("Let's take the table through the left door.", "x" * MAX_SAY)
+    (tmp_path / "ok.toml").write_text(ok)
+    build_config(files=[tmp_path / "ok.toml"])  # at the limit: fine
+    bad = door.replace('hall = { left = "left1"', 'hall = { left = "' + "z" * 210_000 + '"')
+    (tmp_path / "bad.toml").write_text(bad)
+    with pytest.raises(ConfigError) as err:
+        build_config(files=[tmp_path / "bad.toml"])
+    assert "key 'task.move.hall.left': unknown state 'zzz" in str(err.value) and len(str(err.value)) < 600
+    assert MAX_NAME == 64 and MAX_SAY == 300  # the README's numbers
