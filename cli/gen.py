@@ -323,7 +323,8 @@ def learn(logs, task_file, levels, delta, report_dir, output):
     with all_or_none() as out:  # the configuration and the report: all of them or none
         out.write_text(output, res.to_toml())
         if report_dir:
-            out.write_text(report[0], est.to_csv(index=False))
+            from momdp_gen.runtime.csvsafe import to_csv
+            out.write_text(report[0], to_csv(est, index=False))  # user ids come from the logs: no formulas
             plots = ln.report_plots(res, report_dir, out)
     for name, key in (("alpha", "alpha"), ("compliance", "compliance"), ("alpha round 1", "alpha_round1"),
                       ("alpha round 2", "alpha_round2"), ("compliance round 1", "compliance_round1"),

@@ -121,7 +121,9 @@ def read_logs(path, vocabulary: Vocabulary = PAPER_VOCABULARY) -> pd.DataFrame:
     for c in COLUMNS:
         if c not in df.columns:
             raise ParseError(path, 1, f"missing column {c!r} (a log has {', '.join(COLUMNS)})")
-    df = df[list(COLUMNS)].copy()
+    from .runtime.csvsafe import unescape
+    df = df[list(COLUMNS)].map(unescape)
+    df.columns = list(COLUMNS)  # what runtime.csvsafe escaped (a user id "=x" is written "'=x")
     df["line"] = np.arange(len(df)) + 2
 
     def first_bad(mask, what):
@@ -400,4 +402,5 @@ def simulate_logs(n_users: int, prior_alpha, prior_compliance, t_alpha, levels, 
 
 def write_logs(df: pd.DataFrame, path) -> None:
     from .runtime.atomic import write_text
-    write_text(path, df[list(COLUMNS)].to_csv(index=False))
+    from .runtime.csvsafe import to_csv
+    write_text(path, to_csv(df[list(COLUMNS)], index=False))  # read_logs undoes the escaping

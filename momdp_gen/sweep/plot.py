@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import MomdpError
+from ..runtime import csvsafe
 from .plan import COLUMNS, DONE
 
 LABELS = {"lb": "lower bound at the initial belief", "ub": "upper bound at the initial belief",
@@ -19,6 +20,8 @@ def read_results(results_dir):
         raise MomdpError(f"{results_dir}: no results.csv (run `momdp-gen sweep` first)")
     try:
         df = pd.read_csv(f, keep_default_na=False, na_values=[""])
+        df = df.map(csvsafe.unescape)  # what the sweep's writer escaped (runtime.csvsafe)
+        df.columns = [csvsafe.unescape(c) for c in df.columns]
     except (ValueError, pd.errors.ParserError) as err:
         raise MomdpError(f"{f}: not a results table ({err})") from None
     missing = [c for c in ("hash", "status") if c not in df.columns]

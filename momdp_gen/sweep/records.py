@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from ..errors import MomdpError
+from ..runtime import csvsafe
 from ..runtime.atomic import outputs as all_or_none, write_text
 from .plan import COLUMNS, Plan
 
@@ -61,8 +62,8 @@ def write_tables(out, plan: Plan, records: dict) -> list[Path]:
     except ImportError:
         pyarrow = None
     with all_or_none() as files:
-        files.write_text(written[0], df.to_csv(index=False))
-        files.write_text(written[1], types.to_csv(index=False))
+        files.write_text(written[0], csvsafe.to_csv(df, index=False))  # no cell a spreadsheet runs
+        files.write_text(written[1], csvsafe.to_csv(types, index=False))
         if pyarrow is not None:
             written.append(out / "results.parquet")
             df.to_parquet(files.path(written[2]), index=False)

@@ -12,11 +12,9 @@ import pandas as pd
 
 from ..learn import COLUMNS
 from ..online.study import wilson
+from ..runtime import csvsafe
 from ..runtime.atomic import Outputs, outputs
 from . import db
-
-FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
-
 
 def study_meta(store) -> dict:
     """The study as the server last described it (rounds, questions), kept in the database."""
@@ -36,14 +34,7 @@ def logs_frame(store, only_done: bool = False) -> pd.DataFrame:
 
 
 def logs_csv(store, only_done: bool = False) -> str:
-    return logs_frame(store, only_done).to_csv(index=False, lineterminator="\n")
-
-
-def _cell(v):
-    """Free text as a spreadsheet shows it, never as a formula."""
-    if isinstance(v, str) and v.startswith(FORMULA_START):
-        return "'" + v
-    return v
+    return csvsafe.to_csv(logs_frame(store, only_done), index=False, lineterminator="\n")
 
 
 def participants_frame(store, study_info: dict | None = None) -> pd.DataFrame:
@@ -71,9 +62,9 @@ def participants_frame(store, study_info: dict | None = None) -> pd.DataFrame:
         for q in items:
             if q["after"] == "round":
                 for r in range(1, n_rounds + 1):
-                    row[f"{q['id']}_round{r}"] = _cell(a.get((q["id"], r), ""))
+                    row[f"{q['id']}_round{r}"] = a.get((q["id"], r), "")
             else:
-                row[q["id"]] = _cell(a.get((q["id"], 0), ""))
+                row[q["id"]] = a.get((q["id"], 0), "")
         rows.append(row)
     cols = ["user", "condition", "log_condition", "external_id", "completion_code", "goal_preferred", "phase",
             "complete"]
@@ -81,7 +72,7 @@ def participants_frame(store, study_info: dict | None = None) -> pd.DataFrame:
 
 
 def participants_csv(store, study_info: dict | None = None) -> str:
-    return participants_frame(store, study_info).to_csv(index=False, lineterminator="\n")
+    return csvsafe.to_csv(participants_frame(store, study_info), index=False, lineterminator="\n")
 
 
 def participants_path(output) -> Path:
@@ -98,8 +89,8 @@ def export(store, output, people_path=None, only_done: bool = False) -> tuple[Pa
     if only_done:
         people = people[people["complete"]]
     with outputs() as out:
-        out.write_text(output, logs.to_csv(index=False, lineterminator="\n"))
-        out.write_text(ppath, people.to_csv(index=False, lineterminator="\n"))
+        out.write_text(output, csvsafe.to_csv(logs, index=False, lineterminator="\n"))  # no cell a spreadsheet runs
+        out.write_text(ppath, csvsafe.to_csv(people, index=False, lineterminator="\n"))
     return output, ppath, len(logs), len(people)
 
 

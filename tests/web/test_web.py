@@ -579,6 +579,9 @@ def test_script_in_free_text_is_escaped_where_shown(server):
     assert "script-src 'self'" in c.get("/admin", auth=("admin", SECRET)).headers["Content-Security-Policy"]
     table = export.participants_csv(store)
     assert "'=HYPERLINK(1)<script>" in table  # never a spreadsheet formula
+    from tests.runtime.test_csvsafe import dangerous  # nor a piece after a ; or , (issue 24)
+    for text in (table, export.logs_csv(store)):
+        assert not any(dangerous(c) for row in csv.reader(io.StringIO(text)) for c in row)
 
 
 def test_an_internal_error_leaks_nothing(server, monkeypatch):
