@@ -187,13 +187,13 @@ def _markdown(res: dict) -> str:
 def _plots(res: dict, folder: Path, out: Outputs) -> list[Path]:
     import numpy as np
 
-    from ..runtime.plots import pyplot, save
+    from ..runtime.plots import clip, pyplot, save
     plt = pyplot()
     conds = list(res["conditions"])
     n_rounds = max(len(c["rounds"]) for c in res["conditions"].values())
     width = 0.8 / n_rounds
     x = np.arange(len(conds))
-    labels = [f"{c}\n(n={res['conditions'][c]['participants']})" for c in conds]
+    labels = [f"{clip(c)}\n(n={res['conditions'][c]['participants']})" for c in conds]  # ticks: drawn after save's guard
     paths = []
     fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(conds), 3.4))
     for r in range(1, n_rounds + 1):
@@ -226,7 +226,7 @@ def _plots(res: dict, folder: Path, out: Outputs) -> list[Path]:
         ax.set_ylim(0, scale * 1.22)
         ax.set_yticks(range(0, scale + 1))
         ax.set_ylabel(f"mean rating (1-{scale})")
-        ax.set_title(f"{item} (mean, 95% interval)")
+        ax.set_title(f"{clip(item)} (mean, 95% interval)")
         ax.legend(fontsize=8, loc="upper center", ncol=n_rounds, frameon=False)
         fig.tight_layout()
         paths.append(folder / f"rating_{item}.png")
