@@ -63,7 +63,7 @@ def build(model, policy, model_label: str, policy_label: str, humans=None, scrip
         graph_note=f'<p class="note">The graph is {html.escape(note)}.</p>' if note else "",
         graph_div=f'<div id="graphwrap">{graph_div}</div>', audit=_audit(model, report), runs=runs, label_span=LABEL_SPAN,
         nodes_json=json.dumps({str(n.id): _node_json(n, pos[n.id]) for n in view.nodes.values()}, sort_keys=True)
-        .replace("<", "\\u003c"))  # no "</script>" nor "<!--<script>" can end or stall the script
+        .replace("<", "\\u003c"))  # no "</script>" or "<!--<script>" ends or stalls the script
 
 
 def _check_humans(model, humans) -> None:
@@ -225,13 +225,15 @@ def _graph(model, view: View) -> str:
         symbol = {"terminal": "circle", "start": "diamond"}.get(kind, "square")
         traces.append(go.Scatter(
             x=[xy[n.id][0] for n in ns], y=[xy[n.id][1] for n in ns], mode="markers", name=words,
-            customdata=[n.id for n in ns], hovertext=["<br>".join(map(_plotly_text, n.lines)) for n in ns], hoverinfo="text",
+            customdata=[n.id for n in ns], hovertext=["<br>".join(map(_plotly_text, n.lines)) for n in ns],
+            hoverinfo="text",
             marker=dict(symbol=symbol, size=16 if kind in ("terminal", "start") else 13, color=colour,
                         line=dict(color={"terminal": "#2e6b2e", "start": "#a0522d"}.get(kind, "#555555"),
                                   width=2.5 if kind in ("terminal", "start") else 1))))
     labelled = list(view.nodes.values())
     traces.append(go.Scatter(x=[xy[n.id][0] for n in labelled], y=[xy[n.id][1] - 0.2 for n in labelled],
-                             mode="text", text=["<br>".join(map(_plotly_text, n.short)) for n in labelled], textposition="bottom center",
+                             mode="text", text=["<br>".join(map(_plotly_text, n.short)) for n in labelled],
+                             textposition="bottom center",
                              textfont=dict(size=9), hoverinfo="skip", name="node labels", meta="labels"))
     traces.append(go.Scatter(x=[], y=[], mode="markers", hoverinfo="skip", showlegend=False, meta="selected",
                              marker=dict(symbol="square-open", size=21, color="#d62728", line=dict(width=2))))

@@ -193,7 +193,7 @@ def _plots(res: dict, folder: Path, out: Outputs) -> list[Path]:
     n_rounds = max(len(c["rounds"]) for c in res["conditions"].values())
     width = 0.8 / n_rounds
     x = np.arange(len(conds))
-    labels = [f"{clip(c)}\n(n={res['conditions'][c]['participants']})" for c in conds]  # ticks: drawn after save's guard
+    labels = [f"{clip(c)}\n(n={res['conditions'][c]['participants']})" for c in conds]  # drawn after save's guard
     paths = []
     fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(conds), 3.4))
     for r in range(1, n_rounds + 1):

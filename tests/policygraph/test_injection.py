@@ -29,8 +29,8 @@ def dot_unquote(s: str) -> str:
 
 def hostile_task(tmp_path) -> Path:
     text = (EXAMPLES / "doors.toml").read_text()
-    text = re.sub(r'ahead = "Let\'s take the table through the door ahead\."', lambda _: "ahead = " + json.dumps(HOSTILE_SAY),
-                  text)
+    text = re.sub(r'ahead = "Let\'s take the table through the door ahead\."',
+                  lambda _: "ahead = " + json.dumps(HOSTILE_SAY), text)
     assert HOSTILE_SAY.split()[0] in text
     p = tmp_path / "doors.toml"
     p.write_text(text)
