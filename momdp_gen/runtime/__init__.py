@@ -8,5 +8,7 @@
   MOMDP_MAX_STATES;
 - `signals`: SIGTERM and SIGHUP as Ctrl-C, and the stop requests the solver polls;
 - `progress`: progress on stderr, on a terminal only, never with --quiet;
-- `plots`: matplotlib without a display, figures saved through `atomic`.
+- `plots`: matplotlib without a display, figures saved through `atomic`;
+- `strictjson`: JSON that refuses repeated keys and NaN (the study's API, `serve`);
+- `csvsafe`: CSV cells a spreadsheet could run, guarded on writing and undone on reading.
 """
