@@ -46,11 +46,16 @@ def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bo
 
 
 def describe_study(store: Store, study: Study) -> None:
-    """The study as the exports and the report read it later, without the study file."""
+    """The study as the exports and the report read it later, without the study file. A
+    question an earlier study file had and this one no longer has (renamed, say) is kept,
+    marked retired, so the answers stored under it stay in every export."""
+    questions = [q.__dict__ | {"choices": list(q.choices)} for q in study.questions]
+    ids = {q["id"] for q in questions}
+    before = json.loads(store.meta("study") or "{}").get("questions", [])
+    questions += [q | {"retired": True} for q in before if q.get("id") not in ids]
     store.set_meta("study", json.dumps({"title": study.title, "rounds": study.rounds,
                                         "conditions": {c.name: c.log for c in study.conditions},
-                                        "questions": [q.__dict__ | {"choices": list(q.choices)}
-                                                      for q in study.questions]}))
+                                        "questions": questions}))
 
 
 def same_origin() -> None:

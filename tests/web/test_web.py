@@ -615,3 +615,31 @@ def test_export_never_replaces_a_file_the_database_keeps(tmp_path, suffix):
         r = CliRunner().invoke(run_cli, ["web-export", "--db", f"sqlite:///{db}", *args])
         assert r.exit_code == 2 and "a file an input keeps beside it" in r.stderr, r.stderr
     assert not (tmp_path / "logs.csv").exists() and (not side.exists() or side.stat().st_size == 0)
+
+
+def test_a_question_renamed_between_restarts_stays_exportable(tmp_path):
+    """The study file renames `trust` to `trust_robot`: the answers stored under `trust` stay
+    in the export (the old item kept, marked retired), beside the new item's column."""
+    from momdp_gen.web.app import describe_study
+    from momdp_gen.web.conditions import load as load_study
+    first = tmp_path / "a.toml"
+    first.write_text(STUDY)
+    store = Store(f"sqlite:///{tmp_path / 'study.db'}")
+    try:
+        describe_study(store, load_study(first))
+        app = create_app(load_study(first), store, admin_secret="s" * 16)
+        c = app.test_client()
+        r = c.post("/api/v1/session", json={"consent": True})
+        assert r.status_code in (200, 201), r.get_data(as_text=True)
+        pid = store.all(__import__("momdp_gen.web.db", fromlist=["x"]).participants, ["id"])[0]["id"]
+        store.add_answers(pid, 1, {"trust": "4"}, {"phase": "questions"})
+        renamed = tmp_path / "b.toml"
+        assert 'id = "trust"' in STUDY
+        renamed.write_text(STUDY.replace('id = "trust"', 'id = "trust_robot"'))
+        describe_study(store, load_study(renamed))
+        p = export.participants_frame(store)
+        assert list(p["trust_round1"]) == ["4"] and "trust_robot_round1" in p.columns
+        items = {q["id"]: q.get("retired", False) for q in export.study_meta(store)["questions"]}
+        assert items["trust"] is True and items["trust_robot"] is False
+    finally:
+        store.close()
