@@ -271,15 +271,6 @@ def web(conditions, db_url, host, port, admin_secret, threads, secure_cookies, s
         connection_limit=connection_limit)
 
 
-def database_files(db_url) -> tuple[list, list]:
-    """(inputs, owned) of a study database: an SQLite file, and the files SQLite keeps
-    beside it (its WAL, shared memory, journal, and the server's lock), which an
-    output must never replace: without them the database loses what it holds."""
-    from momdp_gen.web.db import sqlite_file
-    f = sqlite_file(db_url)
-    return ([f], [f + s for s in ("-wal", "-shm", "-journal", ".lock")]) if f else ([], [])
-
-
 @main.command("web-export")
 @click.option("--db", "db_url", required=True, help="The study's database URL.")
 @click.option("-o", "--output", required=True, type=click.Path(), help="The step log, in learn's CSV format.")
@@ -290,9 +281,9 @@ def database_files(db_url) -> tuple[list, list]:
 def web_export(db_url, output, participants, complete_only):
     """The study's steps as learn's CSV log, and a participants table."""
     from momdp_gen.web import export
-    from momdp_gen.web.db import Store
+    from momdp_gen.web.db import Store, sqlite_files
     participants = participants or export.participants_path(output)
-    outputs.check([output, participants], *database_files(db_url))
+    outputs.check([output, participants], *sqlite_files(db_url))
     store = Store(db_url, create=False)
     try:
         logs, people, n_steps, n_people = export.export(store, output, participants, complete_only)
@@ -309,8 +300,8 @@ def web_export(db_url, output, participants, complete_only):
 def web_report(db_url, output, include_incomplete):
     """The paper's measures per condition: goal-1 share with 95% intervals, trust ratings, plots."""
     from momdp_gen.web import export
-    from momdp_gen.web.db import Store
-    outputs.check([Path(output) / n for n in export.REPORT_FILES], *database_files(db_url))
+    from momdp_gen.web.db import Store, sqlite_files
+    outputs.check([Path(output) / n for n in export.REPORT_FILES], *sqlite_files(db_url))
     store = Store(db_url, create=False)
     try:
         paths = export.report(store, output, include_incomplete)

@@ -110,16 +110,14 @@ MAX_FIELDS = 256  # a log row has 6 columns (and those a tool adds); a row of a 
 
 
 def _check_widths(path) -> None:
-    """Refuse a row far wider than a log before pandas builds a column for each field."""
-    try:
-        with open(path, "rb") as fh:
-            for ln, line in enumerate(fh, 1):
-                n = line.count(b",") + 1
-                if n > MAX_FIELDS:
-                    raise ParseError(path, ln, f"{n:,} fields: not a log (its rows have {len(COLUMNS)} columns; "
-                                               f"at most {MAX_FIELDS} are read)")
-    except FileNotFoundError:
-        raise ParseError(path, None, "no such file") from None
+    """Refuse a row far wider than a log before pandas builds a column for each field
+    (called after check_input: the file exists and is within the size cap)."""
+    with open(path, "rb") as fh:
+        for ln, line in enumerate(fh, 1):
+            n = line.count(b",") + 1
+            if n > MAX_FIELDS:
+                raise ParseError(path, ln, f"{n:,} fields: not a log (its rows have {len(COLUMNS)} columns; "
+                                           f"at most {MAX_FIELDS} are read)")
 
 
 def read_logs(path, vocabulary: Vocabulary = PAPER_VOCABULARY) -> pd.DataFrame:

@@ -8,6 +8,7 @@ import networkx as nx
 import numpy as np
 
 from ..belief import Dynamics, roots
+from ..fsc import summary
 from . import graph as gr
 
 
@@ -33,7 +34,6 @@ def audit(model, policy, max_depth: int = 60, other=None) -> dict:
               "vectors_used": len(used),
               "value_bound": float(sum(p * policy.value(x, b) for p, x, b in roots(model)))}
     if policy.controller is not None:  # a .pg: the controller itself, evaluated exactly
-        from ..fsc import summary
         report["controller"] = summary(model, policy.controller)
         report["controller_nodes"] = report["controller"]["controller_nodes"]
         report["controller_value"] = report["controller"]["controller_value"]

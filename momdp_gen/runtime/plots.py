@@ -42,8 +42,9 @@ def save(fig, path, fmt: str = "png", dpi: int = 110, out=None) -> None:
     from .atomic import atomic_path
     for t in fig.findobj(Text):  # the last guard on what is drawn: bounded lines
         text = t.get_text()
-        if clip_lines(text) != text:
-            t.set_text(clip_lines(text))
+        clipped = clip_lines(text)
+        if clipped != text:
+            t.set_text(clipped)
     meta = {"Date": None} if fmt == "svg" else {"Software": None}
     try:
         if out is not None:

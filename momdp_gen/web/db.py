@@ -107,6 +107,18 @@ def engine_url(url: str):
     raise MomdpError(f"--db: {backend!r} databases are not supported (sqlite or postgresql)")
 
 
+LOCK = ".lock"  # FILE.lock: the one server's claim on an SQLite study database
+SIDECARS = ("-wal", "-shm", "-journal", LOCK)  # files SQLite (and the claim) keep beside FILE
+
+
+def sqlite_files(url: str) -> tuple[list, list]:
+    """(inputs, owned) of a study database for `outputs.check`: the SQLite file, and the
+    files kept beside it, which an output must never replace (without them the database
+    loses what it holds). Both empty for a server database."""
+    f = sqlite_file(url)
+    return ([f], [f + s for s in SIDECARS]) if f else ([], [])
+
+
 def sqlite_file(url: str) -> str | None:
     """The file behind an SQLite URL (an input the outputs must not replace), or None."""
     u = engine_url(url)
@@ -173,7 +185,7 @@ class Store:
         if self.sqlite:
             import fcntl
             # the real file's lock: a symlink (or another relative path) to it is the same database
-            self._claim = open(os.path.realpath(self.engine.url.database) + ".lock", "a")
+            self._claim = open(os.path.realpath(self.engine.url.database) + LOCK, "a")
             try:
                 fcntl.flock(self._claim, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
