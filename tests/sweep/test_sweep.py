@@ -139,7 +139,7 @@ def test_a_point_past_its_time_is_killed_and_reported(monkeypatch):
     assert rec["status"] == "timeout" and "killed after 0.5 s" in rec["error"]
     assert time.perf_counter() - t0 < 5
     time.sleep(0.2)
-    assert not [p for p in psutil.Process().children(recursive=True) if "momdp_gen.sweep.point" in " ".join(p.cmdline())]
+    assert not [p for p in psutil.Process().children(recursive=True) if _is_point(p)]
 
 
 @needs_appl
@@ -164,9 +164,16 @@ pomdpsol = "{real_pomdpsol()}"
 
 
 def _point_children(pid):
-    """The point processes running under a worker process."""
-    return [p for p in psutil.Process(pid).children(recursive=True)
-            if "momdp_gen.sweep.point" in " ".join(p.cmdline())]
+    """The point processes running under a worker process (one that ends while it is
+    looked at, a zombie until reaped, is not running)."""
+    return [p for p in psutil.Process(pid).children(recursive=True) if _is_point(p)]
+
+
+def _is_point(p) -> bool:
+    try:
+        return "momdp_gen.sweep.point" in " ".join(p.cmdline())
+    except psutil.NoSuchProcess:  # ZombieProcess too
+        return False
 
 
 def test_a_worker_killed_mid_sweep_costs_only_its_point(cluster, tmp_path):
