@@ -20,7 +20,7 @@ from sqlalchemy.exc import ArgumentError, IntegrityError, SQLAlchemyError
 
 from ..errors import MomdpError
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 metadata = MetaData()
 meta_t = Table("momdp_meta", metadata,
                Column("key", String(64), primary_key=True),
@@ -79,8 +79,23 @@ def _v2(conn):
     conn.execute(text("CREATE INDEX IF NOT EXISTS ix_participants_external_id ON participants (external_id)"))
 
 
+def _v3(conn):
+    """The database itself holds "nobody plays twice": one participant per platform id,
+    with case set aside (MTurk's ids are upper case, Prolific's lower; a participant who
+    types an id in the other case is the same worker). The ids are ASCII (EXTERNAL), so
+    SQL's lower() folds them the same way in SQLite and PostgreSQL."""
+    from sqlalchemy import text
+    twice = conn.execute(text("SELECT lower(external_id) FROM participants WHERE external_id IS NOT NULL "
+                              "GROUP BY lower(external_id) HAVING count(*) > 1 ORDER BY 1 LIMIT 3")).scalars().all()
+    if twice:
+        raise MomdpError(f"participants share a platform id (case aside): {', '.join(map(repr, twice))}; "
+                         "keep one participant per id (or clear external_id of the others) before upgrading")
+    conn.execute(text("CREATE UNIQUE INDEX IF NOT EXISTS ux_participants_external_id "
+                      "ON participants (lower(external_id))"))
+
+
 # version -> migration, applied in order; a new schema version appends its own DDL here
-MIGRATIONS = {1: _v1, 2: _v2}
+MIGRATIONS = {1: _v1, 2: _v2, 3: _v3}
 
 
 class AlreadyStarted(Exception):
@@ -170,7 +185,10 @@ class Store:
             if have == 0 and not create:
                 raise MomdpError(f"--db {self.shown}: not a study database (no schema version)")
             for v in range(have + 1, SCHEMA_VERSION + 1):
-                MIGRATIONS[v](conn)
+                try:
+                    MIGRATIONS[v](conn)
+                except MomdpError as err:  # the transaction rolls back: the database stays as it was
+                    raise MomdpError(f"--db {self.shown}: schema version {v}: {err}") from None
             if have == 0:
                 conn.execute(insert(meta_t).values(key="schema_version", value=str(SCHEMA_VERSION)))
             elif have < SCHEMA_VERSION:
@@ -221,8 +239,8 @@ class Store:
         token = secrets.token_urlsafe(24)
         rng = secrets.SystemRandom()
         with self._create, self._write, self.engine.begin() as conn:
-            if external_id is not None and conn.execute(
-                    select(participants.c.id).where(participants.c.external_id == external_id)).first():
+            if external_id is not None and conn.execute(select(participants.c.id).where(
+                    func.lower(participants.c.external_id) == external_id.lower())).first():
                 raise AlreadyStarted(external_id)
             counts = dict(conn.execute(select(participants.c.condition, func.count())
                                        .group_by(participants.c.condition)).all())
@@ -232,7 +250,10 @@ class Store:
                    "log": conditions[cond], "external_id": external_id, "goal_pref": None, "phase": "instructions",
                    "round": 1, "completion_code": code or ("C" + secrets.token_hex(5).upper()),
                    "created_at": time.time(), "finished_at": None}
-            row["id"] = conn.execute(insert(participants).values(**row)).inserted_primary_key[0]
+            try:  # the unique index: the database's own word, whatever a lock here misses
+                row["id"] = conn.execute(insert(participants).values(**row)).inserted_primary_key[0]
+            except IntegrityError:
+                raise AlreadyStarted(external_id) from None
         return token, dict(self._cache(row))
 
     def participant(self, token: str) -> dict | None:

@@ -471,7 +471,7 @@ def test_schema_is_created_once_and_a_newer_one_refused(tmp_path):
                  "AND name = 'ix_participants_external_id'")
     assert sqlite3.connect(v1).execute(has_index).fetchone() == (0,)
     s = Store(f"sqlite:///{v1}")
-    assert s.meta("schema_version") == str(SCHEMA_VERSION) == "2"
+    assert s.meta("schema_version") == str(SCHEMA_VERSION) == "3"
     assert sqlite3.connect(v1).execute(has_index).fetchone() == (1,)
     s.close()
     (tmp_path / "other.db").write_bytes(b"")

@@ -35,6 +35,61 @@ def test_a_trailing_newline_does_not_make_a_second_worker(server):
     assert c2.get("/instructions").status_code == 303  # no session: back to the consent page
 
 
+def test_a_platform_id_in_another_case_is_the_same_worker(server):
+    """MTurk's ids are upper case, Prolific's lower: one typed in the other case is the
+    same worker, and gets no second session or completion code."""
+    app, store = server
+    assert app.test_client().post("/consent", data={"agree": "yes", "external_id": "A1b2"}).status_code == 303
+    assert app.test_client().post("/consent", data={"agree": "yes", "external_id": "a1B2"}).status_code == 409
+    r = app.test_client().post("/api/v1/session", json={"consent": True, "external_id": "A1B2"})
+    assert r.status_code == 409
+    assert list(export.participants_frame(store)["external_id"]) == ["A1b2"]  # kept as it was given
+
+
+def test_the_database_itself_holds_one_participant_per_platform_id(tmp_path):
+    """The unique index, not only the lock in the server: a second row with the id in any
+    case is refused by the database; NULL ids (no platform) stay many."""
+    import sqlite3
+    from momdp_gen.web.db import Store
+    f = tmp_path / "s.db"
+    s = Store(f"sqlite:///{f}")
+    s.create_participant({"a": "action"}, "W9", None)
+    s.create_participant({"a": "action"}, None, None)
+    s.create_participant({"a": "action"}, None, None)
+    s.close()
+    con = sqlite3.connect(f)
+    row = con.execute("SELECT public_id, token_hash, condition, log, phase, round, completion_code, created_at "
+                      "FROM participants WHERE external_id = 'W9'").fetchone()
+    with pytest.raises(sqlite3.IntegrityError):
+        con.execute("INSERT INTO participants (public_id, token_hash, condition, log, phase, round, "
+                    "completion_code, created_at, external_id) VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'w9')",
+                    ("px", "h" * 64) + row[2:])
+
+
+def test_an_old_database_whose_ids_clash_by_case_is_refused_as_it_was(tmp_path):
+    """Upgrading to the unique index cannot choose which of two participants to keep: it
+    names the id, and leaves the database as it was (version 2)."""
+    import sqlite3
+    from momdp_gen.errors import MomdpError
+    from momdp_gen.web.db import Store
+    f = tmp_path / "s.db"
+    Store(f"sqlite:///{f}").close()
+    con = sqlite3.connect(f)
+    con.execute("DROP INDEX ux_participants_external_id")
+    con.execute("UPDATE momdp_meta SET value = '2' WHERE key = 'schema_version'")
+    for i, ext in enumerate(("W7", "w7")):
+        con.execute("INSERT INTO participants (public_id, token_hash, condition, log, phase, round, "
+                    "completion_code, created_at, external_id) VALUES (?, ?, 'a', 'action', 'instructions', "
+                    "1, 'C', 0, ?)", (f"p{i}", str(i) * 64, ext))
+    con.commit()
+    con.close()
+    with pytest.raises(MomdpError, match=r"schema version 3: participants share a platform id .*'w7'"):
+        Store(f"sqlite:///{f}")
+    con = sqlite3.connect(f)
+    assert con.execute("SELECT value FROM momdp_meta WHERE key = 'schema_version'").fetchone() == ("2",)
+    assert con.execute("SELECT count(*) FROM participants").fetchone() == (2,)
+
+
 def test_a_study_file_name_with_a_trailing_newline_is_refused(tmp_path):
     p = tmp_path / "c.toml"
     p.write_text('[[condition]]\nname = "a\\n"\nrobot = "probe"\n')
