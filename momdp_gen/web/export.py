@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import re
 from pathlib import Path
 
 import pandas as pd
@@ -158,6 +159,12 @@ def report(store, folder, include_incomplete: bool = False) -> list[Path]:
     return paths
 
 
+def _cell(text) -> str:
+    """A name as one Markdown table cell: the study file allows no `|`, but the database
+    may hold names that an older or another tool wrote, and a `|` would add a column."""
+    return re.sub(r"[\\|`*_<>\[\]]", lambda m: "\\" + m.group(), " ".join(str(text).split()))
+
+
 def _markdown(res: dict) -> str:
     out = io.StringIO()
     out.write(f"# Study report\n\n{res['participants']} participants ({res['included']}).\n\n")
@@ -165,11 +172,11 @@ def _markdown(res: dict) -> str:
     for cond, c in res["conditions"].items():
         for r, rd in c["rounds"].items():
             share = "-" if rd["share_goal1"] is None else f"{rd['share_goal1']:.3f}"
-            out.write(f"| {cond} | {r} | {rd['played']} | {rd['goal1']} | {share} | "
+            out.write(f"| {_cell(cond)} | {r} | {rd['played']} | {rd['goal1']} | {share} | "
                       f"{rd['interval'][0]:.3f} - {rd['interval'][1]:.3f} |\n")
     items = sorted({i for c in res["conditions"].values() for rd in c["rounds"].values() for i in rd["ratings"]})
     for item in items:
-        out.write(f"\n## Rating `{item}`\n\n| condition | round | n | mean | sd | 95% interval | counts 1.. |\n"
+        out.write(f"\n## Rating {_cell(item)}\n\n| condition | round | n | mean | sd | 95% interval | counts 1.. |\n"
                   "|---|---|---|---|---|---|---|\n")
         for cond, c in res["conditions"].items():
             for r, rd in c["rounds"].items():
@@ -177,9 +184,9 @@ def _markdown(res: dict) -> str:
                 if q is None:
                     continue
                 if q["n"] == 0:
-                    out.write(f"| {cond} | {r} | 0 | - | - | - | - |\n")
+                    out.write(f"| {_cell(cond)} | {r} | 0 | - | - | - | - |\n")
                     continue
-                out.write(f"| {cond} | {r} | {q['n']} | {q['mean']:.2f} | {q['sd']:.2f} | "
+                out.write(f"| {_cell(cond)} | {r} | {q['n']} | {q['mean']:.2f} | {q['sd']:.2f} | "
                           f"{q['interval'][0]:.2f} - {q['interval'][1]:.2f} | {' '.join(map(str, q['counts']))} |\n")
     return out.getvalue()
 

@@ -347,6 +347,29 @@ def test_report_measures_match_the_participants_table(server, tmp_path):
 
 
 
+def test_report_md_keeps_its_columns_whatever_a_database_names(server, tmp_path):
+    """The study file allows no `|` in a name, but a database written by another tool can
+    hold one: report.md escapes it, so every row keeps the header's columns."""
+    import re
+
+    from sqlalchemy import update
+
+    from momdp_gen.web import db
+    app, store = server
+    c = app.test_client()
+    play_session(c, start(c)[0], random.Random(3))
+    with store.engine.begin() as conn:
+        conn.execute(update(db.participants).values(condition="x|y`<b>\n|"))
+    store._by_id.clear(), store._by_hash.clear()
+    export.report(store, tmp_path / "rep")
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "x\\|y\\`\\<b\\>" in md
+    for table in re.findall(r"(?:^\|.*\n)+", md, flags=re.M):
+        rows = table.splitlines()
+        widths = {len(re.findall(r"(?<!\\)\|", r)) for r in rows}
+        assert len(widths) == 1 and len(rows) >= 3, table
+
+
 def contents(folder: Path) -> dict:
     """Every entry of a folder, temporary files too: a file's bytes, or None for a folder."""
     if not folder.exists():
