@@ -54,7 +54,8 @@ def to_text(m: Model) -> str:
     states, obs = _checked("state", flat_state_names(m)), _checked("observation", flat_obs_names(m))
     actions = _checked("action", m.action_names)
     n_y, n_o = m.n_y, m.n_o
-    out = [f"# {m.name}: written by momdp-gen (flat export of a MOMDP)",
+    name = "".join(c if c.isprintable() else "?" for c in m.name)  # a comment stays one line
+    out = [f"# {name}: written by momdp-gen (flat export of a MOMDP)",
            f"discount: {fmt(m.discount)}", "values: reward",
            "states: " + " ".join(states), "actions: " + " ".join(actions),
            "observations: " + " ".join(obs), "start:", " ".join(fmt(p) for p in m.initial.ravel()), ""]

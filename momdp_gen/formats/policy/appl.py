@@ -10,11 +10,12 @@ from ...errors import ParseError
 from ...policy import Policy
 from ...runtime.atomic import write_text
 from ..numtext import fmt
+from ..xmltext import attribute
 
 
 def to_text(p: Policy) -> str:
     lines = ['<?xml version="1.0" encoding="ISO-8859-1"?>',
-             f'<Policy version="0.1" type="value" model="{p.model_name}" '
+             f'<Policy version="0.1" type="value" model={attribute(p.model_name)} '
              'xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" xsi:noNamespaceSchemaLocation="policyx.xsd">',
              f'<AlphaVector vectorLength="{p.n_y}" numObsValue="{p.n_x}" numVectors="{len(p.actions)}">']
     for vec, a, x in zip(p.vectors, p.actions, p.obs_values):

@@ -19,6 +19,7 @@ from ...model import Model, Var, joint_names
 from ...runtime.atomic import write_bytes
 from .. import sums
 from ..numtext import fmt
+from ..xmltext import NOT_XML
 
 
 def _join(values) -> str:
@@ -69,9 +70,10 @@ class _Writer:
 
     def build(self) -> etree._Element:
         m = self.m
-        root = etree.Element("pomdpx", version="0.1", id=m.name)
+        name = NOT_XML.sub("\ufffd", m.name)  # a name only says whence: what XML cannot carry is U+FFFD
+        root = etree.Element("pomdpx", version="0.1", id=name)
         etree.SubElement(root, "Description").text = (
-            m.task.description() if m.task is not None else f"{m.name}: written by momdp-gen")
+            m.task.description() if m.task is not None else f"{name}: written by momdp-gen")
         etree.SubElement(root, "Discount").text = fmt(m.discount)
         var = etree.SubElement(root, "Variable")
         state_vars = ([(self.x_var, True)] if self.x_var else []) + [(v, False) for v in self.y_vars]
@@ -141,8 +143,13 @@ class _Writer:
                 f"reader refuses an initial belief off 1 by more than {sums.POMDPX_INITIAL:g}: written "
                 f"divided by its sum (values at the start belief change by {abs(1 - 1 / total):.1g} "
                 "relative); every other number is written as read"), stacklevel=3)
+        # the marginals whose product is the joint. A known x is written as 1, and y as it
+        # is; otherwise x's sums to the total and y's to 1 (two sums that each carried the
+        # total would scale the start by it at every round trip)
         px = init.sum(axis=1)
         py = init.sum(axis=0)
+        if np.count_nonzero(px) > 1 and py.sum() != 1.0:
+            py = py / py.sum()
         if self.x_var and not np.allclose(init, np.outer(px, py), atol=1e-12):
             raise ModelError("the initial belief is not a product over x and y: POMDPX cannot hold it")
         if self.x_var:
@@ -296,6 +303,8 @@ class _Writer:
                     self.entry(param, [actions[a]] + xname + ystar, fmt(block[a, 0]), "ValueTable")
                 else:
                     self.entry(param, [actions[a]] + xname + ["-"] * len(yp), _join(block[a]), "ValueTable")
+        if not len(param):  # rewards all 0: one entry says so (a Parameter with none is refused)
+            self.entry(param, ["*"] + xstar + ystar, "0", "ValueTable")
 
 
 def _merged(variables, name) -> Var:
@@ -305,10 +314,55 @@ def _merged(variables, name) -> Var:
     return Var(name, tuple(joint_names(tuple(variables))))
 
 
+KEYWORDS = {"*", "-", "null"}  # instance wildcards, and a Parent list's "no parent"
+
+
+def _token(kind: str, name: str) -> str:
+    """A name as POMDPX holds it, or a one-line refusal: value lists and instances are
+    split at white space (any Unicode space: our reader splits there too), `*`, `-` and `null`
+    are the format's own words, and XML has no way to write a control character."""
+    back = "a POMDPX would read it back as something else"
+    why = (f"is empty: {back}" if not name else f"holds white space: {back}" if any(c.isspace() for c in name)
+           else f"is one of POMDPX's words (*, -, null): {back}" if name in KEYWORDS
+           else "holds a character that XML cannot carry" if NOT_XML.search(name) else None)
+    if why:
+        raise ModelError(f"the {kind} name {name[:40]!r} {why}")
+    return name
+
+
+def check_names(w: "_Writer") -> None:
+    """Every name the file will hold is a token, and no two mean the same: a variable's
+    values (joint names of merged variables too), and the variable names with their
+    `_0`/`_1` slices, the observation, action and reward names."""
+    m = w.m
+    state = ([w.x_var] if w.x_var else []) + list(w.y_vars)
+    named = [("variable", n) for v in state for n in (w.prev(v), w.curr(v))]
+    named += [("variable", v.name) for v in ([w.o_var] if w.o_var else []) + [w.a_var]]
+    named += [("variable", m.reward_names[0])]
+    seen = set()
+    for kind, n in named:
+        if _token(kind, n) in seen:
+            raise ModelError(f"two variables would both be named {n!r} in the POMDPX")
+        seen.add(n)
+    for v in state + ([w.o_var] if w.o_var else []) + [w.a_var]:
+        for n in v.values:
+            _token(f"{v.name!r} value", n)
+        if len(set(v.values)) != len(v.values):
+            twice = next(n for n in v.values if v.values.count(n) > 1)
+            raise ModelError(f"two values of {v.name!r} would both be named {twice!r} in the POMDPX "
+                             "(joint names join a value of each variable with _)")
+
+
 def to_bytes(model: Model) -> bytes:
-    root = _Writer(model).build()
+    w = _Writer(model)
+    check_names(w)
+    root = w.build()
     return etree.tostring(root, xml_declaration=True, encoding="ISO-8859-1", pretty_print=True)
 
 
 def write(model: Model, path) -> None:
-    write_bytes(path, to_bytes(model))
+    try:
+        data = to_bytes(model)
+    except ModelError as err:
+        raise ModelError(f"{path}: {err}") from None
+    write_bytes(path, data)
