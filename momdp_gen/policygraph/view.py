@@ -20,6 +20,8 @@ KINDS = {"start": ("#f6d8a8", "the initial belief (start)"),
          "act": ("#dbe6f6", "the policy's action"),
          "terminal": ("#cfe8cf", "terminal state: the episode ends")}
 WRAP = 26  # characters per line in a node's box
+EDGE_WRAP = 16  # characters per line of an edge's text: two edges leave a box 0.38 of a pitch apart
+EDGE_CHARS = 3 * EDGE_WRAP  # characters of an edge's text (three lines); longer, cut with an ellipsis
 MAX_NODES = 500  # drawn in a few seconds; beyond, the picture is cut at a depth
 MAX_LAYER = 40  # nodes side by side at one depth (the picture's width)
 MAX_ROWS = 250  # depths drawn (the picture's height stays under matplotlib's 65,536 px)
@@ -140,7 +142,11 @@ class View:
         return Node(n, depth, kind, lines, action, utterance, belief, state)
 
     def _edge(self, u, v, d) -> Edge:
-        return Edge(u, v, f"{clip(self._why(u, d))} {d['probability']:.2f}", float(d["probability"]))
+        """The edge's text in at most three short lines: a long observation name drawn on
+        one line ran over the label of the edge beside it."""
+        lines = textwrap.wrap(clip(self._why(u, d), EDGE_CHARS), EDGE_WRAP) or [""]
+        lines[-1] = f"{lines[-1]} {d['probability']:.2f}".strip()
+        return Edge(u, v, "\n".join(lines), float(d["probability"]))
 
     def _why(self, u, d) -> str:
         """What happened between two nodes: the human's move (table models) or the

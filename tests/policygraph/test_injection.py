@@ -161,6 +161,20 @@ def test_picture_of_a_long_name_is_bounded(tmp_path):
     assert ELLIPSIS in svg and "w" * MAX_DRAWN not in svg
 
 
+
+def test_a_long_edge_text_is_drawn_in_short_lines(hostile):
+    """Two edges leave a box about 0.8 inch apart: an observation name drawn on one line
+    ran over the label beside it. Each edge's text is at most three short lines, the last
+    with the probability."""
+    from momdp_gen.policygraph.view import EDGE_WRAP, View
+    m, g = hostile
+    texts = [e.text for e in View(m, g, 30).edges]
+    assert any(len(t.splitlines()) > 1 for t in texts)  # the hostile names are long
+    for t in texts:
+        lines = t.splitlines()
+        assert len(lines) <= 3 and all(len(ln) <= EDGE_WRAP + len(" 0.00") for ln in lines), t
+        assert re.search(r" [01]\.\d\d\Z", lines[-1]), t
+
 def test_every_figure_is_guarded(tmp_path):
     """Any figure saved through runtime.plots: mathtext off, long lines and many lines cut."""
     from momdp_gen.runtime import plots
