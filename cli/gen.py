@@ -148,7 +148,7 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
 
     def setup(m, seconds):
         say(f"loaded {model}: {m.n_states:,} states ({m.n_x} observed x {m.n_y} hidden), {m.n_a} actions, "
-            f"{m.n_o} observations, {seconds:.2f}s")
+            f"{m.n_o if m.obs_vars else 0} observations, {seconds:.2f}s")
         say(f"set-up: {m.n_states:,} states, {m.n_a} actions (Ctrl-C or SIGTERM from here on still writes a policy)")
     settings = sv.SolveSettings(solver, pomdpsol, precision, timeout, seed)
     res = sv.solve(model, output, settings, variant, overrides, show, started, setup,

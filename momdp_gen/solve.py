@@ -108,6 +108,9 @@ def solve(model, output, settings: SolveSettings = SolveSettings(), variant=None
         raise InputError(f"solve takes a model file, a .toml configuration or 'paper', not a "
                          f"{type(model).__name__}; a Model in memory is solve_model's")
     check_options(settings.precision, settings.timeout)
+    if str(model) != "paper":  # a missing or unreadable file is said before a solver is named
+        from .runtime.limits import check_input
+        check_input(model)
     binary = pick(settings.solver, settings.pomdpsol)
     if binary:
         if on_start:

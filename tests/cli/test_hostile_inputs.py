@@ -74,3 +74,13 @@ def test_web_with_a_host_that_resolves_to_nothing(tmp_path, host):
                                  "--port", "0", "--admin-secret", "x" * 16])
     one_line_error(r, "--host", "not an address this machine can listen on")
     assert not db.exists()
+
+
+@pytest.mark.parametrize("what", ["missing.pomdpx", "folder"])
+def test_solve_says_a_bad_input_before_it_names_a_solver(tmp_path, what):
+    """The error is the whole answer: no "solver: ..." line printed first."""
+    (tmp_path / "folder").mkdir()
+    out = tmp_path / "p.policy"
+    r = CliRunner().invoke(gen, ["solve", str(tmp_path / what), "-o", str(out)])
+    one_line_error(r, what)
+    assert "solver" not in r.stderr and not out.exists()
