@@ -15,6 +15,7 @@ import hashlib
 import itertools
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -191,7 +192,7 @@ def _files(names, path: str, where: str) -> list[tuple[str, dict]]:
             _known(data, str(f))
         except MomdpError as err:  # missing, not a file, too large, not TOML
             raise ConfigError(f"{path}: {where} files: {err}") from None
-        out.append((str(f), data))
+        out.append((os.path.normpath(f), data))  # shown as sweep/../x.toml reads: x.toml
     return out
 
 
