@@ -131,34 +131,44 @@ def test_cli_sigterm_while_loading_writes_nothing(tmp_path):
     assert list(tmp_path.iterdir()) == [big]
 
 
-def _pids_of(binary):
-    out = subprocess.run(["ps", "-eo", "pid=,args="], capture_output=True, text=True).stdout
-    return {int(line.split()[0]) for line in out.splitlines() if line.split()[1:2] == [binary]}
+def _solvers_of(pid, binary):
+    """The pomdpsol processes started under `pid` (not another's, run beside the suite)."""
+    import psutil
+    try:
+        kids = psutil.Process(pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        return []
+    out = []
+    for k in kids:
+        try:
+            if k.cmdline()[:1] == [binary]:
+                out.append(k)
+        except (psutil.NoSuchProcess, psutil.ZombieProcess, psutil.AccessDenied):
+            pass
+    return out
 
 
 @pytest.mark.shared
 @needs_appl
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT])
 def test_no_pomdpsol_outlives_the_adapter(tmp_path, sig):
+    import psutil
     binary = os.path.abspath(real_pomdpsol())
-    before = _pids_of(binary)
     out = tmp_path / "r.policy"
     proc = subprocess.Popen([sys.executable, "-m", "momdp_gen.cli.gen", "solve", str(APPL_MODELS / "RockSample_7_8.pomdpx"),
                              "--solver", "appl", "--pomdpsol", binary, "--precision", "1e-9", "-o", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     deadline = time.time() + 60
-    while not (_pids_of(binary) - before) and time.time() < deadline:
+    while not (ours := _solvers_of(proc.pid, binary)) and time.time() < deadline:
         time.sleep(0.1)
-    assert _pids_of(binary) - before, "pomdpsol did not start"
+    assert ours, "pomdpsol did not start"
     if sig != signal.SIGKILL:  # wait until it solves (its output comes in blocks): then it has a policy
         for line in proc.stderr:
             if " LB " in line:
                 break
     proc.send_signal(sig)
     proc.communicate(timeout=60)
-    deadline = time.time() + 10
-    while (_pids_of(binary) - before) and time.time() < deadline:
-        time.sleep(0.1)
-    assert not (_pids_of(binary) - before), "pomdpsol outlived momdp-gen"
+    gone, alive = psutil.wait_procs(ours, timeout=10)
+    assert not [p for p in alive if p.status() != psutil.STATUS_ZOMBIE], "pomdpsol outlived momdp-gen"
     if sig != signal.SIGKILL:  # forwarded as SIGINT: APPL writes the policy so far
         assert proc.returncode == 0 and appl_policy.read(out).n_y == 256
