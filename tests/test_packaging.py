@@ -62,8 +62,10 @@ def test_the_wheel_installed_in_a_fresh_venv_solves_and_serves(wheel, tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     work = tmp_path / "elsewhere"  # outside the tree: nothing of it on the path
     work.mkdir()
-    r = subprocess.run([str(bin_ / "momdp-gen"), "solve", "paper", "-o", "paper.policy"], cwd=work,
-                       capture_output=True, text=True, timeout=300, env=clean)
+    # the embedded solver, as the README's main job uses it, wherever a pomdpsol is found
+    nosol = {k: v for k, v in clean.items() if k != "MOMDP_POMDPSOL"}
+    r = subprocess.run([str(bin_ / "momdp-gen"), "solve", "paper", "--solver", "native", "-o", "paper.policy"],
+                       cwd=work, capture_output=True, text=True, timeout=300, env=nosol)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "native" in r.stdout and "value in [10.56" in r.stdout and (work / "paper.policy").stat().st_size > 0
     r = subprocess.run([str(bin_ / "momdp-run"), "web", "--help"], cwd=work, capture_output=True, text=True,

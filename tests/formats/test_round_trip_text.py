@@ -126,6 +126,7 @@ def test_a_written_name_or_number_reads_back_as_written_or_is_refused(tmp_path_f
         assert third.read_bytes() == again.read_bytes(), "a model read back writes the file it came from"
 
 
+@pytest.mark.filterwarnings("ignore::momdp_gen.formats.sums.SumWarning")  # that Tiger's start is off 1 by 8e-6
 @pytest.mark.parametrize("name", ['a"<&b', "evil\ndiscount: 0.1\n#", "ctl\x01x", "名前 ünï"])
 def test_a_model_name_cannot_break_or_add_to_the_files_written(tmp_path, name):
     """A model's name (a POMDPX id, or a file's name) is written in a policy's XML and in
