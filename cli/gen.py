@@ -86,7 +86,7 @@ def info(model, configs, variant, overrides):
 @quiet_option
 @friendly
 def convert(source, fmt, output):
-    """Convert between POMDPX and .pomdp (or from a TOML configuration)."""
+    """Convert between POMDPX and .pomdp (or from a TOML configuration); or export as a PRISM POMDP or Storm DRN."""
     fmt = formats.format_for(output, fmt)
     outputs.check([output], [source])
     m = load_model(source)
@@ -225,6 +225,49 @@ def audit(model, policy, max_depth, other, as_json):
                                    "from": imp.bounds_from}
     click.echo(js.dumps(report, indent=1) if as_json else au.to_text(m, report), nl=not as_json)
     if not report["ok"]:
+        sys.exit(1)
+
+
+@main.command()
+@click.argument("model")
+@click.argument("policy", type=click.Path())
+@click.argument("properties", nargs=-1, required=True)
+@click.option("--human", "humans", multiple=True, metavar="alpha=A[,compliance=C]",
+              help="A human type to check (repeatable; default: every type of a task model).")
+@click.option("--over-prior", is_flag=True, help="Check over the prior (the mixture of the human types) too.")
+@click.option("--max-depth", type=click.IntRange(min=1), default=60, show_default=True,
+              help="Depth of the policy graph (a pomdp-solve .pg's controller is used as it is).")
+@click.option("--bound", "with_bound", is_flag=True,
+              help="Also bound what any policy could reach (Storm's belief exploration of the model).")
+@click.option("--json", "as_json", is_flag=True)
+@quiet_option
+@friendly
+def verify(model, policy, properties, humans, over_prior, max_depth, with_bound, as_json):
+    """Check PCTL properties (PRISM's language; arguments or a property file) on the closed
+    loop of the policy and the model, with Storm; exit 1 when a bound fails."""
+    import json as js
+
+    from momdp_gen.formats.policy import imported as policy_import
+    from momdp_gen.online.simulate import parse_hidden
+    from momdp_gen.verify import report as vr, run as vrun
+    props = vrun.read_properties(properties)
+    vrun.storm.stormpy()
+    m = load_model(model)
+    types = vrun.human_types(m, [parse_hidden(h, "--human") for h in humans], over_prior)
+    p = policy_import.load(policy, m).policy
+    chain, results = vrun.verify(m, p, props, types, max_depth)
+    bounds = []
+    if with_bound:
+        from momdp_gen.verify import bound as vb
+        bounds = vb.bounds(m, chain, props, results)
+    if as_json:
+        out = vr.to_json(m, chain, results)
+        if with_bound:
+            out = {"results": out, "bounds": bounds}
+        click.echo(js.dumps(out, indent=1))
+    else:
+        click.echo(vr.to_text(m, chain, results) + (vb.to_text(bounds) if with_bound else ""), nl=False)
+    if any(r.holds is False for r in results):
         sys.exit(1)
 
 

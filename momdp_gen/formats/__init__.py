@@ -7,6 +7,8 @@ tasks: restoring a task from a generated file's Description is `load.py`'s, abov
 - `cassandra/`: the `.pomdp` of pomdp-solve, ZMDP, POMDPs.jl and R: `read`, `write`;
 - `policy/`: solved policies: APPL's `.policy`, pomdp-solve's `.alpha` and `.pg`,
   ZMDP's, and APPL polgraph's DOT;
+- `prism`, `drn`: written only, for PRISM and Storm (a POMDP over `explicit`'s
+  reachable states, with `labels`' labels and rewards);
 - `sums`: the row-sum check both model readers apply; `numtext`: numbers as text.
 
 Here: `read_model` (a model file by content) and `write_model` (by --format or the
@@ -22,8 +24,9 @@ from .sniff import detect_format
 if TYPE_CHECKING:  # the model (and numpy) load with the first model, not with `--help`
     from ..model import Model
 
-FORMATS = ("pomdpx", "pomdp")
-MODEL_EXTENSIONS = {".pomdpx": "pomdpx", ".xml": "pomdpx", ".pomdp": "pomdp"}
+FORMATS = ("pomdpx", "pomdp", "prism", "drn")  # the last two written only, for PRISM and Storm
+MODEL_EXTENSIONS = {".pomdpx": "pomdpx", ".xml": "pomdpx", ".pomdp": "pomdp", ".prism": "prism", ".pm": "prism",
+                    ".drn": "drn"}
 
 
 def read_model(path) -> Model:
@@ -53,10 +56,15 @@ def format_for(path, fmt: str | None) -> str:
 
 
 def write_model(model: Model, path, fmt: str | None = None) -> str:
-    """Write `model` as POMDPX or .pomdp (whole or not at all); returns the format written."""
+    """Write `model` as POMDPX, .pomdp, a PRISM POMDP or Storm's DRN (whole or not at all);
+    returns the format written."""
     fmt = format_for(path, fmt)
     if fmt == "pomdp":
         from .cassandra import write as writer
+    elif fmt == "prism":
+        from . import prism as writer
+    elif fmt == "drn":
+        from . import drn as writer
     else:
         from .pomdpx import write as writer
     writer.write(model, path)

@@ -139,3 +139,11 @@ def check_value_bound(where, reward, discount: float, line=None) -> None:
         raise ParseError(where, line, f"rewards up to {rmax:.3g} with discount {discount:g} bound the value by "
                                       f"{by}, too close to the largest floating-point number "
                                       f"(1.8e308) for a solver; rescale the rewards")
+
+
+CHAIN_STATE_BYTES = 1000  # a closed-loop state: its bookkeeping here and in Storm's matrices (measured ~600)
+
+
+def chain_state_cap() -> int:
+    """States a closed loop (policy x model, for `verify`) may have within the memory cap."""
+    return max(1000, memory_cap() // CHAIN_STATE_BYTES)

@@ -1,0 +1,88 @@
+"""A model as a PRISM POMDP (the language PRISM and Storm read). Variables `x` (the
+observable state; one value more for `start`, the state that draws the initial belief
+when it spreads over several states), `y` (the joint hidden value) and, for a model
+whose observation depends on the action and the next state, `o` (the last
+observation: the standard augmentation, Storm's observations being the state's own).
+`x` and `o` are the `observables`. One command per (action, x, y); labels and rewards
+are `labels`' (the verbal and command labels of actions become action names only).
+Comments name the values."""
+from __future__ import annotations
+
+import numpy as np
+
+from . import explicit, labels as lb
+
+
+def _num(v) -> str:
+    return repr(float(v))
+
+
+def _set(var: str, values) -> str:
+    vs = [int(v) for v in values]
+    return " | ".join(f"{var}={v}" for v in vs) if vs else "false"
+
+
+def lines(model):
+    nx, ny, no = model.n_x, model.n_y, model.n_o
+    with_obs = model.obs is not None
+    names = lb.action_names(model)
+    b0 = model.initial.ravel()
+    init = np.flatnonzero(b0 > 0)
+    start = len(init) > 1
+    x0, y0 = (nx, 0) if start else (int(init[0]) // ny, int(init[0]) % ny)
+    yield f"// {model.name}: exported by momdp-gen as a PRISM POMDP"
+    yield f"// x: observable states 0..{nx - 1}" + (f"; {nx} is the start, which draws the initial belief" if start else "")
+    for k, n in enumerate(model.x_names):
+        yield f"//   x={k}: {n}"
+    for k, n in enumerate(model.y_names):
+        yield f"//   y={k}: {n}"
+    if with_obs:
+        yield f"// o: the last observation; {no} before any"
+        for k, n in enumerate(model.obs_names):
+            yield f"//   o={k}: {n}"
+    yield "pomdp"
+    yield ""
+    yield "observables"
+    yield "  x" + (", o" if with_obs else "")
+    yield "endobservables"
+    yield ""
+    yield "module m"
+    yield f"  x : [0..{nx if start else nx - 1}] init {x0};"
+    yield f"  y : [0..{ny - 1}] init {y0};"
+    if with_obs:
+        yield f"  o : [0..{no}] init {no};"
+    if start:
+        upd = " + ".join(f"{_num(b0[s])}:(x'={s // ny})&(y'={s % ny})" for s in init)
+        yield f"  [start] x={nx} -> {upd};"
+    for a in range(model.n_a):
+        src, dst, o2, p = explicit.branches(model, a)
+        cut = np.flatnonzero(np.diff(src)) + 1
+        for lo, hi in zip(np.concatenate(([0], cut)), np.concatenate((cut, [len(src)]))):
+            s = int(src[lo])
+            upd = " + ".join(f"{_num(p[j])}:(x'={int(dst[j]) // ny})&(y'={int(dst[j]) % ny})"
+                             + (f"&(o'={int(o2[j])})" if with_obs else "") for j in range(lo, hi))
+            yield f"  [{names[a]}] x={s // ny} & y={s % ny} -> {upd};"
+    yield "endmodule"
+    yield ""
+    for name, on in lb.state_labels(model).items():
+        yield f'label "{name}" = {_set("x", np.flatnonzero(on))};'
+    live = f"x<{nx} & !({_set('x', np.flatnonzero(lb.terminal_xs(model)))})"
+    for name, r in lb.rewards(model).items():
+        yield ""
+        yield f'rewards "{name}"'
+        if name == "reward":
+            for a in range(model.n_a):
+                for x, y in np.argwhere(r[a] != 0):
+                    yield f"  [{names[a]}] x={x} & y={y} : {_num(r[a, x, y])};"
+        else:
+            for a in np.flatnonzero(r[:, :, 0].any(axis=1)):
+                yield f"  [{names[a]}] {live} : 1;"
+        yield "endrewards"
+
+
+def write(model, path) -> None:
+    """Write the file whole or not at all (streamed: never held as one string)."""
+    from ..runtime.atomic import atomic_path
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
+        for line in lines(model):
+            fh.write(line + "\n")
