@@ -238,7 +238,7 @@ def audit(model, policy, max_depth, other, as_json):
 @click.option("--max-depth", type=click.IntRange(min=1), default=60, show_default=True,
               help="Depth of the policy graph (a pomdp-solve .pg's controller is used as it is).")
 @click.option("--bound", "with_bound", is_flag=True,
-              help="Also bound what any policy could reach (Storm's belief exploration of the model).")
+              help="Also bound what any policy could reach (Storm's belief exploration of the model); implies --over-prior.")
 @click.option("--json", "as_json", is_flag=True)
 @quiet_option
 @friendly
@@ -253,7 +253,7 @@ def verify(model, policy, properties, humans, over_prior, max_depth, with_bound,
     props = vrun.read_properties(properties)
     vrun.storm.stormpy()
     m = load_model(model)
-    types = vrun.human_types(m, [parse_hidden(h, "--human") for h in humans], over_prior)
+    types = vrun.human_types(m, [parse_hidden(h, "--human") for h in humans], over_prior or with_bound)
     p = policy_import.load(policy, m).policy
     chain, results = vrun.verify(m, p, props, types, max_depth)
     bounds = []
