@@ -10,7 +10,7 @@ VARIANTS := baseline compliance state_conveying full
 
 $(STAMP): pyproject.toml setup.py
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install -q --disable-pip-version-check -e '.[test]'
+	$(BIN)/pip install -q --disable-pip-version-check -e '.[test,verify]'
 	touch $(STAMP)
 
 ## demo: generate the paper's compliance model, solve it with the embedded solver, run a simulated user
