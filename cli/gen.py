@@ -234,11 +234,12 @@ def audit(model, policy, max_depth, other, as_json):
 @click.argument("properties", nargs=-1, required=True)
 @click.option("--human", "humans", multiple=True, metavar="alpha=A[,compliance=C]",
               help="A human type to check (repeatable; default: every type of a task model).")
-@click.option("--over-prior", is_flag=True, help="Check over the prior (the mixture of the human types) too.")
+@click.option("--over-prior", is_flag=True, help="Check over the prior (the mixture of the human types) instead of "
+              "per type (beside the --human types given).")
 @click.option("--max-depth", type=click.IntRange(min=1), default=60, show_default=True,
               help="Depth of the policy graph (a pomdp-solve .pg's controller is used as it is).")
 @click.option("--bound", "with_bound", is_flag=True,
-              help="Also bound what any policy could reach (Storm's belief exploration of the model); implies --over-prior.")
+              help="Also bound what any policy could reach (Storm's belief exploration of the model); the prior is checked too.")
 @click.option("--json", "as_json", is_flag=True)
 @quiet_option
 @friendly
@@ -253,7 +254,9 @@ def verify(model, policy, properties, humans, over_prior, max_depth, with_bound,
     props = vrun.read_properties(properties)
     vrun.storm.stormpy()
     m = load_model(model)
-    types = vrun.human_types(m, [parse_hidden(h, "--human") for h in humans], over_prior or with_bound)
+    types = vrun.human_types(m, [parse_hidden(h, "--human") for h in humans], over_prior)
+    if with_bound:
+        types[None] = None  # the bound is over the prior: the policy's value there beside it
     p = policy_import.load(policy, m).policy
     chain, results = vrun.verify(m, p, props, types, max_depth)
     bounds = []

@@ -34,6 +34,7 @@ class Chain:
     starts: dict = field(default_factory=dict)
     labels: dict = field(default_factory=dict)
     rewards: dict = field(default_factory=dict)
+    cut_probability: float = 0.0  # the largest, over the types, of P(F cut): set by run.verify
 
     @property
     def n(self) -> int:

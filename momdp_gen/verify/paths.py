@@ -51,13 +51,26 @@ def search(chain, starts: dict, step, is_target):
     return None
 
 
+def ends(chain) -> np.ndarray:
+    """States where a run is over: terminal, `cut`, or a state that only loops to itself."""
+    leaves = np.zeros(chain.n, dtype=bool)
+    leaves[chain.src[chain.src != chain.dst]] = True
+    return chain.labels.get("terminal", np.zeros(chain.n, dtype=bool)) | ~leaves
+
+
 def unbounded(chain, starts, v, violated_at_zero: bool):
     """For an unbounded path formula with value v per state: a path to where the violation
     is certain (v = 0 when too little probability is the violation, v = 1 when too much),
-    never through a state where it is impossible."""
+    never through a state where it is impossible, followed on to where the run ends (a
+    goal, say) when it can be."""
     bad = v <= 1e-12 if violated_at_zero else v >= 1 - 1e-12
     good = v >= 1 - 1e-12 if violated_at_zero else v <= 1e-12
-    return search(chain, starts, lambda s, e, s2, p: False if good[s] else None, lambda s, e: bad[s])
+
+    def step(s, e, s2, p):
+        return False if good[s] else None
+
+    end = bad & ends(chain)
+    return search(chain, starts, step, lambda s, e: end[s]) or search(chain, starts, step, lambda s, e: bad[s])
 
 
 def bounded(chain, starts, left, right, k: int, violated_at_zero: bool):

@@ -61,6 +61,10 @@ def to_text(model, chain, results) -> str:
                          f"(probability {r.path[1]:.4g})" + (f", {r.path_note}" if r.path_note else "") + ":")
             lines += step_table(model, chain, r.path)
         lines.append("")
+    if chain.cut_probability > 0:
+        lines.append(f"note: runs leave what the controller covers (the state `cut`: past --max-depth, or an "
+                     f"observation a .pg has no successor for) with probability up to {chain.cut_probability:.3g}; "
+                     'an expected reward to a target is then infinite: write [F "terminal" | "cut"]')
     return "\n".join(lines)
 
 

@@ -83,6 +83,10 @@ def verify(model, policy, props, types: dict, max_depth: int = 60):
         storm.parse(text, where)  # every property parses before the closed loop is built
     chain = closed_loop(model, policy, types, max_depth)
     dtmc = storm.dtmc(chain)
+    into_cut = chain.dst == chain.cut
+    if (into_cut & (chain.src != chain.cut)).any():  # how often runs leave what the controller covers
+        v = storm.values(dtmc, storm.parse('P=? [F "cut"]', "cut").get_raw_formula(), "cut", chain.labels)
+        chain.cut_probability = max(sum(w * v[s] for s, w in starts.items()) for starts in chain.starts.values())
     results = []
     for text, where in parsed:
         results += check.check(chain, dtmc, text, where, types)
