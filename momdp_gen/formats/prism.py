@@ -70,7 +70,9 @@ def lines(model):
     for name, r in lb.rewards(model).items():
         yield ""
         yield f'rewards "{name}"'
-        if name == "reward":
+        if not r.any():
+            yield "  false : 0;  // none in this model (PRISM wants a line)"
+        elif name == "reward":
             for a in range(model.n_a):
                 for x, y in np.argwhere(r[a] != 0):
                     yield f"  [{names[a]}] x={x} & y={y} : {_num(r[a, x, y])};"
