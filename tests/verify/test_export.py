@@ -62,12 +62,25 @@ def parsed(path):
     return stormpy.build_model_from_drn(str(path), options=opts)
 
 
+@pytest.fixture(scope="module")
+def storm_models(tmp_path_factory):
+    """Per model file, our model and Storm's parse of each export (made once: Storm builds
+    a PRISM file in seconds)."""
+    cache = {}
+
+    def get(src):
+        if src not in cache:
+            tmp = tmp_path_factory.mktemp("export")
+            cache[src] = load_model(src), {f: parsed(export(tmp, src, f)) for f in ("prism", "drn")}
+        return cache[src]
+    return get
+
+
 @pytest.mark.parametrize("src", CASES)
-def test_prism_and_drn_parse_with_our_counts(tmp_path, src):
-    m = load_model(src)
+def test_prism_and_drn_parse_with_our_counts(storm_models, src):
+    m, storm = storm_models(src)
     want = expected_counts(m)
-    for fmt in ("prism", "drn"):
-        s = parsed(export(tmp_path, src, fmt))
+    for fmt, s in storm.items():
         assert s.model_type == stormpy.models.ModelType.POMDP
         assert (s.nr_states, s.nr_choices, s.nr_observations) == want, fmt
         assert {"reward", "steps"} <= set(s.reward_models)
@@ -110,11 +123,11 @@ def relaxed_value(pomdp, g):
 
 
 @pytest.mark.parametrize("src", [CASES[0], CASES[2]])
-def test_storms_fully_observable_value_is_our_mdp_bound(tmp_path, src):
-    m = load_model(src)
+def test_storms_fully_observable_value_is_our_mdp_bound(storm_models, src):
+    m, storm = storm_models(src)
     ours = float(mdp_upper(FlatDynamics(m), np.zeros(m.n_states), 1e-12) @ m.initial.ravel())
-    for fmt in ("prism", "drn"):
-        assert relaxed_value(parsed(export(tmp_path, src, fmt)), m.discount) == pytest.approx(ours, abs=1e-6)
+    for fmt, s in storm.items():
+        assert relaxed_value(s, m.discount) == pytest.approx(ours, abs=1e-6), fmt
     assert ours == pytest.approx(200.0 if m.task is None else 10.8497, abs=1e-4)
 
 

@@ -140,7 +140,7 @@ def test_a_closed_loop_beyond_the_cap_is_refused_in_one_line():
 
 
 def test_bound_any_policy_beside_this_one():
-    r = verify(str(POLICIES / "compliance.pomdpx"), str(POLICIES / "compliance.policy"), 'P=? [F "goal1"]',
+    r = verify(str(POLICIES / "state_conveying.pomdpx"), str(POLICIES / "state_conveying.policy"), 'P=? [F "goal1"]',
                'R{"steps"}min=? [F "terminal"]', "--bound", "--json")
     assert r.exit_code == 0, r.output
     out = json.loads(r.output)
