@@ -75,20 +75,9 @@ def witness(chain, dtmc, f, v, starts, bound, where):
         target = storm.state_set(dtmc, sub.subformula, where, labels)
         r = chain.rewards[f.reward_name if f.has_reward_model_name() else next(iter(chain.rewards))]
         if any(math.isinf(v[s]) for s in starts):  # the target is missed with positive probability
-            can = reachable(chain, target)
+            can = paths.reachable(chain, target)
             return paths.search(chain, starts, lambda *a: None, lambda s, e: not can[s]), \
                 "a path to where the target can no longer be reached (the expected reward is infinite)"
         return paths.reward(chain, starts, r, target, bound[1], not low), ""
     return None, "a cumulative or instantaneous reward: no path shown"
 
-
-def reachable(chain, target) -> np.ndarray:
-    """Where the target can still be reached (backward search)."""
-    can = target.copy()
-    while True:
-        more = np.zeros(chain.n, dtype=bool)
-        more[chain.src[can[chain.dst]]] = True
-        new = more & ~can
-        if not new.any():
-            return can
-        can |= new

@@ -73,17 +73,37 @@ def unbounded(chain, starts, v, violated_at_zero: bool):
     return search(chain, starts, step, lambda s, e: end[s]) or search(chain, starts, step, lambda s, e: bad[s])
 
 
+def reachable(chain, target, through=None) -> np.ndarray:
+    """Where the target can still be reached (through states of `through`, when given)."""
+    can = target.copy()
+    while True:
+        more = np.zeros(chain.n, dtype=bool)
+        more[chain.src[can[chain.dst]]] = True
+        if through is not None:
+            more &= through
+        new = more & ~can
+        if not new.any():
+            return can
+        can |= new
+
+
 def bounded(chain, starts, left, right, k: int, violated_at_zero: bool):
-    """For `left U<=k right`: too little probability, a path that leaves `left` or spends k
-    steps before `right`; too much, a path reaching `right` within k steps through `left`."""
+    """For `left U<=k right`: too little probability, a path that leaves `left`, spends k
+    steps before `right` or comes where `right` can no longer be reached; too much, a
+    path reaching `right` within k steps through `left`."""
     go = left & ~right
+    can = reachable(chain, right, left)
 
     def step(s, t, s2, p):
         t = t or 0
         return t + 1 if go[s] and t < k else False
 
     if violated_at_zero:
-        return search(chain, starts, step, lambda s, t: not right[s] and (not left[s] or (t or 0) >= k))
+        end = ends(chain)  # a path on to where the run ends, when one is as likely
+        return (search(chain, starts, step, lambda s, t: not right[s] and (
+                    not left[s] or (t or 0) >= k or (not can[s] and end[s])))
+                or search(chain, starts, step,
+                          lambda s, t: not right[s] and (not left[s] or (t or 0) >= k or not can[s])))
     return search(chain, starts, step, lambda s, t: bool(right[s]))
 
 
