@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT := out
 VARIANTS := baseline compliance state_conveying full
 
-.PHONY: demo test bench bench-appl bench-sweep policies check-policies clean
+.PHONY: demo test bench bench-appl bench-sweep bench-verify policies check-policies clean
 
 $(STAMP): pyproject.toml setup.py
 	$(PY) -m venv $(VENV)
@@ -29,6 +29,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
 	$(BIN)/python benchmarks/web_load.py
 	$(BIN)/python benchmarks/appl_compare.py
+	$(BIN)/python benchmarks/verify.py
 
 ## bench-appl: the embedded solver against APPL on APPL's examples (MOMDP_POMDPSOL, MOMDP_APPL_EXAMPLES)
 bench-appl: $(STAMP)
@@ -37,6 +38,10 @@ bench-appl: $(STAMP)
 ## bench-sweep: the sweep figures alone (24 points on 1 and 2 local workers)
 bench-sweep: $(STAMP)
 	$(BIN)/python benchmarks/run.py sweep
+
+## bench-verify: verify's steps (graph, closed loop, Storm) on the full variant at history 1 to 4
+bench-verify: $(STAMP)
+	$(BIN)/python benchmarks/verify.py
 
 ## policies: rebuild policies/ (models, policies, graphs, audits of the paper's variants)
 policies: $(STAMP)
