@@ -9,7 +9,6 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from ..errors import MomdpError
 from . import storm
 
 EXPLORED = 100_000  # beliefs unfolded at most
@@ -55,8 +54,9 @@ def bounds(model, chain, props, results) -> list[dict]:
             unf = sp_pomdp.verify_with_belief_unfolding(m, f, max_exploration_size=EXPLORED,
                                                         max_exploration_time=SECONDS)
             disc = sp_pomdp.verify_with_belief_discretization(m, f, RESOLUTION)
-        except RuntimeError as e:
-            raise MomdpError(f"{where}: --bound: {storm.message(e)}") from None
+        except RuntimeError as e:  # a property Storm's belief exploration does not take: said, not fatal
+            out.append({**row, "note": f"no bound: Storm: {storm.message(e)}"})
+            continue
         lo, hi = (unf.value, disc.value) if maximum else (disc.value, unf.value)
         out.append({**row, "direction": "max" if maximum else "min", "lower": float(lo), "upper": float(hi),
                     "unfolding_complete": bool(unf.completed_exploration)})

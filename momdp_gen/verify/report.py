@@ -65,7 +65,7 @@ def to_text(model, chain, results) -> str:
         lines.append(f"note: runs leave what the controller covers (the state `cut`: past --max-depth, or an "
                      f"observation a .pg has no successor for) with probability up to {chain.cut_probability:.3g}; "
                      'an expected reward to a target is then infinite: write [F "terminal" | "cut"]')
-    return "\n".join(lines)
+    return "\n".join(lines) + "\n"
 
 
 def to_json(model, chain, results) -> list[dict]:
