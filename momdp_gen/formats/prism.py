@@ -3,8 +3,11 @@ observable state; one value more for `start`, the state that draws the initial b
 when it spreads over several states), `y` (the joint hidden value) and, for a model
 whose observation depends on the action and the next state, `o` (the last
 observation: the standard augmentation, Storm's observations being the state's own).
-`x` and `o` are the `observables`. One command per (action, x, y); labels and rewards
-are `labels`' (the verbal and command labels of actions become action names only).
+`x` and `o` are the `observables`. One command per (action, x), its probabilities
+written as functions of y (`(y=0 ? p : y=1 ? q : 0)`): Storm's builder tries every
+command at every state, so commands per (action, x, y) would cost it n_y times as much.
+An update keeps y (`y'=y`) where the hidden value stays. Labels and rewards are
+`labels`' (the verbal and command labels of actions become action names only).
 Comments name the values."""
 from __future__ import annotations
 
@@ -15,6 +18,35 @@ from . import explicit, labels as lb
 
 def _num(v) -> str:
     return repr(float(v))
+
+
+def _of_y(ps: dict, ny: int) -> str:
+    """A number per y (0 where absent) as one PRISM expression: a constant when it is one."""
+    vals = set(ps.values())
+    if len(ps) == ny and len(vals) == 1:
+        return _num(vals.pop())
+    return "(" + " : ".join(f"y={y} ? {_num(p)}" for y, p in sorted(ps.items())) + " : 0)"
+
+
+def _commands(model, a: int, name: str):
+    """One command per x of action a: its updates (x', y' or `y'=y`, o') with their
+    probabilities as functions of y."""
+    nx, ny = model.n_x, model.n_y
+    src, dst, o2, p = explicit.branches(model, a)
+    x, y, x2, y2 = src // ny, src % ny, dst // ny, dst % ny
+    cut = np.flatnonzero(np.diff(x)) + 1
+    for lo, hi in zip(np.concatenate(([0], cut)), np.concatenate((cut, [len(src)]))):
+        ups: dict = {}
+        for j in range(lo, hi):
+            same = y2[j] == y[j]
+            key = (int(x2[j]), None if same else int(y2[j]), int(o2[j]))
+            ups.setdefault(key, {})[int(y[j])] = float(p[j])
+        parts = []
+        for (tx, ty, to), ps in ups.items():
+            upd = f"(x'={tx})" + ("" if ty is None else f"&(y'={ty})") + \
+                (f"&(o'={to})" if model.obs is not None else "")
+            parts.append(f"{_of_y(ps, ny)}:{upd}")
+        yield f"  [{name}] x={int(x[lo])} -> " + " + ".join(parts) + ";"
 
 
 def _set(var: str, values) -> str:
@@ -55,13 +87,7 @@ def lines(model):
         upd = " + ".join(f"{_num(b0[s])}:(x'={s // ny})&(y'={s % ny})" for s in init)
         yield f"  [start] x={nx} -> {upd};"
     for a in range(model.n_a):
-        src, dst, o2, p = explicit.branches(model, a)
-        cut = np.flatnonzero(np.diff(src)) + 1
-        for lo, hi in zip(np.concatenate(([0], cut)), np.concatenate((cut, [len(src)]))):
-            s = int(src[lo])
-            upd = " + ".join(f"{_num(p[j])}:(x'={int(dst[j]) // ny})&(y'={int(dst[j]) % ny})"
-                             + (f"&(o'={int(o2[j])})" if with_obs else "") for j in range(lo, hi))
-            yield f"  [{names[a]}] x={s // ny} & y={s % ny} -> {upd};"
+        yield from _commands(model, a, names[a])
     yield "endmodule"
     yield ""
     for name, on in lb.state_labels(model).items():
@@ -74,8 +100,9 @@ def lines(model):
             yield "  false : 0;  // none in this model (PRISM wants a line)"
         elif name == "reward":
             for a in range(model.n_a):
-                for x, y in np.argwhere(r[a] != 0):
-                    yield f"  [{names[a]}] x={x} & y={y} : {_num(r[a, x, y])};"
+                for x in np.flatnonzero(r[a].any(axis=1)):
+                    ps = {int(y): float(r[a, x, y]) for y in np.flatnonzero(r[a, x])}
+                    yield f"  [{names[a]}] x={x} : {_of_y(ps, ny)};"
         else:
             for a in np.flatnonzero(r[:, :, 0].any(axis=1)):
                 yield f"  [{names[a]}] {live} : 1;"
