@@ -14,10 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import explicit, labels as lb
-
-
-def _num(v) -> str:
-    return repr(float(v))
+from .numtext import fmt as _num
 
 
 def _of_y(ps: dict, ny: int) -> str:
