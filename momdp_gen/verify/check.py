@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-
 from . import paths, storm
 
 COMPARE = {"GEQ": lambda v, t: v >= t, "GREATER": lambda v, t: v > t,
