@@ -57,13 +57,13 @@ def witness(chain, dtmc, f, v, starts, bound, where):
     """(path, note): the most probable path to the violation of a failed bound."""
     labels = chain.labels
     if bound is None:
-        return None, "a state formula: no path (its value is true or false at the start)"
+        return None, "a state formula: it is true or false at the start"
     low = bound[0] in ("GEQ", "GREATER")  # too little: the violation is where the value is small
     sub = f.subformula
     if f.is_probability_operator_formula:
         if sub.is_bounded_until_formula:
             if sub.has_lower_bound:
-                return None, "a path formula with a lower step bound: no path shown"
+                return None, "a path formula with a lower step bound"
             left = storm.state_set(dtmc, sub.left_subformula, where, labels)
             right = storm.state_set(dtmc, sub.right_subformula, where, labels)
             k = sub.upper_bound_expression.evaluate_as_int()
@@ -77,5 +77,5 @@ def witness(chain, dtmc, f, v, starts, bound, where):
             return paths.search(chain, starts, lambda *a: None, lambda s, e: not can[s]), \
                 "a path to where the target can no longer be reached (the expected reward is infinite)"
         return paths.reward(chain, starts, r, target, bound[1], not low), ""
-    return None, "a cumulative or instantaneous reward: no path shown"
+    return None, "a cumulative or instantaneous reward"
 
