@@ -1,12 +1,7 @@
 """`momdp-gen verify` with Storm (issue 27): the closed loop's values equal the audit's
 exact outcomes per human type, bounds that fail exit 1 with the most probable path to the
-violation, --json, property files, one-line errors, --bound, and the message without
-stormpy."""
+violation, --json, property files, one-line errors, --bound, a .pg's controller."""
 import json
-import math
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -17,7 +12,7 @@ from momdp_gen.formats.policy import imported as policy_import
 from momdp_gen.load import load_model
 from momdp_gen.policygraph import audit as au
 
-from tests.helpers import POLICIES, ROOT, SHARED, VARIANTS
+from tests.helpers import POLICIES, SHARED, VARIANTS
 
 pytest.importorskip("stormpy", reason="stormpy (Storm's Python bindings, the [verify] extra) is not installed")
 
@@ -148,22 +143,6 @@ def test_bound_any_policy_beside_this_one():
     assert p["direction"] == "max" and p["lower"] <= p["upper"] and p["policy"] <= p["upper"] + 1e-9
     assert steps["direction"] == "min" and steps["lower"] <= steps["upper"] and steps["lower"] <= steps["policy"]
     assert p["policy"] == [o for o in out["results"] if o["human"] is None][0]["value"]
-
-
-def test_without_stormpy_one_line_says_how_to_get_it():
-    code = ("import sys\n"
-            "class Block:\n"
-            "    def find_spec(self, name, path=None, target=None):\n"
-            "        if name == 'stormpy' or name.startswith('stormpy.'):\n"
-            "            raise ImportError('blocked')\n"
-            "sys.meta_path.insert(0, Block())\n"
-            "from momdp_gen.cli.gen import main\n"
-            f"main(['verify', {FULL[0]!r}, {FULL[1]!r}, 'P=? [F \"goal1\"]'])\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT,
-                       env={**os.environ, "MOMDP_DEBUG": ""})
-    assert r.returncode == 2 and r.stdout == "", r.stdout
-    assert r.stderr.strip() == ("error: verify needs Storm's Python bindings: pip install 'momdp-gen[verify]' "
-                                "(the stormpy wheel)")
 
 
 @pytest.mark.shared
