@@ -41,7 +41,8 @@ def lines(model):
     zero = "[" + ", ".join("0" for _ in rnames) + "]"
     for i in range(len(sp)):
         x, y = int(sp.x[i]), int(sp.y[i])
-        tags = (["init"] if i == 0 or (not sp.start and model.initial[x, y] > 0) else [])
+        first = (i == 0) if sp.start else (model.initial[x, y] > 0 and (not with_obs or sp.o[i] == explicit.NO_OBS))
+        tags = ["init"] if first else []
         if x >= 0:
             tags += [name for name, on in xl.items() if on[x]]
         yield f"state {i} {{{int(cls[i])}}} {zero}" + "".join(f" {t}" for t in tags)

@@ -139,3 +139,23 @@ def test_the_extension_picks_the_format(tmp_path):
         text = out.read_text()
         assert text.startswith(head) and ("@type: POMDP" in text) == (name.endswith(".drn"))
         assert ("\npomdp\n" in text) == (not name.endswith(".drn"))
+
+
+@pytest.mark.shared
+def test_a_point_initial_belief_needs_no_start(tmp_path):
+    """Tiger with the tiger known to be left: one initial state, no start; Storm starts there."""
+    from momdp_gen.formats import write_model
+    m = load_model(APPL_MODELS / "Tiger.pomdp")
+    m.initial = np.array([[1.0, 0.0]])
+    want = expected_counts(m)
+    assert want == (5, 15, 3)  # (s, last o) for both s, and (left, no observation yet)
+    for fmt in ("prism", "drn"):
+        write_model(m, tmp_path / f"t.{fmt}")
+        s = parsed(tmp_path / f"t.{fmt}")
+        assert (s.nr_states, s.nr_choices, s.nr_observations) == want and len(s.initial_states) == 1
+
+
+def test_the_exports_are_deterministic(tmp_path):
+    for fmt in ("prism", "drn"):
+        a, b = export(tmp_path / "a", POLICIES / "baseline.pomdpx", fmt), export(tmp_path / "b", POLICIES / "baseline.pomdpx", fmt)
+        assert a.read_bytes() == b.read_bytes()
