@@ -60,7 +60,8 @@ def lines(model):
     start = len(init) > 1
     x0, y0 = (nx, 0) if start else (int(init[0]) // ny, int(init[0]) % ny)
     yield f"// {model.name}: exported by momdp-gen as a PRISM POMDP"
-    yield f"// x: observable states 0..{nx - 1}" + (f"; {nx} is the start, which draws the initial belief" if start else "")
+    yield f"// x: observable states 0..{nx - 1}" + (
+        f"; {nx} is the start, which draws the initial belief" if start else "")
     for k, n in enumerate(model.x_names):
         yield f"//   x={k}: {n}"
     for k, n in enumerate(model.y_names):

@@ -157,5 +157,5 @@ def test_a_point_initial_belief_needs_no_start(tmp_path):
 
 def test_the_exports_are_deterministic(tmp_path):
     for fmt in ("prism", "drn"):
-        a, b = export(tmp_path / "a", POLICIES / "baseline.pomdpx", fmt), export(tmp_path / "b", POLICIES / "baseline.pomdpx", fmt)
+        a, b = (export(tmp_path / d, POLICIES / "baseline.pomdpx", fmt) for d in "ab")
         assert a.read_bytes() == b.read_bytes()
