@@ -239,7 +239,8 @@ def audit(model, policy, max_depth, other, as_json):
 @click.option("--max-depth", type=click.IntRange(min=1), default=60, show_default=True,
               help="Depth of the policy graph (a pomdp-solve .pg's controller is used as it is).")
 @click.option("--bound", "with_bound", is_flag=True,
-              help="Also bound what any policy could reach (Storm's belief exploration of the model); the prior is checked too.")
+              help="Also bound what any policy could reach (Storm's belief exploration of the model); "
+                   "the prior is checked too.")
 @click.option("--json", "as_json", is_flag=True)
 @quiet_option
 @friendly

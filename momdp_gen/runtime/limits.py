@@ -141,7 +141,7 @@ def check_value_bound(where, reward, discount: float, line=None) -> None:
                                       f"(1.8e308) for a solver; rescale the rewards")
 
 
-CHAIN_STATE_BYTES = 1000  # a closed-loop state: its bookkeeping here and in Storm's matrices (measured ~600)
+CHAIN_STATE_BYTES = 1000  # a closed-loop state, estimated: its Python keys and lists, the arrays, Storm's rows
 
 
 def chain_state_cap() -> int:
