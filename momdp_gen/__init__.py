@@ -6,7 +6,8 @@ The public API is the names below (loaded on first use, so `import momdp_gen` an
 import only from the floors below them (written in pyproject.toml, checked in CI):
 
     cli                                   the two commands, thin over the library
-    web | sweep | rebuild                 the online study; sweeps; `make policies`
+    web | sweep | rebuild | verify        the online study; sweeps; `make policies`;
+                                          a policy checked by Storm
     policygraph | solve                   what a policy does; either solver, one path
     sarsop | external | online | learn | load
                                           the embedded solver; APPL's pomdpsol; the

@@ -78,16 +78,14 @@ def closed_loop(model, policy, types, max_depth: int):
 def verify(model, policy, props, types: dict, max_depth: int = 60):
     """(chain, results): every property at every type, in the order given."""
     storm.stormpy()  # before any work: without stormpy, one line saying how to get it
-    parsed = [(text, where) for text, where in props]
-    for text, where in parsed:
+    for text, where in props:
         storm.parse(text, where)  # every property parses before the closed loop is built
     chain = closed_loop(model, policy, types, max_depth)
     dtmc = storm.dtmc(chain)
-    into_cut = chain.dst == chain.cut
-    if (into_cut & (chain.src != chain.cut)).any():  # how often runs leave what the controller covers
+    if ((chain.dst == chain.cut) & (chain.src != chain.cut)).any():  # how often runs leave what the controller covers
         v = storm.values(dtmc, storm.parse('P=? [F "cut"]', "cut").get_raw_formula(), "cut", chain.labels)
         chain.cut_probability = max(sum(w * v[s] for s, w in starts.items()) for starts in chain.starts.values())
     results = []
-    for text, where in parsed:
+    for text, where in props:
         results += check.check(chain, dtmc, text, where, types)
     return chain, results
