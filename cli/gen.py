@@ -251,26 +251,17 @@ def verify(model, policy, properties, humans, over_prior, max_depth, with_bound,
 
     from momdp_gen.formats.policy import imported as policy_import
     from momdp_gen.online.simulate import parse_hidden
-    from momdp_gen.verify import report as vr, run as vrun
+    from momdp_gen.verify import report as vr, run as vrun, storm
     props = vrun.read_properties(properties)
-    vrun.storm.stormpy()
+    storm.stormpy()  # without stormpy, one line saying how to get it, before any work
     m = load_model(model)
     types = vrun.human_types(m, [parse_hidden(h, "--human") for h in humans], over_prior)
-    if with_bound:
-        types[None] = None  # the bound is over the prior: the policy's value there beside it
     p = policy_import.load(policy, m).policy
-    chain, results = vrun.verify(m, p, props, types, max_depth)
-    bounds = []
-    if with_bound:
-        from momdp_gen.verify import bound as vb
-        bounds = vb.bounds(m, chain, props, results)
+    chain, results, bounds = vrun.verify(m, p, props, types, max_depth, with_bound)
     if as_json:
-        out = vr.to_json(m, chain, results)
-        if with_bound:
-            out = {"results": out, "bounds": bounds}
-        click.echo(js.dumps(out, indent=1))
+        click.echo(js.dumps(vr.to_json(m, chain, results, bounds), indent=1))
     else:
-        click.echo(vr.to_text(m, chain, results) + (vb.to_text(bounds) if with_bound else ""), nl=False)
+        click.echo(vr.to_text(m, chain, results, bounds), nl=False)
     if any(r.holds is False for r in results):
         sys.exit(1)
 

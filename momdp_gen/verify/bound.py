@@ -72,4 +72,4 @@ def to_text(rows) -> str:
             continue
         lines.append(f"  {r['property']}: {r['direction']} over all policies in [{r['lower']:.6g}, {r['upper']:.6g}]"
                      f"; this policy {here}")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines)

@@ -37,7 +37,7 @@ def step_table(model, chain, path) -> list[str]:
     return [f"    {r[0]:>{widths[0]}}  {r[1]:<{widths[1]}}  {r[2]:<{widths[2]}}  {r[3]}".rstrip() for r in rows]
 
 
-def to_text(model, chain, results) -> str:
+def to_text(model, chain, results, bounds=None) -> str:
     lines = []
     by_prop: dict = {}
     for r in results:
@@ -65,10 +65,19 @@ def to_text(model, chain, results) -> str:
         lines.append(f"note: runs leave what the controller covers (the state `cut`: past --max-depth, or an "
                      f"observation a .pg has no successor for) with probability up to {chain.cut_probability:.3g}; "
                      'an expected reward to a target is then infinite: write [F "terminal" | "cut"]')
+    if bounds is not None:
+        from .bound import to_text as bounds_text
+        lines.append(bounds_text(bounds))
     return "\n".join(lines) + "\n"
 
 
-def to_json(model, chain, results) -> list[dict]:
+def to_json(model, chain, results, bounds=None):
+    """The list of results; with bounds, {"results": ..., "bounds": ...}."""
+    out = _results_json(model, chain, results)
+    return out if bounds is None else {"results": out, "bounds": bounds}
+
+
+def _results_json(model, chain, results) -> list[dict]:
     out = []
     for r in results:
         finite = r.value is None or math.isfinite(r.value)

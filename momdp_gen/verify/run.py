@@ -75,8 +75,11 @@ def closed_loop(model, policy, types, max_depth: int):
     return ch.from_graph(model, gr.build(model, policy, max_depth=max_depth), types)
 
 
-def verify(model, policy, props, types: dict, max_depth: int = 60):
-    """(chain, results): every property at every type, in the order given."""
+def verify(model, policy, props, types: dict, max_depth: int = 60, with_bound: bool = False):
+    """(chain, results, bounds): every property at every type, in the order given, and
+    with `with_bound` what any policy could reach (`bound`; the prior is added to the types)."""
+    if with_bound:
+        types = {**types, None: None}  # the bound is over the prior: the policy's value there beside it
     storm.stormpy()  # before any work: without stormpy, one line saying how to get it
     for text, where in props:
         storm.parse(text, where)  # every property parses before the closed loop is built
@@ -88,4 +91,7 @@ def verify(model, policy, props, types: dict, max_depth: int = 60):
     results = []
     for text, where in props:
         results += check.check(chain, dtmc, text, where, types)
-    return chain, results
+    if not with_bound:
+        return chain, results, None
+    from . import bound
+    return chain, results, bound.bounds(model, chain, props, results)

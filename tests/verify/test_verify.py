@@ -43,7 +43,7 @@ def test_storm_equals_the_audits_exact_outcomes_per_human_type(loaded, variant):
     props = [('P=? [F "goal1"]', "p_goal1"), ('P=? [F "goal2"]', "p_goal2"),
              ('R{"steps"}=? [F "terminal" | "cut"]', "steps"), ('R{"verbal"}=? [F "terminal" | "cut"]', "verbal")]
     types = vrun.human_types(m, [], False)
-    _, results = vrun.verify(m, p, [(t, t) for t, _ in props], types)
+    _, results, _ = vrun.verify(m, p, [(t, t) for t, _ in props], types)
     assert len(results) == len(props) * len(rows) == len(props) * m.task.n_y
     for k, (text, key) in enumerate(props):
         got = [r.value for r in results if r.prop == text]
@@ -154,7 +154,7 @@ def test_a_pomdp_solve_controller_is_composed_as_it_is(tmp_path):
     m = load_model(f)
     p = policy_import.load(SHARED / "corpus" / "outputs" / "pomdp-solve" / "baseline.grid.pg", m).policy
     assert p.controller is not None
-    chain, results = vrun.verify(m, p, [('P=? [F "goal1"]', "p"), ('P=? [F "cut"]', "c")],
+    chain, results, _ = vrun.verify(m, p, [('P=? [F "goal1"]', "p"), ('P=? [F "cut"]', "c")],
                                  vrun.human_types(m, [], False))
     assert chain.node.max() < len(p.controller.actions)
     rows = au.audit(m, p)["human_types"]
