@@ -2,7 +2,8 @@
 for `verify`'s closed loop: state labels over the observable states, action labels, and
 the reward structures per (action, x, y).
 
-State labels: each terminal state by its name (the table's `goal1`, `goal2`, `done`),
+State labels: each terminal state by its name (the table's `goal1`, `goal2`, `done`;
+`x_<name>` for a name that another label or Storm takes),
 `goal` (any goal), `terminal` (any terminal state: the task's, or an x no action
 leaves). Action labels: each action by its name, `verbal` (a command or say_state) and
 `command` (a verbal command), only where the episode is not over. Rewards: `steps`
@@ -35,9 +36,9 @@ def state_labels(model) -> dict[str, np.ndarray]:
     out = {}
     task = model.task
     if task is not None:
-        for name in task.terminals:
+        for name in task.terminals:  # a name the labels below (or Storm) take is prefixed
             x = model.x_names.index(name)
-            out[name] = np.arange(model.n_x) == x
+            out[ident(name, f"x_{name}", ("goal", "terminal", "verbal", "command"))] = np.arange(model.n_x) == x
         out["goal"] = np.isin(np.arange(model.n_x), [model.x_names.index(g) for g in task.goals])
     out["terminal"] = term
     return out

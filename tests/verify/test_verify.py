@@ -161,3 +161,19 @@ def test_a_pomdp_solve_controller_is_composed_as_it_is(tmp_path):
     got = [r.value for r in results if r.prop == 'P=? [F "goal1"]']
     assert np.allclose(got, [row["p_goal1"] for row in rows], atol=1e-6, rtol=0)
     assert max(r.value for r in results if r.prop == 'P=? [F "cut"]') < 1e-12
+
+
+def test_a_task_files_goals_are_labels_and_match_the_audit():
+    """The doors task (examples/doors.toml): each of its three goals a label, as the audit."""
+    from momdp_gen import sarsop
+    from momdp_gen.tasks import build_model
+    from momdp_gen.tasks.config import build_config
+    from tests.helpers import EXAMPLES
+    m = build_model(build_config(files=[EXAMPLES / "doors.toml"], variant="compliance"))
+    p = sarsop.solve(m, 1e-3).policy
+    rows = au.audit(m, p)["human_types"]
+    props = [(f'P=? [F "{g}"]', g) for g in m.task.goals]
+    _, results, _ = vrun.verify(m, p, props, vrun.human_types(m, [], False))
+    for text, goal in props:
+        got = [r.value for r in results if r.prop == text]
+        assert np.allclose(got, [row[f"p_{goal}"] for row in rows], atol=1e-6, rtol=0), goal
