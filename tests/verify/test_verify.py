@@ -177,3 +177,12 @@ def test_a_task_files_goals_are_labels_and_match_the_audit():
     for text, goal in props:
         got = [r.value for r in results if r.prop == text]
         assert np.allclose(got, [row[f"p_{goal}"] for row in rows], atol=1e-6, rtol=0), goal
+
+
+def test_a_shallow_graph_leaves_runs_in_cut_and_says_so():
+    r = verify(*FULL, 'P=? [F "cut"]', 'R{"steps"}=? [F "terminal"]', "--max-depth", "7", "--over-prior", "--json")
+    cut, steps = json.loads(r.output)
+    assert r.exit_code == 0 and 0 < cut["value"] < 1, r.output
+    assert steps["value"] is None and steps["infinite"] is True  # runs in `cut` never reach a terminal state
+    text = verify(*FULL, 'P=? [F "goal1"]', "--max-depth", "7", "--over-prior").output
+    assert f"with probability up to {cut['value']:.3g}" in text and '[F "terminal" | "cut"]' in text
