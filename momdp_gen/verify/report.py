@@ -15,26 +15,39 @@ def _value(v) -> str:
     return "-" if v is None else f"{v:.6g}"
 
 
+def _human_move(task, x: int, a: int, x2: int) -> str:
+    """The human's mode in the step x -> x2 under action a, when one mode alone leads there."""
+    modes = [m for k, m in enumerate(task.modes) if task.next_x(x, a, k) == x2]
+    return modes[0] if len(modes) == 1 else ""
+
+
 def step_table(model, chain, path) -> list[str]:
-    """One row per step of a path: the state, the hidden value, the robot's action."""
+    """One row per step of a path: the state, the hidden value, the robot's action and, in a
+    task, the human's move."""
     states, prob = path
     task = model.task
-    rows = [("step", "state", "hidden", "action")]
+    rows = [("step", "state", "hidden", "action", "human" if task is not None else "")]
     for t, s in enumerate(states):
         if chain.x[s] < 0:
-            rows.append((str(t), "cut (beyond what the controller covers)", "", ""))
+            rows.append((str(t), "cut (beyond what the controller covers)", "", "", ""))
             continue
         x, y, a = int(chain.x[s]), int(chain.y[s]), int(chain.action[s])
-        where = task.state_label(x) if task is not None else model.x_names[x]
-        if task is not None and model.x_names[x] not in task.terminals and task.state_label(x) != model.x_names[x]:
-            where += f" [{model.x_names[x]}]"
-        act = model.action_names[a]
-        if task is not None and act in task.verbal:
-            act += f' "{task.utterance(act)}"'
         terminal = task is not None and model.x_names[x] in task.terminals
-        rows.append((str(t), where, model.y_names[y], "" if terminal or t == len(states) - 1 else act))
-    widths = [max(len(r[k]) for r in rows) for k in range(3)]
-    return [f"    {r[0]:>{widths[0]}}  {r[1]:<{widths[1]}}  {r[2]:<{widths[2]}}  {r[3]}".rstrip() for r in rows]
+        where = task.state_label(x) if task is not None else model.x_names[x]
+        if task is not None and not terminal and where != model.x_names[x]:
+            where += f" [{model.x_names[x]}]"
+        act = human = ""
+        if not terminal and t < len(states) - 1:
+            act = model.action_names[a]
+            if task is not None and act in task.verbal:
+                act += f' "{task.utterance(act)}"'
+            x2 = int(chain.x[states[t + 1]])
+            if task is not None and x2 >= 0:
+                human = _human_move(task, x, a, x2)
+        rows.append((str(t), where, model.y_names[y], act, human))
+    widths = [max(len(r[k]) for r in rows) for k in range(4)]
+    return [f"    {r[0]:>{widths[0]}}  {r[1]:<{widths[1]}}  {r[2]:<{widths[2]}}  {r[3]:<{widths[3]}}  {r[4]}".rstrip()
+            for r in rows]
 
 
 def to_text(model, chain, results, bounds=None) -> str:
