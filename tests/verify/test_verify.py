@@ -72,7 +72,7 @@ def test_a_failed_bound_exits_1_naming_the_types_with_the_path_to_the_violation(
     text = verify(*FULL, 'P>=0.9 [F "goal1"]').output
     assert "fails for 7 of 25: alpha=0, compliance=0; alpha=0, compliance=0.25" in text
     assert "alpha=0, compliance=0: the most probable path to the violation (probability 0.5):" in text
-    assert 'say_cw "Let\'s rotate the table clockwise."' in text and "goal2" in text
+    assert 'say_cw "Let\'s rotate the table clockwise."  ccw' in text and "goal2" in text  # the human: ccw
 
 
 def test_a_step_bounded_property_and_its_path(loaded):
