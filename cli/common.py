@@ -10,6 +10,30 @@ import click
 from momdp_gen.errors import MomdpError
 
 
+MAX_SHOWN = 2000  # characters of one error or warning line
+
+
+def one_line(text) -> str:
+    """A message as one line of at most MAX_SHOWN characters: an error that quotes a bad
+    input (a 9 MB cell, a 5 MB name) says where it is, not the whole of it again."""
+    text = " ".join(str(text).splitlines())
+    return text if len(text) <= MAX_SHOWN else f"{text[:MAX_SHOWN - 40]}... (cut: {len(text):,} characters)"
+
+
+class Finite(click.FloatRange):
+    """A number option: click's float takes nan and inf, and nan passes every range
+    check (`--min-prob nan`, `--delta nan` were taken)."""
+
+    name = "number"
+
+    def convert(self, value, param, ctx):
+        import math
+        v = super().convert(value, param, ctx)
+        if not math.isfinite(v):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return v
+
+
 class Commands(click.Group):
     """A command group whose usage errors (a missing option, a bad value) are one line,
     `error: ...`, as every other error of the tools, with exit status 2."""
@@ -28,7 +52,7 @@ class Commands(click.Group):
         except click.ClickException as err:
             ctx = getattr(err, "ctx", None)
             hint = f" (see {ctx.command_path} --help)" if isinstance(err, click.UsageError) and ctx else ""
-            click.echo(f"error: {err.format_message()}{hint}", err=True)
+            click.echo(f"error: {one_line(err.format_message())}{hint}", err=True)
             sys.exit(err.exit_code)
         except click.Abort:
             click.echo("interrupted", err=True)
@@ -40,12 +64,12 @@ def friendly(fn):
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         def show(message, category, filename, lineno, file=None, line=None):
-            click.echo(f"warning: {message}", err=True)
+            click.echo(f"warning: {one_line(message)}", err=True)
         warnings.showwarning = show
         try:
             return fn(*args, **kwargs)
         except MomdpError as err:
-            click.echo(f"error: {err}", err=True)
+            click.echo(f"error: {one_line(err)}", err=True)
             sys.exit(err.exit_code)
         except BrokenPipeError:
             sys.exit(0)
@@ -63,7 +87,7 @@ def friendly(fn):
             import os
             if os.environ.get("MOMDP_DEBUG"):
                 raise
-            click.echo(f"error: unexpected {type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''} "
+            click.echo(f"error: unexpected {type(err).__name__}: {one_line(str(err).splitlines()[0]) if str(err) else ''} "
                        "(a bug: please report it; MOMDP_DEBUG=1 shows where)", err=True)
             sys.exit(3)
     return wrapper

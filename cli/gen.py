@@ -13,7 +13,7 @@ from momdp_gen.load import load_model
 from momdp_gen.runtime import outputs
 from momdp_gen.tasks.config import build_config
 
-from .common import Commands, config_sources, done, friendly, model_options, quiet_option, version_option
+from .common import Commands, Finite, config_sources, done, friendly, model_options, quiet_option, version_option
 
 
 @click.group(cls=Commands)
@@ -113,8 +113,8 @@ def validate(path):
 @model_options
 @click.option("--solver", type=click.Choice(["auto", "native", "appl"]), default="auto", show_default=True)
 @click.option("--pomdpsol", type=click.Path(), help="Path of APPL's pomdpsol.")
-@click.option("--precision", type=float, default=1e-3, show_default=True)
-@click.option("--timeout", type=float, help="CPU seconds for the solver, its set-up included.")
+@click.option("--precision", type=Finite(), default=1e-3, show_default=True)
+@click.option("--timeout", type=Finite(), help="CPU seconds for the solver, its set-up included.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--quiet", is_flag=True, help="No progress display.")
 @click.option("-o", "--output", required=True, type=click.Path())
@@ -170,7 +170,7 @@ def solve(model, variant, overrides, solver, pomdpsol, precision, timeout, seed,
 @click.option("--format", "fmt", type=click.Choice(["dot", "json", "graphml", "svg", "png"]),
               help="Default: from -o.")
 @click.option("--max-depth", type=click.IntRange(min=0), default=50, show_default=True)
-@click.option("--min-prob", type=click.FloatRange(0, 1), default=0.0, show_default=True)
+@click.option("--min-prob", type=Finite(0, 1), default=0.0, show_default=True)
 @click.option("--lookahead", is_flag=True, help="One-step lookahead (as pomdpsim) instead of argmax.")
 @click.option("--max-drawn", type=click.IntRange(min=1), default=500, show_default=True,
               help="PNG/SVG: nodes drawn at most; a larger graph is cut at a depth (and says so).")
@@ -335,7 +335,7 @@ def report(model, policy, humans, human_script, seed, max_depth, output):
 @click.option("--task", "task_file", type=click.Path(),
               help="A configuration with the task's [task] table: the logs use its names (default: the table's).")
 @click.option("--levels", help="Comma-separated grid (default: the task configuration's, else 0,0.25,0.5,0.75,1).")
-@click.option("--delta", type=click.FloatRange(min=0), default=0.25, show_default=True, help="T_alpha pooling width.")
+@click.option("--delta", type=Finite(min=0), default=0.25, show_default=True, help="T_alpha pooling width.")
 @click.option("--report", "report_dir", type=click.Path(), help="Folder for estimates.csv and the plots.")
 @click.option("-o", "--output", required=True, type=click.Path(), help="PRIORS.toml (usable as --config).")
 @quiet_option
@@ -409,9 +409,9 @@ def polgraph_import(dot, output):
 @click.option("--scheduler", metavar="ADDRESS", help="A running dask.distributed scheduler, e.g. tcp://host:8786.")
 @click.option("--solver", type=click.Choice(["auto", "native", "appl"]), help="Overrides [solve] solver.")
 @click.option("--pomdpsol", help="Path of APPL's pomdpsol on the workers.")
-@click.option("--precision", type=float, help="Overrides [solve] precision.")
-@click.option("--timeout", type=float, help="Seconds of solver time per point.")
-@click.option("--memory", type=float, help="Megabytes per point [default: 2048].")
+@click.option("--precision", type=Finite(), help="Overrides [solve] precision.")
+@click.option("--timeout", type=Finite(), help="Seconds of solver time per point.")
+@click.option("--memory", type=Finite(), help="Megabytes per point [default: 2048].")
 @click.option("--seed", type=click.IntRange(min=0), help="Overrides [solve] seed.")
 @click.option("--dry-run", is_flag=True, help="List the points and what is done; run nothing.")
 @click.option("--quiet", is_flag=True, help="No progress display.")

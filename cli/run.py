@@ -38,7 +38,8 @@ def _ask_move(modes) -> str:
             return move
         if move in ("q", "exit"):
             return "quit"
-        click.echo(f"{text.strip()!r} is not a move: type {', '.join(choices)}", err=True)
+        shown = text.strip() if len(text.strip()) <= 40 else text.strip()[:40] + "..."
+        click.echo(f"{shown!r} is not a move: type {', '.join(choices)}", err=True)
 
 
 @click.group(cls=Commands)

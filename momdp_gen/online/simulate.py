@@ -3,6 +3,7 @@ fixed true alpha and c (or a script of moves while it lasts), the robot runs the
 Executor. Used by `momdp-run simulate`, `figure` and the study."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,7 +55,9 @@ def parse_hidden(text: str, option: str = "--hidden") -> dict:
         try:
             out[k] = float(v)
         except ValueError:
-            raise InputError(f"{option}: {v!r} is not a number") from None
+            raise InputError(f"{option}: {v[:40]!r} is not a number") from None
+        if not math.isfinite(out[k]):  # nan passes every comparison with the levels
+            raise InputError(f"{option}: {k}={v.strip()}: not a finite number")
     return out
 
 

@@ -50,10 +50,19 @@ def build_model(cfg: dict) -> Model:
 def restore(model: Model) -> Task | None:
     """The task a model file momdp-gen generated names in its Description, when that
     task's states and actions are still the model's; else None (a bad one too)."""
+    import warnings
+
     from .description import config_from_description
+    where = model.meta.get("source", model.name)
     try:
         cfg = config_from_description(model.description)
-    except ConfigError:
+        task = for_config(cfg) if cfg is not None else None
+    except ConfigError as err:  # said, not raised: the model itself is still read
+        warnings.warn(f"{where}: the momdp-gen configuration in its <Description>: {str(err)[:300]}; "
+                      "read as a model without its task", stacklevel=2)
         return None
-    task = for_config(cfg) if cfg is not None else None
-    return task if task is not None and task.matches(model) else None
+    if task is not None and not task.matches(model):
+        warnings.warn(f"{where}: the task its <Description> names does not match the model's states and "
+                      "actions (edited by hand?); read as a model without its task", stacklevel=2)
+        return None
+    return task

@@ -58,7 +58,7 @@ def parse_toml(path) -> dict:
         raise ConfigError(str(err)) from None
     try:
         with open(path, "rb") as fh:
-            return tomllib.load(fh)
+            return bounded_ints(tomllib.load(fh), str(path))
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such file") from None
     except tomllib.TOMLDecodeError as err:
@@ -67,6 +67,26 @@ def parse_toml(path) -> dict:
         raise ConfigError(f"{path}: not valid TOML here: nested more deeply than Python's parser can follow") from None
     except UnicodeDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: not UTF-8 (byte {err.start})") from None
+    except ValueError:  # Python's int() of a 4,300-digit integer, which tomllib lets through
+        raise ConfigError(f"{path}: not valid TOML here: {HUGE_INT}") from None
+
+
+HUGE_INT = "an integer of thousands of digits (no setting takes one)"
+INT_BOUND = 2 ** 63  # beyond it no setting means anything, and float() of it may overflow
+
+
+def bounded_ints(data, where: str, key: str = ""):
+    """`data`, once no integer in it is past INT_BOUND (a 4,000-digit one parses, then
+    overflows where a check compares it with a float)."""
+    items = data.items() if isinstance(data, dict) else enumerate(data) if isinstance(data, list) else ()
+    for k, v in items:
+        name = f"{key}.{k}" if key and isinstance(k, str) else f"{key}[{k}]" if key else str(k)
+        if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= INT_BOUND:
+            raise ConfigError(f"{where}: key {name[:80]!r}: an integer of {len(str(abs(v)))} digits, beyond "
+                              "what any setting takes")
+        if isinstance(v, (dict, list)):
+            bounded_ints(v, where, name)
+    return data
 
 
 def parse_set(item: str) -> tuple[str, object]:
@@ -78,6 +98,9 @@ def parse_set(item: str) -> tuple[str, object]:
         value = tomllib.loads(f"v = {raw}")["v"]
     except (tomllib.TOMLDecodeError, RecursionError):
         value = raw
+    except ValueError:
+        raise ConfigError(f"--set {key[:40]}: {HUGE_INT}") from None
+    bounded_ints({key: value}, "--set")
     return key, value
 
 
