@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -58,7 +59,8 @@ class ApplRun:
     interrupted: bool = False
     timed_out: bool = False  # interrupted by the --timeout watchdog
     load_seconds: float | None = None
-    lines: list[str] = field(default_factory=list)
+    lines: list[str] = field(default_factory=list)  # the first KEEP_LINES lines of its output
+    tail: deque = field(default_factory=lambda: deque(maxlen=KEEP_LINES))  # and the last ones after them
 
     @property
     def lower(self):
@@ -71,7 +73,7 @@ class ApplRun:
 
 def parse_line(run: ApplRun, line: str) -> Row | None:
     """Feed one stdout line; returns the table row it holds, if any."""
-    run.lines.append(line)
+    (run.lines if len(run.lines) < KEEP_LINES else run.tail).append(line)
     m = ROW.match(line)
     if m:
         try:
@@ -177,7 +179,10 @@ def _run(cmd, cwd, errfile, run: ApplRun, on_row, binary, timeout) -> int:
             timers.append(kill)
 
     def read():
-        for line in proc.stdout:
+        while line := proc.stdout.readline(MAX_LINE):
+            if not line.endswith("\n"):  # a line of MAX_LINE characters and more: the rest is skipped
+                while (more := proc.stdout.readline(MAX_LINE)) and not more.endswith("\n"):
+                    pass
             row = parse_line(run, line.rstrip("\n"))
             if row is not None and on_row is not None and not run.interrupted:
                 on_row(row)
@@ -206,6 +211,9 @@ def _run(cmd, cwd, errfile, run: ApplRun, on_row, binary, timeout) -> int:
 
 
 READ_AFTER_EXIT = 2.0  # seconds the last output may take to arrive once pomdpsol has ended
+MAX_LINE = 4096  # characters of an output line kept (pomdpsol's are under 200; a wrapper's may never end)
+KEEP_LINES = 2000  # output lines kept from the start, and as many from the end, for error messages
+MAX_STDERR = 1 << 20  # bytes of stderr read back for an error message: its end
 # The process between momdp-gen and pomdpsol: it gets SIGTERM when momdp-gen dies (even
 # by SIGKILL) and then kills the group, which a parent-death signal on pomdpsol alone
 # would not (a wrapper's children do not inherit it). It passes SIGINT on, as a shell
@@ -252,7 +260,7 @@ def solve(binary: str, model_path, out_path, precision=None, timeout=None, memor
         run = ApplRun()
         with open(Path(tmp) / "stderr.txt", "w+", errors="replace") as errfile:
             code = _run(cmd, tmp, errfile, run, on_row, binary, timeout)
-            errfile.seek(0)
+            errfile.seek(max(0, errfile.seek(0, os.SEEK_END) - MAX_STDERR))
             err = errfile.read()
         if run.timed_out and not policy.exists():
             raise SolverError(f"{label}: --timeout {timeout:g} reached before pomdpsol had a policy "
@@ -262,7 +270,7 @@ def solve(binary: str, model_path, out_path, precision=None, timeout=None, memor
         if run.interrupted and not policy.exists():
             raise KeyboardInterrupt  # stopped before pomdpsol had a policy: nothing to write
         if code != 0:
-            raise SolverError(error_message(code, "\n".join(run.lines), err, label))
+            raise SolverError(error_message(code, "\n".join([*run.lines, *run.tail]), err, label))
         if not policy.exists():
             raise SolverError(f"{label}: pomdpsol exited 0 but wrote no policy")
         if run.rows and not all(math.isfinite(v) for v in (run.lower, run.upper)):

@@ -211,3 +211,21 @@ def test_a_wrapper_script_dies_with_momdp_gen_even_by_sigkill(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=10)
     assert _gone(marker)
+
+
+@pytest.mark.parametrize("flood", ['exec tr -d "\\n" < /dev/zero', "exec yes ERRORS", "exec yes >&2"])
+def test_a_pomdpsol_that_floods_its_output_is_read_in_bounded_memory(tmp_path, flood):
+    """One endless line took 1.6 GB in 3 s and a MemoryError in the reader thread; endless
+    lines, on stdout or stderr, are now read line by line, cut, and only their ends kept."""
+    binary = tmp_path / "pomdpsol"
+    binary.write_text(f"#!/bin/sh\n{flood}\n")
+    binary.chmod(0o755)
+    probe = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:]); "
+             "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+    r = subprocess.run([sys.executable, "-c", probe, sys.executable, "-m", "momdp_gen.cli.gen", "solve", "paper",
+                        "--solver", "appl", "--pomdpsol", str(binary), "--timeout", "2", "-o", str(tmp_path / "p.policy")],
+                       capture_output=True, text=True, timeout=120)
+    peak_kb = int(r.stdout.split()[-1])
+    assert peak_kb < 300_000, f"{peak_kb} KB"  # the interpreter with numpy is about 60 MB
+    assert "Traceback" not in r.stderr and "MemoryError" not in r.stderr and len(r.stderr) < 10_000, r.stderr[-500:]
+    assert not (tmp_path / "p.policy").exists()
