@@ -345,6 +345,10 @@ class _Reader:
                 raise self.err(enum.sourceline, "empty ValueEnum")
             if len(set(vals)) != len(vals):
                 raise self.err(enum.sourceline, "a value name appears twice in ValueEnum")
+            for v in vals:
+                if v in ("*", "-"):  # an instance could not tell the value from the wildcard
+                    raise self.err(enum.sourceline, f"a value named {v!r}, which is POMDPX's own word in "
+                                                    "an Instance (* any value, - each value)")
             return vals
         if num is not None:
             try:
