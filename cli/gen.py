@@ -414,10 +414,11 @@ def polgraph_import(dot, output):
 @click.option("--memory", type=Finite(), help="Megabytes per point [default: 2048].")
 @click.option("--seed", type=click.IntRange(min=0), help="Overrides [solve] seed.")
 @click.option("--dry-run", is_flag=True, help="List the points and what is done; run nothing.")
+@click.option("--replace", is_flag=True, help="RESULTS_DIR holds another sweep file's tables: make them this one's.")
 @click.option("--quiet", is_flag=True, help="No progress display.")
 @friendly
 def sweep(sweep_file, output, workers, scheduler, solver, pomdpsol, precision, timeout, memory, seed,
-          dry_run, quiet):
+          dry_run, replace, quiet):
     """Generate, solve and evaluate every point of a sweep; one results table."""
     from momdp_gen import sweep as sw
     if workers and scheduler:
@@ -450,7 +451,7 @@ def sweep(sweep_file, output, workers, scheduler, solver, pomdpsol, precision, t
                        err=True)
         click.echo(("\r" + text) if live else text, err=True, nl=not live)
     try:
-        records = sw.run(plan, output, workers, scheduler, started, finished)
+        records = sw.run(plan, output, workers, scheduler, started, finished, replace)
     except KeyboardInterrupt:
         click.echo(f"\ninterrupted: the finished points are in {output}/points; "
                    "run the same command again to resume", err=True)

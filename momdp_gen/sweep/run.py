@@ -6,8 +6,10 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from ..errors import MomdpError
+from ..runtime.atomic import write_text
 from .plan import DONE, HASHED, Plan, one_line
 from .records import check_output, locked, read_records, write_record, write_tables
 
@@ -106,13 +108,36 @@ class _cluster:
 
 
 def run(plan: Plan, out, workers: int | None = None, scheduler: str | None = None,
-        on_start=None, on_point=None) -> dict[str, dict]:
+        on_start=None, on_point=None, replace: bool = False) -> dict[str, dict]:
     """Run the points not yet recorded in `out`; return every record of the plan.
     `on_start(progress, where)` (where is None when no point needs a worker) and
-    `on_point(progress, record)` report progress."""
+    `on_point(progress, record)` report progress. A folder holds one sweep file's
+    tables: another's is refused unless `replace` (its points stay in points/)."""
     out = check_output(out, [plan.path])
     with locked(out):
+        claim(out, plan, replace)
         return _run_locked(plan, out, workers, scheduler, on_start, on_point)
+
+
+OWNER = ".sweep.json"  # RESULTS_DIR's record of the sweep file its tables are made from
+
+
+def claim(out, plan: Plan, replace: bool) -> None:
+    """Make `out` the folder of this sweep file. A second sweep file's run rewrote
+    results.csv and types.csv with its own points, and the first one's rows were gone
+    from them without a word."""
+    import json
+    mine = os.path.realpath(plan.path)
+    f = Path(out) / OWNER
+    try:
+        owner = json.loads(f.read_text()).get("sweep")
+    except (OSError, ValueError, AttributeError):
+        owner = None  # a new folder, or one from before this record: its tables are this run's
+    if owner and owner != mine and not replace and (Path(out) / "results.csv").exists():
+        raise MomdpError(f"{out}: holds the tables of another sweep ({owner}); give another -o, or --replace "
+                         "to make them this sweep's (the finished points stay in points/ either way)")
+    if owner != mine:
+        write_text(f, json.dumps({"sweep": mine}) + "\n")
 
 
 def _run_locked(plan: Plan, out, workers, scheduler, on_start, on_point) -> dict[str, dict]:

@@ -418,3 +418,25 @@ def test_one_sweep_at_a_time_in_a_folder(tmp_path):
         r = CliRunner().invoke(main, ["sweep", str(tmp_path / "sweep.toml"), "-o", str(out)])
         assert r.exit_code == 2 and "another sweep is running" in r.stderr
     assert not (out / "results.csv").exists()
+
+
+def test_a_folder_holds_one_sweep_files_tables(tmp_path):
+    """A second sweep file run into a folder, after the first, rewrote results.csv with its
+    own points only, without a word; it is refused, or with --replace made that sweep's
+    (the first one's points stay in points/, so it resumes at once)."""
+    one = write(tmp_path, '[base]\nhistory = 1\nvariant = "baseline"\n[grid]\nverbal_cost = [0]\n'
+                          '[solve]\nsolver = "native"\n', "one.toml")
+    two = write(tmp_path, '[base]\nhistory = 1\nvariant = "baseline"\n[grid]\nverbal_cost = [-1]\n'
+                          '[solve]\nsolver = "native"\n', "two.toml")
+    out = tmp_path / "out"
+    assert CliRunner().invoke(main, ["sweep", str(one), "-o", str(out), "--quiet"]).exit_code == 0
+    first = (out / "results.csv").read_bytes()
+    assert CliRunner().invoke(main, ["sweep", str(one), "-o", str(out), "--quiet"]).exit_code == 0  # resumes
+    r = CliRunner().invoke(main, ["sweep", str(two), "-o", str(out), "--quiet"])
+    assert r.exit_code == 2 and "holds the tables of another sweep" in r.stderr and "one.toml" in r.stderr
+    assert (out / "results.csv").read_bytes() == first
+    r = CliRunner().invoke(main, ["sweep", str(two), "-o", str(out), "--quiet", "--replace"])
+    assert r.exit_code == 0 and (out / "results.csv").read_bytes() != first
+    assert len(list((out / "points").glob("*.json"))) == 2
+    r = CliRunner().invoke(main, ["sweep", str(one), "-o", str(out), "--quiet", "--replace"])
+    assert r.exit_code == 0 and (out / "results.csv").read_bytes() == first  # both points were kept
