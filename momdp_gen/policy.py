@@ -58,6 +58,21 @@ class Policy:
         k = int(np.argmax(vals))
         return sl.start + k, float(vals[k])
 
+    def best_many(self, x: int, beliefs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`best` for each row of beliefs (k, nY) at x, in one product: (vector indices, values)."""
+        sl = self.pool(x)
+        if sl.start == sl.stop:
+            raise InputError(f"the policy has no vector for observable state {x}")
+        vals = beliefs @ self.vectors[sl].T
+        if self.support is not None:
+            outside = (beliefs > 0).astype(np.float64) @ (~self.support[sl]).T.astype(np.float64) > 0
+            vals = np.where(outside, -np.inf, vals)
+            if not np.isfinite(vals).any(axis=1).all():
+                raise PolicyError(f"{self.model_name}: no plane of the policy applies at a belief it reaches "
+                                  f"(observable state {x}): its planes cover no belief with this support")
+        k = np.argmax(vals, axis=1)
+        return sl.start + k, vals[np.arange(len(k)), k]
+
     def action(self, x: int, belief) -> int:
         return int(self.actions[self.best(x, belief)[0]])
 

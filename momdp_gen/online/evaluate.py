@@ -1,0 +1,249 @@
+"""`momdp-run evaluate`: policies of any solver run on the true model, many episodes at
+once (`batch`), on common random numbers, with their mean returns, 95% intervals and
+paired differences, and each policy's exact value where it is known.
+
+What the figures mean: an episode's discounted return is sum over t < H of
+discount^t r_t, the first reward counted in full (as APPL's pomdpeval and pomdpsim
+count it), H the step limit; its expectation is the policy's H-step value, which is
+below its value (the solver's bound) by discount^H times the expected value at the
+belief reached at step H. `exact_steps` is that H-step value, computed exactly where
+the beliefs the policy reaches are finitely many; `exact` the value itself."""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..belief import TINY
+from ..errors import InputError
+from ..fsc import evaluate as fsc_evaluate
+from .batch import Beliefs, TrueModel, check_size, run
+
+CHUNK = 10_000  # episodes per chunk: a chunk is the unit of work, of the stream and of progress
+EXACT_ROWS = 5000  # reachable beliefs up to this are evaluated exactly
+Z = 1.96
+
+
+def chunks(episodes: int, size: int = CHUNK) -> list[tuple[int, int]]:
+    """(chunk number, episodes in it): fixed by the number of episodes alone, so the
+    results do not depend on how many workers run them."""
+    return [(k, min(size, episodes - k * size)) for k in range(math.ceil(episodes / size))]
+
+
+def interval(v: np.ndarray) -> tuple[float, float, float]:
+    """Mean and normal 95% interval of a sample."""
+    n = len(v)
+    mean = float(np.mean(v)) if n else float("nan")
+    half = Z * float(np.std(v, ddof=1)) / math.sqrt(n) if n > 1 else float("inf")
+    return mean, mean - half, mean + half
+
+
+_cache: dict = {}
+
+
+def _prepared(model, policy, lookahead):
+    """The belief table and the true model of (model, policy), kept for the chunks that
+    follow in this process (a Dask worker gets the same scattered objects each time)."""
+    key = (id(model), id(policy), lookahead)
+    got = _cache.get(key)
+    if got is None or got[0] is not model or got[1] is not policy:
+        if len(_cache) > 8:
+            _cache.clear()
+        got = _cache[key] = (model, policy, Beliefs(model, policy, lookahead), TrueModel(model))
+    return got[2], got[3]
+
+
+def run_job(model, policy, lookahead: bool, seed: int, chunk: int, episodes: int, steps: int,
+            stop_x=None, start=None, count=None, should_stop=None) -> dict:
+    """One chunk of one policy (a Dask task, or a local call): its episodes' arrays."""
+    t0 = time.process_time()
+    beliefs, truth = _prepared(model, policy, lookahead)
+    ep = run(model, beliefs, truth, episodes, steps, seed, chunk, start=start, stop_x=stop_x, count=count,
+             should_stop=should_stop)
+    return {"episodes": ep, "seconds": time.process_time() - t0, "complete": ep.steps_done == steps,
+            "reentered": beliefs.reentered}
+
+
+@dataclass
+class Result:
+    """One policy's figures; `rows` are its episodes' arrays (discounted, at the belief,
+    undiscounted, length, ended), in episode order."""
+
+    policy: str
+    episodes: int
+    steps: int
+    discounted: np.ndarray
+    believed: np.ndarray
+    total: np.ndarray
+    length: np.ndarray
+    ended: np.ndarray
+    seconds: float
+    exact: float | None = None
+    exact_steps: float | None = None
+    exact_from: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def as_dict(self, absorbing: bool) -> dict:
+        mean, lo, hi = interval(self.discounted)
+        bm, blo, bhi = interval(self.believed)
+        out = {"policy": self.policy, "episodes": self.episodes, "steps": self.steps,
+               "mean": mean, "ci_low": lo, "ci_high": hi,
+               "belief_mean": bm, "belief_ci_low": blo, "belief_ci_high": bhi,
+               "undiscounted": float(np.mean(self.total)), "length": float(np.mean(self.length)),
+               "absorbed": float(np.mean(self.ended)) if absorbing else None,
+               "seconds": round(self.seconds, 3)}
+        if self.exact is not None or self.exact_steps is not None:
+            out.update(exact=self.exact, exact_steps=self.exact_steps, exact_from=self.exact_from)
+        out.update(self.extra)
+        return out
+
+
+def paired(results: list[Result]) -> list[dict]:
+    """Per pair of policies (i < j), the mean paired difference j - i of the episodes'
+    discounted returns (the same starts, the same stream) and its 95% interval, and the
+    same for the returns at the belief."""
+    out = []
+    for i in range(len(results)):
+        for j in range(i + 1, len(results)):
+            a, b = results[i], results[j]
+            d, lo, hi = interval(b.discounted - a.discounted)
+            bd, blo, bhi = interval(b.believed - a.believed)
+            out.append({"first": a.policy, "second": b.policy, "difference": d, "ci_low": lo, "ci_high": hi,
+                        "belief_difference": bd, "belief_ci_low": blo, "belief_ci_high": bhi})
+    return out
+
+
+def evaluate(model, policies: list, names: list[str], episodes: int, steps: int, seed: int = 0,
+             lookahead: bool = False, stop_x=None, start=None, count=None, chunk_size: int = CHUNK,
+             mapper=None, progress=None, stop=None) -> tuple[list[Result], bool]:
+    """Every policy on the same chunks of the same stream. `mapper(jobs)` runs job dicts
+    (run_job's keyword arguments but the model and the policy, given by `policy`'s index)
+    and yields (job, result) as they finish (default: here, in order); `progress()` is
+    called per chunk and policy done; `stop` is true once the run should end. Returns the
+    results and whether every episode was run (False: partial, the chunks finished)."""
+    check_size(model, episodes, steps, len(policies), chunk_size)
+    for p in policies:
+        p.check_against(model)
+    jobs = [{"policy": k, "seed": seed, "chunk": c, "episodes": n, "steps": steps, "lookahead": lookahead,
+             "stop_x": stop_x, "start": start, "count": count}
+            for c, n in chunks(episodes, chunk_size) for k in range(len(policies))]
+    got: dict = {}
+    seconds = [0.0] * len(policies)
+    reentered = [0] * len(policies)
+    if mapper is None:
+        def mapper(todo):
+            for job in todo:
+                if stop:
+                    return
+                args = {k: v for k, v in job.items() if k != "policy"}
+                yield job, run_job(model, policies[job["policy"]], should_stop=lambda: bool(stop), **args)
+    for job, res in mapper(jobs):
+        if not res["complete"]:
+            continue
+        got[(job["chunk"], job["policy"])] = res["episodes"]
+        seconds[job["policy"]] += res["seconds"]
+        reentered[job["policy"]] = max(reentered[job["policy"]], res["reentered"])
+        if progress is not None:
+            progress()
+        if stop:
+            break
+    done = [c for c, _ in chunks(episodes, chunk_size) if all((c, k) in got for k in range(len(policies)))]
+    results = []
+    for k, name in enumerate(names):
+        parts = [got[(c, k)] for c in done]
+        cat = (lambda f, dt=float: np.concatenate([getattr(p, f) for p in parts]) if parts  # noqa: E731
+               else np.zeros(0, dt))
+        extra = {"reentered": reentered[k]} if policies[k].controller is not None else {}
+        results.append(Result(name, sum(len(p.discounted) for p in parts), steps, cat("discounted"),
+                              cat("believed"), cat("total"), cat("length", np.int64), cat("ended", bool),
+                              seconds[k], extra=extra))
+    return results, len(done) == len(chunks(episodes, chunk_size))
+
+
+# --- exact values ---------------------------------------------------------------
+def exact_values(model, policy, lookahead: bool, steps: int, stop_x=None, max_rows: int = EXACT_ROWS):
+    """(value, H-step value, how) of the policy as the Executor runs it, from the initial
+    belief: a pomdp-solve controller's by fsc's policy evaluation (its H-step value is
+    then not computed); otherwise by closing the set of beliefs it reaches (the belief
+    table of `batch`) and solving over (belief, y). None where the beliefs the policy
+    reaches pass max_rows (they need not be finitely many)."""
+    if policy.controller is not None and not lookahead:
+        values, leak = fsc_evaluate(model, policy.controller)
+        if values is None:
+            return None, None, ""
+        b0 = model.initial.ravel()
+        how = "the controller's policy evaluation"
+        if leak is not None and float(leak[policy.controller.start] @ b0) > 0:
+            how += " (observations without a successor counted as 0)"
+        return float(values[policy.controller.start] @ b0), None, how
+    beliefs = Beliefs(model, policy, lookahead)
+    table = _close(model, beliefs, max_rows)
+    if table is None:
+        return None, None, ""
+    R, rows, cols, ws = table
+    n, g = R.size, model.discount
+    R = R.ravel()
+    if stop_x is not None:  # a stop state ends the episode once its reward is counted
+        ends = np.isin(beliefs.xs[:len(R) // model.n_y], list(stop_x))
+        keep = ~np.repeat(ends, model.n_y)[rows]
+        rows, cols, ws = rows[keep], cols[keep], ws[keep]
+
+    def backup(V):
+        return R + g * np.bincount(rows, weights=ws * V[cols], minlength=n)
+    V = np.zeros(n)
+    for _ in range(steps):
+        V = backup(V)
+    at_steps = _at_start(model, beliefs, V)
+    value = None
+    if g < 1:
+        W = np.zeros(n)
+        for _ in range(int(np.log(1e-13) / np.log(g)) + 10 if g > 0 else 1):
+            W2 = backup(W)
+            settled = np.max(np.abs(W2 - W)) <= 1e-11 * max(1.0, np.max(np.abs(W2)))
+            W = W2
+            if settled:
+                break
+        value = _at_start(model, beliefs, W)
+    return value, at_steps, "the reachable beliefs, solved exactly"
+
+
+def _at_start(model, beliefs, V) -> float:
+    px, n_y = model.initial.sum(axis=1), model.n_y
+    return float(sum(px[x] * (V[r * n_y:(r + 1) * n_y] @ beliefs.B[r]) for x, r in beliefs.root_rows.items()))
+
+
+def _close(model, beliefs: Beliefs, max_rows: int):
+    """Every belief row reachable from the start: R(a, x, .) per row, and the links
+    (row, y) -> (child, y') with their weights T O, as flat indices; None beyond max_rows."""
+    n_y = model.n_y
+    px = model.initial.sum(axis=1)
+    for x in np.flatnonzero(px > 0):
+        beliefs.root(int(x))
+    R, rows, cols, ws = [], [], [], []
+    r = 0
+    while r < beliefs.n:
+        if beliefs.n > max_rows:
+            return None
+        a, x = int(beliefs.act[r]), int(beliefs.xs[r])
+        b = beliefs.B[r]
+        R.append(model.reward[a, x].copy())
+        for br in beliefs.dyn.branches(a, x):
+            if float(br.forward(b).sum()) <= TINY:
+                continue
+            c = int(beliefs.next_rows(np.array([r]), np.array([br.x2]), np.array([br.o]))[0])
+            if br.m is not None:
+                ys, y2s = np.nonzero(br.m)
+                w = br.m[ys, y2s]
+            else:
+                ys, y2s, w = br.ys, br.y2s, br.w
+            rows.append(r * n_y + ys), cols.append(c * n_y + y2s), ws.append(w)
+        r += 1
+    cat = (lambda v, dt: np.concatenate(v).astype(dt) if v else np.zeros(0, dt))  # noqa: E731
+    return np.array(R), cat(rows, np.int64), cat(cols, np.int64), cat(ws, np.float64)
+
+
+def check_names(names: list[str]) -> None:
+    if len(set(names)) != len(names):
+        raise InputError("the same policy file is given twice")
