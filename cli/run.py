@@ -80,6 +80,70 @@ def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, 
 
 @main.command()
 @click.argument("model")
+@click.argument("policies", nargs=-1, required=True, metavar="POLICY...")
+@click.option("--episodes", type=click.IntRange(min=1), default=10000, show_default=True)
+@click.option("--steps", type=click.IntRange(min=1), default=100, show_default=True, help="Step limit per episode.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--workers", type=click.IntRange(min=1), help="Local Dask worker processes (as `sweep`).")
+@click.option("--scheduler", metavar="ADDRESS", help="A running dask.distributed scheduler (as `sweep`).")
+@click.option("--lookahead", is_flag=True, help="One-step lookahead (as pomdpeval) instead of the argmax vector.")
+@click.option("--csv", "csv_path", type=click.Path(), help="The table as CSV (one row per policy).")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object per policy.")
+@quiet_option
+@friendly
+def evaluate(model, policies, episodes, steps, seed, workers, scheduler, lookahead, csv_path, as_json):
+    """Run policies on the true model: mean returns, 95% intervals, paired differences."""
+    from momdp_gen.online import evaluate as ev
+    from momdp_gen.runtime.progress import bar, working
+    from momdp_gen.runtime.signals import stop_requests
+    if workers and scheduler:
+        raise MomdpError("--workers and --scheduler: give one (a cluster has its own workers)")
+    if csv_path:
+        outputs.check([csv_path], [model, *policies])
+    m, pols = _load_all(model, policies)
+    stop_x, absorbing = ev.ends(m)
+    with working("evaluate: exact values"):
+        exact = [ev.exact_values(m, p, lookahead, steps, stop_x) for p in pols]
+    with stop_requests() as stop, bar(total=len(ev.chunks(episodes)) * len(pols), desc="evaluate",
+                                      unit=" chunks") as b:
+        kw = dict(seed=seed, lookahead=lookahead, stop_x=stop_x, progress=lambda: b.update(1), stop=stop)
+        if workers or scheduler:
+            from momdp_gen.sweep.run import jobs
+            with jobs(workers, scheduler) as cluster:
+                results, full = ev.evaluate(m, pols, list(policies), episodes, steps,
+                                            mapper=ev.on_cluster(cluster, m, pols), **kw)
+        else:
+            results, full = ev.evaluate(m, pols, list(policies), episodes, steps, **kw)
+    for r, (value, at_steps, how) in zip(results, exact):
+        r.exact, r.exact_steps, r.exact_from = value, at_steps, how
+    rows = ev.rows_of(results, absorbing)
+    done_n = results[0].episodes
+    note = "" if full else f"partial ({stop.name or 'stopped'}): {done_n:,} of {episodes:,} episodes"
+    if as_json:
+        for row in rows:
+            click.echo(json.dumps({**row, **({"partial": True} if not full else {})}))
+    else:
+        head = (f"{model}: {done_n:,} episodes x {steps} steps, seed {seed}, "
+                f"{'one-step lookahead' if lookahead else 'argmax vector'}" + (f"; {note}" if note else ""))
+        click.echo(ev.text(rows, ev.paired(results), head))
+    if not full:
+        click.echo(f"interrupted: {note}", err=True)
+        sys.exit(130)
+    if csv_path:
+        from momdp_gen.runtime.atomic import write_text
+        write_text(csv_path, ev.csv_text(rows))
+        click.echo(f"{csv_path}: {len(rows)} policies", err=as_json or csv_path == "-")
+
+
+def _load_all(model_path, policy_paths):
+    """The model and each policy read for it (any solver's format)."""
+    from momdp_gen.formats.policy import imported as policy_import
+    m = load_model(model_path)
+    return m, [policy_import.load(p, m).policy for p in policy_paths]
+
+
+@main.command()
+@click.argument("model")
 @click.argument("policy", type=click.Path())
 @click.option("--lookahead", is_flag=True)
 @friendly

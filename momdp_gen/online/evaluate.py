@@ -247,3 +247,90 @@ def _close(model, beliefs: Beliefs, max_rows: int):
 def check_names(names: list[str]) -> None:
     if len(set(names)) != len(names):
         raise InputError("the same policy file is given twice")
+
+
+def rows_of(results: list[Result], absorbing: bool) -> list[dict]:
+    """One dict per policy (`--json`'s objects): its figures and its paired differences
+    with every other policy (this one minus the other), on the same episodes."""
+    rows = [r.as_dict(absorbing) for r in results]
+    for row, r in zip(rows, results):
+        row["paired"] = []
+        for other in results:
+            if other is r:
+                continue
+            d, lo, hi = interval(r.discounted - other.discounted)
+            bd, blo, bhi = interval(r.believed - other.believed)
+            row["paired"].append({"with": other.policy, "difference": d, "ci_low": lo, "ci_high": hi,
+                                  "belief_difference": bd, "belief_ci_low": blo, "belief_ci_high": bhi})
+    return rows
+
+
+def _num(v, w=9, p=4) -> str:
+    return f"{'-':>{w}}" if v is None else f"{v:>{w}.{p}f}"
+
+
+def text(rows: list[dict], pairs: list[dict], head: str) -> str:
+    """The side-by-side table, then the paired differences."""
+    w = max([6] + [len(r["policy"]) for r in rows])
+    lines = [head,
+             f"{'policy':<{w}} {'mean':>9} {'95% interval':>20} {'at belief':>9} {'95% interval':>20} "
+             f"{'undisc.':>9} {'length':>7} {'absorbed':>8} {'exact':>9} {'exact(H)':>9} {'seconds':>7}"]
+    for r in rows:
+        ab = "-" if r["absorbed"] is None else f"{r['absorbed']:.3f}"
+        lines.append(f"{r['policy']:<{w}} {r['mean']:>9.4f} {'(%.4f, %.4f)' % (r['ci_low'], r['ci_high']):>20} "
+                     f"{r['belief_mean']:>9.4f} "
+                     f"{'(%.4f, %.4f)' % (r['belief_ci_low'], r['belief_ci_high']):>20} "
+                     f"{r['undiscounted']:>9.3f} {r['length']:>7.2f} {ab:>8} {_num(r.get('exact'))} "
+                     f"{_num(r.get('exact_steps'))} {r['seconds']:>7.2f}")
+    if pairs:
+        w2 = max([6] + [len(p["second"]) + len(p["first"]) + 3 for p in pairs])
+        lines += ["", "paired differences (the same starts and random stream):",
+                  f"{'second - first':<{w2}} {'mean':>9} {'95% interval':>20} {'at belief':>9} {'95% interval':>20}"]
+        for p in pairs:
+            lines.append(f"{p['second'] + ' - ' + p['first']:<{w2}} {p['difference']:>9.4f} "
+                         f"{'(%.4f, %.4f)' % (p['ci_low'], p['ci_high']):>20} {p['belief_difference']:>9.4f} "
+                         f"{'(%.4f, %.4f)' % (p['belief_ci_low'], p['belief_ci_high']):>20}")
+    return "\n".join(lines)
+
+
+CSV_COLUMNS = ("policy", "episodes", "steps", "mean", "ci_low", "ci_high", "belief_mean", "belief_ci_low",
+               "belief_ci_high", "undiscounted", "length", "absorbed", "exact", "exact_steps",
+               "vs_first", "vs_first_ci_low", "vs_first_ci_high")
+
+
+def csv_text(rows: list[dict]) -> str:
+    """`--csv`: one row per policy, its difference with the first policy beside it (no
+    times, so that the same run gives the same bytes)."""
+    import pandas as pd
+
+    from ..runtime.csvsafe import to_csv
+    table = []
+    for k, r in enumerate(rows):
+        vs = r["paired"][0] if k and r["paired"] else None
+        table.append({**{c: r.get(c) for c in CSV_COLUMNS[:14]},
+                      "vs_first": vs and vs["difference"], "vs_first_ci_low": vs and vs["ci_low"],
+                      "vs_first_ci_high": vs and vs["ci_high"]})
+    return to_csv(pd.DataFrame(table, columns=list(CSV_COLUMNS)), index=False, lineterminator="\n",
+                  float_format="%.10g")
+
+
+def ends(model) -> tuple[list | None, bool]:
+    """(stop states, whether the share of ended episodes means anything): a task's goals
+    end an episode once their reward is counted; any model's absorbing states end it."""
+    if model.task is not None:
+        return sorted(model.terminal_states()), True
+    return None, model.has_absorbing_state()
+
+
+def on_cluster(cluster, model, policies):
+    """A mapper for `evaluate` on the sweep's Dask path (`sweep.run.jobs`): the model and
+    the policies scattered once, each chunk a task."""
+    shared_model = cluster.scatter(model)
+    shared = [cluster.scatter(p) for p in policies]
+
+    def mapper(todo):
+        calls = [((shared_model, shared[j["policy"]]), {k: v for k, v in j.items() if k != "policy"})
+                 for j in todo]
+        for i, res in cluster.map(run_job, calls):
+            yield todo[i], res
+    return mapper

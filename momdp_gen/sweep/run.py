@@ -200,3 +200,39 @@ def _result(fut) -> tuple[dict, bool]:
         return {"status": "lost", "error": "the workers running it died each time (Dask gave up after its retries)"}, False
     except Exception as err:  # noqa: BLE001 - one point's failure is recorded, the sweep goes on
         return {"status": "error", "error": f"{type(err).__name__}: {one_line(err)}"}, True
+
+
+class Jobs:
+    """Many small tasks (evaluate's chunks of episodes) on the sweep's Dask path: the same
+    local worker processes or scheduler, the data they share scattered once."""
+
+    def __init__(self, ctx: _cluster):
+        self.client, self.where = ctx.client, ctx.where()
+
+    def scatter(self, obj):
+        return self.client.scatter(obj, broadcast=True)
+
+    def map(self, fn, calls):
+        """fn(*args, **kwargs) for each (args, kwargs) of calls; yields (index, result) as
+        they finish. Closing the generator early (an interrupted run) cancels the rest."""
+        from distributed import as_completed
+        futures = {self.client.submit(fn, *args, pure=False, retries=1, **kwargs): i
+                   for i, (args, kwargs) in enumerate(calls)}
+        try:
+            for fut in as_completed(list(futures)):
+                yield futures[fut], fut.result()
+        finally:
+            self.client.cancel(list(futures))
+
+
+class jobs:
+    """`with jobs(workers, scheduler) as j:` a Jobs on local workers or a cluster."""
+
+    def __init__(self, workers=None, scheduler=None):
+        self.ctx = _cluster(workers, scheduler)
+
+    def __enter__(self) -> Jobs:
+        return Jobs(self.ctx.__enter__())
+
+    def __exit__(self, *exc):
+        return self.ctx.__exit__(*exc)
