@@ -51,7 +51,7 @@ def main():
 @click.argument("model")
 @click.argument("policy", type=click.Path())
 @click.option("--hidden", default="alpha=0,compliance=1", show_default=True,
-              help="True hidden values, e.g. alpha=0,compliance=1.")
+              help="True hidden values, e.g. alpha=0,compliance=1 (task models).")
 @click.option("--after-say-state", default="", help="True values after a say_state (e.g. alpha=1); "
               "default: drawn from t_alpha / t_compliance.")
 @click.option("--human-script", default="", help="The human's first moves, e.g. ccw,ccw.")
@@ -62,10 +62,15 @@ def main():
 @quiet_option
 @friendly
 def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, lookahead, jsonl):
-    """Simulate one episode with a human of fixed true alpha and compliance."""
-    from momdp_gen.online.simulate import episode_table, first_moves, parse_hidden, run_episode, task_of
+    """Simulate one episode: on a task model with a human of fixed true alpha and
+    compliance; on any other model from a start drawn from its initial belief."""
+    from momdp_gen.online.simulate import episode_table, first_moves, model_table, parse_hidden, run_episode, run_model
     m, p = _load(model, policy)
-    task = task_of(m, "simulate")
+    task = m.task
+    if task is None:
+        rows = run_model(m, p, steps, seed, lookahead)
+        click.echo("\n".join(json.dumps(r) for r in rows) if jsonl else model_table(m, rows, m.discount))
+        return
     h = parse_hidden(hidden, "--hidden")
     script = first_moves(task, human_script)
     run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,

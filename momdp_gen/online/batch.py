@@ -352,8 +352,8 @@ def run(model: Model, beliefs: Beliefs, truth: TrueModel, episodes: int, steps: 
     belief); the robot's belief is always the model's. stop_x: observable states where
     an episode ends once the robot has acted there (a task's goals: their reward is
     counted); episodes also end at an absorbing state. count: actions whose uses are
-    counted. record(t, idx, s, rows, a, s2, o, r): called every step with the running
-    episodes' numbers (for `simulate`). should_stop(): checked every step; when true, the
+    counted. record(t, idx, s, rows, a, s2, o, r, next_rows): called every step with the
+    running episodes' numbers (for `simulate`). should_stop(): checked every step; when true, the
     episodes end where they are."""
     m = model
     n_y, S, g = m.n_y, m.n_states, m.discount
@@ -398,15 +398,15 @@ def run(model: Model, beliefs: Beliefs, truth: TrueModel, episodes: int, steps: 
         disc += weight * r
         bel += weight * beliefs.rb[rows]
         tot += r
-        cnt += counted_a[a]
+        here = stop[s // n_y]
+        cnt += counted_a[a] & ~here  # an action at a stop state changes nothing: not counted
         s2 = truth.step(s, a, u[0])
         o = truth.observe(a, s2, u[1])
         nxt = beliefs.next_rows(rows, s2 // n_y, o)
         if record is not None:
-            record(t, idx, s, rows, a, s2, o, r)
+            record(t, idx, s, rows, a, s2, o, r, nxt)
         done = truth.absorbing[s2]
         if stop_x is not None:
-            here = stop[s // n_y]
             s2 = np.where(here, s, s2)
             nxt = np.where(here, rows, nxt)
             done |= here

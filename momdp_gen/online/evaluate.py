@@ -22,7 +22,7 @@ from ..fsc import evaluate as fsc_evaluate
 from .batch import Beliefs, TrueModel, check_size, run
 
 CHUNK = 10_000  # episodes per chunk: a chunk is the unit of work, of the stream and of progress
-EXACT_ROWS = 5000  # reachable beliefs up to this are evaluated exactly
+EXACT_ROWS = 2000  # reachable beliefs up to this are evaluated exactly (RockSample_7_8: 740)
 Z = 1.96
 
 
@@ -94,8 +94,7 @@ class Result:
                "undiscounted": float(np.mean(self.total)), "length": float(np.mean(self.length)),
                "absorbed": float(np.mean(self.ended)) if absorbing else None,
                "seconds": round(self.seconds, 3)}
-        if self.exact is not None or self.exact_steps is not None:
-            out.update(exact=self.exact, exact_steps=self.exact_steps, exact_from=self.exact_from)
+        out.update(exact=self.exact, exact_steps=self.exact_steps, exact_from=self.exact_from or None)
         out.update(self.extra)
         return out
 

@@ -142,3 +142,62 @@ def episode_table(model: Model, run: list[Step]) -> str:
     end = run[-1].next_x if run else "start"
     lines += [f"end: {end} after {len(run)} steps; {symbols(task, run)}", task.legend()]
     return "\n".join(lines)
+
+
+TOP = 3  # beliefs shown per step
+
+
+def run_model(model: Model, policy: Policy, steps: int = 100, seed: int = 0, lookahead: bool = False) -> list[dict]:
+    """One episode of any model through the simulation core (`batch`, as `evaluate` runs
+    them: the same stream, episode 0 of chunk 0 of the seed): per step the true state (its
+    hidden part), the action, the observation, the reward and the robot's most likely
+    hidden values after the update."""
+    from ..runtime.limits import memory_cap, size
+    from .batch import Beliefs, TrueModel, run
+    from .evaluate import ends
+    if steps * STEP_BYTES > memory_cap():
+        raise InputError(f"--steps {steps:,}: the step table needs about {size(steps * STEP_BYTES)}, beyond the "
+                         f"memory cap of {size(memory_cap())} (MOMDP_MAX_STATES raises it)")
+    beliefs = Beliefs(model, policy, lookahead)
+    n_y, rows = model.n_y, []
+
+    def record(t, idx, s, r0, a, s2, o, r, nxt):
+        b = beliefs.B[int(nxt[0])]
+        top = np.argsort(-b, kind="stable")[:TOP]
+        rows.append({"step": t + 1, "x": _x_name(model, int(s[0]) // n_y), "hidden": model.y_names[int(s[0]) % n_y],
+                     "action": model.action_names[int(a[0])], "observation": model.obs_names[int(o[0])],
+                     "reward": float(r[0]), "next_x": _x_name(model, int(s2[0]) // n_y),
+                     "next_hidden": model.y_names[int(s2[0]) % n_y],
+                     "belief": {model.y_names[k]: float(b[k]) for k in top if b[k] > 0}})
+    run(model, beliefs, TrueModel(model), 1, steps, seed, record=record, stop_x=ends(model)[0])
+    return rows
+
+
+STEP_BYTES = 1024  # what one row of the step table takes, at most about
+
+
+def _x_name(model: Model, x: int) -> str | None:
+    return model.x_names[x] if model.x_vars else None
+
+
+def model_table(model: Model, rows: list[dict], discount: float) -> str:
+    """`simulate`'s text for a model without a task: a row per step."""
+    has_x = bool(model.x_vars)
+    cols = [("step", 4, ">")] + ([("x", max([1] + [len(r["x"]) for r in rows]), "<")] if has_x else []) + [
+        ("hidden", max([6] + [len(r["hidden"]) for r in rows]), "<"),
+        ("action", max([6] + [len(r["action"]) for r in rows]), "<"),
+        ("observation", max([11] + [len(r["observation"]) for r in rows]), "<"),
+        ("reward", 9, ">")]
+    lines = ["  ".join(f"{name:{al}{w}}" for name, w, al in cols) + "  belief after (most likely hidden values)"]
+    total = disc = 0.0
+    for r in rows:
+        cells = [str(r["step"])] + ([r["x"]] if has_x else []) + [r["hidden"], r["action"], r["observation"],
+                                                                   f"{r['reward']:.4g}"]
+        top = ", ".join(f"{k} {v:.3f}" for k, v in r["belief"].items())
+        lines.append("  ".join(f"{c:{al}{w}}" for c, (_, w, al) in zip(cells, cols)) + f"  {top}")
+        disc += discount ** (r["step"] - 1) * r["reward"]
+        total += r["reward"]
+    end = rows[-1]["next_x"] if rows and has_x else None
+    lines.append(f"{len(rows)} steps" + (f", ending at {end}" if end else "") +
+                 f"; return {total:.6g}, discounted {disc:.6g}")
+    return "\n".join(lines)

@@ -7,7 +7,6 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..tasks.config import parse_toml, validate
-from .executor import Executor
 from .simulate import task_of
 
 
@@ -38,40 +37,30 @@ def population(model, spec: str):
 
 def run_study(model, policy, episodes: int, spec: str = "prior", seed: int = 0, label="policy",
               max_steps: int = 100) -> dict:
+    """A simulated population on the model itself, through the simulation core `evaluate`
+    uses (`batch`): each human's type (alpha, c) drawn from the population, the robot
+    starting from the model's prior; per policy the rate of the best goal, the mean
+    discounted return and the verbal actions per episode."""
     if episodes < 1:
         raise ConfigError(f"episodes: {episodes}; a study needs at least one")
     task = task_of(model, "a study")
     pa, pc = population(model, spec)
-    rng = np.random.default_rng(seed)
-    ex = Executor(model, policy)
-    verbal_ids = {i for i, a in enumerate(task.actions) if a in task.verbal}
+    px = model.initial.sum(axis=1)
+    types = np.outer(pa, pc if task.n_c > 1 else [1.0]).ravel()  # y = alpha index * n_c + c index
+    start = px[:, None] * types[None, :]
+    verbal = [i for i, a in enumerate(task.actions) if a in task.verbal]
     goal = task.index[task.best_goal]
-    n = len(task.levels)
-    g = model.discount
-    wins, returns, verbal = 0, [], 0
     from ..runtime.progress import bar
-    for _ in bar(range(episodes), desc=f"study {label}", unit=" episodes"):
-        ai = rng.choice(n, p=pa)
-        ci = rng.choice(n, p=pc) if task.n_c > 1 else 0
-        y = int(ai) * task.n_c + int(ci)
-        ex.reset()
-        ret = 0.0
-        for t in range(max_steps):
-            x = ex.x
-            a = ex.act()
-            ret += g ** t * model.reward[a, x, 0]
-            if task.is_terminal(x):
-                break
-            mode = task.human_step(x, y, rng)
-            if a in verbal_ids:
-                verbal += 1
-            y = task.redraw(a, y, rng)
-            ex.observe(task.next_x(x, a, mode))
-        wins += ex.x == goal
-        returns.append(ret)
+    from .evaluate import chunks, run_job
+    parts = []
+    for c, n in bar(chunks(episodes), desc=f"study {label}", unit=" chunks"):
+        parts.append(run_job(model, policy, False, seed, c, n, max_steps, stop_x=sorted(model.terminal_states()),
+                             start=start, count=verbal)["episodes"])
+    wins = int(sum(int(np.sum(p.last_x == goal)) for p in parts))
     return {"label": label, "goal": task.goal_label(task.best_goal), "episodes": episodes, "rate": wins / episodes,
-            "interval": wilson(wins, episodes), "mean_return": float(np.mean(returns)),
-            "verbal": verbal / episodes}
+            "interval": wilson(wins, episodes),
+            "mean_return": float(np.mean(np.concatenate([p.discounted for p in parts]))),
+            "verbal": sum(int(p.counted.sum()) for p in parts) / episodes}
 
 
 def goal_header(rows) -> str:
