@@ -29,6 +29,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
 	$(BIN)/python benchmarks/web_load.py
 	$(BIN)/python benchmarks/appl_compare.py
+	$(BIN)/python benchmarks/evaluate_compare.py
 
 ## bench-appl: the embedded solver against APPL on APPL's examples (MOMDP_POMDPSOL, MOMDP_APPL_EXAMPLES)
 bench-appl: $(STAMP)

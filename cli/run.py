@@ -44,7 +44,7 @@ def _ask_move(modes) -> str:
 @click.group(cls=Commands)
 @version_option
 def main():
-    """Run a policy: simulate, study, interactive, serve, figure."""
+    """Run a policy: simulate, evaluate, study, interactive, serve, figure."""
 
 
 @main.command()
@@ -107,20 +107,21 @@ def evaluate(model, policies, episodes, steps, seed, workers, scheduler, lookahe
         outputs.check([csv_path], [model, *policies])
     m, pols = _load_all(model, policies)
     stop_x, absorbing = ev.ends(m)
-    with working("evaluate: exact values"):
-        exact = [ev.exact_values(m, p, lookahead, steps, stop_x) for p in pols]
     with stop_requests() as stop, bar(total=len(ev.chunks(episodes)) * len(pols), desc="evaluate",
                                       unit=" chunks") as b:
         kw = dict(seed=seed, lookahead=lookahead, stop_x=stop_x, progress=lambda: b.update(1), stop=stop)
         if workers or scheduler:
             from momdp_gen.sweep.run import jobs
             with jobs(workers, scheduler) as cluster:
-                results, full = ev.evaluate(m, pols, list(policies), episodes, steps,
+                results, full = ev.evaluate(m, pols, ev.labels(policies), episodes, steps,
                                             mapper=ev.on_cluster(cluster, m, pols), **kw)
         else:
-            results, full = ev.evaluate(m, pols, list(policies), episodes, steps, **kw)
-    for r, (value, at_steps, how) in zip(results, exact):
-        r.exact, r.exact_steps, r.exact_from = value, at_steps, how
+            results, full = ev.evaluate(m, pols, ev.labels(policies), episodes, steps, **kw)
+    if full:
+        with working("evaluate: exact values"):
+            for r, p in zip(results, pols):
+                r.exact, r.exact_steps, r.exact_from = ev.exact_values(m, p, lookahead, steps, stop_x,
+                                                                       beliefs=ev.warm(m, p, lookahead))
     rows = ev.rows_of(results, absorbing)
     done_n = results[0].episodes
     note = "" if full else f"partial ({stop.name or 'stopped'}): {done_n:,} of {episodes:,} episodes"

@@ -377,11 +377,13 @@ def run(model: Model, beliefs: Beliefs, truth: TrueModel, episodes: int, steps: 
     disc, bel, tot = np.zeros(len(idx)), np.zeros(len(idx)), np.zeros(len(idx))
     cnt = np.zeros(len(idx), dtype=np.int64)
     weight = 1.0
+    counting = count is not None
 
-    def settle(sel):  # the episodes in sel are over (or the run is): their sums go out
+    def settle(sel, t):  # the episodes in sel are over after t steps (or the run is): their sums go out
         e = idx[sel]
         out.discounted[e], out.believed[e], out.total[e], out.counted[e] = disc[sel], bel[sel], tot[sel], cnt[sel]
-        out.last_x[e] = s[sel] // n_y
+        out.last_x[e], out.length[e] = s[sel] // n_y, t
+    t = 0
     for t in range(steps):
         u = rng.random((2, episodes))
         if not len(idx):
@@ -398,27 +400,29 @@ def run(model: Model, beliefs: Beliefs, truth: TrueModel, episodes: int, steps: 
         disc += weight * r
         bel += weight * beliefs.rb[rows]
         tot += r
-        here = stop[s // n_y]
-        cnt += counted_a[a] & ~here  # an action at a stop state changes nothing: not counted
+        here = stop[s // n_y] if stop_x is not None else None
+        if counting:  # an action at a stop state changes nothing: not counted
+            cnt += counted_a[a] if here is None else counted_a[a] & ~here
         s2 = truth.step(s, a, u[0])
         o = truth.observe(a, s2, u[1])
         nxt = beliefs.next_rows(rows, s2 // n_y, o)
         if record is not None:
             record(t, idx, s, rows, a, s2, o, r, nxt)
         done = truth.absorbing[s2]
-        if stop_x is not None:
+        if here is not None:
             s2 = np.where(here, s, s2)
             nxt = np.where(here, rows, nxt)
             done |= here
         s, rows = s2, nxt
-        out.length[idx] += 1
         weight *= g
         if done.any():
             out.ended[idx[done]] = True
-            settle(done)
+            settle(done, t + 1)
             keep = ~done
             idx, s, rows, disc, bel, tot, cnt = idx[keep], s[keep], rows[keep], disc[keep], bel[keep], tot[keep], cnt[keep]
-    settle(np.ones(len(idx), dtype=bool))
+    else:
+        t = steps
+    settle(np.ones(len(idx), dtype=bool), t)
     return out
 
 

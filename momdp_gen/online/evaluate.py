@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..belief import TINY
-from ..errors import InputError
 from ..fsc import evaluate as fsc_evaluate
 from .batch import Beliefs, TrueModel, check_size, run
 
@@ -53,6 +52,12 @@ def _prepared(model, policy, lookahead):
             _cache.clear()
         got = _cache[key] = (model, policy, Beliefs(model, policy, lookahead), TrueModel(model))
     return got[2], got[3]
+
+
+def warm(model, policy, lookahead) -> Beliefs | None:
+    """The belief table a local run of (model, policy) has filled, if there was one."""
+    got = _cache.get((id(model), id(policy), lookahead))
+    return got[2] if got is not None and got[0] is model and got[1] is policy else None
 
 
 def run_job(model, policy, lookahead: bool, seed: int, chunk: int, episodes: int, steps: int,
@@ -162,12 +167,14 @@ def evaluate(model, policies: list, names: list[str], episodes: int, steps: int,
 
 
 # --- exact values ---------------------------------------------------------------
-def exact_values(model, policy, lookahead: bool, steps: int, stop_x=None, max_rows: int = EXACT_ROWS):
+def exact_values(model, policy, lookahead: bool, steps: int, stop_x=None, max_rows: int = EXACT_ROWS,
+                 beliefs: Beliefs | None = None):
     """(value, H-step value, how) of the policy as the Executor runs it, from the initial
     belief: a pomdp-solve controller's by fsc's policy evaluation (its H-step value is
     then not computed); otherwise by closing the set of beliefs it reaches (the belief
     table of `batch`) and solving over (belief, y). None where the beliefs the policy
-    reaches pass max_rows (they need not be finitely many)."""
+    reaches pass max_rows (they need not be finitely many). `beliefs`: a table the
+    simulation has filled already (`warm`), whose rows need not be computed again."""
     if policy.controller is not None and not lookahead:
         values, leak = fsc_evaluate(model, policy.controller)
         if values is None:
@@ -177,7 +184,7 @@ def exact_values(model, policy, lookahead: bool, steps: int, stop_x=None, max_ro
         if leak is not None and float(leak[policy.controller.start] @ b0) > 0:
             how += " (observations without a successor counted as 0)"
         return float(values[policy.controller.start] @ b0), None, how
-    beliefs = Beliefs(model, policy, lookahead)
+    beliefs = beliefs or Beliefs(model, policy, lookahead)
     table = _close(model, beliefs, max_rows)
     if table is None:
         return None, None, ""
@@ -243,9 +250,12 @@ def _close(model, beliefs: Beliefs, max_rows: int):
     return np.array(R), cat(rows, np.int64), cat(cols, np.int64), cat(ws, np.float64)
 
 
-def check_names(names: list[str]) -> None:
-    if len(set(names)) != len(names):
-        raise InputError("the same policy file is given twice")
+def labels(paths) -> list[str]:
+    """Each policy's name in the tables: its file name, or the path as given where two
+    policies share a file name."""
+    from pathlib import Path
+    names = [Path(p).name for p in paths]
+    return [n if names.count(n) == 1 else str(p) for n, p in zip(names, paths)]
 
 
 def rows_of(results: list[Result], absorbing: bool) -> list[dict]:

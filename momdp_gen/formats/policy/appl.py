@@ -29,11 +29,19 @@ def write(p: Policy, path) -> None:
 
 def _parse_rows(texts: list[str], n: int) -> np.ndarray | None:
     """All vectors in one pass of pandas' C float parser; None when any row is off."""
+    if not texts or any(not t for t in texts):
+        return None
+    if sum(map(len, texts)) < 1 << 18:  # a small policy: numpy, without pandas' import (0.3 s)
+        try:
+            rows = np.array(" ".join(texts).split(), dtype=float)
+        except ValueError:
+            return None
+        if len(rows) != len(texts) * n or np.isnan(rows).any() or any(len(t.split()) != n for t in texts):
+            return None
+        return rows
     import io
 
     import pandas as pd
-    if not texts or any(not t for t in texts):
-        return None
     try:
         df = pd.read_csv(io.StringIO("\n".join(texts)), sep=" ", header=None, dtype=float, engine="c")
     except (ValueError, pd.errors.ParserError):
