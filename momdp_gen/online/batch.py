@@ -343,9 +343,17 @@ class Episodes:
     steps_done: int  # steps simulated (fewer than asked when stopped)
 
 
-def run(model: Model, beliefs: Beliefs, truth: TrueModel, episodes: int, steps: int, seed: int = 0,
-        chunk: int = 0, start: np.ndarray | None = None, stop_x=None, count=None, record=None,
-        should_stop=None) -> Episodes:
+def run(model: Model, beliefs: Beliefs, truth: TrueModel, episodes: int, steps: int, seed: int = 0, **kw) -> Episodes:
+    """`_run` with BLAS on one thread: its products are small, and a second thread waiting
+    on each one took Hallway's lookahead from seconds to minutes on a loaded machine."""
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(1, "blas"):
+        return _run(model, beliefs, truth, episodes, steps, seed, **kw)
+
+
+def _run(model: Model, beliefs: Beliefs, truth: TrueModel, episodes: int, steps: int, seed: int = 0,
+         chunk: int = 0, start: np.ndarray | None = None, stop_x=None, count=None, record=None,
+         should_stop=None) -> Episodes:
     """`episodes` episodes of at most `steps` steps, the chunk `chunk` of the stream `seed`.
 
     start: the distribution of the true start state over (x, y) (default: the initial

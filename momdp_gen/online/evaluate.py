@@ -65,7 +65,7 @@ def run_job(model, policy, lookahead: bool, seed: int, chunk: int, episodes: int
     """One chunk of one policy (a Dask task, or a local call): its episodes' arrays."""
     t0 = time.process_time()
     beliefs, truth = _prepared(model, policy, lookahead)
-    ep = run(model, beliefs, truth, episodes, steps, seed, chunk, start=start, stop_x=stop_x, count=count,
+    ep = run(model, beliefs, truth, episodes, steps, seed, chunk=chunk, start=start, stop_x=stop_x, count=count,
              should_stop=should_stop)
     return {"episodes": ep, "seconds": time.process_time() - t0, "complete": ep.steps_done == steps,
             "reentered": beliefs.reentered}
