@@ -18,9 +18,15 @@ from .common import Commands, done, friendly, quiet_option, version_option
 
 def _load(model_path, policy_path):
     """The model and its policy: APPL's, pomdp-solve's .alpha or .pg, or ZMDP's."""
+    m, (p,) = _load_all(model_path, [policy_path])
+    return m, p
+
+
+def _load_all(model_path, policy_paths):
+    """The model and each policy read for it (any solver's format)."""
     from momdp_gen.formats.policy import imported as policy_import
     m = load_model(model_path)
-    return m, policy_import.load(policy_path, m).policy
+    return m, [policy_import.load(p, m).policy for p in policy_paths]
 
 
 def _ask_move(modes) -> str:
@@ -122,13 +128,16 @@ def evaluate(model, policies, episodes, steps, seed, workers, scheduler, lookahe
             for r, p in zip(results, pols):
                 r.exact, r.exact_steps, r.exact_from = ev.exact_values(m, p, lookahead, steps, stop_x,
                                                                        beliefs=ev.warm(m, p, lookahead))
-    rows = ev.rows_of(results, absorbing)
     done_n = results[0].episodes
+    if not done_n:
+        click.echo("interrupted: no chunk of episodes had finished", err=True)
+        sys.exit(130)
+    rows = ev.rows_of(results, absorbing)
     note = "" if full else f"partial ({stop.name or 'stopped'}): {done_n:,} of {episodes:,} episodes"
     if as_json:
         for row in rows:
             click.echo(json.dumps({**row, **({"partial": True} if not full else {})}))
-    else:
+    elif csv_path != "-":  # (the CSV itself is the output on stdout)
         head = (f"{model}: {done_n:,} episodes x {steps} steps, seed {seed}, "
                 f"{'one-step lookahead' if lookahead else 'argmax vector'}" + (f"; {note}" if note else ""))
         click.echo(ev.text(rows, ev.paired(results), head))
@@ -139,13 +148,6 @@ def evaluate(model, policies, episodes, steps, seed, workers, scheduler, lookahe
         from momdp_gen.runtime.atomic import write_text
         write_text(csv_path, ev.csv_text(rows))
         click.echo(f"{csv_path}: {len(rows)} policies", err=as_json or csv_path == "-")
-
-
-def _load_all(model_path, policy_paths):
-    """The model and each policy read for it (any solver's format)."""
-    from momdp_gen.formats.policy import imported as policy_import
-    m = load_model(model_path)
-    return m, [policy_import.load(p, m).policy for p in policy_paths]
 
 
 @main.command()

@@ -133,7 +133,7 @@ class Beliefs:
         self.dyn = dyn or Dynamics(model)
         self.k_children = model.n_x * model.n_o
         self.dense = self.k_children <= DENSE_CHILDREN
-        per_row = model.n_y * 8 + (self.k_children * 4 if self.dense else 0) + 200
+        per_row = model.n_y * 8 + (self.k_children * 8 if self.dense else 0) + 200
         self.max_rows = max(1024, memory_cap() // 4 // per_row)  # a quarter of the cap
         self._branch_at: dict = {}
         self.reentered = 0

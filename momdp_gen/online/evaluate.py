@@ -73,8 +73,9 @@ def run_job(model, policy, lookahead: bool, seed: int, chunk: int, episodes: int
 
 @dataclass
 class Result:
-    """One policy's figures; `rows` are its episodes' arrays (discounted, at the belief,
-    undiscounted, length, ended), in episode order."""
+    """One policy's episodes (their discounted returns, the same at the belief, the
+    undiscounted returns, lengths and ends, in episode order), its CPU seconds and its
+    exact values where known."""
 
     policy: str
     episodes: int

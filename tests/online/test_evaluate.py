@@ -205,28 +205,34 @@ def cli(*args, env=None, **kw):
 
 
 def test_cli_json_csv_and_table(tmp_path):
+    from click.testing import CliRunner
+
+    from momdp_gen.cli.run import main
+
+    def cli_here(*args):
+        return CliRunner().invoke(main, [str(a) for a in args])
     model, pol = POLICIES / "full.pomdpx", POLICIES / "full.policy"
     other = POLICIES / "baseline.policy"
-    r = cli("evaluate", model, pol, "--episodes", 3000, "--steps", 80, "--json")
-    assert r.returncode == 0, r.stderr
+    r = cli_here("evaluate", model, pol, "--episodes", 3000, "--steps", 80, "--json")
+    assert r.exit_code == 0, r.output
     (row,) = [json.loads(line) for line in r.stdout.splitlines()]
     assert {"policy", "episodes", "steps", "mean", "ci_low", "ci_high", "seconds", "exact"} <= set(row)
     assert row["ci_low"] <= row["exact"] <= row["ci_high"] and row["absorbed"] == 1.0
-    r1 = cli("evaluate", model, pol, pol, "--episodes", 2000, "--csv", tmp_path / "a.csv")
-    r2 = cli("evaluate", model, pol, pol, "--episodes", 2000, "--csv", tmp_path / "b.csv")
-    assert r1.returncode == 0 and r2.returncode == 0, r1.stderr
+    r1 = cli_here("evaluate", model, pol, pol, "--episodes", 2000, "--csv", tmp_path / "a.csv")
+    r2 = cli_here("evaluate", model, pol, pol, "--episodes", 2000, "--csv", tmp_path / "b.csv")
+    assert r1.exit_code == 0 and r2.exit_code == 0, r1.output
     assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
     assert "paired differences" in r1.stdout and "0.0000" in r1.stdout
     # a policy for another model: one line, exit 2, no output written
-    r = cli("evaluate", model, other, "--csv", tmp_path / "c.csv")
-    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "error:" in r.stderr
+    r = cli_here("evaluate", model, other, "--csv", tmp_path / "c.csv")
+    assert r.exit_code == 2 and r.stderr.count("\n") == 1 and "error:" in r.stderr
     assert not (tmp_path / "c.csv").exists()
-    r = cli("evaluate", model, pol, "--episodes", 0)
-    assert r.returncode == 2 and r.stderr.count("\n") == 1
-    r = cli("evaluate", model, pol, "--episodes", 10 ** 9)
-    assert r.returncode == 2 and "memory cap" in r.stderr and r.stderr.count("\n") == 1
-    r = cli("evaluate", model, pol, "--csv", model)
-    assert r.returncode == 2 and "never replaces an input" in r.stderr
+    r = cli_here("evaluate", model, pol, "--episodes", 0)
+    assert r.exit_code == 2 and r.stderr.count("\n") == 1
+    r = cli_here("evaluate", model, pol, "--episodes", 10 ** 9)
+    assert r.exit_code == 2 and "memory cap" in r.stderr and r.stderr.count("\n") == 1
+    r = cli_here("evaluate", model, pol, "--csv", model)
+    assert r.exit_code == 2 and "never replaces an input" in r.stderr
 
 
 def test_cli_interrupted_prints_partial_results():
@@ -242,13 +248,18 @@ def test_cli_interrupted_prints_partial_results():
     assert "interrupted: partial (SIGTERM)" in err
 
 
-def test_cli_workers_give_the_same_numbers():
-    args = ["evaluate", POLICIES / "baseline.pomdpx", POLICIES / "baseline.policy", "--episodes", 25000, "--json"]
-    here, there = cli(*args), cli(*args, "--workers", 2)
-    assert here.returncode == 0 and there.returncode == 0, there.stderr
-    strip = (lambda text: [{k: v for k, v in json.loads(line).items() if k != "seconds"}  # noqa: E731
-                           for line in text.splitlines()])
-    assert strip(here.stdout) == strip(there.stdout)
+def test_workers_give_the_same_numbers():
+    """The chunks as Dask tasks on local workers (the sweep's path) give the local numbers."""
+    from momdp_gen.online.evaluate import on_cluster
+    from momdp_gen.sweep.run import jobs
+    m, p = load(POLICIES / "baseline.pomdpx", POLICIES / "baseline.policy")
+    here, _ = evaluate(m, [p], ["b"], 25000, 100, seed=4, stop_x=ends(m)[0])
+    with jobs(workers=2) as cluster:
+        there, full = evaluate(m, [p], ["b"], 25000, 100, seed=4, stop_x=ends(m)[0],
+                               mapper=on_cluster(cluster, m, [p]))
+    assert full and "2 local worker processes" in cluster.where
+    assert np.array_equal(here[0].discounted, there[0].discounted)
+    assert np.array_equal(here[0].length, there[0].length)
 
 
 @pytest.mark.shared
