@@ -75,7 +75,7 @@ def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, 
     task = m.task
     if task is None:
         rows = run_model(m, p, steps, seed, lookahead)
-        click.echo("\n".join(json.dumps(r) for r in rows) if jsonl else model_table(m, rows, m.discount))
+        click.echo("\n".join(json.dumps(r) for r in rows) if jsonl else model_table(m, rows))
         return
     h = parse_hidden(hidden, "--hidden")
     script = first_moves(task, human_script)

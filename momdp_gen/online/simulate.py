@@ -145,6 +145,7 @@ def episode_table(model: Model, run: list[Step]) -> str:
 
 
 TOP = 3  # beliefs shown per step
+STEP_BYTES = 1024  # what one row of the step table takes, at most about
 
 
 def run_model(model: Model, policy: Policy, steps: int = 100, seed: int = 0, lookahead: bool = False) -> list[dict]:
@@ -173,14 +174,11 @@ def run_model(model: Model, policy: Policy, steps: int = 100, seed: int = 0, loo
     return rows
 
 
-STEP_BYTES = 1024  # what one row of the step table takes, at most about
-
-
 def _x_name(model: Model, x: int) -> str | None:
     return model.x_names[x] if model.x_vars else None
 
 
-def model_table(model: Model, rows: list[dict], discount: float) -> str:
+def model_table(model: Model, rows: list[dict]) -> str:
     """`simulate`'s text for a model without a task: a row per step."""
     has_x = bool(model.x_vars)
     cols = [("step", 4, ">")] + ([("x", max([1] + [len(r["x"]) for r in rows]), "<")] if has_x else []) + [
@@ -195,7 +193,7 @@ def model_table(model: Model, rows: list[dict], discount: float) -> str:
                                                                    f"{r['reward']:.4g}"]
         top = ", ".join(f"{k} {v:.3f}" for k, v in r["belief"].items())
         lines.append("  ".join(f"{c:{al}{w}}" for c, (_, w, al) in zip(cells, cols)) + f"  {top}")
-        disc += discount ** (r["step"] - 1) * r["reward"]
+        disc += model.discount ** (r["step"] - 1) * r["reward"]
         total += r["reward"]
     end = rows[-1]["next_x"] if rows and has_x else None
     lines.append(f"{len(rows)} steps" + (f", ending at {end}" if end else "") +
