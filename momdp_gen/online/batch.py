@@ -427,7 +427,8 @@ def _run(model: Model, beliefs: Beliefs, truth: TrueModel, episodes: int, steps:
             out.ended[idx[done]] = True
             settle(done, t + 1)
             keep = ~done
-            idx, s, rows, disc, bel, tot, cnt = idx[keep], s[keep], rows[keep], disc[keep], bel[keep], tot[keep], cnt[keep]
+            idx, s, rows = idx[keep], s[keep], rows[keep]
+            disc, bel, tot, cnt = disc[keep], bel[keep], tot[keep], cnt[keep]
     else:
         t = steps
     settle(np.ones(len(idx), dtype=bool), t)

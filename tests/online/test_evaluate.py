@@ -93,7 +93,8 @@ def core(m, policy, lookahead, episodes, steps, seed):
 
 
 def agree(m, policy, lookahead, episodes=25, steps=40, seed=3):
-    ours, ref = core(m, policy, lookahead, episodes, steps, seed), reference(m, policy, lookahead, episodes, steps, seed)
+    ours = core(m, policy, lookahead, episodes, steps, seed)
+    ref = reference(m, policy, lookahead, episodes, steps, seed)
     for (a1, r1), (a2, r2) in zip(ours, ref):
         assert a1 == a2
         assert r1 == pytest.approx(r2, abs=1e-9)
