@@ -48,10 +48,21 @@ def forward_many(br: Branch, B: np.ndarray) -> np.ndarray:
     return np.bincount(idx, weights=(B[:, br.ys] * br.w).ravel(), minlength=k * n_y).reshape(k, n_y)
 
 
+def absorbing(model: Model) -> np.ndarray:
+    """Per flat state (x, y), whether it is absorbing as APPL's terminal states are: every
+    action keeps it with probability 1 and rewards 0 there."""
+    n_y, S = model.n_y, model.n_states
+    out = np.ones(S, dtype=bool)
+    for a, t in enumerate(model.transitions):
+        s, s2 = t.x * n_y + t.y, t.x2 * n_y + t.y2
+        stay = np.bincount(s[s == s2], weights=t.p[s == s2], minlength=S)
+        out &= (stay > 1 - 1e-9) & (model.reward[a].ravel() == 0)
+    return out
+
+
 class TrueModel:
     """Draws from the model itself: (x', y') from T given (x, y, a), o from O given
-    (a, x', y'), and which states are absorbing (APPL's terminal states: every action
-    keeps the state with probability 1 and rewards 0 there). The transitions of every
+    (a, x', y'), and which states are `absorbing`. The transitions of every
     action are one sorted table keyed by a * S + s, each row's cumulative probabilities
     ending at exactly 1, so a step of all episodes is one search."""
 
@@ -60,13 +71,10 @@ class TrueModel:
         n_y, S = model.n_y, model.n_states
         self.S = S
         keys, s2s, ps = [], [], []
-        absorbing = np.ones(S, dtype=bool)
         for a, t in enumerate(model.transitions):
             s, s2 = t.x * n_y + t.y, t.x2 * n_y + t.y2  # sorted by s, as a Transition is
             keys.append(a * S + s), s2s.append(s2), ps.append(t.p)
-            stay = np.bincount(s[s == s2], weights=t.p[s == s2], minlength=S)
-            absorbing &= (stay > 1 - 1e-9) & (model.reward[a].ravel() == 0)
-        self.absorbing = absorbing
+        self.absorbing = absorbing(model)
         self.keys, self.s2 = np.concatenate(keys), np.concatenate(s2s)
         p = np.concatenate(ps)
         n_rows = model.n_a * S

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..belief import TINY
 from ..fsc import evaluate as fsc_evaluate
-from .batch import Beliefs, TrueModel, check_size, run
+from .batch import Beliefs, TrueModel, absorbing, check_size, run
 
 CHUNK = 10_000  # episodes per chunk: a chunk is the unit of work, of the stream and of progress
 EXACT_ROWS = 2000  # reachable beliefs up to this are evaluated exactly (RockSample_7_8: 740)
@@ -329,7 +329,7 @@ def ends(model) -> tuple[list | None, bool]:
     end an episode once their reward is counted; any model's absorbing states end it."""
     if model.task is not None:
         return sorted(model.terminal_states()), True
-    return None, model.has_absorbing_state()
+    return None, bool(absorbing(model).any())
 
 
 def on_cluster(cluster, model, policies):
