@@ -276,3 +276,25 @@ def test_cli_simulate_any_model():
     assert abs(sum(rows[0]["belief"].values()) - 1) < 0.99  # the top three of 256
     r = cli("simulate", TIGER, APPL_OUT / "tiger.policy", "--steps", 10 ** 8)
     assert r.returncode == 2 and "memory cap" in r.stderr and r.stderr.count("\n") == 1
+
+
+@pytest.mark.shared
+def test_against_a_real_pomdpeval(tmp_path):
+    """With APPL built (pomdpeval beside pomdpsol, found as the adapter finds pomdpsol): a
+    fresh pomdpeval run on Tiger and ours agree within their intervals."""
+    from tests.helpers import real_pomdpsol
+    sol = real_pomdpsol()
+    binary = os.path.join(os.path.dirname(sol), "pomdpeval") if sol else None
+    if not binary or not os.access(binary, os.X_OK):
+        pytest.skip("no pomdpeval beside pomdpsol (MOMDP_POMDPSOL or PATH)")
+    out = tmp_path / "eval.out"
+    r = subprocess.run([binary, str(TIGER), "--policy-file", str(APPL_OUT / "tiger.policy"), "--simLen", "80",
+                        "--simNum", "20000", "--srand", "3"], capture_output=True, text=True, cwd=tmp_path)
+    out.write_text(r.stdout)
+    _, mean, lo, hi = pomdpeval_figures(out)
+    m, p = load(TIGER, APPL_OUT / "tiger.policy")
+    res, _ = evaluate(m, [p], ["appl"], 20000, 80, seed=3, lookahead=True)
+    ours, olo, ohi = interval(res[0].believed)
+    assert abs(ours - mean) <= np.hypot(ohi - ours, hi - mean)
+    _, at80, _ = exact_values(m, p, True, 80)
+    assert lo <= at80 <= hi and olo <= at80 <= ohi
