@@ -18,8 +18,33 @@ def enabled() -> bool:
     return not _state["quiet"] and sys.stderr.isatty()
 
 
+class _Off:
+    """What `bar` gives when progress is not shown: the iterable as it is, and the calls a
+    bar takes, doing nothing (so a command off a terminal does not import tqdm)."""
+
+    def __init__(self, iterable=None):
+        self.iterable = iterable
+
+    def __iter__(self):
+        return iter(self.iterable)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def update(self, n=1):
+        pass
+
+    def close(self):
+        pass
+
+
 def bar(iterable=None, total=None, desc: str = "", unit: str = "it"):
     """A tqdm bar (a counter when the total is unknown), removed when done."""
+    if not enabled():
+        return _Off(iterable)
     import shutil
 
     from tqdm import tqdm
