@@ -102,7 +102,12 @@ class Result:
                "seconds": round(self.seconds, 3)}
         out.update(exact=self.exact, exact_steps=self.exact_steps, exact_from=self.exact_from or None)
         out.update(self.extra)
-        return out
+        return {k: _finite(v) for k, v in out.items()}
+
+
+def _finite(v):
+    """JSON has no infinity: an interval of one episode has no width to give (None)."""
+    return None if isinstance(v, float) and not math.isfinite(v) else v
 
 
 def paired(results: list[Result]) -> list[dict]:
@@ -270,13 +275,18 @@ def rows_of(results: list[Result], absorbing: bool) -> list[dict]:
                 continue
             d, lo, hi = interval(r.discounted - other.discounted)
             bd, blo, bhi = interval(r.believed - other.believed)
-            row["paired"].append({"with": other.policy, "difference": d, "ci_low": lo, "ci_high": hi,
-                                  "belief_difference": bd, "belief_ci_low": blo, "belief_ci_high": bhi})
+            row["paired"].append({k: _finite(v) for k, v in {
+                "with": other.policy, "difference": d, "ci_low": lo, "ci_high": hi,
+                "belief_difference": bd, "belief_ci_low": blo, "belief_ci_high": bhi}.items()})
     return rows
 
 
 def _num(v, w=9, p=4) -> str:
     return f"{'-':>{w}}" if v is None else f"{v:>{w}.{p}f}"
+
+
+def _ci(lo, hi) -> str:
+    return "-" if lo is None or hi is None else "(%.4f, %.4f)" % (lo, hi)
 
 
 def text(rows: list[dict], pairs: list[dict], head: str) -> str:
@@ -287,9 +297,8 @@ def text(rows: list[dict], pairs: list[dict], head: str) -> str:
              f"{'undisc.':>9} {'length':>7} {'absorbed':>8} {'exact':>9} {'exact(H)':>9} {'seconds':>7}"]
     for r in rows:
         ab = "-" if r["absorbed"] is None else f"{r['absorbed']:.3f}"
-        lines.append(f"{r['policy']:<{w}} {r['mean']:>9.4f} {'(%.4f, %.4f)' % (r['ci_low'], r['ci_high']):>20} "
-                     f"{r['belief_mean']:>9.4f} "
-                     f"{'(%.4f, %.4f)' % (r['belief_ci_low'], r['belief_ci_high']):>20} "
+        lines.append(f"{r['policy']:<{w}} {r['mean']:>9.4f} {_ci(r['ci_low'], r['ci_high']):>20} "
+                     f"{r['belief_mean']:>9.4f} {_ci(r['belief_ci_low'], r['belief_ci_high']):>20} "
                      f"{r['undiscounted']:>9.3f} {r['length']:>7.2f} {ab:>8} {_num(r.get('exact'))} "
                      f"{_num(r.get('exact_steps'))} {r['seconds']:>7.2f}")
     if pairs:
@@ -298,8 +307,8 @@ def text(rows: list[dict], pairs: list[dict], head: str) -> str:
                   f"{'second - first':<{w2}} {'mean':>9} {'95% interval':>20} {'at belief':>9} {'95% interval':>20}"]
         for p in pairs:
             lines.append(f"{p['second'] + ' - ' + p['first']:<{w2}} {p['difference']:>9.4f} "
-                         f"{'(%.4f, %.4f)' % (p['ci_low'], p['ci_high']):>20} {p['belief_difference']:>9.4f} "
-                         f"{'(%.4f, %.4f)' % (p['belief_ci_low'], p['belief_ci_high']):>20}")
+                         f"{_ci(_finite(p['ci_low']), _finite(p['ci_high'])):>20} {p['belief_difference']:>9.4f} "
+                         f"{_ci(_finite(p['belief_ci_low']), _finite(p['belief_ci_high'])):>20}")
     return "\n".join(lines)
 
 
