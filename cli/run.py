@@ -18,9 +18,15 @@ from .common import Commands, done, friendly, quiet_option, version_option
 
 def _load(model_path, policy_path):
     """The model and its policy: APPL's, pomdp-solve's .alpha or .pg, or ZMDP's."""
+    m, (p,) = _load_all(model_path, [policy_path])
+    return m, p
+
+
+def _load_all(model_path, policy_paths):
+    """The model and each policy read for it (any solver's format)."""
     from momdp_gen.formats.policy import imported as policy_import
     m = load_model(model_path)
-    return m, policy_import.load(policy_path, m).policy
+    return m, [policy_import.load(p, m).policy for p in policy_paths]
 
 
 def _ask_move(modes) -> str:
@@ -45,14 +51,14 @@ def _ask_move(modes) -> str:
 @click.group(cls=Commands)
 @version_option
 def main():
-    """Run a policy: simulate, study, interactive, serve, figure."""
+    """Run a policy: simulate, evaluate, study, interactive, serve, figure."""
 
 
 @main.command()
 @click.argument("model")
 @click.argument("policy", type=click.Path())
 @click.option("--hidden", default="alpha=0,compliance=1", show_default=True,
-              help="True hidden values, e.g. alpha=0,compliance=1.")
+              help="True hidden values, e.g. alpha=0,compliance=1 (task models).")
 @click.option("--after-say-state", default="", help="True values after a say_state (e.g. alpha=1); "
               "default: drawn from t_alpha / t_compliance.")
 @click.option("--human-script", default="", help="The human's first moves, e.g. ccw,ccw.")
@@ -63,10 +69,15 @@ def main():
 @quiet_option
 @friendly
 def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, lookahead, jsonl):
-    """Simulate one episode with a human of fixed true alpha and compliance."""
-    from momdp_gen.online.simulate import episode_table, first_moves, parse_hidden, run_episode, task_of
+    """Simulate one episode: on a task model with a human of fixed true alpha and
+    compliance; on any other model from a start drawn from its initial belief."""
+    from momdp_gen.online.simulate import episode_table, first_moves, model_table, parse_hidden, run_episode, run_model
     m, p = _load(model, policy)
-    task = task_of(m, "simulate")
+    task = m.task
+    if task is None:
+        rows = run_model(m, p, steps, seed, lookahead)
+        click.echo("\n".join(json.dumps(r) for r in rows) if jsonl else model_table(m, rows))
+        return
     h = parse_hidden(hidden, "--hidden")
     script = first_moves(task, human_script)
     run = run_episode(m, p, h.get("alpha", 0.0), h.get("compliance", 1.0), script,
@@ -77,6 +88,67 @@ def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, 
             click.echo(json.dumps(st.as_dict()))
         return
     click.echo(episode_table(m, run))
+
+
+@main.command()
+@click.argument("model")
+@click.argument("policies", nargs=-1, required=True, metavar="POLICY...")
+@click.option("--episodes", type=click.IntRange(min=1), default=10000, show_default=True)
+@click.option("--steps", type=click.IntRange(min=1), default=100, show_default=True, help="Step limit per episode.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--workers", type=click.IntRange(min=1), help="Local Dask worker processes (as `sweep`).")
+@click.option("--scheduler", metavar="ADDRESS", help="A running dask.distributed scheduler (as `sweep`).")
+@click.option("--lookahead", is_flag=True, help="One-step lookahead (as pomdpeval) instead of the argmax vector.")
+@click.option("--csv", "csv_path", type=click.Path(), help="The table as CSV (one row per policy).")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object per policy.")
+@quiet_option
+@friendly
+def evaluate(model, policies, episodes, steps, seed, workers, scheduler, lookahead, csv_path, as_json):
+    """Run policies on the true model: mean returns, 95% intervals, paired differences."""
+    from momdp_gen.online import evaluate as ev
+    from momdp_gen.runtime.progress import bar, working
+    from momdp_gen.runtime.signals import stop_requests
+    if workers and scheduler:
+        raise MomdpError("--workers and --scheduler: give one (a cluster has its own workers)")
+    if csv_path:
+        outputs.check([csv_path], [model, *policies])
+    m, pols = _load_all(model, policies)
+    stop_x, absorbing = ev.ends(m)
+    with stop_requests() as stop, bar(total=len(ev.chunks(episodes)) * len(pols), desc="evaluate",
+                                      unit=" chunks") as b:
+        kw = dict(seed=seed, lookahead=lookahead, stop_x=stop_x, progress=lambda: b.update(1), stop=stop)
+        if workers or scheduler:
+            from momdp_gen.sweep.run import jobs
+            with jobs(workers, scheduler) as cluster:
+                results, full = ev.evaluate(m, pols, ev.labels(policies), episodes, steps,
+                                            mapper=ev.on_cluster(cluster, m, pols), **kw)
+        else:
+            results, full = ev.evaluate(m, pols, ev.labels(policies), episodes, steps, **kw)
+    if full:
+        with working("evaluate: exact values"):
+            for r, p in zip(results, pols):
+                r.exact, r.exact_steps, r.exact_from = ev.exact_values(m, p, lookahead, steps, stop_x,
+                                                                       beliefs=ev.warm(m, p, lookahead))
+    done_n = results[0].episodes
+    if not done_n:
+        click.echo("interrupted: no chunk of episodes had finished", err=True)
+        sys.exit(130)
+    rows = ev.rows_of(results, absorbing)
+    note = "" if full else f"partial ({stop.name or 'stopped'}): {done_n:,} of {episodes:,} episodes"
+    if as_json:
+        for row in rows:
+            click.echo(json.dumps({**row, **({"partial": True} if not full else {})}))
+    elif csv_path != "-":  # (the CSV itself is the output on stdout)
+        head = (f"{model}: {done_n:,} episodes x {steps} steps, seed {seed}, "
+                f"{'one-step lookahead' if lookahead else 'argmax vector'}" + (f"; {note}" if note else ""))
+        click.echo(ev.text(rows, ev.paired(results), head))
+    if not full:
+        click.echo(f"interrupted: {note}", err=True)
+        sys.exit(130)
+    if csv_path:
+        from momdp_gen.runtime.atomic import write_text
+        write_text(csv_path, ev.csv_text(rows))
+        click.echo(f"{csv_path}: {len(rows)} policies", err=as_json or csv_path == "-")
 
 
 @main.command()
