@@ -15,7 +15,10 @@ bp = Blueprint("admin", __name__)
 
 def admin_only():
     """Abort with a 401 and a basic-auth challenge unless the request carries the secret."""
-    auth = request.authorization
+    try:
+        auth = request.authorization
+    except ValueError:  # werkzeug lets base64's ValueError out for a value that is not ASCII
+        auth = None
     given = (auth.password or "") if auth else ""
     if not auth or not hmac.compare_digest(given.encode(), state().admin_secret.encode()):
         resp = make_response(error_response(401, "the admin views need the secret set at start-up"))

@@ -12,8 +12,9 @@ from urllib.parse import urlsplit
 from flask import Flask, Response, current_app, request
 from werkzeug.exceptions import HTTPException
 
+from ..errors import ConfigError
 from . import admin, api, pages
-from .conditions import Study
+from .conditions import Study, column_clash
 from .context import SessionLimit, State, error_response
 from .db import AlreadyStarted, Store
 from .robots import Robot
@@ -37,6 +38,7 @@ def create_app(study: Study, store: Store, admin_secret: str, secure_cookies: bo
                                     SessionLimit(sessions_per_client))
     describe_study(store, study)
     app.before_request(same_origin)
+    app.before_request(one_value_each)
     app.after_request(headers)
     for kind, handler in ((Bad, bad), (AlreadyStarted, twice), (HTTPException, http_error), (Exception, crash)):
         app.register_error_handler(kind, handler)
@@ -52,7 +54,13 @@ def describe_study(store: Store, study: Study) -> None:
     questions = [q.__dict__ | {"choices": list(q.choices)} for q in study.questions]
     ids = {q["id"] for q in questions}
     before = json.loads(store.meta("study") or "{}").get("questions", [])
-    questions += [q | {"retired": True} for q in before if q.get("id") not in ids]
+    retired = [q | {"retired": True} for q in before if q.get("id") not in ids]
+    for i, q in enumerate(study.questions):  # a new id whose columns are an old one's: their answers would mix
+        why = column_clash(q.id, q.after, retired)
+        if why:
+            raise ConfigError(f"{study.path}: key 'question[{i}].id': {why} (a question of an earlier study file, "
+                              f"whose answers {store.shown} keeps); choose another id")
+    questions += retired
     store.set_meta("study", json.dumps({"title": study.title, "rounds": study.rounds,
                                         "conditions": {c.name: c.log for c in study.conditions},
                                         "questions": questions}))
@@ -77,6 +85,17 @@ def same_origin() -> None:
         ok = False
     if not ok:
         raise Bad(403, "this form was sent from another site; open the study's own page and try again")
+    return None
+
+
+def one_value_each() -> None:
+    """A key given twice in a link's query or in a form is a 400, as a repeated key is in
+    the JSON API's body: which value a handler saw would be chance (the first, in Werkzeug)."""
+    sources = (("link", request.args), ("form", request.form if request.method == "POST" else None))
+    for where, values in sources:
+        for key, given in (values.lists() if values else ()):
+            if len(given) > 1:
+                raise Bad(400, f"the {where} gives the field {key[:40]!r} {len(given)} times; send it once")
     return None
 
 

@@ -17,6 +17,11 @@ KINDS = ("likert", "choice", "text")
 TOP_KEYS = {"title", "rounds", "max_steps", "condition", "question", "consent", "completion_code"}
 COND_KEYS = {"name", "robot", "model", "policy", "log", "opening", "lookahead"}
 QUESTION_KEYS = {"id", "text", "kind", "after", "scale", "low", "high", "choices", "required", "max_length"}
+# web-export's participants table: these columns, round<N>_goal and round<N>_steps per round,
+# then one per question (<id>_round<N> per round for an item asked after each round)
+PARTICIPANT_COLUMNS = ("user", "condition", "log_condition", "external_id", "completion_code", "goal_preferred",
+                       "phase", "complete")
+FORM_FIELDS = ("csrf", "round")  # the questionnaire form's own fields, beside one per question
 
 DEFAULT_QUESTIONS = [
     {"id": "trust", "kind": "likert", "after": "round", "scale": 5,
@@ -200,4 +205,30 @@ def _questions(path, raw) -> list[Question]:
         else:
             item.max_length = _int(path, pre + "max_length", q.get("max_length", 2000), 1, 10000)
         out.append(item)
+    for i, q in enumerate(out):
+        why = column_clash(q.id, q.after, out[:i] + out[i + 1:])
+        if why:
+            raise ConfigError(f"{_where(path, f'question[{i}].id')}: {why}; choose another id")
     return out
+
+
+def column_clash(qid: str, after: str, others) -> str | None:
+    """Why the question `qid` cannot have its own columns in the participants table (a
+    fixed column's name, another question's column, a field of the questionnaire's
+    form), or None. Names compare in any case of their letters (a spreadsheet, SQL and
+    a case-insensitive file system's rating_ID.png do not tell them apart); `others`
+    are the other questions (objects or dicts with `id` and `after`)."""
+    low = qid.lower()
+    if low in PARTICIPANT_COLUMNS or re.fullmatch(r"round[0-9]+_(goal|steps)", low):
+        return f"{qid!r} is a column of web-export's participants table"
+    if low in FORM_FIELDS:
+        return f"{qid!r} is a field of the questionnaire's own form"
+    for o in others:
+        oid, oafter = (o["id"], o["after"]) if isinstance(o, dict) else (o.id, o.after)
+        if oid.lower() == low:
+            return f"{qid!r} and {oid!r} differ only in the case of their letters"
+        per_round = re.fullmatch(r"(.+)_round[0-9]+", low) if after == "end" else None
+        if per_round and oafter == "round" and per_round.group(1) == oid.lower():
+            return (f"{qid!r} is the name of the participants table's column of {oid!r} (asked after each "
+                    "round) in one round")
+    return None

@@ -14,8 +14,10 @@ import pandas as pd
 from ..learn import COLUMNS
 from ..online.study import wilson
 from ..runtime import csvsafe
+from ..errors import MomdpError
 from ..runtime.atomic import Outputs, outputs
 from . import db
+from .conditions import PARTICIPANT_COLUMNS, column_clash
 
 def study_meta(store) -> dict:
     """The study as the server last described it (rounds, questions), kept in the database."""
@@ -47,8 +49,15 @@ def participants_frame(store, study_info: dict | None = None) -> pd.DataFrame:
     given: dict = {}
     for a in store.all(db.answers, [db.answers.c.participant_id, db.answers.c.round, db.answers.c.item]):
         given.setdefault(a["participant_id"], {})[(a["item"], a["round"])] = a["value"]
-    n_rounds = info.get("rounds") or max([r for o in outcomes.values() for r in o] or [1])
+    # every round the study has, and any a participant played beyond it (the rounds lowered since)
+    played = [r for o in outcomes.values() for r in o] + [r for a in given.values() for _, r in a]
+    n_rounds = max([info.get("rounds") or 1] + played)
     items = info.get("questions", [])
+    for i, q in enumerate(items):  # the server refuses these at start; a database from before it did not
+        why = column_clash(q["id"], q["after"], items[:i] + items[i + 1:])
+        if why:
+            raise MomdpError(f"{store.shown}: question {q['id']!r} of the study stored in it: {why}, so its "
+                             "answers cannot have a column of their own")
     rows = []
     for p in people:
         row = {"user": p["public_id"], "condition": p["condition"], "log_condition": p["log"],
@@ -67,8 +76,7 @@ def participants_frame(store, study_info: dict | None = None) -> pd.DataFrame:
             else:
                 row[q["id"]] = a.get((q["id"], 0), "")
         rows.append(row)
-    cols = ["user", "condition", "log_condition", "external_id", "completion_code", "goal_preferred", "phase",
-            "complete"]
+    cols = list(PARTICIPANT_COLUMNS)
     return pd.DataFrame(rows, columns=cols + [k for k in (rows[0] if rows else {}) if k not in cols])
 
 

@@ -95,7 +95,10 @@ def consent():
     p = participant()
     if p is not None:
         return redirect(page_for(p), 303)
-    ext = next((request.args[k] for k in PLATFORM_KEYS if k in request.args), "")
+    given = {request.args[k] for k in PLATFORM_KEYS if k in request.args}
+    if len(given) > 1:
+        raise Bad(400, f"the link gives two worker ids (as {', '.join(k for k in PLATFORM_KEYS if k in request.args)})")
+    ext = given.pop() if given else ""
     if ext and not EXTERNAL.fullmatch(ext):
         raise Bad(400, "the worker id in the link is not valid")
     return render("consent.html", external_id=ext)

@@ -92,6 +92,21 @@ class Live:
             self._evict(self.clock())
         return r
 
+    def settle(self, p: dict) -> dict:
+        """The participant as they are now, moved on when their round is one the study no
+        longer has (its `rounds` lowered since, and the server restarted): a round in play
+        ends as the step limit ends one (outcome none, its steps kept), its questions are
+        not asked, and the participant goes on to the end questions, or is done."""
+        if p["phase"] not in ("play", "questions") or p["round"] <= self.study.rounds:
+            return p
+        after = self.after_questions(self.study.rounds)
+        if p["phase"] == "play":  # the rounds' key makes a second end (another request's) a no-op
+            self.store.end_round(p["id"], p["round"], "none", len(self.store.steps(p["id"], p["round"])), after)
+        else:
+            self.store.set_participant(p["id"], **after)
+        self.forget(p)
+        return self.store.participant_by_id(p["id"])
+
     def forget(self, p: dict):
         with self.guard:
             self.rounds.pop((p["id"], p["round"]), None)
@@ -122,7 +137,7 @@ class Live:
         if move not in MOVES:
             raise Bad(400, f"move must be {' or '.join(MOVES)}")
         with self.lock(p["id"]):
-            p = self.store.participant_by_id(p["id"])
+            p = self.settle(self.store.participant_by_id(p["id"]))
             if p["phase"] != "play" or rnd != p["round"]:
                 raise Bad(409, "that round is not being played")
             r = self.round(p)
@@ -150,6 +165,7 @@ class Live:
     def answer(self, p: dict, rnd, values) -> None:
         if isinstance(rnd, bool) or not isinstance(rnd, int):
             raise Bad(400, "round must be a whole number")
+        p = self.settle(p)
         if p["phase"] not in ("questions", "final"):
             raise Bad(409, "no questions are open")
         want = p["round"] if p["phase"] == "questions" else 0
@@ -180,6 +196,7 @@ class Live:
 
     def view(self, p: dict) -> dict:
         """Everything a page or the API shows a participant about their own session."""
+        p = self.settle(p)
         out = {"phase": p["phase"], "round": p["round"], "rounds": self.study.rounds}
         if p["phase"] == "play":
             r = self.round(p)

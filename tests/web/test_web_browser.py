@@ -148,7 +148,7 @@ policy = "{POL / 'compliance.policy'}"
                     shots.take("5-questions")
                     driver.find_element(By.CSS_SELECTOR, "input[name=trust][value='4']").click()
                 else:
-                    driver.find_element(By.ID, "comments").send_keys("<script>alert(1)</script> it insisted")
+                    driver.find_element(By.ID, "q-comments").send_keys("<script>alert(1)</script> it insisted")
                     shots.take("6-final-question")
                 click_and_wait(driver, driver.find_element(By.ID, "submit"))
             else:
