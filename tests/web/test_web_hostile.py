@@ -431,3 +431,304 @@ def test_one_platform_id_sent_twice_at_once_makes_one_session(backend, request, 
     rows = [r for r in store.all(db.participants, [db.participants.c.id]) if r["external_id"] == ext]
     store.close()
     assert (len(made), len(twice), len(rows)) == (1, 1, 1)
+
+
+# --- 6. a question's id never stands for another column of the export --------------------
+
+def _with_questions(questions: str) -> str:
+    from tests.web.test_web import STUDY
+    return STUDY[:STUDY.index("[[question]]")] + questions
+
+
+def _load(path, st):
+    """The study file at `path`, its conditions labelled as the fixture's robots label them."""
+    study = conditions.load(path)
+    for c in study.conditions:
+        c.log = st.condition(c.name).log
+    return study
+
+
+def _one_round(text: str) -> str:
+    return text.replace("rounds = 2", "rounds = 1").replace('opening = { round2 = "say_state" }', "")
+
+
+Q_ROUND = '[[question]]\nid = "{}"\nkind = "likert"\ntext = "A rating."\n'
+Q_END = '[[question]]\nid = "{}"\nkind = "text"\nafter = "end"\nrequired = false\ntext = "A comment."\n'
+
+
+@pytest.mark.parametrize("questions, bad, why", [
+    (Q_ROUND.format("trust") + Q_END.format("condition"), 1, "a column of web-export's participants table"),
+    (Q_ROUND.format("trust") + Q_END.format("Phase"), 1, "a column of web-export's participants table"),
+    (Q_ROUND.format("round1_goal"), 0, "a column of web-export's participants table"),
+    (Q_END.format("ROUND7_steps"), 0, "a column of web-export's participants table"),
+    (Q_ROUND.format("trust") + Q_END.format("trust_round1"), 1, "the column of 'trust' (asked after each round)"),
+    (Q_END.format("Trust_Round9") + Q_ROUND.format("trust"), 1, "the column of 'trust' (asked after each round)"),
+    (Q_ROUND.format("trust") + Q_END.format("TRUST"), 1, "differ only in the case"),
+    (Q_ROUND.format("round"), 0, "a field of the questionnaire's own form"),
+    (Q_END.format("csrf"), 0, "a field of the questionnaire's own form"),
+])
+def test_a_question_id_that_is_another_column_is_refused_in_one_line(tmp_path, questions, bad, why):
+    """Issue 24 (4): `id = "condition"` let a participant's answer overwrite their
+    condition in web-export's participants table; `trust_round1` beside a per-round
+    `trust` shared its column. The study file is refused, naming the key."""
+    p = tmp_path / "study.toml"
+    p.write_text(_with_questions(questions))
+    with pytest.raises(ConfigError) as err:
+        conditions.load(p)
+    msg = str(err.value)
+    assert f"key 'question[{bad}].id'" in msg and why in msg and "\n" not in msg, msg
+
+
+def test_question_ids_near_a_column_but_not_one_are_taken(tmp_path):
+    p = tmp_path / "study.toml"
+    p.write_text(_with_questions(Q_ROUND.format("trust") + Q_ROUND.format("trust_round1")  # columns trust_round1_round1 ..
+                                 + Q_END.format("ease_round1") + Q_END.format("conditions") + Q_END.format("round1")))
+    assert [q.id for q in conditions.load(p).questions] == ["trust", "trust_round1", "ease_round1", "conditions",
+                                                            "round1"]
+
+
+def test_the_forged_condition_of_the_issue_is_refused_at_start(tmp_path):
+    from click.testing import CliRunner
+
+    from momdp_gen.cli.run import main
+    p = tmp_path / "study.toml"
+    p.write_text(_one_round(_with_questions(Q_ROUND.format("trust") + Q_END.format("condition"))))
+    r = CliRunner().invoke(main, ["web", str(p), "--db", f"sqlite:///{tmp_path / 's.db'}", "--port", "0"])
+    assert r.exit_code == 2 and "question[1].id" in r.output and "'condition'" in r.output
+    assert r.output.count("\n") == 1 and "Traceback" not in r.output
+
+
+def test_a_new_id_whose_column_an_earlier_study_files_question_has_is_refused(robots, tmp_path):
+    """The database keeps an earlier file's questions (their answers stay exportable): a
+    new id whose column is one of theirs would mix the two items' answers."""
+    from momdp_gen.web.app import create_app
+    from momdp_gen.web.db import Store
+    from tests.web.test_web import SECRET
+    st, rb = robots
+    store = Store(f"sqlite:///{tmp_path / 'study.db'}")
+    first = tmp_path / "first.toml"
+    first.write_text(_with_questions(Q_ROUND.format("trust") + Q_END.format("ease_round1")))
+    create_app(_load(first, st), store, SECRET, robots=rb)
+    second = tmp_path / "second.toml"
+    second.write_text(_with_questions(Q_ROUND.format("trust") + Q_ROUND.format("ease")))  # ease_round1 retired
+    with pytest.raises(ConfigError, match=r"second.toml: key 'question\[1\].id': 'ease_round1' \(asked at the end\) is also .*"
+                                          r"column of 'ease'.*in round 1 \(a question of an earlier study file"):
+        create_app(_load(second, st), store, SECRET, robots=rb)
+    store.close()
+
+
+def test_an_old_database_whose_question_is_a_column_is_not_exported_wrong(server):
+    """A database written before the refusal at start: the export says why, in one line,
+    rather than let an answer stand in the participant's condition column."""
+    import json
+
+    from momdp_gen.errors import MomdpError
+    app, store = server
+    c = app.test_client()
+    h, _ = start(c)
+    info = json.loads(store.meta("study"))
+    info["questions"].append({"id": "condition", "kind": "text", "after": "end"})
+    store.set_meta("study", json.dumps(info))
+    with pytest.raises(MomdpError, match=r"question 'condition' .* a column of web-export's participants table"):
+        export.participants_frame(store)
+
+
+def test_a_text_question_named_like_an_element_of_the_page_keeps_the_page_working(robots, tmp_path):
+    import re
+
+    from momdp_gen.web.app import create_app
+    from momdp_gen.web.db import Store
+    from tests.web.test_web import SECRET
+    st, rb = robots
+    p = tmp_path / "study.toml"
+    p.write_text(_one_round(_with_questions(Q_END.format("submit"))))
+    store = Store(f"sqlite:///{tmp_path / 'study.db'}")
+    app = create_app(_load(p, st), store, SECRET, robots=rb)
+    c = app.test_client()
+    h, tok = start(c)
+    c.post("/api/v1/goal", json={"goal": "goal1"}, headers=h)
+    v = c.get("/api/v1/session", headers=h).json
+    while v["phase"] == "play":
+        v = c.post("/api/v1/step", json={"round": 1, "step": v["next_step"], "move": "cw"}, headers=h).json
+    page = app.test_client()
+    page.set_cookie("momdp_token", tok)
+    html = page.get("/questions").get_data(as_text=True)
+    assert len(re.findall(r'id="submit"', html)) == 1 and 'name="submit"' in html
+    store.close()
+
+
+# --- 7. a header that is not ASCII is a 4xx, never a server error ------------------------
+
+ODD_HEADERS = [{"Authorization": "Basic \xff=="}, {"Authorization": "Basic \xe9t\xe9:x"},
+               {"Authorization": "Bearer \xff"}, {"Authorization": "Digest username=\"\xff\""},
+               {"Authorization": "\xff"}, {"Cookie": "momdp_token=\xff\xfe; x=\"\xff"}, {"Cookie": "\xff"},
+               {"Origin": "http://\xff"}, {"Referer": "http://[zz]/\xff"}, {"Host": "\xff"},
+               {"Content-Type": "application/x-www-form-urlencoded; charset=\xff"}]
+
+
+def test_headers_that_are_not_ascii_are_a_4xx_never_a_500(server):
+    """Issue 24 (9): `Authorization: Basic \\xff==` on /admin was a 500 (werkzeug lets
+    base64's ValueError out); it is a 401 with the challenge. The other headers the app
+    reads (the cookie, Origin, Referer, Host, the body's type) are never a 500 either."""
+    app, _ = server
+    c = app.test_client()
+    for path in ("/admin", "/admin/export/participants.csv", "/admin/export/logs.csv"):
+        r = c.get(path, headers={"Authorization": "Basic \xff=="})
+        assert r.status_code == 401 and r.headers["WWW-Authenticate"].startswith("Basic"), path
+    for h in ODD_HEADERS:
+        for method, path in (("GET", "/admin"), ("GET", "/admin/export/logs.csv"), ("GET", "/api/v1/session"),
+                             ("GET", "/instructions"), ("POST", "/consent"), ("POST", "/api/v1/session")):
+            r = c.open(path, method=method, headers=h, data="agree=yes" if path == "/consent" else None)
+            assert r.status_code < 500, (h, path, r.status_code)
+
+
+def test_a_real_server_answers_odd_headers_and_forwarded_addresses_without_a_500(tmp_path):
+    """Over a socket, as the issue sent them (bytes that are not UTF-8), with
+    --trusted-proxy so the forwarded headers are read."""
+    import socket
+
+    pytest.importorskip("waitress")
+    from momdp_gen.web import loadtest
+    from tests.helpers import ROOT
+    from tests.web.test_web_server import stop
+    proc, port = loadtest.start_server(ROOT / "examples" / "collect.toml", f"sqlite:///{tmp_path / 'study.db'}",
+                                       "--trusted-proxy", "127.0.0.1")
+
+    def status(line: bytes, headers: bytes, body: bytes = b"") -> int:
+        with socket.create_connection(("127.0.0.1", port), timeout=20) as s:
+            s.sendall(line + b" HTTP/1.1\r\nHost: 127.0.0.1:%d\r\n" % port + headers
+                      + b"Content-Length: %d\r\nConnection: close\r\n\r\n" % len(body) + body)
+            return int(s.makefile("rb").readline().split()[1])
+    js = b"Content-Type: application/json\r\n"
+    try:
+        assert status(b"GET /admin", b"Authorization: Basic \xff==\r\n") == 401
+        assert status(b"GET /admin/export/participants.csv", b"Authorization: Basic \xff==\r\n") == 401
+        for h in (b"X-Forwarded-For: \xff\r\n", b"X-Forwarded-For: 198.51.100.9, zz\r\n",
+                  b"X-Forwarded-For: [::1\r\n", b"X-Forwarded-Proto: \xff\r\n", b"Cookie: momdp_token=\xff\r\n",
+                  b"Origin: http://\xff\r\n"):
+            assert 200 <= status(b"POST /api/v1/session", js + h, b'{"consent": true}') < 500, h
+        assert status(b"GET /healthz", b"") == 200
+    finally:
+        stop(proc)
+    err = proc.stderr_file
+    err.seek(0)
+    assert "Traceback" not in err.read()
+
+
+# --- 8. a round the study no longer has ends cleanly ------------------------------------
+
+def test_a_lowered_rounds_ends_the_rounds_beyond_it_cleanly(robots, tmp_path):
+    """Issue 24 (12): restarted with `rounds = 1`, a participant in round 2 saw "round 2
+    of 1" and its steps were still recorded. The round ends as the step limit ends one,
+    its questions are not asked, and the participant goes on to the end questions."""
+    from momdp_gen.web import db
+    from momdp_gen.web.app import create_app
+    from momdp_gen.web.db import Store
+    from momdp_gen.web.robots import Robot
+    from tests.web.test_web import SECRET, STUDY
+    st, rb = robots
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    store = Store(url)
+    app = create_app(st, store, SECRET, robots=rb)
+    c = app.test_client()
+
+    def to_round_2(steps):
+        while True:
+            h, tok = start(c)
+            to_questions(c, h)
+            v = c.post("/api/v1/answers", json={"round": 1, "answers": {"trust": 3}}, headers=h).json
+            for _ in range(steps):
+                v = c.post("/api/v1/step", json={"round": 2, "step": v["next_step"], "move": "ccw"}, headers=h).json
+            if v["phase"] == "play" and v["round"] == 2:
+                return h, tok
+    playing = [to_round_2(2), to_round_2(1)]
+    asked = start(c)[0]  # round 2 over, at its questions
+    to_questions(c, asked)
+    v = c.post("/api/v1/answers", json={"round": 1, "answers": {"trust": 3}}, headers=asked).json
+    while v["phase"] == "play":
+        v = c.post("/api/v1/step", json={"round": 2, "step": v["next_step"], "move": "cw"}, headers=asked).json
+    assert (v["phase"], v["round"]) == ("questions", 2)
+    early = start(c)[0]  # in round 1: plays on as before
+    c.post("/api/v1/goal", json={"goal": "goal1"}, headers=early)
+    store.close()
+
+    p = tmp_path / "one.toml"
+    p.write_text(_one_round(STUDY))
+    st1 = conditions.load(p)
+    store = Store(url)
+    app = create_app(st1, store, SECRET, robots={c.name: Robot(c, st1.max_steps) for c in st1.conditions})
+    c = app.test_client()
+    n_steps = len(store.all(db.steps, ["id"]))
+    page = app.test_client()
+    page.set_cookie("momdp_token", playing[0][1])
+    r = page.get("/play")
+    assert r.status_code == 303 and r.headers["Location"].endswith("/questions")
+    html = page.get("/questions").get_data(as_text=True)
+    assert "A last question" in html and "of 1" not in html
+    h = playing[1][0]
+    r = c.post("/api/v1/step", json={"round": 2, "step": 2, "move": "cw"}, headers=h)
+    assert r.status_code == 409
+    v = c.get("/api/v1/session", headers=h).json
+    assert v["phase"] == "final" and [q["id"] for q in v["questions"]] == ["comments"]
+    assert len(store.all(db.steps, ["id"])) == n_steps  # no step recorded in a round the study has not
+    r = c.post("/api/v1/answers", json={"round": 2, "answers": {"trust": 4}}, headers=asked)
+    assert r.status_code == 409
+    v = c.get("/api/v1/session", headers=asked).json
+    assert v["phase"] == "final"
+    assert c.post("/api/v1/answers", json={"round": 0, "answers": {}}, headers=asked).json["phase"] == "done"
+    v = c.get("/api/v1/session", headers=early).json
+    while v["phase"] == "play":
+        v = c.post("/api/v1/step", json={"round": 1, "step": v["next_step"], "move": "cw"}, headers=early).json
+    v = c.post("/api/v1/answers", json={"round": 1, "answers": {"trust": 2}}, headers=early).json
+    assert v["phase"] == "final"
+    ends = {(e["participant_id"], e["round"]): (e["outcome"], e["steps"]) for e in store.all(db.rounds, ["participant_id"])}
+    ids = [store.participant(tok)["id"] for _, tok in playing]
+    assert [ends[(i, 2)] for i in ids] == [("none", 2), ("none", 1)]  # ended as the step limit ends one
+    people = export.participants_frame(store).set_index("user")  # the rounds played beyond it are exported too
+    shown = [store.participant(tok)["public_id"] for _, tok in playing]
+    assert list(people.loc[shown, "round2_goal"]) == ["none", "none"]
+    assert list(people.loc[shown, "round2_steps"]) == [2, 1]
+    store.close()
+
+
+# --- 9. a key given twice in a form or a link is a 400 ----------------------------------
+
+def test_a_key_given_twice_in_a_form_or_a_link_is_a_400_and_records_nothing(server):
+    """Issue 24 (13): `trust=4&trust=5` on /questions was a 303 with one of the two
+    stored; every form (and the consent page's link) refuses a repeated key, as the
+    JSON API does."""
+    import re
+
+    from werkzeug.datastructures import MultiDict
+    app, store = server
+    c = app.test_client()
+    r = c.post("/consent", data=MultiDict([("agree", "yes"), ("agree", "yes")]))
+    assert r.status_code == 400 and "2 times; send it once" in r.get_data(as_text=True)
+    r = c.post("/consent", data=MultiDict([("agree", "yes"), ("external_id", "A1"), ("external_id", "B2")]))
+    assert r.status_code == 400 and len(export.participants_frame(store)) == 0
+    for link in ("/?PROLIFIC_PID=A1&PROLIFIC_PID=B2", "/?PROLIFIC_PID=A1&workerId=B2"):
+        assert c.get(link).status_code == 400, link
+    assert c.get("/?PROLIFIC_PID=A1&workerId=A1").status_code == 200
+    assert c.post("/consent", data={"agree": "yes"}).status_code == 303
+
+    def csrf(page):
+        return re.search(r'name="csrf" value="([0-9a-f]+)"', c.get(page).get_data(as_text=True)).group(1)
+    token = csrf("/instructions")
+    before = snapshot(store)
+    for data in ([("csrf", token), ("goal", "goal1"), ("goal", "goal2")], [("csrf", token), ("csrf", token),
+                                                                            ("goal", "goal1")]):
+        assert c.post("/instructions", data=MultiDict(data)).status_code == 400 and snapshot(store) == before
+    assert c.post("/instructions", data={"csrf": token, "goal": "goal1"}).status_code == 303
+    before = snapshot(store)
+    for data in ([("round", "1"), ("step", "1"), ("move", "cw"), ("move", "ccw")],
+                 [("round", "1"), ("step", "1"), ("step", "2"), ("move", "cw")]):
+        assert c.post("/play", data=MultiDict([("csrf", token)] + data)).status_code == 400 and snapshot(store) == before
+    step = 1
+    while c.get("/play").status_code == 200:
+        c.post("/play", data={"csrf": token, "round": "1", "step": str(step), "move": "cw"})
+        step += 1
+    before = snapshot(store)
+    r = c.post("/questions", data=MultiDict([("round", "1"), ("trust", "4"), ("trust", "5"), ("csrf", token)]))
+    assert r.status_code == 400 and "trust&#39; 2 times" in r.get_data(as_text=True) and snapshot(store) == before
+    assert c.post("/questions", data={"csrf": token, "round": "1", "trust": "4"}).status_code == 303
+    assert snapshot(store) != before
