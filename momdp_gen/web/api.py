@@ -7,7 +7,7 @@ from __future__ import annotations
 from flask import Blueprint, jsonify, request
 
 from ..runtime import strictjson
-from .context import EXTERNAL, new_participant, participant, state
+from .context import EXTERNAL, new_participant, only, participant, state
 from .rounds import Bad, describe
 
 bp = Blueprint("api", __name__)
@@ -32,12 +32,6 @@ def bearer_participant() -> dict:
     if p is None:
         raise Bad(401, "unknown or missing token")
     return p
-
-
-def only(data: dict, *keys):
-    extra = sorted(set(data) - set(keys))
-    if extra:
-        raise Bad(400, f"unknown field {str(extra[0])[:40]!r}")
 
 
 def current_view(p: dict) -> dict:

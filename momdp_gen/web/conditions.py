@@ -206,18 +206,18 @@ def _questions(path, raw) -> list[Question]:
             item.max_length = _int(path, pre + "max_length", q.get("max_length", 2000), 1, 10000)
         out.append(item)
     for i, q in enumerate(out):
-        why = column_clash(q.id, q.after, out[:i] + out[i + 1:])
+        why = column_clash(q.id, q.after, out[:i])
         if why:
             raise ConfigError(f"{_where(path, f'question[{i}].id')}: {why}; choose another id")
     return out
 
 
 def column_clash(qid: str, after: str, others) -> str | None:
-    """Why the question `qid` cannot have its own columns in the participants table (a
-    fixed column's name, another question's column, a field of the questionnaire's
-    form), or None. Names compare in any case of their letters (a spreadsheet, SQL and
-    a case-insensitive file system's rating_ID.png do not tell them apart); `others`
-    are the other questions (objects or dicts with `id` and `after`)."""
+    """Why the question `qid` cannot have its own columns in the participants table beside
+    `others` (questions: objects or dicts with `id` and `after`): a fixed column's name,
+    a column of another question, or a field of the questionnaire's form; else None.
+    Names compare in any case of their letters (a spreadsheet, SQL and a case-insensitive
+    file system's rating_ID.png do not tell them apart)."""
     low = qid.lower()
     if low in PARTICIPANT_COLUMNS or re.fullmatch(r"round[0-9]+_(goal|steps)", low):
         return f"{qid!r} is a column of web-export's participants table"
@@ -227,8 +227,11 @@ def column_clash(qid: str, after: str, others) -> str | None:
         oid, oafter = (o["id"], o["after"]) if isinstance(o, dict) else (o.id, o.after)
         if oid.lower() == low:
             return f"{qid!r} and {oid!r} differ only in the case of their letters"
-        per_round = re.fullmatch(r"(.+)_round[0-9]+", low) if after == "end" else None
-        if per_round and oafter == "round" and per_round.group(1) == oid.lower():
-            return (f"{qid!r} is the name of the participants table's column of {oid!r} (asked after each "
-                    "round) in one round")
+        if {after, oafter} != {"end", "round"}:
+            continue
+        end, each = (qid, oid) if after == "end" else (oid, qid)
+        m = re.fullmatch(r"(.+)_round([0-9]+)", end.lower())
+        if m and m.group(1) == each.lower():
+            return (f"{end!r} (asked at the end) is also the name of the column of {each!r} (asked after "
+                    f"each round) in round {int(m.group(2))}")
     return None

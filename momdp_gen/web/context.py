@@ -76,11 +76,22 @@ def csrf_of(token: str) -> str:
     return hashlib.sha256(b"csrf:" + token.encode()).hexdigest()[:32]
 
 
+def only(fields, *keys) -> None:
+    """A JSON body's or a form's fields are the request's own: anything else is a 400
+    (never taken for a stale form)."""
+    extra = sorted(set(fields) - set(keys))
+    if extra:
+        raise Bad(400, f"unknown field {str(extra[0])[:40]!r}")
+
+
 def token_from_request(api: bool) -> str | None:
     auth = request.headers.get("Authorization", "")
     if api and auth.startswith("Bearer "):
         return auth[7:].strip()
-    return request.cookies.get(COOKIE)
+    given = request.cookies.getlist(COOKIE)
+    if len(given) > 1:  # the server sets one; another is a sibling site's (a parent domain's): which is yours?
+        raise Bad(400, "your browser sends two study cookies: clear this site's cookies and open the link again")
+    return given[0] if given else None
 
 
 def participant(api: bool = False) -> dict | None:

@@ -11,7 +11,7 @@ import re
 
 from flask import Blueprint, abort, current_app, make_response, redirect, render_template, request, url_for
 
-from .context import COOKIE, EXTERNAL, csrf_of, new_participant, participant, state
+from .context import COOKIE, EXTERNAL, csrf_of, new_participant, only, participant, state
 from .rounds import TABLE, Bad
 
 PLATFORM_KEYS = ("PROLIFIC_PID", "workerId", "participant")
@@ -45,9 +45,11 @@ def form_participant() -> dict:
     p = participant()
     if p is None:
         raise Bad(403, "your session was not found: start again from the first page")
-    if not hmac.compare_digest(request.form.get("csrf", ""), csrf_of(p["token"])):
+    given = request.form.get("csrf", "").encode("utf-8", "replace")  # compare_digest takes ASCII text only
+    if not hmac.compare_digest(given, csrf_of(p["token"]).encode()):
         raise Bad(403, "this form is out of date: reload the page")
     return p
+
 
 
 def page_for(p) -> str:
@@ -106,6 +108,7 @@ def consent():
 
 @bp.post("/consent")
 def give_consent():
+    only(request.form, "agree", "external_id")
     if request.form.get("agree") != "yes":
         raise Bad(400, "please tick the box to agree before you start")
     ext = request.form.get("external_id", "") or None
@@ -133,13 +136,16 @@ def form_page(phases: tuple, template: str, record, then: str):
 
 @bp.route("/instructions", methods=["GET", "POST"])
 def instructions():
-    return form_page(("instructions",), "instructions.html",
-                     lambda p: state().live.goal(p, request.form.get("goal")), "pages.play")
+    def record(p):
+        only(request.form, "csrf", "goal")
+        state().live.goal(p, request.form.get("goal"))
+    return form_page(("instructions",), "instructions.html", record, "pages.play")
 
 
 @bp.route("/play", methods=["GET", "POST"])
 def play():
     def record(p):
+        only(request.form, "csrf", "round", "step", "move")
         state().live.step(p, _int(request.form.get("round")), _int(request.form.get("step")),
                           request.form.get("move"))
     return form_page(("play",), "play.html", record, "pages.play")
@@ -149,10 +155,8 @@ def play():
 def questions():
     def record(p):
         items = state().study.questions_after("round" if p["phase"] == "questions" else "end")
+        only(request.form, "csrf", "round", *(q.id for q in items))
         values = {q.id: request.form.get(q.id) for q in items if request.form.get(q.id) not in (None, "")}
-        extra = set(request.form) - {q.id for q in items} - {"csrf", "round"}
-        if extra:  # a 400, never taken for a stale form
-            raise Bad(400, "unknown field in the form")
         state().live.answer(p, _int(request.form.get("round")), values)
     return form_page(("questions", "final"), "questions.html", record, "pages.consent")
 

@@ -93,17 +93,21 @@ class Live:
         return r
 
     def settle(self, p: dict) -> dict:
-        """The participant as they are now, moved on when their round is one the study no
-        longer has (its `rounds` lowered since, and the server restarted): a round in play
-        ends as the step limit ends one (outcome none, its steps kept), its questions are
-        not asked, and the participant goes on to the end questions, or is done."""
-        if p["phase"] not in ("play", "questions") or p["round"] <= self.study.rounds:
-            return p
-        after = self.after_questions(self.study.rounds)
-        if p["phase"] == "play":  # the rounds' key makes a second end (another request's) a no-op
-            self.store.end_round(p["id"], p["round"], "none", len(self.store.steps(p["id"], p["round"])), after)
+        """The participant as they are now, moved on past what the study file no longer has
+        (it changed, and the server restarted): a round beyond its `rounds` ends as the
+        step limit ends one (outcome none, its steps kept) and its questions are not asked,
+        so the participant goes on to the end questions, or is done; a questionnaire with
+        no items left is passed."""
+        rounds, rnd = self.study.rounds, p["round"]
+        if p["phase"] == "play" and rnd > rounds:  # the rounds' key makes a second end (another request's) a no-op
+            self.store.end_round(p["id"], rnd, "none", len(self.store.steps(p["id"], rnd)),
+                                 self.after_questions(rounds))
+        elif p["phase"] == "questions" and (rnd > rounds or not self.study.questions_after("round")):
+            self.store.set_participant(p["id"], **self.after_questions(min(rnd, rounds)))
+        elif p["phase"] == "final" and not self.study.questions_after("end"):
+            self.store.set_participant(p["id"], phase="done", finished_at=time.time())
         else:
-            self.store.set_participant(p["id"], **after)
+            return p
         self.forget(p)
         return self.store.participant_by_id(p["id"])
 
