@@ -55,11 +55,16 @@ def describe_study(store: Store, study: Study) -> None:
     ids = {q["id"] for q in questions}
     before = json.loads(store.meta("study") or "{}").get("questions", [])
     retired = [q | {"retired": True} for q in before if q.get("id") not in ids]
+    was = {q.get("id"): q.get("after") for q in before}
     for i, q in enumerate(study.questions):  # a new id whose columns are an old one's: their answers would mix
         why = column_clash(q.id, q.after, retired)
         if why:
             raise ConfigError(f"{study.path}: key 'question[{i}].id': {why} (a question of an earlier study file, "
                               f"whose answers {store.shown} keeps); choose another id")
+        if was.get(q.id, q.after) != q.after and store.answered(q.id):  # its answers' columns would change
+            raise ConfigError(f"{study.path}: key 'question[{i}].after': {q.id!r} was asked "
+                              f"{'after each round' if was[q.id] == 'round' else 'at the end'} by an earlier study "
+                              f"file, and {store.shown} holds answers to it; keep its `after` or choose another id")
     questions += retired
     store.set_meta("study", json.dumps({"title": study.title, "rounds": study.rounds,
                                         "conditions": {c.name: c.log for c in study.conditions},

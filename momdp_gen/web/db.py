@@ -356,6 +356,11 @@ class Store:
         with self.engine.connect() as conn:
             return [dict(r._mapping) for r in conn.execute(select(table).order_by(*order))]
 
+    def answered(self, item: str) -> bool:
+        """Whether any participant has answered the question `item`."""
+        with self.engine.connect() as conn:
+            return conn.execute(select(answers.c.item).where(answers.c.item == item).limit(1)).first() is not None
+
     def recent_texts(self, items: list[str], limit: int = 20) -> list[dict]:
         """The latest free-text answers (shown escaped on the admin page)."""
         if not items:

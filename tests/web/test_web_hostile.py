@@ -557,6 +557,31 @@ def test_a_text_question_named_like_an_element_of_the_page_keeps_the_page_workin
     store.close()
 
 
+
+def test_a_question_moved_from_each_round_to_the_end_after_answers_is_refused(robots, tmp_path):
+    """Its answers, stored per round, would lose their columns (an end item has one)."""
+    from momdp_gen.web.app import create_app
+    from momdp_gen.web.db import Store
+    from tests.web.test_web import SECRET
+    st, rb = robots
+    store = Store(f"sqlite:///{tmp_path / 'study.db'}")
+    first = tmp_path / "first.toml"
+    first.write_text(_with_questions(Q_ROUND.format("trust")))
+    moved = tmp_path / "moved.toml"
+    moved.write_text(_with_questions(Q_ROUND.format("trust").replace('kind = "likert"', 'kind = "likert"\nafter = "end"')))
+    create_app(_load(first, st), store, SECRET, robots=rb)
+    create_app(_load(moved, st), store, SECRET, robots=rb)  # nobody has answered yet: it may move
+    app = create_app(_load(first, st), store, SECRET, robots=rb)
+    c = app.test_client()
+    h, _ = start(c)
+    to_questions(c, h)
+    assert c.post("/api/v1/answers", json={"round": 1, "answers": {"trust": 2}}, headers=h).status_code == 200
+    with pytest.raises(ConfigError, match=r"moved.toml: key 'question\[0\].after': 'trust' was asked after each "
+                                          r"round by an earlier study file, and .* holds answers to it"):
+        create_app(_load(moved, st), store, SECRET, robots=rb)
+    assert list(export.participants_frame(store)["trust_round1"]) == ["2"]
+    store.close()
+
 # --- 7. a header that is not ASCII is a 4xx, never a server error ------------------------
 
 ODD_HEADERS = [{"Authorization": "Basic \xff=="}, {"Authorization": "Basic \xe9t\xe9:x"},
@@ -691,6 +716,43 @@ def test_a_lowered_rounds_ends_the_rounds_beyond_it_cleanly(robots, tmp_path):
     store.close()
 
 
+
+def test_a_questionnaire_the_study_file_no_longer_has_is_passed(robots, tmp_path):
+    """Restarted without the per-round items (or the end ones), a participant at those
+    questions goes on to the next round (or is done), not to an empty form."""
+    from momdp_gen.web.app import create_app
+    from momdp_gen.web.db import Store
+    from tests.web.test_web import SECRET
+    st, rb = robots
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    store = Store(url)
+    app = create_app(st, store, SECRET, robots=rb)
+    c = app.test_client()
+    asked, _ = start(c)
+    to_questions(c, asked)
+    ending, tok = start(c)
+    v = to_questions(c, ending)
+    while v["phase"] != "final":
+        v = (c.post("/api/v1/answers", json={"round": v["round"], "answers": {"trust": 3}}, headers=ending).json
+             if v["phase"] == "questions" else
+             c.post("/api/v1/step", json={"round": v["round"], "step": v["next_step"], "move": "cw"},
+                    headers=ending).json)
+    no_round = tmp_path / "no_round.toml"
+    no_round.write_text(_with_questions(Q_END.format("comments")))
+    app = create_app(_load(no_round, st), store, SECRET, robots=rb)
+    c = app.test_client()
+    v = c.get("/api/v1/session", headers=asked).json
+    assert (v["phase"], v["round"], v["step"]) == ("play", 2, 0)
+    no_end = tmp_path / "no_end.toml"
+    no_end.write_text(_with_questions(Q_ROUND.format("trust")))
+    app = create_app(_load(no_end, st), store, SECRET, robots=rb)
+    page = app.test_client()
+    page.set_cookie("momdp_token", tok)
+    r = page.get("/questions")
+    assert r.status_code == 303 and r.headers["Location"].endswith("/done")
+    assert "completion_code" in app.test_client().get("/api/v1/session", headers=ending).json
+    store.close()
+
 # --- 9. a key given twice in a form or a link is a 400 ----------------------------------
 
 def test_a_key_given_twice_in_a_form_or_a_link_is_a_400_and_records_nothing(server):
@@ -732,3 +794,36 @@ def test_a_key_given_twice_in_a_form_or_a_link_is_a_400_and_records_nothing(serv
     assert r.status_code == 400 and "trust&#39; 2 times" in r.get_data(as_text=True) and snapshot(store) == before
     assert c.post("/questions", data={"csrf": token, "round": "1", "trust": "4"}).status_code == 303
     assert snapshot(store) != before
+
+
+
+def test_a_form_takes_its_own_fields_only_and_one_study_cookie(server):
+    """As the JSON API's bodies: an unknown field in any form is a 400 and records
+    nothing; a form token that is not ASCII is a 403 (compare_digest refuses such text:
+    it was a 500); a second study cookie (a sibling site's, on a parent domain) is a 400,
+    never a guess at which session is the participant's."""
+    import re
+    app, store = server
+    c = app.test_client()
+    r = c.post("/consent", data={"agree": "yes", "condition": "baseline"})
+    assert r.status_code == 400 and "unknown field" in r.get_data(as_text=True)
+    assert len(export.participants_frame(store)) == 0
+    assert c.post("/consent", data={"agree": "yes"}).status_code == 303
+    token = re.search(r'name="csrf" value="([0-9a-f]+)"', c.get("/instructions").get_data(as_text=True)).group(1)
+    before = snapshot(store)
+    assert c.post("/instructions", data={"csrf": token, "goal": "goal1", "round": "2"}).status_code == 400
+    for odd in ("\xe9", "\u00b2" * 32, "\ufffd"):
+        assert c.post("/instructions", data={"csrf": odd, "goal": "goal1"}).status_code == 403, repr(odd)
+    assert snapshot(store) == before
+    assert c.post("/instructions", data={"csrf": token, "goal": "goal1"}).status_code == 303
+    r = c.post("/play", data={"csrf": token, "round": "1", "step": "1", "move": "cw", "human": "ccw"})
+    assert r.status_code == 400 and snapshot(store) != before and len(snapshot(store)["steps"]) == 0
+    mine = c.get_cookie("momdp_token").value
+    other = app.test_client()
+    _, theirs = start(other)
+    two = {"Cookie": f"momdp_token={theirs}; momdp_token={mine}"}
+    raw = app.test_client(use_cookies=False)  # the header as sent, not the client's own cookie jar
+    for method, path in (("GET", "/play"), ("POST", "/play")):
+        r = raw.open(path, method=method, headers=two, data={"csrf": token, "round": "1", "step": "1", "move": "cw"})
+        assert r.status_code == 400 and "two study cookies" in r.get_data(as_text=True), path
+    assert len(snapshot(store)["steps"]) == 0
