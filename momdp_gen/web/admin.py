@@ -7,6 +7,7 @@ import hmac
 
 from flask import Blueprint, Response, abort, make_response, render_template, request
 
+from ..errors import MomdpError
 from . import export
 from .context import error_response, state
 
@@ -47,4 +48,7 @@ def logs():
 @bp.get("/admin/export/participants.csv")
 def participants():
     admin_only()
-    return csv_download(export.participants_csv(state().store), "participants.csv")
+    try:
+        return csv_download(export.participants_csv(state().store), "participants.csv")
+    except MomdpError as err:  # a database whose questions cannot have columns of their own (export says why)
+        return error_response(409, str(err))

@@ -523,6 +523,7 @@ def test_an_old_database_whose_question_is_a_column_is_not_exported_wrong(server
     import json
 
     from momdp_gen.errors import MomdpError
+    from tests.web.test_web import SECRET
     app, store = server
     c = app.test_client()
     h, _ = start(c)
@@ -531,6 +532,10 @@ def test_an_old_database_whose_question_is_a_column_is_not_exported_wrong(server
     store.set_meta("study", json.dumps(info))
     with pytest.raises(MomdpError, match=r"question 'condition' .* a column of web-export's participants table"):
         export.participants_frame(store)
+    import base64
+    auth = {"Authorization": "Basic " + base64.b64encode(f"admin:{SECRET}".encode()).decode()}
+    r = c.get("/admin/export/participants.csv", headers=auth)
+    assert r.status_code == 409 and "a column of web-export's participants table" in r.json["error"]
 
 
 def test_a_text_question_named_like_an_element_of_the_page_keeps_the_page_working(robots, tmp_path):
@@ -642,7 +647,8 @@ def test_a_real_server_answers_odd_headers_and_forwarded_addresses_without_a_500
 
 # --- 8. a round the study no longer has ends cleanly ------------------------------------
 
-def test_a_lowered_rounds_ends_the_rounds_beyond_it_cleanly(robots, tmp_path):
+@pytest.mark.parametrize("backend", ["sqlite", "postgresql"])
+def test_a_lowered_rounds_ends_the_rounds_beyond_it_cleanly(backend, request, robots, tmp_path):
     """Issue 24 (12): restarted with `rounds = 1`, a participant in round 2 saw "round 2
     of 1" and its steps were still recorded. The round ends as the step limit ends one,
     its questions are not asked, and the participant goes on to the end questions."""
@@ -652,7 +658,7 @@ def test_a_lowered_rounds_ends_the_rounds_beyond_it_cleanly(robots, tmp_path):
     from momdp_gen.web.robots import Robot
     from tests.web.test_web import SECRET, STUDY
     st, rb = robots
-    url = f"sqlite:///{tmp_path / 'study.db'}"
+    url = request.getfixturevalue("postgres") if backend == "postgresql" else f"sqlite:///{tmp_path / 'study.db'}"
     store = Store(url)
     app = create_app(st, store, SECRET, robots=rb)
     c = app.test_client()
