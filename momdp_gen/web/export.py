@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..errors import MomdpError
 from ..learn import COLUMNS
 from ..online.study import wilson
 from ..runtime import csvsafe
-from ..errors import MomdpError
 from ..runtime.atomic import Outputs, outputs
 from . import db
 from .conditions import PARTICIPANT_COLUMNS, column_clash
@@ -54,7 +54,7 @@ def participants_frame(store, study_info: dict | None = None) -> pd.DataFrame:
     n_rounds = max([info.get("rounds") or 1] + played)
     items = info.get("questions", [])
     for i, q in enumerate(items):  # the server refuses these at start; a database from before it did not
-        why = column_clash(q["id"], q["after"], items[:i] + items[i + 1:])
+        why = column_clash(q["id"], q["after"], items[:i])
         if why:
             raise MomdpError(f"{store.shown}: question {q['id']!r} of the study stored in it: {why}, so its "
                              "answers cannot have a column of their own")

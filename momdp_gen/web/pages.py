@@ -51,7 +51,6 @@ def form_participant() -> dict:
     return p
 
 
-
 def page_for(p) -> str:
     return url_for(PAGE_OF_PHASE[p["phase"]])
 

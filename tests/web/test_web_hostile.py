@@ -481,7 +481,8 @@ def test_a_question_id_that_is_another_column_is_refused_in_one_line(tmp_path, q
 
 def test_question_ids_near_a_column_but_not_one_are_taken(tmp_path):
     p = tmp_path / "study.toml"
-    p.write_text(_with_questions(Q_ROUND.format("trust") + Q_ROUND.format("trust_round1")  # columns trust_round1_round1 ..
+    # trust_round1's columns are trust_round1_round1, ...: none is another's
+    p.write_text(_with_questions(Q_ROUND.format("trust") + Q_ROUND.format("trust_round1")
                                  + Q_END.format("ease_round1") + Q_END.format("conditions") + Q_END.format("round1")))
     assert [q.id for q in conditions.load(p).questions] == ["trust", "trust_round1", "ease_round1", "conditions",
                                                             "round1"]
@@ -511,8 +512,8 @@ def test_a_new_id_whose_column_an_earlier_study_files_question_has_is_refused(ro
     create_app(_load(first, st), store, SECRET, robots=rb)
     second = tmp_path / "second.toml"
     second.write_text(_with_questions(Q_ROUND.format("trust") + Q_ROUND.format("ease")))  # ease_round1 retired
-    with pytest.raises(ConfigError, match=r"second.toml: key 'question\[1\].id': 'ease_round1' \(asked at the end\) is also .*"
-                                          r"column of 'ease'.*in round 1 \(a question of an earlier study file"):
+    with pytest.raises(ConfigError, match=r"second.toml: key 'question\[1\].id': 'ease_round1' \(asked at the end\) "
+                                          r"is also .*column of 'ease'.*in round 1 \(a question of an earlier study"):
         create_app(_load(second, st), store, SECRET, robots=rb)
     store.close()
 
@@ -573,7 +574,8 @@ def test_a_question_moved_from_each_round_to_the_end_after_answers_is_refused(ro
     first = tmp_path / "first.toml"
     first.write_text(_with_questions(Q_ROUND.format("trust")))
     moved = tmp_path / "moved.toml"
-    moved.write_text(_with_questions(Q_ROUND.format("trust").replace('kind = "likert"', 'kind = "likert"\nafter = "end"')))
+    moved.write_text(_with_questions(Q_ROUND.format("trust").replace('kind = "likert"',
+                                                                     'kind = "likert"\nafter = "end"')))
     create_app(_load(first, st), store, SECRET, robots=rb)
     create_app(_load(moved, st), store, SECRET, robots=rb)  # nobody has answered yet: it may move
     app = create_app(_load(first, st), store, SECRET, robots=rb)
@@ -712,7 +714,8 @@ def test_a_lowered_rounds_ends_the_rounds_beyond_it_cleanly(backend, request, ro
         v = c.post("/api/v1/step", json={"round": 1, "step": v["next_step"], "move": "cw"}, headers=early).json
     v = c.post("/api/v1/answers", json={"round": 1, "answers": {"trust": 2}}, headers=early).json
     assert v["phase"] == "final"
-    ends = {(e["participant_id"], e["round"]): (e["outcome"], e["steps"]) for e in store.all(db.rounds, ["participant_id"])}
+    ends = {(e["participant_id"], e["round"]): (e["outcome"], e["steps"])
+            for e in store.all(db.rounds, ["participant_id"])}
     ids = [store.participant(tok)["id"] for _, tok in playing]
     assert [ends[(i, 2)] for i in ids] == [("none", 2), ("none", 1)]  # ended as the step limit ends one
     people = export.participants_frame(store).set_index("user")  # the rounds played beyond it are exported too
@@ -790,7 +793,8 @@ def test_a_key_given_twice_in_a_form_or_a_link_is_a_400_and_records_nothing(serv
     before = snapshot(store)
     for data in ([("round", "1"), ("step", "1"), ("move", "cw"), ("move", "ccw")],
                  [("round", "1"), ("step", "1"), ("step", "2"), ("move", "cw")]):
-        assert c.post("/play", data=MultiDict([("csrf", token)] + data)).status_code == 400 and snapshot(store) == before
+        r = c.post("/play", data=MultiDict([("csrf", token)] + data))
+        assert r.status_code == 400 and snapshot(store) == before
     step = 1
     while c.get("/play").status_code == 200:
         c.post("/play", data={"csrf": token, "round": "1", "step": str(step), "move": "cw"})
