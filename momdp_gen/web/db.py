@@ -253,6 +253,8 @@ class Store:
             try:  # the unique index: the database's own word, whatever a lock here misses
                 row["id"] = conn.execute(insert(participants).values(**row)).inserted_primary_key[0]
             except IntegrityError:
+                if external_id is None:  # another constraint: not a worker who played before
+                    raise
                 raise AlreadyStarted(external_id) from None
         return token, dict(self._cache(row))
 
