@@ -4,15 +4,18 @@ reader can take back."""
 from __future__ import annotations
 
 import re
-from xml.sax.saxutils import quoteattr
 
 # characters XML 1.0 cannot carry at all (a character reference does not help either)
 NOT_XML = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ud800-\udfff\ufffe\uffff]")
 
 
+ESCAPES = {"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "\n": "&#10;", "\r": "&#13;", "\t": "&#9;"}
+SPECIAL = re.compile('[&<>"\n\r\t]')
+
+
 def attribute(text: str) -> str:
-    """`text` as a quoted XML attribute in an ISO-8859-1 file: what is not ASCII as a
-    character reference, and what XML cannot carry as U+FFFD (for names that only say
-    where a file came from)."""
-    return quoteattr(NOT_XML.sub("\ufffd", text), {"\n": "&#10;", "\r": "&#13;", "\t": "&#9;"}).encode(
-        "ascii", "xmlcharrefreplace").decode("ascii")
+    """`text` as a double-quoted XML attribute in an ISO-8859-1 file: what is not ASCII
+    as a character reference, and what XML cannot carry as U+FFFD (for names that only
+    say where a file came from). Not xml.sax.saxutils: it imports urllib (80 ms)."""
+    text = SPECIAL.sub(lambda m: ESCAPES[m.group()], NOT_XML.sub("\ufffd", text))
+    return '"' + text.encode("ascii", "xmlcharrefreplace").decode("ascii") + '"'
