@@ -72,6 +72,49 @@ def unique_inverse(key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.unique(key, return_inverse=True)
 
 
+class SparseObs:
+    """P(o | a, x', y') kept at its non-zeros: sorted keys ((a nX + x') nY + y') nO + o and
+    their values, for a flat model whose states x observations table would not fit dense
+    (a MOMDP exported flat has one observation per next x per observation, nearly all 0).
+    Indexed as the dense (nA, nX, nY, nO) array is: `obs[a, x2, y2, o]` (arrays) gives the
+    probabilities, `obs[a, x2, y2]` the rows (n, nO)."""
+
+    def __init__(self, shape, key, p):
+        self.shape = tuple(int(n) for n in shape)
+        order = np.argsort(key, kind="stable")
+        self.key, self.p = np.asarray(key, dtype=np.int64)[order], np.asarray(p, dtype=np.float64)[order]
+        self.ndim = 4
+
+    @property
+    def nnz(self) -> int:
+        return len(self.key)
+
+    def rows(self) -> np.ndarray:
+        """Each non-zero's row index (a nX + x') nY + y'."""
+        return self.key // self.shape[3]
+
+    def __getitem__(self, idx):
+        n_a, n_x, n_y, n_o = self.shape
+        a, x2, y2, *o = idx
+        row = (np.asarray(a, dtype=np.int64) * n_x + x2) * n_y + y2
+        if not o:  # whole rows, dense over the observations
+            row = np.atleast_1d(row)
+            out = np.zeros((len(row), n_o))
+            lo, hi = np.searchsorted(self.key, row * n_o), np.searchsorted(self.key, (row + 1) * n_o)
+            for k in np.flatnonzero(hi > lo):
+                out[k, self.key[lo[k]:hi[k]] % n_o] = self.p[lo[k]:hi[k]]
+            return out if np.ndim(idx[0]) or np.ndim(x2) or np.ndim(y2) else out[0]
+        want = row * n_o + o[0]
+        pos = np.minimum(np.searchsorted(self.key, want), max(len(self.key) - 1, 0))
+        hit = self.key[pos] == want if len(self.key) else np.zeros(np.shape(want), dtype=bool)
+        return np.where(hit, self.p[pos] if len(self.key) else 0.0, 0.0)
+
+    def dense(self) -> np.ndarray:
+        out = np.zeros(int(np.prod(self.shape)))
+        out[self.key] = self.p
+        return out.reshape(self.shape)
+
+
 @dataclass
 class Factors:
     """The transition kept factored, as a generated model has it, so the POMDPX writer can
@@ -101,12 +144,14 @@ class Model:
     - initial (nX, nY): joint initial distribution over (x, y);
     - transitions[a]: Transition;
     - reward (nA, nX, nY): expected immediate reward R(x, y, a);
-    - obs (nA, nX, nY, nO) or None: P(o | a, x', y'); None means no ObsVar.
+    - obs (nA, nX, nY, nO) or None: P(o | a, x', y'); None means no ObsVar; a SparseObs
+      (indexed the same way) where a file's table is too large to hold dense.
 
     `task` is the task behind a generated model (the generator sets it, and so does
     `load_model` for a file momdp-gen wrote), else None; `description` a POMDPX file's
     <Description> text as read (None for other sources); `factors` the factored
-    transition when the source had one. `meta` holds provenance only (`source`).
+    transition when the source had one. `meta` holds provenance only (`source`, and
+    `reset` when a .pomdp wrote rows as `T: a : s reset`, which its writer then keeps).
     """
 
     x_vars: tuple[Var, ...]
@@ -238,10 +283,16 @@ class Model:
                     f"{where}: action {self.action_names[a]}, state "
                     f"({self.x_names[s // self.n_y]}, {self.y_names[s % self.n_y]}): "
                     f"transition row sums to {rows[s]:.9g}, not 1")
-        if self.obs is not None:
+        if isinstance(self.obs, SparseObs):
+            if np.any(self.obs.p < 0):
+                raise ModelError(f"{where}: negative observation probability")
+            sums = np.bincount(self.obs.rows(), weights=self.obs.p,
+                               minlength=int(np.prod(self.obs.shape[:3]))).reshape(self.obs.shape[:3])
+        elif self.obs is not None:
             if np.any(self.obs < 0):
                 raise ModelError(f"{where}: negative observation probability")
             sums = self.obs.sum(axis=3)
+        if self.obs is not None:
             bad = np.argwhere(np.abs(sums - 1.0) > tol)
             if len(bad):
                 a, x, y = (int(v) for v in bad[0])

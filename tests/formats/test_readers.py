@@ -12,6 +12,7 @@ from momdp_gen.errors import MomdpError
 from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
 from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
 from momdp_gen.load import load_model
+from momdp_gen.model import SparseObs
 
 from tests.helpers import APPL_MODELS, APPL_OUT, BROKEN, MODELS, VARIANTS, needs_appl, real_pomdpsol
 
@@ -29,7 +30,8 @@ def flat(m):
         trans.append(np.stack([s1[order], s2[order], t.p[order]]))
     obs = np.zeros((m.n_a, S, m.n_x * n_o))
     for x2 in range(m.n_x):
-        block = m.obs[:, x2] if m.obs is not None else np.ones((m.n_a, m.n_y, 1))
+        dense = m.obs.dense() if isinstance(m.obs, SparseObs) else m.obs  # a large .pomdp's table, at its non-zeros
+        block = dense[:, x2] if m.obs is not None else np.ones((m.n_a, m.n_y, 1))
         obs[:, x2 * m.n_y:(x2 + 1) * m.n_y, x2 * n_o:(x2 + 1) * n_o] = block
     return trans, obs, m.reward.reshape(m.n_a, -1), m.initial.ravel(), m.discount
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ...errors import ParseError
-from ...model import Model, Transition, Var
+from ...model import Model, SparseObs, Transition, Var
 from ...runtime import limits
 from .. import sums
 
@@ -23,6 +23,7 @@ NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*")  # fullmatch only
 _SLOT = r"[ \t]*([A-Za-z0-9_\-]+)[ \t]*"
 ONE_LINE = re.compile(r"[ \t]*([TOR])[ \t]*:" + _SLOT + ":" + _SLOT + ":" + _SLOT + "(?::" + _SLOT + ")?"
                       r"[ \t]([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)[ \t]*$")
+DENSE_OBS = 1 << 22  # observation cells held dense up to this many (32 MB); beyond, at the non-zeros
 RUN = "\x00run"  # the token that stands for a run of such lines
 SLOTS = {"T": ["action", "state", "state"], "O": ["action", "state", "observation"],
          "R": ["action", "state", "state", "observation"]}  # what each slot of a statement names
@@ -98,6 +99,7 @@ class _Reader:
         self.cost = False
         self.states = self.actions = self.obs = None
         self.start = None
+        self.reset_line = None  # the first `T: a : s reset`, which a later `start:` would contradict
         t_cells, o_cells, r_cells = [], [], []
         runs = iter(self.runs)
         while self.i < len(self.toks):
@@ -197,8 +199,8 @@ class _Reader:
             self.sized = True
             S, A, O = len(self.states), len(self.actions), len(self.obs)
             limits.check_states(self.path, S, ln)
-            self.budget.take(8 * (2 * A * S * O + 4 * A * S + 2 * S),
-                             f"{S:,} states x {A:,} actions x {O:,} observations", ln)
+            # the dense tables (rewards, start); T and O are counted by their non-zeros as read
+            self.budget.take(8 * (4 * A * S + 2 * S), f"{S:,} states x {A:,} actions", ln)
 
     def numbers(self, ln, probabilities=None):
         """The numbers that follow; `probabilities` (T, O, start) refuses a negative one."""
@@ -240,6 +242,9 @@ class _Reader:
 
     # --- start ------------------------------------------------------------------
     def read_start(self, ln):
+        if self.reset_line is not None:
+            raise self.err(ln, f"start: comes after the 'reset' of line {self.reset_line}, which draws from "
+                               "the start distribution; give 'start:' first (APPL and pomdp-solve need it there)")
         tok, _ = self.peek()
         mode = None
         if tok in ("include", "exclude"):
@@ -268,15 +273,16 @@ class _Reader:
             self.start = np.full(n, 1.0 / n)
             return
         vals = self.numbers(ln, "start")
-        if len(vals) == 1 and n != 1 and tok.isdigit():
-            self.start = _one_hot(n, self.index_set(tok, self.states, l2, "state")[0])
-            return
-        if not vals:
+        if not vals:  # a state's name (a number is a probability, below)
             tok, l2 = self.next(ln)
-            self.start = _one_hot(n, self.index_set(tok, self.states, l2, "state")[0])
+            if tok not in self.lookup["state"]:
+                raise self.err(l2, f"start: {tok!r} is not a known state")
+            self.start = _one_hot(n, self.lookup["state"][tok])
             return
         if len(vals) != n:
-            raise self.err(ln, f"start: {len(vals)} probabilities, expected {n}")
+            hint = (" (numbers are a probability vector, as APPL and pomdp-solve read them: "
+                    f"for one state, 'start include: {tok}')") if len(vals) == 1 else ""
+            raise self.err(ln, f"start: {len(vals)} probabilities, expected {n}{hint}")
         start = np.array(vals)
         sums.check(self.path, [start.sum()], TOL, lambda k: ln, lambda k: "the start vector", "start")
         self.start = start
@@ -322,15 +328,22 @@ class _Reader:
         tok, l2 = self.peek()
         cells = math.prod(len(st) for st in sets) * (len(self.states) if tok == "identity" else math.prod(shape))
         self.budget.cells(cells, f"this {kind} statement", ln)  # before anything is expanded
-        if tok in ("identity", "uniform"):
+        if tok in ("identity", "uniform", "reset"):
             self.i += 1
             if kind == "R" or (tok == "identity" and (kind != "T" or given != 1)):
                 raise self.err(ln, f"'{tok}' is not allowed in this {kind} statement")
+            if tok == "reset" and (kind != "T" or given != 2):
+                raise self.err(ln, f"'reset' is only allowed in a transition row, 'T: a : s reset' "
+                                   "(APPL and pomdp-solve refuse it elsewhere)")
             S = len(self.states)
             if tok == "identity":  # only the diagonal: S cells per action, never S x S
                 cell = (sets[0][:, None] * (S * S) + (np.arange(S) * (S + 1))[None, :]).ravel()
                 return cell, np.ones(len(cell)), ln, "full"
-            table = np.full(1, 1.0 / shape[-1])  # uniform: one value for every cell
+            if tok == "reset":  # the next state drawn from the start distribution, as written so far
+                self.reset_line = self.reset_line or ln
+                table = self.start if self.start is not None else np.full(S, 1.0 / S)
+            else:
+                table = np.full(1, 1.0 / shape[-1])  # uniform: one value for every cell
         else:
             vals = self.numbers(ln, kind if kind != "R" else None)
             need = int(np.prod(shape)) if shape else 1
@@ -368,11 +381,16 @@ class _Reader:
         Ocells = self.last_wins(o_cells)
         if Ocells is None:
             raise self.err(len(self.text_lines), "no O: statement")
-        obs = np.zeros(A * S * O)
-        obs[Ocells[0]] = Ocells[1]
         self.check_rows("O", Ocells[0] // O, Ocells[1], Ocells[2], A * S, o_cells,
                         lambda k: f"row for action {self.actions[k // S]}, next state {self.states[k % S]}")
-        obs = obs.reshape(A, 1, S, O)
+        nz = Ocells[1] != 0
+        if A * S * O > max(DENSE_OBS, 4 * int(nz.sum())):  # kept at its non-zeros (a flat export of a MOMDP)
+            obs = SparseObs((A, 1, S, O), Ocells[0][nz], Ocells[1][nz])
+        else:
+            self.budget.take(8 * A * S * O, f"the observation table ({A:,} x {S:,} x {O:,})")
+            obs = np.zeros(A * S * O)
+            obs[Ocells[0]] = Ocells[1]
+            obs = obs.reshape(A, 1, S, O)
         reward = self.rewards(r_cells, transitions, obs, S, A, O)
         if self.cost:
             reward = -reward
@@ -383,7 +401,7 @@ class _Reader:
                      obs_vars=(Var("obs", tuple(self.obs)),), discount=self.discount,
                      initial=start.reshape(1, S), transitions=transitions,
                      reward=reward.reshape(A, 1, S), obs=obs, name=self.path.stem,
-                     meta={"source": str(self.path)})
+                     meta={"source": str(self.path), **({"reset": True} if self.reset_line else {})})
 
     def check_rows(self, kind, row, p, lines, n_rows, cells, describe):
         """Each row's sum, refused or warned about at the line of the last statement that

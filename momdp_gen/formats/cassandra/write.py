@@ -1,6 +1,15 @@
 """Cassandra `.pomdp` writer. A MOMDP is exported flat: states are (x, y) pairs
 named `x__y`, and the observation is the next x (paired with the model's own
-observation, `x__o`, when it has one)."""
+observation, `x__o`, when it has one).
+
+The file holds the non-zeros only, in the format's sparse forms, so that its size
+follows them rather than states x states or states x observations: `T: a identity`
+where most of an action's rows stay put (the other rows then written over it),
+`T: a : s reset` for a row that the source wrote so, one `O: * : s' ...` row shared
+by the actions that agree on it (the others written over it), and a reward per
+action, then the states that differ. Beyond NAMED states the statements name
+states and observations by number, as the format allows: the names, 40 characters in
+a flat RockSample, are in the `states:` line once."""
 from __future__ import annotations
 
 import re
@@ -8,12 +17,13 @@ import re
 import numpy as np
 
 from ...errors import ModelError
-from ...model import Model
+from ...model import Model, SparseObs
 from ...runtime.atomic import write_text
 from ..numtext import fmt
 
 SEP = "__"
 NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*\Z")  # a name the .pomdp readers take (ours, pomdp-solve's)
+NAMED = 256  # up to this many states, the statements name states and observations
 
 
 def flat_state_names(m: Model) -> list[str]:
@@ -50,43 +60,207 @@ def _checked(kind: str, names: list[str]) -> list[str]:
     return names
 
 
+def _tokens(names: list[str], numbered: bool) -> np.ndarray:
+    """What the statements call each state (observation): its name, or its number."""
+    return np.array([str(i) for i in range(len(names))] if numbered else names, dtype=object)
+
+
+def _words(values: np.ndarray) -> np.ndarray:
+    """`fmt` of each number, computed once per distinct value."""
+    if not len(values):
+        return np.zeros(0, dtype=object)
+    uniq, inv = np.unique(values, return_inverse=True)
+    return np.array([fmt(u) for u in uniq], dtype=object)[inv.ravel()]
+
+
+def _lines(*columns) -> str:
+    """Lines joined from columns of text (object arrays, or one string for all)."""
+    out = columns[0]
+    for c in columns[1:]:
+        out = out + c
+    return "\n".join(out.tolist()) + "\n" if len(out) else ""
+
+
+def _start(m: Model, st: np.ndarray) -> str:
+    b = m.initial.ravel()
+    nz = np.flatnonzero(b)
+    if len(nz) < len(b) and np.all(b[nz] == 1.0 / len(nz)):  # uniform over a few states: read back exactly
+        return "start include: " + " ".join(st[nz].tolist())
+    return "start:\n" + " ".join(fmt(p) for p in b)
+
+
+def _transitions(m: Model, actions, st) -> list[str]:
+    n_y = m.n_y
+    b = m.initial.ravel()
+    support = np.flatnonzero(b)
+    out = []
+    for a, t in enumerate(m.transitions):
+        s, s2, p = t.x * n_y + t.y, t.x2 * n_y + t.y2, t.p  # sorted by (s, s2), as a Transition is
+        head = f"T: {actions[a]} : "
+        rows, first, length = np.unique(s, return_index=True, return_counts=True)
+        keep = np.ones(len(s), dtype=bool)
+        if m.meta.get("reset"):  # rows the source wrote as `reset`: kept so
+            cand = rows[length == len(support)]
+            same = np.zeros(len(cand), dtype=bool)
+            if len(cand):
+                at = first[length == len(support)][:, None] + np.arange(len(support))[None, :]
+                same = np.all((s2[at] == support[None, :]) & (p[at] == b[support][None, :]), axis=1)
+            reset = cand[same]
+            keep &= ~np.isin(s, reset)
+            if len(reset):
+                out.append(_lines(np.full(len(reset), head, dtype=object), st[reset], " reset"))
+        stay = keep & (s == s2) & (p == 1.0)  # rows that `identity` covers
+        moved = np.unique(s[keep & ~stay])
+        no_diag = np.setdiff1d(moved, s[keep & (s == s2)])
+        if stay.sum() > 1 + len(no_diag):  # identity, then the other rows over it
+            out.append(f"T: {actions[a]} identity\n")
+            keep &= ~stay
+            out.append(_lines(np.full(len(no_diag), head, dtype=object), st[no_diag], " : ", st[no_diag], " 0"))
+        out.append(_lines(np.full(int(keep.sum()), head, dtype=object), st[s[keep]], " : ", st[s2[keep]], " ",
+                          _words(p[keep])))
+    return out
+
+
+def _obs_entries(m: Model):
+    """Every non-zero of the flat observation table: (a, s', flat o, p), sorted."""
+    n_y, n_o = m.n_y, m.n_o
+    if m.obs is None:
+        a, s2 = np.divmod(np.arange(m.n_a * m.n_states), m.n_states)
+        return a, s2, s2 // n_y, np.ones(len(a))
+    if isinstance(m.obs, SparseObs):
+        key, p = m.obs.key, m.obs.p
+    else:
+        flat = m.obs.ravel()
+        key = np.flatnonzero(flat)
+        p = flat[key]
+    row, o = np.divmod(key, n_o)
+    a, s2 = np.divmod(row, m.n_states)
+    return a, s2, (s2 // n_y) * n_o + o, p
+
+
+def _observations(m: Model, actions, st, ot) -> list[str]:
+    """Per next state, the row most actions share written once for all (`*`), and each
+    other action's row over it (with a 0 where the shared row has mass and it has none),
+    when that is shorter than every action's row; one `O: * : * ...` row when all agree."""
+    A, S = m.n_a, m.n_states
+    a, s2, o, p = _obs_entries(m)
+    row = a * S + s2
+    length = np.bincount(row, minlength=A * S)
+    if len(o) and np.all(length == length[0]):  # every row alike? then one row for all
+        L = int(length[0])
+        if np.all(o.reshape(-1, L) == o[:L]) and np.all(p.reshape(-1, L) == p[:L]):
+            return [_lines(np.full(L, "O: * : * : ", dtype=object), ot[o[:L]], " ", _words(p[:L]))]
+    length = length.reshape(A, S)
+    # a row's signature (two independent sums of its entries' hashes, and its length), to find equal rows
+    pk = p.view(np.uint64)
+    h1 = (o.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)) ^ (pk * np.uint64(0xC2B2AE3D27D4EB4F))
+    h2 = (o.astype(np.uint64) + np.uint64(0x165667B19E3779F9)) * (pk | np.uint64(1))
+    sig = np.stack([np.bincount(row, weights=None, minlength=A * S).astype(np.uint64)]
+                   + [_sum_u64(row, h, A * S) for h in (h1, h2)]).reshape(3, A, S)
+    shares = np.stack([np.all(sig == sig[:, b:b + 1], axis=0).sum(axis=0) for b in range(A)])  # (A, S)
+    default = np.argmax(shares, axis=0)  # the action whose row most actions share, per s'
+    agree = np.all(sig == sig[:, default, np.arange(S)][:, None, :], axis=0)  # (A, S)
+    start = np.concatenate(([0], np.cumsum(length.ravel())))
+    for b in range(A):  # the signatures' verdicts checked entry by entry
+        rows_b = np.flatnonzero(agree[b] & (default != b))
+        if not len(rows_b):
+            continue
+        n = length[b, rows_b]
+        at_b = np.repeat(start[b * S + rows_b], n) + _ranges(n)
+        at_d = np.repeat(start[default[rows_b] * S + rows_b], n) + _ranges(n)
+        bad = (o[at_b] != o[at_d]) | (p[at_b] != p[at_d])
+        agree[b, np.unique(np.repeat(rows_b, n)[bad])] = False
+    n_flat = int(o.max()) + 1 if len(o) else 1
+    za, zs, zo = _zeros(a, s2, o, default, agree, S, n_flat)
+    differ = np.where(agree, 0, length).sum(axis=0) + np.bincount(zs, minlength=S)
+    shared = (length[default, np.arange(S)] + differ < length.sum(axis=0)) if A > 1 else np.zeros(S, dtype=bool)
+    wild = shared[s2] & (a == default[s2])  # the shared rows, written for all actions
+    out = [_lines(np.full(int(wild.sum()), "O: * : ", dtype=object), st[s2[wild]], " : ", ot[o[wild]], " ",
+                  _words(p[wild]))]
+    mine = ~shared[s2] | ~agree[a, s2]
+    zkeep = shared[zs]
+    la, ls, lo = (np.concatenate([u[mine], z[zkeep]]) for u, z in ((a, za), (s2, zs), (o, zo)))
+    lw = np.concatenate([_words(p[mine]), np.full(int(zkeep.sum()), "0", dtype=object)])
+    order = np.lexsort((lo, ls, la))
+    names = np.array([f"O: {n} : " for n in actions], dtype=object)
+    out.append(_lines(names[la[order]], st[ls[order]], " : ", ot[lo[order]], " ", lw[order]))
+    return out
+
+
+def _sum_u64(row, h, n) -> np.ndarray:
+    """Sum of uint64 hashes per row, wrapping (np.add.at keeps the integer type)."""
+    out = np.zeros(n, dtype=np.uint64)
+    np.add.at(out, row, h)
+    return out
+
+
+def _ranges(n: np.ndarray) -> np.ndarray:
+    """0..n_k-1 for each k, concatenated."""
+    if not len(n):
+        return np.zeros(0, dtype=np.int64)
+    ends = np.cumsum(n)
+    return np.arange(ends[-1]) - np.repeat(ends - n, n)
+
+
+def _zeros(a, s2, o, default, agree, S, n_flat):
+    """(a, s', o) of the 0 entries each action's own row needs over the shared row: the
+    shared row's observations that its row does not have."""
+    keys = (a * S + s2) * n_flat + o
+    dsel = a == default[s2]
+    ds, do = s2[dsel], o[dsel]
+    za, zs, zo = [], [], []
+    for b in range(agree.shape[0]):
+        sel = ~agree[b, ds]
+        want = (b * S + ds[sel]) * n_flat + do[sel]
+        missing = ~np.isin(want, keys)
+        za.append(np.full(int(missing.sum()), b, dtype=np.int64))
+        zs.append(ds[sel][missing])
+        zo.append(do[sel][missing])
+    return np.concatenate(za), np.concatenate(zs), np.concatenate(zo)
+
+
+def _rewards(m: Model, actions, st) -> list[str]:
+    """A reward per action (its most common), or one for all; then the states that differ,
+    for all actions at once where they agree."""
+    r = m.reward.reshape(m.n_a, -1)
+    base = np.array([_mode(row) for row in r])
+    out = []
+    if np.all(base == base[0]):
+        if base[0] != 0:
+            out.append(f"R: * : * : * : * {fmt(base[0])}\n")
+    else:
+        out.extend(f"R: {actions[k]} : * : * : * {fmt(v)}\n" for k, v in enumerate(base) if v != 0)
+    differ = r != base[:, None]
+    cols = np.flatnonzero(differ.any(axis=0))
+    same = np.all(r[:, cols] == r[:1, cols], axis=0) & differ[:, cols].all(axis=0)
+    js = cols[same]
+    out.append(_lines(np.full(len(js), "R: * : ", dtype=object), st[js], " : * : * ", _words(r[0, js])))
+    a, j = np.nonzero(differ & ~np.isin(np.arange(r.shape[1]), js)[None, :])
+    names = np.array([f"R: {n} : " for n in actions], dtype=object)
+    out.append(_lines(names[a], st[j], " : * : * ", _words(r[a, j])))
+    return out
+
+
+def _mode(row: np.ndarray) -> float:
+    vals, counts = np.unique(row, return_counts=True)
+    return float(vals[np.argmax(counts)])
+
+
 def to_text(m: Model) -> str:
     states, obs = _checked("state", flat_state_names(m)), _checked("observation", flat_obs_names(m))
     actions = _checked("action", m.action_names)
-    n_y, n_o = m.n_y, m.n_o
-    out = [f"# {m.name}: written by momdp-gen (flat export of a MOMDP)",
-           f"discount: {fmt(m.discount)}", "values: reward",
-           "states: " + " ".join(states), "actions: " + " ".join(actions),
-           "observations: " + " ".join(obs), "start:", " ".join(fmt(p) for p in m.initial.ravel()), ""]
-    for a, t in enumerate(m.transitions):
-        s, s2 = t.x * n_y + t.y, t.x2 * n_y + t.y2
-        out.extend(f"T: {actions[a]} : {states[i]} : {states[j]} {fmt(p)}" for i, j, p in zip(s, s2, t.p))
-    out.append("")
-    if m.obs is None:
-        if m.x_vars:
-            out.extend(f"O: * : {states[j]} : {obs[j // n_y]} 1" for j in range(len(states)))
-        else:
-            out.append("O: * : * : none 1")
-    else:
-        for j in range(len(states)):
-            x2, y2 = divmod(j, n_y)
-            rows = m.obs[:, x2, y2, :]
-            same = bool(np.all(rows == rows[:1]))
-            for a in ([0] if same else range(m.n_a)):
-                name = "*" if same else actions[a]
-                for o in np.flatnonzero(rows[a]):
-                    out.append(f"O: {name} : {states[j]} : {obs[x2 * n_o + o]} {fmt(rows[a, o])}")
-    out.append("")
-    r = m.reward.reshape(m.n_a, -1)
-    for j in range(r.shape[1]):
-        col = r[:, j]
-        if np.all(col == col[0]):
-            if col[0] != 0:
-                out.append(f"R: * : {states[j]} : * : * {fmt(col[0])}")
-            continue
-        out.extend(f"R: {actions[a]} : {states[j]} : * : * {fmt(col[a])}"
-                   for a in np.flatnonzero(col))
-    return "\n".join(out) + "\n"
+    numbered = len(states) > NAMED  # a large model's statements name states and observations by number
+    st, ot = _tokens(states, numbered), _tokens(obs, numbered)
+    out = [f"# {m.name}: written by momdp-gen (flat export of a MOMDP)\n"
+           f"discount: {fmt(m.discount)}\nvalues: reward\n"
+           "states: " + " ".join(states) + "\nactions: " + " ".join(actions) + "\n"
+           "observations: " + " ".join(obs) + "\n" + _start(m, st) + "\n\n"]
+    out.extend(_transitions(m, actions, st))
+    out.append("\n")
+    out.extend(_observations(m, actions, st, ot))
+    out.append("\n")
+    out.extend(_rewards(m, actions, st))
+    return "".join(out)
 
 
 def write(m: Model, path) -> None:

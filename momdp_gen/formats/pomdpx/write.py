@@ -15,7 +15,7 @@ import numpy as np
 from lxml import etree
 
 from ...errors import ModelError
-from ...model import Model, Var, joint_names
+from ...model import Model, SparseObs, Var, joint_names
 from ...runtime.atomic import write_bytes
 from .. import sums
 from ..numtext import fmt
@@ -241,6 +241,8 @@ class _Writer:
         yc = [self.curr(v) for v in self.y_vars]
         param = self.cond(parent, "CondProb", self.o_var.name, [self.a_var.name] + xc + yc)
         actions = self.a_var.values
+        if isinstance(m.obs, SparseObs):
+            return self.sparse_observations(param)
         xs = range(m.n_x) if self.x_var else [0]
         for x in xs:
             tables = [m.obs[a, x] for a in range(m.n_a)]  # (nY, nO)
@@ -252,6 +254,33 @@ class _Writer:
                     self.entry(param, head + ["*"] * len(yc) + ["-"], _join(t[0]))
                 else:
                     self.entry(param, head + ["-"] * len(yc) + ["-"], _join(t.ravel()))
+
+    def sparse_observations(self, param):
+        """A table kept at its non-zeros (a flat model read from a large .pomdp): one Entry per
+        non-zero, for all actions (`*`) at the next states where every action's row is the same."""
+        m = self.m
+        n_a, n_x, n_y, n_o = m.obs.shape
+        row, o = np.divmod(m.obs.key, n_o)
+        a, s2 = np.divmod(row, n_x * n_y)
+        x2, y2 = np.divmod(s2, n_y)
+        bits = m.obs.p.view(np.int64)
+        _, inv, counts = np.unique(np.stack([s2, o, bits]), axis=1, return_inverse=True, return_counts=True)
+        alike = np.ones(n_x * n_y, dtype=bool)
+        np.logical_and.at(alike, s2, counts[inv.ravel()] == n_a)
+        alike &= np.bincount(s2, minlength=n_x * n_y) == n_a * np.bincount(s2[a == 0], minlength=n_x * n_y)
+        keep = ~alike[s2] | (a == 0)
+        acts = np.array(self.a_var.values, dtype=object)[a[keep]]
+        acts[alike[s2[keep]]] = "*"
+        inst = acts + " "
+        if self.x_var:
+            inst = inst + np.array(self.x_var.values, dtype=object)[x2[keep]] + " "
+        if self.y_vars:
+            inst = inst + np.array(self.y_vars[0].values, dtype=object)[y2[keep]] + " "
+        inst = inst + np.array(self.o_var.values, dtype=object)[o[keep]]
+        for text, p in zip(inst.tolist(), _words(m.obs.p[keep]).tolist()):
+            e = etree.SubElement(param, "Entry")
+            etree.SubElement(e, "Instance").text = text
+            etree.SubElement(e, "ProbTable").text = p
 
     def rewards(self, parent):
         m = self.m

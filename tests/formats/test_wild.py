@@ -1,0 +1,131 @@
+"""Constructs of files from the wild, on small files of our own: Cassandra's `reset`,
+`start:` numbers, and .pomdp exports that stay at their non-zeros."""
+import numpy as np
+import pytest
+
+from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
+from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
+from momdp_gen.model import Model, SparseObs, Transition, Var
+
+RESET = """\
+discount: 0.9
+values: reward
+states: s0 s1 s2
+actions: go stay
+observations: near far
+start include: s0 s1
+T: stay identity
+T: go : s0 : s1 1
+T: go : s1 : s2 1
+T: go : s2 reset
+T: stay : * reset
+T: stay : s0 : s0 1
+T: stay : s0 : s1 0
+O: * : * : near 0.25
+O: * : * : far 0.75
+R: go : s2 : * : * 5
+"""
+
+
+def test_reset_draws_the_next_state_from_the_start(tmp_path):
+    """`T: a : s reset` is the start distribution as the row, as APPL's and pomdp-solve's
+    parsers enter it (a wildcard state too); a later statement still writes over it."""
+    f = tmp_path / "r.pomdp"
+    f.write_text(RESET)
+    m = pomdp_read.read(f)
+    rows = {a: np.zeros((3, 3)) for a in range(2)}
+    for a, t in enumerate(m.transitions):
+        rows[a][t.y, t.y2] = t.p
+    assert np.array_equal(rows[0], [[0, 1, 0], [0, 0, 1], [0.5, 0.5, 0]])
+    assert np.array_equal(rows[1], [[1, 0, 0], [0.5, 0.5, 0], [0.5, 0.5, 0]])  # s0: written over
+
+
+def test_reset_kept_in_pomdp_and_expanded_in_pomdpx(tmp_path):
+    f = tmp_path / "r.pomdp"
+    f.write_text(RESET)
+    m = pomdp_read.read(f)
+    text = pomdp_write.to_text(m)
+    assert "T: go : s2 reset" in text and "T: stay : s1 reset" in text and "T: stay : s2 reset" in text
+    again = tmp_path / "again.pomdp"
+    again.write_text(text)
+    assert pomdp_write.to_text(pomdp_read.read(again)).split("\n", 1)[1] == text.split("\n", 1)[1]
+    pomdpx_write.write(m, tmp_path / "r.pomdpx")
+    assert "reset" not in (tmp_path / "r.pomdpx").read_text()
+    back = pomdpx_read.read(tmp_path / "r.pomdpx")
+    for t, u in zip(m.transitions, back.transitions):
+        assert np.array_equal(t.y, u.y) and np.array_equal(t.y2, u.y2) and np.array_equal(t.p, u.p)
+
+
+def test_start_numbers_are_probabilities(tmp_path):
+    """`start: s1` names a state (`start: 0` is refused: tests/broken/start_index.pomdp)."""
+    f = tmp_path / "s.pomdp"
+    f.write_text(RESET.replace("start include: s0 s1", "start: s1"))
+    assert np.array_equal(pomdp_read.read(f).initial.ravel(), [0, 1, 0])
+
+
+def _rocks(n_x=300, n_y=8, n_o=2):
+    """A MOMDP shaped as RockSample: actions move x (a ring) or check (x, y stay), the
+    observation is y's last bit, noisy under the check, and a reward at one place."""
+    xs, ys = np.meshgrid(np.arange(n_x), np.arange(n_y), indexing="ij")
+    xs, ys = xs.ravel(), ys.ravel()
+    move = Transition.from_arrays(xs, ys, (xs + 1) % n_x, ys, np.ones(len(xs)), n_y, n_x)
+    check = Transition.from_arrays(xs, ys, xs, ys, np.ones(len(xs)), n_y, n_x)
+    obs = np.zeros((3, n_x, n_y, n_o))
+    obs[0, :, :, 0] = obs[2, :, :, 0] = 1
+    bit = np.arange(n_y) % 2
+    obs[1, :, :, 0] = np.where(bit == 0, 0.8, 0.3)[None, :]
+    obs[1, :, :, 1] = 1 - obs[1, :, :, 0]
+    reward = np.zeros((3, n_x, n_y))
+    reward[0, 7, :] = 10
+    reward[1] = -1
+    init = np.zeros((n_x, n_y))
+    init[0] = 1 / n_y
+    return Model(x_vars=(Var("x", tuple(f"p{i}" for i in range(n_x))),),
+                 y_vars=(Var("rock", tuple(f"r{i}" for i in range(n_y))),),
+                 action_vars=(Var("action", ("move", "check", "wait")),), obs_vars=(Var("obs", ("o0", "o1")),),
+                 discount=0.95, initial=init, transitions=[move, check, check], reward=reward, obs=obs, name="rocks")
+
+
+def test_pomdp_export_is_sparse_and_exact(tmp_path):
+    m = _rocks()
+    f = tmp_path / "rocks.pomdp"
+    pomdp_write.write(m, f)
+    text = f.read_text()
+    lines = text.splitlines()
+    S = m.n_states
+    assert "T: check identity" in lines and "T: wait identity" in lines
+    assert sum(line.startswith("T: move : ") for line in lines) == S  # one entry per row, none for the identities
+    assert "start include: " + " ".join(str(i) for i in range(8)) in lines  # numbers beyond 256 states
+    # the row every action but check shares is written once, check's row over it
+    assert sum(line.startswith("O: * : ") for line in lines) == S
+    assert sum(line.startswith("O: check : ") for line in lines) == 2 * S
+    assert "R: check : * : * : * -1" in lines and sum(line.startswith("R: ") for line in lines) == 1 + 8
+    back = pomdp_read.read(f)
+    assert isinstance(back.obs, SparseObs)  # 3 x 2400 x 600 cells dense: kept at its 12,000 non-zeros
+    assert back.obs.nnz == 4 * S
+    dense = back.obs.dense()
+    for a in range(3):
+        for x2 in (0, 7, 299):
+            block = dense[a, 0, x2 * 8:(x2 + 1) * 8, x2 * 2:(x2 + 1) * 2]
+            assert np.array_equal(block, m.obs[a, x2])
+    assert np.array_equal(back.reward.ravel(), m.reward.ravel())
+    assert np.array_equal(back.initial.ravel(), m.initial.ravel())
+    for t, u in zip(m.transitions, back.transitions):
+        assert np.array_equal(t.x * 8 + t.y, u.y) and np.array_equal(t.x2 * 8 + t.y2, u.y2)
+    back.check()
+    # and the same numbers again, from the table at its non-zeros
+    assert pomdp_write.to_text(back).split("\n", 1)[1] == text.split("\n", 1)[1]
+
+
+def test_sparse_read_within_a_small_cap(tmp_path, monkeypatch):
+    """The caps count non-zeros: under a cap that the dense observation table (35 MB) would
+    pass, the export reads; POMDPX written from it keeps the non-zeros too."""
+    f = tmp_path / "rocks.pomdp"
+    pomdp_write.write(_rocks(), f)
+    monkeypatch.setenv("MOMDP_MAX_STATES", "20000")  # a memory cap of 20 MB
+    back = pomdp_read.read(f)
+    pomdpx_write.write(back, tmp_path / "rocks.pomdpx")
+    assert (tmp_path / "rocks.pomdpx").stat().st_size < 10 * f.stat().st_size  # dense, 4.3M numbers: 8.6 MB
+    monkeypatch.delenv("MOMDP_MAX_STATES")
+    again = pomdpx_read.read(tmp_path / "rocks.pomdpx")
+    assert np.array_equal(np.asarray(again.obs).reshape(-1)[back.obs.key], back.obs.p)
