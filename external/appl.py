@@ -112,9 +112,32 @@ def error_message(code: int, out: str, err: str, model: str) -> str:
         return f"{model}: APPL could not load the model (malformed XML) {detail}".strip()
     if code < 0:
         return f"{model}: pomdpsol was killed by signal {-code}; no policy was written"
-    interesting = [ln for ln in lines if "rror" in ln or "line" in ln.lower()]
-    detail = interesting[0] if interesting else (lines[-1] if lines else "no output")
+    detail = appl_error(err + "\n" + out) or next((ln for ln in err.splitlines() if ln.strip()), "").strip()
+    detail = detail or next((ln for ln in lines if "rror" in ln or "line" in ln.lower()), None)
+    detail = detail or (lines[-1] if lines else "no output")
     return f"{model}: pomdpsol failed with exit code {code}: {detail}"
+
+
+def appl_error(text: str) -> str | None:
+    """APPL's own ERROR line, not what it dumps after it (a belief's entries, the solver's
+    table): the first `ERROR` that names a line of the file (the Cassandra parser's
+    `(Parser<...>) ERROR:   line N: ...`), else the first one; a bare `ERROR` (the POMDPX
+    parser's) with the indented lines that follow it. A failed assertion (exit 134) is its
+    own line; without either, a bare `WARNING` block (APPL stops on some of them)."""
+    raw = text.splitlines()
+    found = [k for k, ln in enumerate(raw) if "ERROR" in ln or "Assertion" in ln]
+    found = found or [k for k, ln in enumerate(raw) if ln.strip() == "WARNING"]
+    if not found:
+        return None
+    k = next((k for k in found if re.search(r"\bline \d+", raw[k], re.I)), found[0])
+    if raw[k].strip() not in ("ERROR", "WARNING"):
+        return raw[k].strip()
+    block = []
+    for ln in raw[k + 1:k + 8]:
+        if ln.strip() and not ln[:1].isspace():
+            break
+        block.append(ln.strip())
+    return " ".join(b for b in block if b) or raw[k].strip()
 
 
 GRACE = 5.0  # seconds pomdpsol gets to write its policy after SIGINT before it is killed

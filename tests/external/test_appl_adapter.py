@@ -211,3 +211,50 @@ def test_a_wrapper_script_dies_with_momdp_gen_even_by_sigkill(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=10)
     assert _gone(marker)
+
+
+# APPL's output on gym-pomdps' 4x4.pomdp (its start sums to 1.000005): the ERROR line, then a dump
+MIN_RATIO = """Loading the model ...
+  input file   : 4x4.pomdp
+  loading time : 0.00s
+SARSOP initializing ...
+  initialization time : 0.00s
+-------------------------------------------------------------------------------
+ Time   |#Trial |#Backup |LBound    |UBound    |Precision  |#Alphas |#Beliefs
+-------------------------------------------------------------------------------
+ 0       0       0        0.229566   4.47307    4.24351     4        1
+ERROR: min_ratio > 1 in upperBoundInternal!
+  (min_ratio-1)=5e-06
+  normb=1.00001
+  b=size: 16,
+ data: [0= 0.066667, 1= 0.066667, 2= 0.066667, 3= 0.066667]
+  normc=1
+  c=size: 16,
+ data: [0= 0.0666667, 1= 0.0666667, 2= 0.0666667, 3= 0.0666667]
+"""
+
+
+def test_error_is_appls_error_line_not_its_dump(tmp_path):
+    msg = appl.error_message(1, MIN_RATIO, "", "4x4.pomdp")
+    assert msg == "4x4.pomdp: pomdpsol failed with exit code 1: ERROR: min_ratio > 1 in upperBoundInternal!"
+    # the POMDPX parser's bare ERROR: the lines under it; the Cassandra parser's: the one naming a line
+    err = ("ERROR\n  m.pomdpx:Line 42:\n  In State Function state_1 : there are missing transitions\n"
+           "  Transition not specified for instance open-right tiger-left \n\n")
+    assert appl.error_message(255, "Loading the model ...\n", err, "m").endswith(
+        "m.pomdpx:Line 42: In State Function state_1 : there are missing transitions "
+        "Transition not specified for instance open-right tiger-left")
+    out = ("ERROR: POMDP model file contains syntax errors!\n(Parser<checkProbs>:) ERROR: Bad probability sum\n"
+           "(Parser<verifyPreamble>:) ERROR:   line 6: Missing 'actions:' specification\n3 errors and 0 warnings found.\n")
+    assert appl.error_message(1, out, "", "m").endswith("ERROR:   line 6: Missing 'actions:' specification")
+
+
+@needs_appl
+@pytest.mark.parametrize("name, line", [
+    ("missing_transition.pomdpx", "missing_transition.pomdpx:Line 42: In State Function state_1 : there are missing transitions"),
+    ("unknown_action.pomdp", "(Parser<ytab>:) ERROR:   line 13: No action with name open-up found."),
+])
+def test_real_pomdpsol_error_line(tmp_path, name, line):
+    from tests.helpers import BROKEN
+    with pytest.raises(SolverError) as e:
+        appl.solve(real_pomdpsol(), BROKEN / name, tmp_path / "t.policy", timeout=5)
+    assert line in str(e.value) and "\n" not in str(e.value)
