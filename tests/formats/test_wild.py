@@ -10,7 +10,7 @@ from momdp_gen.model import Model, SparseObs, Transition, Var
 RESET = """\
 discount: 0.9
 values: reward
-states: s0 s1 s2
+states: s0 s1 s2 s3 s4
 actions: go stay
 observations: near far
 start include: s0 s1
@@ -18,7 +18,11 @@ T: stay identity
 T: go : s0 : s1 1
 T: go : s1 : s2 1
 T: go : s2 reset
-T: stay : * reset
+T: go : s3 : s3 1
+T: go : s4 : s4 1
+T: stay : s1 reset
+T: stay : s2 reset
+T: stay : s0 reset
 T: stay : s0 : s0 1
 T: stay : s0 : s1 0
 O: * : * : near 0.25
@@ -33,11 +37,13 @@ def test_reset_draws_the_next_state_from_the_start(tmp_path):
     f = tmp_path / "r.pomdp"
     f.write_text(RESET)
     m = pomdp_read.read(f)
-    rows = {a: np.zeros((3, 3)) for a in range(2)}
+    rows = {a: np.zeros((5, 5)) for a in range(2)}
     for a, t in enumerate(m.transitions):
         rows[a][t.y, t.y2] = t.p
-    assert np.array_equal(rows[0], [[0, 1, 0], [0, 0, 1], [0.5, 0.5, 0]])
-    assert np.array_equal(rows[1], [[1, 0, 0], [0.5, 0.5, 0], [0.5, 0.5, 0]])  # s0: written over
+    assert np.array_equal(rows[0], [[0, 1, 0, 0, 0], [0, 0, 1, 0, 0], [0.5, 0.5, 0, 0, 0], [0, 0, 0, 1, 0],
+                                    [0, 0, 0, 0, 1]])
+    assert np.array_equal(rows[1], [[1, 0, 0, 0, 0], [0.5, 0.5, 0, 0, 0], [0.5, 0.5, 0, 0, 0], [0, 0, 0, 1, 0],
+                                    [0, 0, 0, 0, 1]])
 
 
 def test_reset_kept_in_pomdp_and_expanded_in_pomdpx(tmp_path):
@@ -46,8 +52,12 @@ def test_reset_kept_in_pomdp_and_expanded_in_pomdpx(tmp_path):
     m = pomdp_read.read(f)
     text = pomdp_write.to_text(m)
     assert "T: go : s2 reset" in text and "T: stay : s1 reset" in text and "T: stay : s2 reset" in text
+    # identity first, so that the reset rows (and the others) are written over it
+    assert text.index("T: stay identity") < text.index("T: stay : s1 reset")
     again = tmp_path / "again.pomdp"
     again.write_text(text)
+    for t, u in zip(m.transitions, pomdp_read.read(again).transitions):
+        assert np.array_equal(t.y, u.y) and np.array_equal(t.y2, u.y2) and np.array_equal(t.p, u.p)
     assert pomdp_write.to_text(pomdp_read.read(again)).split("\n", 1)[1] == text.split("\n", 1)[1]
     pomdpx_write.write(m, tmp_path / "r.pomdpx")
     assert "reset" not in (tmp_path / "r.pomdpx").read_text()
@@ -60,7 +70,7 @@ def test_start_numbers_are_probabilities(tmp_path):
     """`start: s1` names a state (`start: 0` is refused: tests/broken/start_index.pomdp)."""
     f = tmp_path / "s.pomdp"
     f.write_text(RESET.replace("start include: s0 s1", "start: s1"))
-    assert np.array_equal(pomdp_read.read(f).initial.ravel(), [0, 1, 0])
+    assert np.array_equal(pomdp_read.read(f).initial.ravel(), [0, 1, 0, 0, 0])
 
 
 def _rocks(n_x=300, n_y=8, n_o=2):
@@ -129,3 +139,31 @@ def test_sparse_read_within_a_small_cap(tmp_path, monkeypatch):
     monkeypatch.delenv("MOMDP_MAX_STATES")
     again = pomdpx_read.read(tmp_path / "rocks.pomdpx")
     assert np.array_equal(np.asarray(again.obs).reshape(-1)[back.obs.key], back.obs.p)
+
+
+def test_pomdpx_names_and_elements_as_appl_takes_them(tmp_path):
+    """A RewardVar (or ObsVar) named with a space, `<Var>` naming it whole (blanks condensed,
+    as APPL's XML parser gives the text), and a section's functions written as `<CondProb>`
+    or `<Func>`, either one, the section saying which it is: all read as APPL reads them."""
+    f = tmp_path / "r.pomdp"
+    f.write_text(RESET)
+    m = pomdp_read.read(f)
+    pomdpx_write.write(m, tmp_path / "r.pomdpx")
+    text = (tmp_path / "r.pomdpx").read_text()
+    loose = (text.replace('<RewardVar vname="reward"/>', '<RewardVar vname="reward rover"/>')
+             .replace("<Var>reward</Var>", "<Var>\n  reward \t rover </Var>")
+             .replace('<ObsVar vname="obs">', '<ObsVar vname="what is seen">').replace("<Var>obs</Var>", "<Var>what is seen</Var>")
+             )
+    i, j = loose.index("<StateTransitionFunction>"), loose.index("</StateTransitionFunction>")
+    k = loose.index("<RewardFunction>")
+    loose = (loose[:i] + loose[i:j].replace("CondProb>", "Func>") + loose[j:k]
+             + loose[k:].replace("Func>", "CondProb>"))
+    assert "<Func>" in loose and "<CondProb>\n      <Var>\n  reward" in loose
+    (tmp_path / "loose.pomdpx").write_text(loose)
+    got = pomdpx_read.read(tmp_path / "loose.pomdpx")
+    assert got.reward_names == ("reward rover",) and got.obs_vars[0].name == "what is seen"
+    assert np.array_equal(got.reward, m.reward) and np.array_equal(got.obs, m.obs)
+    for t, u in zip(m.transitions, got.transitions):
+        assert np.array_equal(t.y2, u.y2) and np.array_equal(t.p, u.p)
+    pomdpx_write.write(got, tmp_path / "again.pomdpx")  # and written so that it reads back the same
+    assert pomdpx_read.read(tmp_path / "again.pomdpx").reward_names == ("reward rover",)

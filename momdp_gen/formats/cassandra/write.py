@@ -99,6 +99,7 @@ def _transitions(m: Model, actions, st) -> list[str]:
         head = f"T: {actions[a]} : "
         rows, first, length = np.unique(s, return_index=True, return_counts=True)
         keep = np.ones(len(s), dtype=bool)
+        reset = np.zeros(0, dtype=np.int64)
         if m.meta.get("reset"):  # rows the source wrote as `reset`: kept so
             cand = rows[length == len(support)]
             same = np.zeros(len(cand), dtype=bool)
@@ -107,14 +108,15 @@ def _transitions(m: Model, actions, st) -> list[str]:
                 same = np.all((s2[at] == support[None, :]) & (p[at] == b[support][None, :]), axis=1)
             reset = cand[same]
             keep &= ~np.isin(s, reset)
-            if len(reset):
-                out.append(_lines(np.full(len(reset), head, dtype=object), st[reset], " reset"))
         stay = keep & (s == s2) & (p == 1.0)  # rows that `identity` covers
         moved = np.unique(s[keep & ~stay])
         no_diag = np.setdiff1d(moved, s[keep & (s == s2)])
-        if stay.sum() > 1 + len(no_diag):  # identity, then the other rows over it
+        identity = stay.sum() > 1 + len(no_diag)
+        if identity:  # first: every later statement writes over it (a reset row too, zeros and all)
             out.append(f"T: {actions[a]} identity\n")
             keep &= ~stay
+        out.append(_lines(np.full(len(reset), head, dtype=object), st[reset], " reset"))
+        if identity:
             out.append(_lines(np.full(len(no_diag), head, dtype=object), st[no_diag], " : ", st[no_diag], " 0"))
         out.append(_lines(np.full(int(keep.sum()), head, dtype=object), st[s[keep]], " : ", st[s2[keep]], " ",
                           _words(p[keep])))

@@ -369,7 +369,7 @@ class _Reader:
             for e in sec:
                 if not isinstance(e.tag, str):
                     continue
-                if e.tag != child:
+                if e.tag not in ("CondProb", "Func"):  # APPL takes either, its section saying which it is
                     raise self.err(e.sourceline, f"unexpected <{e.tag}> in <{tag}>")
                 out.append(self.table(e, child == "Func"))
         return out
@@ -378,10 +378,11 @@ class _Reader:
         var_e, par_e, param = e.find("Var"), e.find("Parent"), e.find("Parameter")
         if var_e is None or par_e is None or param is None:
             raise self.err(e.sourceline, f"<{e.tag}> needs <Var>, <Parent> and <Parameter>")
-        names = (var_e.text or "").split()
-        if len(names) != 1:
-            raise self.err(var_e.sourceline, "<Var> must name exactly one variable")
-        vname = names[0]
+        # the whole text is the name, its blanks condensed as APPL's XML parser gives it (a
+        # RewardVar or ObsVar may be vname="reward rover": such names are never parents)
+        vname = " ".join((var_e.text or "").split())
+        if not vname:
+            raise self.err(var_e.sourceline, "<Var> must name a variable")
         if vname not in self.vars:
             raise self.err(var_e.sourceline, f"unknown variable {vname!r}")
         ptxt = (par_e.text or "").split()
