@@ -129,7 +129,8 @@ def test_both_solvers_refuse_discount_one_before_any_work(tmp_path):
 @pytest.mark.parametrize("path", READABLE, ids=lambda p: p.name)
 def test_round_trip_pomdp_pomdpx_pomdp_keeps_the_model(tmp_path, path):
     """Every number as read, except a start vector off 1 by more than POMDPX's 1e-6,
-    which is written divided by its sum (with a warning)."""
+    which is written divided by its sum (with a warning), and a number of exactly 1e-6,
+    written one unit in the last place further from 0 (APPL's POMDPX reader drops 1e-6)."""
     m = quiet_load(path)
     start_sum = m.initial.sum()
     with warnings.catch_warnings(record=True) as w:
@@ -144,8 +145,9 @@ def test_round_trip_pomdp_pomdpx_pomdp_keeps_the_model(tmp_path, path):
     for other in (mx, mp):
         assert other.discount == m.discount
         for t, u in zip(m.transitions, other.transitions):  # rows exactly as read
-            assert np.array_equal(t.y, u.y) and np.array_equal(t.y2, u.y2) and np.array_equal(t.p, u.p)
-        assert np.array_equal(m.obs, other.obs)
+            assert np.array_equal(t.y, u.y) and np.array_equal(t.y2, u.y2)
+            assert np.array_equal(pomdpx_write.appl_kept(t.p), u.p)
+        assert np.array_equal(pomdpx_write.appl_kept(m.obs), other.obs)
         assert np.allclose(m.reward, other.reward, rtol=0, atol=1e-12)
         assert np.array_equal(m.initial, other.initial)
         assert other.action_names == m.action_names and other.y_names == m.y_names

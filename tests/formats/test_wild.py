@@ -1,11 +1,16 @@
 """Constructs of files from the wild, on small files of our own: Cassandra's `reset`,
 `start:` numbers, and .pomdp exports that stay at their non-zeros."""
+import re
+import subprocess
+
 import numpy as np
 import pytest
 
 from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
 from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
 from momdp_gen.model import Model, SparseObs, Transition, Var
+
+from tests.helpers import MODELS, needs_appl, real_pomdpsol
 
 RESET = """\
 discount: 0.9
@@ -167,3 +172,33 @@ def test_pomdpx_names_and_elements_as_appl_takes_them(tmp_path):
         assert np.array_equal(t.y2, u.y2) and np.array_equal(t.p, u.p)
     pomdpx_write.write(got, tmp_path / "again.pomdpx")  # and written so that it reads back the same
     assert pomdpx_read.read(tmp_path / "again.pomdpx").reward_names == ("reward rover",)
+
+
+def test_pomdpx_keeps_what_appl_drops(tmp_path):
+    """APPL's POMDPX reader drops every entry of magnitude up to 1e-6, its Cassandra reader
+    only those below 1e-10: 0.000001 is written one unit in the last place above (APPL then
+    reads the model of the .pomdp); a smaller number is written as read, with a warning."""
+    m = pomdp_read.read(MODELS / "tiny_entries.pomdp")
+    text = pomdpx_write.to_bytes(m).decode("latin-1")
+    assert "1.0000000000000002e-06" in text and "1e-06" not in text
+    (tmp_path / "t.pomdpx").write_text(text)
+    got = pomdpx_read.read(tmp_path / "t.pomdpx")
+    assert np.allclose(got.obs, m.obs, rtol=0, atol=1e-21) and got.obs[0, 0, 0, 1] > 1e-6
+    smaller = (MODELS / "tiny_entries.pomdp").read_text().replace("0.000001", "0.0000005").replace("0.999999", "0.9999995")
+    (tmp_path / "s.pomdp").write_text(smaller)
+    with pytest.warns(UserWarning, match="2 numbers of magnitude below 1e-06: APPL's POMDPX reader drops them"):
+        text = pomdpx_write.to_bytes(pomdp_read.read(tmp_path / "s.pomdp")).decode("latin-1")
+    assert "5e-07" in text
+
+
+@needs_appl
+def test_appl_reads_the_converted_model_as_the_original(tmp_path):
+    """pomdpsol's first row (its initial bounds) on the .pomdp and on its POMDPX conversion."""
+    pomdpx_write.write(pomdp_read.read(MODELS / "tiny_entries.pomdp"), tmp_path / "t.pomdpx")
+    rows = []
+    for f in (MODELS / "tiny_entries.pomdp", tmp_path / "t.pomdpx"):
+        r = subprocess.run([real_pomdpsol(), "--timeout", "0.5", str(f), "-o", str(tmp_path / "o.policy")],
+                           capture_output=True, text=True, cwd=tmp_path)
+        assert "sum up to" not in r.stderr
+        rows.append(next(ln.split()[3:5] for ln in r.stdout.splitlines() if re.match(r"\s*[\d.]+\s+0\s+\d+\s", ln)))
+    assert rows[0] == rows[1]

@@ -44,43 +44,53 @@ class _Reader:
     def err(self, line, what):
         return ParseError(self.path, line, what)
 
-    def tokens(self, text):
+    def tokens(self, lines):
         """(token, line) pairs; each run of consecutive one-line, one-cell statements of
-        one kind is a single RUN token, its lines kept in `self.runs`."""
+        one kind is a single RUN token, its first and last lines kept in `self.runs` (the
+        lines are matched again, a part at a time, when the run is read)."""
         out, self.runs, run = [], [], None
-        for ln, line in enumerate(text.splitlines(), 1):
+        for ln, line in enumerate(lines, 1):
             m = ONE_LINE.match(line) if line[:1] in "TOR \t" else None
             if m and (m.group(1) == "R") == (m.group(5) is not None):
                 if run is None or run[0] != m.group(1):
-                    run = (m.group(1), ln, [])
+                    run = [m.group(1), ln, ln]
                     self.runs.append(run)
                     out.append((RUN, ln))
-                run[2].append(m.groups()[1:])
+                run[2] = ln
                 continue
             run = None
             line = line.split("#", 1)[0]
             out.extend((m.group(0), ln) for m in TOKEN.finditer(line))
         return out
 
+    RUN_PART = 1 << 16  # lines of a run matched and resolved at a time: the memory follows the cells
+
     def read_run(self, run):
         """Cells of a run of one-line statements, resolved together (errors name the line)."""
-        kind, first, rows = run
-        self.budget.cells(len(rows), f"{len(rows):,} {kind} lines", first)
+        kind, first, last = run
+        self.budget.cells(last - first + 1, f"{last - first + 1:,} {kind} lines", first)
+        parts = [self.read_part(kind, lo, min(lo + self.RUN_PART, last + 1)) for lo in
+                 range(first, last + 1, self.RUN_PART)]
+        cell, vals = (np.concatenate(c) for c in zip(*parts))
+        return cell, vals, first + np.arange(len(cell)), "full"
+
+    def read_part(self, kind, lo, hi):
+        rows = [ONE_LINE.match(line).groups()[1:] for line in self.text_lines[lo - 1:hi - 1]]
         cell = np.zeros(len(rows), dtype=np.int64)
         for k, what in enumerate(SLOTS[kind]):
             names, lookup = self.lists[what], self.lookup[what]
             idx = [lookup.get(row[k], -1) for row in rows]
             for i in (i for i, v in enumerate(idx) if v < 0):  # numbers, or an error
-                idx[i] = self.index_set(rows[i][k], names, first + i, what)[0]
+                idx[i] = self.index_set(rows[i][k], names, lo + i, what)[0]
             cell = cell * len(names) + np.array(idx, dtype=np.int64)
         vals = np.array([row[-1] for row in rows], dtype=float)
         bad = np.flatnonzero(~np.isfinite(vals))
         if len(bad):
-            raise self.err(first + int(bad[0]), f"{rows[bad[0]][-1]!r} is not a finite number")
+            raise self.err(lo + int(bad[0]), f"{rows[bad[0]][-1]!r} is not a finite number")
         if kind != "R" and (vals < 0).any():
             k = int(np.argmax(vals < 0))
-            raise self.err(first + k, f"{kind}: probability {rows[k][-1]} is negative")
-        return cell, vals, first + np.arange(len(rows)), "full"
+            raise self.err(lo + k, f"{kind}: probability {rows[k][-1]} is negative")
+        return cell, vals
 
     def read(self) -> Model:
         self.budget = limits.Budget(self.path)
@@ -93,7 +103,8 @@ class _Reader:
         if text.lstrip().startswith("<?xml"):
             raise self.err(1, "this is an XML (POMDPX) file, not a Cassandra .pomdp file")
         self.text_lines = text.splitlines() or [""]
-        self.toks = self.tokens(text)
+        del text
+        self.toks = self.tokens(self.text_lines)
         self.i = 0
         self.discount = None
         self.cost = False

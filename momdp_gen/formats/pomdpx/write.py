@@ -21,11 +21,29 @@ from .. import sums
 from ..numtext import fmt
 
 
+APPL_ZERO = 1e-6  # APPL's POMDPX reader drops every table entry of magnitude up to this
+
+
+def appl_kept(values) -> np.ndarray:
+    """The numbers as APPL's POMDPX reader keeps them. It drops every entry of magnitude
+    1e-6 or less (SparseEntry::hasOnlyZeroUI), where its Cassandra reader drops only those
+    below 1e-10: a row of a six-decimal .pomdp with a 0.000001 then sums to 0.999999 there.
+    A value of exactly 1e-6 is written one unit in the last place further from 0, which
+    APPL keeps (a change of 2e-22)."""
+    arr = np.asarray(values, dtype=np.float64)
+    edge = np.abs(arr) == APPL_ZERO
+    return np.where(edge, np.nextafter(arr, np.copysign(np.inf, arr)), arr) if edge.any() else arr
+
+
+def _num(v: float) -> str:
+    return fmt(float(appl_kept(v)))
+
+
 def _join(values) -> str:
     """Numbers as `fmt` prints them, space-separated. A long row is formatted once per
     distinct value (a flat model's observation table has millions of entries, nearly all
     0 or 1): 16.7M numbers of the flat RockSample in 2 s instead of 60 s."""
-    arr = np.asarray(values, dtype=np.float64).ravel()
+    arr = appl_kept(values).ravel()
     if len(arr) < 256:
         return " ".join(fmt(v) for v in arr)
     return " ".join(_words(arr).tolist())
@@ -34,6 +52,7 @@ def _join(values) -> str:
 def _words(arr: np.ndarray) -> np.ndarray:
     """`fmt` of each number, as an object array, computed once per distinct value (the
     zeros, most of a sparse row, without sorting them)."""
+    arr = appl_kept(arr)
     out = np.full(len(arr), "0", dtype=object)
     nz = np.flatnonzero(arr)
     if len(nz):
@@ -69,6 +88,7 @@ class _Writer:
 
     def build(self) -> etree._Element:
         m = self.m
+        self.warn_dropped()
         root = etree.Element("pomdpx", version="0.1", id=m.name)
         etree.SubElement(root, "Description").text = (
             m.task.description() if m.task is not None else f"{m.name}: written by momdp-gen")
@@ -127,6 +147,20 @@ class _Writer:
                 tokens.append("-")
         return tokens, _join(arr.ravel())
 
+    def warn_dropped(self):
+        """Numbers below APPL_ZERO (not 0) are read by APPL's Cassandra reader and dropped by
+        its POMDPX reader, which then solves another model: say so (ours reads them)."""
+        m = self.m
+        obs = m.obs.p if isinstance(m.obs, SparseObs) else m.obs
+        parts = [t.p for t in m.transitions] + [m.reward.ravel(), m.initial.ravel()]
+        parts += [np.ravel(obs)] if obs is not None else []
+        tiny = sum(int(np.count_nonzero((np.abs(p) < APPL_ZERO) & (p != 0))) for p in parts)
+        if tiny:
+            warnings.warn(sums.SumWarning(
+                f"{m.meta.get('source', m.name)}: {tiny} numbers of magnitude below {APPL_ZERO:g}: APPL's POMDPX "
+                "reader drops them (its Cassandra reader keeps them), so APPL solves a slightly different "
+                "model from this file; written as read"), stacklevel=4)
+
     # sections --------------------------------------------------------------
     def initial(self, parent):
         """As written when it sums to 1 within APPL's POMDPX tolerance (1e-6); otherwise
@@ -180,7 +214,7 @@ class _Writer:
         for (x, x2), items in sorted(groups.items()):
             same = len(items) == m.n_a and all(np.array_equal(items[0][1], v) for _, v in items)
             for a, vec in (items[:1] if same else items):
-                tokens, table = self.compress_y(vec) if self.y_vars else ([], fmt(vec[0]))
+                tokens, table = self.compress_y(vec) if self.y_vars else ([], _num(vec[0]))
                 self.entry(param, ["*" if same else actions[a], names[x], *tokens, names[x2]], table)
 
     def y_factor(self, parent, v: Var, mat: np.ndarray):
@@ -305,24 +339,24 @@ class _Writer:
                 default.append(0.0)
         if len(set(default)) == 1:
             if default[0] != 0:
-                self.entry(param, ["*"] + xstar + ystar, fmt(default[0]), "ValueTable")
+                self.entry(param, ["*"] + xstar + ystar, _num(default[0]), "ValueTable")
         else:
             for a in range(m.n_a):
                 if default[a] != 0:
-                    self.entry(param, [actions[a]] + xstar + ystar, fmt(default[a]), "ValueTable")
+                    self.entry(param, [actions[a]] + xstar + ystar, _num(default[a]), "ValueTable")
         for x in range(m.n_x):
             block = r[:, x, :]
             if all(np.all(block[a] == default[a]) for a in range(m.n_a)):
                 continue
             xname = [self.x_var.values[x]] if self.x_var else []
             if np.all(block == block[0, 0]):
-                self.entry(param, ["*"] + xname + ystar, fmt(block[0, 0]), "ValueTable")
+                self.entry(param, ["*"] + xname + ystar, _num(block[0, 0]), "ValueTable")
                 continue
             for a in range(m.n_a):
                 if np.all(block[a] == default[a]):
                     continue
                 if np.all(block[a] == block[a, 0]):
-                    self.entry(param, [actions[a]] + xname + ystar, fmt(block[a, 0]), "ValueTable")
+                    self.entry(param, [actions[a]] + xname + ystar, _num(block[a, 0]), "ValueTable")
                 else:
                     self.entry(param, [actions[a]] + xname + ["-"] * len(yp), _join(block[a]), "ValueTable")
 
