@@ -28,9 +28,11 @@ def main():
 @click.option("--config", "configs", multiple=True, type=click.Path(), help="TOML configuration (repeatable).")
 @model_options
 @click.option("--format", "fmt", type=click.Choice(formats.FORMATS), help="Output format (default: from -o).")
+@click.option("--for", "for_tool", type=click.Choice(["despot"]),
+              help="POMDPX for a planner that reads observations only from <ObsVar> (DESPOT): also observe x.")
 @click.option("-o", "--output", required=True, type=click.Path(), help="Output file.")
 @friendly
-def generate(model, preset, configs, variant, overrides, fmt, output):
+def generate(model, preset, configs, variant, overrides, fmt, for_tool, output):
     """Generate a task's MOMDP as POMDPX or Cassandra .pomdp. MODEL is `paper` (the
     default: the table) or a TOML configuration, as for info and solve."""
     from momdp_gen.tasks import build_model
@@ -38,7 +40,7 @@ def generate(model, preset, configs, variant, overrides, fmt, output):
     fmt = formats.format_for(output, fmt)
     outputs.check([output], configs)
     model = build_model(build_config(preset, configs, overrides, variant))
-    written = formats.write_model(model, output, fmt)
+    written = formats.write_model(model, output, fmt, for_tool)
     size = "" if output == "-" else f", {os.path.getsize(output)} bytes"
     done(output, f"{output}: {written}, {model.n_x} observable states x {model.n_y} hidden values, "
                  f"{model.n_a} actions{size}")
@@ -82,15 +84,17 @@ def info(model, configs, variant, overrides):
 @main.command()
 @click.argument("source")
 @click.option("--format", "fmt", type=click.Choice(formats.FORMATS), help="Output format (default: from -o).")
+@click.option("--for", "for_tool", type=click.Choice(["despot"]),
+              help="POMDPX for a planner that reads observations only from <ObsVar> (DESPOT): also observe x.")
 @click.option("-o", "--output", required=True, type=click.Path())
 @quiet_option
 @friendly
-def convert(source, fmt, output):
+def convert(source, fmt, for_tool, output):
     """Convert between POMDPX and .pomdp (or from a TOML configuration)."""
     fmt = formats.format_for(output, fmt)
     outputs.check([output], [source])
     m = load_model(source)
-    written = formats.write_model(m, output, fmt)
+    written = formats.write_model(m, output, fmt, for_tool)
     done(output, f"{output}: {written}, {m.n_states} states, {m.n_a} actions")
 
 

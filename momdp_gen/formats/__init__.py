@@ -52,12 +52,14 @@ def format_for(path, fmt: str | None) -> str:
     return choose(path, fmt, MODEL_EXTENSIONS, text=FORMATS, default="pomdpx")
 
 
-def write_model(model: Model, path, fmt: str | None = None) -> str:
-    """Write `model` as POMDPX or .pomdp (whole or not at all); returns the format written."""
+def write_model(model: Model, path, fmt: str | None = None, for_tool: str | None = None) -> str:
+    """Write `model` as POMDPX or .pomdp (whole or not at all); returns the format written.
+    `for_tool="despot"`: a POMDPX with an observation reporting x (a .pomdp's has it anyway)."""
     fmt = format_for(path, fmt)
     if fmt == "pomdp":
         from .cassandra import write as writer
+        writer.write(model, path)
     else:
         from .pomdpx import write as writer
-    writer.write(model, path)
+        writer.write(model, path, observe_x=for_tool == "despot")
     return fmt

@@ -202,3 +202,30 @@ def test_appl_reads_the_converted_model_as_the_original(tmp_path):
         assert "sum up to" not in r.stderr
         rows.append(next(ln.split()[3:5] for ln in r.stdout.splitlines() if re.match(r"\s*[\d.]+\s+0\s+\d+\s", ln)))
     assert rows[0] == rows[1]
+
+
+def test_for_despot_observes_x(tmp_path):
+    """`--for despot`: an <ObsVar> reporting the next x, for planners that ignore fullyObs;
+    the model is otherwise the same, and APPL's bounds on it are the same."""
+    from click.testing import CliRunner
+
+    from momdp_gen.cli.gen import main as gen
+    r = CliRunner().invoke(gen, ["generate", "--variant", "compliance", "--for", "despot", "-o", str(tmp_path / "d.pomdpx")])
+    assert r.exit_code == 0, r.output
+    CliRunner().invoke(gen, ["generate", "--variant", "compliance", "-o", str(tmp_path / "p.pomdpx")])
+    text = (tmp_path / "d.pomdpx").read_text()
+    assert '<ObsVar vname="x_seen">' in text and "<Var>x_seen</Var>" in text
+    d, p = pomdpx_read.read(tmp_path / "d.pomdpx"), pomdpx_read.read(tmp_path / "p.pomdpx")
+    assert p.obs is None and d.obs_vars[0].values == tuple(p.x_names)
+    seen = np.argmax(d.obs, axis=3)  # (a, x', y'): the one observation, which is x'
+    assert np.array_equal(seen, np.broadcast_to(np.arange(d.n_x)[None, :, None], seen.shape))
+    assert np.all(d.obs.max(axis=3) == 1) and np.array_equal(d.reward, p.reward)
+    for t, u in zip(d.transitions, p.transitions):
+        assert np.array_equal(t.p, u.p) and np.array_equal(t.x2, u.x2) and np.array_equal(t.y2, u.y2)
+    if real_pomdpsol():
+        rows = []
+        for f in ("d", "p"):
+            r = subprocess.run([real_pomdpsol(), str(tmp_path / f"{f}.pomdpx"), "-o", str(tmp_path / f"{f}.policy")],
+                               capture_output=True, text=True, cwd=tmp_path)
+            rows.append([ln.split()[1:6] for ln in r.stdout.splitlines() if re.match(r"\s*[\d.]+\s+\d+\s+\d+\s", ln)])
+        assert rows[0] == rows[1] and rows[0]  # trials, backups and bounds, row by row

@@ -62,7 +62,7 @@ def _words(arr: np.ndarray) -> np.ndarray:
 
 
 class _Writer:
-    def __init__(self, model: Model):
+    def __init__(self, model: Model, observe_x: bool = False):
         self.m = model
         factors = model.factors
         self.factored = factors is not None
@@ -76,6 +76,8 @@ class _Writer:
         self.x_var = _merged(model.x_vars, "x") if model.x_vars else None
         self.a_var = _merged(model.action_vars, "action")
         self.o_var = _merged(model.obs_vars, "obs") if model.obs_vars else None
+        # an observation that reports x, for planners that take observations only from <ObsVar>
+        self.x_seen = _free_name(model, "x_seen") if observe_x and self.x_var else None
 
     # names ---------------------------------------------------------------
     @staticmethod
@@ -102,6 +104,9 @@ class _Writer:
         if self.o_var:
             e = etree.SubElement(var, "ObsVar", vname=self.o_var.name)
             etree.SubElement(e, "ValueEnum").text = " ".join(self.o_var.values)
+        if self.x_seen:
+            e = etree.SubElement(var, "ObsVar", vname=self.x_seen)
+            etree.SubElement(e, "ValueEnum").text = " ".join(self.x_var.values)
         e = etree.SubElement(var, "ActionVar", vname=self.a_var.name)
         etree.SubElement(e, "ValueEnum").text = " ".join(self.a_var.values)
         etree.SubElement(var, "RewardVar", vname=m.reward_names[0])
@@ -114,8 +119,14 @@ class _Writer:
                 self.y_factor(trans, v, mat)
         elif self.y_vars:
             self.y_joint(trans)
-        if self.o_var:
-            self.observations(etree.SubElement(root, "ObsFunction"))
+        if self.o_var or self.x_seen:
+            obs = etree.SubElement(root, "ObsFunction")
+            if self.o_var:
+                self.observations(obs)
+            if self.x_seen:  # P(x_seen | x') = 1 where they agree (APPL takes `identity` for states only)
+                param = self.cond(obs, "CondProb", self.x_seen, [self.curr(self.x_var)])
+                for name in self.x_var.values:
+                    self.entry(param, [name, name], "1")
         self.rewards(etree.SubElement(root, "RewardFunction"))
         return root
 
@@ -368,10 +379,22 @@ def _merged(variables, name) -> Var:
     return Var(name, tuple(joint_names(tuple(variables))))
 
 
-def to_bytes(model: Model) -> bytes:
-    root = _Writer(model).build()
+def _free_name(m: Model, name: str) -> str:
+    """`name`, or `name` with a number, that no variable of the model has."""
+    taken = {n for v in m.x_vars + m.y_vars + m.action_vars + m.obs_vars for n in (v.name, v.prev, v.curr)}
+    taken |= set(m.reward_names) | {"x", "x_0", "x_1", "obs", "action"}
+    k, out = 1, name
+    while out in taken:
+        k, out = k + 1, f"{name}{k}"
+    return out
+
+
+def to_bytes(model: Model, observe_x: bool = False) -> bytes:
+    """`observe_x`: also an <ObsVar> that reports the next x (`--for despot`): DESPOT and
+    other planners read observations only from <ObsVar> and ignore fullyObs."""
+    root = _Writer(model, observe_x).build()
     return etree.tostring(root, xml_declaration=True, encoding="ISO-8859-1", pretty_print=True)
 
 
-def write(model: Model, path) -> None:
-    write_bytes(path, to_bytes(model))
+def write(model: Model, path, observe_x: bool = False) -> None:
+    write_bytes(path, to_bytes(model, observe_x))
