@@ -120,10 +120,25 @@ class Factors:
     """The transition kept factored, as a generated model has it, so the POMDPX writer can
     write one CondProb per variable: `x` is P(x' | a, x, y) as COO arrays (keys a, x, y,
     x2, p); `y` per hidden variable P(v' | a, v) as (nA, n, n) or P(v' | a, x, v) as
-    (nA, nX, n, n)."""
+    (nA, nX, n, n). A POMDPX conversion keeps the file's observation and reward sections
+    (`sections`), whose wildcards no table of ours holds."""
 
     x: dict[str, np.ndarray] | None
     y: list[np.ndarray]
+    # a POMDPX's own <ObsFunction> and <RewardFunction> (bytes, each section), with a digest of
+    # the obs and reward arrays they gave: written back as they were while the arrays still match
+    sections: dict[str, list[bytes]] | None = None
+    digest: bytes | None = None
+
+
+def tables_digest(obs, reward) -> bytes:
+    """What the POMDPX writer compares before it writes a file's own sections back."""
+    import hashlib
+    h = hashlib.blake2b(digest_size=16)
+    for arr in (reward, obs.key if isinstance(obs, SparseObs) else obs, obs.p if isinstance(obs, SparseObs) else None):
+        if arr is not None:
+            h.update(np.ascontiguousarray(arr).tobytes())
+    return h.digest()
 
 
 def joint_names(variables: tuple[Var, ...]) -> list[str]:

@@ -229,3 +229,30 @@ def test_for_despot_observes_x(tmp_path):
                                capture_output=True, text=True, cwd=tmp_path)
             rows.append([ln.split()[1:6] for ln in r.stdout.splitlines() if re.match(r"\s*[\d.]+\s+\d+\s+\d+\s", ln)])
         assert rows[0] == rows[1] and rows[0]  # trials, backups and bounds, row by row
+
+
+def test_pomdpx_conversion_keeps_the_files_own_sections(tmp_path):
+    """POMDPX -> POMDPX writes the file's observation and reward sections back as they were
+    (their wildcards, and two reward variables, no table of ours holds), while the model's
+    arrays are still the ones they gave; a changed model is written from its arrays."""
+    f = tmp_path / "r.pomdp"
+    f.write_text(RESET)
+    pomdpx_write.write(pomdp_read.read(f), tmp_path / "r.pomdpx")
+    text = (tmp_path / "r.pomdpx").read_text()
+    own = ('<RewardFunction>\n    <Func>\n      <Var>cost</Var>\n      <Parent>action</Parent>\n'
+           '      <Parameter type="TBL">\n        <Entry>\n          <Instance>*</Instance>\n'
+           '          <ValueTable>-1</ValueTable>\n        </Entry>\n      </Parameter>\n    </Func>\n    <Func>')
+    text = text.replace('<RewardVar vname="reward"/>', '<RewardVar vname="reward"/>\n    <RewardVar vname="cost"/>')
+    text = text.replace("<RewardFunction>\n    <Func>", own)
+    (tmp_path / "own.pomdpx").write_text(text)
+    m = pomdpx_read.read(tmp_path / "own.pomdpx")
+    assert m.reward_names == ("reward", "cost") and m.reward[0, 0, 2] == 4
+    out = pomdpx_write.to_bytes(m).decode("latin-1")
+    assert own in out and "<Instance>* * -</Instance>" in out and '<RewardVar vname="cost"/>' in out
+    (tmp_path / "again.pomdpx").write_text(out)
+    again = pomdpx_read.read(tmp_path / "again.pomdpx")
+    assert np.array_equal(again.reward, m.reward) and np.array_equal(again.obs, m.obs)
+    m.reward = m.reward * 2  # no longer what the sections say
+    (tmp_path / "c.pomdpx").write_bytes(pomdpx_write.to_bytes(m))
+    assert own not in (tmp_path / "c.pomdpx").read_text()
+    assert np.array_equal(pomdpx_read.read(tmp_path / "c.pomdpx").reward, m.reward)

@@ -15,7 +15,7 @@ import numpy as np
 from lxml import etree
 
 from ...errors import ParseError
-from ...model import Factors, Model, Transition, Var
+from ...model import Factors, Model, Transition, Var, tables_digest
 from ...runtime import limits
 from .. import sums as sums_
 from ..sniff import BOM
@@ -659,6 +659,10 @@ class _Reader:
         desc = root.find("Description")
         model.description = desc.text if desc is not None else None  # load.py restores a task from it
         model.factors = self.factors(by_var, xs, ys, model)
+        if model.factors is not None and len(xs) <= 1:  # the writer then declares every variable as here
+            model.factors.sections = {tag: [etree.tostring(sec) for sec in root.findall(tag)]
+                                      for tag in ("ObsFunction", "RewardFunction")}
+            model.factors.digest = tables_digest(obs, reward)
         return model
 
     def observations(self, obsf, order, n_x, n_y, n_a):

@@ -15,7 +15,7 @@ import numpy as np
 from lxml import etree
 
 from ...errors import ModelError
-from ...model import Model, SparseObs, Var, joint_names
+from ...model import Model, SparseObs, Var, joint_names, tables_digest
 from ...runtime.atomic import write_bytes
 from .. import sums
 from ..numtext import fmt
@@ -76,6 +76,11 @@ class _Writer:
         self.x_var = _merged(model.x_vars, "x") if model.x_vars else None
         self.a_var = _merged(model.action_vars, "action")
         self.o_var = _merged(model.obs_vars, "obs") if model.obs_vars else None
+        # a POMDPX's own observation and reward sections, written back while the model's arrays
+        # are still the ones they gave (the variables are then declared as the file did)
+        self.sections = (factors.sections if self.factored and factors.sections and len(model.x_vars) <= 1
+                         and len(model.action_vars) == 1
+                         and factors.digest == tables_digest(model.obs, model.reward) else None)
         # an observation that reports x, for planners that take observations only from <ObsVar>
         self.x_seen = _free_name(model, "x_seen") if observe_x and self.x_var else None
 
@@ -101,15 +106,16 @@ class _Writer:
             e = etree.SubElement(var, "StateVar", vnamePrev=self.prev(v), vnameCurr=self.curr(v),
                                  fullyObs="true" if obs else "false")
             etree.SubElement(e, "ValueEnum").text = " ".join(v.values)
-        if self.o_var:
-            e = etree.SubElement(var, "ObsVar", vname=self.o_var.name)
-            etree.SubElement(e, "ValueEnum").text = " ".join(self.o_var.values)
+        for o in (m.obs_vars if self.sections else [self.o_var] if self.o_var else []):
+            e = etree.SubElement(var, "ObsVar", vname=o.name)
+            etree.SubElement(e, "ValueEnum").text = " ".join(o.values)
         if self.x_seen:
             e = etree.SubElement(var, "ObsVar", vname=self.x_seen)
             etree.SubElement(e, "ValueEnum").text = " ".join(self.x_var.values)
         e = etree.SubElement(var, "ActionVar", vname=self.a_var.name)
         etree.SubElement(e, "ValueEnum").text = " ".join(self.a_var.values)
-        etree.SubElement(var, "RewardVar", vname=m.reward_names[0])
+        for name in (m.reward_names if self.sections else m.reward_names[:1]):
+            etree.SubElement(var, "RewardVar", vname=name)
         self.initial(etree.SubElement(root, "InitialStateBelief"))
         trans = etree.SubElement(root, "StateTransitionFunction")
         if self.x_var:
@@ -119,15 +125,23 @@ class _Writer:
                 self.y_factor(trans, v, mat)
         elif self.y_vars:
             self.y_joint(trans)
+        kept = {tag: [etree.fromstring(b) for b in self.sections[tag]] for tag in self.sections} if self.sections else {}
         if self.o_var or self.x_seen:
-            obs = etree.SubElement(root, "ObsFunction")
-            if self.o_var:
-                self.observations(obs)
+            obs = (kept.get("ObsFunction") or [None])[0]
+            if obs is not None:
+                root.extend(kept["ObsFunction"])
+            else:
+                obs = etree.SubElement(root, "ObsFunction")
+                if self.o_var:
+                    self.observations(obs)
             if self.x_seen:  # P(x_seen | x') = 1 where they agree (APPL takes `identity` for states only)
                 param = self.cond(obs, "CondProb", self.x_seen, [self.curr(self.x_var)])
                 for name in self.x_var.values:
                     self.entry(param, [name, name], "1")
-        self.rewards(etree.SubElement(root, "RewardFunction"))
+        if kept.get("RewardFunction"):
+            root.extend(kept["RewardFunction"])
+        else:
+            self.rewards(etree.SubElement(root, "RewardFunction"))
         return root
 
     # helpers ---------------------------------------------------------------
