@@ -222,6 +222,7 @@ def test_for_despot_observes_x(tmp_path):
     assert np.all(d.obs.max(axis=3) == 1) and np.array_equal(d.reward, p.reward)
     for t, u in zip(d.transitions, p.transitions):
         assert np.array_equal(t.p, u.p) and np.array_equal(t.x2, u.x2) and np.array_equal(t.y2, u.y2)
+    assert pomdpx_write.to_bytes(d, observe_x=True).count(b"<ObsVar") == 1  # not a second time
     if real_pomdpsol():
         rows = []
         for f in ("d", "p"):

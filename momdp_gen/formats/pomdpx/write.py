@@ -82,7 +82,9 @@ class _Writer:
                          and len(model.action_vars) == 1
                          and factors.digest == tables_digest(model.obs, model.reward) else None)
         # an observation that reports x, for planners that take observations only from <ObsVar>
-        self.x_seen = _free_name(model, "x_seen") if observe_x and self.x_var else None
+        # (not twice: a file written so already has one over x's values)
+        self.x_seen = (_free_name(model, "x_seen") if observe_x and self.x_var
+                       and not any(v.values == self.x_var.values for v in model.obs_vars) else None)
 
     # names ---------------------------------------------------------------
     @staticmethod
