@@ -55,17 +55,20 @@ def format_for(path, fmt: str | None) -> str:
     return choose(path, fmt, MODEL_EXTENSIONS, text=FORMATS, default="pomdpx")
 
 
-def write_model(model: Model, path, fmt: str | None = None) -> str:
+def write_model(model: Model, path, fmt: str | None = None, for_tool: str | None = None) -> str:
     """Write `model` as POMDPX, .pomdp, a PRISM POMDP or Storm's DRN (whole or not at all);
-    returns the format written."""
+    returns the format written. `for_tool="despot"`: a POMDPX with an observation
+    reporting x (a .pomdp's has it anyway)."""
     fmt = format_for(path, fmt)
-    if fmt == "pomdp":
-        from .cassandra import write as writer
-    elif fmt == "prism":
-        from . import prism as writer
-    elif fmt == "drn":
-        from . import drn as writer
-    else:
-        from .pomdpx import write as writer
-    writer.write(model, path)
+    if fmt in ("pomdp", "prism", "drn"):
+        if fmt == "pomdp":
+            from .cassandra import write as writer
+        elif fmt == "prism":
+            from . import prism as writer
+        else:
+            from . import drn as writer
+        writer.write(model, path)
+        return fmt
+    from .pomdpx import write as writer
+    writer.write(model, path, observe_x=for_tool == "despot")
     return fmt

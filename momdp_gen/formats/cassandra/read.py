@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ...errors import ParseError
-from ...model import Model, Transition, Var
+from ...model import Model, SparseObs, Transition, Var
 from ...runtime import limits
 from .. import sums
 
@@ -23,6 +23,7 @@ NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*")  # fullmatch only
 _SLOT = r"[ \t]*([A-Za-z0-9_\-]+)[ \t]*"
 ONE_LINE = re.compile(r"[ \t]*([TOR])[ \t]*:" + _SLOT + ":" + _SLOT + ":" + _SLOT + "(?::" + _SLOT + ")?"
                       r"[ \t]([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)[ \t]*$")
+DENSE_OBS = 1 << 22  # observation cells held dense up to this many (32 MB); beyond, at the non-zeros
 RUN = "\x00run"  # the token that stands for a run of such lines
 SLOTS = {"T": ["action", "state", "state"], "O": ["action", "state", "observation"],
          "R": ["action", "state", "state", "observation"]}  # what each slot of a statement names
@@ -43,43 +44,53 @@ class _Reader:
     def err(self, line, what):
         return ParseError(self.path, line, what)
 
-    def tokens(self, text):
+    def tokens(self, lines):
         """(token, line) pairs; each run of consecutive one-line, one-cell statements of
-        one kind is a single RUN token, its lines kept in `self.runs`."""
+        one kind is a single RUN token, its first and last lines kept in `self.runs` (the
+        lines are matched again, a part at a time, when the run is read)."""
         out, self.runs, run = [], [], None
-        for ln, line in enumerate(text.splitlines(), 1):
+        for ln, line in enumerate(lines, 1):
             m = ONE_LINE.match(line) if line[:1] in "TOR \t" else None
             if m and (m.group(1) == "R") == (m.group(5) is not None):
                 if run is None or run[0] != m.group(1):
-                    run = (m.group(1), ln, [])
+                    run = [m.group(1), ln, ln]
                     self.runs.append(run)
                     out.append((RUN, ln))
-                run[2].append(m.groups()[1:])
+                run[2] = ln
                 continue
             run = None
             line = line.split("#", 1)[0]
             out.extend((m.group(0), ln) for m in TOKEN.finditer(line))
         return out
 
+    RUN_PART = 1 << 16  # lines of a run matched and resolved at a time: the memory follows the cells
+
     def read_run(self, run):
         """Cells of a run of one-line statements, resolved together (errors name the line)."""
-        kind, first, rows = run
-        self.budget.cells(len(rows), f"{len(rows):,} {kind} lines", first)
+        kind, first, last = run
+        self.budget.cells(last - first + 1, f"{last - first + 1:,} {kind} lines", first)
+        parts = [self.read_part(kind, lo, min(lo + self.RUN_PART, last + 1)) for lo in
+                 range(first, last + 1, self.RUN_PART)]
+        cell, vals = (np.concatenate(c) for c in zip(*parts))
+        return cell, vals, first + np.arange(len(cell)), "full"
+
+    def read_part(self, kind, lo, hi):
+        rows = [ONE_LINE.match(line).groups()[1:] for line in self.text_lines[lo - 1:hi - 1]]
         cell = np.zeros(len(rows), dtype=np.int64)
         for k, what in enumerate(SLOTS[kind]):
             names, lookup = self.lists[what], self.lookup[what]
             idx = [lookup.get(row[k], -1) for row in rows]
             for i in (i for i, v in enumerate(idx) if v < 0):  # numbers, or an error
-                idx[i] = self.index_set(rows[i][k], names, first + i, what)[0]
+                idx[i] = self.index_set(rows[i][k], names, lo + i, what)[0]
             cell = cell * len(names) + np.array(idx, dtype=np.int64)
         vals = np.array([row[-1] for row in rows], dtype=float)
         bad = np.flatnonzero(~np.isfinite(vals))
         if len(bad):
-            raise self.err(first + int(bad[0]), f"{rows[bad[0]][-1]!r} is not a finite number")
+            raise self.err(lo + int(bad[0]), f"{rows[bad[0]][-1]!r} is not a finite number")
         if kind != "R" and (vals < 0).any():
             k = int(np.argmax(vals < 0))
-            raise self.err(first + k, f"{kind}: probability {rows[k][-1]} is negative")
-        return cell, vals, first + np.arange(len(rows)), "full"
+            raise self.err(lo + k, f"{kind}: probability {rows[k][-1]} is negative")
+        return cell, vals
 
     def read(self) -> Model:
         self.budget = limits.Budget(self.path)
@@ -92,12 +103,14 @@ class _Reader:
         if text.lstrip().startswith("<?xml"):
             raise self.err(1, "this is an XML (POMDPX) file, not a Cassandra .pomdp file")
         self.text_lines = text.splitlines() or [""]
-        self.toks = self.tokens(text)
+        del text
+        self.toks = self.tokens(self.text_lines)
         self.i = 0
         self.discount = None
         self.cost = False
         self.states = self.actions = self.obs = None
         self.start = None
+        self.reset_line = None  # the first `T: a : s reset`, which a later `start:` would contradict
         t_cells, o_cells, r_cells = [], [], []
         runs = iter(self.runs)
         while self.i < len(self.toks):
@@ -197,8 +210,8 @@ class _Reader:
             self.sized = True
             S, A, O = len(self.states), len(self.actions), len(self.obs)
             limits.check_states(self.path, S, ln)
-            self.budget.take(8 * (2 * A * S * O + 4 * A * S + 2 * S),
-                             f"{S:,} states x {A:,} actions x {O:,} observations", ln)
+            # the dense tables (rewards, start); T and O are counted by their non-zeros as read
+            self.budget.take(8 * (4 * A * S + 2 * S), f"{S:,} states x {A:,} actions", ln)
 
     def numbers(self, ln, probabilities=None):
         """The numbers that follow; `probabilities` (T, O, start) refuses a negative one."""
@@ -240,6 +253,9 @@ class _Reader:
 
     # --- start ------------------------------------------------------------------
     def read_start(self, ln):
+        if self.reset_line is not None:
+            raise self.err(ln, f"start: comes after the 'reset' of line {self.reset_line}, which draws from "
+                               "the start distribution; give 'start:' first (APPL and pomdp-solve need it there)")
         tok, _ = self.peek()
         mode = None
         if tok in ("include", "exclude"):
@@ -268,15 +284,16 @@ class _Reader:
             self.start = np.full(n, 1.0 / n)
             return
         vals = self.numbers(ln, "start")
-        if len(vals) == 1 and n != 1 and tok.isdigit():
-            self.start = _one_hot(n, self.index_set(tok, self.states, l2, "state")[0])
-            return
-        if not vals:
+        if not vals:  # a state's name (a number is a probability, below)
             tok, l2 = self.next(ln)
-            self.start = _one_hot(n, self.index_set(tok, self.states, l2, "state")[0])
+            if tok not in self.lookup["state"]:
+                raise self.err(l2, f"start: {tok!r} is not a known state")
+            self.start = _one_hot(n, self.lookup["state"][tok])
             return
         if len(vals) != n:
-            raise self.err(ln, f"start: {len(vals)} probabilities, expected {n}")
+            hint = (" (numbers are a probability vector, as APPL and pomdp-solve read them: "
+                    f"for one state, 'start include: {tok}')") if len(vals) == 1 else ""
+            raise self.err(ln, f"start: {len(vals)} probabilities, expected {n}{hint}")
         start = np.array(vals)
         sums.check(self.path, [start.sum()], TOL, lambda k: ln, lambda k: "the start vector", "start")
         self.start = start
@@ -322,15 +339,22 @@ class _Reader:
         tok, l2 = self.peek()
         cells = math.prod(len(st) for st in sets) * (len(self.states) if tok == "identity" else math.prod(shape))
         self.budget.cells(cells, f"this {kind} statement", ln)  # before anything is expanded
-        if tok in ("identity", "uniform"):
+        if tok in ("identity", "uniform", "reset"):
             self.i += 1
             if kind == "R" or (tok == "identity" and (kind != "T" or given != 1)):
                 raise self.err(ln, f"'{tok}' is not allowed in this {kind} statement")
+            if tok == "reset" and (kind != "T" or given != 2):
+                raise self.err(ln, f"'reset' is only allowed in a transition row, 'T: a : s reset' "
+                                   "(APPL and pomdp-solve refuse it elsewhere)")
             S = len(self.states)
             if tok == "identity":  # only the diagonal: S cells per action, never S x S
                 cell = (sets[0][:, None] * (S * S) + (np.arange(S) * (S + 1))[None, :]).ravel()
                 return cell, np.ones(len(cell)), ln, "full"
-            table = np.full(1, 1.0 / shape[-1])  # uniform: one value for every cell
+            if tok == "reset":  # the next state drawn from the start distribution, as written so far
+                self.reset_line = self.reset_line or ln
+                table = self.start if self.start is not None else np.full(S, 1.0 / S)
+            else:
+                table = np.full(1, 1.0 / shape[-1])  # uniform: one value for every cell
         else:
             vals = self.numbers(ln, kind if kind != "R" else None)
             need = int(np.prod(shape)) if shape else 1
@@ -368,11 +392,16 @@ class _Reader:
         Ocells = self.last_wins(o_cells)
         if Ocells is None:
             raise self.err(len(self.text_lines), "no O: statement")
-        obs = np.zeros(A * S * O)
-        obs[Ocells[0]] = Ocells[1]
         self.check_rows("O", Ocells[0] // O, Ocells[1], Ocells[2], A * S, o_cells,
                         lambda k: f"row for action {self.actions[k // S]}, next state {self.states[k % S]}")
-        obs = obs.reshape(A, 1, S, O)
+        nz = Ocells[1] != 0
+        if A * S * O > max(DENSE_OBS, 4 * int(nz.sum())):  # kept at its non-zeros (a flat export of a MOMDP)
+            obs = SparseObs((A, 1, S, O), Ocells[0][nz], Ocells[1][nz])
+        else:
+            self.budget.take(8 * A * S * O, f"the observation table ({A:,} x {S:,} x {O:,})")
+            obs = np.zeros(A * S * O)
+            obs[Ocells[0]] = Ocells[1]
+            obs = obs.reshape(A, 1, S, O)
         reward = self.rewards(r_cells, transitions, obs, S, A, O)
         if self.cost:
             reward = -reward
@@ -383,7 +412,7 @@ class _Reader:
                      obs_vars=(Var("obs", tuple(self.obs)),), discount=self.discount,
                      initial=start.reshape(1, S), transitions=transitions,
                      reward=reward.reshape(A, 1, S), obs=obs, name=self.path.stem,
-                     meta={"source": str(self.path)})
+                     meta={"source": str(self.path), **({"reset": True} if self.reset_line else {})})
 
     def check_rows(self, kind, row, p, lines, n_rows, cells, describe):
         """Each row's sum, refused or warned about at the line of the last statement that

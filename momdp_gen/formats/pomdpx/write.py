@@ -15,18 +15,36 @@ import numpy as np
 from lxml import etree
 
 from ...errors import ModelError
-from ...model import Model, Var, joint_names
+from ...model import Model, SparseObs, Var, joint_names, tables_digest
 from ...runtime.atomic import write_bytes
 from .. import sums
 from ..numtext import fmt
 from ..xmltext import NOT_XML
 
 
+APPL_ZERO = 1e-6  # APPL's POMDPX reader drops every table entry of magnitude up to this
+
+
+def appl_kept(values) -> np.ndarray:
+    """The numbers as APPL's POMDPX reader keeps them. It drops every entry of magnitude
+    1e-6 or less (SparseEntry::hasOnlyZeroUI), where its Cassandra reader drops only those
+    below 1e-10: a row of a six-decimal .pomdp with a 0.000001 then sums to 0.999999 there.
+    A value of exactly 1e-6 is written one unit in the last place further from 0, which
+    APPL keeps (a change of 2e-22)."""
+    arr = np.asarray(values, dtype=np.float64)
+    edge = np.abs(arr) == APPL_ZERO
+    return np.where(edge, np.nextafter(arr, np.copysign(np.inf, arr)), arr) if edge.any() else arr
+
+
+def _num(v: float) -> str:
+    return fmt(float(appl_kept(v)))
+
+
 def _join(values) -> str:
     """Numbers as `fmt` prints them, space-separated. A long row is formatted once per
     distinct value (a flat model's observation table has millions of entries, nearly all
     0 or 1): 16.7M numbers of the flat RockSample in 2 s instead of 60 s."""
-    arr = np.asarray(values, dtype=np.float64).ravel()
+    arr = appl_kept(values).ravel()
     if len(arr) < 256:
         return " ".join(fmt(v) for v in arr)
     return " ".join(_words(arr).tolist())
@@ -35,6 +53,7 @@ def _join(values) -> str:
 def _words(arr: np.ndarray) -> np.ndarray:
     """`fmt` of each number, as an object array, computed once per distinct value (the
     zeros, most of a sparse row, without sorting them)."""
+    arr = appl_kept(arr)
     out = np.full(len(arr), "0", dtype=object)
     nz = np.flatnonzero(arr)
     if len(nz):
@@ -44,7 +63,7 @@ def _words(arr: np.ndarray) -> np.ndarray:
 
 
 class _Writer:
-    def __init__(self, model: Model):
+    def __init__(self, model: Model, observe_x: bool = False):
         self.m = model
         factors = model.factors
         self.factored = factors is not None
@@ -58,6 +77,15 @@ class _Writer:
         self.x_var = _merged(model.x_vars, "x") if model.x_vars else None
         self.a_var = _merged(model.action_vars, "action")
         self.o_var = _merged(model.obs_vars, "obs") if model.obs_vars else None
+        # a POMDPX's own observation and reward sections, written back while the model's arrays
+        # are still the ones they gave (the variables are then declared as the file did)
+        self.sections = (factors.sections if self.factored and factors.sections and len(model.x_vars) <= 1
+                         and len(model.action_vars) == 1
+                         and factors.digest == tables_digest(model.obs, model.reward) else None)
+        # an observation that reports x, for planners that take observations only from <ObsVar>
+        # (not twice: a file written so already has one over x's values)
+        self.x_seen = (_free_name(model, "x_seen") if observe_x and self.x_var
+                       and not any(v.values == self.x_var.values for v in model.obs_vars) else None)
 
     # names ---------------------------------------------------------------
     @staticmethod
@@ -70,6 +98,7 @@ class _Writer:
 
     def build(self) -> etree._Element:
         m = self.m
+        self.warn_dropped()
         name = NOT_XML.sub("\ufffd", m.name)  # a name only says whence: what XML cannot carry is U+FFFD
         root = etree.Element("pomdpx", version="0.1", id=name)
         etree.SubElement(root, "Description").text = (
@@ -81,12 +110,16 @@ class _Writer:
             e = etree.SubElement(var, "StateVar", vnamePrev=self.prev(v), vnameCurr=self.curr(v),
                                  fullyObs="true" if obs else "false")
             etree.SubElement(e, "ValueEnum").text = " ".join(v.values)
-        if self.o_var:
-            e = etree.SubElement(var, "ObsVar", vname=self.o_var.name)
-            etree.SubElement(e, "ValueEnum").text = " ".join(self.o_var.values)
+        for o in (m.obs_vars if self.sections else [self.o_var] if self.o_var else []):
+            e = etree.SubElement(var, "ObsVar", vname=o.name)
+            etree.SubElement(e, "ValueEnum").text = " ".join(o.values)
+        if self.x_seen:
+            e = etree.SubElement(var, "ObsVar", vname=self.x_seen)
+            etree.SubElement(e, "ValueEnum").text = " ".join(self.x_var.values)
         e = etree.SubElement(var, "ActionVar", vname=self.a_var.name)
         etree.SubElement(e, "ValueEnum").text = " ".join(self.a_var.values)
-        etree.SubElement(var, "RewardVar", vname=m.reward_names[0])
+        for name in (m.reward_names if self.sections else m.reward_names[:1]):
+            etree.SubElement(var, "RewardVar", vname=name)
         self.initial(etree.SubElement(root, "InitialStateBelief"))
         trans = etree.SubElement(root, "StateTransitionFunction")
         if self.x_var:
@@ -96,9 +129,23 @@ class _Writer:
                 self.y_factor(trans, v, mat)
         elif self.y_vars:
             self.y_joint(trans)
-        if self.o_var:
-            self.observations(etree.SubElement(root, "ObsFunction"))
-        self.rewards(etree.SubElement(root, "RewardFunction"))
+        kept = {tag: [etree.fromstring(b) for b in self.sections[tag]] for tag in self.sections} if self.sections else {}
+        if self.o_var or self.x_seen:
+            obs = (kept.get("ObsFunction") or [None])[0]
+            if obs is not None:
+                root.extend(kept["ObsFunction"])
+            else:
+                obs = etree.SubElement(root, "ObsFunction")
+                if self.o_var:
+                    self.observations(obs)
+            if self.x_seen:  # P(x_seen | x') = 1 where they agree (APPL takes `identity` for states only)
+                param = self.cond(obs, "CondProb", self.x_seen, [self.curr(self.x_var)])
+                for name in self.x_var.values:
+                    self.entry(param, [name, name], "1")
+        if kept.get("RewardFunction"):
+            root.extend(kept["RewardFunction"])
+        else:
+            self.rewards(etree.SubElement(root, "RewardFunction"))
         return root
 
     # helpers ---------------------------------------------------------------
@@ -128,6 +175,20 @@ class _Writer:
             else:
                 tokens.append("-")
         return tokens, _join(arr.ravel())
+
+    def warn_dropped(self):
+        """Numbers below APPL_ZERO (not 0) are read by APPL's Cassandra reader and dropped by
+        its POMDPX reader, which then solves another model: say so (ours reads them)."""
+        m = self.m
+        obs = m.obs.p if isinstance(m.obs, SparseObs) else m.obs
+        parts = [t.p for t in m.transitions] + [m.reward.ravel(), m.initial.ravel()]
+        parts += [np.ravel(obs)] if obs is not None else []
+        tiny = sum(int(np.count_nonzero((np.abs(p) < APPL_ZERO) & (p != 0))) for p in parts)
+        if tiny:
+            warnings.warn(sums.SumWarning(
+                f"{m.meta.get('source', m.name)}: {tiny} numbers of magnitude below {APPL_ZERO:g}: APPL's POMDPX "
+                "reader drops them (its Cassandra reader keeps them), so APPL solves a slightly different "
+                "model from this file; written as read"), stacklevel=4)
 
     # sections --------------------------------------------------------------
     def initial(self, parent):
@@ -187,7 +248,7 @@ class _Writer:
         for (x, x2), items in sorted(groups.items()):
             same = len(items) == m.n_a and all(np.array_equal(items[0][1], v) for _, v in items)
             for a, vec in (items[:1] if same else items):
-                tokens, table = self.compress_y(vec) if self.y_vars else ([], fmt(vec[0]))
+                tokens, table = self.compress_y(vec) if self.y_vars else ([], _num(vec[0]))
                 self.entry(param, ["*" if same else actions[a], names[x], *tokens, names[x2]], table)
 
     def y_factor(self, parent, v: Var, mat: np.ndarray):
@@ -248,6 +309,8 @@ class _Writer:
         yc = [self.curr(v) for v in self.y_vars]
         param = self.cond(parent, "CondProb", self.o_var.name, [self.a_var.name] + xc + yc)
         actions = self.a_var.values
+        if isinstance(m.obs, SparseObs):
+            return self.sparse_observations(param)
         xs = range(m.n_x) if self.x_var else [0]
         for x in xs:
             tables = [m.obs[a, x] for a in range(m.n_a)]  # (nY, nO)
@@ -259,6 +322,33 @@ class _Writer:
                     self.entry(param, head + ["*"] * len(yc) + ["-"], _join(t[0]))
                 else:
                     self.entry(param, head + ["-"] * len(yc) + ["-"], _join(t.ravel()))
+
+    def sparse_observations(self, param):
+        """A table kept at its non-zeros (a flat model read from a large .pomdp): one Entry per
+        non-zero, for all actions (`*`) at the next states where every action's row is the same."""
+        m = self.m
+        n_a, n_x, n_y, n_o = m.obs.shape
+        row, o = np.divmod(m.obs.key, n_o)
+        a, s2 = np.divmod(row, n_x * n_y)
+        x2, y2 = np.divmod(s2, n_y)
+        bits = m.obs.p.view(np.int64)
+        _, inv, counts = np.unique(np.stack([s2, o, bits]), axis=1, return_inverse=True, return_counts=True)
+        alike = np.ones(n_x * n_y, dtype=bool)
+        np.logical_and.at(alike, s2, counts[inv.ravel()] == n_a)
+        alike &= np.bincount(s2, minlength=n_x * n_y) == n_a * np.bincount(s2[a == 0], minlength=n_x * n_y)
+        keep = ~alike[s2] | (a == 0)
+        acts = np.array(self.a_var.values, dtype=object)[a[keep]]
+        acts[alike[s2[keep]]] = "*"
+        inst = acts + " "
+        if self.x_var:
+            inst = inst + np.array(self.x_var.values, dtype=object)[x2[keep]] + " "
+        if self.y_vars:
+            inst = inst + np.array(self.y_vars[0].values, dtype=object)[y2[keep]] + " "
+        inst = inst + np.array(self.o_var.values, dtype=object)[o[keep]]
+        for text, p in zip(inst.tolist(), _words(m.obs.p[keep]).tolist()):
+            e = etree.SubElement(param, "Entry")
+            etree.SubElement(e, "Instance").text = text
+            etree.SubElement(e, "ProbTable").text = p
 
     def rewards(self, parent):
         m = self.m
@@ -283,24 +373,24 @@ class _Writer:
                 default.append(0.0)
         if len(set(default)) == 1:
             if default[0] != 0:
-                self.entry(param, ["*"] + xstar + ystar, fmt(default[0]), "ValueTable")
+                self.entry(param, ["*"] + xstar + ystar, _num(default[0]), "ValueTable")
         else:
             for a in range(m.n_a):
                 if default[a] != 0:
-                    self.entry(param, [actions[a]] + xstar + ystar, fmt(default[a]), "ValueTable")
+                    self.entry(param, [actions[a]] + xstar + ystar, _num(default[a]), "ValueTable")
         for x in range(m.n_x):
             block = r[:, x, :]
             if all(np.all(block[a] == default[a]) for a in range(m.n_a)):
                 continue
             xname = [self.x_var.values[x]] if self.x_var else []
             if np.all(block == block[0, 0]):
-                self.entry(param, ["*"] + xname + ystar, fmt(block[0, 0]), "ValueTable")
+                self.entry(param, ["*"] + xname + ystar, _num(block[0, 0]), "ValueTable")
                 continue
             for a in range(m.n_a):
                 if np.all(block[a] == default[a]):
                     continue
                 if np.all(block[a] == block[a, 0]):
-                    self.entry(param, [actions[a]] + xname + ystar, fmt(block[a, 0]), "ValueTable")
+                    self.entry(param, [actions[a]] + xname + ystar, _num(block[a, 0]), "ValueTable")
                 else:
                     self.entry(param, [actions[a]] + xname + ["-"] * len(yp), _join(block[a]), "ValueTable")
         if not len(param):  # rewards all 0: one entry says so (a Parameter with none is refused)
@@ -317,12 +407,15 @@ def _merged(variables, name) -> Var:
 KEYWORDS = {"*", "-", "null"}  # instance wildcards, and a Parent list's "no parent"
 
 
-def _token(kind: str, name: str) -> str:
+def _token(kind: str, name: str, spaced: bool = False) -> str:
     """A name as POMDPX holds it, or a one-line refusal: value lists and instances are
     split at white space (any Unicode space: our reader splits there too), `*`, `-` and `null`
-    are the format's own words, and XML has no way to write a control character."""
+    are the format's own words, and XML has no way to write a control character. `spaced`:
+    a name only ever written whole in a <Var> (the observation and reward variables) may
+    hold single spaces, as APPL reads it (its blanks condensed)."""
     back = "a POMDPX would read it back as something else"
-    why = (f"is empty: {back}" if not name else f"holds white space: {back}" if any(c.isspace() for c in name)
+    blank = name != " ".join(name.split()) if spaced else any(c.isspace() for c in name)
+    why = (f"is empty: {back}" if not name else f"holds white space: {back}" if blank
            else f"is one of POMDPX's words (*, -, null): {back}" if name in KEYWORDS
            else "holds a character that XML cannot carry" if NOT_XML.search(name) else None)
     if why:
@@ -336,12 +429,12 @@ def check_names(w: "_Writer") -> None:
     `_0`/`_1` slices, the observation, action and reward names."""
     m = w.m
     state = ([w.x_var] if w.x_var else []) + list(w.y_vars)
-    named = [("variable", n) for v in state for n in (w.prev(v), w.curr(v))]
-    named += [("variable", v.name) for v in ([w.o_var] if w.o_var else []) + [w.a_var]]
-    named += [("variable", m.reward_names[0])]
+    named = [("variable", n, False) for v in state for n in (w.prev(v), w.curr(v))]
+    named += [("variable", w.o_var.name, True)] if w.o_var else []
+    named += [("variable", w.a_var.name, False), ("variable", m.reward_names[0], True)]
     seen = set()
-    for kind, n in named:
-        if _token(kind, n) in seen:
+    for kind, n, spaced in named:
+        if _token(kind, n, spaced) in seen:
             raise ModelError(f"two variables would both be named {n!r} in the POMDPX")
         seen.add(n)
     for v in state + ([w.o_var] if w.o_var else []) + [w.a_var]:
@@ -353,16 +446,28 @@ def check_names(w: "_Writer") -> None:
                              "(joint names join a value of each variable with _)")
 
 
-def to_bytes(model: Model) -> bytes:
-    w = _Writer(model)
+def _free_name(m: Model, name: str) -> str:
+    """`name`, or `name` with a number, that no variable of the model has."""
+    taken = {n for v in m.x_vars + m.y_vars + m.action_vars + m.obs_vars for n in (v.name, v.prev, v.curr)}
+    taken |= set(m.reward_names) | {"x", "x_0", "x_1", "obs", "action"}
+    k, out = 1, name
+    while out in taken:
+        k, out = k + 1, f"{name}{k}"
+    return out
+
+
+def to_bytes(model: Model, observe_x: bool = False) -> bytes:
+    """`observe_x`: also an <ObsVar> that reports the next x (`--for despot`): DESPOT and
+    other planners read observations only from <ObsVar> and ignore fullyObs."""
+    w = _Writer(model, observe_x)
     check_names(w)
     root = w.build()
     return etree.tostring(root, xml_declaration=True, encoding="ISO-8859-1", pretty_print=True)
 
 
-def write(model: Model, path) -> None:
+def write(model: Model, path, observe_x: bool = False) -> None:
     try:
-        data = to_bytes(model)
+        data = to_bytes(model, observe_x)
     except ModelError as err:
         raise ModelError(f"{path}: {err}") from None
     write_bytes(path, data)
