@@ -92,8 +92,9 @@ class Budget:
 
     def take(self, nbytes: float, what: str, line=None) -> None:
         if self.used + nbytes > self.cap:
-            raise ParseError(self.path, line, f"{what} needs about {size(nbytes)}, beyond the memory cap of "
-                                              f"{size(self.cap)} ({_raise_hint()})")
+            before = f" more, after {size(self.used)} for what came before it," if self.used > nbytes else ","
+            raise ParseError(self.path, line, f"{what} needs about {size(nbytes)}{before} beyond the memory cap "
+                                              f"of {size(self.cap)} ({_raise_hint()})")
         self.used += nbytes
 
     def cells(self, n: float, what: str, line=None) -> None:

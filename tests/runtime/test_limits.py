@@ -208,3 +208,16 @@ def test_a_policy_graph_stops_at_the_node_cap(monkeypatch):
     with pytest.raises(MomdpError, match="the policy graph passes 50 nodes .* lower --max-depth"):
         gr.build(m, p, max_depth=60)
     assert gr.build(m, p, max_depth=2).number_of_nodes() < 50
+
+
+def test_repeated_wildcard_reward_statements_count_against_the_cap(tmp_path, monkeypatch):
+    """`R: * : * : * : * v` is kept compact over (a, s), but 60,000 of them took 2.6 GB
+    uncounted; each now counts its cells, and the refusal says what came before it."""
+    from momdp_gen.errors import ParseError
+    from momdp_gen.formats.cassandra import read as pomdp_read
+    monkeypatch.setenv("MOMDP_MAX_STATES", "1000")  # a cap of about 1 MB
+    f = tmp_path / "r.pomdp"
+    f.write_text("discount: 0.9\nvalues: reward\nstates: 10\nactions: 2\nobservations: 2\nstart: uniform\n"
+                 "T: * : * : * 0.1\nO: * : * : * 0.5\n" + "R: * : * : * : * 1\n" * 1000)
+    with pytest.raises(ParseError, match=r"r.pomdp:\d+: this R statement \(20 cells\) needs about .* more, after "):
+        pomdp_read.read(f)

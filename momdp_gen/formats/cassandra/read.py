@@ -330,6 +330,7 @@ class _Reader:
             vals = self.numbers(ln)
             if len(vals) != 1:
                 raise self.err(ln, f"R: {len(vals)} numbers, expected 1")
+            self.budget.cells(math.prod(len(st) for st in sets[:full_from]), "this R statement", ln)
             cell = np.zeros(1, dtype=np.int64)
             for st in sets[:full_from]:
                 cell = (cell[:, None] * len(self.states) + st[None, :]).ravel()
