@@ -53,14 +53,17 @@ def unseen_vector(lower: Lower, block: Block, k: int) -> np.ndarray:
     return pool[int((pool @ block.reach_of(k)).argmax())]
 
 
-def backup_path(tree: Tree, lower: Lower, upper: Upper, path: list[Node], halted=lambda: False) -> int:
+def backup_path(tree: Tree, lower: Lower, upper: Upper, path: list[Node], halted=lambda: False,
+                each=lambda: None) -> int:
     """Back up a trial's path, deepest first, a belief met more than once (the trial went
-    round a cycle) once per visit, as APPL does, until `halted()`. Returns the number of backups."""
+    round a cycle) once per visit, as APPL does, until `halted()`; `each()` after every
+    backup (the solver's prune check). Returns the number of backups."""
     done = 0
     for node in reversed(path):
         if done and halted():
             break
         backup(tree, lower, upper, node)
+        each()
         done += 1
     return done
 

@@ -114,10 +114,12 @@ class PointSet(Grown):
 
 
 class Lower:
-    """max over the vectors at x of alpha . b."""
+    """max over the vectors at x of alpha . b. `due` holds the x whose vectors have grown
+    past their next prune (VectorSet.next_prune), so a prune looks at those alone."""
 
     def __init__(self, sets: list[VectorSet]):
         self.at = sets
+        self.due: set[int] = set()
 
     def update(self, t: Slots, x: int, slot: np.ndarray, beliefs: np.ndarray) -> None:
         """Bring the slots' cached values (and argmax vectors) up to date with the vectors
@@ -157,17 +159,21 @@ class Lower:
         return float(n.tab.l_val[n.slot])
 
     def add(self, x: int, vector: np.ndarray, action: int) -> None:
-        self.at[x].append(vectors=vector, actions=action)
+        vs = self.at[x]
+        vs.append(vectors=vector, actions=action)
+        if len(vs.vectors) > vs.next_prune:
+            self.due.add(x)
 
     def count(self) -> int:
         return int(sum(len(vs.vectors) for vs in self.at))
 
 
 class Upper:
-    """The sawtooth over the corner values and the points at x."""
+    """The sawtooth over the corner values and the points at x; `due` as in Lower."""
 
     def __init__(self, sets: list[PointSet]):
         self.at = sets
+        self.due: set[int] = set()
 
     def update(self, t: Slots, x: int, slot: np.ndarray, beliefs: np.ndarray) -> None:
         """Bring the slots' cached values up to date with the points added at x since each
@@ -276,6 +282,8 @@ class Upper:
             ps.gaps[:] = ps.values - ps.points @ ps.corner
         else:
             ps.add(b, supp, value)
+            if len(ps.values) > ps.next_prune:
+                self.due.add(x)
 
     def count(self) -> int:
         return int(sum(len(ps.values) for ps in self.at))

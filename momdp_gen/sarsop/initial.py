@@ -2,7 +2,9 @@
 
 - Below: the value of each blind policy (one action forever). An action whose every
   state has one successor is evaluated exactly by doubling (log2 of the horizon
-  steps, not the horizon); the others by iteration.
+  steps, not the horizon); on small models the others by a linear solve, else by
+  iteration (at most 5000 sweeps: at discount 0.999 that left aloha-10max's bound
+  3 below the exact 518.24, and every later lower bound with it).
 - Above: the fully observable MDP by modified policy iteration, then the fast
   informed bound (FIB) started from it.
 
@@ -20,6 +22,7 @@ import numpy as np
 
 from ..model import Model
 
+DENSE_SOLVE = 600  # up to this many states, a stochastic blind policy is evaluated by one linear solve
 EVAL_SWEEPS = 20  # policy-evaluation sweeps per round of policy iteration (stochastic actions)
 MAX_ROUNDS = 200  # rounds of policy iteration at most (it usually settles in under 20)
 
@@ -77,6 +80,10 @@ def blind_lower(fd: FlatDynamics, tol: float, stop=lambda: False) -> np.ndarray:
             break
         if fd.det[a]:
             v = _evaluate_deterministic(r[a], g * fd.p[a], fd.dst[a], span, tol)
+        elif n <= DENSE_SOLVE:
+            lhs = np.eye(n)
+            np.add.at(lhs, (fd.src[a], fd.dst[a]), -g * fd.p[a])
+            v = np.linalg.solve(lhs, r[a])
         else:
             v = out[a].copy()
             for _ in range(iters):

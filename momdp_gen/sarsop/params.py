@@ -12,19 +12,15 @@ class Params:
     """Seconds of CPU time (process time, as APPL counts it), or None for no limit."""
     seed: int = 0
     """Breaks ties between children of equal excess gap, so a run is reproducible."""
-    max_depth: int = 500
-    """The deepest a trial goes: a trial on a cycle stops here even if its target is not met."""
-    max_visits: int = 10
-    """A trial does not choose again a belief it has been at this many times: on a model
-    whose belief comes back to itself (pomdp-solve's aloha-10max, discount 0.999) the
-    trials went round one loop to max_depth, backing up one belief that no longer
-    moved, and never tried the other children. At 3 (instead of 10) Hallway's bound at
-    10 s fell below APPL's."""
+    max_depth: int = 100_000
+    """The deepest a trial goes, a guard only (APPL has none): each node is backed up as
+    the trial arrives, so on a cycle the gap closes and the target, which grows as
+    discount^-depth, is met. On aloha-10max (discount 0.999) trials are about 700 deep,
+    as APPL's are (1,400 backups each), most of them round one belief that is its own
+    successor: those repeated backups are value iteration there, what raises the bounds."""
     trial_improvement: float = 0.5
     """A trial's target is this fraction of the current gap at its root, not the final
     precision (APPL's default): deep trials toward a tiny target waste backups early."""
-    prune_every: int = 20
-    """Trials between prunes: a prune costs a pass over the tree's beliefs at each x."""
     vectors_regrow_add: int = 10
     vectors_regrow_factor: float = 1.5
     """After a prune at x, the next waits until the vectors at x number

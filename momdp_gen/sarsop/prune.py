@@ -1,7 +1,8 @@
 """Pruning: the vectors that are best at no belief of the tree (nor at a child, by its
 cached argmax), and the upper-bound points that the other points already imply. Each
 set at x is pruned when it has grown enough since its last prune (Params.*_regrow_*),
-and every vector set at the end."""
+which the solver checks after every backup (as APPL does: on aloha-10max a trial makes
+1,400 backups at a few beliefs, each adding a vector), and every vector set at the end."""
 from __future__ import annotations
 
 import numpy as np
@@ -14,43 +15,64 @@ PRUNE_CHUNK = 2048  # beliefs (or points) per product when pruning: bounds the t
 
 
 class SlotsByX:
-    """The tree's slots grouped by x, sorted once per prune (only if one is needed)."""
+    """The tree's slots grouped by x: sorted when first needed and again when the slots
+    have grown by half since, the newer ones found by a scan of the tail (a prune now
+    comes every few backups, so sorting every slot each time would cost more than it)."""
 
     def __init__(self, tree: Tree):
-        t = tree.slots
-        self.order = np.argsort(t.x[:t.n], kind="stable")
-        self.xs = t.x[:t.n][self.order]
+        self.t = tree.slots
+        self.n = 0
+        self.order = self.xs = np.zeros(0, dtype=np.int64)
 
     def at(self, x: int) -> np.ndarray:
+        t = self.t
+        if t.n > self.n * 1.5 + 64:
+            self.n = t.n
+            self.order = np.argsort(t.x[:t.n], kind="stable")
+            self.xs = t.x[:t.n][self.order]
         lo, hi = np.searchsorted(self.xs, [x, x + 1])
-        return self.order[lo:hi]
+        return np.concatenate([self.order[lo:hi], self.n + np.flatnonzero(t.x[self.n:t.n] == x)])
 
 
-def prune(tree: Tree, lower: Lower, upper: Upper, params: Params, final: bool = False) -> None:
-    by_x = None
-    for x, ps in enumerate(upper.at):
-        if len(ps.values) > ps.next_prune:
-            by_x = by_x or SlotsByX(tree)
+def prune(tree: Tree, lower: Lower, upper: Upper, params: Params, final: bool = False,
+          by_x: SlotsByX | None = None) -> None:
+    """Prune the sets that have grown past their next prune (`due`), or at the end
+    (`final`) every vector set. `by_x`, if kept by the caller, saves a sort."""
+    by_x = by_x or SlotsByX(tree)
+    for x in sorted(upper.due):
+        if len(upper.at[x].values) > upper.at[x].next_prune:
             prune_points(tree, upper, x, params, by_x)
+    upper.due.clear()
     t = tree.slots
-    for x, ns in tree.nodes_at.items():
+    for x in sorted(tree.nodes_at) if final else sorted(lower.due):
+        ns = tree.nodes_at.get(x, [])
         vs = lower.at[x]
         pool = vs.vectors
         if len(pool) <= max(1, vs.next_prune if not final else 0):
             continue
-        by_x = by_x or SlotsByX(tree)
         used = np.zeros(len(pool), dtype=bool)
         for i in range(0, len(ns), PRUNE_CHUNK):  # in chunks: beliefs x vectors at once was the peak memory
             beliefs = np.array([n.b for n in ns[i:i + PRUNE_CHUNK]])
             used[np.argmax(beliefs @ pool.T, axis=1)] = True
         s = by_x.at(x)  # children are not stored: the vector each last found best counts
-        used[t.l_idx[s[(t.l_ver[s] == vs.version) & (t.l_seen[s] > 0)]]] = True
+        s = s[t.l_ver[s] == vs.version]
+        seen = t.l_seen[s] > 0
+        used[t.l_idx[s[seen]]] = True
         keep = np.flatnonzero(used)
         if len(keep) < len(pool):
+            # Every cached argmax is kept, so each cached value is still the best of the
+            # kept vectors it had seen: renumbered, not voided. (Voiding them, as a
+            # version bump does, made each prune drop the vectors of the children not
+            # looked at since the last: with a prune every few backups, aloha-10max's
+            # lower bound stopped 1 below.)
+            remap = np.zeros(len(pool), dtype=t.l_idx.dtype)
+            remap[keep] = np.arange(len(keep))
+            seen_map = np.concatenate([[0], np.cumsum(used)]).astype(t.l_seen.dtype)
+            t.l_idx[s] = np.where(seen, remap[t.l_idx[s]], 0)
+            t.l_seen[s] = seen_map[t.l_seen[s]]
             vs.replace(vectors=pool[keep], actions=vs.actions[keep])
-            vs.version += 1
-        # a prune costs every belief at x its cached bound: wait for the pool to grow again
         vs.next_prune = max(len(keep) + params.vectors_regrow_add, int(len(keep) * params.vectors_regrow_factor))
+    lower.due.clear()
 
 
 def prune_points(tree: Tree, upper: Upper, x: int, params: Params, by_x: SlotsByX | None = None) -> None:

@@ -37,15 +37,20 @@ def root_bounds(tree: Tree, lower: Lower, upper: Upper) -> tuple[float, float]:
 
 
 def sample(tree: Tree, lower: Lower, upper: Upper, bins: Bins, improvement: float, max_depth: int,
-           rng, turn: int = 0, max_visits: int = 10, halted=lambda: False) -> list[Node]:
+           rng, turn: int = 0, halted=lambda: False, arrive=None) -> list[Node]:
     """One trial's path from a root, deepest node last. The trial aims at `improvement`
     times its root's current gap; `rng` breaks ties between children. The initial x is a
     chance node over the roots: they take trials in turn (`turn`, the trial's number),
     skipping those whose bounds have met, as APPL does. Choosing the root of largest
     weighted gap instead starved the others: on TagAvoid (29 roots) the bound at the
-    initial belief, their mean, rose far more slowly. A belief the trial has been at
-    `max_visits` times is not chosen again (Params.max_visits); `halted()` ends the
-    descent where it is."""
+    initial belief, their mean, rose far more slowly. `halted()` ends the descent where
+    it is. `arrive(node)`, if given, backs up each node the trial comes to before the
+    trial looks at its bounds (APPL's order): on a cycle the belief met again has moved
+    since, so going round it is value iteration there, and its gap closes. Without it
+    the trial went round a loop of a few beliefs whose bounds did not change, to
+    max_depth; a cap on visits per belief then sent it to new beliefs instead, which
+    grew the tree and the vectors and left the loop's values unconverged (aloha-10max,
+    discount 0.999: 200 backups per second, the lower bound flat at 532.5)."""
     g = tree.m.discount
     v = root_values(tree, lower, upper)
     open_ = np.flatnonzero(v[:, 2] - v[:, 1] > 0)
@@ -55,10 +60,10 @@ def sample(tree: Tree, lower: Lower, upper: Upper, bins: Bins, improvement: floa
     eps = improvement * (u_n - l_n)
     L, U = l_n, l_n + eps
     path = []
-    visits, worn = {n.slot: 1}, set()
     t = 0
+    grow = 1.0 / g if g > 0 else np.inf  # the target's growth per step (a product: g ** -t overflows)
+    thresh = eps
     while t < max_depth and not halted():
-        thresh = eps * g ** (-t)
         bins.visit(n.slot, n.x, n.b, l_n, u_n)
         if u_n - l_n <= max(0.5 * thresh, 1e-12):
             break  # this far down, the node's gap is a fraction of the trial's target
@@ -72,13 +77,8 @@ def sample(tree: Tree, lower: Lower, upper: Upper, bins: Bins, improvement: floa
         if not len(idx):
             break
         pa, lv, uv = kids.p[idx], lo[idx], u[idx]
-        next_thresh = eps * g ** (-(t + 1))
+        next_thresh = thresh * grow
         scores = pa * (uv - lv - next_thresh)
-        if worn:  # beliefs this trial has been at max_visits times are not chosen again
-            on_path = np.array([q in worn for q in kids.slot[idx].tolist()])
-            if on_path.all():
-                break
-            scores[on_path] = -np.inf
         ties = np.flatnonzero(scores >= scores.max() - 1e-12)
         k = int(ties[0] if len(ties) == 1 else rng.choice(ties.tolist()))
         pk = float(pa[k])
@@ -96,10 +96,12 @@ def sample(tree: Tree, lower: Lower, upper: Upper, bins: Bins, improvement: floa
         U = (U2 - float(r[a]) - g * su) / (g * pk)
         path.append(n)
         n = tree.child(n, c, beliefs)
-        visits[n.slot] = visits.get(n.slot, 0) + 1
-        if visits[n.slot] >= max_visits:
-            worn.add(n.slot)
-        u_n, l_n = float(uv[k]), float(lv[k])
+        if arrive is None:
+            u_n, l_n = float(uv[k]), float(lv[k])
+        else:
+            arrive(n)
+            l_n, u_n = lower.value(n), upper.value(n)
         t += 1
+        thresh = next_thresh
     path.append(n)
     return path

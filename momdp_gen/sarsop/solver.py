@@ -12,11 +12,11 @@ import numpy as np
 from ..model import Model
 from ..policy import Policy
 from ..runtime.signals import StopRequest, stop_requests
-from .backup import backup_path, backup_roots
+from .backup import backup, backup_path, backup_roots
 from .bins import Bins
 from .bounds import initial_bounds
 from .params import Params
-from .prune import prune
+from .prune import SlotsByX, prune
 from .sample import root_bounds, sample
 from .tree import Tree
 
@@ -58,7 +58,7 @@ class Sarsop:
     and at the end."""
 
     def __init__(self, model: Model, precision: float = 1e-3, timeout: float | None = None,
-                 progress=None, seed: int = 0, max_depth: int = 500, params: Params | None = None,
+                 progress=None, seed: int = 0, max_depth: int = Params.max_depth, params: Params | None = None,
                  notes=None):
         model.check_solvable("the embedded SARSOP solver")
         self.m = model
@@ -76,6 +76,7 @@ class Sarsop:
         """The initial bounds and the roots of the tree."""
         self.lower, self.upper = initial_bounds(self.m, self.params, self.halted, self.note)
         self.tree = Tree(self.m)
+        self.by_x = SlotsByX(self.tree)
         self.bins = Bins([ps.corner for ps in self.upper.at])
 
     def note(self, what: str) -> None:
@@ -92,10 +93,25 @@ class Sarsop:
         a trial on a slow model can take seconds."""
         p = self.params
         path = sample(self.tree, self.lower, self.upper, self.bins, p.trial_improvement, p.max_depth, self.rng,
-                      self.trials, p.max_visits, self.halted)
-        self.backups += backup_path(self.tree, self.lower, self.upper, path, self.halted)
+                      self.trials, self.halted, self.arrive)
+        # the deepest node was backed up on arrival (a root alone, never)
+        self.backups += backup_path(self.tree, self.lower, self.upper, path[:-1] if len(path) > 1 else path,
+                                    self.halted, self.prune)
         self.backups += backup_roots(self.tree, self.lower, self.upper, path[0], self.halted)
+        self.prune()
         self.trials += 1
+
+    def prune(self, final: bool = False) -> None:
+        """Prune the sets at x that have grown enough since their last prune (prune.py):
+        checked after every backup, it costs nothing until one has."""
+        if final or self.lower.due or self.upper.due:
+            prune(self.tree, self.lower, self.upper, self.params, final, self.by_x)
+
+    def arrive(self, n) -> None:
+        """A trial's descent came to n: back it up first, as APPL does (sample.py)."""
+        backup(self.tree, self.lower, self.upper, n)
+        self.backups += 1
+        self.prune()
 
     def halted(self) -> str | None:
         """Why to stop now, if at all: a signal, or the timeout (which covers set-up)."""
@@ -142,13 +158,11 @@ class Sarsop:
             if ub - lb < best_gap:
                 best_gap, since = ub - lb, self.trials
             self.trial()
-            if self.trials % p.prune_every == 0:
-                prune(self.tree, self.lower, self.upper, p)
             lb, ub = self.bounds()
             if self.backups - last_report >= p.progress_every:
                 last_report = self.backups
                 self.report(t0, lb, ub)
-        prune(self.tree, self.lower, self.upper, p, final=True)
+        self.prune(final=True)
         lb, ub = self.bounds()
         elapsed = time.process_time() - t0
         self.report(t0, lb, ub, final=True)

@@ -1,7 +1,8 @@
 """The solver's initial bounds (sarsop/initial.py) against exact values on small random
 models: blind policies solved as linear systems, the MDP by value iteration to
-convergence; the fast informed bound between the best blind value and the MDP's. Deterministic actions take the doubling path, the others iteration; a
-stop at once must still leave valid bounds."""
+convergence; the fast informed bound between the best blind value and the MDP's.
+Deterministic actions take the doubling path, the others a linear solve on small models
+(iteration above initial.DENSE_SOLVE states); a stop at once must still leave valid bounds."""
 import numpy as np
 import pytest
 
@@ -39,9 +40,12 @@ def dense(m: Model, a: int) -> np.ndarray:
     return P
 
 
+@pytest.mark.parametrize("solve", [True, False], ids=["solved", "iterated"])
 @pytest.mark.parametrize("deterministic", [True, False])
 @pytest.mark.parametrize("seed", range(4))
-def test_bounds_bracket_the_exact_values(seed, deterministic):
+def test_bounds_bracket_the_exact_values(seed, deterministic, solve, monkeypatch):
+    if not solve:
+        monkeypatch.setattr(initial, "DENSE_SOLVE", 0)
     m = random_model(seed, 3, 4, 3, deterministic)
     g, n = m.discount, m.n_states
     r = m.reward.reshape(m.n_a, -1)
@@ -60,6 +64,17 @@ def test_bounds_bracket_the_exact_values(seed, deterministic):
     fib = initial.fib_upper(m, fd, up, tol)
     # FIB bounds the POMDP's value: at most the MDP's, at least any blind policy's
     assert np.all(fib <= up + 1e-9) and np.all(fib >= blind.max(axis=0) - 1e-9)
+
+
+def test_a_blind_policy_at_discount_0999_is_exact_on_a_small_model():
+    """aloha-10max (30 states, discount 0.999): 5,000 sweeps left its best blind value at
+    515.22 against the exact 518.24, and every later lower bound below with it."""
+    m = random_model(3, 1, 30, 3, deterministic=False, g=0.999)
+    n, r = m.n_states, m.reward.reshape(m.n_a, -1)
+    blind = np.array([np.linalg.solve(np.eye(n) - m.discount * dense(m, a), r[a]) for a in range(m.n_a)])
+    low = initial.blind_lower(initial.FlatDynamics(m), 1e-7)
+    stochastic = [a for a in range(m.n_a) if a % 2]
+    assert np.all(low <= blind + 1e-9) and np.max(np.abs(blind - low)[stochastic]) < 1e-6
 
 
 @pytest.mark.parametrize("deterministic", [True, False])

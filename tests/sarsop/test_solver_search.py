@@ -85,17 +85,24 @@ def _tree_of(m):
     return s
 
 
-def test_a_trial_does_not_go_round_a_loop_more_than_max_visits_times():
-    """Listening that tells nothing (one observation) brings the belief back to itself:
-    at discount 0.99, without the limit, the trial backs up that one belief 138 times."""
-    m, _ = random_model(seed=3, n_x=1, n_o=1)
-    m = dataclasses.replace(m, discount=0.99)
+def test_trials_round_a_belief_that_is_its_own_successor_narrow_the_gap():
+    """aloha-10max's stall in small: at discount 0.999 the best action keeps coming back to
+    one belief, whose value is a fixed point that takes hundreds of backups there. A trial
+    backs up each node as it arrives (APPL's order), so going round that loop is value
+    iteration on it, and the gap closes. Before, the loop's bounds did not move during a
+    trial and a cap on visits sent the trials to new beliefs: after 3,000 backups the gap
+    was still 0.67 of where it started (now 0.2)."""
+    m, _ = random_model(seed=3, n_x=1, n_o=2, extra=2)
+    m = dataclasses.replace(m, discount=0.999)
     s = _tree_of(m)
-    unlimited = sample_mod.sample(s.tree, s.lower, s.upper, s.bins, 0.5, 500, s.rng, max_visits=10**6)
-    assert np.unique([n.slot for n in unlimited], return_counts=True)[1].max() > 100
-    for limit in (2, 10):
-        path = sample_mod.sample(s.tree, s.lower, s.upper, s.bins, 0.5, 500, s.rng, max_visits=limit)
-        assert np.unique([n.slot for n in path], return_counts=True)[1].max() <= limit
+    lb, ub = s.bounds()
+    start = ub - lb
+    while s.backups < 3000:
+        s.trial()
+    lb, ub = s.bounds()
+    assert ub - lb < 0.3 * start
+    # the trials did go round: far fewer distinct beliefs than backups
+    assert len(s.tree.nodes) < s.backups / 20
 
 
 def test_a_halted_trial_ends_its_descent_and_backups_where_it_is():
