@@ -16,6 +16,8 @@ import numpy as np
 from .model import Model
 
 DENSE_LIMIT = 64  # hidden sizes up to this use dense per-branch matrices; above, (y, y', w) triples
+DENSE_BLOCK_CELLS = 1 << 19  # a Block of at most this many (branch, y, y') cells, and
+DENSE_BLOCK_FILL = 16  # at least 1/16 of them positive, is kept dense too (4 MB at most)
 TINY = 1e-300  # a successor less likely than this is dropped: dividing by it would lose the belief
 
 
@@ -163,15 +165,30 @@ class Block:
         self.ys, self.rows, self.cols = cat(ys, np.int64), cat(rows, np.int64), cat(cols, np.int64)
         self.w = cat(ws, np.float64)
         self.reach: dict[int, np.ndarray] = {}  # forward(1) of branch k, computed on use
+        cells = self.n_br * n_y * n_y
+        self.dense = None
+        if cells <= DENSE_BLOCK_CELLS and len(self.w) * DENSE_BLOCK_FILL >= cells:
+            # small and not too sparse: every branch as a dense matrix, so that forward
+            # and back are one product each instead of a gather and a bincount over triples
+            k, y2 = self.cols // n_y, self.cols % n_y
+            self.dense = np.zeros((self.n_br, n_y, n_y))
+            np.add.at(self.dense, (k, self.ys, y2), self.w)
+            self.fwd = self.dense.transpose(1, 0, 2).reshape(n_y, self.n_br * n_y).copy()
+            self.by_action = np.zeros((n_a, self.n_br))
+            self.by_action[self.act, np.arange(self.n_br)] = 1.0
 
     def forward(self, b: np.ndarray) -> np.ndarray:
         """(n_br, nY): row k is sum_y b(y) M_k[y, y2], the unnormalised next belief."""
+        if self.dense is not None:
+            return (b @ self.fwd).reshape(self.n_br, self.n_y)
         return np.bincount(self.cols, weights=self.w * b[self.ys],
                            minlength=self.n_br * self.n_y).reshape(self.n_br, self.n_y)
 
     def back(self, alphas: np.ndarray) -> np.ndarray:
         """(nA, nY): row a is sum over a's branches k of M_k @ alphas[k], the vectors at the
         successors carried back to x."""
+        if self.dense is not None:
+            return self.by_action @ np.matmul(self.dense, alphas[:, :, None])[:, :, 0]
         return np.bincount(self.rows, weights=self.w * alphas.ravel()[self.cols],
                            minlength=self.n_a * self.n_y).reshape(self.n_a, self.n_y)
 
@@ -183,6 +200,10 @@ class Block:
             got = self.reach[k] = np.bincount(self.cols[sel] - k * self.n_y, weights=self.w[sel],
                                               minlength=self.n_y)
         return got
+
+    def reach_rows(self, ks: np.ndarray) -> np.ndarray:
+        """reach_of for each branch of ks, one row each."""
+        return np.array([self.reach_of(k) for k in ks.tolist()]).reshape(len(ks), self.n_y)
 
 
 def roots(model: Model) -> list[tuple[float, int, np.ndarray]]:

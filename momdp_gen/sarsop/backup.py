@@ -25,8 +25,8 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
         # support: without them the vector would not bound the value there.
         seen = np.zeros(block.n_br, dtype=bool)
         seen[kids.k] = True
-        for k in np.flatnonzero(~seen).tolist():
-            alphas[k] = unseen_vector(lower, block, k)
+        unseen = np.flatnonzero(~seen)
+        alphas[unseen] = unseen_vectors(lower, block, unseen)
     vecs = m.reward[:, x, :] + g * block.back(alphas)
     vals = vecs @ b
     best_a = int(np.flatnonzero(vals >= vals.max() - 1e-12)[0])  # ties: the first action
@@ -46,11 +46,17 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
     return gain
 
 
-def unseen_vector(lower: Lower, block: Block, k: int) -> np.ndarray:
-    """A vector to follow a successor that has no belief in the tree: any vector of the
-    pool keeps the backup valid; this one is best for what arrives from all y."""
-    pool = lower.at[int(block.x2[k])].vectors
-    return pool[int((pool @ block.reach_of(k)).argmax())]
+def unseen_vectors(lower: Lower, block: Block, ks: np.ndarray) -> np.ndarray:
+    """Vectors to follow successors (branches ks) that have no belief in the tree: any
+    vector of the pool keeps the backup valid; each is the one best for what arrives
+    through its branch from all y. One product per x' (on a flat model, one)."""
+    out = np.empty((len(ks), block.n_y))
+    x2 = block.x2[ks]
+    for x in sorted(set(x2.tolist())):
+        sel = x2 == x
+        pool = lower.at[x].vectors
+        out[sel] = pool[(block.reach_rows(ks[sel]) @ pool.T).argmax(axis=1)]
+    return out
 
 
 def backup_path(tree: Tree, lower: Lower, upper: Upper, path: list[Node], halted=lambda: False,

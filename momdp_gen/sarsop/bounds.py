@@ -204,7 +204,9 @@ class Upper:
         s0, s1 = int(seen.min()), int(seen.max())
         if s0 >= k:
             return
-        if s0 == s1:
+        if s0 == s1 or (k - s0) * beliefs.size <= SAWTOOTH_DIRECT:
+            # all from the earliest: a point a belief had seen gives it no lower value than
+            # its cached one, and one product is cheaper than a group each
             self.sawtooth(t, ps, slot, beliefs, s0)
             t.u_seen[slot] = k
             return

@@ -23,6 +23,8 @@ import numpy as np
 from ..model import Model
 
 DENSE_SOLVE = 600  # up to this many states, a stochastic blind policy is evaluated by one linear solve
+FIB_SOLVE = 1000  # up to this many (action, state) pairs, the fast informed bound by policy iteration
+FIB_ROUNDS = 50  # rounds of that policy iteration at most (it settles in a few)
 EVAL_SWEEPS = 20  # policy-evaluation sweeps per round of policy iteration (stochastic actions)
 MAX_ROUNDS = 200  # rounds of policy iteration at most (it usually settles in under 20)
 
@@ -183,6 +185,8 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
                 multi.append((a, w[many], dst_all[many], idx, src, k))
         if stop():
             return q.max(axis=0)
+    if n_a * r.shape[1] <= FIB_SOLVE:
+        return _fib_by_policy_iteration(fd, q, single, multi, stop).max(axis=0)
     work = sum(len(gr[1]) for gr in multi) * n_a + sum(len(gr[1]) for gr in single)
     span = max(float(r.max() - r.min()), 1e-12) / (1 - g)
     max_iter = int(min(_horizon(g, tol, span), max(5, budget // max(work, 1))))
@@ -204,3 +208,45 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
         if done:
             break
     return q.max(axis=0)
+
+
+def _fib_by_policy_iteration(fd: FlatDynamics, q0: np.ndarray, single, multi, stop) -> np.ndarray:
+    """(nA, n): the fast informed bound as the fixed point it is, on small models. FIB is
+    the value of an MDP over (a, s) whose choice, per successor group (a, o, s, x'), is
+    the next action a': so policy iteration finds it in a few linear solves, where
+    iterating from the MDP bound took 5,000 sweeps at discount 0.999 (aloha-10max: 2.7 s
+    of a 5 s budget) and still stopped short. The result is made valid by its residual
+    (as mdp_upper's) and is never above q0, the valid bound it starts from."""
+    g, n_a, n = fd.g, fd.n_a, fd.n
+    rows, grp, dst, w = [], [], [], []
+    n_g = 0
+    for a, wa, d, src in single:  # one successor entry per group
+        rows.append(a * n + src), grp.append(n_g + np.arange(len(wa))), dst.append(d), w.append(wa)
+        n_g += len(wa)
+    for a, wa, d, idx, src, k in multi:
+        rows.append(a * n + src), grp.append(n_g + idx[:len(wa)]), dst.append(d), w.append(wa)
+        n_g += k
+    rows, grp, dst, w = (np.concatenate(v) if v else np.zeros(0) for v in (rows, grp, dst, w))
+    grp, dst = grp.astype(np.int64), dst.astype(np.int64)
+    rows = rows.astype(np.int64)
+    r = fd.r.ravel()
+    lifted = (grp[None, :] + n_g * np.arange(n_a)[:, None]).ravel()
+
+    def group_values(q: np.ndarray) -> np.ndarray:  # (nA, groups): sum of w q[a', s'] per group and a'
+        return np.bincount(lifted, weights=(w[None, :] * q[:, dst]).ravel(), minlength=n_a * n_g).reshape(n_a, n_g)
+
+    def image(q: np.ndarray) -> np.ndarray:  # the FIB operator
+        return r.reshape(n_a, n) + g * np.bincount(rows, weights=group_values(q).max(axis=0), minlength=n_a * n).reshape(n_a, n)
+
+    q, choice = q0, None
+    for _ in range(FIB_ROUNDS):
+        new_choice = group_values(q).argmax(axis=0)
+        if (choice is not None and np.array_equal(new_choice, choice)) or stop():
+            break
+        choice = new_choice
+        lhs = np.eye(n_a * n)
+        np.add.at(lhs, (rows[grp], choice[grp] * n + dst), -g * w)
+        q = np.linalg.solve(lhs, r).reshape(n_a, n)
+    hq = image(q)
+    d = float(np.max(hq - q))  # H q <= q + d: q + d / (1 - g) is above the fixed point, so is its image
+    return np.minimum(q0, hq + g * max(d, 0.0) / (1 - g))

@@ -2,7 +2,8 @@
 models: blind policies solved as linear systems, the MDP by value iteration to
 convergence; the fast informed bound between the best blind value and the MDP's.
 Deterministic actions take the doubling path, the others a linear solve on small models
-(iteration above initial.DENSE_SOLVE states); a stop at once must still leave valid bounds."""
+(iteration above initial.DENSE_SOLVE states), and FIB is found by policy iteration on
+small models (iterated above initial.FIB_SOLVE); a stop at once must still leave valid bounds."""
 import numpy as np
 import pytest
 
@@ -46,6 +47,7 @@ def dense(m: Model, a: int) -> np.ndarray:
 def test_bounds_bracket_the_exact_values(seed, deterministic, solve, monkeypatch):
     if not solve:
         monkeypatch.setattr(initial, "DENSE_SOLVE", 0)
+        monkeypatch.setattr(initial, "FIB_SOLVE", 0)
     m = random_model(seed, 3, 4, 3, deterministic)
     g, n = m.discount, m.n_states
     r = m.reward.reshape(m.n_a, -1)
@@ -75,6 +77,21 @@ def test_a_blind_policy_at_discount_0999_is_exact_on_a_small_model():
     low = initial.blind_lower(initial.FlatDynamics(m), 1e-7)
     stochastic = [a for a in range(m.n_a) if a % 2]
     assert np.all(low <= blind + 1e-9) and np.max(np.abs(blind - low)[stochastic]) < 1e-6
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_fib_by_policy_iteration_is_the_fixed_point(seed, monkeypatch):
+    """At discount 0.999 the iterated bound stops short of FIB's fixed point; policy
+    iteration reaches it: never above the iterated bound, and within 1e-6 of its own image."""
+    m = random_model(seed, 2, 5, 3, deterministic=False, g=0.999)
+    fd = initial.FlatDynamics(m)
+    up = initial.mdp_upper(fd, initial.blind_lower(fd, 1e-7).max(axis=0), 1e-7)
+    solved = initial.fib_upper(m, fd, up, 1e-7)
+    monkeypatch.setattr(initial, "FIB_SOLVE", 0)
+    iterated = initial.fib_upper(m, fd, up, 1e-7)
+    again = initial.fib_upper(m, fd, solved, 1e-7)  # one more round of iteration from it
+    assert np.all(solved <= iterated + 1e-9)
+    assert np.max(np.abs(again - solved)) < 1e-6
 
 
 @pytest.mark.parametrize("deterministic", [True, False])
