@@ -1,6 +1,6 @@
-"""The embedded solver against APPL's pomdpsol on APPL's own examples, side by side
-(issue 16). Printed, never asserted. Each solve runs in a child process of its own,
-so its peak memory (ru_maxrss from wait4) is its own.
+"""The embedded solver against APPL's pomdpsol, side by side, on every file of
+../shared/corpus and APPL's own examples (issues 16, 25). Printed, never asserted.
+Each solve runs in a child process of its own, so its peak memory is its own.
 
 Both solvers are run once for the longest CPU budget; the bounds at a shorter budget
 are read from the same run's progress table (the last row at or before that CPU
@@ -8,11 +8,17 @@ time: both tables count CPU seconds since the solve began, loading excluded), so
 10 s and a 60 s figure come from one 60 s run. Set-up is loading plus the initial
 bounds (until the first trial); backups per second count from the end of set-up.
 
+A file that a solver refuses (a discount of 1, a grammar APPL or we do not read) is
+listed with that solver's one-line reason. "solved s" is the CPU time at which the gap
+reached the precision (blank when the budget ended first), "whole s" the wall time of
+the whole process, loading included.
+
 pomdpsol is found as elsewhere (MOMDP_POMDPSOL, then PATH); APPL's examples in
---examples, else $MOMDP_APPL_EXAMPLES, else ../shared/appl/models (what is there).
+--examples, else $MOMDP_APPL_EXAMPLES, else ../shared/appl/models (what is there); the
+corpus in --corpus, else ../shared/corpus (every .POMDP/.pomdp file in it).
 Without pomdpsol only the native columns are printed.
 
-    python benchmarks/appl_compare.py [--seconds 10,60] [--models Tiger,Hallway] [--pairs 5]
+    python benchmarks/appl_compare.py [--seconds 5,30] [--models Tiger,Hallway] [--files aloha,4x3] [--pairs 5]
 """
 from __future__ import annotations
 
@@ -36,16 +42,22 @@ MODELS = ("Tiger", "Hallway", "Hallway2", "TagAvoid", "RockSample_7_8", "RockSam
 NATIVE = r"""
 import sys, time
 sys.path.insert(0, {root!r})
-from momdp_gen import load_model, sarsop, policy
+from momdp_gen import load_model, sarsop, write_policy
 t0 = time.process_time()
 print("Loading the model ...", flush=True)
-m = load_model({model!r})
+from momdp_gen.errors import MomdpError
+try:
+    m = load_model({model!r})
+    m.check_solvable("the embedded solver")
+except MomdpError as e:
+    print("refused:", str(e).splitlines()[0], flush=True)
+    raise SystemExit(2)
 print(f"  loading time : {{time.process_time() - t0:.2f}}s", flush=True)
 def row(r):  # a Progress record as a row of APPL's table
     print(f" {{r.time:.4f}} {{r.trials}} {{r.backups}} {{r.lower:.6g}} {{r.upper:.6g}} {{r.gap:.6g}} "
           f"{{r.alphas}} {{r.beliefs}}", flush=True)
 r = sarsop.solve(m, {precision!r}, {timeout!r}, progress=row)
-policy.write(r.policy, {out!r})
+write_policy(r.policy, {out!r})
 print(r.reason, flush=True)
 """
 
@@ -58,6 +70,11 @@ class Run:
     peak_mb: float
     wall: float
     reason: str | None
+    refused: str | None = None  # the solver's one line when it did not solve the file
+
+    def solved_at(self) -> float | None:
+        """CPU seconds at which the precision was reached, if it was."""
+        return self.rows[-1].time if self.rows and self.reason == "target precision reached" else None
 
     def at(self, seconds: float):
         """The last row at or before `seconds` of solve CPU time (None if set-up was longer)."""
@@ -72,15 +89,17 @@ class Run:
         return (last.backups - first.backups) / span if span > 0 else None
 
 
-def run_child(cmd: list[str], cwd: str) -> tuple[str, float, float]:
-    """stdout, peak resident MB and wall seconds of one child process. The peak comes
+def run_child(cmd: list[str], cwd: str) -> tuple[str, float, float, str]:
+    """stdout, peak resident MB, wall seconds and stderr of one child process. The peak comes
     from /usr/bin/time: a child forked from this (numpy-loaded) process would report
     at least this process's size in its own ru_maxrss."""
     t0 = time.perf_counter()
     peak_file = Path(cwd) / "peak"
     timer = ["/usr/bin/time", "-f", "%M", "-o", str(peak_file)] if os.path.exists("/usr/bin/time") else []
-    proc = subprocess.Popen(timer + cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    out = proc.stdout.read()
+    err_file = Path(cwd) / "stderr"
+    with open(err_file, "w") as err:
+        proc = subprocess.Popen(timer + cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=err, text=True)
+        out = proc.stdout.read()
     _, status, usage = os.wait4(proc.pid, 0)
     proc.stdout.close()
     peak = usage.ru_maxrss
@@ -89,15 +108,20 @@ def run_child(cmd: list[str], cwd: str) -> tuple[str, float, float]:
             peak = int(peak_file.read_text().split()[-1])
         except (OSError, ValueError, IndexError):
             pass
-    return out, peak / 1024, time.perf_counter() - t0
+    return out, peak / 1024, time.perf_counter() - t0, err_file.read_text(errors="replace")
 
 
-def parse(out: str, peak: float, wall: float) -> Run:
+def parse(out: str, peak: float, wall: float, err: str = "") -> Run:
     from momdp_gen.external.appl import parse_output
     run = parse_output(out)
     init = run.rows[0].time if run.rows else None  # the first row is printed when set-up ends
     setup = None if init is None else (run.load_seconds or 0.0) + init
-    return Run(run.rows, run.load_seconds, setup, peak, wall, run.reason)
+    refused = None
+    if not run.rows and run.reason is None:
+        said = [ln.strip() for ln in (out + "\n" + err).splitlines() if ln.strip()]
+        refused = next((ln for ln in said if ln.startswith("refused:") or "rror" in ln), said[-1] if said else "no output")
+        refused = refused.removeprefix("refused:").strip()[:110]
+    return Run(run.rows, run.load_seconds, setup, peak, wall, run.reason, refused)
 
 
 def native(model: Path, timeout: float, tmp: str, precision: float = 1e-3) -> Run:
@@ -133,46 +157,56 @@ def ratio(a, b):
     return None if a is None or b is None or b == 0 else a / b
 
 
-def compare_examples(binary, folder: Path, models, budgets):
-    """The side-by-side table on APPL's examples."""
+def corpus_files(folder: Path) -> list[Path]:
+    """Every model file of the corpus (pomdp-solve's .POMDP files and the project's own
+    export), in name order."""
+    return sorted((p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() == ".pomdp"
+                   and "outputs" not in p.relative_to(folder).parts), key=lambda p: p.name.lower())
+
+
+def compare(title: str, files: list[Path], binary, budgets):
+    """The side-by-side table, one file after another (one solver at a time)."""
     longest = max(budgets)
-    print(f"== the embedded solver against APPL on APPL's examples (issue 16), CPU seconds, "
-          f"examples from {folder}")
-    cols = [f"LB@{b:g}s" for b in budgets] + [f"UB@{b:g}s" for b in budgets] + ["backup/s", "set-up s", "peak MB"]
-    head = f"  {'model':<17} {'solver':<7}" + "".join(f"{c:>10}" for c in cols)
-    print(head)
-    found = False
-    for name in models:
-        model = find_model(folder, name)
-        if model is None:
-            print(f"  {name:<17} (not in {folder}; set {EXAMPLES_ENV} to APPL's examples/POMDPX)")
-            continue
-        found = True
+    print(f"== {title}: CPU seconds (both solvers' --timeout: solve time, loading excluded)")
+    cols = ([f"LB@{b:g}s" for b in budgets] + [f"UB@{b:g}s" for b in budgets]
+            + ["backup/s", "set-up s", "solved s", "whole s", "peak MB"])
+    print(f"  {'model':<24} {'solver':<7}" + "".join(f"{c:>10}" for c in cols))
+    for model in files:
+        name = model.name[:24]
         with tempfile.TemporaryDirectory() as tmp:
             runs = {"native": native(model, longest, tmp)}
             if binary:
                 runs["APPL"] = appl(binary, model, longest, tmp)
         figs = {}
         for who, r in runs.items():
+            if r.refused is not None:
+                print(f"  {name:<24} {who:<7} refused: {r.refused}")
+                continue
             rows = [r.at(b) for b in budgets]
             figs[who] = ([x.lower if x else None for x in rows] + [x.upper if x else None for x in rows]
-                         + [r.backups_per_second(), r.setup, r.peak_mb])
-            print(f"  {name:<17} {who:<7}" + "".join(f"{fmt(v):>10}" for v in figs[who]))
-        if binary:
+                         + [r.backups_per_second(), r.setup, r.solved_at(), r.wall, r.peak_mb])
+            print(f"  {name:<24} {who:<7}" + "".join(f"{fmt(v):>10}" for v in figs[who]))
+        if len(figs) == 2:
             n, a = figs["native"], figs["APPL"]
             # Bounds: native - APPL (LB: >= 0 is as good; UB: <= 0 is as good); the rest native/APPL.
             k = len(budgets)
             diffs = [None if x is None or y is None else x - y for x, y in zip(n[:2 * k], a[:2 * k])]
             rats = [ratio(x, y) for x, y in zip(n[2 * k:], a[2 * k:])]
-            print(f"  {'':<17} {'n-A, n/A':<7}" + "".join(f"{fmt(v, '+.3g'):>10}" for v in diffs)
+            print(f"  {'':<24} {'n-A, n/A':<7}" + "".join(f"{fmt(v, '+.3g'):>10}" for v in diffs)
                   + "".join(f"{fmt(v, '.2f'):>10}" for v in rats))
             nodes = (runs["native"].rows[-1].beliefs if runs["native"].rows else None,
                      runs["APPL"].rows[-1].beliefs if runs["APPL"].rows else None)
-            print(f"  {'':<17} belief nodes at the end: native {fmt(nodes[0], 'd')}, APPL {fmt(nodes[1], 'd')}")
-    if not found:
-        print(f"  (no example models found: set {EXAMPLES_ENV} to APPL's examples/POMDPX folder)")
+            print(f"  {'':<24} belief nodes at the end: native {fmt(nodes[0], 'd')}, APPL {fmt(nodes[1], 'd')}")
+    if not files:
+        print("  (no models found)")
     if not binary:
         print("  (no pomdpsol found: APPL columns left out; set MOMDP_POMDPSOL to compare)")
+
+
+def pick(files: list[Path], only: str | None) -> list[Path]:
+    """The files whose name contains one of the comma-separated words (all without)."""
+    words = [w.lower() for w in (only or "").split(",") if w]
+    return [f for f in files if not words or any(w in f.name.lower() for w in words)]
 
 
 def native_cli(model_args: list[str], out: str) -> float:
@@ -259,22 +293,35 @@ def small_models(binary, folder: Path):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--examples", help=f"folder of APPL's example models (default ${EXAMPLES_ENV})")
-    ap.add_argument("--seconds", default="10,60", help="CPU budgets, comma-separated (default 10,60)")
-    ap.add_argument("--models", default=",".join(MODELS))
+    ap.add_argument("--corpus", default=str(SHARED / "corpus"), help="folder of the corpus (default ../shared/corpus)")
+    ap.add_argument("--seconds", default="5,30", help="CPU budgets, comma-separated (default 5,30)")
+    ap.add_argument("--models", default=",".join(MODELS), help="APPL's examples, by name")
+    ap.add_argument("--files", help="only the corpus files whose names contain one of these words")
     ap.add_argument("--pairs", type=int, default=5, help="paired whole-process runs per table-carrying model")
-    ap.add_argument("--only", choices=["examples", "table", "small"], help="one part only")
+    ap.add_argument("--only", choices=["examples", "corpus", "table", "small"], help="one part only")
     args = ap.parse_args(argv)
     from momdp_gen.external.appl import find_pomdpsol
     binary = find_pomdpsol()
     folder = examples_dir(args.examples)
     budgets = [float(s) for s in args.seconds.split(",")]
-    print("(the machine is shared: CPU-time budgets for the solves, medians for the short figures)")
+    print(f"(the machine is shared: CPU-time budgets for the solves, medians for the short figures; "
+          f"load average {os.getloadavg()[0]:.1f} at the start)")
     if args.only in (None, "small"):
         small_models(binary, folder)
     if args.only in (None, "table"):
         table_models_pairwise(binary, args.pairs)
+    if args.only in (None, "corpus"):
+        corpus = Path(args.corpus)
+        compare(f"the corpus, {corpus}", pick(corpus_files(corpus), args.files) if corpus.is_dir() else [],
+                binary, budgets)
     if args.only in (None, "examples"):
-        compare_examples(binary, folder, [m for m in args.models.split(",") if m], budgets)
+        names = [m for m in args.models.split(",") if m]
+        files = [f for f in (find_model(folder, n) for n in names) if f is not None]
+        missing = [n for n in names if find_model(folder, n) is None]
+        if missing:
+            print(f"  (not in {folder}: {', '.join(missing)}; set {EXAMPLES_ENV} to APPL's examples/POMDPX)")
+        compare(f"APPL's examples, {folder}", files, binary, budgets)
+    print(f"(load average {os.getloadavg()[0]:.1f} at the end)")
 
 
 if __name__ == "__main__":
