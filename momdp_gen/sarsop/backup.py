@@ -14,7 +14,7 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
     upper Q joins the upper bound if it lowers it. Returns how much either bound moved.
     All children at once: their vectors are carried back through every branch by one
     bincount (Block.back)."""
-    children(tree, lower, None if lower_only else upper, n)
+    beliefs = children(tree, lower, None if lower_only else upper, n)
     m, x, b, g = tree.m, n.x, n.b, tree.m.discount
     kids, block, t = n.kids, tree.dyn.block(n.x), tree.slots
     alphas = np.empty((block.n_br, m.n_y))
@@ -37,7 +37,13 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
         lower.add(x, vecs[best_a], best_a)
     if lower_only:
         return gain
-    qu = m.reward[:, x, :] @ b + g * np.bincount(block.act[kids.k], weights=kids.p * t.u_val[kids.slot], minlength=m.n_a)
+    r = m.reward[:, x, :] @ b
+    act, u, lo = block.act[kids.k], t.u_val[kids.slot], t.l_val[kids.slot]
+    qu = r + g * np.bincount(act, weights=kids.p * u, minlength=m.n_a)
+    # what the trial's next step reads, kept as APPL keeps a node's Q values: from the
+    # children's bounds before this backup's own additions (recomputing them cost a
+    # third of a step)
+    tree.last_q = (n, (qu, r + g * np.bincount(act, weights=kids.p * lo, minlength=m.n_a), r, u, lo, act, beliefs))
     new_u = float(qu.max())
     old_u = upper.value(n)
     if new_u < old_u - 1e-10:

@@ -15,7 +15,11 @@ from .tree import Node, Tree
 
 def q_values(tree: Tree, lower: Lower, upper: Upper, n: Node):
     """Upper and lower Q per action at n, from the children's current bounds, with the
-    immediate rewards and the children's beliefs."""
+    immediate rewards and the children's beliefs; those of n's backup if it was the last
+    (backup.py)."""
+    last = tree.last_q
+    if last is not None and last[0] is n:
+        return last[1]
     beliefs = children(tree, lower, upper, n)
     m, kids, t = tree.m, n.kids, tree.slots
     g = m.discount

@@ -94,6 +94,7 @@ class Tree:
         self.nodes: dict[int, Node] = {}  # by slot
         self.nodes_at: dict[int, list[Node]] = {}
         self.roots = [(p, self.node(x, b)) for p, x, b in roots(model)]
+        self.last_q = None  # (node, its Q values and children) from the last full backup
 
     def slot(self, x: int, b: np.ndarray, rounded: np.ndarray | None = None) -> int:
         """The slot of (x, b), new or met before (beliefs equal to 12 decimals are one,
