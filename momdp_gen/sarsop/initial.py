@@ -239,9 +239,18 @@ def _fib_by_policy_iteration(fd: FlatDynamics, q0: np.ndarray, single, multi, st
         return r.reshape(n_a, n) + g * np.bincount(rows, weights=group_values(q).max(axis=0), minlength=n_a * n).reshape(n_a, n)
 
     q, choice = q0, None
+    cols = np.arange(n_g)
     for _ in range(FIB_ROUNDS):
-        new_choice = group_values(q).argmax(axis=0)
-        if (choice is not None and np.array_equal(new_choice, choice)) or stop():
+        gv = group_values(q)
+        new_choice = gv.argmax(axis=0)
+        if choice is not None:
+            # a choice changes only where another is better by more than rounding: ties
+            # flipping back and forth kept Hallway's rounds going to FIB_ROUNDS
+            keep = gv[choice, cols] >= gv[new_choice, cols] - 1e-12 * (1.0 + np.abs(gv[new_choice, cols]))
+            new_choice[keep] = choice[keep]
+            if np.array_equal(new_choice, choice):
+                break
+        if stop():
             break
         choice = new_choice
         lhs = np.eye(n_a * n)
