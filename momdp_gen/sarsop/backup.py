@@ -26,7 +26,7 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
         seen = np.zeros(block.n_br, dtype=bool)
         seen[kids.k] = True
         unseen = np.flatnonzero(~seen)
-        alphas[unseen] = unseen_vectors(lower, block, unseen)
+        alphas[unseen] = unseen_vectors(tree, lower, x, unseen)
     vecs = m.reward[:, x, :] + g * block.back(alphas)
     vals = vecs @ b
     best_a = int(np.flatnonzero(vals >= vals.max() - 1e-12)[0])  # ties: the first action
@@ -52,16 +52,22 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
     return gain
 
 
-def unseen_vectors(lower: Lower, block: Block, ks: np.ndarray) -> np.ndarray:
-    """Vectors to follow successors (branches ks) that have no belief in the tree: any
-    vector of the pool keeps the backup valid; each is the one best for what arrives
-    through its branch from all y. One product per x' (on a flat model, one)."""
+def unseen_vectors(tree: Tree, lower: Lower, x: int, ks: np.ndarray) -> np.ndarray:
+    """Vectors to follow successors (branches ks of x's Block) that have no belief in the
+    tree: any vector of the pool keeps the backup valid; each is the one best for what
+    arrives through its branch from all y. That row has a slot of its own (Tree.reach_slots),
+    so its best vector is cached and brought up to date with the new vectors only, as a
+    belief's is: on TagAvoid, 130 such branches a backup against the whole pool each time
+    took 60% of the solve."""
+    block, t = tree.dyn.block(x), tree.slots
     out = np.empty((len(ks), block.n_y))
+    slots = tree.reach_slots(x, ks)
     x2 = block.x2[ks]
-    for x in sorted(set(x2.tolist())):
-        sel = x2 == x
-        pool = lower.at[x].vectors
-        out[sel] = pool[(block.reach_rows(ks[sel]) @ pool.T).argmax(axis=1)]
+    for x_ in sorted(set(x2.tolist())):
+        sel = np.flatnonzero(x2 == x_)
+        s = slots[sel]
+        lower.update(t, x_, s, block.reach_rows(ks[sel]))
+        out[sel] = lower.at[x_].vectors[t.l_idx[s]]
     return out
 
 

@@ -95,6 +95,7 @@ class Tree:
         self.nodes_at: dict[int, list[Node]] = {}
         self.roots = [(p, self.node(x, b)) for p, x, b in roots(model)]
         self.last_q = None  # (node, its Q values and children) from the last full backup
+        self.reach: dict[tuple[int, int], int] = {}  # (x, branch) -> the slot of what arrives through it
 
     def slot(self, x: int, b: np.ndarray, rounded: np.ndarray | None = None) -> int:
         """The slot of (x, b), new or met before (beliefs equal to 12 decimals are one,
@@ -106,6 +107,18 @@ class Tree:
         if s is None:
             s = self.keys[key] = self.slots.new(x)
         return s
+
+    def reach_slots(self, x: int, ks: np.ndarray) -> np.ndarray:
+        """A slot per branch k of x's Block for the row of what arrives through it from
+        every y (Block.reach_of), at its x': its cached lower bound is the vector a backup
+        follows where the branch has no belief (backup.unseen_vectors)."""
+        block, got = self.dyn.block(x), []
+        for k in ks.tolist():
+            s = self.reach.get((x, k))
+            if s is None:
+                s = self.reach[(x, k)] = self.slots.new(int(block.x2[k]))
+            got.append(s)
+        return np.array(got, dtype=np.int64)
 
     def node(self, x: int, b: np.ndarray, slot: int | None = None) -> Node:
         """The node of (x, b), new or met before."""
