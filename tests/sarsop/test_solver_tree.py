@@ -94,3 +94,22 @@ def test_sawtooth_filtered_equals_direct(monkeypatch):
         t.u_val[slot], t.u_ver[slot] = beliefs @ ps.corner, ps.version
         bounds.Upper.sawtooth(t, ps, slot, beliefs, 0)
         np.testing.assert_allclose(t.u_val[slot], want, atol=1e-12)
+
+
+@pytest.mark.shared
+def test_the_cached_vector_of_a_branch_with_no_belief_is_the_best_of_the_pool():
+    """Where a branch has no belief at b, a backup follows the vector best for what
+    arrives through it from every y; that vector is cached in a slot of its own, and
+    through the solve's additions and prunes it stays the best of the current pool."""
+    m = pomdp_read.read(APPL_MODELS / "Hallway.pomdp")
+    s = sarsop.Sarsop(m, 1e-6, timeout=1.0)
+    s.solve()
+    tr, t = s.tree, s.tree.slots
+    assert len(tr.reach) > 20
+    for (x, k), slot in list(tr.reach.items())[:200]:
+        block = tr.dyn.block(x)
+        row = block.reach_of(k)
+        x2 = int(block.x2[k])
+        s.lower.update(t, x2, np.array([slot]), row[None])  # what a backup does before it reads it
+        pool = s.lower.at[x2].vectors
+        assert float(pool[t.l_idx[slot]] @ row) == pytest.approx(float((pool @ row).max()), abs=1e-9)
