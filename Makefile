@@ -30,7 +30,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/web_load.py
 	$(BIN)/python benchmarks/appl_compare.py
 
-## bench-appl: the embedded solver against APPL on APPL's examples (MOMDP_POMDPSOL, MOMDP_APPL_EXAMPLES)
+## bench-appl: the embedded solver against APPL on ../shared/corpus and APPL's examples (MOMDP_POMDPSOL, MOMDP_APPL_EXAMPLES)
 bench-appl: $(STAMP)
 	$(BIN)/python benchmarks/appl_compare.py
 

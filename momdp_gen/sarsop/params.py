@@ -13,9 +13,9 @@ class Params:
     seed: int = 0
     """Breaks ties between children of equal excess gap, so a run is reproducible."""
     max_depth: int = 100_000
-    """The deepest a trial goes, a guard only (APPL has none): each node is backed up as
-    the trial arrives, so on a cycle the gap closes and the target, which grows as
-    discount^-depth, is met. On aloha-10max (discount 0.999) trials are about 700 deep,
+    """The deepest a trial goes, a guard only (APPL has none): a node the trial comes back
+    to is backed up as it arrives, so on a cycle the gap closes and the target, which
+    grows as discount^-depth, is met. On aloha-10max (discount 0.999) trials are about 700 deep,
     as APPL's are (1,400 backups each), most of them round one belief that is its own
     successor: those repeated backups are value iteration there, what raises the bounds."""
     trial_improvement: float = 0.5

@@ -48,13 +48,16 @@ def sample(tree: Tree, lower: Lower, upper: Upper, bins: Bins, improvement: floa
     skipping those whose bounds have met, as APPL does. Choosing the root of largest
     weighted gap instead starved the others: on TagAvoid (29 roots) the bound at the
     initial belief, their mean, rose far more slowly. `halted()` ends the descent where
-    it is. `arrive(node)`, if given, backs up each node the trial comes to before the
-    trial looks at its bounds (APPL's order): on a cycle the belief met again has moved
-    since, so going round it is value iteration there, and its gap closes. Without it
-    the trial went round a loop of a few beliefs whose bounds did not change, to
-    max_depth; a cap on visits per belief then sent it to new beliefs instead, which
-    grew the tree and the vectors and left the loop's values unconverged (aloha-10max,
-    discount 0.999: 200 backups per second, the lower bound flat at 532.5)."""
+    it is. `arrive(node)`, if given, backs up a node the trial comes back to (a belief
+    already on its path) before the trial reads its bounds: going round a cycle is then
+    value iteration there, and the gap closes. Without it the bounds on the cycle did not
+    move during a trial, which went round it to max_depth; a cap on visits per belief
+    then sent it to new beliefs instead, which grew the tree and the vectors and left
+    the cycle's values unconverged (aloha-10max, discount 0.999: 200 backups per second,
+    the lower bound flat at 532.5). Backing up every node on arrival, as APPL does, did
+    as well there but cost TagAvoid 0.12 of its lower bound at 10 s (-6.10 against
+    -5.98) and Hallway's upper bound a little: a node met for the first time is backed
+    up on the way back only."""
     g = tree.m.discount
     v = root_values(tree, lower, upper)
     open_ = np.flatnonzero(v[:, 2] - v[:, 1] > 0)
@@ -64,6 +67,7 @@ def sample(tree: Tree, lower: Lower, upper: Upper, bins: Bins, improvement: floa
     eps = improvement * (u_n - l_n)
     L, U = l_n, l_n + eps
     path = []
+    met = {n.slot}
     t = 0
     grow = 1.0 / g if g > 0 else np.inf  # the target's growth per step (a product: g ** -t overflows)
     thresh = eps
@@ -100,11 +104,12 @@ def sample(tree: Tree, lower: Lower, upper: Upper, bins: Bins, improvement: floa
         U = (U2 - float(r[a]) - g * su) / (g * pk)
         path.append(n)
         n = tree.child(n, c, beliefs)
-        if arrive is None:
+        if arrive is None or n.slot not in met:
             u_n, l_n = float(uv[k]), float(lv[k])
         else:
             arrive(n)
             l_n, u_n = lower.value(n), upper.value(n)
+        met.add(n.slot)
         t += 1
         thresh = next_thresh
     path.append(n)

@@ -94,8 +94,7 @@ class Sarsop:
         p = self.params
         path = sample(self.tree, self.lower, self.upper, self.bins, p.trial_improvement, p.max_depth, self.rng,
                       self.trials, self.halted, self.arrive)
-        # the deepest node was backed up on arrival (a root alone, never)
-        self.backups += backup_path(self.tree, self.lower, self.upper, path[:-1] if len(path) > 1 else path,
+        self.backups += backup_path(self.tree, self.lower, self.upper, path,
                                     self.halted, self.prune)
         self.backups += backup_roots(self.tree, self.lower, self.upper, path[0], self.halted)
         self.prune()
@@ -108,7 +107,7 @@ class Sarsop:
             prune(self.tree, self.lower, self.upper, self.params, final, self.by_x)
 
     def arrive(self, n) -> None:
-        """A trial's descent came to n: back it up first, as APPL does (sample.py)."""
+        """A trial's descent came back to n: back it up first (sample.py)."""
         backup(self.tree, self.lower, self.upper, n)
         self.backups += 1
         self.prune()
