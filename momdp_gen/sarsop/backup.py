@@ -14,7 +14,7 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
     upper Q joins the upper bound if it lowers it. Returns how much either bound moved.
     All children at once: their vectors are carried back through every branch by one
     bincount (Block.back)."""
-    children(tree, lower, None if lower_only else upper, n)
+    beliefs = children(tree, lower, None if lower_only else upper, n)
     m, x, b, g = tree.m, n.x, n.b, tree.m.discount
     kids, block, t = n.kids, tree.dyn.block(n.x), tree.slots
     alphas = np.empty((block.n_br, m.n_y))
@@ -25,8 +25,8 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
         # support: without them the vector would not bound the value there.
         seen = np.zeros(block.n_br, dtype=bool)
         seen[kids.k] = True
-        for k in np.flatnonzero(~seen).tolist():
-            alphas[k] = unseen_vector(lower, block, k)
+        unseen = np.flatnonzero(~seen)
+        alphas[unseen] = unseen_vectors(tree, lower, x, unseen)
     vecs = m.reward[:, x, :] + g * block.back(alphas)
     vals = vecs @ b
     best_a = int(np.flatnonzero(vals >= vals.max() - 1e-12)[0])  # ties: the first action
@@ -37,7 +37,13 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
         lower.add(x, vecs[best_a], best_a)
     if lower_only:
         return gain
-    qu = m.reward[:, x, :] @ b + g * np.bincount(block.act[kids.k], weights=kids.p * t.u_val[kids.slot], minlength=m.n_a)
+    r = m.reward[:, x, :] @ b
+    act, u, lo = block.act[kids.k], t.u_val[kids.slot], t.l_val[kids.slot]
+    qu = r + g * np.bincount(act, weights=kids.p * u, minlength=m.n_a)
+    # what the trial's next step reads, kept as APPL keeps a node's Q values: from the
+    # children's bounds before this backup's own additions (recomputing them cost a
+    # third of a step)
+    tree.last_q = (n, (qu, r + g * np.bincount(act, weights=kids.p * lo, minlength=m.n_a), r, u, lo, act, beliefs))
     new_u = float(qu.max())
     old_u = upper.value(n)
     if new_u < old_u - 1e-10:
@@ -46,21 +52,36 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
     return gain
 
 
-def unseen_vector(lower: Lower, block: Block, k: int) -> np.ndarray:
-    """A vector to follow a successor that has no belief in the tree: any vector of the
-    pool keeps the backup valid; this one is best for what arrives from all y."""
-    pool = lower.at[int(block.x2[k])].vectors
-    return pool[int((pool @ block.reach_of(k)).argmax())]
+def unseen_vectors(tree: Tree, lower: Lower, x: int, ks: np.ndarray) -> np.ndarray:
+    """Vectors to follow successors (branches ks of x's Block) that have no belief in the
+    tree: any vector of the pool keeps the backup valid; each is the one best for what
+    arrives through its branch from all y. That row has a slot of its own (Tree.reach_slots),
+    so its best vector is cached and brought up to date with the new vectors only, as a
+    belief's is: on TagAvoid, 130 such branches a backup against the whole pool each time
+    took 60% of the solve."""
+    block, t = tree.dyn.block(x), tree.slots
+    out = np.empty((len(ks), block.n_y))
+    slots = tree.reach_slots(x, ks)
+    x2 = block.x2[ks]
+    for x_ in sorted(set(x2.tolist())):
+        sel = np.flatnonzero(x2 == x_)
+        s = slots[sel]
+        lower.update(t, x_, s, block.reach_rows(ks[sel]))
+        out[sel] = lower.at[x_].vectors[t.l_idx[s]]
+    return out
 
 
-def backup_path(tree: Tree, lower: Lower, upper: Upper, path: list[Node], halted=lambda: False) -> int:
+def backup_path(tree: Tree, lower: Lower, upper: Upper, path: list[Node], halted=lambda: False,
+                each=lambda: None) -> int:
     """Back up a trial's path, deepest first, a belief met more than once (the trial went
-    round a cycle) once per visit, as APPL does, until `halted()`. Returns the number of backups."""
+    round a cycle) once per visit, as APPL does, until `halted()`; `each()` after every
+    backup (the solver's prune check). Returns the number of backups."""
     done = 0
     for node in reversed(path):
         if done and halted():
             break
         backup(tree, lower, upper, node)
+        each()
         done += 1
     return done
 
