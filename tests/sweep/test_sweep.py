@@ -312,7 +312,7 @@ def test_bad_sweep_files_get_one_line_errors(tmp_path, text, message):
 
 @pytest.mark.parametrize("args,message", [
     (["--timeout", "-1"], "error: --timeout -1.0: not a positive number"),
-    (["--memory", "nan"], "error: --memory nan: not a positive number"),
+    (["--memory", "nan"], "error: Invalid value for '--memory': 'nan' is not a finite number"),
     (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "error: --workers and --scheduler: give one"),
     (["--scheduler", "tcp://127.0.0.1:1"], "error: --scheduler tcp://127.0.0.1:1: cannot connect")])
 def test_bad_options_get_one_line_errors(tmp_path, args, message):
