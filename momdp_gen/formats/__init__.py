@@ -9,7 +9,9 @@ tasks: restoring a task from a generated file's Description is `load.py`'s, abov
   ZMDP's, and APPL polgraph's DOT;
 - `prism`, `drn`: written only, for PRISM and Storm (a POMDP over `explicit`'s
   reachable states, with `labels`' labels and rewards);
-- `sums`: the row-sum check both model readers apply; `numtext`: numbers as text.
+- `sums`: the row-sum check both model readers apply; `numtext`: numbers as text, the
+  writers' shortest form and the one strict syntax (C's, as APPL and pomdp-solve read
+  numbers) every reader takes.
 
 Here: `read_model` (a model file by content) and `write_model` (by --format or the
 extension).

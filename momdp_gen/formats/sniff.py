@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import re
 
+from .numtext import c_float
+
 BOM = b"\xef\xbb\xbf"
 SNIFF = 1 << 16  # bytes looked at to tell the format
 # the first statement of a Cassandra file: a preamble keyword and its colon (`start include:` too)
@@ -50,6 +52,6 @@ def peek_discount(path) -> float | None:
     m = (re.search(rb"<Discount>\s*([^<\s]+)\s*</Discount>", head) if detect_format(path) == "pomdpx"
          else re.search(rb"(?m)^[ \t]*discount[ \t]*:[ \t]*(\S+)", head))
     try:
-        return float(m.group(1)) if m else None
-    except ValueError:
+        return c_float(m.group(1).decode("ascii")) if m else None
+    except (ValueError, UnicodeDecodeError):
         return None

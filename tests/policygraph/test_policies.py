@@ -216,7 +216,7 @@ def test_non_finite_policy_entry_is_refused_with_its_line(tmp_path):
     text[k] = re.sub(r">\S+ ", ">nan ", text[k], count=1)  # the vector's first entry
     f = tmp_path / "nan.policy"
     f.write_text("".join(text))
-    with pytest.raises(ParseError, match=rf"nan.policy:{k + 1}: a vector entry is not a finite number"):
+    with pytest.raises(ParseError, match=rf"nan.policy:{k + 1}: 'nan' is not a finite number"):
         appl_policy.read(f)
 
 

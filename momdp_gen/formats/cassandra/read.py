@@ -12,23 +12,27 @@ import numpy as np
 from ...errors import ParseError
 from ...model import Model, Transition, Var
 from ...runtime import limits
-from .. import sums
+from .. import numtext, sums
 
 TOL = sums.CASSANDRA
-TOKEN = re.compile(r":|[^\s:]+")
+TOKEN = re.compile(r":|[^\s:]+", re.ASCII)  # no Unicode space separates tokens, as in pomdp-solve
 KEYWORDS = {"discount", "values", "states", "actions", "observations", "start", "T", "O", "R"}
 NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*")  # fullmatch only
 # A whole one-cell statement on one line (`T: a : s : s' p`, `O: a : s' : o p`,
 # `R: a : s : s' : o r`), the bulk of large files: read in runs, without tokens.
 _SLOT = r"[ \t]*([A-Za-z0-9_\-]+)[ \t]*"
 ONE_LINE = re.compile(r"[ \t]*([TOR])[ \t]*:" + _SLOT + ":" + _SLOT + ":" + _SLOT + "(?::" + _SLOT + ")?"
-                      r"[ \t]([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)[ \t]*$")
+                      r"[ \t](" + numtext.NUMBER + r")[ \t]*$")
 RUN = "\x00run"  # the token that stands for a run of such lines
 SLOTS = {"T": ["action", "state", "state"], "O": ["action", "state", "observation"],
          "R": ["action", "state", "state", "observation"]}  # what each slot of a statement names
 
 
 def _is_number(tok: str) -> bool:
+    """Meant as a number: it starts like one, or float() reads it (`numtext.number` then
+    takes only C's syntax, and names what it refuses)."""
+    if tok[:1] in "0123456789+-.":
+        return True
     try:
         float(tok)
         return True
@@ -152,10 +156,7 @@ class _Reader:
 
     def number(self, ln, what):
         tok, l2 = self.next(ln)
-        try:
-            return float(tok)
-        except ValueError:
-            raise self.err(l2, f"{what}: {tok!r} is not a number") from None
+        return numtext.number(tok, self.path, l2, f"{what}: ")
 
     def peek(self):
         return self.toks[self.i] if self.i < len(self.toks) else (None, None)
@@ -174,8 +175,8 @@ class _Reader:
                 raise self.err(l2, f"unexpected ':' in the {what} list")
             names.append(tok)
             self.i += 1
-        if len(names) == 1 and names[0].isdigit():
-            n = int(names[0])
+        if len(names) == 1 and numtext.is_integer(names[0]):
+            n = numtext.integer(names[0], self.path, ln, f"{what}: count")
             if n < 1:
                 raise self.err(ln, f"{what}: count must be positive")
             limits.check_states(self.path, n, ln, f"{what}: ", unit=what)  # before any name is made
@@ -207,9 +208,7 @@ class _Reader:
             tok, l2 = self.peek()
             if tok is None or not _is_number(tok):
                 break
-            v = float(tok)
-            if not math.isfinite(v):
-                raise self.err(l2, f"{tok!r} is not a finite number")
+            v = numtext.number(tok, self.path, l2)
             if v < 0 and probabilities:
                 raise self.err(l2, f"{probabilities}: probability {tok} is negative")
             vals.append(v)
@@ -223,9 +222,9 @@ class _Reader:
         i = self.lookup[what].get(tok)
         if i is not None:
             return (i,)
-        if tok.isdigit() and int(tok) < len(names):
-            return (int(tok),)
-        raise self.err(ln, f"{tok!r} is not a known {what}")
+        if (k := numtext.index(tok, len(names))) is not None:
+            return (k,)
+        raise self.err(ln, f"{tok[:40]!r} is not a known {what}")
 
     @property
     def lists(self):
@@ -268,7 +267,7 @@ class _Reader:
             self.start = np.full(n, 1.0 / n)
             return
         vals = self.numbers(ln, "start")
-        if len(vals) == 1 and n != 1 and tok.isdigit():
+        if len(vals) == 1 and n != 1 and numtext.is_integer(tok):
             self.start = _one_hot(n, self.index_set(tok, self.states, l2, "state")[0])
             return
         if not vals:

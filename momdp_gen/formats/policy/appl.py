@@ -9,6 +9,7 @@ import numpy as np
 from ...errors import ParseError
 from ...policy import Policy
 from ...runtime.atomic import write_text
+from .. import numtext
 from ..numtext import fmt
 from ..xmltext import attribute
 
@@ -33,8 +34,8 @@ def _parse_rows(texts: list[str], n: int) -> np.ndarray | None:
     import io
 
     import pandas as pd
-    if not texts or any(not t for t in texts):
-        return None
+    if not texts or any(not t for t in texts) or not numtext.plain(" ".join(texts)):
+        return None  # (pandas also reads `"1"`, and C's syntax is checked only by the slow path)
     try:
         df = pd.read_csv(io.StringIO("\n".join(texts)), sep=" ", header=None, dtype=float, engine="c")
     except (ValueError, pd.errors.ParserError):
@@ -62,8 +63,8 @@ def read(path) -> Policy:
     if av is None:
         raise ParseError(path, tree.getroot().sourceline, "no <AlphaVector> element: not an APPL policy")
     try:
-        n_y = int(av.get("vectorLength"))
-        n_x = int(av.get("numObsValue", "1"))
+        n_y = numtext.c_int(av.get("vectorLength"))
+        n_x = numtext.c_int(av.get("numObsValue", "1"))
     except (TypeError, ValueError):
         raise ParseError(path, av.sourceline, "vectorLength and numObsValue must be integers") from None
     if n_y < 1 or n_x < 1:
@@ -76,7 +77,7 @@ def read(path) -> Policy:
         if not isinstance(e.tag, str):
             continue
         try:
-            a, x = int(e.get("action")), int(e.get("obsValue", "0"))
+            a, x = numtext.c_int(e.get("action")), numtext.c_int(e.get("obsValue", "0"))
         except (TypeError, ValueError):
             raise ParseError(path, e.sourceline, "action and obsValue must be integers") from None
         if not 0 <= x < n_x:
@@ -86,14 +87,15 @@ def read(path) -> Policy:
         if e.tag == "Vector":
             dense.append((len(acts), e))
         elif e.tag == "SparseVector":
-            v = np.zeros(n_y)
+            v, seen = np.zeros(n_y), np.zeros(n_y, dtype=bool)
             for ent in e.iter("Entry"):
+                numtext.check(ent.text, path, ent.sourceline)  # C's syntax, ASCII spaces only
                 parts = (ent.text or "").split()
-                try:
-                    i, val = int(parts[0]), float(parts[1])
-                    v[i] = val
-                except (ValueError, IndexError):
-                    raise ParseError(path, ent.sourceline, "an Entry must be 'index value' with index < vectorLength") from None
+                if len(parts) != 2 or (i := numtext.index(parts[0], n_y)) is None:
+                    raise ParseError(path, ent.sourceline, "an Entry must be 'index value' with index < vectorLength")
+                if seen[i]:
+                    raise ParseError(path, ent.sourceline, f"index {i} is given twice in this SparseVector")
+                v[i], seen[i] = numtext.number(parts[1], path, ent.sourceline), True
             sparse[len(acts)] = v
         else:
             raise ParseError(path, e.sourceline, f"unexpected element <{e.tag}>")
@@ -105,10 +107,7 @@ def read(path) -> Policy:
         if flat is None:  # irregular spacing or a bad row: one vector at a time, naming the line
             rows = []
             for _, e in dense:
-                try:
-                    v = np.array((e.text or "").split(), dtype=float)
-                except ValueError:
-                    raise ParseError(path, e.sourceline, "a vector entry is not a number") from None
+                v = numtext.floats(e.text, path, e.sourceline)
                 if len(v) != n_y:
                     raise ParseError(path, e.sourceline, f"vector has {len(v)} entries, vectorLength is {n_y}")
                 rows.append(v)
@@ -121,6 +120,6 @@ def read(path) -> Policy:
         raise ParseError(path, elements[bad[0]].sourceline, "a vector entry is not a finite number")
     vecs = vectors
     declared = av.get("numVectors")
-    if declared is not None and declared.isdigit() and int(declared) != len(vecs):
+    if declared is not None and numtext.integer(declared, path, av.sourceline, "numVectors") != len(vecs):
         raise ParseError(path, av.sourceline, f"numVectors is {declared} but {len(vecs)} vectors follow")
     return Policy(vectors, np.array(acts), np.array(xs), n_x, tree.getroot().get("model", "model"))

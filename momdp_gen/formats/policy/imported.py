@@ -21,6 +21,7 @@ import numpy as np
 from ...errors import ParseError
 from ...fsc import Controller, evaluate, start_node
 from ...policy import Policy
+from .. import numtext
 from . import appl as appl_policy
 
 MAX_BYTES = 1 << 30  # a policy file is read whole; beyond this it is refused
@@ -58,7 +59,7 @@ def detect(path) -> str:
     for ln, line in enumerate(head.splitlines(), 1):
         toks = line.split()
         if toks:
-            if not re.fullmatch(r"\d+", toks[0]):
+            if not numtext.is_integer(toks[0]):
                 raise ParseError(path, ln, "not a policy file (APPL's .policy, pomdp-solve's .alpha or .pg, "
                                            "or ZMDP's policy)")
             return "alpha" if len(toks) == 1 else "pg"
@@ -76,22 +77,16 @@ def _text(path) -> str:
         raise ParseError(p, None, f"cannot read: {e.strerror}") from None
 
 
-def _float(tok, path, ln):
-    try:
-        v = float(tok)
-    except ValueError:
-        raise ParseError(path, ln, f"{tok!r} is not a number") from None
-    if not np.isfinite(v):
-        raise ParseError(path, ln, f"{tok!r} is not a finite number")
-    return v
+_int = numtext.integer  # ASCII digits only, at most 18 of them
 
 
-def _int(tok, path, ln, what):
-    if not re.fullmatch(r"\d+", tok):
-        raise ParseError(path, ln, f"{what} {tok!r} is not a non-negative integer")
-    if len(tok) > 18:  # beyond any count a file can mean (and than an int64 holds)
-        raise ParseError(path, ln, f"{what} {tok[:20]}... is out of range ({len(tok)} digits)")
-    return int(tok)
+def _lines(path):
+    """(line number, text) of a pomdp-solve file, whose every character is a digit, a
+    sign, a point, an exponent or an ASCII space (or `-`, no successor, in a .pg): the
+    first that is not is refused at its line. Lines end at `\\n` only."""
+    text = _text(path)
+    numtext.check(text, path, 1)
+    return list(enumerate(text.split("\n"), 1))
 
 
 # --- pomdp-solve -------------------------------------------------------------
@@ -99,12 +94,12 @@ def read_alpha(path, n_states: int, n_actions: int):
     """Per vector: a line with the action, then a line with one value per state (blank
     lines between), as pomdp-solve writes them."""
     path = Path(path)
-    lines = [(ln, line.split()) for ln, line in enumerate(_text(path).splitlines(), 1) if line.strip()]
+    lines = [(ln, line) for ln, line in _lines(path) if line.strip()]
     if not lines:
         raise ParseError(path, None, "no vectors")
     actions, vectors = [], []
     for i in range(0, len(lines), 2):
-        ln, toks = lines[i]
+        ln, toks = lines[i][0], lines[i][1].split()
         if len(toks) != 1:
             raise ParseError(path, ln, f"expected a line with the vector's action, found {len(toks)} numbers")
         a = _int(toks[0], path, ln, "action")
@@ -112,10 +107,10 @@ def read_alpha(path, n_states: int, n_actions: int):
             raise ParseError(path, ln, f"action {a} out of range: the model has {n_actions} actions")
         if i + 1 >= len(lines):
             raise ParseError(path, ln, "an action with no vector after it")
-        vl, vals = lines[i + 1]
+        vl, vals = lines[i + 1][0], numtext.floats(lines[i + 1][1], path, lines[i + 1][0])
         if len(vals) != n_states:
             raise ParseError(path, vl, f"vector has {len(vals)} values, the model has {n_states} states")
-        vectors.append([_float(t, path, vl) for t in vals])
+        vectors.append(vals)
         actions.append(a)
     return np.array(vectors, dtype=float), np.array(actions, dtype=np.int64)
 
@@ -124,7 +119,7 @@ def read_pg(path, n_obs: int, n_actions: int) -> Controller:
     """Per line: node, action, then one successor node per observation (`-`: none)."""
     path = Path(path)
     rows = []
-    for ln, line in enumerate(_text(path).splitlines(), 1):
+    for ln, line in _lines(path):
         toks = line.split()
         if not toks:
             continue
@@ -244,7 +239,9 @@ def read_zmdp(path, n_states: int, n_actions: int):
             s = _int(si, path, sl, "state")
             if s >= n_states:
                 raise ParseError(path, sl, f"state {s} out of range: the model has {n_states} states")
-            vectors[k, s] = _float(v, path, vl)
+            if mask[k, s]:
+                raise ParseError(path, sl, f"state {s} is listed twice in this plane")
+            vectors[k, s] = numtext.number(v, path, vl)
             mask[k, s] = True
         actions.append(a)
     if not actions:
@@ -258,7 +255,8 @@ def zmdp_log_bounds(policy_path):
     log = p.with_suffix(".log")
     if log == p or not log.is_file():
         return None, None
-    found = re.findall(r"bounds \[\s*([-+0-9.eE]+|-?inf)\s*\.\.\s*([-+0-9.eE]+|-?inf)\s*\]",
+    num = rf"({numtext.NUMBER}|-?inf)"  # only what float() reads as C does
+    found = re.findall(rf"bounds \[\s*{num}\s*\.\.\s*{num}\s*\]",
                        log.read_text(errors="replace"))
     if not found:
         return None, None

@@ -10,6 +10,7 @@ import networkx as nx
 
 from ...errors import ParseError
 from ...runtime.limits import check_input
+from .. import numtext
 
 
 def polgraph_to_json(g) -> str:
@@ -31,7 +32,10 @@ def import_polgraph_dot(path) -> nx.MultiDiGraph:
         raise ParseError(path, None, f"not a polgraph DOT file: not UTF-8 (byte {err.start})") from None
     node_re = re.compile(r'^\s*(\w+)\s*\[label="(.*?)"(.*)\];\s*$')
     edge_re = re.compile(r'^\s*(\w+)\s*->\s*(\w+)\s*\[label="(.*?)"\];\s*$')
-    field_re = re.compile(r"([XYAo]) \((.*?)\)\s*([-\d.e]*)", re.S)
+    # a field is `K (name) number` or `K (name)`: the number is all that follows the
+    # name's last ')', read in C's syntax (a prefix read as the number would turn
+    # `1_0.5` into 1 and `0.5_5` into 0.5)
+    field_re = re.compile(r"([XYAo]) \((.*)\)\s*(.*)$", re.S)
     g = nx.MultiDiGraph()
     g.graph["roots"] = []
 
@@ -40,10 +44,7 @@ def import_polgraph_dot(path) -> nx.MultiDiGraph:
         for part in lbl.replace("\\n", "").split("\\l"):
             m = field_re.match(part.strip())
             if m:
-                try:
-                    out[m[1]] = (m[2], float(m[3]) if m[3] else None)
-                except ValueError:
-                    raise ParseError(path, ln, f"{m[3][:20]!r} is not a number") from None
+                out[m[1]] = (m[2], numtext.number(m[3], path, ln) if m[3] else None)
         return out
 
     for ln, line in enumerate(text.splitlines(), 1):

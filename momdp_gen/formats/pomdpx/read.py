@@ -17,6 +17,7 @@ from lxml import etree
 from ...errors import ParseError
 from ...model import Factors, Model, Transition, Var
 from ...runtime import limits
+from .. import numtext
 from .. import sums as sums_
 from ..sniff import BOM
 
@@ -239,10 +240,10 @@ class _Reader:
         disc = root.find("Discount")
         if disc is None:
             raise self.err(root.sourceline, "no <Discount>")
-        try:
-            discount = float(disc.text)
-        except (TypeError, ValueError):
-            raise self.err(disc.sourceline, f"discount {disc.text!r} is not a number") from None
+        discount = numtext.floats(disc.text, self.path, disc.sourceline)
+        if len(discount) != 1:
+            raise self.err(disc.sourceline, f"discount {(disc.text or '')[:40]!r} is not a number")
+        discount = float(discount[0])
         if not 0 <= discount <= 1:
             raise self.err(disc.sourceline, f"discount {discount:g} must be in [0, 1] (1 is a finite-horizon "
                                             "problem; SARSOP, APPL's and ours, needs less than 1)")
@@ -347,10 +348,7 @@ class _Reader:
                 raise self.err(enum.sourceline, "a value name appears twice in ValueEnum")
             return vals
         if num is not None:
-            try:
-                n = int(num.text)
-            except (TypeError, ValueError):
-                raise self.err(num.sourceline, f"NumValues {num.text!r} is not an integer") from None
+            n = numtext.integer((num.text or "").strip(" \t\n\r"), self.path, num.sourceline, "NumValues")
             if n < 1:
                 raise self.err(num.sourceline, "NumValues must be positive")
             limits.check_states(self.path, n, num.sourceline, "NumValues: ", unit="values")
@@ -451,10 +449,11 @@ class _Reader:
                     raise self.err(tab.sourceline, "'uniform' is not a reward value")
                 table = [1.0 / sizes[-1]]  # one value for every cell
             else:
+                numtext.check(tab.text, self.path, tab.sourceline)  # C's syntax only, as APPL reads numbers
                 try:  # a long row in numpy's parser: 16.7M numbers of a flat RockSample in 3 s, not 14
                     table = [float(t) for t in text] if len(text) < 4096 else np.array(text, dtype=np.float64)
-                except ValueError:
-                    raise self.err(tab.sourceline, "a table entry is not a number") from None
+                except ValueError:  # plain characters, not a number (`1e5e3`): named
+                    raise numtext.bad_token(tab.text, self.path, tab.sourceline) from None
                 if len(table) != n_dash and not (len(table) == 1 and not dash):
                     raise self.err(tab.sourceline, f"table has {len(table)} numbers, expected {n_dash}")
             if len(table) == 1:
@@ -504,6 +503,8 @@ class _Reader:
         counts = np.where(free, size, 1).prod(axis=1)
         if counts.sum() > 64 * len(kids):
             return None  # few large entries: one by one, each through numpy, costs no more
+        if not numtext.plain(" ".join(tabs)):
+            return None  # a keyword, or not a number in C's syntax: named entry by entry
         texts = [s.split() for s in tabs]
         if any(len(t) >= 4096 for t in texts):
             return None  # a long row: numpy's parser reads it, entry by entry
