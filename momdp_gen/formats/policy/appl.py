@@ -87,15 +87,16 @@ def read(path) -> Policy:
         if e.tag == "Vector":
             dense.append((len(acts), e))
         elif e.tag == "SparseVector":
-            v, seen = np.zeros(n_y), np.zeros(n_y, dtype=bool)
+            v, seen = np.zeros(n_y), {}  # index -> the line that gave it: once each
             for ent in e.iter("Entry"):
                 numtext.check(ent.text, path, ent.sourceline)  # C's syntax, ASCII spaces only
                 parts = (ent.text or "").split()
                 if len(parts) != 2 or (i := numtext.index(parts[0], n_y)) is None:
                     raise ParseError(path, ent.sourceline, "an Entry must be 'index value' with index < vectorLength")
-                if seen[i]:
-                    raise ParseError(path, ent.sourceline, f"index {i} is given twice in this SparseVector")
-                v[i], seen[i] = numtext.number(parts[1], path, ent.sourceline), True
+                if i in seen:
+                    raise ParseError(path, ent.sourceline, f"index {i} is given twice in this SparseVector "
+                                                           f"(first at line {seen[i]})")
+                v[i], seen[i] = numtext.number(parts[1], path, ent.sourceline), ent.sourceline
             sparse[len(acts)] = v
         else:
             raise ParseError(path, e.sourceline, f"unexpected element <{e.tag}>")

@@ -145,7 +145,10 @@ def read_pg(path, n_obs: int, n_actions: int) -> Controller:
 
 # --- ZMDP --------------------------------------------------------------------
 ZMDP_DEPTH = 32  # ZMDP writes 4 levels ({planes => [{entries => [...]}]}); deeper is not a policy
-_ZTOK = re.compile(r'\s*(?:(=>)|([{}\[\],])|"([^"]*)"|([A-Za-z_][A-Za-z0-9_]*)|([-+0-9.eE]+|nan|inf))')
+# a number is all up to the next space or delimiter, read by numtext (`1_0` is one token it
+# refuses, not 1 and a name `_0`); spaces between tokens are ASCII ones, as ZMDP's C++ reads
+_ZTOK = re.compile(r'\s*(?:(=>)|([{}\[\],])|"([^"]*)"|([A-Za-z_][A-Za-z0-9_]*)|([-+0-9.][^\s,\[\]{}"=]*))',
+                   re.ASCII)
 
 
 def read_zmdp(path, n_states: int, n_actions: int):
@@ -235,12 +238,14 @@ def read_zmdp(path, n_states: int, n_actions: int):
             n, nl = plane["numEntries"]
             if _int(n, path, nl, "numEntries") != len(entries) // 2:
                 raise ParseError(path, nl, f"numEntries is {n} but {len(entries) // 2} entries follow")
+        seen = {}  # state -> the line that gave it: a plane lists a state once
         for (si, sl), (v, vl) in zip(entries[::2], entries[1::2]):
             s = _int(si, path, sl, "state")
             if s >= n_states:
                 raise ParseError(path, sl, f"state {s} out of range: the model has {n_states} states")
-            if mask[k, s]:
-                raise ParseError(path, sl, f"state {s} is listed twice in this plane")
+            if s in seen:
+                raise ParseError(path, sl, f"state {s} is listed twice in this plane (first at line {seen[s]})")
+            seen[s] = sl
             vectors[k, s] = numtext.number(v, path, vl)
             mask[k, s] = True
         actions.append(a)

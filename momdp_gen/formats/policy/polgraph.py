@@ -35,14 +35,14 @@ def import_polgraph_dot(path) -> nx.MultiDiGraph:
     # a field is `K (name) number` or `K (name)`: the number is all that follows the
     # name's last ')', read in C's syntax (a prefix read as the number would turn
     # `1_0.5` into 1 and `0.5_5` into 0.5)
-    field_re = re.compile(r"([XYAo]) \((.*)\)\s*(.*)$", re.S)
+    field_re = re.compile(r"([XYAo]) \((.*)\)\s*(.*)$", re.S | re.ASCII)
     g = nx.MultiDiGraph()
     g.graph["roots"] = []
 
     def fields(lbl, ln):
         out = {}
         for part in lbl.replace("\\n", "").split("\\l"):
-            m = field_re.match(part.strip())
+            m = field_re.match(part.strip(" \t\r\n"))
             if m:
                 out[m[1]] = (m[2], numtext.number(m[3], path, ln) if m[3] else None)
         return out
