@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT := out
 VARIANTS := baseline compliance state_conveying full
 
-.PHONY: demo test bench bench-appl bench-sweep bench-verify policies check-policies clean
+.PHONY: demo test bench bench-appl bench-sweep bench-verify bench-readers policies check-policies clean
 
 $(STAMP): pyproject.toml setup.py
 	$(PY) -m venv $(VENV)
@@ -30,6 +30,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/web_load.py
 	$(BIN)/python benchmarks/appl_compare.py
 	$(BIN)/python benchmarks/verify.py
+	$(BIN)/python benchmarks/readers.py
 
 ## bench-appl: the embedded solver against APPL on APPL's examples (MOMDP_POMDPSOL, MOMDP_APPL_EXAMPLES)
 bench-appl: $(STAMP)
@@ -42,6 +43,10 @@ bench-sweep: $(STAMP)
 ## bench-verify: verify's steps (graph, closed loop, Storm) on the full variant at history 1 to 4
 bench-verify: $(STAMP)
 	$(BIN)/python benchmarks/verify.py
+
+## bench-readers: each file reader on large inputs (RockSample_7_8 as POMDPX and flat, APPL .policy, .alpha)
+bench-readers: $(STAMP)
+	$(BIN)/python benchmarks/readers.py
 
 ## policies: rebuild policies/ (models, policies, graphs, audits of the paper's variants)
 policies: $(STAMP)

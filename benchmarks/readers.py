@@ -1,6 +1,7 @@
 """How long each file reader takes on large inputs (the numbers they parse are checked
 against APPL's and pomdp-solve's syntax, issue 24): printed, never asserted.
-`make bench-readers` runs this; each figure is the best of three reads in this process."""
+`make bench-readers` runs this; each figure is the best of three reads in this process,
+in CPU seconds (the machine is often shared: wall time says more about the others)."""
 from __future__ import annotations
 
 import os
@@ -18,9 +19,9 @@ SHARED = ROOT.parent / "shared"
 def best(fn, repeat=3) -> float:
     times = []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t = time.process_time()
         fn()
-        times.append(time.perf_counter() - t)
+        times.append(time.process_time() - t)
     return min(times)
 
 
@@ -72,7 +73,7 @@ def main():
         cases.append(("pomdp-solve .alpha 400 x 2000", alpha, lambda p: imported.read_alpha(p, 2000, 3)))
         for label, path, fn in cases:
             secs = best(lambda: fn(path))
-            print(f"  {label:<30} {path.stat().st_size / 1e6:7.1f} MB  read {secs:6.2f} s")
+            print(f"  {label:<30} {path.stat().st_size / 1e6:7.1f} MB  read {secs:6.2f} s CPU")
         if not rs78.is_file():
             print(f"  (no {rs78}: the RockSample figures left out)")
 

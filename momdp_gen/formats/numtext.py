@@ -89,13 +89,15 @@ def _why(tok: str) -> str:
 
 def number(tok: str, path, line, what: str = "") -> float:
     """One token as a finite float, or a ParseError at `path:line` (`what: ` before it)."""
-    try:
-        v = c_float(tok)
+    try:  # the fast test, a token at a time (the regex costs twice float()): what float()
+        v = float(tok)  # reads, in ASCII, with no `_` and no space around it, is C's syntax
+        if v - v == 0 and tok.isascii() and "_" not in tok and not tok[0].isspace() and not tok[-1].isspace():
+            return v  # (v - v is 0 only for a finite v)
     except ValueError:
-        raise ParseError(path, line, what + _why(tok)) from None
-    if math.isfinite(v):
-        return v
-    raise ParseError(path, line, f"{what}{tok!r} is not a finite number")
+        pass
+    if _NUMBER.fullmatch(tok):
+        raise ParseError(path, line, f"{what}{tok!r} is not a finite number")
+    raise ParseError(path, line, what + _why(tok))
 
 
 def integer(tok: str, path, line, what: str) -> int:

@@ -44,8 +44,9 @@ def strtod_whole(s: str):
     return v if used == len(raw) else None
 
 
-NUMBERISH = st.lists(st.sampled_from(list("0123456789+-.eE_ ") + ["١", "٣", "１", "\u00a0", "\u2003", "inf", "nan",
-                                                                  "x", "p"]), max_size=9).map("".join)
+NUMBERISH = st.lists(st.sampled_from(list("0123456789+-.eE_ \t\x1c") + ["١", "٣", "１", "\u00a0", "\u2003", "inf",
+                                                                        "nan", "x", "p", "999"]),
+                     max_size=9).map("".join)
 
 
 @settings(max_examples=1000, deadline=None)
@@ -54,10 +55,15 @@ def test_numtext_reads_exactly_what_c_reads(s):
     c = strtod_whole(s)
     assert numtext.is_number(s) == (c is not None), (s, c)
     if c is not None:
-        assert numtext.c_float(s) == c or (np.isnan(c) and np.isnan(numtext.c_float(s)))
+        assert numtext.c_float(s) == c
     else:
         with pytest.raises(ValueError):
             numtext.c_float(s)
+    if c is not None and np.isfinite(c):  # the readers' one-token parser: the same, finite
+        assert numtext.number(s, "f", 1) == c
+    else:
+        with pytest.raises(ParseError, match=r"^f:1: .*(is not a number|is not a finite number)"):
+            numtext.number(s, "f", 1)
 
 
 @settings(max_examples=500, deadline=None)
