@@ -114,9 +114,10 @@ def bad_token(text: str, path, line) -> ParseError:
     (`line` is the line `text` starts on)."""
     for m in _TOKEN.finditer(text):
         tok = m.group()
-        if not _NUMBER.fullmatch(tok) or not math.isfinite(float(tok)):
-            return ParseError(path, line + text.count("\n", 0, m.start()), _why(tok) if not _NUMBER.fullmatch(tok)
-                              else f"{tok!r} is not a finite number")
+        syntax = _NUMBER.fullmatch(tok) is not None
+        if not syntax or not math.isfinite(float(tok)):
+            return ParseError(path, line + text.count("\n", 0, m.start()),
+                              f"{tok!r} is not a finite number" if syntax else _why(tok))
     # every token is a number: the characters between them are not ASCII spaces
     return ParseError(path, line, "numbers separated by something other than spaces")
 

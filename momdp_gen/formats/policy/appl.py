@@ -34,10 +34,11 @@ def _parse_rows(texts: list[str], n: int) -> np.ndarray | None:
     import io
 
     import pandas as pd
-    if not texts or any(not t for t in texts) or not numtext.plain(" ".join(texts)):
-        return None  # (pandas also reads `"1"`, and C's syntax is checked only by the slow path)
+    text = "\n".join(texts)
+    if not texts or any(not t for t in texts) or not numtext.plain(text):
+        return None  # pandas also reads `"1"`: C's syntax is named by the slow path
     try:
-        df = pd.read_csv(io.StringIO("\n".join(texts)), sep=" ", header=None, dtype=float, engine="c")
+        df = pd.read_csv(io.StringIO(text), sep=" ", header=None, dtype=float, engine="c")
     except (ValueError, pd.errors.ParserError):
         return None
     if df.shape != (len(texts), n) or df.isna().any().any():
