@@ -127,14 +127,10 @@ SAME = {  # other spellings of the same number in C's syntax: read as the origin
 NUM = r"(?<![\w.+-])[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?(?![\w.])"
 
 
-def _model_text(m):
-    return cassandra_write.to_text(m)
-
-
 def _read_model(p):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return _model_text(read_model(p))
+        return cassandra_write.to_text(read_model(p))  # the model, as text to compare
 
 
 def _arrays(*xs):
@@ -153,13 +149,11 @@ def _one_line_pomdp():
     return "\n".join(lines) + "\n"
 
 
-def _sites(text, pattern, group=0, skip=None):
-    """The (start, end) spans of the numbers a case may have replaced."""
+def _sites(text, pattern, group=0):
+    """The (start, end) spans of the numbers within the matches of `pattern`."""
     out = []
     for m in re.finditer(pattern, text):
         a, b = m.span(group)
-        if skip and re.search(skip, text[text.rfind("\n", 0, a) + 1:a]):
-            continue
         out += [(a + n.start(), a + n.end()) for n in re.finditer(NUM, text[a:b])]
     return out
 
@@ -242,7 +236,9 @@ def test_the_same_number_spelled_otherwise_reads_the_same(cases, data):
     text, spans = case[1], case[4]
     a, b = data.draw(st.sampled_from(spans), label="number")
     how = data.draw(st.sampled_from(sorted(SAME)), label="spelling")
-    assert _read(case, text[:a] + SAME[how](text[a:b]) + text[b:])[1] == _read(case, text)[1]
+    other = text[:a] + SAME[how](text[a:b]) + text[b:]
+    assume(other != text)  # `plus` of a signed number
+    assert _read(case, other)[1] == _read(case, text)[1]
 
 
 # --- one test per reader: the reproductions of the issue --------------------------------------
