@@ -7,6 +7,7 @@ import hmac
 
 from flask import Blueprint, Response, abort, make_response, render_template, request
 
+from ..errors import MomdpError
 from . import export
 from .context import error_response, state
 
@@ -15,7 +16,10 @@ bp = Blueprint("admin", __name__)
 
 def admin_only():
     """Abort with a 401 and a basic-auth challenge unless the request carries the secret."""
-    auth = request.authorization
+    try:
+        auth = request.authorization
+    except ValueError:  # werkzeug lets base64's ValueError out for a value that is not ASCII
+        auth = None
     given = (auth.password or "") if auth else ""
     if not auth or not hmac.compare_digest(given.encode(), state().admin_secret.encode()):
         resp = make_response(error_response(401, "the admin views need the secret set at start-up"))
@@ -44,4 +48,7 @@ def logs():
 @bp.get("/admin/export/participants.csv")
 def participants():
     admin_only()
-    return csv_download(export.participants_csv(state().store), "participants.csv")
+    try:
+        return csv_download(export.participants_csv(state().store), "participants.csv")
+    except MomdpError as err:  # a database whose questions cannot have columns of their own (export says why)
+        return error_response(409, str(err))

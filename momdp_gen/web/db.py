@@ -253,6 +253,8 @@ class Store:
             try:  # the unique index: the database's own word, whatever a lock here misses
                 row["id"] = conn.execute(insert(participants).values(**row)).inserted_primary_key[0]
             except IntegrityError:
+                if external_id is None:  # another constraint: not a worker who played before
+                    raise
                 raise AlreadyStarted(external_id) from None
         return token, dict(self._cache(row))
 
@@ -355,6 +357,11 @@ class Store:
     def all(self, table: Table, order) -> list[dict]:
         with self.engine.connect() as conn:
             return [dict(r._mapping) for r in conn.execute(select(table).order_by(*order))]
+
+    def answered(self, item: str) -> bool:
+        """Whether any participant has answered the question `item`."""
+        with self.engine.connect() as conn:
+            return conn.execute(select(answers.c.item).where(answers.c.item == item).limit(1)).first() is not None
 
     def recent_texts(self, items: list[str], limit: int = 20) -> list[dict]:
         """The latest free-text answers (shown escaped on the admin page)."""

@@ -30,13 +30,22 @@ def write(p: Policy, path) -> None:
 
 
 def _parse_rows(texts: list[str], n: int) -> np.ndarray | None:
-    """All vectors in one pass of pandas' C float parser; None when any row is off."""
+    """All vectors in one pass of pandas' C float parser; None when any row is off, or
+    holds anything but C's syntax (numpy reads `1_0`, pandas `"1"`: the slow path names it)."""
+    text = "\n".join(texts)
+    if not texts or any(not t for t in texts) or not numtext.plain(text):
+        return None
+    if len(text) < 1 << 18:  # a small policy: numpy, without pandas' import (0.3 s)
+        try:
+            rows = np.array(text.split(), dtype=float)
+        except ValueError:
+            return None
+        if len(rows) != len(texts) * n or np.isnan(rows).any() or any(len(t.split()) != n for t in texts):
+            return None
+        return rows
     import io
 
     import pandas as pd
-    text = "\n".join(texts)
-    if not texts or any(not t for t in texts) or not numtext.plain(text):
-        return None  # pandas also reads `"1"`: C's syntax is named by the slow path
     try:
         df = pd.read_csv(io.StringIO(text), sep=" ", header=None, dtype=float, engine="c")
     except (ValueError, pd.errors.ParserError):

@@ -15,7 +15,7 @@ import numpy as np
 from lxml import etree
 
 from ...errors import ParseError
-from ...model import Factors, Model, Transition, Var
+from ...model import Factors, Model, Transition, Var, tables_digest
 from ...runtime import limits
 from .. import numtext
 from .. import sums as sums_
@@ -346,6 +346,10 @@ class _Reader:
                 raise self.err(enum.sourceline, "empty ValueEnum")
             if len(set(vals)) != len(vals):
                 raise self.err(enum.sourceline, "a value name appears twice in ValueEnum")
+            for v in vals:
+                if v in ("*", "-"):  # an instance could not tell the value from the wildcard
+                    raise self.err(enum.sourceline, f"a value named {v!r}, which is POMDPX's own word in "
+                                                    "an Instance (* any value, - each value)")
             return vals
         if num is not None:
             n = numtext.integer((num.text or "").strip(" \t\n\r"), self.path, num.sourceline, "NumValues")
@@ -367,7 +371,7 @@ class _Reader:
             for e in sec:
                 if not isinstance(e.tag, str):
                     continue
-                if e.tag != child:
+                if e.tag not in ("CondProb", "Func"):  # APPL takes either, its section saying which it is
                     raise self.err(e.sourceline, f"unexpected <{e.tag}> in <{tag}>")
                 out.append(self.table(e, child == "Func"))
         return out
@@ -376,10 +380,11 @@ class _Reader:
         var_e, par_e, param = e.find("Var"), e.find("Parent"), e.find("Parameter")
         if var_e is None or par_e is None or param is None:
             raise self.err(e.sourceline, f"<{e.tag}> needs <Var>, <Parent> and <Parameter>")
-        names = (var_e.text or "").split()
-        if len(names) != 1:
-            raise self.err(var_e.sourceline, "<Var> must name exactly one variable")
-        vname = names[0]
+        # the whole text is the name, its blanks condensed as APPL's XML parser gives it (a
+        # RewardVar or ObsVar may be vname="reward rover": such names are never parents)
+        vname = " ".join((var_e.text or "").split())
+        if not vname:
+            raise self.err(var_e.sourceline, "<Var> must name a variable")
         if vname not in self.vars:
             raise self.err(var_e.sourceline, f"unknown variable {vname!r}")
         ptxt = (par_e.text or "").split()
@@ -659,6 +664,10 @@ class _Reader:
         desc = root.find("Description")
         model.description = desc.text if desc is not None else None  # load.py restores a task from it
         model.factors = self.factors(by_var, xs, ys, model)
+        if model.factors is not None and len(xs) <= 1:  # the writer then declares every variable as here
+            model.factors.sections = {tag: [etree.tostring(sec) for sec in root.findall(tag)]
+                                      for tag in ("ObsFunction", "RewardFunction")}
+            model.factors.digest = tables_digest(obs, reward)
         return model
 
     def observations(self, obsf, order, n_x, n_y, n_a):
