@@ -40,3 +40,10 @@ def real_pomdpsol():
 
 needs_appl = pytest.mark.skipif(real_pomdpsol() is None,
                                 reason="no real APPL pomdpsol (set MOMDP_POMDPSOL or put it on PATH)")
+
+
+def text_file(tmp_path_factory, name: str, text: str) -> Path:
+    """`text` written to a file `name` in a folder of its own, for a module's fixture."""
+    path = tmp_path_factory.mktemp(Path(name).stem) / name
+    path.write_text(text)
+    return path

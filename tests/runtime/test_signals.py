@@ -17,7 +17,7 @@ from momdp_gen.cli.gen import main as gen
 from momdp_gen.formats.policy import appl as appl_policy
 from momdp_gen.formats.pomdpx import read as pomdpx_read
 
-from tests.helpers import APPL_MODELS, POLICIES, ROOT, needs_appl, real_pomdpsol
+from tests.helpers import APPL_MODELS, POLICIES, ROOT, needs_appl, real_pomdpsol, text_file
 
 # Set-up heavy, quick to read: 30,000 observable x 2 hidden states, identity dynamics and a
 # discount of 0.999, so that the bounds' value iterations take 5,000 rounds (seconds).
@@ -50,9 +50,7 @@ SLOW = """<?xml version="1.0"?>
 
 @pytest.fixture(scope="module")
 def slow(tmp_path_factory):
-    path = tmp_path_factory.mktemp("slow") / "slow.pomdpx"
-    path.write_text(SLOW)
-    return path
+    return text_file(tmp_path_factory, "slow.pomdpx", SLOW)
 
 
 @pytest.fixture(scope="module")

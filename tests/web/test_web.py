@@ -21,7 +21,7 @@ from momdp_gen.web.app import create_app  # noqa: E402
 from momdp_gen.web.db import SCHEMA_VERSION, Store, meta_t  # noqa: E402
 from momdp_gen.web.robots import Robot  # noqa: E402
 
-from tests.helpers import POLICIES as POL, ROOT  # noqa: E402
+from tests.helpers import POLICIES as POL, ROOT, text_file  # noqa: E402
 
 SECRET = "admin-secret-for-tests"
 
@@ -57,9 +57,7 @@ text = "Comments?"
 
 @pytest.fixture(scope="module")
 def study_file(tmp_path_factory):
-    p = tmp_path_factory.mktemp("study") / "study.toml"
-    p.write_text(STUDY)
-    return p
+    return text_file(tmp_path_factory, "study.toml", STUDY)
 
 
 @pytest.fixture(scope="module")
