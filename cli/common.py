@@ -7,17 +7,7 @@ import warnings
 
 import click
 
-from momdp_gen.errors import MomdpError
-
-
-MAX_SHOWN = 2000  # characters of one error or warning line
-
-
-def one_line(text) -> str:
-    """A message as one line of at most MAX_SHOWN characters: an error that quotes a bad
-    input (a 9 MB cell, a 5 MB name) says where it is, not the whole of it again."""
-    text = " ".join(str(text).splitlines())
-    return text if len(text) <= MAX_SHOWN else f"{text[:MAX_SHOWN - 40]}... (cut: {len(text):,} characters)"
+from momdp_gen.errors import MomdpError, one_line
 
 
 class Finite(click.FloatRange):

@@ -3,6 +3,14 @@ MomdpError, so the CLI prints `error: {err}` and exits with `exit_code`, never a
 from __future__ import annotations
 
 
+def one_line(text, limit: int = 2000) -> str:
+    """A message as one line of at most `limit` characters: an error that quotes a bad
+    input (a 9 MB cell), or another library's (Dask's run over lines), says where it is,
+    not the whole of it again."""
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 class MomdpError(Exception):
     """Base class: the message is a complete one-line sentence for the user."""
 

@@ -196,12 +196,6 @@ def _files(names, path: str, where: str) -> list[tuple[str, dict]]:
     return out
 
 
-def one_line(err) -> str:
-    """Dask's messages run over several lines; a record's error and ours are one."""
-    text = " ".join(str(err).split())
-    return text if len(text) <= 300 else text[:297] + "..."
-
-
 def _known(table: dict, where: str):
     for key in table:
         if key not in KEYS:

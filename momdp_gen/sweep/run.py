@@ -8,9 +8,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import MomdpError
+from ..errors import MomdpError, one_line
 from ..runtime.atomic import write_text
-from .plan import DONE, HASHED, Plan, one_line
+from .plan import DONE, HASHED, Plan
 from .records import check_output, locked, read_records, write_record, write_tables
 
 
@@ -66,7 +66,7 @@ class _cluster:
             try:
                 self.client = Client(self.scheduler, timeout="10s")
             except (OSError, TimeoutError, ValueError) as err:
-                raise MomdpError(f"--scheduler {self.scheduler}: cannot connect ({one_line(err)})") from None
+                raise MomdpError(f"--scheduler {self.scheduler}: cannot connect ({one_line(err, 300)})") from None
             self._check_workers()
             return self
         # everything on 127.0.0.1; the scheduler's HTTP server on a free port, not 8787
@@ -86,7 +86,7 @@ class _cluster:
             found.update(self.client.run(eval, expr))
         except Exception as err:  # noqa: BLE001 - a cluster that cannot run a builtin
             self.client.close()
-            raise MomdpError(f"--scheduler {self.scheduler}: the cluster cannot be asked ({one_line(err)})") from None
+            raise MomdpError(f"--scheduler {self.scheduler}: the cluster cannot be asked ({one_line(err, 300)})") from None
         missing = [w for w, ok in found.items() if not ok]
         if missing:
             self.client.close()
@@ -224,7 +224,7 @@ def _result(fut) -> tuple[dict, bool]:
     except KilledWorker:
         return {"status": "lost", "error": "the workers running it died each time (Dask gave up after its retries)"}, False
     except Exception as err:  # noqa: BLE001 - one point's failure is recorded, the sweep goes on
-        return {"status": "error", "error": f"{type(err).__name__}: {one_line(err)}"}, True
+        return {"status": "error", "error": f"{type(err).__name__}: {one_line(err, 300)}"}, True
 
 
 class Jobs:
