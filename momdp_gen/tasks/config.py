@@ -58,17 +58,26 @@ def parse_toml(path) -> dict:
         raise ConfigError(str(err)) from None
     try:
         with open(path, "rb") as fh:
-            return bounded_ints(tomllib.load(fh), str(path))
+            text = fh.read().decode("utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such file") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: not valid TOML: {err}") from None
-    except RecursionError:  # tomllib recurses once per level of nesting
-        raise ConfigError(f"{path}: not valid TOML here: nested more deeply than Python's parser can follow") from None
     except UnicodeDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: not UTF-8 (byte {err.start})") from None
+    return loads_toml(text, str(path), f"{path}: ")
+
+
+def loads_toml(text: str, where: str, prefix: str = "") -> dict:
+    """TOML text read, or a ConfigError that says why (after `prefix`, the file's name):
+    a file's, or the configuration a POMDPX Description embeds."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{prefix}not valid TOML: {err}") from None
+    except RecursionError:  # tomllib recurses once per level of nesting
+        raise ConfigError(f"{prefix}not valid TOML here: nested more deeply than Python's parser can follow") from None
     except ValueError:  # Python's int() of a 4,300-digit integer, which tomllib lets through
-        raise ConfigError(f"{path}: not valid TOML here: {HUGE_INT}") from None
+        raise ConfigError(f"{prefix}not valid TOML here: {HUGE_INT}") from None
+    return bounded_ints(data, where)
 
 
 HUGE_INT = "an integer of thousands of digits (no setting takes one)"
