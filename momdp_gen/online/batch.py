@@ -88,8 +88,10 @@ class TrueModel:
         self.longest = int(np.max(hi - lo)) + 1 if len(p) else 1
         self.reward = model.reward.reshape(-1)  # R at a * S + s
         self.cobs = None
-        if model.obs is not None and model.obs.size <= max(1 << 22, memory_cap() // 64):
-            c = np.cumsum(model.obs.reshape(-1, model.n_o), axis=1)
+        obs = model.obs  # a dense array, or a reader's SparseObs (indexed alike, no reshape)
+        if obs is not None and int(np.prod(obs.shape)) <= max(1 << 22, memory_cap() // 64):
+            dense = obs if isinstance(obs, np.ndarray) else obs.dense()
+            c = np.cumsum(dense.reshape(-1, model.n_o), axis=1)
             self.cobs = c[:, :-1] / c[:, -1:]  # the cumulative distribution, its last column (1) left out
 
     def _bounds(self, keys):
@@ -119,7 +121,7 @@ class TrueModel:
             if m.n_o == 2:
                 return (u >= self.cobs[row, 0]).astype(np.int64)
             return (self.cobs[row] <= u[:, None]).sum(axis=1)
-        rows = m.obs.reshape(-1, m.n_o)[row]
+        rows = m.obs[a, s2 // m.n_y, s2 % m.n_y]  # (n, nO), from either form
         cum = np.cumsum(rows, axis=1)
         return np.minimum((cum <= (u * cum[:, -1])[:, None]).sum(axis=1), m.n_o - 1)
 

@@ -298,3 +298,27 @@ def test_against_a_real_pomdpeval(tmp_path):
     assert abs(ours - mean) <= np.hypot(ohi - ours, hi - mean)
     _, at80, _ = exact_values(m, p, True, 80)
     assert lo <= at80 <= hi and olo <= at80 <= ohi
+
+
+def test_a_model_read_with_its_observations_sparse_runs_as_the_dense_one():
+    """The Cassandra reader keeps a large flat model's observations as a SparseObs (no
+    reshape, no size): the simulation draws the same observations from it, from the
+    cumulative table (a small model) and from the rows as it goes (one past the cap)."""
+    import copy
+
+    from momdp_gen.model import SparseObs
+    from momdp_gen.solve import SolveSettings, solve_model
+    from tests.helpers import MODELS
+    m = load_model(MODELS / "multi.pomdpx")  # observations that depend on the action and the state
+    p = solve_model(m, SolveSettings(solver="native", timeout=1, seed=0)).policy
+    sparse = copy.copy(m)
+    nz = np.flatnonzero(m.obs.ravel())
+    sparse.obs = SparseObs(m.obs.shape, nz, m.obs.ravel()[nz])
+    dense, _ = evaluate(m, [p], ["dense"], 300, 40, seed=3, stop_x=ends(m)[0])
+    got, _ = evaluate(sparse, [p], ["sparse"], 300, 40, seed=3, stop_x=ends(m)[0])
+    assert np.array_equal(got[0].discounted, dense[0].discounted)
+    rng = np.random.default_rng(0)
+    a, s2, u = rng.integers(m.n_a, size=500), rng.integers(m.n_states, size=500), rng.random(500)
+    one, two = TrueModel(m), TrueModel(sparse)
+    one.cobs = two.cobs = None  # as past the cap: the rows read as they are needed
+    assert np.array_equal(one.observe(a, s2, u), two.observe(a, s2, u))
