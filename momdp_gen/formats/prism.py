@@ -109,7 +109,5 @@ def lines(model):
 
 def write(model, path) -> None:
     """Write the file whole or not at all (streamed: never held as one string)."""
-    from ..runtime.atomic import atomic_path
-    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
-        for line in lines(model):
-            fh.write(line + "\n")
+    from ..runtime.atomic import write_lines
+    write_lines(path, lines(model))

@@ -169,6 +169,14 @@ def write_text(target, text: str) -> None:
     write_bytes(target, text.encode("utf-8"))
 
 
+def write_lines(target, lines) -> None:
+    """Lines (an iterable of str, each without its newline) written whole or not at all,
+    streamed: a large export is never held as one string."""
+    with atomic_path(target) as tmp, open(tmp, "w", encoding="utf-8") as fh:
+        for line in lines:
+            fh.write(line + "\n")
+
+
 def install(source, target) -> None:
     """Copy a finished file (a solver's output) to the target, atomically."""
     with atomic_path(target) as tmp:
