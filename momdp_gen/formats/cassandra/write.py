@@ -12,17 +12,15 @@ states and observations by number, as the format allows: the names, 40 character
 a flat RockSample, are in the `states:` line once."""
 from __future__ import annotations
 
-import re
-
 import numpy as np
 
 from ...errors import ModelError
 from ...model import Model, SparseObs
 from ...runtime.atomic import write_text
 from ..numtext import fmt
+from .read import NAME
 
 SEP = "__"
-NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*\Z")  # a name the .pomdp readers take (ours, pomdp-solve's)
 NAMED = 256  # up to this many states, the statements name states and observations
 
 
@@ -48,7 +46,7 @@ def _checked(kind: str, names: list[str]) -> list[str]:
     """Names as a .pomdp can hold them, or a one-line refusal: a POMDPX may name a value `*`
     or `1`, which a .pomdp would read back as a wildcard or an index."""
     for n in names:
-        if not NAME.match(n):
+        if not NAME.fullmatch(n):  # a name the .pomdp readers take (ours, pomdp-solve's)
             raise ModelError(f"the {kind} name {n[:40]!r} cannot be written in a .pomdp (its names are a letter, "
                              "then letters, digits, _ or -); write POMDPX instead")
     seen = set()
@@ -157,7 +155,7 @@ def _observations(m: Model, actions, st, ot) -> list[str]:
     pk = p.view(np.uint64)
     h1 = (o.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)) ^ (pk * np.uint64(0xC2B2AE3D27D4EB4F))
     h2 = (o.astype(np.uint64) + np.uint64(0x165667B19E3779F9)) * (pk | np.uint64(1))
-    sig = np.stack([np.bincount(row, weights=None, minlength=A * S).astype(np.uint64)]
+    sig = np.stack([length.ravel().astype(np.uint64)]
                    + [_sum_u64(row, h, A * S) for h in (h1, h2)]).reshape(3, A, S)
     shares = np.stack([np.all(sig == sig[:, b:b + 1], axis=0).sum(axis=0) for b in range(A)])  # (A, S)
     default = np.argmax(shares, axis=0)  # the action whose row most actions share, per s'
