@@ -44,10 +44,10 @@ def _join(values) -> str:
     """Numbers as `fmt` prints them, space-separated. A long row is formatted once per
     distinct value (a flat model's observation table has millions of entries, nearly all
     0 or 1): 16.7M numbers of the flat RockSample in 2 s instead of 60 s."""
-    arr = appl_kept(values).ravel()
+    arr = np.asarray(values, dtype=np.float64).ravel()
     if len(arr) < 256:
-        return " ".join(fmt(v) for v in arr)
-    return " ".join(_words(arr).tolist())
+        return " ".join(fmt(v) for v in appl_kept(arr))
+    return " ".join(_words(arr).tolist())  # _words keeps them as APPL does (one pass, not two)
 
 
 def _words(arr: np.ndarray) -> np.ndarray:
