@@ -28,9 +28,9 @@ TIE = 1e-12  # the lookahead's margin for a better action, as the Executor's
 DENSE_CHILDREN = 4096  # (x', o) pairs up to this get a dense child table per row
 
 
-def stream(seed: int, chunk: int, episodes: int):
+def stream(seed: int, chunk: int):
     """The random numbers of one chunk of episodes: a generator that depends only on
-    (seed, chunk). Each step takes `episodes x 2` uniforms (transition, observation),
+    (seed, chunk). Each step takes (the chunk's episodes) x 2 uniforms (transition, observation),
     whether or not an episode is still running, so every policy sees the same ones."""
     return np.random.default_rng([int(seed), int(chunk)])
 
@@ -375,7 +375,7 @@ def _run(model: Model, beliefs: Beliefs, truth: TrueModel, episodes: int, steps:
     episodes end where they are."""
     m = model
     n_y, S, g = m.n_y, m.n_states, m.discount
-    rng = stream(seed, chunk, episodes)
+    rng = stream(seed, chunk)
     dist = (m.initial if start is None else start).ravel()
     s0 = truth.start(dist, rng.random(episodes))
     rows0 = np.empty(episodes, dtype=np.int64)

@@ -46,7 +46,7 @@ def reference(m, policy, lookahead, episodes, steps, seed):
             row = rows.get((a, st), [])
             if not (len(row) == 1 and row[0][0] == st and row[0][1] > 1 - 1e-9 and m.reward[a].ravel()[st] == 0):
                 absorbing[st] = False
-    rng = stream(seed, 0, episodes)
+    rng = stream(seed, 0)
     start_u = rng.random(episodes)
     us = [rng.random((2, episodes)) for _ in range(steps)]
     cum0 = np.cumsum(m.initial.ravel())
