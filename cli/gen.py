@@ -321,10 +321,9 @@ def report(model, policy, humans, human_script, seed, max_depth, output):
     m = load_model(model)
     p = policy_import.load(policy, m).policy
     kinds = [parse_hidden(h, "--human") for h in humans]
-    if kinds and m.task is None:
-        raise MomdpError("--human needs a task model: a POMDPX that momdp-gen generated, a TOML configuration, "
-                         "or `paper` (human types exist only there)")
-    from momdp_gen.online.simulate import first_moves
+    from momdp_gen.online.simulate import first_moves, task_of
+    if kinds:
+        task_of(m, "--human", " (human types exist only there)")
     script = first_moves(m.task, human_script)  # each checked against the task's modes
     try:
         page = rp.build(m, p, model, policy, kinds or None, script, seed, max_depth)

@@ -34,11 +34,12 @@ class Step:
                 "probability": self.probability}
 
 
-def task_of(model: Model, what: str) -> Task:
-    """The model's task, or a one-line error saying that `what` needs one."""
+def task_of(model: Model, what: str, why: str = "") -> Task:
+    """The model's task, or a one-line error saying that `what` needs one (`why`: a
+    reason to add)."""
     if model.task is None:
         raise MomdpError(f"{what} needs a task model: a POMDPX that momdp-gen generated, "
-                         "a TOML configuration, or `paper`")
+                         f"a TOML configuration, or `paper`{why}")
     return model.task
 
 

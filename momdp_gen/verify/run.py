@@ -39,8 +39,8 @@ def human_types(model, humans, over_prior: bool) -> dict:
     task = model.task
     if task is None:
         if humans:
-            raise MomdpError("--human needs a task model: a POMDPX that momdp-gen generated, a TOML "
-                             "configuration, or `paper` (human types exist only there)")
+            from ..online.simulate import task_of
+            task_of(model, "--human", " (human types exist only there)")
         return {None: None}
     ys = []
     for h in humans:
