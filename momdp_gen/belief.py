@@ -164,7 +164,7 @@ class Block:
         cat = (lambda parts, dt: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt))  # noqa: E731
         self.ys, self.rows, self.cols = cat(ys, np.int64), cat(rows, np.int64), cat(cols, np.int64)
         self.w = cat(ws, np.float64)
-        self.reach: dict[int, np.ndarray] = {}  # forward(1) of branch k, computed on use
+        self._reach = None  # (n_br, nY): forward(1) of each branch alone, made on first use
         cells = self.n_br * n_y * n_y
         self.dense = None
         if cells <= DENSE_BLOCK_CELLS and len(self.w) * DENSE_BLOCK_FILL >= cells:
@@ -192,19 +192,13 @@ class Block:
         return np.bincount(self.rows, weights=self.w * alphas.ravel()[self.cols],
                            minlength=self.n_a * self.n_y).reshape(self.n_a, self.n_y)
 
-    def reach_of(self, k: int) -> np.ndarray:
-        """What arrives through branch k from every y: forward(1) of that branch alone."""
-        got = self.reach.get(k)
-        if got is None:
-            sel = (self.cols >= k * self.n_y) & (self.cols < (k + 1) * self.n_y)
-            got = self.reach[k] = np.bincount(self.cols[sel] - k * self.n_y, weights=self.w[sel],
-                                              minlength=self.n_y)
-        return got
-
     def reach_rows(self, ks: np.ndarray) -> np.ndarray:
-        """reach_of for each branch of ks, one row each."""
-        return np.array([self.reach_of(k) for k in ks.tolist()]).reshape(len(ks), self.n_y)
-
+        """What arrives through each branch of ks from every y: forward(1) of that branch
+        alone, one row each (all branches' rows made at the first call, in one bincount)."""
+        if self._reach is None:
+            self._reach = np.bincount(self.cols, weights=self.w,
+                                      minlength=self.n_br * self.n_y).reshape(self.n_br, self.n_y)
+        return self._reach[ks]
 
 def roots(model: Model) -> list[tuple[float, int, np.ndarray]]:
     """The initial belief as (P(x), x, b over y at x) for every x of positive probability:

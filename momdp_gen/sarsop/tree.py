@@ -110,7 +110,7 @@ class Tree:
 
     def reach_slots(self, x: int, ks: np.ndarray) -> np.ndarray:
         """A slot per branch k of x's Block for the row of what arrives through it from
-        every y (Block.reach_of), at its x': its cached lower bound is the vector a backup
+        every y (Block.reach_rows), at its x': its cached lower bound is the vector a backup
         follows where the branch has no belief (backup.unseen_vectors)."""
         block, got = self.dyn.block(x), []
         for k in ks.tolist():

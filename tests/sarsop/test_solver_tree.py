@@ -108,7 +108,7 @@ def test_the_cached_vector_of_a_branch_with_no_belief_is_the_best_of_the_pool():
     assert len(tr.reach) > 20
     for (x, k), slot in list(tr.reach.items())[:200]:
         block = tr.dyn.block(x)
-        row = block.reach_of(k)
+        row = block.reach_rows(np.array([k]))[0]
         x2 = int(block.x2[k])
         s.lower.update(t, x2, np.array([slot]), row[None])  # what a backup does before it reads it
         pool = s.lower.at[x2].vectors
