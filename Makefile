@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT := out
 VARIANTS := baseline compliance state_conveying full
 
-.PHONY: demo test bench bench-appl bench-sweep bench-verify bench-readers policies check-policies clean
+.PHONY: demo test bytecode bench bench-appl bench-sweep bench-verify bench-readers policies check-policies clean
 
 $(STAMP): pyproject.toml setup.py
 	$(PY) -m venv $(VENV)
@@ -24,8 +24,13 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -rs tests
 
+# the bytecode a wheel's install compiles: benchmarks time start-up as a user's install has it,
+# also where PYTHONDONTWRITEBYTECODE is set (the interpreter then compiles every module on every start)
+bytecode: $(STAMP)
+	$(BIN)/python -m compileall -q momdp_gen cli external
+
 ## bench: performance figures (printed, never asserted)
-bench: $(STAMP)
+bench: bytecode
 	$(BIN)/python benchmarks/run.py
 	$(BIN)/python benchmarks/web_load.py
 	$(BIN)/python benchmarks/appl_compare.py
@@ -34,19 +39,19 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/readers.py
 
 ## bench-appl: the embedded solver against APPL on ../shared/corpus and APPL's examples (MOMDP_POMDPSOL, MOMDP_APPL_EXAMPLES)
-bench-appl: $(STAMP)
+bench-appl: bytecode
 	$(BIN)/python benchmarks/appl_compare.py
 
 ## bench-sweep: the sweep figures alone (24 points on 1 and 2 local workers)
-bench-sweep: $(STAMP)
+bench-sweep: bytecode
 	$(BIN)/python benchmarks/run.py sweep
 
 ## bench-verify: verify's steps (graph, closed loop, Storm) on the full variant at history 1 to 4
-bench-verify: $(STAMP)
+bench-verify: bytecode
 	$(BIN)/python benchmarks/verify.py
 
 ## bench-readers: each file reader on large inputs (RockSample_7_8 as POMDPX and flat, APPL .policy, .alpha)
-bench-readers: $(STAMP)
+bench-readers: bytecode
 	$(BIN)/python benchmarks/readers.py
 
 ## policies: rebuild policies/ (models, policies, graphs, audits of the paper's variants)

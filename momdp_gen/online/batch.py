@@ -26,6 +26,7 @@ from ..runtime.limits import memory_cap
 
 TIE = 1e-12  # the lookahead's margin for a better action, as the Executor's
 DENSE_CHILDREN = 4096  # (x', o) pairs up to this get a dense child table per row
+SCAN = 4  # transition rows up to this long are searched entry by entry, longer ones by halves
 
 
 def stream(seed: int, chunk: int):
@@ -35,12 +36,19 @@ def stream(seed: int, chunk: int):
     return np.random.default_rng([int(seed), int(chunk)])
 
 
+def distinct(a: np.ndarray) -> np.ndarray:
+    """np.unique(a) of a 1-D array, without loading numpy.ma as np.unique does (10 ms of a
+    start-up that pomdpeval's whole run is measured against)."""
+    a = np.sort(a)
+    return a[np.concatenate(([True], a[1:] != a[:-1]))] if len(a) else a
+
+
 def forward_many(br: Branch, B: np.ndarray) -> np.ndarray:
     """Branch.forward for each row of B (k, nY): the unnormalised next beliefs."""
     if br.m is not None:
         return B @ br.m
     k, n_y = B.shape[0], br.n_y
-    if len(np.unique(br.y2s)) == len(br.y2s):  # one entry per y2 (a move, a check): a gather
+    if len(distinct(br.y2s)) == len(br.y2s):  # one entry per y2 (a move, a check): a gather
         out = np.zeros((k, n_y))
         out[:, br.y2s] = B[:, br.ys] * br.w
         return out
@@ -75,7 +83,9 @@ class TrueModel:
             s, s2 = t.x * n_y + t.y, t.x2 * n_y + t.y2  # sorted by s, as a Transition is
             keys.append(a * S + s), s2s.append(s2), ps.append(t.p)
         self.absorbing = absorbing(model)
+        self.any_absorbing = bool(self.absorbing.any())
         self.keys, self.s2 = np.concatenate(keys), np.concatenate(s2s)
+        self.x2o = (self.s2 // n_y) * model.n_o  # per entry: x' * nO, the start of its observations' columns
         p = np.concatenate(ps)
         n_rows = model.n_a * S
         # row bounds: a table when it is small beside the transitions, else a search
@@ -93,34 +103,43 @@ class TrueModel:
             dense = obs if isinstance(obs, np.ndarray) else obs.dense()
             c = np.cumsum(dense.reshape(-1, model.n_o), axis=1)
             self.cobs = c[:, :-1] / c[:, -1:]  # the cumulative distribution, its last column (1) left out
+            self.obs_row = (self.keys // S) * S + self.s2  # per entry: its (a, s') row of cobs
+            if model.n_o == 2:  # two observations: per entry the one number a uniform is compared with
+                self.ob0 = self.cobs[self.obs_row, 0]
 
     def _bounds(self, keys):
         if self.indptr is not None:
             return self.indptr[keys], self.indptr[keys + 1] - 1
         return np.searchsorted(self.keys, keys, side="left"), np.searchsorted(self.keys, keys, side="right") - 1
 
-    def step(self, s: np.ndarray, a: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The next flat states of states s under actions a, by the uniforms u."""
-        lo, hi = self._bounds(a * self.S + s)
-        if self.longest > 1:
-            cum = self.cum
-            for _ in range(int(np.ceil(np.log2(self.longest)))):  # the first entry past u
-                mid = (lo + hi) >> 1
-                right = cum[mid] <= u
-                lo = np.where(right, np.minimum(mid + 1, hi), lo)
-                hi = np.where(right, hi, mid)
-        return self.s2[lo]
+    def entry(self, key: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The transition entries drawn from the rows key = a * S + s by the uniforms u: the
+        first entry of each row whose cumulative probability passes u. Its next state is
+        s2[entry]."""
+        cum = self.cum
+        if self.longest <= SCAN:  # by steps: a row's last entry is 1 > u, so no step leaves it
+            lo = self.indptr[key] if self.indptr is not None else np.searchsorted(self.keys, key, side="left")
+            for _ in range(self.longest - 1):
+                lo += cum[lo] <= u
+            return lo
+        lo, hi = self._bounds(key)
+        for _ in range(int(np.ceil(np.log2(self.longest)))):  # by halves
+            mid = (lo + hi) >> 1
+            right = cum[mid] <= u
+            lo = np.where(right, np.minimum(mid + 1, hi), lo)
+            hi = np.where(right, hi, mid)
+        return lo
 
-    def observe(self, a: np.ndarray, s2: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The observations after actions a into flat states s2, by the uniforms u."""
+    def observe(self, e: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The observations after the transition entries e, by the uniforms u."""
         m = self.m
         if m.obs is None:
-            return np.zeros(len(s2), dtype=np.int64)
-        row = a * self.S + s2
+            return np.zeros(len(e), dtype=np.int64)
         if self.cobs is not None:
             if m.n_o == 2:
-                return (u >= self.cobs[row, 0]).astype(np.int64)
-            return (self.cobs[row] <= u[:, None]).sum(axis=1)
+                return (u >= self.ob0[e]).astype(np.int64)
+            return (self.cobs[self.obs_row[e]] <= u[:, None]).sum(axis=1)
+        a, s2 = self.keys[e] // self.S, self.s2[e]
         rows = m.obs[a, s2 // m.n_y, s2 % m.n_y]  # (n, nO), from either form
         cum = np.cumsum(rows, axis=1)
         return np.minimum((cum <= (u * cum[:, -1])[:, None]).sum(axis=1), m.n_o - 1)
@@ -221,7 +240,7 @@ class Beliefs:
         if self.ctrl is not None and not self.lookahead:
             self.act[todo] = self.ctrl.actions[self.nodes[todo]]
         else:
-            for x in np.unique(xs):
+            for x in distinct(xs):
                 rows = todo[xs == x]
                 B = self.B[rows]
                 self.act[rows] = self._lookahead(int(x), B) if self.lookahead else self._argmax(int(x), B)
@@ -258,12 +277,15 @@ class Beliefs:
 
     def next_rows(self, rows: np.ndarray, x2: np.ndarray, o: np.ndarray) -> np.ndarray:
         """The row each episode goes to after seeing (x', o) from its row."""
-        j = x2 * self.m.n_o + o
+        return self.next_of(rows, x2 * self.m.n_o + o)
+
+    def next_of(self, rows: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """next_rows by the flat observations j = x' * nO + o."""
         if self.dense:
-            nxt = self.children[rows, j]
-            miss = np.flatnonzero(nxt < 0)
-            if len(miss):
-                keys = np.unique(rows[miss] * self.k_children + j[miss])
+            nxt = self.children.ravel()[rows * self.k_children + j]  # a flat gather: faster than a 2-D one
+            if len(nxt) and nxt.min() < 0:
+                miss = np.flatnonzero(nxt < 0)
+                keys = distinct(rows[miss] * self.k_children + j[miss])
                 got = self._children(keys // self.k_children, keys % self.k_children)
                 self.children[keys // self.k_children, keys % self.k_children] = got
                 nxt[miss] = self.children[rows[miss], j[miss]]
@@ -321,7 +343,7 @@ class Beliefs:
     def compact(self, live: np.ndarray) -> np.ndarray:
         """Keep only the rows in `live` (and the roots): the table starts afresh with them;
         returns their new numbers."""
-        keep = np.unique(np.concatenate([live, np.fromiter(self.root_rows.values(), dtype=np.int64)]))
+        keep = distinct(np.concatenate([live, np.fromiter(self.root_rows.values(), dtype=np.int64)]))
         xs, nodes, act, rb, B = self.xs[keep], self.nodes[keep], self.act[keep], self.rb[keep], self.B[keep]
         roots_ = {x: int(np.searchsorted(keep, r)) for x, r in self.root_rows.items()}
         self.clear()
@@ -356,9 +378,15 @@ class Episodes:
 def run(model: Model, beliefs: Beliefs, truth: TrueModel, episodes: int, steps: int, seed: int = 0, **kw) -> Episodes:
     """`_run` with BLAS on one thread: its products are small, and a second thread waiting
     on each one took Hallway's lookahead from seconds to minutes on a loaded machine."""
-    from threadpoolctl import threadpool_limits
-    with threadpool_limits(1, "blas"):
+    global _threads
+    if _threads is None:  # found once: a search of the loaded libraries per chunk took 0.7 ms
+        from threadpoolctl import ThreadpoolController
+        _threads = ThreadpoolController()
+    with _threads.limit(limits=1, user_api="blas"):
         return _run(model, beliefs, truth, episodes, steps, seed, **kw)
+
+
+_threads = None
 
 
 def _run(model: Model, beliefs: Beliefs, truth: TrueModel, episodes: int, steps: int, seed: int = 0,
@@ -379,7 +407,7 @@ def _run(model: Model, beliefs: Beliefs, truth: TrueModel, episodes: int, steps:
     dist = (m.initial if start is None else start).ravel()
     s0 = truth.start(dist, rng.random(episodes))
     rows0 = np.empty(episodes, dtype=np.int64)
-    for x in np.unique(s0 // n_y):
+    for x in distinct(s0 // n_y):
         rows0[s0 // n_y == x] = beliefs.root(int(x))
     stop = np.zeros(m.n_x, dtype=bool)
     if stop_x is not None:
@@ -414,26 +442,28 @@ def _run(model: Model, beliefs: Beliefs, truth: TrueModel, episodes: int, steps:
         if len(idx) < episodes:
             u = u[:, idx]
         a = beliefs.act[rows]
-        r = truth.reward[a * S + s]
+        key = a * S + s
+        r = truth.reward[key]
         disc += weight * r
         bel += weight * beliefs.rb[rows]
         tot += r
         here = stop[s // n_y] if stop_x is not None else None
         if counting:  # an action at a stop state changes nothing: not counted
             cnt += counted_a[a] if here is None else counted_a[a] & ~here
-        s2 = truth.step(s, a, u[0])
-        o = truth.observe(a, s2, u[1])
-        nxt = beliefs.next_rows(rows, s2 // n_y, o)
+        e = truth.entry(key, u[0])
+        s2 = truth.s2[e]
+        o = truth.observe(e, u[1])
+        nxt = beliefs.next_of(rows, truth.x2o[e] + o)
         if record is not None:
             record(t, idx, s, rows, a, s2, o, r, nxt)
-        done = truth.absorbing[s2]
+        done = truth.absorbing[s2] if truth.any_absorbing else None
         if here is not None:
             s2 = np.where(here, s, s2)
             nxt = np.where(here, rows, nxt)
-            done |= here
+            done = here if done is None else done | here
         s, rows = s2, nxt
         weight *= g
-        if done.any():
+        if done is not None and done.any():
             out.ended[idx[done]] = True
             settle(done, t + 1)
             keep = ~done

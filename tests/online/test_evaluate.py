@@ -318,7 +318,7 @@ def test_a_model_read_with_its_observations_sparse_runs_as_the_dense_one():
     got, _ = evaluate(sparse, [p], ["sparse"], 300, 40, seed=3, stop_x=ends(m)[0])
     assert np.array_equal(got[0].discounted, dense[0].discounted)
     rng = np.random.default_rng(0)
-    a, s2, u = rng.integers(m.n_a, size=500), rng.integers(m.n_states, size=500), rng.random(500)
     one, two = TrueModel(m), TrueModel(sparse)
+    e, u = rng.integers(len(one.keys), size=500), rng.random(500)  # transition entries: (a, s') pairs
     one.cobs = two.cobs = None  # as past the cap: the rows read as they are needed
-    assert np.array_equal(one.observe(a, s2, u), two.observe(a, s2, u))
+    assert np.array_equal(one.observe(e, u), two.observe(e, u))
