@@ -9,10 +9,8 @@ standard output. Errors name the path the user gave, never the temporary file.
 from __future__ import annotations
 
 import os
-import shutil
 import stat
 import sys
-import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -77,6 +75,7 @@ class Outputs:
         user = str(target)
         check_target(user)
         if is_stdout(user):
+            import tempfile  # here, not at start-up: it loads random, shutil and the compressors
             fd, tmp = tempfile.mkstemp(prefix="momdp-stdout-")
             os.close(fd)
             self.pending.append((Path(tmp), None, user))
@@ -86,6 +85,7 @@ class Outputs:
             for d in missing_folders(real.parent):
                 d.mkdir()
                 self.made.append(d)
+            import tempfile
             fd, tmp = tempfile.mkstemp(prefix=f".{real.name}.", suffix=".tmp", dir=real.parent)
             os.close(fd)
             try:
@@ -116,6 +116,7 @@ class Outputs:
                 if real is None:
                     with open(tmp, "rb") as fh:
                         sys.stdout.flush()
+                        import shutil
                         shutil.copyfileobj(fh, sys.stdout.buffer)
                         sys.stdout.buffer.flush()
                     os.unlink(tmp)
@@ -181,6 +182,7 @@ def install(source, target) -> None:
     """Copy a finished file (a solver's output) to the target, atomically."""
     with atomic_path(target) as tmp:
         try:
+            import shutil
             shutil.copyfile(source, tmp)
         except OSError as e:
             raise MomdpError(f"{target}: cannot write: {e.strerror}") from None

@@ -5,7 +5,6 @@ and an extension that names no format the command writes is refused."""
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 from ..errors import MomdpError
@@ -61,6 +60,7 @@ def writable(out: str) -> None:
     if not base.is_dir():
         raise MomdpError(f"{out}: {base} is not a folder")
     try:
+        import tempfile  # here: not at every start-up
         fd, probe = tempfile.mkstemp(prefix=".momdp-probe-", dir=base)
         os.close(fd)
         os.unlink(probe)

@@ -3,8 +3,6 @@
 so that `load_model` can restore the task behind the file."""
 from __future__ import annotations
 
-from .config import PAPER, loads_toml, validate
-
 CONFIG_MARK = "[momdp-gen configuration]"
 
 
@@ -13,6 +11,7 @@ def config_from_description(text: str | None) -> dict | None:
     ConfigError says why one that is there cannot be read (the caller decides)."""
     if not text or CONFIG_MARK not in text:
         return None
+    from .config import PAPER, loads_toml, validate  # not for every other tool's Description (tomllib, the task specs)
     data = loads_toml(text.split(CONFIG_MARK, 1)[1], "the configuration")
     cfg = dict(PAPER)
     cfg.update({k: v for k, v in data.items() if k in PAPER})
