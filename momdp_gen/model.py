@@ -34,9 +34,22 @@ class Var:
         return len(self.values)
 
 
+def index_dtype(n: int):
+    """The integer type of indices below n: int32 (half of int64's memory; a model past
+    2^31 states would not fit in memory anyway), int64 beyond. Keys that combine two
+    indices (a state and a next state) can pass 2^31: build them from int64 (`wide`)."""
+    return np.int32 if n < 2 ** 31 else np.int64
+
+
+def wide(a: np.ndarray) -> np.ndarray:
+    """a as int64, for keys that combine indices (a copy only when a is narrower)."""
+    return a.astype(np.int64, copy=False)
+
+
 @dataclass
 class Transition:
-    """P(x2, y2 | x, y, a) for one action as sorted COO arrays."""
+    """P(x2, y2 | x, y, a) for one action as sorted COO arrays: indices as `index_dtype`
+    (int32 on any model that fits in memory: 24 bytes a non-zero, not 40), p float64."""
 
     x: np.ndarray
     y: np.ndarray
@@ -47,19 +60,25 @@ class Transition:
     @classmethod
     def from_arrays(cls, x, y, x2, y2, p, n_y: int, n_x: int) -> "Transition":
         """Sort by (x, y, x2, y2), sum duplicates and drop zeros."""
-        x, y, x2, y2 = (np.asarray(v, dtype=np.int64) for v in (x, y, x2, y2))
         p = np.asarray(p, dtype=np.float64)
-        key = ((x * n_y + y) * n_x + x2) * n_y + y2
+        key = np.array(x, dtype=np.int64)  # ((x nY + y) nX + x2) nY + y2, in place: one int64 array
+        for v, n in ((y, n_y), (x2, n_x), (y2, n_y)):
+            key *= n
+            v = np.asarray(v)
+            key += v if v.dtype.kind == "i" else v.astype(np.int64)
         uniq, inv = unique_inverse(key)
+        del key
         ps = np.bincount(inv, weights=p, minlength=len(uniq))
         keep = ps != 0.0
         uniq, ps = uniq[keep], ps[keep]
-        y2 = uniq % n_y
+        dt = index_dtype(max(n_x, n_y))
+        y2 = (uniq % n_y).astype(dt)
         rest = uniq // n_y
-        x2 = rest % n_x
+        del uniq
+        x2 = (rest % n_x).astype(dt)
         rest //= n_x
-        y = rest % n_y
-        x = rest // n_y
+        y = (rest % n_y).astype(dt)
+        x = (rest // n_y).astype(dt)
         return cls(x, y, x2, y2, ps)
 
 
@@ -227,7 +246,7 @@ class Model:
         the factored x transition that the POMDPX writer and reader keep."""
         parts = {k: [] for k in ("a", "x", "y", "x2", "p")}
         for a, t in enumerate(self.transitions):
-            key = (t.x * self.n_y + t.y) * self.n_x + t.x2
+            key = (wide(t.x) * self.n_y + t.y) * self.n_x + t.x2
             uniq, inv = unique_inverse(key)  # sorted already, as a Transition is
             p = np.bincount(inv, weights=t.p)
             parts["a"].append(np.full(len(uniq), a))

@@ -30,7 +30,11 @@ MAX_ROUNDS = 200  # rounds of policy iteration at most (it usually settles in un
 
 
 class FlatDynamics:
-    """All actions' transitions as one COO over (a, s) rows, sorted by row."""
+    """Each action's transition over flat states s = x nY + y: per action the rows `src`
+    (sorted) and columns `dst` (int32 on any model that fits in memory) and the model's
+    own `p` (not copied). Per action, not one COO over (a, s): a concatenation would
+    double the model's transition memory, and a bincount per action sums each row in the
+    same order, so the values are the same to the bit."""
 
     def __init__(self, m: Model):
         n = m.n_states
@@ -43,19 +47,18 @@ class FlatDynamics:
             self.p.append(t.p)
             # one successor per state: the rows are sorted, so src is then 0..n-1
             self.det.append(len(src) == n and bool(np.array_equal(src, np.arange(n))))
-        self.row = np.concatenate([a * n + s for a, s in enumerate(self.src)])
-        self.col = np.concatenate(self.dst)
-        self.pp = np.concatenate(self.p)
         self.r = m.reward.reshape(m.n_a, -1)
 
     def q(self, v: np.ndarray) -> np.ndarray:
-        """(nA, n): R + g P_a v for every action, in one pass."""
-        if all(self.det):  # one successor per row: the rows are the entries
-            return self.r + self.g * (self.pp * v[self.col]).reshape(self.n_a, self.n)
-        return self.r + self.g * np.bincount(self.row, weights=self.pp * v[self.col],
-                                             minlength=self.n_a * self.n).reshape(self.n_a, self.n)
+        """(nA, n): R + g P_a v for every action."""
+        out = np.empty((self.n_a, self.n))
+        for a in range(self.n_a):
+            out[a] = self.apply(a, v)
+        return out
 
     def apply(self, a: int, v: np.ndarray) -> np.ndarray:
+        if self.det[a]:  # one successor per row: the rows are the entries
+            return self.r[a] + self.g * (self.p[a] * v[self.dst[a]])
         return self.r[a] + self.g * np.bincount(self.src[a], weights=self.p[a] * v[self.dst[a]], minlength=self.n)
 
 
@@ -137,8 +140,9 @@ def _evaluate(fd: FlatDynamics, policy: np.ndarray, v: np.ndarray, span: float, 
             f[sel], p[sel] = fd.dst[a][sel], fd.p[a][sel]
         return _evaluate_deterministic(fd.r[policy, idx], g * p, f, span, tol)
     # the entries of the chosen action in each row
-    take = np.concatenate([policy[s] == a for a, s in enumerate(fd.src)])
-    src, dst, p = fd.row[take] % n, fd.col[take], fd.pp[take]
+    take = [policy[s] == a for a, s in enumerate(fd.src)]
+    src, dst, p = (np.concatenate([v[k] for v, k in zip(arrs, take)]) for arrs in (fd.src, fd.dst, fd.p))
+    del take
     r = fd.r[policy, idx]
     for _ in range(EVAL_SWEEPS):
         v = r + g * np.bincount(src, weights=p * v[dst], minlength=n)
@@ -159,30 +163,30 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
     g, n_a = fd.g, fd.n_a
     r = fd.r
     q = fd.q(v_mdp)
-    single, multi = [], []  # per (a, o): successor weights; multi grouped by (x, y, x')
+    # per (a, o): successor weights; `single` where (x, y, a, o) has one successor (x', y'),
+    # `multi` the others, grouped by (x, y, x'): group[k] numbers each entry's group
+    single, multi = [], []
     for a, t in enumerate(m.transitions):
-        key_all = (t.x * m.n_y + t.y) * m.n_x + t.x2  # sorted: the rows are sorted by (x, y, x2, y2)
-        dst_all = t.x2 * m.n_y + t.y2
+        src_all, dst_all = fd.src[a], fd.dst[a]  # sorted by (x, y, x2, y2)
         for o in range(m.n_o):
             w = t.p if m.obs is None else t.p * m.obs[a, t.x2, t.y2, o]
             nz = np.flatnonzero(w > 0)
-            key = key_all[nz]
-            new_key = np.ones(len(key), dtype=bool)
-            new_key[1:] = key[1:] != key[:-1]
-            last = np.ones(len(key), dtype=bool)
+            src, x2 = src_all[nz], t.x2[nz]
+            new_key = np.ones(len(nz), dtype=bool)  # a new (x, y, x') begins here
+            new_key[1:] = (src[1:] != src[:-1]) | (x2[1:] != x2[:-1])
+            del x2
+            last = np.ones(len(nz), dtype=bool)
             last[:-1] = new_key[1:]
             alone = new_key & last
             one = nz[alone]
             if len(one):
-                single.append((a, w[one], dst_all[one], t.x[one] * m.n_y + t.y[one]))
-            many = nz[~alone]
-            if len(many):
-                starts = new_key[~alone]
-                inv = np.cumsum(starts) - 1
-                k = int(starts.sum())
-                idx = (inv[None, :] + k * np.arange(n_a)[:, None]).ravel()
-                src = (key[~alone][starts]) // m.n_x
-                multi.append((a, w[many], dst_all[many], idx, src, k))
+                single.append((a, w[one], dst_all[one], src[alone]))
+            many = ~alone
+            if many.any():
+                starts = new_key[many]
+                group = np.cumsum(starts) - 1
+                multi.append((a, w[nz[many]], dst_all[nz[many]], group, src[many][starts], int(starts.sum())))
+            del nz, src, new_key, last, alone, many
         if stop():
             return q.max(axis=0)
     if n_a * r.shape[1] <= FIB_SOLVE:
@@ -191,20 +195,25 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
     span = max(float(r.max() - r.min()), 1e-12) / (1 - g)
     max_iter = int(min(_horizon(g, tol, span), max(5, budget // max(work, 1))))
     n = r.shape[1]
+    new = np.empty_like(q)
     for _ in range(max_iter):
         if stop():
             break
-        new = r.copy()
+        new[:] = r
         qmax = q.max(axis=0)
         for a, w, dst, src in single:
             new[a] += g * np.bincount(src, weights=w * qmax[dst], minlength=n)
-        for a, w, dst, idx, src, k in multi:
-            per_next = np.bincount(idx, weights=(w[None, :] * q[:, dst]).ravel(), minlength=k * n_a)
-            best = per_next.reshape(n_a, k).max(axis=0)
+        del qmax
+        for a, w, dst, group, src, k in multi:
+            # the best next action per group: one bincount per action, not one over (action,
+            # entry) pairs (nA times the entries' memory); the same sums, in the same order
+            best = np.bincount(group, weights=w * q[0][dst], minlength=k)
+            for a2 in range(1, n_a):
+                np.maximum(best, np.bincount(group, weights=w * q[a2][dst], minlength=k), out=best)
             new[a] += g * np.bincount(src, weights=best, minlength=n)
-        new = np.minimum(new, q)
-        done = np.max(np.abs(new - q)) < tol
-        q = new
+        np.minimum(new, q, out=new)
+        done = max(float(np.max(np.abs(new[a] - q[a]))) for a in range(n_a)) < tol
+        q, new = new, q
         if done:
             break
     return q.max(axis=0)
@@ -223,8 +232,8 @@ def _fib_by_policy_iteration(fd: FlatDynamics, q0: np.ndarray, single, multi, st
     for a, wa, d, src in single:  # one successor entry per group
         rows.append(a * n + src), grp.append(n_g + np.arange(len(wa))), dst.append(d), w.append(wa)
         n_g += len(wa)
-    for a, wa, d, idx, src, k in multi:
-        rows.append(a * n + src), grp.append(n_g + idx[:len(wa)]), dst.append(d), w.append(wa)
+    for a, wa, d, group, src, k in multi:
+        rows.append(a * n + src), grp.append(n_g + group), dst.append(d), w.append(wa)
         n_g += k
     rows, grp, dst, w = (np.concatenate(v) if v else np.zeros(0) for v in (rows, grp, dst, w))
     grp, dst = grp.astype(np.int64), dst.astype(np.int64)

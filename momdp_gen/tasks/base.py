@@ -22,7 +22,7 @@ from functools import cached_property
 import numpy as np
 
 from ..errors import ConfigError
-from ..model import Factors, Model, Transition, Var
+from ..model import Factors, Model, Transition, Var, index_dtype
 from ..runtime.limits import max_states
 from .config import uses_compliance
 from .human import draw, human_model, level_name
@@ -376,15 +376,20 @@ class Task(ABC):
             for ai in range(n_a):
                 heads.append((ai, xi, done))
                 rid.append(len(rows) - 1)
+        dt = index_dtype(max(len(self.states), n_a, self.n_y))  # int32: 24 bytes an entry, not 40
         table, rid = np.array(rows), np.array(rid, dtype=np.int64)
-        heads = np.array(heads, dtype=np.int64).reshape(-1, 3)
+        heads = np.array(heads, dtype=dt).reshape(-1, 3)
         nz_row, nz_y = np.nonzero(table > 0)  # per row its y's, in order
         starts = np.searchsorted(nz_row, np.arange(len(rows)))
         counts = np.bincount(nz_row, minlength=len(rows))[rid]
         rep = np.repeat(np.arange(len(rid)), counts)
-        k = starts[rid][rep] + np.arange(len(rep)) - np.repeat(np.cumsum(counts) - counts, counts)
-        return {"a": heads[rep, 0], "x": heads[rep, 1], "y": nz_y[k], "x2": heads[rep, 2],
-                "p": table[nz_row[k], nz_y[k]]}
+        k = starts[rid][rep]
+        k += np.arange(len(rep))
+        k -= np.repeat(np.cumsum(counts) - counts, counts)
+        out = {"a": heads[rep, 0], "x": heads[rep, 1], "y": nz_y[k].astype(dt), "x2": heads[rep, 2]}
+        del rep
+        out["p"] = table[nz_row[k], nz_y[k]]
+        return out
 
     def matches(self, model: Model) -> bool:
         """Whether a model read from a file is this task's (same states and actions)."""

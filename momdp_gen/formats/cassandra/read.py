@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ...errors import ParseError
-from ...model import Model, SparseObs, Transition, Var
+from ...model import Model, SparseObs, Transition, Var, wide
 from ...runtime import limits
 from .. import numtext, sums
 
@@ -506,7 +506,7 @@ class _Reader:
         sorted once."""
         tables = []
         for t in transitions:
-            keys = t.y * S + t.y2
+            keys = wide(t.y) * S + t.y2
             srt = np.argsort(keys, kind="stable")
             tables.append((keys[srt], t.p[srt]))
 

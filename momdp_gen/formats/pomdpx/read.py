@@ -15,7 +15,7 @@ import numpy as np
 from lxml import etree
 
 from ...errors import ParseError
-from ...model import Factors, Model, Transition, Var, tables_digest
+from ...model import Factors, Model, Transition, Var, tables_digest, wide
 from ...runtime import limits
 from .. import numtext
 from .. import sums as sums_
@@ -745,7 +745,7 @@ class _Reader:
             key = np.zeros(len(tr.p), dtype=np.int64)
             for p, size in zip(t.parents, t.sizes):
                 key = key * size + cols[p]
-            np.add.at(out, (a * n_x + tr.x) * n_y + tr.y, tr.p * full[key])
+            np.add.at(out, (a * n_x + wide(tr.x)) * n_y + tr.y, tr.p * full[key])
         return out
 
     def factors(self, by_var, xs, ys, model):

@@ -15,7 +15,7 @@ import numpy as np
 from lxml import etree
 
 from ...errors import ModelError
-from ...model import Model, SparseObs, Var, joint_names, tables_digest
+from ...model import Model, SparseObs, Var, joint_names, tables_digest, wide
 from ...runtime.atomic import write_bytes
 from .. import sums
 from ..numtext import fmt
@@ -231,7 +231,7 @@ class _Writer:
         parents = [self.a_var.name, self.prev(self.x_var)] + [self.prev(v) for v in self.y_vars]
         param = self.cond(parent, "CondProb", self.curr(self.x_var), parents)
         n_x, n_y = m.n_x, m.n_y
-        key = (fx["a"] * n_x + fx["x"]) * n_x + fx["x2"]
+        key = (wide(fx["a"]) * n_x + fx["x"]) * n_x + fx["x2"]
         order = np.lexsort((fx["y"], key))
         key, ys, ps = key[order], fx["y"][order], fx["p"][order]
         bounds = np.flatnonzero(np.diff(key)) + 1
