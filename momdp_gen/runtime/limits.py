@@ -1,10 +1,15 @@
 """Caps that keep memory bounded whatever a file declares. One setting raises them
-all: MOMDP_MAX_STATES (5,000,000 by default), the cap `generate` applies, which here
-also caps a model file's declared states, the memory its tables may need
-(MEMORY_PER_STATE bytes per allowed state: 4.77 GiB by default) and the size of an
-input file (INPUT_PER_STATE bytes per allowed state: 320 MB by default). A reader
+all: MOMDP_MAX_STATES (MAX_STATES, 8,000,000 by default), the cap `generate` applies,
+which here also caps a model file's declared states, the memory its tables may need
+(MEMORY_PER_STATE bytes per allowed state: 7.63 GiB by default) and the size of an
+input file (INPUT_PER_STATE bytes per allowed state: 512 MB by default). A reader
 estimates what a declaration needs before it allocates, and refuses in one line
-with the numbers."""
+with the numbers.
+
+The default cap follows from what a state costs: generating and solving a model peaks
+at about 0.8 kB a state (STATE_BYTES rounds it up to 1 kB; `make bench-scale`
+measures it), so 8,000,000 states need about 8 GB, a third of a 24 GB machine.
+`machine_states()` says what the memory of the machine at hand would hold."""
 from __future__ import annotations
 
 import os
@@ -12,7 +17,8 @@ import stat
 
 from ..errors import ConfigError, ParseError
 
-MAX_STATES = 5_000_000
+STATE_BYTES = 1000  # peak bytes a state of a generated model costs to generate and solve (measured 0.8 kB)
+MAX_STATES = 8_000_000  # the default cap: 8 GB at STATE_BYTES
 MEMORY_PER_STATE = 1024  # bytes of model tables allowed per state of the cap (generate needs ~1.4 KB)
 INPUT_PER_STATE = 64  # bytes of input file allowed per state of the cap
 CELL_BYTES = 64  # what one expanded table cell costs while a reader builds the model
@@ -31,6 +37,30 @@ def max_states() -> int:
     if n < 1:
         raise ConfigError(f"MOMDP_MAX_STATES: {text!r} must be a positive number of states")
     return n
+
+
+def machine_memory() -> int | None:
+    """The machine's physical memory in bytes (None where the system does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def machine_states() -> int | None:
+    """The states whose generation and solve this machine's memory holds, at STATE_BYTES
+    each and three quarters of the memory (the rest for the system and other work)."""
+    mem = machine_memory()
+    return None if mem is None else mem * 3 // 4 // STATE_BYTES
+
+
+def too_many_states(cap: int) -> str:
+    """What a configuration past the cap would need, and what this machine allows: the
+    end of the generator's refusal."""
+    most = machine_states()
+    here = "" if most is None else (f"; this machine's {size(machine_memory())} would hold about "
+                                    f"{most // 100_000 * 100_000:,}")
+    return f"over {size(cap * STATE_BYTES)} to generate and solve{here}"
 
 
 def memory_cap() -> int:

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..model import Factors, Model, Transition, Var, index_dtype
-from ..runtime.limits import max_states
+from ..runtime.limits import max_states, too_many_states
 from .config import uses_compliance
 from .human import draw, human_model, level_name
 from .spec import DONE
@@ -299,10 +299,8 @@ class Task(ABC):
         return self._search[0] + list(self.terminals)
 
     def too_large(self, cap: int) -> ConfigError:
-        mb = cap * 1.3e-3
-        size = f"{mb / 1000:.0f} GB" if mb >= 1000 else f"{mb:.0f} MB"
         return ConfigError(f"key 'history': history={self.cfg['history']} gives more than {cap:,} states "
-                           f"(observable x hidden), over {size} to generate; lower history "
+                           f"(observable x hidden), {too_many_states(cap)}; lower history "
                            f"(or raise MOMDP_MAX_STATES)")
 
     @cached_property

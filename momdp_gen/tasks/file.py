@@ -8,6 +8,7 @@ from functools import cached_property
 import numpy as np
 
 from ..errors import ConfigError
+from ..runtime.limits import too_many_states
 from .base import ACTIONS_IN_CAP, Task
 from .config import to_toml, uses_compliance, uses_say_state
 from .description import CONFIG_MARK
@@ -119,8 +120,7 @@ class FileTask(Task):
                 f"{CONFIG_MARK}\n{to_toml(self.cfg)}")
 
     def too_large(self, cap: int) -> ConfigError:
-        c, mb = self.cfg, cap * 1.3e-3
-        size = f"{mb / 1000:.0f} GB" if mb >= 1000 else f"{mb:.0f} MB"
+        c = self.cfg
         if self.spec.family == "line":
             where, lower = f"positions={c['positions']}", "history or positions"
         else:
@@ -129,5 +129,5 @@ class FileTask(Task):
         per = "" if len(self.actions) <= ACTIONS_IN_CAP else \
             f" at {ACTIONS_IN_CAP} actions (it has {len(self.actions)}: the cap shrinks in proportion)"
         return ConfigError(f"key 'history': history={c['history']} with {where} gives more than {cap:,} "
-                           f"states (observable x hidden){per}, over {size} to generate; lower {lower} "
+                           f"states (observable x hidden){per}, {too_many_states(cap)}; lower {lower} "
                            f"(or raise MOMDP_MAX_STATES)")
