@@ -308,27 +308,26 @@ def initial_bounds(model: Model, params: Params, halted=lambda: None, note=lambd
     up = initial.fib_upper(m, fd, v, tol, stop, params.fib_budget)
     note("upper bound (fast informed bound)")
     low = low.reshape(m.n_a, n_x, n_y)
-    vector_sets = []
-    prune = True
-    for x in range(n_x):
-        if prune and x % 1000 == 999 and stop():
-            prune = False  # stopping: the remaining vectors are kept unpruned (still a bound)
-        keep = undominated(low[:, x]) if prune else np.ones(m.n_a, dtype=bool)
-        vector_sets.append(VectorSet(low[keep, x], np.flatnonzero(keep)))
+    keep = undominated_at_every_x(low)
+    vector_sets = [VectorSet(low[keep[:, x], x], np.flatnonzero(keep[:, x])) for x in range(n_x)]
     corner = up.reshape(n_x, n_y).copy()
     point_sets = [PointSet(corner[x], n_y) for x in range(n_x)]
     return Lower(vector_sets), Upper(point_sets)
 
 
-def undominated(vecs: np.ndarray) -> np.ndarray:
-    """Mask of vectors not pointwise dominated by another (first of equals kept)."""
+def undominated_at_every_x(vecs: np.ndarray) -> np.ndarray:
+    """(nA, nX) mask, at each x, of the vectors (nA, nX, nY) not pointwise dominated by
+    another kept one (first of equals kept): vector i goes when some j still kept is >= it
+    everywhere and > somewhere (or equal, with j < i). The vectors are looked at in
+    turn, as one would at a single x, but every x at once (a loop over x took 3 s of
+    history 6's set-up)."""
     n = len(vecs)
-    keep = np.ones(n, dtype=bool)
+    keep = np.ones(vecs.shape[:2], dtype=bool)
     for i in range(n):
         for j in range(n):
-            if i != j and keep[j] and np.all(vecs[j] >= vecs[i]) and (np.any(vecs[j] > vecs[i]) or j < i):
-                keep[i] = False
-                break
+            if i != j:
+                geq = (vecs[j] >= vecs[i]).all(axis=-1)
+                keep[i] &= ~(keep[j] & geq & ((vecs[j] > vecs[i]).any(axis=-1) | (j < i)))
     return keep
 
 

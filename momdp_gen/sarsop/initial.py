@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from ..model import Model
+from ..model import Model, wide
 
 DENSE_SOLVE = 600  # up to this many states, a stochastic blind policy is evaluated by one linear solve
 FIB_SOLVE = 1000  # up to this many (action, state) pairs, the fast informed bound by policy iteration
@@ -31,19 +31,20 @@ MAX_ROUNDS = 200  # rounds of policy iteration at most (it usually settles in un
 
 class FlatDynamics:
     """Each action's transition over flat states s = x nY + y: per action the rows `src`
-    (sorted) and columns `dst` (int32 on any model that fits in memory) and the model's
-    own `p` (not copied). Per action, not one COO over (a, s): a concatenation would
-    double the model's transition memory, and a bincount per action sums each row in the
-    same order, so the values are the same to the bit."""
+    (sorted) and columns `dst`, and the model's own `p` (not copied). Per action, not one
+    COO over (a, s): a concatenation would double the model's transition memory, and a
+    bincount per action sums each row in the same order, so the values are the same to
+    the bit. The indices are int64 although the model's are int32: numpy's gathers and
+    bincount convert narrower indices at every call (a sweep took 30% longer)."""
 
     def __init__(self, m: Model):
         n = m.n_states
         self.n, self.n_a, self.g = n, m.n_a, m.discount
         self.src, self.dst, self.p, self.det = [], [], [], []
         for t in m.transitions:
-            src = t.x * m.n_y + t.y
+            src = wide(t.x) * m.n_y + t.y
             self.src.append(src)
-            self.dst.append(t.x2 * m.n_y + t.y2)
+            self.dst.append(wide(t.x2) * m.n_y + t.y2)
             self.p.append(t.p)
             # one successor per state: the rows are sorted, so src is then 0..n-1
             self.det.append(len(src) == n and bool(np.array_equal(src, np.arange(n))))
@@ -57,9 +58,14 @@ class FlatDynamics:
         return out
 
     def apply(self, a: int, v: np.ndarray) -> np.ndarray:
-        if self.det[a]:  # one successor per row: the rows are the entries
-            return self.r[a] + self.g * (self.p[a] * v[self.dst[a]])
-        return self.r[a] + self.g * np.bincount(self.src[a], weights=self.p[a] * v[self.dst[a]], minlength=self.n)
+        """R_a + g P_a v, with no temporary beyond the gather (the products in place)."""
+        w = v[self.dst[a]]
+        w *= self.p[a]
+        if not self.det[a]:  # else one successor per row: the rows are the entries
+            w = np.bincount(self.src[a], weights=w, minlength=self.n)
+        w *= self.g
+        w += self.r[a]
+        return w
 
 
 def _evaluate_deterministic(c: np.ndarray, m: np.ndarray, f: np.ndarray, span: float, tol: float) -> np.ndarray:
@@ -178,14 +184,18 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
             last = np.ones(len(nz), dtype=bool)
             last[:-1] = new_key[1:]
             alone = new_key & last
-            one = nz[alone]
-            if len(one):
+            every = len(nz) == len(w)  # then an all-True mask takes the arrays themselves, not copies
+            if alone.all():
+                single.append((a, w, dst_all, src_all) if every else (a, w[nz], dst_all[nz], src))
+            elif alone.any():
+                one = nz[alone]
                 single.append((a, w[one], dst_all[one], src[alone]))
             many = ~alone
             if many.any():
                 starts = new_key[many]
                 group = np.cumsum(starts) - 1
-                multi.append((a, w[nz[many]], dst_all[nz[many]], group, src[many][starts], int(starts.sum())))
+                ws, ds = (w, dst_all) if every and many.all() else (w[nz[many]], dst_all[nz[many]])
+                multi.append((a, ws, ds, group, src[many][starts], int(starts.sum())))
             del nz, src, new_key, last, alone, many
         if stop():
             return q.max(axis=0)
