@@ -35,7 +35,9 @@ class FlatDynamics:
     COO over (a, s): a concatenation would double the model's transition memory, and a
     bincount per action sums each row in the same order, so the values are the same to
     the bit. The indices are int64 although the model's are int32: numpy's gathers and
-    bincount convert narrower indices at every call (a sweep took 30% longer)."""
+    bincount convert narrower indices at every call (a sweep took 30% longer). Gathers go
+    to one buffer kept between sweeps (`gather`): a fresh array a sweep cost page faults,
+    a third of a sweep's time at history 7."""
 
     def __init__(self, m: Model):
         n = m.n_states
@@ -49,6 +51,22 @@ class FlatDynamics:
             # one successor per state: the rows are sorted, so src is then 0..n-1
             self.det.append(len(src) == n and bool(np.array_equal(src, np.arange(n))))
         self.r = m.reward.reshape(m.n_a, -1)
+        self._buf = np.empty(0)
+
+    def gather(self, v: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """v[idx] in the kept buffer: valid until the next call (idx is in range: no check)."""
+        if len(self._buf) < len(idx):
+            self._buf = np.empty(len(idx))
+        return np.take(v, idx, out=self._buf[:len(idx)], mode="clip")
+
+    def sweep(self, src: np.ndarray, dst: np.ndarray, p: np.ndarray, v: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """r + g sum over the entries of row s of p v[dst] (rows src sorted), the products in place."""
+        w = self.gather(v, dst)
+        w *= p
+        w = np.bincount(src, weights=w, minlength=self.n)
+        w *= self.g
+        w += r
+        return w
 
     def q(self, v: np.ndarray) -> np.ndarray:
         """(nA, n): R + g P_a v for every action."""
@@ -58,14 +76,20 @@ class FlatDynamics:
         return out
 
     def apply(self, a: int, v: np.ndarray) -> np.ndarray:
-        """R_a + g P_a v, with no temporary beyond the gather (the products in place)."""
-        w = v[self.dst[a]]
+        """R_a + g P_a v."""
+        if not self.det[a]:
+            return self.sweep(self.src[a], self.dst[a], self.p[a], v, self.r[a])
+        w = v[self.dst[a]]  # one successor per row: the rows are the entries
         w *= self.p[a]
-        if not self.det[a]:  # else one successor per row: the rows are the entries
-            w = np.bincount(self.src[a], weights=w, minlength=self.n)
         w *= self.g
         w += self.r[a]
         return w
+
+
+def max_change(new: np.ndarray, old: np.ndarray) -> float:
+    """max |new - old|, with one temporary."""
+    d = np.subtract(new, old)
+    return float(np.abs(d, out=d).max(initial=0.0))
 
 
 def _evaluate_deterministic(c: np.ndarray, m: np.ndarray, f: np.ndarray, span: float, tol: float) -> np.ndarray:
@@ -99,7 +123,7 @@ def blind_lower(fd: FlatDynamics, tol: float, stop=lambda: False) -> np.ndarray:
             v = out[a].copy()
             for _ in range(iters):
                 new = fd.apply(a, v)
-                done = np.max(np.abs(new - v)) < tol
+                done = max_change(new, v) < tol
                 v = new
                 if done or stop():
                     break
@@ -147,11 +171,11 @@ def _evaluate(fd: FlatDynamics, policy: np.ndarray, v: np.ndarray, span: float, 
         return _evaluate_deterministic(fd.r[policy, idx], g * p, f, span, tol)
     # the entries of the chosen action in each row
     take = [policy[s] == a for a, s in enumerate(fd.src)]
-    src, dst, p = (np.concatenate([v[k] for v, k in zip(arrs, take)]) for arrs in (fd.src, fd.dst, fd.p))
+    src, dst, p = (np.concatenate([arr[k] for arr, k in zip(arrs, take)]) for arrs in (fd.src, fd.dst, fd.p))
     del take
     r = fd.r[policy, idx]
     for _ in range(EVAL_SWEEPS):
-        v = r + g * np.bincount(src, weights=p * v[dst], minlength=n)
+        v = fd.sweep(src, dst, p, v, r)
     return v
 
 
@@ -212,17 +236,22 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
         new[:] = r
         qmax = q.max(axis=0)
         for a, w, dst, src in single:
-            new[a] += g * np.bincount(src, weights=w * qmax[dst], minlength=n)
+            wq = fd.gather(qmax, dst)
+            wq *= w
+            new[a] += g * np.bincount(src, weights=wq, minlength=n)
         del qmax
         for a, w, dst, group, src, k in multi:
             # the best next action per group: one bincount per action, not one over (action,
             # entry) pairs (nA times the entries' memory); the same sums, in the same order
-            best = np.bincount(group, weights=w * q[0][dst], minlength=k)
-            for a2 in range(1, n_a):
-                np.maximum(best, np.bincount(group, weights=w * q[a2][dst], minlength=k), out=best)
+            best = None
+            for a2 in range(n_a):
+                wq = fd.gather(q[a2], dst)
+                wq *= w
+                per = np.bincount(group, weights=wq, minlength=k)
+                best = per if best is None else np.maximum(best, per, out=best)
             new[a] += g * np.bincount(src, weights=best, minlength=n)
         np.minimum(new, q, out=new)
-        done = max(float(np.max(np.abs(new[a] - q[a]))) for a in range(n_a)) < tol
+        done = max(max_change(new[a], q[a]) for a in range(n_a)) < tol
         q, new = new, q
         if done:
             break
