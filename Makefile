@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT := out
 VARIANTS := baseline compliance state_conveying full
 
-.PHONY: demo test bench bench-appl bench-sweep bench-verify bench-readers policies check-policies clean
+.PHONY: demo test bench bench-appl bench-sweep bench-verify bench-readers bench-scale policies check-policies clean
 
 $(STAMP): pyproject.toml setup.py
 	$(PY) -m venv $(VENV)
@@ -48,6 +48,10 @@ bench-verify: $(STAMP)
 ## bench-readers: each file reader on large inputs (RockSample_7_8 as POMDPX and flat, APPL .policy, .alpha)
 bench-readers: $(STAMP)
 	$(BIN)/python benchmarks/readers.py
+
+## bench-scale: generate and solve the largest models (full at history 6 and 7, doors at 4): time, peak memory, bytes per state
+bench-scale: $(STAMP)
+	$(BIN)/python benchmarks/scale.py
 
 ## policies: rebuild policies/ (models, policies, graphs, audits of the paper's variants)
 policies: $(STAMP)

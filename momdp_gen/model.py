@@ -140,7 +140,9 @@ class Factors:
     write one CondProb per variable: `x` is P(x' | a, x, y) as COO arrays (keys a, x, y,
     x2, p); `y` per hidden variable P(v' | a, v) as (nA, n, n) or P(v' | a, x, v) as
     (nA, nX, n, n). A POMDPX conversion keeps the file's observation and reward sections
-    (`sections`), whose wildcards no table of ours holds."""
+    (`sections`), whose wildcards no table of ours holds. A generated model holds no `x`
+    (None): its task makes it again when a writer asks (`x_of`), so a solve does not
+    carry it (a quarter of the model's memory)."""
 
     x: dict[str, np.ndarray] | None
     y: list[np.ndarray]
@@ -148,6 +150,12 @@ class Factors:
     # the obs and reward arrays they gave: written back as they were while the arrays still match
     sections: dict[str, list[bytes]] | None = None
     digest: bytes | None = None
+
+    def x_of(self, model: "Model") -> dict[str, np.ndarray] | None:
+        """`x`, or the one the model's task makes (the same arrays build_model had)."""
+        if self.x is None and model.task is not None and model.x_vars:
+            return model.task.x_factor()
+        return self.x
 
 
 def tables_digest(obs, reward) -> bytes:

@@ -313,9 +313,10 @@ class Task(ABC):
         from the hidden factors, rewards at the goals and for verbal actions."""
         with _no_gc():  # the search makes ~10^6 tuples, none cyclic: the collector only slows it
             states, index = self.states, self.index
-            fx = self._x_factor()
+            fx = self.x_factor()
         n_x, n_y, actions = len(states), self.n_y, self.actions
         transitions = [combine_factors(fx, a, self.hidden_joint[a], n_y, n_x) for a in range(len(actions))]
+        del fx  # the model does not keep it: x_factor() makes it again for a writer (Factors.x_of)
 
         cfg = self.cfg
         reward = np.zeros((len(actions), n_x, n_y))
@@ -339,12 +340,18 @@ class Task(ABC):
             discount=cfg["discount"], initial=initial, transitions=transitions,
             reward=reward, name=f"{self.name}_{cfg['variant']}",
             reward_names=("reward_robot",),
-            task=self, factors=Factors(x=fx, y=self.hidden_factors))
+            task=self, factors=Factors(x=None, y=self.hidden_factors))
+
+    def x_factor(self) -> dict:
+        """P(x' | a, x, y) as COO arrays: what build_model combines with the hidden factors,
+        and the POMDPX writer writes (made again for it: the model does not hold them)."""
+        with _no_gc():
+            return self._x_factor()
 
     def _x_factor(self) -> dict:
-        """P(x' | a, x, y) as COO arrays (kept factored for the POMDPX writer). Each (a, x, x')
-        has a row of P over y; rows are the human model's, a few hundred distinct ones, so
-        each (a, x, x') holds a row id and the arrays are expanded at once at the end."""
+        """Each (a, x, x') has a row of P over y; rows are the human model's, a few hundred
+        distinct ones, so each (a, x, x') holds a row id and the arrays are expanded at once
+        at the end."""
         order, succ = self._search
         index, n_a = self.index, len(self.actions)
         rows: list[np.ndarray] = []

@@ -68,7 +68,7 @@ class _Writer:
         factors = model.factors
         self.factored = factors is not None
         if self.factored:
-            self.fx = factors.x
+            self.fx = factors.x_of(model)
             self.y_vars = model.y_vars
             self.y_mats = factors.y
         else:
