@@ -51,7 +51,7 @@ POMDPX = """<?xml version="1.0"?>
 HUGE = [
     ("obs.pomdp", pomdp(1_000_000, 1000), r"1,000,000 states x 2 actions x 1,000 observations needs about "
                                             r"\S+ TiB|GiB, beyond the memory cap"),
-    ("states.pomdp", pomdp(10 ** 9, 1), "states: 1,000,000,000 states, beyond the cap of 5,000,000"),
+    ("states.pomdp", pomdp(10 ** 9, 1), "states: 1,000,000,000 states, beyond the cap of 8,000,000"),
     ("actions.pomdp", pomdp(10, 1, actions=10 ** 12), "actions: 1,000,000,000,000 actions, beyond the cap"),
     ("uniform.pomdp", pomdp(20_000, 2, t="T: * uniform"), r"this T statement \(800,000,000 cells\) needs about"),
     ("wild.pomdp", pomdp(30_000, 2, t="T: * : * : * 0.5"), r"this T statement \(1,800,000,000 cells\)"),
@@ -147,10 +147,10 @@ def test_fifo_input_is_refused_without_blocking(tmp_path):
 
 def test_inputs_beyond_the_size_cap_are_refused_unread(tmp_path):
     f = tmp_path / "big.pomdp"
-    with open(f, "wb") as fh:  # sparse: 400 MB that take no disk
-        fh.truncate(400_000_000)
+    with open(f, "wb") as fh:  # sparse: 600 MB that take no disk
+        fh.truncate(600_000_000)
     r = run_limited("validate", f)
-    assert r.returncode == 2 and "is 400 MB, beyond the input size cap of 320 MB" in r.stderr
+    assert r.returncode == 2 and "is 600 MB, beyond the input size cap of 512 MB" in r.stderr
     r = run_limited("audit", POLICIES / "compliance.pomdpx", f)
     assert r.returncode == 2 and "beyond the input size cap" in r.stderr
 
@@ -221,3 +221,34 @@ def test_repeated_wildcard_reward_statements_count_against_the_cap(tmp_path, mon
                  "T: * : * : * 0.1\nO: * : * : * 0.5\n" + "R: * : * : * : * 1\n" * 1000)
     with pytest.raises(ParseError, match=r"r.pomdp:\d+: this R statement \(20 cells\) needs about .* more, after "):
         pomdp_read.read(f)
+
+
+def test_the_default_cap_is_what_8_gb_hold_at_a_state_s_cost(monkeypatch):
+    """Issue 25: generating and solving peaks at about 0.7-0.8 kB a state (`make
+    bench-scale`); at STATE_BYTES (1 kB) each, the default cap needs 8 GB, and the
+    generator's refusal says what it would need and what this machine's memory holds."""
+    from momdp_gen.runtime import limits
+    monkeypatch.delenv("MOMDP_MAX_STATES", raising=False)
+    assert limits.max_states() == 8_000_000 == 8 * 10 ** 9 // limits.STATE_BYTES
+    assert limits.memory_cap() == 8_000_000 * 1024 and limits.input_cap() == 512_000_000
+    monkeypatch.setattr(limits, "machine_memory", lambda: 16 * 2 ** 30)
+    assert limits.machine_states() == 12_884_901  # three quarters of 16 GiB at 1,000 bytes a state
+    assert limits.too_many_states(8_000_000) == ("over 7.45 GiB to generate and solve; this machine's "
+                                                 "16 GiB would hold about 12,800,000")
+    monkeypatch.setattr(limits, "machine_memory", lambda: None)  # a system that does not say
+    assert limits.machine_states() is None
+    assert limits.too_many_states(1000) == "over 1 MB to generate and solve"
+
+
+def test_the_generator_s_refusal_names_the_memory_and_the_machine(monkeypatch):
+    from momdp_gen.errors import ConfigError
+    from momdp_gen.runtime import limits
+    from momdp_gen.tasks import build_model
+    from momdp_gen.tasks.config import build_config
+    monkeypatch.setenv("MOMDP_MAX_STATES", "1000")  # the compliance model has 1,650 states
+    monkeypatch.setattr(limits, "machine_memory", lambda: 4 * 2 ** 30)
+    with pytest.raises(ConfigError) as err:
+        build_model(build_config(variant="compliance"))
+    assert str(err.value) == ("key 'history': history=1 with positions=10 gives more than 1,000 states "
+                              "(observable x hidden), over 1 MB to generate and solve; this machine's 4 GiB "
+                              "would hold about 3,200,000; lower history or positions (or raise MOMDP_MAX_STATES)")

@@ -194,7 +194,7 @@ def test_a_model_too_large_to_generate_is_refused_early(tmp_path, monkeypatch):
     r = subprocess.run([sys.executable, "-m", "momdp_gen.cli.gen", "generate", "--variant", "full", "--set", "history=12",
                         "-o", str(out)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and not out.exists()
-    assert r.stderr.startswith("error: key 'history': history=12 with positions=10 gives more than 5,000,000")
+    assert r.stderr.startswith("error: key 'history': history=12 with positions=10 gives more than 8,000,000")
     monkeypatch.setenv("MOMDP_MAX_STATES", "1000")  # the compliance model has 1650
     with pytest.raises(ConfigError, match="more than 1,000 states"):
         build_model(build_config(variant="compliance"))
