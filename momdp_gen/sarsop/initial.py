@@ -68,9 +68,9 @@ class FlatDynamics:
         w += r
         return w
 
-    def q(self, v: np.ndarray) -> np.ndarray:
-        """(nA, n): R + g P_a v for every action."""
-        out = np.empty((self.n_a, self.n))
+    def q(self, v: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """(nA, n): R + g P_a v for every action (into `out` when given)."""
+        out = np.empty((self.n_a, self.n)) if out is None else out
         for a in range(self.n_a):
             out[a] = self.apply(a, v)
         return out
@@ -142,9 +142,9 @@ def mdp_upper(fd: FlatDynamics, v0: np.ndarray, tol: float, stop=lambda: False) 
     best = np.full(n, float(r.max()) / (1 - g))  # valid from the start
     span = max(float(r.max() - r.min()), 1e-12) / (1 - g)
     v = v0
-    policy = None
+    policy = q = None
     for _ in range(MAX_ROUNDS):
-        q = fd.q(v)
+        q = fd.q(v, q)  # the last round's array, not a second one beside it
         tv = q.max(axis=0)
         d = float(np.max(tv - v))
         # T v <= v + d: v + d / (1 - g) is a super-solution, hence so is its image T v + g d / (1 - g)

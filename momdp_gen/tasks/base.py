@@ -414,16 +414,27 @@ def _no_gc():
 
 
 def combine_factors(fx: dict, a: int, joint: np.ndarray, n_y: int, n_x: int) -> Transition:
-    """Joint P(x', y' | x, y, a) = P(x' | x, y, a) * P(y' | a, y)."""
-    sel = fx["a"] == a
+    """Joint P(x', y' | x, y, a) = P(x' | x, y, a) * P(y' | a, y). Temporaries are let go
+    as soon as they are used: the largest action's were the generator's peak."""
+    sel = np.flatnonzero(fx["a"] == a)
     x, y, x2, p = fx["x"][sel], fx["y"][sel], fx["x2"][sel], fx["p"][sel]
+    del sel
     rows, cols = np.nonzero(joint)
+    if len(rows) == n_y and np.array_equal(rows, cols) and np.all(joint[rows, cols] == 1.0):
+        return Transition.from_arrays(x, y, x2, y, p, n_y, n_x)  # y kept: each entry once, times 1
     # for each entry (x, y, x2, p), one output per nonzero y2 of joint[y]
+    vals = joint[rows, cols]
     starts = np.searchsorted(rows, np.arange(n_y))
     ends = np.searchsorted(rows, np.arange(n_y), side="right")
     counts = (ends - starts)[y]
     rep = np.repeat(np.arange(len(y)), counts)
-    offs = np.arange(len(rep)) - np.repeat(np.cumsum(counts) - counts, counts)
-    k = starts[y][rep] + offs
-    return Transition.from_arrays(x[rep], y[rep], x2[rep], cols[k],
-                                  p[rep] * joint[rows[k], cols[k]], n_y, n_x)
+    k = np.arange(len(rep))  # k = starts[y][rep] + the output's place among its entry's
+    k -= np.repeat(np.cumsum(counts) - counts, counts)
+    del counts
+    k += starts[y][rep]
+    y2, w = cols[k], vals[k]
+    del k
+    w *= p[rep]
+    x, y, x2 = x[rep], y[rep], x2[rep]
+    del rep, p
+    return Transition.from_arrays(x, y, x2, y2, w, n_y, n_x)
