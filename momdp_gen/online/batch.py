@@ -20,7 +20,7 @@ import numpy as np
 
 from ..belief import TINY, Branch, Dynamics, roots
 from ..errors import InputError
-from ..model import Model
+from ..model import Model, wide
 from ..policy import Policy
 from ..runtime.limits import memory_cap
 
@@ -73,7 +73,7 @@ class TrueModel:
         keys, s2s, ps = [], [], []
         for a, t in enumerate(model.transitions):
             s, s2 = t.x * n_y + t.y, t.x2 * n_y + t.y2  # sorted by s, as a Transition is
-            keys.append(a * S + s), s2s.append(s2), ps.append(t.p)
+            keys.append(a * S + wide(s)), s2s.append(s2), ps.append(t.p)  # a S + s can pass int32
         self.absorbing = absorbing(model)
         self.keys, self.s2 = np.concatenate(keys), np.concatenate(s2s)
         p = np.concatenate(ps)

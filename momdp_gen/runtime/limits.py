@@ -19,7 +19,7 @@ from ..errors import ConfigError, ParseError
 
 STATE_BYTES = 1000  # peak bytes a state of a generated model costs to generate and solve (measured 0.8 kB)
 MAX_STATES = 8_000_000  # the default cap: 8 GB at STATE_BYTES
-MEMORY_PER_STATE = 1024  # bytes of model tables allowed per state of the cap (generate needs ~1.4 KB)
+MEMORY_PER_STATE = 1024  # bytes of a read model's tables allowed per state of the cap
 INPUT_PER_STATE = 64  # bytes of input file allowed per state of the cap
 CELL_BYTES = 64  # what one expanded table cell costs while a reader builds the model
 PARSE_BYTES = {"pomdp": 12, "pomdpx": 40}  # memory per byte of file while it is parsed (measured)
