@@ -7,9 +7,9 @@ estimates what a declaration needs before it allocates, and refuses in one line
 with the numbers.
 
 The default cap follows from what a state costs: generating and solving a model peaks
-at about 0.8 kB a state (STATE_BYTES rounds it up to 1 kB; `make bench-scale`
-measures it), so 8,000,000 states need about 8 GB, a third of a 24 GB machine.
-`machine_states()` says what the memory of the machine at hand would hold."""
+at 0.7-1.0 kB a state (STATE_BYTES: 1 kB; `make bench-scale` measures it), so
+8,000,000 states need about 8 GB, a third of a 24 GB machine. `machine_states()` says
+what the memory of the machine at hand would hold."""
 from __future__ import annotations
 
 import os
@@ -17,7 +17,7 @@ import stat
 
 from ..errors import ConfigError, ParseError
 
-STATE_BYTES = 1000  # peak bytes a state of a generated model costs to generate and solve (measured 0.8 kB)
+STATE_BYTES = 1000  # peak bytes a state of a generated model costs to generate and solve (measured 0.7-1.0 kB)
 MAX_STATES = 8_000_000  # the default cap: 8 GB at STATE_BYTES
 MEMORY_PER_STATE = 1024  # bytes of a read model's tables allowed per state of the cap
 INPUT_PER_STATE = 64  # bytes of input file allowed per state of the cap

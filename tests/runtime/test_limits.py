@@ -224,7 +224,7 @@ def test_repeated_wildcard_reward_statements_count_against_the_cap(tmp_path, mon
 
 
 def test_the_default_cap_is_what_8_gb_hold_at_a_state_s_cost(monkeypatch):
-    """Issue 25: generating and solving peaks at about 0.7-0.8 kB a state (`make
+    """Issue 25: generating and solving peaks at 0.7-1.0 kB a state (`make
     bench-scale`); at STATE_BYTES (1 kB) each, the default cap needs 8 GB, and the
     generator's refusal says what it would need and what this machine's memory holds."""
     from momdp_gen.runtime import limits
