@@ -306,6 +306,7 @@ def initial_bounds(model: Model, params: Params, halted=lambda: None, note=lambd
     v = initial.mdp_upper(fd, low.max(axis=0), tol, stop)
     note("upper bound (fully observable MDP)")
     up = initial.fib_upper(m, fd, v, tol, stop, params.fib_budget)
+    del fd, v  # let go before the sets at every x are made (at history 7, 0.9 GB)
     note("upper bound (fast informed bound)")
     low = low.reshape(m.n_a, n_x, n_y)
     keep = undominated_at_every_x(low)
