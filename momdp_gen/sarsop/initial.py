@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from ..model import Model
+from ..model import Model, wide
 
 DENSE_SOLVE = 600  # up to this many states, a stochastic blind policy is evaluated by one linear solve
 FIB_SOLVE = 1000  # up to this many (action, state) pairs, the fast informed bound by policy iteration
@@ -30,33 +30,66 @@ MAX_ROUNDS = 200  # rounds of policy iteration at most (it usually settles in un
 
 
 class FlatDynamics:
-    """All actions' transitions as one COO over (a, s) rows, sorted by row."""
+    """Each action's transition over flat states s = x nY + y: per action the rows `src`
+    (sorted) and columns `dst`, and the model's own `p` (not copied). Per action, not one
+    COO over (a, s): a concatenation would double the model's transition memory, and a
+    bincount per action sums each row in the same order, so the values are the same to
+    the bit. The indices are int64 although the model's are int32: numpy's gathers and
+    bincount convert narrower indices at every call (a sweep took 30% longer). Gathers go
+    to one buffer kept between sweeps (`gather`): a fresh array a sweep cost page faults,
+    a third of a sweep's time at history 7."""
 
     def __init__(self, m: Model):
         n = m.n_states
         self.n, self.n_a, self.g = n, m.n_a, m.discount
         self.src, self.dst, self.p, self.det = [], [], [], []
         for t in m.transitions:
-            src = t.x * m.n_y + t.y
+            src = wide(t.x) * m.n_y + t.y
             self.src.append(src)
-            self.dst.append(t.x2 * m.n_y + t.y2)
+            self.dst.append(wide(t.x2) * m.n_y + t.y2)
             self.p.append(t.p)
             # one successor per state: the rows are sorted, so src is then 0..n-1
             self.det.append(len(src) == n and bool(np.array_equal(src, np.arange(n))))
-        self.row = np.concatenate([a * n + s for a, s in enumerate(self.src)])
-        self.col = np.concatenate(self.dst)
-        self.pp = np.concatenate(self.p)
         self.r = m.reward.reshape(m.n_a, -1)
+        self._buf = np.empty(0)
 
-    def q(self, v: np.ndarray) -> np.ndarray:
-        """(nA, n): R + g P_a v for every action, in one pass."""
-        if all(self.det):  # one successor per row: the rows are the entries
-            return self.r + self.g * (self.pp * v[self.col]).reshape(self.n_a, self.n)
-        return self.r + self.g * np.bincount(self.row, weights=self.pp * v[self.col],
-                                             minlength=self.n_a * self.n).reshape(self.n_a, self.n)
+    def gather(self, v: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """v[idx] in the kept buffer: valid until the next call (idx is in range: no check)."""
+        if len(self._buf) < len(idx):
+            self._buf = np.empty(len(idx))
+        return np.take(v, idx, out=self._buf[:len(idx)], mode="clip")
+
+    def sweep(self, src: np.ndarray, dst: np.ndarray, p: np.ndarray, v: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """r + g sum over the entries of row s of p v[dst] (rows src sorted), the products in place."""
+        w = self.gather(v, dst)
+        w *= p
+        w = np.bincount(src, weights=w, minlength=self.n)
+        w *= self.g
+        w += r
+        return w
+
+    def q(self, v: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """(nA, n): R + g P_a v for every action (into `out` when given)."""
+        out = np.empty((self.n_a, self.n)) if out is None else out
+        for a in range(self.n_a):
+            out[a] = self.apply(a, v)
+        return out
 
     def apply(self, a: int, v: np.ndarray) -> np.ndarray:
-        return self.r[a] + self.g * np.bincount(self.src[a], weights=self.p[a] * v[self.dst[a]], minlength=self.n)
+        """R_a + g P_a v."""
+        if not self.det[a]:
+            return self.sweep(self.src[a], self.dst[a], self.p[a], v, self.r[a])
+        w = v[self.dst[a]]  # one successor per row: the rows are the entries
+        w *= self.p[a]
+        w *= self.g
+        w += self.r[a]
+        return w
+
+
+def max_change(new: np.ndarray, old: np.ndarray) -> float:
+    """max |new - old|, with one temporary."""
+    d = np.subtract(new, old)
+    return float(np.abs(d, out=d).max(initial=0.0))
 
 
 def _evaluate_deterministic(c: np.ndarray, m: np.ndarray, f: np.ndarray, span: float, tol: float) -> np.ndarray:
@@ -90,7 +123,7 @@ def blind_lower(fd: FlatDynamics, tol: float, stop=lambda: False) -> np.ndarray:
             v = out[a].copy()
             for _ in range(iters):
                 new = fd.apply(a, v)
-                done = np.max(np.abs(new - v)) < tol
+                done = max_change(new, v) < tol
                 v = new
                 if done or stop():
                     break
@@ -109,9 +142,9 @@ def mdp_upper(fd: FlatDynamics, v0: np.ndarray, tol: float, stop=lambda: False) 
     best = np.full(n, float(r.max()) / (1 - g))  # valid from the start
     span = max(float(r.max() - r.min()), 1e-12) / (1 - g)
     v = v0
-    policy = None
+    policy = q = None
     for _ in range(MAX_ROUNDS):
-        q = fd.q(v)
+        q = fd.q(v, q)  # the last round's array, not a second one beside it
         tv = q.max(axis=0)
         d = float(np.max(tv - v))
         # T v <= v + d: v + d / (1 - g) is a super-solution, hence so is its image T v + g d / (1 - g)
@@ -137,11 +170,12 @@ def _evaluate(fd: FlatDynamics, policy: np.ndarray, v: np.ndarray, span: float, 
             f[sel], p[sel] = fd.dst[a][sel], fd.p[a][sel]
         return _evaluate_deterministic(fd.r[policy, idx], g * p, f, span, tol)
     # the entries of the chosen action in each row
-    take = np.concatenate([policy[s] == a for a, s in enumerate(fd.src)])
-    src, dst, p = fd.row[take] % n, fd.col[take], fd.pp[take]
+    take = [policy[s] == a for a, s in enumerate(fd.src)]
+    src, dst, p = (np.concatenate([arr[k] for arr, k in zip(arrs, take)]) for arrs in (fd.src, fd.dst, fd.p))
+    del take
     r = fd.r[policy, idx]
     for _ in range(EVAL_SWEEPS):
-        v = r + g * np.bincount(src, weights=p * v[dst], minlength=n)
+        v = fd.sweep(src, dst, p, v, r)
     return v
 
 
@@ -159,30 +193,34 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
     g, n_a = fd.g, fd.n_a
     r = fd.r
     q = fd.q(v_mdp)
-    single, multi = [], []  # per (a, o): successor weights; multi grouped by (x, y, x')
+    # per (a, o): successor weights; `single` where (x, y, a, o) has one successor (x', y'),
+    # `multi` the others, grouped by (x, y, x'): group[k] numbers each entry's group
+    single, multi = [], []
     for a, t in enumerate(m.transitions):
-        key_all = (t.x * m.n_y + t.y) * m.n_x + t.x2  # sorted: the rows are sorted by (x, y, x2, y2)
-        dst_all = t.x2 * m.n_y + t.y2
+        src_all, dst_all = fd.src[a], fd.dst[a]  # sorted by (x, y, x2, y2)
         for o in range(m.n_o):
             w = t.p if m.obs is None else t.p * m.obs[a, t.x2, t.y2, o]
             nz = np.flatnonzero(w > 0)
-            key = key_all[nz]
-            new_key = np.ones(len(key), dtype=bool)
-            new_key[1:] = key[1:] != key[:-1]
-            last = np.ones(len(key), dtype=bool)
+            src, x2 = src_all[nz], t.x2[nz]
+            new_key = np.ones(len(nz), dtype=bool)  # a new (x, y, x') begins here
+            new_key[1:] = (src[1:] != src[:-1]) | (x2[1:] != x2[:-1])
+            del x2
+            last = np.ones(len(nz), dtype=bool)
             last[:-1] = new_key[1:]
             alone = new_key & last
-            one = nz[alone]
-            if len(one):
-                single.append((a, w[one], dst_all[one], t.x[one] * m.n_y + t.y[one]))
-            many = nz[~alone]
-            if len(many):
-                starts = new_key[~alone]
-                inv = np.cumsum(starts) - 1
-                k = int(starts.sum())
-                idx = (inv[None, :] + k * np.arange(n_a)[:, None]).ravel()
-                src = (key[~alone][starts]) // m.n_x
-                multi.append((a, w[many], dst_all[many], idx, src, k))
+            every = len(nz) == len(w)  # then an all-True mask takes the arrays themselves, not copies
+            if alone.all():
+                single.append((a, w, dst_all, src_all) if every else (a, w[nz], dst_all[nz], src))
+            elif alone.any():
+                one = nz[alone]
+                single.append((a, w[one], dst_all[one], src[alone]))
+            many = ~alone
+            if many.any():
+                starts = new_key[many]
+                group = np.cumsum(starts) - 1
+                ws, ds = (w, dst_all) if every and many.all() else (w[nz[many]], dst_all[nz[many]])
+                multi.append((a, ws, ds, group, src[many][starts], int(starts.sum())))
+            del nz, src, new_key, last, alone, many
         if stop():
             return q.max(axis=0)
     if n_a * r.shape[1] <= FIB_SOLVE:
@@ -191,20 +229,30 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
     span = max(float(r.max() - r.min()), 1e-12) / (1 - g)
     max_iter = int(min(_horizon(g, tol, span), max(5, budget // max(work, 1))))
     n = r.shape[1]
+    new = np.empty_like(q)
     for _ in range(max_iter):
         if stop():
             break
-        new = r.copy()
+        new[:] = r
         qmax = q.max(axis=0)
         for a, w, dst, src in single:
-            new[a] += g * np.bincount(src, weights=w * qmax[dst], minlength=n)
-        for a, w, dst, idx, src, k in multi:
-            per_next = np.bincount(idx, weights=(w[None, :] * q[:, dst]).ravel(), minlength=k * n_a)
-            best = per_next.reshape(n_a, k).max(axis=0)
+            wq = fd.gather(qmax, dst)
+            wq *= w
+            new[a] += g * np.bincount(src, weights=wq, minlength=n)
+        del qmax
+        for a, w, dst, group, src, k in multi:
+            # the best next action per group: one bincount per action, not one over (action,
+            # entry) pairs (nA times the entries' memory); the same sums, in the same order
+            best = None
+            for a2 in range(n_a):
+                wq = fd.gather(q[a2], dst)
+                wq *= w
+                per = np.bincount(group, weights=wq, minlength=k)
+                best = per if best is None else np.maximum(best, per, out=best)
             new[a] += g * np.bincount(src, weights=best, minlength=n)
-        new = np.minimum(new, q)
-        done = np.max(np.abs(new - q)) < tol
-        q = new
+        np.minimum(new, q, out=new)
+        done = max(max_change(new[a], q[a]) for a in range(n_a)) < tol
+        q, new = new, q
         if done:
             break
     return q.max(axis=0)
@@ -223,8 +271,8 @@ def _fib_by_policy_iteration(fd: FlatDynamics, q0: np.ndarray, single, multi, st
     for a, wa, d, src in single:  # one successor entry per group
         rows.append(a * n + src), grp.append(n_g + np.arange(len(wa))), dst.append(d), w.append(wa)
         n_g += len(wa)
-    for a, wa, d, idx, src, k in multi:
-        rows.append(a * n + src), grp.append(n_g + idx[:len(wa)]), dst.append(d), w.append(wa)
+    for a, wa, d, group, src, k in multi:
+        rows.append(a * n + src), grp.append(n_g + group), dst.append(d), w.append(wa)
         n_g += k
     rows, grp, dst, w = (np.concatenate(v) if v else np.zeros(0) for v in (rows, grp, dst, w))
     grp, dst = grp.astype(np.int64), dst.astype(np.int64)

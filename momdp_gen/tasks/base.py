@@ -22,8 +22,8 @@ from functools import cached_property
 import numpy as np
 
 from ..errors import ConfigError
-from ..model import Factors, Model, Transition, Var
-from ..runtime.limits import max_states
+from ..model import Factors, Model, Transition, Var, index_dtype
+from ..runtime.limits import max_states, too_many_states
 from .config import uses_compliance
 from .human import draw, human_model, level_name
 from .spec import DONE
@@ -299,10 +299,8 @@ class Task(ABC):
         return self._search[0] + list(self.terminals)
 
     def too_large(self, cap: int) -> ConfigError:
-        mb = cap * 1.3e-3
-        size = f"{mb / 1000:.0f} GB" if mb >= 1000 else f"{mb:.0f} MB"
         return ConfigError(f"key 'history': history={self.cfg['history']} gives more than {cap:,} states "
-                           f"(observable x hidden), over {size} to generate; lower history "
+                           f"(observable x hidden), {too_many_states(cap)}; lower history "
                            f"(or raise MOMDP_MAX_STATES)")
 
     @cached_property
@@ -315,9 +313,10 @@ class Task(ABC):
         from the hidden factors, rewards at the goals and for verbal actions."""
         with _no_gc():  # the search makes ~10^6 tuples, none cyclic: the collector only slows it
             states, index = self.states, self.index
-            fx = self._x_factor()
+            fx = self.x_factor()
         n_x, n_y, actions = len(states), self.n_y, self.actions
         transitions = [combine_factors(fx, a, self.hidden_joint[a], n_y, n_x) for a in range(len(actions))]
+        del fx  # the model does not keep it: x_factor() makes it again for a writer (Factors.x_of)
 
         cfg = self.cfg
         reward = np.zeros((len(actions), n_x, n_y))
@@ -341,12 +340,18 @@ class Task(ABC):
             discount=cfg["discount"], initial=initial, transitions=transitions,
             reward=reward, name=f"{self.name}_{cfg['variant']}",
             reward_names=("reward_robot",),
-            task=self, factors=Factors(x=fx, y=self.hidden_factors))
+            task=self, factors=Factors(x=None, y=self.hidden_factors))
+
+    def x_factor(self) -> dict:
+        """P(x' | a, x, y) as COO arrays: what build_model combines with the hidden factors,
+        and the POMDPX writer writes (made again for it: the model does not hold them)."""
+        with _no_gc():
+            return self._x_factor()
 
     def _x_factor(self) -> dict:
-        """P(x' | a, x, y) as COO arrays (kept factored for the POMDPX writer). Each (a, x, x')
-        has a row of P over y; rows are the human model's, a few hundred distinct ones, so
-        each (a, x, x') holds a row id and the arrays are expanded at once at the end."""
+        """Each (a, x, x') has a row of P over y; rows are the human model's, a few hundred
+        distinct ones, so each (a, x, x') holds a row id and the arrays are expanded at once
+        at the end."""
         order, succ = self._search
         index, n_a = self.index, len(self.actions)
         rows: list[np.ndarray] = []
@@ -376,15 +381,20 @@ class Task(ABC):
             for ai in range(n_a):
                 heads.append((ai, xi, done))
                 rid.append(len(rows) - 1)
+        dt = index_dtype(max(len(self.states), n_a, self.n_y))  # int32: 24 bytes an entry, not 40
         table, rid = np.array(rows), np.array(rid, dtype=np.int64)
-        heads = np.array(heads, dtype=np.int64).reshape(-1, 3)
+        heads = np.array(heads, dtype=dt).reshape(-1, 3)
         nz_row, nz_y = np.nonzero(table > 0)  # per row its y's, in order
         starts = np.searchsorted(nz_row, np.arange(len(rows)))
         counts = np.bincount(nz_row, minlength=len(rows))[rid]
         rep = np.repeat(np.arange(len(rid)), counts)
-        k = starts[rid][rep] + np.arange(len(rep)) - np.repeat(np.cumsum(counts) - counts, counts)
-        return {"a": heads[rep, 0], "x": heads[rep, 1], "y": nz_y[k], "x2": heads[rep, 2],
-                "p": table[nz_row[k], nz_y[k]]}
+        k = starts[rid][rep]
+        k += np.arange(len(rep))
+        k -= np.repeat(np.cumsum(counts) - counts, counts)
+        out = {"a": heads[rep, 0], "x": heads[rep, 1], "y": nz_y[k].astype(dt), "x2": heads[rep, 2]}
+        del rep
+        out["p"] = table[nz_row[k], nz_y[k]]
+        return out
 
     def matches(self, model: Model) -> bool:
         """Whether a model read from a file is this task's (same states and actions)."""
@@ -404,16 +414,27 @@ def _no_gc():
 
 
 def combine_factors(fx: dict, a: int, joint: np.ndarray, n_y: int, n_x: int) -> Transition:
-    """Joint P(x', y' | x, y, a) = P(x' | x, y, a) * P(y' | a, y)."""
-    sel = fx["a"] == a
+    """Joint P(x', y' | x, y, a) = P(x' | x, y, a) * P(y' | a, y). Temporaries are let go
+    as soon as they are used: the largest action's were the generator's peak."""
+    sel = np.flatnonzero(fx["a"] == a)
     x, y, x2, p = fx["x"][sel], fx["y"][sel], fx["x2"][sel], fx["p"][sel]
+    del sel
     rows, cols = np.nonzero(joint)
+    if len(rows) == n_y and np.array_equal(rows, cols) and np.all(joint[rows, cols] == 1.0):
+        return Transition.from_arrays(x, y, x2, y, p, n_y, n_x)  # y kept: each entry once, times 1
     # for each entry (x, y, x2, p), one output per nonzero y2 of joint[y]
+    vals = joint[rows, cols]
     starts = np.searchsorted(rows, np.arange(n_y))
     ends = np.searchsorted(rows, np.arange(n_y), side="right")
     counts = (ends - starts)[y]
     rep = np.repeat(np.arange(len(y)), counts)
-    offs = np.arange(len(rep)) - np.repeat(np.cumsum(counts) - counts, counts)
-    k = starts[y][rep] + offs
-    return Transition.from_arrays(x[rep], y[rep], x2[rep], cols[k],
-                                  p[rep] * joint[rows[k], cols[k]], n_y, n_x)
+    k = np.arange(len(rep))  # k = starts[y][rep] + the output's place among its entry's
+    k -= np.repeat(np.cumsum(counts) - counts, counts)
+    del counts
+    k += starts[y][rep]
+    y2, w = cols[k], vals[k]
+    del k
+    w *= p[rep]
+    x, y, x2 = x[rep], y[rep], x2[rep]
+    del rep, p
+    return Transition.from_arrays(x, y, x2, y2, w, n_y, n_x)
