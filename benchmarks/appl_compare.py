@@ -14,11 +14,19 @@ reached the precision (blank when the budget ended first), "whole s" the wall ti
 the whole process, loading included.
 
 pomdpsol is found as elsewhere (MOMDP_POMDPSOL, then PATH); APPL's examples in
---examples, else $MOMDP_APPL_EXAMPLES, else ../shared/appl/models (what is there); the
-corpus in --corpus, else ../shared/corpus (every .POMDP/.pomdp file in it).
-Without pomdpsol only the native columns are printed.
+--examples, else $MOMDP_APPL_EXAMPLES, else ../shared/appl/models (every .pomdpx/.pomdp
+there); the corpus in --corpus, else ../shared/corpus (every .POMDP/.pomdp file in it);
+more files or folders of models in --extra or $MOMDP_BENCH_EXTRA (separated by ':'),
+so that models fetched from elsewhere join the table without a change here.
+Without pomdpsol only the native columns are printed. --quick (or MOMDP_BENCH_QUICK=1)
+is the 5 s budget alone, for checking; $MOMDP_BENCH_SECONDS sets the budgets too.
 
-    python benchmarks/appl_compare.py [--seconds 5,30] [--models Tiger,Hallway] [--files aloha,4x3] [--pairs 5]
+For the files that both solvers bring to the precision, the whole `momdp-gen solve`
+command (Python's start-up and imports included) is timed beside APPL's whole process,
+wall and CPU seconds (user + system of the child), median of 3.
+
+    python benchmarks/appl_compare.py [--quick] [--seconds 5,30] [--models Tiger,Hallway] [--files aloha,4x3]
+        [--extra DIR_OR_FILE:...] [--pairs 5]
 """
 from __future__ import annotations
 
@@ -36,7 +44,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 SHARED = ROOT.parent / "shared"
 EXAMPLES_ENV = "MOMDP_APPL_EXAMPLES"
-MODELS = ("Tiger", "Hallway", "Hallway2", "TagAvoid", "RockSample_7_8", "RockSample_11_11")
+EXTRA_ENV = "MOMDP_BENCH_EXTRA"  # more model files or folders, ':'-separated
+MODEL_SUFFIXES = (".pomdpx", ".pomdp", ".xml")
 
 # The native solve as a user's process runs it, printing the same table APPL prints.
 NATIVE = r"""
@@ -71,6 +80,7 @@ class Run:
     wall: float
     reason: str | None
     refused: str | None = None  # the solver's one line when it did not solve the file
+    cpu: float | None = None  # CPU seconds of the whole process
 
     def solved_at(self) -> float | None:
         """CPU seconds at which the precision was reached, if it was."""
@@ -89,29 +99,31 @@ class Run:
         return (last.backups - first.backups) / span if span > 0 else None
 
 
-def run_child(cmd: list[str], cwd: str) -> tuple[str, float, float, str]:
-    """stdout, peak resident MB, wall seconds and stderr of one child process. The peak comes
-    from /usr/bin/time: a child forked from this (numpy-loaded) process would report
-    at least this process's size in its own ru_maxrss."""
+def run_child(cmd: list[str], cwd: str, env: dict | None = None) -> tuple[str, float, float, str, float | None]:
+    """stdout, peak resident MB, wall seconds, stderr and CPU seconds (user + system) of one
+    child process. The peak and the CPU come from /usr/bin/time: a child forked from this
+    (numpy-loaded) process would report at least this process's size in its own ru_maxrss."""
     t0 = time.perf_counter()
     peak_file = Path(cwd) / "peak"
-    timer = ["/usr/bin/time", "-f", "%M", "-o", str(peak_file)] if os.path.exists("/usr/bin/time") else []
+    timer = ["/usr/bin/time", "-f", "%M %U %S", "-o", str(peak_file)] if os.path.exists("/usr/bin/time") else []
     err_file = Path(cwd) / "stderr"
     with open(err_file, "w") as err:
-        proc = subprocess.Popen(timer + cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=err, text=True)
+        proc = subprocess.Popen(timer + cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=err, text=True, env=env)
         out = proc.stdout.read()
     _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
     proc.stdout.close()
-    peak = usage.ru_maxrss
+    peak, cpu = usage.ru_maxrss, usage.ru_utime + usage.ru_stime
     if timer:
         try:
-            peak = int(peak_file.read_text().split()[-1])
-        except (OSError, ValueError, IndexError):
+            kb, user, system = peak_file.read_text().split()[-3:]
+            peak, cpu = int(kb), float(user) + float(system)
+        except (OSError, ValueError):
             pass
-    return out, peak / 1024, time.perf_counter() - t0, err_file.read_text(errors="replace")
+    return out, peak / 1024, wall, err_file.read_text(errors="replace"), cpu
 
 
-def parse(out: str, peak: float, wall: float, err: str = "") -> Run:
+def parse(out: str, peak: float, wall: float, err: str = "", cpu: float | None = None) -> Run:
     from momdp_gen.external.appl import parse_output
     run = parse_output(out)
     init = run.rows[0].time if run.rows else None  # the first row is printed when set-up ends
@@ -121,7 +133,7 @@ def parse(out: str, peak: float, wall: float, err: str = "") -> Run:
         said = [ln.strip() for ln in (out + "\n" + err).splitlines() if ln.strip()]
         refused = next((ln for ln in said if ln.startswith("refused:") or "rror" in ln), said[-1] if said else "no output")
         refused = refused.removeprefix("refused:").strip()[:110]
-    return Run(run.rows, run.load_seconds, setup, peak, wall, run.reason, refused)
+    return Run(run.rows, run.load_seconds, setup, peak, wall, run.reason, refused, cpu)
 
 
 def native(model: Path, timeout: float, tmp: str, precision: float = 1e-3) -> Run:
@@ -149,6 +161,26 @@ def find_model(folder: Path, name: str) -> Path | None:
     return None
 
 
+def model_files(folder: Path, suffixes=MODEL_SUFFIXES) -> list[Path]:
+    """Every model file under a folder (not the solvers' outputs), in name order."""
+    return sorted((p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in suffixes
+                   and "outputs" not in p.relative_to(folder).parts), key=lambda p: p.name.lower())
+
+
+def extra_files(spec: str | None) -> list[Path]:
+    """The models of --extra / $MOMDP_BENCH_EXTRA: files, or every model file in a folder."""
+    out = []
+    for part in (spec or "").split(":"):
+        p = Path(part)
+        if part and p.is_dir():
+            out += model_files(p)
+        elif part and p.is_file():
+            out.append(p)
+        elif part:
+            print(f"  (extra: {part} is neither a file nor a folder; left out)")
+    return out
+
+
 def fmt(v, spec=".4g", none="-"):
     return none if v is None else format(v, spec)
 
@@ -160,8 +192,7 @@ def ratio(a, b):
 def corpus_files(folder: Path) -> list[Path]:
     """Every model file of the corpus (pomdp-solve's .POMDP files and the project's own
     export), in name order."""
-    return sorted((p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() == ".pomdp"
-                   and "outputs" not in p.relative_to(folder).parts), key=lambda p: p.name.lower())
+    return model_files(folder, (".pomdp",))
 
 
 def compare(title: str, files: list[Path], binary, budgets):
@@ -169,7 +200,7 @@ def compare(title: str, files: list[Path], binary, budgets):
     longest = max(budgets)
     print(f"== {title}: CPU seconds (both solvers' --timeout: solve time, loading excluded)")
     cols = ([f"LB@{b:g}s" for b in budgets] + [f"UB@{b:g}s" for b in budgets]
-            + ["backup/s", "set-up s", "solved s", "whole s", "peak MB"])
+            + ["backup/s", "set-up s", "solved s", "whole s", "peak MB", "load"])
     print(f"  {'model':<24} {'solver':<7}" + "".join(f"{c:>10}" for c in cols))
     for model in files:
         name = model.name[:24]
@@ -177,6 +208,7 @@ def compare(title: str, files: list[Path], binary, budgets):
             runs = {"native": native(model, longest, tmp)}
             if binary:
                 runs["APPL"] = appl(binary, model, longest, tmp)
+        load = os.getloadavg()[0]
         figs = {}
         for who, r in runs.items():
             if r.refused is not None:
@@ -185,22 +217,44 @@ def compare(title: str, files: list[Path], binary, budgets):
             rows = [r.at(b) for b in budgets]
             figs[who] = ([x.lower if x else None for x in rows] + [x.upper if x else None for x in rows]
                          + [r.backups_per_second(), r.setup, r.solved_at(), r.wall, r.peak_mb])
-            print(f"  {name:<24} {who:<7}" + "".join(f"{fmt(v):>10}" for v in figs[who]))
+            print(f"  {name:<24} {who:<7}" + "".join(f"{fmt(v):>10}" for v in figs[who]) + f"{load:>10.1f}")
         if len(figs) == 2:
             n, a = figs["native"], figs["APPL"]
-            # Bounds: native - APPL (LB: >= 0 is as good; UB: <= 0 is as good); the rest native/APPL.
+            # Bounds: (native - APPL) / |APPL| (LB: >= -1e-3 meets the issue's rule; UB: <= 1e-3);
+            # the rest native / APPL.
             k = len(budgets)
-            diffs = [None if x is None or y is None else x - y for x, y in zip(n[:2 * k], a[:2 * k])]
+            diffs = [None if x is None or y is None else (x - y) / max(abs(y), 1e-12) for x, y in zip(n[:2 * k], a[:2 * k])]
             rats = [ratio(x, y) for x, y in zip(n[2 * k:], a[2 * k:])]
-            print(f"  {'':<24} {'n-A, n/A':<7}" + "".join(f"{fmt(v, '+.3g'):>10}" for v in diffs)
+            print(f"  {'':<24} {'rel, n/A':<7}" + "".join(f"{fmt(v, '+.1e'):>10}" for v in diffs)
                   + "".join(f"{fmt(v, '.2f'):>10}" for v in rats))
             nodes = (runs["native"].rows[-1].beliefs if runs["native"].rows else None,
                      runs["APPL"].rows[-1].beliefs if runs["APPL"].rows else None)
             print(f"  {'':<24} belief nodes at the end: native {fmt(nodes[0], 'd')}, APPL {fmt(nodes[1], 'd')}")
+            if runs["native"].solved_at() is not None and runs["APPL"].solved_at() is not None:
+                whole_process(model, binary)
     if not files:
         print("  (no models found)")
     if not binary:
         print("  (no pomdpsol found: APPL columns left out; set MOMDP_POMDPSOL to compare)")
+
+
+def whole_process(model: Path, binary: str, repeat: int = 3) -> None:
+    """`momdp-gen solve` as a user runs it beside pomdpsol, both to the precision: wall and
+    CPU seconds of the whole process (start-up and imports included), medians."""
+    got = {"native": [], "APPL": []}
+    env = dict(os.environ, PYTHONPATH=str(ROOT))  # this checkout's code
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(repeat):
+            _, _, wall, _, cpu = run_child([sys.executable, "-m", "momdp_gen.cli.gen", "solve", str(model),
+                                            "--solver", "native", "--quiet", "-o", str(Path(tmp) / "n.policy")], tmp, env)
+            got["native"].append((wall, cpu))
+            _, _, wall, _, cpu = run_child([binary, str(model), "--precision", "1e-3", "-o", "a.policy"], tmp)
+            got["APPL"].append((wall, cpu))
+    med = {who: (statistics.median(w for w, _ in v), statistics.median(c for _, c in v)) for who, v in got.items()}
+    (nw, nc), (aw, ac) = med["native"], med["APPL"]
+    print(f"  {'':<24} whole process to precision (median of {repeat}): `momdp-gen solve` {nw:.2f} s wall, "
+          f"{nc:.2f} s CPU; pomdpsol {aw:.2f} s wall, {ac:.2f} s CPU; native - APPL {nw - aw:+.2f} s wall, "
+          f"{nc - ac:+.2f} s CPU (load {os.getloadavg()[0]:.1f})")
 
 
 def pick(files: list[Path], only: str | None) -> list[Path]:
@@ -294,16 +348,21 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--examples", help=f"folder of APPL's example models (default ${EXAMPLES_ENV})")
     ap.add_argument("--corpus", default=str(SHARED / "corpus"), help="folder of the corpus (default ../shared/corpus)")
-    ap.add_argument("--seconds", default="5,30", help="CPU budgets, comma-separated (default 5,30)")
-    ap.add_argument("--models", default=",".join(MODELS), help="APPL's examples, by name")
-    ap.add_argument("--files", help="only the corpus files whose names contain one of these words")
+    ap.add_argument("--extra", default=os.environ.get(EXTRA_ENV),
+                    help=f"more model files or folders, ':'-separated (default ${EXTRA_ENV})")
+    ap.add_argument("--seconds", default=os.environ.get("MOMDP_BENCH_SECONDS", "5,30"),
+                    help="CPU budgets, comma-separated (default 5,30, or $MOMDP_BENCH_SECONDS)")
+    ap.add_argument("--quick", action="store_true", default=os.environ.get("MOMDP_BENCH_QUICK") == "1",
+                    help="the 5 s budget alone, for checking (or MOMDP_BENCH_QUICK=1)")
+    ap.add_argument("--models", help="only APPL's examples of these names (comma-separated; default all)")
+    ap.add_argument("--files", help="only the files whose names contain one of these words (every part)")
     ap.add_argument("--pairs", type=int, default=5, help="paired whole-process runs per table-carrying model")
-    ap.add_argument("--only", choices=["examples", "corpus", "table", "small"], help="one part only")
+    ap.add_argument("--only", choices=["examples", "corpus", "extra", "table", "small"], help="one part only")
     args = ap.parse_args(argv)
     from momdp_gen.external.appl import find_pomdpsol
     binary = find_pomdpsol()
     folder = examples_dir(args.examples)
-    budgets = [float(s) for s in args.seconds.split(",")]
+    budgets = [5.0] if args.quick else [float(s) for s in args.seconds.split(",")]
     print(f"(the machine is shared: CPU-time budgets for the solves, medians for the short figures; "
           f"load average {os.getloadavg()[0]:.1f} at the start)")
     if args.only in (None, "small"):
@@ -315,12 +374,16 @@ def main(argv=None):
         compare(f"the corpus, {corpus}", pick(corpus_files(corpus), args.files) if corpus.is_dir() else [],
                 binary, budgets)
     if args.only in (None, "examples"):
-        names = [m for m in args.models.split(",") if m]
-        files = [f for f in (find_model(folder, n) for n in names) if f is not None]
-        missing = [n for n in names if find_model(folder, n) is None]
-        if missing:
-            print(f"  (not in {folder}: {', '.join(missing)}; set {EXAMPLES_ENV} to APPL's examples/POMDPX)")
-        compare(f"APPL's examples, {folder}", files, binary, budgets)
+        files = model_files(folder) if folder.is_dir() else []
+        if args.models:
+            names = [m for m in args.models.split(",") if m]
+            files = [f for f in files if f.stem in names]
+            missing = [n for n in names if n not in {f.stem for f in files}]
+            if missing:
+                print(f"  (not in {folder}: {', '.join(missing)}; set {EXAMPLES_ENV} to APPL's examples/POMDPX)")
+        compare(f"APPL's examples, {folder}", pick(files, args.files), binary, budgets)
+    if args.only in (None, "extra") and args.extra:
+        compare(f"more models ({args.extra})", pick(extra_files(args.extra), args.files), binary, budgets)
     print(f"(load average {os.getloadavg()[0]:.1f} at the end)")
 
 
