@@ -19,6 +19,7 @@ from .tree import Node, Slots, Tree, grown
 
 SAWTOOTH_CHUNK = 1 << 16  # pairs x nY (or points x beliefs) at once in the sawtooth: bounded memory
 SAWTOOTH_DIRECT = 1 << 16  # below this many points x beliefs x nY, the sawtooth directly (no filter)
+SAWTOOTH_PAIRS = 1 << 12  # from this many points x beliefs x nY, the direct sawtooth on the pairs that count only
 SMALL_RUN = 4  # runs of at most this many beliefs are brought up to date one by one
 TOPS = 4  # a point's largest entries, whose ratios bound its sawtooth ratio from above
 
@@ -93,8 +94,31 @@ class PointSet(Grown):
         empty = np.zeros((0, n_y))
         self.replace(inv=empty, off=empty, values=np.zeros(0), gaps=np.zeros(0),
                      top=np.zeros((0, min(TOPS, n_y)), dtype=np.int32))
-        self.version = 0  # bumped when a corner value changes: every cached sawtooth is void
+        # A corner value that falls changes the sawtooth only at beliefs with that corner in
+        # their support (elsewhere the corner's term is 0 and every point with it in its
+        # support counts 0). So a change is an event (`version` counts them) with the bit of
+        # its corner, and a slot keeps the bits of its belief's support (mod 32, so a false
+        # match only recomputes): `since[e]` is the OR of the events' bits from e on, and a
+        # slot cached at event e is void only if since[e] meets its bits. (A version per x,
+        # voiding every slot, recomputed every child at 4x3.95 after every fifth backup.)
+        self.version = 0
+        self.since = np.zeros(1, dtype=np.uint32)
+        self.bits = (np.uint32(1) << (np.arange(n_y) % 32).astype(np.uint32)).astype(np.uint32)
         self.next_prune = 0
+
+    def corner_fell(self, y: int) -> None:
+        self.since |= self.bits[y]
+        self.since = np.append(self.since, np.uint32(0))
+        self.version += 1
+
+    def stale(self, t: Slots, slot) -> np.ndarray:
+        """Which of the slots' cached sawtooths are void (never computed, or a corner in
+        their support has fallen since)."""
+        ver = t.u_ver[slot]
+        return (ver < 0) | ((self.since[ver] & t.u_mask[slot]) != 0)
+
+    def support_bits(self, beliefs: np.ndarray) -> np.ndarray:
+        return np.bitwise_or.reduce(np.where(beliefs > 0, self.bits, np.uint32(0)), axis=-1)
 
     @property
     def points(self) -> np.ndarray:
@@ -182,8 +206,11 @@ class Upper:
         if len(slot) <= SMALL_RUN:  # one by one
             k = len(ps.values)
             for r, s in enumerate(slot.tolist()):
-                if t.u_ver[s] != ps.version:
-                    t.u_val[s], t.u_seen[s], t.u_ver[s] = beliefs[r] @ ps.corner, 0, ps.version
+                ver = int(t.u_ver[s])
+                if ver != ps.version:
+                    if ver < 0 or ps.since[ver] & t.u_mask[s]:
+                        t.u_val[s], t.u_seen[s], t.u_mask[s] = beliefs[r] @ ps.corner, 0, ps.support_bits(beliefs[r])
+                    t.u_ver[s] = ps.version
                 s0 = int(t.u_seen[s])
                 if s0 < k:
                     b = beliefs[r]
@@ -195,10 +222,14 @@ class Upper:
                         self.sawtooth(t, ps, slot[r:r + 1], beliefs[r:r + 1], s0)
                     t.u_seen[s] = k
             return
-        stale = t.u_ver[slot] != ps.version
-        if stale.any():
-            s = slot[stale]
-            t.u_val[s], t.u_seen[s], t.u_ver[s] = beliefs[stale] @ ps.corner, 0, ps.version
+        old = t.u_ver[slot] != ps.version
+        if old.any():
+            stale = np.zeros(len(slot), dtype=bool)
+            stale[old] = ps.stale(t, slot[old])
+            if stale.any():
+                s = slot[stale]
+                t.u_val[s], t.u_seen[s], t.u_mask[s] = beliefs[stale] @ ps.corner, 0, ps.support_bits(beliefs[stale])
+            t.u_ver[slot] = ps.version
         k = len(ps.values)
         seen = t.u_seen[slot]
         s0, s1 = int(seen.min()), int(seen.max())
@@ -229,9 +260,17 @@ class Upper:
         # b(top) / point(top), so gap * that bounds what a point can give: the exact ratio
         # (the costly part, nY products) is computed first for each belief's most promising
         # point, then only for the points whose bound beats the best found.
-        pts = slice(s0, None)
         if (len(ps.values) - s0) * beliefs.size <= SAWTOOTH_DIRECT:
-            vals = ps.gaps[pts, None] * (ps.inv[pts, None, :] * beliefs[None] + ps.off[pts, None, :]).min(axis=2)
+            # the exact ratio for the (point, belief) pairs where the point counts only (on
+            # 4x3.95 a fifth of them): cheaper than for all pairs, even small ones
+            if (len(ps.values) - s0) * beliefs.size >= SAWTOOTH_PAIRS:
+                pi, bj = np.nonzero(ps.inv[s0:] @ (beliefs == 0).T.astype(np.float64) == 0)
+                vals = np.zeros((len(ps.values) - s0, len(beliefs)))
+                if len(pi):
+                    vals[pi, bj] = ps.improvement(pi + s0, beliefs[bj])
+            else:
+                pts = slice(s0, None)
+                vals = ps.gaps[pts, None] * (ps.inv[pts, None, :] * beliefs[None] + ps.off[pts, None, :]).min(axis=2)
             t.u_val[slot] = np.minimum(t.u_val[slot], beliefs @ ps.corner + np.minimum(vals.min(axis=0), 0.0))
             return
         zero = (beliefs == 0).T.astype(np.float64)
@@ -279,9 +318,11 @@ class Upper:
         ps = self.at[x]
         supp = np.flatnonzero(b > 0)
         if len(supp) == 1:
-            ps.corner[supp[0]] = min(ps.corner[supp[0]], value)
-            ps.version += 1
-            ps.gaps[:] = ps.values - ps.points @ ps.corner
+            y = int(supp[0])
+            if value < ps.corner[y]:
+                ps.corner[y] = value
+                ps.corner_fell(y)
+                ps.gaps[:] = ps.values - ps.points @ ps.corner
         else:
             ps.add(b, supp, value)
             if len(ps.values) > ps.next_prune:

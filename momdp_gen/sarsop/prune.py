@@ -99,7 +99,7 @@ def prune_points(tree: Tree, upper: Upper, x: int, params: Params, by_x: SlotsBy
         seen_map = np.concatenate([[0], np.cumsum(keep)])
         t = tree.slots
         s = (by_x or SlotsByX(tree)).at(x)
-        s = s[t.u_ver[s] == ps.version]
+        s = s[~ps.stale(t, s)]
         t.u_seen[s] = seen_map[t.u_seen[s]]
         ps.keep(keep)
     ps.next_prune = max(len(ps.values) + params.points_regrow_add,

@@ -34,10 +34,12 @@ def grown(buf: np.ndarray, n: int, fill=None) -> np.ndarray:
 class Slots:
     """Cached bounds per belief, as columns: the lower value `l_val` is the best of the
     first `l_seen` vectors at its x (of version `l_ver`), `l_idx` being that vector; the
-    upper value `u_val` the sawtooth over the first `u_seen` points (version `u_ver`)."""
+    upper value `u_val` the sawtooth over the first `u_seen` points, as of corner event
+    `u_ver`, `u_mask` the bits of its belief's support (bounds.PointSet)."""
 
     FIELDS = (("x", np.int32), ("l_val", np.float64), ("l_idx", np.int32), ("l_seen", np.int32),
-              ("l_ver", np.int32), ("u_val", np.float64), ("u_seen", np.int32), ("u_ver", np.int32))
+              ("l_ver", np.int32), ("u_val", np.float64), ("u_seen", np.int32), ("u_ver", np.int32),
+              ("u_mask", np.uint32))
     FRESH = {"l_val": -np.inf, "u_val": np.inf, "l_ver": -1, "u_ver": -1}
 
     def __init__(self, capacity: int = 1024):
