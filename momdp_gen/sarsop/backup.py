@@ -1,6 +1,8 @@
 """Point-based backups of both bounds at a belief, and the backups of a trial's path."""
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 
 from ..belief import Block
@@ -23,10 +25,10 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
     if len(kids.k) < block.n_br:
         # Successors impossible at b still count at the hidden values outside its
         # support: without them the vector would not bound the value there.
-        seen = np.zeros(block.n_br, dtype=bool)
-        seen[kids.k] = True
-        unseen = np.flatnonzero(~seen)
-        alphas[unseen] = unseen_vectors(tree, lower, x, unseen)
+        if kids.unseen is None:
+            kids.unseen = unseen_branches(tree, x, kids.k)
+        unseen, slots, runs = kids.unseen
+        alphas[unseen] = unseen_vectors(tree, lower, x, unseen, slots, runs)
     vecs = m.reward[:, x, :] + g * block.back(alphas)
     vals = vecs @ b
     best_a = int(np.flatnonzero(vals >= vals.max() - 1e-12)[0])  # ties: the first action
@@ -52,22 +54,39 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
     return gain
 
 
-def unseen_vectors(tree: Tree, lower: Lower, x: int, ks: np.ndarray) -> np.ndarray:
-    """Vectors to follow successors (branches ks of x's Block) that have no belief in the
-    tree: any vector of the pool keeps the backup valid; each is the one best for what
-    arrives through its branch from all y. That row has a slot of its own (Tree.reach_slots),
-    so its best vector is cached and brought up to date with the new vectors only, as a
-    belief's is: on TagAvoid, 130 such branches a backup against the whole pool each time
-    took 60% of the solve."""
+def unseen_branches(tree: Tree, x: int, seen: np.ndarray) -> tuple:
+    """The branches of x's Block not among `seen` (a node's children), sorted by the x'
+    they lead to, their slots (Tree.reach_slots) and the runs (x', lo, hi) of equal x'.
+    Nodes whose children are the same branches share one (most do: the branches possible
+    at b follow from b's support), so a node keeps a reference, not a copy."""
+    key = (x, hashlib.blake2b(seen.tobytes(), digest_size=16).digest())
+    got = tree.unseen.get(key)
+    if got is None:
+        block = tree.dyn.block(x)
+        mask = np.ones(block.n_br, dtype=bool)
+        mask[seen] = False
+        ks = np.flatnonzero(mask)
+        ks = ks[np.argsort(block.x2[ks], kind="stable")]
+        x2 = block.x2[ks]
+        cuts = [0, *(np.flatnonzero(np.diff(x2)) + 1).tolist(), len(ks)]
+        runs = [(int(x2[lo]), lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi > lo]
+        got = tree.unseen[key] = (ks, tree.reach_slots(x, ks), runs)
+    return got
+
+
+def unseen_vectors(tree: Tree, lower: Lower, x: int, ks: np.ndarray, slots: np.ndarray, runs: list) -> np.ndarray:
+    """Vectors to follow successors (branches ks of x's Block, with their slots and runs
+    from unseen_branches) that have no belief in the tree: any vector of the pool keeps
+    the backup valid; each is the one best for what arrives through its branch from all
+    y. That row has a slot of its own (Tree.reach_slots), so its best vector is cached and
+    brought up to date with the new vectors only, as a belief's is: on TagAvoid, 130 such
+    branches a backup against the whole pool each time took 60% of the solve."""
     block, t = tree.dyn.block(x), tree.slots
     out = np.empty((len(ks), block.n_y))
-    slots = tree.reach_slots(x, ks)
-    x2 = block.x2[ks]
-    for x_ in sorted(set(x2.tolist())):
-        sel = np.flatnonzero(x2 == x_)
-        s = slots[sel]
-        lower.update(t, x_, s, block.reach_rows(ks[sel]))
-        out[sel] = lower.at[x_].vectors[t.l_idx[s]]
+    for x_, lo, hi in runs:
+        s = slots[lo:hi]
+        lower.update(t, x_, s, block.reach_rows(ks[lo:hi]))
+        out[lo:hi] = lower.at[x_].vectors[t.l_idx[s]]
     return out
 
 

@@ -21,6 +21,7 @@ SAWTOOTH_CHUNK = 1 << 16  # pairs x nY (or points x beliefs) at once in the sawt
 SAWTOOTH_DIRECT = 1 << 16  # below this many points x beliefs x nY, the sawtooth directly (no filter)
 SAWTOOTH_PAIRS = 1 << 12  # from this many points x beliefs x nY, the direct sawtooth on the pairs that count only
 SMALL_RUN = 4  # runs of at most this many beliefs are brought up to date one by one
+BIT_VALUES = np.int64(1) << np.arange(32, dtype=np.int64)  # a slot's support bits (PointSet)
 TOPS = 4  # a point's largest entries, whose ratios bound its sawtooth ratio from above
 
 
@@ -96,26 +97,30 @@ class PointSet(Grown):
                      top=np.zeros((0, min(TOPS, n_y)), dtype=np.int32))
         # A corner value that falls changes the sawtooth only at beliefs with that corner in
         # their support (elsewhere the corner's term is 0 and every point with it in its
-        # support counts 0). So a change is an event (`version` counts them) with the bit of
-        # its corner, and a slot keeps the bits of its belief's support (mod 32, so a false
-        # match only recomputes): `since[e]` is the OR of the events' bits from e on, and a
-        # slot cached at event e is void only if since[e] meets its bits. (A version per x,
-        # voiding every slot, recomputed every child at 4x3.95 after every fifth backup.)
+        # support counts 0). So a fall is an event (`version` counts them) of the corner's
+        # bit, and a slot keeps the bits of its belief's support (y mod 32, so a false match
+        # only recomputes): `last[bit]` is the last event of each bit, and a slot cached as
+        # of event e is void only if one of its bits has had an event since. (A version per
+        # x, voiding every slot, recomputed every child at 4x3.95 after every fifth backup.)
         self.version = 0
-        self.since = np.zeros(1, dtype=np.uint32)
+        self.last = np.full(32, -1, dtype=np.int64)
         self.bits = (np.uint32(1) << (np.arange(n_y) % 32).astype(np.uint32)).astype(np.uint32)
         self.next_prune = 0
 
     def corner_fell(self, y: int) -> None:
-        self.since |= self.bits[y]
-        self.since = np.append(self.since, np.uint32(0))
+        self.last[y % 32] = self.version
         self.version += 1
 
     def stale(self, t: Slots, slot) -> np.ndarray:
         """Which of the slots' cached sawtooths are void (never computed, or a corner in
         their support has fallen since)."""
         ver = t.u_ver[slot]
-        return (ver < 0) | ((self.since[ver] & t.u_mask[slot]) != 0)
+        # the bits fallen since each slot's event: the bits by their last event, latest
+        # first, and the OR (a sum of distinct powers) of the first so many
+        order = np.argsort(-self.last, kind="stable")
+        fallen = np.concatenate([[0], np.cumsum(BIT_VALUES[order])])
+        since = fallen[np.searchsorted(-self.last[order], -ver, side="right")]
+        return (ver < 0) | ((since & t.u_mask[slot]) != 0)
 
     def support_bits(self, beliefs: np.ndarray) -> np.ndarray:
         return np.bitwise_or.reduce(np.where(beliefs > 0, self.bits, np.uint32(0)), axis=-1)
@@ -208,7 +213,7 @@ class Upper:
             for r, s in enumerate(slot.tolist()):
                 ver = int(t.u_ver[s])
                 if ver != ps.version:
-                    if ver < 0 or ps.since[ver] & t.u_mask[s]:
+                    if ver < 0 or int(t.u_mask[s]) & int(BIT_VALUES[ps.last >= ver].sum()):  # stale(), for one
                         t.u_val[s], t.u_seen[s], t.u_mask[s] = beliefs[r] @ ps.corner, 0, ps.support_bits(beliefs[r])
                     t.u_ver[s] = ps.version
                 s0 = int(t.u_seen[s])

@@ -92,6 +92,7 @@ class Sarsop:
         the timeout cuts the descent and the backups short (each backup is valid alone):
         a trial on a slow model can take seconds."""
         p = self.params
+        self.tree.forget_recent()
         path = sample(self.tree, self.lower, self.upper, self.bins, p.trial_improvement, p.max_depth, self.rng,
                       self.trials, self.halted, self.arrive)
         self.backups += backup_path(self.tree, self.lower, self.upper, path,

@@ -20,6 +20,7 @@ import numpy as np
 from ..belief import TINY, Block, Dynamics, roots
 from ..model import Model
 
+RECENT_CELLS = 1 << 21  # children's beliefs kept for a trial's path at most (16 MB)
 GROW = 1.5  # growable arrays (the slot table, vectors, points) grow by this factor when full
 
 
@@ -62,7 +63,7 @@ class Kids:
     (x, lo, hi) per run of equal x. Small arrays, not objects: a node keeps its children
     in about 16 bytes each."""
 
-    __slots__ = ("k", "p", "slot", "runs", "nodes")
+    __slots__ = ("k", "p", "slot", "runs", "nodes", "unseen")
 
     def __init__(self, k: np.ndarray, p: np.ndarray, slot: np.ndarray, block: Block):
         self.k, self.p, self.slot = k.astype(np.int32), p, slot.astype(np.int32)
@@ -71,6 +72,7 @@ class Kids:
         self.runs = np.array([(xs[lo], lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi > lo],
                              dtype=np.int64).reshape(-1, 3)
         self.nodes: dict[int, Node] | None = None  # child index -> its Node, once a trial went there
+        self.unseen = None  # the branches impossible at the node, once backed up (backup.unseen_branches, shared)
 
 
 @dataclass(eq=False, slots=True)
@@ -98,6 +100,11 @@ class Tree:
         self.roots = [(p, self.node(x, b)) for p, x, b in roots(model)]
         self.last_q = None  # (node, its Q values and children) from the last full backup
         self.reach: dict[tuple[int, int], int] = {}  # (x, branch) -> the slot of what arrives through it
+        # the children's beliefs of the nodes the trial under way has expanded, so that
+        # backing up its path does not compute them again (forget_recent at each trial)
+        self.recent: dict[int, np.ndarray] = {}
+        self.recent_cells = 0
+        self.unseen: dict[tuple, tuple] = {}  # (x, digest of a node's children) -> backup.unseen_branches
 
     def slot(self, x: int, b: np.ndarray, rounded: np.ndarray | None = None) -> int:
         """The slot of (x, b), new or met before (beliefs equal to 12 decimals are one,
@@ -134,6 +141,9 @@ class Tree:
     def expand(self, n: Node) -> np.ndarray:
         """The beliefs of n's children (one row each, in the order of n.kids), expanding n
         the first time: its children are the successors of positive probability."""
+        got = self.recent.get(n.slot)
+        if got is not None:
+            return got
         block = self.dyn.block(n.x)
         f = block.forward(n.b)
         p = f.sum(axis=1)
@@ -145,9 +155,18 @@ class Tree:
             slot = np.array([self.slot(x2, b, r) for x2, b, r in zip(block.x2[k].tolist(), beliefs, rounded)],
                             dtype=np.int64)
             n.kids = Kids(k, p[k], slot, block)
-            return beliefs
-        k = n.kids.k
-        return f[k] / p[k, None]
+        else:
+            k = n.kids.k
+            beliefs = f[k] / p[k, None]
+        if self.recent_cells + beliefs.size <= RECENT_CELLS:
+            self.recent[n.slot] = beliefs
+            self.recent_cells += beliefs.size
+        return beliefs
+
+    def forget_recent(self) -> None:
+        """A trial begins: the children's beliefs kept for the last one's path are dropped."""
+        self.recent.clear()
+        self.recent_cells = 0
 
     def child(self, n: Node, i: int, beliefs: np.ndarray) -> Node:
         """Child i of n as a node of its own (a trial goes there)."""
