@@ -113,7 +113,19 @@ def backup_roots(tree: Tree, lower: Lower, upper: Upper, but: Node, halted=lambd
     for _, n in tree.roots:
         if halted():
             break
-        if n is not but and upper.value(n) - lower.value(n) > 0:
+        if n is but:
+            continue
+        # skipped, as giving the same vector, when no x its branches reach has a new vector
+        # since its last backup here: on TagAvoid (29 roots) these backups were 40% of the
+        # solve, and most roots' neighbours had not changed
+        xs = tree.root_reach.get(n.slot)
+        if xs is None:
+            xs = tree.root_reach[n.slot] = sorted(set(tree.dyn.block(n.x).x2.tolist()))
+        sig = tuple(lower.at[x].added for x in xs)
+        if tree.root_sig.get(n.slot) == sig:
+            continue
+        if upper.value(n) - lower.value(n) > 0:
+            tree.root_sig[n.slot] = sig
             backup(tree, lower, upper, n, lower_only=True)
             done += 1
     return done

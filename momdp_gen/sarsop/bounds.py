@@ -78,6 +78,9 @@ class VectorSet(Grown):
         self.replace(vectors=vectors, actions=actions)
         self.version = 0  # bumped when vectors are pruned: the cached argmax is void
         self.next_prune = 0  # prune again when there are more vectors than this
+        # vectors added so far: a backup whose children's x have had none since the last
+        # one gives the same vector (a prune keeps every cached argmax), so it is skipped
+        self.added = 0
 
 
 class PointSet(Grown):
@@ -190,6 +193,7 @@ class Lower:
     def add(self, x: int, vector: np.ndarray, action: int) -> None:
         vs = self.at[x]
         vs.append(vectors=vector, actions=action)
+        vs.added += 1
         if len(vs.vectors) > vs.next_prune:
             self.due.add(x)
 

@@ -104,7 +104,10 @@ class Tree:
         # backing up its path does not compute them again (forget_recent at each trial)
         self.recent: dict[int, np.ndarray] = {}
         self.recent_cells = 0
-        self.unseen: dict[tuple, tuple] = {}  # (x, digest of a node's children) -> backup.unseen_branches
+        self.unseen: dict[tuple, tuple] = {}
+        self.root_slots = {n.slot for _, n in self.roots}  # their children's beliefs are kept for good
+        self.root_reach: dict[int, list[int]] = {}  # root slot -> the x its branches reach (backup_roots)
+        self.root_sig: dict[int, tuple] = {}  # root slot -> the vectors added at those x at its last backup  # (x, digest of a node's children) -> backup.unseen_branches
 
     def slot(self, x: int, b: np.ndarray, rounded: np.ndarray | None = None) -> int:
         """The slot of (x, b), new or met before (beliefs equal to 12 decimals are one,
@@ -164,9 +167,10 @@ class Tree:
         return beliefs
 
     def forget_recent(self) -> None:
-        """A trial begins: the children's beliefs kept for the last one's path are dropped."""
-        self.recent.clear()
-        self.recent_cells = 0
+        """A trial begins: the children's beliefs kept for the last one's path are dropped
+        (the roots' are kept: their lower bounds are backed up after every trial)."""
+        self.recent = {s: b for s, b in self.recent.items() if s in self.root_slots}
+        self.recent_cells = sum(b.size for b in self.recent.values())
 
     def child(self, n: Node, i: int, beliefs: np.ndarray) -> Node:
         """Child i of n as a node of its own (a trial goes there)."""
