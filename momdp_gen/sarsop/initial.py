@@ -129,10 +129,11 @@ def _evaluate(fd: FlatDynamics, policy: np.ndarray, v: np.ndarray, span: float, 
     actions are all deterministic, else a few sweeps from v."""
     g, n = fd.g, fd.n
     idx = np.arange(n)
-    if all(fd.det[a] for a in np.unique(policy)):
+    used = np.flatnonzero(np.bincount(policy, minlength=fd.n_a))  # not np.unique: it loads numpy.ma (20 ms)
+    if all(fd.det[a] for a in used):
         f = np.empty(n, dtype=np.int64)
         p = np.empty(n)
-        for a in np.unique(policy):
+        for a in used:
             sel = policy == a
             f[sel], p[sel] = fd.dst[a][sel], fd.p[a][sel]
         return _evaluate_deterministic(fd.r[policy, idx], g * p, f, span, tol)
