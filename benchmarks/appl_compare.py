@@ -6,7 +6,10 @@ Both solvers are run once for the longest CPU budget; the bounds at a shorter bu
 are read from the same run's progress table (the last row at or before that CPU
 time: both tables count CPU seconds since the solve began, loading excluded), so a
 10 s and a 60 s figure come from one 60 s run. Set-up is loading plus the initial
-bounds (until the first trial); backups per second count from the end of set-up.
+bounds (until the first trial); backups and trials per second count from the end of
+set-up. Native counts the backups it makes: after a trial it skips a root's lower-bound
+backup that would give the same vector (APPL makes it), so on TagAvoid (29 roots) its
+backups per second understate its speed, and trials per second say more.
 
 A file that a solver refuses (a discount of 1, a grammar APPL or we do not read) is
 listed with that solver's one-line reason. "solved s" is the CPU time at which the gap
@@ -91,12 +94,13 @@ class Run:
         got = [r for r in self.rows if r.time <= seconds + 1e-9]
         return got[-1] if got else None
 
-    def backups_per_second(self) -> float | None:
+    def per_second(self, what: str = "backups") -> float | None:
+        """Backups (or trials) per CPU second after set-up."""
         if len(self.rows) < 2:
             return None
         first, last = self.rows[0], self.rows[-1]
         span = last.time - first.time
-        return (last.backups - first.backups) / span if span > 0 else None
+        return (getattr(last, what) - getattr(first, what)) / span if span > 0 else None
 
 
 def run_child(cmd: list[str], cwd: str, env: dict | None = None) -> tuple[str, float, float, str, float | None]:
@@ -200,7 +204,7 @@ def compare(title: str, files: list[Path], binary, budgets):
     longest = max(budgets)
     print(f"== {title}: CPU seconds (both solvers' --timeout: solve time, loading excluded)")
     cols = ([f"LB@{b:g}s" for b in budgets] + [f"UB@{b:g}s" for b in budgets]
-            + ["backup/s", "set-up s", "solved s", "whole s", "peak MB", "load"])
+            + ["backup/s", "trial/s", "set-up s", "solved s", "whole s", "peak MB", "load"])
     print(f"  {'model':<24} {'solver':<7}" + "".join(f"{c:>10}" for c in cols))
     for model in files:
         name = model.name[:24]
@@ -216,7 +220,7 @@ def compare(title: str, files: list[Path], binary, budgets):
                 continue
             rows = [r.at(b) for b in budgets]
             figs[who] = ([x.lower if x else None for x in rows] + [x.upper if x else None for x in rows]
-                         + [r.backups_per_second(), r.setup, r.solved_at(), r.wall, r.peak_mb])
+                         + [r.per_second(), r.per_second("trials"), r.setup, r.solved_at(), r.wall, r.peak_mb])
             print(f"  {name:<24} {who:<7}" + "".join(f"{fmt(v):>10}" for v in figs[who]) + f"{load:>10.1f}")
         if len(figs) == 2:
             n, a = figs["native"], figs["APPL"]
