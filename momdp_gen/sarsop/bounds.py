@@ -107,22 +107,26 @@ class PointSet(Grown):
         # x, voiding every slot, recomputed every child at 4x3.95 after every fifth backup.)
         self.version = 0
         self.last = np.full(32, -1, dtype=np.int64)
+        self._fallen = None  # stale()'s table, made again after each event
         self.bits = (np.uint32(1) << (np.arange(n_y) % 32).astype(np.uint32)).astype(np.uint32)
         self.next_prune = 0
 
     def corner_fell(self, y: int) -> None:
         self.last[y % 32] = self.version
         self.version += 1
+        self._fallen = None
 
     def stale(self, t: Slots, slot) -> np.ndarray:
         """Which of the slots' cached sawtooths are void (never computed, or a corner in
         their support has fallen since)."""
         ver = t.u_ver[slot]
-        # the bits fallen since each slot's event: the bits by their last event, latest
-        # first, and the OR (a sum of distinct powers) of the first so many
-        order = np.argsort(-self.last, kind="stable")
-        fallen = np.concatenate([[0], np.cumsum(BIT_VALUES[order])])
-        since = fallen[np.searchsorted(-self.last[order], -ver, side="right")]
+        if self._fallen is None:
+            # the bits by their last event, latest first, and the OR (a sum of distinct
+            # powers) of the first so many: the bits fallen since an event, by a search
+            order = np.argsort(-self.last, kind="stable")
+            self._fallen = (-self.last[order], np.concatenate([[0], np.cumsum(BIT_VALUES[order])]))
+        keys, fallen = self._fallen
+        since = fallen[np.searchsorted(keys, -ver, side="right")]
         return (ver < 0) | ((since & t.u_mask[slot]) != 0)
 
     def support_bits(self, beliefs: np.ndarray) -> np.ndarray:
