@@ -15,9 +15,10 @@ from momdp_gen.policygraph import graph
 G = 0.6  # gamma^50 = 8e-12: value iteration's 50 steps are exact to far below the tolerances
 
 
-def random_model(seed, n_x=1, n_a=3, n_o=2, extra=1, initial_x=None):
+def random_model(seed, n_x=1, n_a=3, n_o=2, extra=1, initial_x=None, ring=False):
     """A random model with x in n_x values (1: a flat POMDP), y = (h, z), h with two values
-    that matter, z with `extra` values that change nothing (uniform, kept by every action)."""
+    that matter, z with `extra` values that change nothing (uniform, kept by every action).
+    `ring`: x moves only to itself or the next x (mod n_x), not anywhere."""
     rng = np.random.default_rng(seed)
     n_h = 2
     n_y = n_h * extra
@@ -27,6 +28,9 @@ def random_model(seed, n_x=1, n_a=3, n_o=2, extra=1, initial_x=None):
     T = np.zeros((n_a, n_x, n_h, n_x, n_h))
     O = np.zeros((n_a, n_x, n_h, n_o))
     move = rng.dirichlet(np.ones(n_x), size=(n_a, n_x))
+    if ring:
+        near = np.eye(n_x) + np.roll(np.eye(n_x), 1, axis=1)
+        move = move * near / (move * near).sum(axis=2, keepdims=True)
     restart = rng.dirichlet(np.ones(n_h) * 2, size=(n_a, n_x))
     for a in range(n_a):
         for x in range(n_x):

@@ -79,6 +79,31 @@ def test_roots_take_trials_in_turn_and_all_lower_bounds_rise(monkeypatch):
     assert res.lower <= exact + 1e-6 and exact <= res.upper + 1e-9 and res.upper - res.lower <= 1e-4
 
 
+class _NeverSeen(dict):
+    def get(self, key, default=None):
+        return default
+
+
+def test_skipping_a_root_whose_reach_has_no_new_vector_changes_nothing():
+    """A root's lower-bound backup after a trial is skipped when no x its branches reach
+    has had a vector added since its last one: the same trials with every such backup made
+    end with the same bounds and the same vectors, in fewer backups."""
+    m, _ = random_model(seed=4, n_x=6, n_o=2, initial_x=[0, 1, 2, 3, 4, 5], ring=True)
+    runs = []
+    for skip in (True, False):
+        s = sarsop.Sarsop(m, 1e-9)
+        s.start()
+        if not skip:
+            s.tree.root_sig = _NeverSeen()
+        for _ in range(40):
+            s.trial()
+        runs.append((s.bounds(), s.policy(), s.backups))
+    (b1, p1, n1), (b2, p2, n2) = runs
+    assert b1 == b2
+    np.testing.assert_array_equal(p1.vectors, p2.vectors)
+    assert n1 < n2
+
+
 def _tree_of(m):
     s = sarsop.Sarsop(m, 1e-4)
     s.start()

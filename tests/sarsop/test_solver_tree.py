@@ -87,8 +87,9 @@ def test_sawtooth_filtered_equals_direct(monkeypatch):
     beliefs[:5] = ps.points[:5]  # some beliefs equal to points: their ratio is 1
     beliefs /= beliefs.sum(axis=1, keepdims=True)
     want = [_sawtooth(ps, b) for b in beliefs]
-    for direct in (0, 1 << 30):
+    for direct, pairs in ((0, 0), (1 << 30, 0), (1 << 30, 1 << 30)):  # filtered; direct on pairs; direct
         monkeypatch.setattr(bounds, "SAWTOOTH_DIRECT", direct)
+        monkeypatch.setattr(bounds, "SAWTOOTH_PAIRS", pairs)
         t = tree.Slots()
         slot = np.array([t.new(0) for _ in beliefs])
         t.u_val[slot], t.u_ver[slot] = beliefs @ ps.corner, ps.version
@@ -113,3 +114,36 @@ def test_the_cached_vector_of_a_branch_with_no_belief_is_the_best_of_the_pool():
         s.lower.update(t, x2, np.array([slot]), row[None])  # what a backup does before it reads it
         pool = s.lower.at[x2].vectors
         assert float(pool[t.l_idx[slot]] @ row) == pytest.approx(float((pool @ row).max()), abs=1e-9)
+
+
+def test_a_falling_corner_voids_only_the_caches_of_beliefs_with_it_in_their_support():
+    """A corner value that falls leaves the sawtooth unchanged where a belief is 0 at that
+    corner, so only the caches of beliefs with it in their support are recomputed; after
+    falls of several corners every cache is still the sawtooth of its belief."""
+    rng = np.random.default_rng(5)
+    n_y = 40  # past 32: two corners share a bit, a false match only recomputes
+    ps = bounds.PointSet(rng.uniform(5, 10, n_y), n_y)
+    up = bounds.Upper([ps])
+    for _ in range(60):
+        b = rng.random(n_y) * (rng.random(n_y) < 0.3)
+        b[rng.integers(n_y)] += 0.1
+        b /= b.sum()
+        up.add(0, b, float(ps.corner @ b) - rng.uniform(0, 2))
+    beliefs = rng.random((30, n_y)) * (rng.random((30, n_y)) < 0.3)
+    beliefs[np.arange(30), rng.integers(n_y, size=30)] += 0.1
+    beliefs /= beliefs.sum(axis=1, keepdims=True)
+    t = tree.Slots()
+    slot = np.array([t.new(0) for _ in beliefs])
+    up.update(t, 0, slot, beliefs)
+    for y in (3, 3 + 32, 17):
+        corner = np.zeros(n_y)
+        corner[y] = 1.0
+        up.add(0, corner, float(ps.corner[y]) - 1.0)
+        hit = beliefs[:, y] > 0
+        stale = ps.stale(t, slot)
+        assert stale[hit].all()
+        assert not stale[(beliefs[:, [3, 3 + 32, 17]] == 0).all(axis=1)].any()
+        up.update(t, 0, slot[:3], beliefs[:3])  # a few one by one (the small path)
+        up.update(t, 0, slot, beliefs)
+        np.testing.assert_allclose(t.u_val[slot], [_sawtooth(ps, b) for b in beliefs], atol=1e-12)
+        assert not ps.stale(t, slot).any()
