@@ -5,8 +5,9 @@ at b is a lower bound), started from blind policies (one action forever). Above:
 sawtooth over belief points, `corner . b` improved by each point's gap scaled by
 min over its support of b / point, started from the fast informed bound at the corners.
 Every belief's slot (`tree.Slots`) caches both bounds and brings them up to date with
-only the vectors and points added since; a version per x voids the caches when a prune
-(vectors) or a corner change (points) makes that impossible.
+only the vectors and points added since; a prune keeps every cached argmax (renumbered),
+and a corner value that falls voids the cached sawtooths of the beliefs with that corner
+in their support only (PointSet.stale).
 """
 from __future__ import annotations
 
