@@ -104,10 +104,10 @@ class Tree:
         # backing up its path does not compute them again (forget_recent at each trial)
         self.recent: dict[int, np.ndarray] = {}
         self.recent_cells = 0
-        self.unseen: dict[tuple, tuple] = {}
+        self.unseen: dict[tuple, tuple] = {}  # (x, digest of a node's children) -> backup.unseen_branches
         self.root_slots = {n.slot for _, n in self.roots}  # their children's beliefs are kept for good
         self.root_reach: dict[int, list[int]] = {}  # root slot -> the x its branches reach (backup_roots)
-        self.root_sig: dict[int, tuple] = {}  # root slot -> the vectors added at those x at its last backup  # (x, digest of a node's children) -> backup.unseen_branches
+        self.root_sig: dict[int, tuple] = {}  # root slot -> the vectors added at those x at its last backup
 
     def slot(self, x: int, b: np.ndarray, rounded: np.ndarray | None = None) -> int:
         """The slot of (x, b), new or met before (beliefs equal to 12 decimals are one,
