@@ -325,7 +325,7 @@ print(t1 - t0, t2 - t1, times[0], times[3], r.lower, r.upper)
 def small_models(binary, folder: Path):
     """In-process solve time (CPU seconds, median of 7 in one process) beside the whole
     process (wall seconds, median of 7)."""
-    print("== small models: in-process solve (target < 0.05 s) beside the whole process (median of 7)")
+    print("== small models: in-process solve (reported, not a target since issue 25) beside the whole process (median of 7)")
     cases = [("Tiger", str(find_model(folder, "Tiger") or SHARED / "appl/models/Tiger.pomdpx"), [], None),
              ("paper k=1", "paper", [], "compliance")]
     for label, model, ov, variant in cases:
