@@ -5,8 +5,9 @@ at b is a lower bound), started from blind policies (one action forever). Above:
 sawtooth over belief points, `corner . b` improved by each point's gap scaled by
 min over its support of b / point, started from the fast informed bound at the corners.
 Every belief's slot (`tree.Slots`) caches both bounds and brings them up to date with
-only the vectors and points added since; a version per x voids the caches when a prune
-(vectors) or a corner change (points) makes that impossible.
+only the vectors and points added since; a prune keeps every cached argmax (renumbered),
+and a corner value that falls voids the cached sawtooths of the beliefs with that corner
+in their support only (PointSet.stale).
 """
 from __future__ import annotations
 
@@ -19,7 +20,9 @@ from .tree import Node, Slots, Tree, grown
 
 SAWTOOTH_CHUNK = 1 << 16  # pairs x nY (or points x beliefs) at once in the sawtooth: bounded memory
 SAWTOOTH_DIRECT = 1 << 16  # below this many points x beliefs x nY, the sawtooth directly (no filter)
+SAWTOOTH_PAIRS = 1 << 12  # from this many points x beliefs x nY, the direct sawtooth on the pairs that count only
 SMALL_RUN = 4  # runs of at most this many beliefs are brought up to date one by one
+BIT_VALUES = np.int64(1) << np.arange(32, dtype=np.int64)  # a slot's support bits (PointSet)
 TOPS = 4  # a point's largest entries, whose ratios bound its sawtooth ratio from above
 
 
@@ -76,6 +79,9 @@ class VectorSet(Grown):
         self.replace(vectors=vectors, actions=actions)
         self.version = 0  # bumped when vectors are pruned: the cached argmax is void
         self.next_prune = 0  # prune again when there are more vectors than this
+        # vectors added so far: a backup whose children's x have had none since the last
+        # one gives the same vector (a prune keeps every cached argmax), so it is skipped
+        self.added = 0
 
 
 class PointSet(Grown):
@@ -93,8 +99,39 @@ class PointSet(Grown):
         empty = np.zeros((0, n_y))
         self.replace(inv=empty, off=empty, values=np.zeros(0), gaps=np.zeros(0),
                      top=np.zeros((0, min(TOPS, n_y)), dtype=np.int32))
-        self.version = 0  # bumped when a corner value changes: every cached sawtooth is void
+        # A corner value that falls changes the sawtooth only at beliefs with that corner in
+        # their support (elsewhere the corner's term is 0 and every point with it in its
+        # support counts 0). So a fall is an event (`version` counts them) of the corner's
+        # bit, and a slot keeps the bits of its belief's support (y mod 32, so a false match
+        # only recomputes): `last[bit]` is the last event of each bit, and a slot cached as
+        # of event e is void only if one of its bits has had an event since. (A version per
+        # x, voiding every slot, recomputed every child at 4x3.95 after every fifth backup.)
+        self.version = 0
+        self.last = np.full(32, -1, dtype=np.int64)
+        self._fallen = None  # stale()'s table, made again after each event
+        self.bits = (np.uint32(1) << (np.arange(n_y) % 32).astype(np.uint32)).astype(np.uint32)
         self.next_prune = 0
+
+    def corner_fell(self, y: int) -> None:
+        self.last[y % 32] = self.version
+        self.version += 1
+        self._fallen = None
+
+    def stale(self, t: Slots, slot) -> np.ndarray:
+        """Which of the slots' cached sawtooths are void (never computed, or a corner in
+        their support has fallen since)."""
+        ver = t.u_ver[slot]
+        if self._fallen is None:
+            # the bits by their last event, latest first, and the OR (a sum of distinct
+            # powers) of the first so many: the bits fallen since an event, by a search
+            order = np.argsort(-self.last, kind="stable")
+            self._fallen = (-self.last[order], np.concatenate([[0], np.cumsum(BIT_VALUES[order])]))
+        keys, fallen = self._fallen
+        since = fallen[np.searchsorted(keys, -ver, side="right")]
+        return (ver < 0) | ((since & t.u_mask[slot]) != 0)
+
+    def support_bits(self, beliefs: np.ndarray) -> np.ndarray:
+        return np.bitwise_or.reduce(np.where(beliefs > 0, self.bits, np.uint32(0)), axis=-1)
 
     @property
     def points(self) -> np.ndarray:
@@ -161,6 +198,7 @@ class Lower:
     def add(self, x: int, vector: np.ndarray, action: int) -> None:
         vs = self.at[x]
         vs.append(vectors=vector, actions=action)
+        vs.added += 1
         if len(vs.vectors) > vs.next_prune:
             self.due.add(x)
 
@@ -182,8 +220,11 @@ class Upper:
         if len(slot) <= SMALL_RUN:  # one by one
             k = len(ps.values)
             for r, s in enumerate(slot.tolist()):
-                if t.u_ver[s] != ps.version:
-                    t.u_val[s], t.u_seen[s], t.u_ver[s] = beliefs[r] @ ps.corner, 0, ps.version
+                ver = int(t.u_ver[s])
+                if ver != ps.version:
+                    if ver < 0 or int(t.u_mask[s]) & int(BIT_VALUES[ps.last >= ver].sum()):  # stale(), for one
+                        t.u_val[s], t.u_seen[s], t.u_mask[s] = beliefs[r] @ ps.corner, 0, ps.support_bits(beliefs[r])
+                    t.u_ver[s] = ps.version
                 s0 = int(t.u_seen[s])
                 if s0 < k:
                     b = beliefs[r]
@@ -195,10 +236,14 @@ class Upper:
                         self.sawtooth(t, ps, slot[r:r + 1], beliefs[r:r + 1], s0)
                     t.u_seen[s] = k
             return
-        stale = t.u_ver[slot] != ps.version
-        if stale.any():
-            s = slot[stale]
-            t.u_val[s], t.u_seen[s], t.u_ver[s] = beliefs[stale] @ ps.corner, 0, ps.version
+        old = t.u_ver[slot] != ps.version
+        if old.any():
+            stale = np.zeros(len(slot), dtype=bool)
+            stale[old] = ps.stale(t, slot[old])
+            if stale.any():
+                s = slot[stale]
+                t.u_val[s], t.u_seen[s], t.u_mask[s] = beliefs[stale] @ ps.corner, 0, ps.support_bits(beliefs[stale])
+            t.u_ver[slot] = ps.version
         k = len(ps.values)
         seen = t.u_seen[slot]
         s0, s1 = int(seen.min()), int(seen.max())
@@ -229,9 +274,17 @@ class Upper:
         # b(top) / point(top), so gap * that bounds what a point can give: the exact ratio
         # (the costly part, nY products) is computed first for each belief's most promising
         # point, then only for the points whose bound beats the best found.
-        pts = slice(s0, None)
         if (len(ps.values) - s0) * beliefs.size <= SAWTOOTH_DIRECT:
-            vals = ps.gaps[pts, None] * (ps.inv[pts, None, :] * beliefs[None] + ps.off[pts, None, :]).min(axis=2)
+            # the exact ratio for the (point, belief) pairs where the point counts only (on
+            # 4x3.95 a fifth of them): cheaper than for all pairs, even small ones
+            if (len(ps.values) - s0) * beliefs.size >= SAWTOOTH_PAIRS:
+                pi, bj = np.nonzero(ps.inv[s0:] @ (beliefs == 0).T.astype(np.float64) == 0)
+                vals = np.zeros((len(ps.values) - s0, len(beliefs)))
+                if len(pi):
+                    vals[pi, bj] = ps.improvement(pi + s0, beliefs[bj])
+            else:
+                pts = slice(s0, None)
+                vals = ps.gaps[pts, None] * (ps.inv[pts, None, :] * beliefs[None] + ps.off[pts, None, :]).min(axis=2)
             t.u_val[slot] = np.minimum(t.u_val[slot], beliefs @ ps.corner + np.minimum(vals.min(axis=0), 0.0))
             return
         zero = (beliefs == 0).T.astype(np.float64)
@@ -279,9 +332,11 @@ class Upper:
         ps = self.at[x]
         supp = np.flatnonzero(b > 0)
         if len(supp) == 1:
-            ps.corner[supp[0]] = min(ps.corner[supp[0]], value)
-            ps.version += 1
-            ps.gaps[:] = ps.values - ps.points @ ps.corner
+            y = int(supp[0])
+            if value < ps.corner[y]:
+                ps.corner[y] = value
+                ps.corner_fell(y)
+                ps.gaps[:] = ps.values - ps.points @ ps.corner
         else:
             ps.add(b, supp, value)
             if len(ps.values) > ps.next_prune:
