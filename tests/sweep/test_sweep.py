@@ -247,7 +247,7 @@ label = "invalid"
 history = 0
 [[points]]
 label = "too big"
-history = 5
+history = 6
 [[points]]
 label = "doors"
 files = ["DOORS"]
