@@ -15,10 +15,14 @@ the whole process, loading included.
 
 pomdpsol is found as elsewhere (MOMDP_POMDPSOL, then PATH); APPL's examples in
 --examples, else $MOMDP_APPL_EXAMPLES, else ../shared/appl/models (what is there); the
-corpus in --corpus, else ../shared/corpus (every .POMDP/.pomdp file in it).
-Without pomdpsol only the native columns are printed.
+corpus in --corpus, else ../shared/corpus (every .POMDP/.pomdp file in it); other
+models (public files kept out of the repository: gym-pomdps' shopping_5, a 2 MB
+auvNavigation POMDPX of 13,824 flat observations) in --extra, else $MOMDP_BENCH_EXTRA
+(every .pomdp/.pomdpx file in the folder and below it). Without pomdpsol only the
+native columns are printed.
 
     python benchmarks/appl_compare.py [--seconds 5,30] [--models Tiger,Hallway] [--files aloha,4x3] [--pairs 5]
+        [--extra DIR]
 """
 from __future__ import annotations
 
@@ -36,6 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 SHARED = ROOT.parent / "shared"
 EXAMPLES_ENV = "MOMDP_APPL_EXAMPLES"
+EXTRA_ENV = "MOMDP_BENCH_EXTRA"
 MODELS = ("Tiger", "Hallway", "Hallway2", "TagAvoid", "RockSample_7_8", "RockSample_11_11")
 
 # The native solve as a user's process runs it, printing the same table APPL prints.
@@ -162,6 +167,12 @@ def corpus_files(folder: Path) -> list[Path]:
     export), in name order."""
     return sorted((p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() == ".pomdp"
                    and "outputs" not in p.relative_to(folder).parts), key=lambda p: p.name.lower())
+
+
+def extra_files(folder: Path) -> list[Path]:
+    """Every model file (.pomdp, .pomdpx, .xml) in the extra folder and below, in name order."""
+    return sorted((p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in (".pomdp", ".pomdpx", ".xml")),
+                  key=lambda p: p.name.lower())
 
 
 def compare(title: str, files: list[Path], binary, budgets):
@@ -296,9 +307,11 @@ def main(argv=None):
     ap.add_argument("--corpus", default=str(SHARED / "corpus"), help="folder of the corpus (default ../shared/corpus)")
     ap.add_argument("--seconds", default="5,30", help="CPU budgets, comma-separated (default 5,30)")
     ap.add_argument("--models", default=",".join(MODELS), help="APPL's examples, by name")
-    ap.add_argument("--files", help="only the corpus files whose names contain one of these words")
+    ap.add_argument("--extra", default=os.environ.get(EXTRA_ENV),
+                    help=f"a folder of other models, solved too (default ${EXTRA_ENV})")
+    ap.add_argument("--files", help="only the corpus and extra files whose names contain one of these words")
     ap.add_argument("--pairs", type=int, default=5, help="paired whole-process runs per table-carrying model")
-    ap.add_argument("--only", choices=["examples", "corpus", "table", "small"], help="one part only")
+    ap.add_argument("--only", choices=["examples", "corpus", "extra", "table", "small"], help="one part only")
     args = ap.parse_args(argv)
     from momdp_gen.external.appl import find_pomdpsol
     binary = find_pomdpsol()
@@ -321,6 +334,11 @@ def main(argv=None):
         if missing:
             print(f"  (not in {folder}: {', '.join(missing)}; set {EXAMPLES_ENV} to APPL's examples/POMDPX)")
         compare(f"APPL's examples, {folder}", files, binary, budgets)
+    if args.only in (None, "extra"):
+        if args.extra and Path(args.extra).is_dir():
+            compare(f"other models, {args.extra}", pick(extra_files(Path(args.extra)), args.files), binary, budgets)
+        else:
+            print(f"  (no other models: set {EXTRA_ENV} or --extra to a folder of public models kept outside the repository)")
     print(f"(load average {os.getloadavg()[0]:.1f} at the end)")
 
 

@@ -131,14 +131,32 @@ class Factors:
     digest: bytes | None = None
 
 
-def tables_digest(obs, reward) -> bytes:
-    """What the POMDPX writer compares before it writes a file's own sections back."""
+def _digest(parts) -> bytes:
     import hashlib
     h = hashlib.blake2b(digest_size=16)
-    for arr in (reward, obs.key if isinstance(obs, SparseObs) else obs, obs.p if isinstance(obs, SparseObs) else None):
-        if arr is not None:
-            h.update(np.ascontiguousarray(arr).tobytes())
+    for part in parts:
+        h.update(part if isinstance(part, bytes) else np.ascontiguousarray(part).tobytes())
     return h.digest()
+
+
+def _obs_parts(obs) -> list:
+    return [] if obs is None else [obs.key, obs.p] if isinstance(obs, SparseObs) else [obs]
+
+
+def tables_digest(obs, reward) -> bytes:
+    """What the POMDPX writer compares before it writes a file's own sections back."""
+    return _digest([reward, *_obs_parts(obs)])
+
+
+def model_digest(m: "Model") -> bytes:
+    """Every name and table of a model: what the POMDPX writer compares before it writes a
+    POMDPX's own sections back whole (`Model.meta["pomdpx"]`)."""
+    shapes = [m.initial.shape, m.reward.shape, getattr(m.obs, "shape", None), [len(t.p) for t in m.transitions]]
+    parts = [repr((m.x_vars, m.y_vars, m.action_vars, m.obs_vars, m.reward_names, shapes)).encode(),
+             m.initial, m.reward, *_obs_parts(m.obs)]
+    for t in m.transitions:
+        parts += [t.x, t.y, t.x2, t.y2, t.p]
+    return _digest(parts)
 
 
 def joint_names(variables: tuple[Var, ...]) -> list[str]:
@@ -165,8 +183,10 @@ class Model:
     `task` is the task behind a generated model (the generator sets it, and so does
     `load_model` for a file momdp-gen wrote), else None; `description` a POMDPX file's
     <Description> text as read (None for other sources); `factors` the factored
-    transition when the source had one. `meta` holds provenance only (`source`, and
-    `reset` when a .pomdp wrote rows as `T: a : s reset`, which its writer then keeps).
+    transition when the source had one. `meta` holds provenance only (`source`;
+    `reset` when a .pomdp wrote rows as `T: a : s reset`, which its writer then keeps;
+    `pomdpx`, a POMDPX's own sections with the `model_digest` they gave, which the POMDPX
+    writer writes back whole while the model still matches).
     """
 
     x_vars: tuple[Var, ...]

@@ -15,13 +15,15 @@ import numpy as np
 from lxml import etree
 
 from ...errors import ParseError
-from ...model import Factors, Model, Transition, Var, tables_digest
+from ...model import Factors, Model, Transition, Var, model_digest, tables_digest
 from ...runtime import limits
 from .. import numtext
 from .. import sums as sums_
 from ..sniff import BOM
 
 FACTOR_CELLS = 5e6  # largest dense P(v' | a[, x], v) kept for the writer
+# the sections a POMDPX conversion writes back as the file had them (Model.meta["pomdpx"])
+SECTIONS = ("Variable", "InitialStateBelief", "StateTransitionFunction", "ObsFunction", "RewardFunction")
 
 
 class PomdpxWarning(UserWarning):
@@ -664,9 +666,13 @@ class _Reader:
         desc = root.find("Description")
         model.description = desc.text if desc is not None else None  # load.py restores a task from it
         model.factors = self.factors(by_var, xs, ys, model)
+        # the file's own sections: a conversion writes them back, factored and sparse as they
+        # are, while the model is the one they gave (the writer's joint tables of auvNavigation,
+        # a 2 MB file, took 85 MB, and APPL 17 GB to read them)
+        sections = {tag: [etree.tostring(sec) for sec in root.findall(tag)] for tag in SECTIONS}
+        model.meta["pomdpx"] = {"sections": sections, "digest": model_digest(model)}
         if model.factors is not None and len(xs) <= 1:  # the writer then declares every variable as here
-            model.factors.sections = {tag: [etree.tostring(sec) for sec in root.findall(tag)]
-                                      for tag in ("ObsFunction", "RewardFunction")}
+            model.factors.sections = {tag: sections[tag] for tag in ("ObsFunction", "RewardFunction")}
             model.factors.digest = tables_digest(obs, reward)
         return model
 

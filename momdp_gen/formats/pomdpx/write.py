@@ -2,7 +2,9 @@
 `fullyObs="true"` on the observable part, value names as tokens, probabilities in
 shortest round-trip form, and rows compressed with `*` and `-` where they repeat.
 
-A model that carries factors (`Model.factors`: P(x'|a,x,y) as COO and, per hidden
+A model read from a POMDPX and unchanged since (`Model.meta["pomdpx"]`, checked by its
+digest) is written with the file's own sections, factored and sparse as they were. A
+model that carries factors (`Model.factors`: P(x'|a,x,y) as COO and, per hidden
 variable, P(v'|a,[x,]v)) is written one CondProb per variable, keeping its names.
 Otherwise the hidden part is written as one variable from the joint transition.
 """
@@ -15,11 +17,12 @@ import numpy as np
 from lxml import etree
 
 from ...errors import ModelError
-from ...model import Model, SparseObs, Var, joint_names, tables_digest
+from ...model import Model, SparseObs, Var, joint_names, model_digest, tables_digest
 from ...runtime.atomic import write_bytes
 from .. import sums
 from ..numtext import fmt
 from ..xmltext import NOT_XML
+from .read import SECTIONS
 
 
 APPL_ZERO = 1e-6  # APPL's POMDPX reader drops every table entry of magnitude up to this
@@ -82,10 +85,15 @@ class _Writer:
         self.sections = (factors.sections if self.factored and factors.sections and len(model.x_vars) <= 1
                          and len(model.action_vars) == 1
                          and factors.digest == tables_digest(model.obs, model.reward) else None)
+        # the whole file's sections, while the model is still the one they gave
+        own = model.meta.get("pomdpx")
+        self.whole = own["sections"] if own and own["digest"] == model_digest(model) else None
         # an observation that reports x, for planners that take observations only from <ObsVar>
-        # (not twice: a file written so already has one over x's values)
-        self.x_seen = (_free_name(model, "x_seen") if observe_x and self.x_var
-                       and not any(v.values == self.x_var.values for v in model.obs_vars) else None)
+        # (not twice: a file written so already has one over x's values); over each observable
+        # variable when the file's own are kept
+        shown = (model.x_vars if self.whole else [self.x_var] if self.x_var else []) if observe_x else []
+        self.x_seen = [(_free_name(model, "x_seen" if len(shown) == 1 else f"{v.name}_seen"), v) for v in shown
+                       if not any(o.values == v.values for o in model.obs_vars)]
 
     # names ---------------------------------------------------------------
     @staticmethod
@@ -102,8 +110,11 @@ class _Writer:
         name = NOT_XML.sub("\ufffd", m.name)  # a name only says whence: what XML cannot carry is U+FFFD
         root = etree.Element("pomdpx", version="0.1", id=name)
         etree.SubElement(root, "Description").text = (
-            m.task.description() if m.task is not None else f"{name}: written by momdp-gen")
+            m.task.description() if m.task is not None else m.description if self.whole and m.description
+            else f"{name}: written by momdp-gen")
         etree.SubElement(root, "Discount").text = fmt(m.discount)
+        if self.whole:
+            return self.build_whole(root)
         var = etree.SubElement(root, "Variable")
         state_vars = ([(self.x_var, True)] if self.x_var else []) + [(v, False) for v in self.y_vars]
         for v, obs in state_vars:
@@ -113,9 +124,7 @@ class _Writer:
         for o in (m.obs_vars if self.sections else [self.o_var] if self.o_var else []):
             e = etree.SubElement(var, "ObsVar", vname=o.name)
             etree.SubElement(e, "ValueEnum").text = " ".join(o.values)
-        if self.x_seen:
-            e = etree.SubElement(var, "ObsVar", vname=self.x_seen)
-            etree.SubElement(e, "ValueEnum").text = " ".join(self.x_var.values)
+        self.seen_vars(var)
         e = etree.SubElement(var, "ActionVar", vname=self.a_var.name)
         etree.SubElement(e, "ValueEnum").text = " ".join(self.a_var.values)
         for name in (m.reward_names if self.sections else m.reward_names[:1]):
@@ -138,15 +147,44 @@ class _Writer:
                 obs = etree.SubElement(root, "ObsFunction")
                 if self.o_var:
                     self.observations(obs)
-            if self.x_seen:  # P(x_seen | x') = 1 where they agree (APPL takes `identity` for states only)
-                param = self.cond(obs, "CondProb", self.x_seen, [self.curr(self.x_var)])
-                for name in self.x_var.values:
-                    self.entry(param, [name, name], "1")
+            self.seen_tables(obs)
         if kept.get("RewardFunction"):
             root.extend(kept["RewardFunction"])
         else:
             self.rewards(etree.SubElement(root, "RewardFunction"))
         return root
+
+    def build_whole(self, root) -> etree._Element:
+        """The file's own sections after our Description and Discount (and the observations
+        of x that `observe_x` asks for)."""
+        for tag in SECTIONS:
+            secs = [etree.fromstring(b) for b in self.whole[tag]]
+            if tag == "ObsFunction" and self.x_seen and not secs:
+                secs = [etree.Element(tag)]
+            root.extend(secs)
+            if secs and tag == "Variable":
+                self.seen_vars(secs[0])
+            elif secs and tag == "ObsFunction":
+                self.seen_tables(secs[0])
+        etree.cleanup_namespaces(root)  # the file root's xmlns:xsi, which each section carried
+        root.text = "\n"
+        for e in root:
+            e.tail = "\n"
+        return root
+
+    def seen_vars(self, var) -> None:
+        for name, v in self.x_seen:
+            e = etree.SubElement(var, "ObsVar", vname=name)
+            etree.SubElement(e, "ValueEnum").text = " ".join(v.values)
+            _laid_out(e, self.whole)
+
+    def seen_tables(self, obs) -> None:
+        """P(seen | x') = 1 where they agree (APPL takes `identity` for states only)."""
+        for name, v in self.x_seen:
+            param = self.cond(obs, "CondProb", name, [self.curr(v)])
+            for value in v.values:
+                self.entry(param, [value, value], "1")
+            _laid_out(param.getparent(), self.whole)
 
     # helpers ---------------------------------------------------------------
     @staticmethod
@@ -397,6 +435,17 @@ class _Writer:
             self.entry(param, ["*"] + xstar + ystar, "0", "ValueTable")
 
 
+def _laid_out(e, among_own) -> None:
+    """A new element indented, where it joins a file's own section (whose layout keeps
+    lxml's pretty printing from laying it out)."""
+    if among_own:
+        etree.indent(e, level=1)
+        prev = e.getprevious()
+        if prev is not None:
+            prev.tail = "\n  "
+        e.tail = "\n"
+
+
 def _merged(variables, name) -> Var:
     """One variable standing for several (joint names); a single one is kept as it is."""
     if len(variables) == 1:
@@ -460,7 +509,8 @@ def to_bytes(model: Model, observe_x: bool = False) -> bytes:
     """`observe_x`: also an <ObsVar> that reports the next x (`--for despot`): DESPOT and
     other planners read observations only from <ObsVar> and ignore fullyObs."""
     w = _Writer(model, observe_x)
-    check_names(w)
+    if not w.whole:  # (the file's own names were read whole by our reader)
+        check_names(w)
     root = w.build()
     return etree.tostring(root, xml_declaration=True, encoding="ISO-8859-1", pretty_print=True)
 
