@@ -13,12 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import Model
+from .model import Model, SparseObs
 
 DENSE_LIMIT = 64  # hidden sizes up to this use dense per-branch matrices; above, (y, y', w) triples
 DENSE_BLOCK_CELLS = 1 << 19  # a Block of at most this many (branch, y, y') cells, and
 DENSE_BLOCK_FILL = 16  # at least 1/16 of them positive, is kept dense too (4 MB at most)
 TINY = 1e-300  # a successor less likely than this is dropped: dividing by it would lose the belief
+LARGE_BLOCK = 1 << 25  # above this many (branch, y) cells a Block works at b's support, never over every branch
 
 
 @dataclass
@@ -80,6 +81,7 @@ class Dynamics:
         self.starts = [np.searchsorted(t.x, np.arange(model.n_x + 1)) for t in model.transitions]
         self.cache: dict[tuple[int, int], list[Branch]] = {}
         self.blocks: dict[int, Block] = {}
+        self.obs: SparseObs | None = None  # the observations at their non-zeros, made on first use
 
     def branches(self, a: int, x: int) -> list[Branch]:
         """Every (x2, o) that can follow (x, a) for some y, in (x2, o) order."""
@@ -105,13 +107,22 @@ class Dynamics:
         m, t = self.m, self.m.transitions[a]
         lo, hi = self.starts[a][x], self.starts[a][x + 1]
         ys, x2s, y2s, ps = t.y[lo:hi], t.x2[lo:hi], t.y2[lo:hi], t.p[lo:hi]
-        for x2 in sorted(set(x2s.tolist())):  # not np.unique: it loads numpy.ma (8 ms at start-up)
-            sel = x2s == x2
-            for o in range(m.n_o):
-                w = ps[sel] if m.obs is None else ps[sel] * m.obs[a, x2, y2s[sel], o]
-                nz = w > 0
-                if nz.any():
-                    yield int(x2), o, ys[sel][nz], y2s[sel][nz], w[nz]
+        if m.obs is None:
+            i, o, w = np.arange(hi - lo), np.zeros(hi - lo, dtype=np.int64), ps
+        else:  # each entry with the observations it can give (the non-zeros, not every o)
+            if self.obs is None:
+                self.obs = SparseObs.of(m.obs)
+            i, o, q = self.obs.expand(a, x2s, y2s)
+            w = ps[i] * q
+        nz = w > 0
+        key = x2s[i[nz]] * m.n_o + o[nz]
+        order = np.argsort(key, kind="stable")  # (x2, o) order, entry order within a branch
+        key, i, w = key[order], i[nz][order], w[nz][order]
+        cuts = [0, *(np.flatnonzero(key[1:] != key[:-1]) + 1).tolist(), len(key)]
+        for c0, c1 in zip(cuts[:-1], cuts[1:]):
+            if c1 > c0:
+                x2, o_ = divmod(int(key[c0]), m.n_o)
+                yield x2, o_, ys[i[c0:c1]], y2s[i[c0:c1]], w[c0:c1]
 
     def block(self, x: int) -> "Block":
         """Every branch of (x, a) for all a as one Block (the solver's batched form),
@@ -165,6 +176,18 @@ class Block:
         self.ys, self.rows, self.cols = cat(ys, np.int64), cat(rows, np.int64), cat(cols, np.int64)
         self.w = cat(ws, np.float64)
         self._reach = None  # (n_br, nY): forward(1) of each branch alone, made on first use
+        # a flat model with many observations (auvNavigation as a .pomdp: 13,536 states x
+        # 13,824 observations, 83,000 branches) has no (n_br, nY) array, 9 GB: successors are
+        # found from b's support (`forward_support`), vectors carried back entry by entry (`back_at`)
+        self.large = self.n_br * n_y > LARGE_BLOCK
+        if self.large:
+            self.k_of, self.y2_of = np.divmod(self.cols, n_y)
+            self.by_y = np.argsort(self.ys, kind="stable")
+            self.y_start = np.searchsorted(self.ys[self.by_y], np.arange(n_y + 1))
+            x2e = self.x2[self.k_of]
+            order = np.argsort(x2e, kind="stable")
+            cuts = [0, *(np.flatnonzero(np.diff(x2e[order])) + 1).tolist(), len(order)]
+            self.by_x2 = [(int(x2e[order[lo]]), order[lo:hi]) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi > lo]
         cells = self.n_br * n_y * n_y
         self.dense = None
         if cells <= DENSE_BLOCK_CELLS and len(self.w) * DENSE_BLOCK_FILL >= cells:
@@ -183,6 +206,24 @@ class Block:
             return (b @ self.fwd).reshape(self.n_br, self.n_y)
         return np.bincount(self.cols, weights=self.w * b[self.ys],
                            minlength=self.n_br * self.n_y).reshape(self.n_br, self.n_y)
+
+    def forward_support(self, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(ks, f): the branches that b's support reaches, ascending, and forward(b)'s rows
+        for them (every other row is 0), from the entries of b's support alone."""
+        supp = np.flatnonzero(b)
+        lo, cnt = self.y_start[supp], self.y_start[supp + 1] - self.y_start[supp]
+        ent = self.by_y[np.arange(cnt.sum()) + np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)]
+        ks, inv = np.unique(self.k_of[ent], return_inverse=True)
+        f = np.bincount(inv.ravel() * self.n_y + self.y2_of[ent], weights=self.w[ent] * b[self.ys[ent]],
+                        minlength=len(ks) * self.n_y)
+        return ks, f.reshape(len(ks), self.n_y)
+
+    def back_at(self, pools, vidx: np.ndarray) -> np.ndarray:
+        """back() of the vectors pools[x2][vidx[k]] (branch k reaching x2), gathered entry by entry."""
+        vals = np.empty(len(self.w))
+        for x2, ent in self.by_x2:
+            vals[ent] = pools[x2][vidx[self.k_of[ent]], self.y2_of[ent]]
+        return np.bincount(self.rows, weights=self.w * vals, minlength=self.n_a * self.n_y).reshape(self.n_a, self.n_y)
 
     def back(self, alphas: np.ndarray) -> np.ndarray:
         """(nA, nY): row a is sum over a's branches k of M_k @ alphas[k], the vectors at the

@@ -109,6 +109,27 @@ class SparseObs:
         hit = self.key[pos] == want if len(self.key) else np.zeros(np.shape(want), dtype=bool)
         return np.where(hit, self.p[pos] if len(self.key) else 0.0, 0.0)
 
+    @classmethod
+    def of(cls, obs) -> "SparseObs":
+        """`obs` itself, or a dense table at its non-zeros."""
+        if isinstance(obs, SparseObs):
+            return obs
+        key = np.flatnonzero(obs)
+        return cls(obs.shape, key, obs.ravel()[key])
+
+    def expand(self, a: int, x2: np.ndarray, y2: np.ndarray):
+        """(i, o, q) for entries that reach (x2[i], y2[i]) under action a: each entry i with
+        each observation o of positive probability q there, in entry order and o ascending
+        within one. The non-zeros of T x O, in time and memory: never entries x observations
+        (a flat model's 13,824 observations one by one took 49 s of its set-up)."""
+        n_a, n_x, n_y, n_o = self.shape
+        row = (a * n_x + np.asarray(x2, dtype=np.int64)) * n_y + np.asarray(y2, dtype=np.int64)
+        lo = np.searchsorted(self.key, row * n_o)
+        cnt = np.searchsorted(self.key, (row + 1) * n_o) - lo
+        i = np.repeat(np.arange(len(row)), cnt)
+        pos = np.arange(len(i)) + np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)
+        return i, self.key[pos] % n_o, self.p[pos]
+
     def dense(self) -> np.ndarray:
         out = np.zeros(int(np.prod(self.shape)))
         out[self.key] = self.p

@@ -17,6 +17,9 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
     beliefs = children(tree, lower, None if lower_only else upper, n)
     m, x, b, g = tree.m, n.x, n.b, tree.m.discount
     kids, block, t = n.kids, tree.dyn.block(n.x), tree.slots
+    if block.large:
+        vecs = m.reward[:, x, :] + g * large_back(tree, lower, block, kids)
+        return _improve(tree, lower, upper, n, vecs, beliefs, lower_only)
     alphas = np.empty((block.n_br, m.n_y))
     for x2, lo, hi in kids.runs.tolist():
         alphas[kids.k[lo:hi]] = lower.at[x2].vectors[t.l_idx[kids.slot[lo:hi]]]
@@ -28,6 +31,14 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
         unseen = np.flatnonzero(~seen)
         alphas[unseen] = unseen_vectors(tree, lower, x, unseen)
     vecs = m.reward[:, x, :] + g * block.back(alphas)
+    return _improve(tree, lower, upper, n, vecs, beliefs, lower_only)
+
+
+def _improve(tree: Tree, lower: Lower, upper: Upper, n: Node, vecs: np.ndarray, beliefs: np.ndarray,
+             lower_only: bool) -> float:
+    """The backup's new vector and upper value at n, each kept if it improves the bound there."""
+    m, x, b, g = tree.m, n.x, n.b, tree.m.discount
+    kids, block, t = n.kids, tree.dyn.block(n.x), tree.slots
     vals = vecs @ b
     best_a = int(np.flatnonzero(vals >= vals.max() - 1e-12)[0])  # ties: the first action
     gain = 0.0
@@ -50,6 +61,21 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
         gain = max(gain, old_u - new_u)
         upper.add(x, b, new_u)
     return gain
+
+
+def large_back(tree: Tree, lower: Lower, block: Block, kids) -> np.ndarray:
+    """Block.back for a large Block, without its (branches, nY) array of vectors: each child
+    follows its own best vector, and a branch without a belief the vector best at the
+    uniform belief at its x' (any vector of the pool keeps the backup valid; a best one
+    per branch, as unseen_vectors finds, would take the (branches, nY) rows it avoids)."""
+    t = tree.slots
+    vidx = np.zeros(block.n_br, dtype=np.int64)
+    for x2 in sorted(set(block.x2.tolist())):
+        s = tree.uniform_slot(x2)
+        lower.update(t, x2, np.array([s]), np.full((1, block.n_y), 1.0 / block.n_y))
+        vidx[block.x2 == x2] = t.l_idx[s]
+    vidx[kids.k] = t.l_idx[kids.slot]
+    return block.back_at([vs.vectors for vs in lower.at], vidx)
 
 
 def unseen_vectors(tree: Tree, lower: Lower, x: int, ks: np.ndarray) -> np.ndarray:

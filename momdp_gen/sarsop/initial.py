@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from ..model import Model
+from ..model import Model, SparseObs
 
 DENSE_SOLVE = 600  # up to this many states, a stochastic blind policy is evaluated by one linear solve
 FIB_SOLVE = 1000  # up to this many (action, state) pairs, the fast informed bound by policy iteration
@@ -159,30 +159,37 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
     g, n_a = fd.g, fd.n_a
     r = fd.r
     q = fd.q(v_mdp)
-    single, multi = [], []  # per (a, o): successor weights; multi grouped by (x, y, x')
+    single, multi = [], []  # per a: successor weights, grouped by (o, x, y, x'), multi those of 2 or more
+    obs = None if m.obs is None else SparseObs.of(m.obs)
     for a, t in enumerate(m.transitions):
-        key_all = (t.x * m.n_y + t.y) * m.n_x + t.x2  # sorted: the rows are sorted by (x, y, x2, y2)
-        dst_all = t.x2 * m.n_y + t.y2
-        for o in range(m.n_o):
-            w = t.p if m.obs is None else t.p * m.obs[a, t.x2, t.y2, o]
-            nz = np.flatnonzero(w > 0)
-            key = key_all[nz]
-            new_key = np.ones(len(key), dtype=bool)
-            new_key[1:] = key[1:] != key[:-1]
-            last = np.ones(len(key), dtype=bool)
-            last[:-1] = new_key[1:]
-            alone = new_key & last
-            one = nz[alone]
-            if len(one):
-                single.append((a, w[one], dst_all[one], t.x[one] * m.n_y + t.y[one]))
-            many = nz[~alone]
-            if len(many):
-                starts = new_key[~alone]
-                inv = np.cumsum(starts) - 1
-                k = int(starts.sum())
-                idx = (inv[None, :] + k * np.arange(n_a)[:, None]).ravel()
-                src = (key[~alone][starts]) // m.n_x
-                multi.append((a, w[many], dst_all[many], idx, src, k))
+        # each entry with the observations it can give (the non-zeros of T x O, not every o)
+        if obs is None:
+            e, o, w = np.arange(len(t.p)), np.zeros(len(t.p), dtype=np.int64), t.p
+        else:
+            e, o, po = obs.expand(a, t.x2, t.y2)
+            w = t.p[e] * po
+        nz = w > 0
+        e, w = e[nz], w[nz]
+        src_all = t.x * m.n_y + t.y
+        # the rows are sorted by (x, y, x2, y2): by (o, x, y, x2) once grouped by o, as they were per o
+        key = (o[nz] * (m.n_x * m.n_y) + src_all[e]) * m.n_x + t.x2[e]
+        order = np.argsort(key, kind="stable")
+        key, e, w = key[order], e[order], w[order]
+        dst_all = t.x2[e] * m.n_y + t.y2[e]
+        new_key = np.ones(len(key), dtype=bool)
+        new_key[1:] = key[1:] != key[:-1]
+        last = np.ones(len(key), dtype=bool)
+        last[:-1] = new_key[1:]
+        alone = new_key & last
+        if alone.any():
+            single.append((a, w[alone], dst_all[alone], src_all[e[alone]]))
+        many = ~alone
+        if many.any():
+            starts = new_key[many]
+            inv = np.cumsum(starts) - 1
+            k = int(starts.sum())
+            idx = (inv[None, :] + k * np.arange(n_a)[:, None]).ravel()
+            multi.append((a, w[many], dst_all[many], idx, src_all[e[many]][starts], k))
         if stop():
             return q.max(axis=0)
     if n_a * r.shape[1] <= FIB_SOLVE:

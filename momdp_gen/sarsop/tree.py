@@ -133,19 +133,41 @@ class Tree:
         """The beliefs of n's children (one row each, in the order of n.kids), expanding n
         the first time: its children are the successors of positive probability."""
         block = self.dyn.block(n.x)
+        if block.large:  # only the branches b's support reaches
+            ks, f = block.forward_support(n.b)
+            p = f.sum(axis=1)
+            if n.kids is None:
+                keep = np.flatnonzero(p > TINY)
+                order = np.argsort(block.x2[ks[keep]], kind="stable")
+                k, f, p = ks[keep][order], f[keep][order], p[keep][order]
+                beliefs = f / p[:, None]
+                n.kids = Kids(k, p, self.slots_of(block.x2[k], beliefs), block)
+                return beliefs
+            pos = np.searchsorted(ks, n.kids.k)
+            return f[pos] / p[pos, None]
         f = block.forward(n.b)
         p = f.sum(axis=1)
         if n.kids is None:
             k = np.flatnonzero(p > TINY)
             k = k[np.argsort(block.x2[k], kind="stable")]
             beliefs = f[k] / p[k, None]
-            rounded = np.round(beliefs, 12)  # at once, not row by row
-            slot = np.array([self.slot(x2, b, r) for x2, b, r in zip(block.x2[k].tolist(), beliefs, rounded)],
-                            dtype=np.int64)
-            n.kids = Kids(k, p[k], slot, block)
+            n.kids = Kids(k, p[k], self.slots_of(block.x2[k], beliefs), block)
             return beliefs
         k = n.kids.k
         return f[k] / p[k, None]
+
+    def slots_of(self, xs: np.ndarray, beliefs: np.ndarray) -> np.ndarray:
+        """A slot per (x, belief) row."""
+        rounded = np.round(beliefs, 12)  # at once, not row by row
+        return np.array([self.slot(x2, b, r) for x2, b, r in zip(xs.tolist(), beliefs, rounded)], dtype=np.int64)
+
+    def uniform_slot(self, x: int) -> int:
+        """A slot for the uniform belief at x: its cached best vector is what a backup at a
+        large Block follows where a branch has no belief (backup.py)."""
+        s = self.reach.get((x, -1))
+        if s is None:
+            s = self.reach[(x, -1)] = self.slots.new(x)
+        return s
 
     def child(self, n: Node, i: int, beliefs: np.ndarray) -> Node:
         """Child i of n as a node of its own (a trial goes there)."""

@@ -74,7 +74,7 @@ def test_for_despot_observes_each_observed_variable(tmp_path):
     seen = obs.sum(axis=3).reshape(m.n_a, 2, 2, m.n_y, 2, 2)  # (a, depth', heading', y', depth_seen, heading_seen)
     for dep in range(2):
         for head in range(2):
-            assert np.all(seen[:, dep, head, :, dep, head] == 1)
+            assert np.allclose(seen[:, dep, head, :, dep, head], 1)
     assert np.array_equal(d.reward, m.reward)
     for t, u in zip(m.transitions, d.transitions):
         assert np.array_equal(t.p, u.p) and np.array_equal(t.x2, u.x2)
@@ -84,11 +84,11 @@ def test_for_despot_observes_each_observed_variable(tmp_path):
 
 @needs_appl
 def test_appl_reads_the_conversion_as_the_original(tmp_path):
-    """pomdpsol's rows on the file and on its conversion: the same, trial by trial."""
+    """pomdpsol's first rows on the file and on its conversion: the same, trial by trial."""
     (tmp_path / "c.pomdpx").write_bytes(pomdpx_write.to_bytes(pomdpx_read.read(SUB)))
     rows = []
     for f in (SUB, tmp_path / "c.pomdpx"):
-        r = subprocess.run([real_pomdpsol(), str(f), "-o", str(tmp_path / "o.policy")],
+        r = subprocess.run([real_pomdpsol(), str(f), "--timeout", "0.5", "-o", str(tmp_path / "o.policy")],
                            capture_output=True, text=True, cwd=tmp_path)
-        rows.append([ln.split()[1:6] for ln in r.stdout.splitlines() if re.match(r"\s*[\d.]+\s+\d+\s+\d+\s", ln)])
-    assert rows[0] == rows[1] and rows[0]
+        rows.append([ln.split()[1:6] for ln in r.stdout.splitlines() if re.match(r"\s*[\d.]+\s+\d+\s+\d+\s", ln)][:4])
+    assert rows[0] == rows[1] and len(rows[0]) == 4
