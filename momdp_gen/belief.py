@@ -188,6 +188,7 @@ class Block:
             order = np.argsort(x2e, kind="stable")
             cuts = [0, *(np.flatnonzero(np.diff(x2e[order])) + 1).tolist(), len(order)]
             self.by_x2 = [(int(x2e[order[lo]]), order[lo:hi]) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi > lo]
+            self.k_start = np.searchsorted(self.k_of, np.arange(self.n_br + 1))  # entries are by branch
         cells = self.n_br * n_y * n_y
         self.dense = None
         if cells <= DENSE_BLOCK_CELLS and len(self.w) * DENSE_BLOCK_FILL >= cells:
@@ -224,6 +225,15 @@ class Block:
         for x2, ent in self.by_x2:
             vals[ent] = pools[x2][vidx[self.k_of[ent]], self.y2_of[ent]]
         return np.bincount(self.rows, weights=self.w * vals, minlength=self.n_a * self.n_y).reshape(self.n_a, self.n_y)
+
+    def back_rows(self, ks: np.ndarray, alphas: np.ndarray) -> np.ndarray:
+        """back() of alphas[j] through branch ks[j] alone (every other branch carrying 0),
+        from those branches' entries only."""
+        lo, cnt = self.k_start[ks], self.k_start[ks + 1] - self.k_start[ks]
+        j = np.repeat(np.arange(len(ks)), cnt)
+        ent = np.arange(len(j)) + np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)
+        return np.bincount(self.rows[ent], weights=self.w[ent] * alphas[j, self.y2_of[ent]],
+                           minlength=self.n_a * self.n_y).reshape(self.n_a, self.n_y)
 
     def back(self, alphas: np.ndarray) -> np.ndarray:
         """(nA, nY): row a is sum over a's branches k of M_k @ alphas[k], the vectors at the

@@ -67,15 +67,28 @@ def large_back(tree: Tree, lower: Lower, block: Block, kids) -> np.ndarray:
     """Block.back for a large Block, without its (branches, nY) array of vectors: each child
     follows its own best vector, and a branch without a belief the vector best at the
     uniform belief at its x' (any vector of the pool keeps the backup valid; a best one
-    per branch, as unseen_vectors finds, would take the (branches, nY) rows it avoids)."""
+    per branch, as unseen_vectors finds, would take the (branches, nY) rows it avoids).
+    Every branch's share at those defaults is kept (`Tree.large_base`) until one changes,
+    so a backup carries back only its children's differences from them."""
     t = tree.slots
-    vidx = np.zeros(block.n_br, dtype=np.int64)
-    for x2 in sorted(set(block.x2.tolist())):
+    pools = [vs.vectors for vs in lower.at]
+    xs = sorted(set(block.x2.tolist()))
+    default = {}
+    for x2 in xs:
         s = tree.uniform_slot(x2)
         lower.update(t, x2, np.array([s]), np.full((1, block.n_y), 1.0 / block.n_y))
-        vidx[block.x2 == x2] = t.l_idx[s]
-    vidx[kids.k] = t.l_idx[kids.slot]
-    return block.back_at([vs.vectors for vs in lower.at], vidx)
+        default[x2] = pools[x2][t.l_idx[s]]
+    got = tree.large_base.get(id(block))
+    if got is None or got[0] is not block or any(not np.array_equal(got[1][x2], default[x2]) for x2 in xs):
+        vidx = np.zeros(block.n_br, dtype=np.int64)
+        for x2 in xs:
+            vidx[block.x2 == x2] = t.l_idx[tree.uniform_slot(x2)]
+        got = tree.large_base[id(block)] = (block, {x2: v.copy() for x2, v in default.items()},
+                                            block.back_at(pools, vidx))
+    diffs = np.empty((len(kids.k), block.n_y))
+    for x2, lo, hi in kids.runs.tolist():
+        diffs[lo:hi] = pools[x2][t.l_idx[kids.slot[lo:hi]]] - default[x2]
+    return got[2] + block.back_rows(kids.k.astype(np.int64), diffs)
 
 
 def unseen_vectors(tree: Tree, lower: Lower, x: int, ks: np.ndarray) -> np.ndarray:

@@ -96,6 +96,7 @@ class Tree:
         self.roots = [(p, self.node(x, b)) for p, x, b in roots(model)]
         self.last_q = None  # (node, its Q values and children) from the last full backup
         self.reach: dict[tuple[int, int], int] = {}  # (x, branch) -> the slot of what arrives through it
+        self.large_base: dict[int, tuple] = {}  # a large Block's backup at its default vectors (backup.large_back)
 
     def slot(self, x: int, b: np.ndarray, rounded: np.ndarray | None = None) -> int:
         """The slot of (x, b), new or met before (beliefs equal to 12 decimals are one,

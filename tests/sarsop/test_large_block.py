@@ -66,6 +66,10 @@ def test_a_large_block_gives_the_same_successors_and_backups(flat, monkeypatch):
         pool = rng.normal(size=(7, flat.n_y))
         vidx = rng.integers(0, 7, size=block.n_br)
         assert np.array_equal(block.back_at([pool], vidx), block.back(pool[vidx]))
+        ks = np.sort(rng.choice(block.n_br, size=5, replace=False))
+        alone = np.zeros((block.n_br, flat.n_y))
+        alone[ks] = pool[:5]
+        assert np.allclose(block.back_rows(ks, pool[:5]), block.back(alone), rtol=0, atol=1e-12)
 
 
 def test_the_large_path_solves_to_the_value(flat, monkeypatch):
