@@ -33,7 +33,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/evaluate_compare.py
 	$(BIN)/python benchmarks/readers.py
 
-## bench-appl: the embedded solver against APPL on ../shared/corpus and APPL's examples (MOMDP_POMDPSOL, MOMDP_APPL_EXAMPLES)
+## bench-appl: the embedded solver against APPL on ../shared/corpus, APPL's examples and other public models (MOMDP_POMDPSOL, MOMDP_APPL_EXAMPLES, MOMDP_BENCH_EXTRA)
 bench-appl: $(STAMP)
 	$(BIN)/python benchmarks/appl_compare.py
 

@@ -18,8 +18,8 @@ pomdpsol is found as elsewhere (MOMDP_POMDPSOL, then PATH); APPL's examples in
 corpus in --corpus, else ../shared/corpus (every .POMDP/.pomdp file in it); other
 models (public files kept out of the repository: gym-pomdps' shopping_5, a 2 MB
 auvNavigation POMDPX of 13,824 flat observations) in --extra, else $MOMDP_BENCH_EXTRA
-(every .pomdp/.pomdpx file in the folder and below it). Without pomdpsol only the
-native columns are printed.
+(every .pomdp/.pomdpx file in the folder and below it, and the flat .pomdp export of
+each POMDPX with observed variables). Without pomdpsol only the native columns are printed.
 
     python benchmarks/appl_compare.py [--seconds 5,30] [--models Tiger,Hallway] [--files aloha,4x3] [--pairs 5]
         [--extra DIR]
@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -41,6 +42,7 @@ sys.path.insert(0, str(ROOT))
 SHARED = ROOT.parent / "shared"
 EXAMPLES_ENV = "MOMDP_APPL_EXAMPLES"
 EXTRA_ENV = "MOMDP_BENCH_EXTRA"
+WALL_CAP = 10  # an APPL run is stopped after this many times its budget of wall time (and a minute)
 MODELS = ("Tiger", "Hallway", "Hallway2", "TagAvoid", "RockSample_7_8", "RockSample_11_11")
 
 # The native solve as a user's process runs it, printing the same table APPL prints.
@@ -136,8 +138,14 @@ def native(model: Path, timeout: float, tmp: str, precision: float = 1e-3) -> Ru
 
 
 def appl(binary: str, model: Path, timeout: float, tmp: str, precision: float = 1e-3) -> Run:
+    """APPL's run, stopped at WALL_CAP x the budget of wall time: its --timeout does not cover
+    its set-up, which on the flat auvNavigation had not ended after 163 s of CPU."""
+    cap = WALL_CAP * timeout + 60
     cmd = [binary, str(model), "--precision", str(precision), "--timeout", str(timeout), "-o", "appl.policy"]
-    return parse(*run_child(cmd, tmp))
+    run = parse(*run_child(["timeout", str(cap), *cmd] if shutil.which("timeout") else cmd, tmp))
+    if not run.rows and run.wall >= cap:
+        run.refused = f"no bounds within {cap:.0f} s of wall time (stopped there)"
+    return run
 
 
 def examples_dir(option: str | None) -> Path:
@@ -169,10 +177,23 @@ def corpus_files(folder: Path) -> list[Path]:
                    and "outputs" not in p.relative_to(folder).parts), key=lambda p: p.name.lower())
 
 
-def extra_files(folder: Path) -> list[Path]:
-    """Every model file (.pomdp, .pomdpx, .xml) in the extra folder and below, in name order."""
-    return sorted((p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in (".pomdp", ".pomdpx", ".xml")),
-                  key=lambda p: p.name.lower())
+def extra_files(folder: Path, tmp: str) -> list[Path]:
+    """Every model file (.pomdp, .pomdpx, .xml) in the extra folder and below, in name order,
+    each POMDPX with observed variables followed by its flat .pomdp export (written in tmp):
+    the large-observation case (auvNavigation: 144 observations and 96 observed states as
+    POMDPX, 13,824 observations flat)."""
+    from momdp_gen import formats, load_model
+    out = []
+    for p in sorted((p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in (".pomdp", ".pomdpx", ".xml")),
+                    key=lambda p: p.name.lower()):
+        out.append(p)
+        if p.suffix.lower() != ".pomdp":
+            m = load_model(p)
+            if m.n_x > 1:
+                flat = Path(tmp) / f"{p.stem}.flat.pomdp"
+                formats.write_model(m, flat)
+                out.append(flat)
+    return out
 
 
 def compare(title: str, files: list[Path], binary, budgets):
@@ -336,7 +357,9 @@ def main(argv=None):
         compare(f"APPL's examples, {folder}", files, binary, budgets)
     if args.only in (None, "extra"):
         if args.extra and Path(args.extra).is_dir():
-            compare(f"other models, {args.extra}", pick(extra_files(Path(args.extra)), args.files), binary, budgets)
+            with tempfile.TemporaryDirectory() as tmp:
+                compare(f"other models, {args.extra} (and the flat exports of its POMDPX)",
+                        pick(extra_files(Path(args.extra), tmp), args.files), binary, budgets)
         else:
             print(f"  (no other models: set {EXTRA_ENV} or --extra to a folder of public models kept outside the repository)")
     print(f"(load average {os.getloadavg()[0]:.1f} at the end)")
