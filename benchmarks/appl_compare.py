@@ -42,7 +42,7 @@ sys.path.insert(0, str(ROOT))
 SHARED = ROOT.parent / "shared"
 EXAMPLES_ENV = "MOMDP_APPL_EXAMPLES"
 EXTRA_ENV = "MOMDP_BENCH_EXTRA"
-WALL_CAP = 10  # an APPL run is stopped after this many times its budget of wall time (and a minute)
+WALL_CAP = 20  # an APPL run is stopped after this many times its budget of wall time and 5 minutes
 MODELS = ("Tiger", "Hallway", "Hallway2", "TagAvoid", "RockSample_7_8", "RockSample_11_11")
 
 # The native solve as a user's process runs it, printing the same table APPL prints.
@@ -140,7 +140,7 @@ def native(model: Path, timeout: float, tmp: str, precision: float = 1e-3) -> Ru
 def appl(binary: str, model: Path, timeout: float, tmp: str, precision: float = 1e-3) -> Run:
     """APPL's run, stopped at WALL_CAP x the budget of wall time: its --timeout does not cover
     its set-up, which on the flat auvNavigation had not ended after 163 s of CPU."""
-    cap = WALL_CAP * timeout + 60
+    cap = WALL_CAP * timeout + 300
     cmd = [binary, str(model), "--precision", str(precision), "--timeout", str(timeout), "-o", "appl.policy"]
     run = parse(*run_child(["timeout", str(cap), *cmd] if shutil.which("timeout") else cmd, tmp))
     if not run.rows and run.wall >= cap:
