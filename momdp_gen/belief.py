@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import Model, SparseObs
+from .model import Model, observed
 
 DENSE_LIMIT = 64  # hidden sizes up to this use dense per-branch matrices; above, (y, y', w) triples
 DENSE_BLOCK_CELLS = 1 << 19  # a Block of at most this many (branch, y, y') cells, and
@@ -81,7 +81,6 @@ class Dynamics:
         self.starts = [np.searchsorted(t.x, np.arange(model.n_x + 1)) for t in model.transitions]
         self.cache: dict[tuple[int, int], list[Branch]] = {}
         self.blocks: dict[int, Block] = {}
-        self.obs: SparseObs | None = None  # the observations at their non-zeros, made on first use
 
     def branches(self, a: int, x: int) -> list[Branch]:
         """Every (x2, o) that can follow (x, a) for some y, in (x2, o) order."""
@@ -110,9 +109,7 @@ class Dynamics:
         if m.obs is None:
             i, o, w = np.arange(hi - lo), np.zeros(hi - lo, dtype=np.int64), ps
         else:  # each entry with the observations it can give (the non-zeros, not every o)
-            if self.obs is None:
-                self.obs = SparseObs.of(m.obs)
-            i, o, q = self.obs.expand(a, x2s, y2s)
+            i, o, q = observed(m.obs, a, x2s, y2s)
             w = ps[i] * q
         nz = w > 0
         key = x2s[i[nz]] * m.n_o + o[nz]

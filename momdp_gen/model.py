@@ -109,14 +109,6 @@ class SparseObs:
         hit = self.key[pos] == want if len(self.key) else np.zeros(np.shape(want), dtype=bool)
         return np.where(hit, self.p[pos] if len(self.key) else 0.0, 0.0)
 
-    @classmethod
-    def of(cls, obs) -> "SparseObs":
-        """`obs` itself, or a dense table at its non-zeros."""
-        if isinstance(obs, SparseObs):
-            return obs
-        key = np.flatnonzero(obs)
-        return cls(obs.shape, key, obs.ravel()[key])
-
     def expand(self, a: int, x2: np.ndarray, y2: np.ndarray):
         """(i, o, q) for entries that reach (x2[i], y2[i]) under action a: each entry i with
         each observation o of positive probability q there, in entry order and o ascending
@@ -134,6 +126,40 @@ class SparseObs:
         out = np.zeros(int(np.prod(self.shape)))
         out[self.key] = self.p
         return out.reshape(self.shape)
+
+
+OBSERVED_CHUNK = 1 << 22  # (entry, observation) cells at once when a dense table's rows are looked at
+OBSERVED_COLUMNS = 64  # up to this many observations, a dense table is looked at column by column
+
+
+def observed(obs, a: int, x2: np.ndarray, y2: np.ndarray):
+    """(i, o, q) for entries that reach (x2[i], y2[i]) under action a: each entry i with each
+    observation o of positive probability q there, grouped by o (ascending) and in entry
+    order within one, from a dense table or a SparseObs, in bounded memory: the non-zeros
+    of T x O, never entries x observations."""
+    n_o = obs.shape[3]
+    x2, y2 = np.asarray(x2, dtype=np.int64), np.asarray(y2, dtype=np.int64)
+    if isinstance(obs, SparseObs) or n_o > OBSERVED_COLUMNS:
+        if isinstance(obs, SparseObs):
+            i, o, q = obs.expand(a, x2, y2)
+        else:
+            step = max(1, OBSERVED_CHUNK // n_o)
+            parts = []
+            for lo in range(0, len(x2), step):
+                rows = obs[a, x2[lo:lo + step], y2[lo:lo + step]]  # (entries, nO)
+                i, o = np.nonzero(rows)
+                parts.append((i + lo, o, rows[i, o]))
+            i, o, q = (np.concatenate(c) for c in zip(*parts)) if parts else (np.zeros(0, np.int64),) * 2 + (np.zeros(0),)
+        order = np.argsort(o.astype(np.uint16) if n_o <= 1 << 16 else o, kind="stable")  # radix, for 16 bits
+        return i[order], o[order], q[order]
+    flat = obs[a].reshape(-1, n_o)
+    row = x2 * obs.shape[2] + y2
+    parts = []
+    for o in range(n_o):  # column by column
+        col = flat[row, o]
+        i = np.flatnonzero(col)
+        parts.append((i, np.full(len(i), o, dtype=np.int64), col[i]))
+    return tuple(np.concatenate(c) for c in zip(*parts))
 
 
 @dataclass
@@ -156,7 +182,7 @@ def _digest(parts) -> bytes:
     import hashlib
     h = hashlib.blake2b(digest_size=16)
     for part in parts:
-        h.update(part if isinstance(part, bytes) else np.ascontiguousarray(part).tobytes())
+        h.update(part if isinstance(part, bytes) else np.ascontiguousarray(part).data)  # (a view: no copy)
     return h.digest()
 
 

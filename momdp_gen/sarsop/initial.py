@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from ..model import Model, SparseObs
+from ..model import Model, SparseObs, observed
 
 DENSE_SOLVE = 600  # up to this many states, a stochastic blind policy is evaluated by one linear solve
 FIB_SOLVE = 1000  # up to this many (action, state) pairs, the fast informed bound by policy iteration
@@ -150,6 +150,50 @@ def _horizon(g: float, tol: float, span: float) -> int:
     return max(1, min(iters, 5000))
 
 
+def _fib_groups(m: Model, a: int, t, n_a: int) -> tuple[list, list]:
+    """Action a's successor groups (o, x, y, x') for the fast informed bound: [(a, w, dst,
+    src)] for the groups of one entry, [(a, w, dst, idx, src, k)] for the others. A table at
+    its non-zeros (SparseObs) gives each entry with the observations it can have, all at
+    once: a flat model's 13,824 observations one by one took 49 s; a dense one is read one
+    observation at a time (fewer numbers at once)."""
+    one, many = [], []
+    if isinstance(m.obs, SparseObs):
+        e, o, po = observed(m.obs, a, t.x2, t.y2)
+        w = t.p[e] * po
+        nz = w > 0  # (by o, and within one in the entries' (x, y, x2, y2) order: the groups are runs)
+        _groups(m, a, t, n_a, e[nz], w[nz], o[nz], one, many)
+    else:
+        for o in range(m.n_o):
+            w = t.p if m.obs is None else t.p * m.obs[a, t.x2, t.y2, o]
+            e = np.flatnonzero(w > 0)
+            _groups(m, a, t, n_a, e, w[e], None, one, many)
+    return one, many
+
+
+def _groups(m: Model, a: int, t, n_a: int, e, w, o, one: list, many: list) -> None:
+    """The groups of entries e (weights w, observations o, or one observation if None) that
+    share (o, x, y, x'): runs, the entries being in that order."""
+    src_all = t.x * m.n_y + t.y
+    key = src_all[e] * m.n_x + t.x2[e]
+    new_key = np.ones(len(key), dtype=bool)
+    new_key[1:] = key[1:] != key[:-1]
+    if o is not None:
+        new_key[1:] |= o[1:] != o[:-1]
+    last = np.ones(len(key), dtype=bool)
+    last[:-1] = new_key[1:]
+    alone = new_key & last
+    dst_all = t.x2[e] * m.n_y + t.y2[e]
+    if alone.any():
+        one.append((a, w[alone], dst_all[alone], src_all[e[alone]]))
+    rest = ~alone
+    if rest.any():
+        starts = new_key[rest]
+        inv = np.cumsum(starts) - 1
+        k = int(starts.sum())
+        idx = (inv[None, :] + k * np.arange(n_a)[:, None]).ravel()
+        many.append((a, w[rest], dst_all[rest], idx, src_all[e[rest]][starts], k))
+
+
 def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=lambda: False,
               budget: float = 2e8) -> np.ndarray:
     """(n,): the fast informed bound, started from a valid MDP upper bound: every
@@ -160,36 +204,10 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
     r = fd.r
     q = fd.q(v_mdp)
     single, multi = [], []  # per a: successor weights, grouped by (o, x, y, x'), multi those of 2 or more
-    obs = None if m.obs is None else SparseObs.of(m.obs)
     for a, t in enumerate(m.transitions):
-        # each entry with the observations it can give (the non-zeros of T x O, not every o)
-        if obs is None:
-            e, o, w = np.arange(len(t.p)), np.zeros(len(t.p), dtype=np.int64), t.p
-        else:
-            e, o, po = obs.expand(a, t.x2, t.y2)
-            w = t.p[e] * po
-        nz = w > 0
-        e, w = e[nz], w[nz]
-        src_all = t.x * m.n_y + t.y
-        # the rows are sorted by (x, y, x2, y2): by (o, x, y, x2) once grouped by o, as they were per o
-        key = (o[nz] * (m.n_x * m.n_y) + src_all[e]) * m.n_x + t.x2[e]
-        order = np.argsort(key, kind="stable")
-        key, e, w = key[order], e[order], w[order]
-        dst_all = t.x2[e] * m.n_y + t.y2[e]
-        new_key = np.ones(len(key), dtype=bool)
-        new_key[1:] = key[1:] != key[:-1]
-        last = np.ones(len(key), dtype=bool)
-        last[:-1] = new_key[1:]
-        alone = new_key & last
-        if alone.any():
-            single.append((a, w[alone], dst_all[alone], src_all[e[alone]]))
-        many = ~alone
-        if many.any():
-            starts = new_key[many]
-            inv = np.cumsum(starts) - 1
-            k = int(starts.sum())
-            idx = (inv[None, :] + k * np.arange(n_a)[:, None]).ravel()
-            multi.append((a, w[many], dst_all[many], idx, src_all[e[many]][starts], k))
+        one, many = _fib_groups(m, a, t, n_a)
+        single += one
+        multi += many
         if stop():
             return q.max(axis=0)
     if n_a * r.shape[1] <= FIB_SOLVE:

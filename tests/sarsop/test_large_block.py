@@ -41,7 +41,8 @@ def _parts_per_o(m, a, x):
 def test_branches_follow_the_non_zeros(flat, sparse):
     m = flat
     if sparse:
-        m.obs = SparseObs.of(m.obs)
+        key = np.flatnonzero(m.obs)
+        m.obs = SparseObs(m.obs.shape, key, m.obs.ravel()[key])
     assert m.n_o == 20 and m.n_states == 16
     d = belief.Dynamics(m)
     for a in range(m.n_a):
