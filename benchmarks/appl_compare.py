@@ -20,7 +20,10 @@ pomdpsol is found as elsewhere (MOMDP_POMDPSOL, then PATH); APPL's examples in
 --examples, else $MOMDP_APPL_EXAMPLES, else ../shared/appl/models (every .pomdpx/.pomdp
 there); the corpus in --corpus, else ../shared/corpus (every .POMDP/.pomdp file in it);
 more files or folders of models in --extra or $MOMDP_BENCH_EXTRA (separated by ':'),
-so that models fetched from elsewhere join the table without a change here.
+so that models fetched from elsewhere join the table without a change here (public
+files kept out of the repository: gym-pomdps' shopping_5, a 2 MB auvNavigation POMDPX),
+each POMDPX with observed variables followed by its flat .pomdp export (auvNavigation:
+13,824 flat observations, the large-observation case).
 Without pomdpsol only the native columns are printed. --quick (or MOMDP_BENCH_QUICK=1)
 is the 5 s budget alone, for checking; $MOMDP_BENCH_SECONDS sets the budgets too.
 
@@ -35,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -49,6 +53,7 @@ SHARED = ROOT.parent / "shared"
 EXAMPLES_ENV = "MOMDP_APPL_EXAMPLES"
 EXTRA_ENV = "MOMDP_BENCH_EXTRA"  # more model files or folders, ':'-separated
 MODEL_SUFFIXES = (".pomdpx", ".pomdp", ".xml")
+WALL_CAP = 20  # an APPL run is stopped after this many times its budget of wall time and 5 minutes
 
 # The native solve as a user's process runs it, printing the same table APPL prints.
 NATIVE = r"""
@@ -147,8 +152,14 @@ def native(model: Path, timeout: float, tmp: str, precision: float = 1e-3) -> Ru
 
 
 def appl(binary: str, model: Path, timeout: float, tmp: str, precision: float = 1e-3) -> Run:
+    """APPL's run, stopped at WALL_CAP x the budget of wall time: its --timeout does not cover
+    its set-up, which on the flat auvNavigation had not ended after 163 s of CPU."""
+    cap = WALL_CAP * timeout + 300
     cmd = [binary, str(model), "--precision", str(precision), "--timeout", str(timeout), "-o", "appl.policy"]
-    return parse(*run_child(cmd, tmp))
+    run = parse(*run_child(["timeout", str(cap), *cmd] if shutil.which("timeout") else cmd, tmp))
+    if not run.rows and run.wall >= cap:
+        run.refused = f"no bounds within {cap:.0f} s of wall time (stopped there)"
+    return run
 
 
 def examples_dir(option: str | None) -> Path:
@@ -197,6 +208,23 @@ def corpus_files(folder: Path) -> list[Path]:
     """Every model file of the corpus (pomdp-solve's .POMDP files and the project's own
     export), in name order."""
     return model_files(folder, (".pomdp",))
+
+
+def with_flat_exports(files: list[Path], tmp: str) -> list[Path]:
+    """The files, each POMDPX with observed variables followed by its flat .pomdp export
+    (written in tmp): the large-observation case (auvNavigation: 144 observations and 96
+    observed states as POMDPX, 13,824 observations flat)."""
+    from momdp_gen import formats, load_model
+    out = []
+    for p in files:
+        out.append(p)
+        if p.suffix.lower() != ".pomdp":
+            m = load_model(p)
+            if m.n_x > 1:
+                flat = Path(tmp) / f"{p.stem}.flat.pomdp"
+                formats.write_model(m, flat)
+                out.append(flat)
+    return out
 
 
 def compare(title: str, files: list[Path], binary, budgets):
@@ -387,7 +415,9 @@ def main(argv=None):
                 print(f"  (not in {folder}: {', '.join(missing)}; set {EXAMPLES_ENV} to APPL's examples/POMDPX)")
         compare(f"APPL's examples, {folder}", pick(files, args.files), binary, budgets)
     if args.only in (None, "extra") and args.extra:
-        compare(f"more models ({args.extra})", pick(extra_files(args.extra), args.files), binary, budgets)
+        with tempfile.TemporaryDirectory() as tmp:
+            compare(f"more models ({args.extra}), with the flat exports of their POMDPX",
+                    pick(with_flat_exports(extra_files(args.extra), tmp), args.files), binary, budgets)
     print(f"(load average {os.getloadavg()[0]:.1f} at the end)")
 
 

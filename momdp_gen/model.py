@@ -128,10 +128,57 @@ class SparseObs:
         hit = self.key[pos] == want if len(self.key) else np.zeros(np.shape(want), dtype=bool)
         return np.where(hit, self.p[pos] if len(self.key) else 0.0, 0.0)
 
+    def expand(self, a: int, x2: np.ndarray, y2: np.ndarray):
+        """(i, o, q) for entries that reach (x2[i], y2[i]) under action a: each entry i with
+        each observation o of positive probability q there, in entry order and o ascending
+        within one. The non-zeros of T x O, in time and memory: never entries x observations
+        (a flat model's 13,824 observations one by one took 49 s of its set-up)."""
+        n_a, n_x, n_y, n_o = self.shape
+        row = (a * n_x + np.asarray(x2, dtype=np.int64)) * n_y + np.asarray(y2, dtype=np.int64)
+        lo = np.searchsorted(self.key, row * n_o)
+        cnt = np.searchsorted(self.key, (row + 1) * n_o) - lo
+        i = np.repeat(np.arange(len(row)), cnt)
+        pos = np.arange(len(i)) + np.repeat(lo - (np.cumsum(cnt) - cnt), cnt)
+        return i, self.key[pos] % n_o, self.p[pos]
+
     def dense(self) -> np.ndarray:
         out = np.zeros(int(np.prod(self.shape)))
         out[self.key] = self.p
         return out.reshape(self.shape)
+
+
+OBSERVED_CHUNK = 1 << 22  # (entry, observation) cells at once when a dense table's rows are looked at
+OBSERVED_COLUMNS = 64  # up to this many observations, a dense table is looked at column by column
+
+
+def observed(obs, a: int, x2: np.ndarray, y2: np.ndarray):
+    """(i, o, q) for entries that reach (x2[i], y2[i]) under action a: each entry i with each
+    observation o of positive probability q there, grouped by o (ascending) and in entry
+    order within one, from a dense table or a SparseObs, in bounded memory: the non-zeros
+    of T x O, never entries x observations."""
+    n_o = obs.shape[3]
+    x2, y2 = np.asarray(x2, dtype=np.int64), np.asarray(y2, dtype=np.int64)
+    if isinstance(obs, SparseObs) or n_o > OBSERVED_COLUMNS:
+        if isinstance(obs, SparseObs):
+            i, o, q = obs.expand(a, x2, y2)
+        else:
+            step = max(1, OBSERVED_CHUNK // n_o)
+            parts = []
+            for lo in range(0, len(x2), step):
+                rows = obs[a, x2[lo:lo + step], y2[lo:lo + step]]  # (entries, nO)
+                i, o = np.nonzero(rows)
+                parts.append((i + lo, o, rows[i, o]))
+            i, o, q = (np.concatenate(c) for c in zip(*parts)) if parts else (np.zeros(0, np.int64),) * 2 + (np.zeros(0),)
+        order = np.argsort(o.astype(np.uint16) if n_o <= 1 << 16 else o, kind="stable")  # radix, for 16 bits
+        return i[order], o[order], q[order]
+    flat = obs[a].reshape(-1, n_o)
+    row = x2 * obs.shape[2] + y2
+    parts = []
+    for o in range(n_o):  # column by column
+        col = flat[row, o]
+        i = np.flatnonzero(col)
+        parts.append((i, np.full(len(i), o, dtype=np.int64), col[i]))
+    return tuple(np.concatenate(c) for c in zip(*parts))
 
 
 @dataclass
@@ -158,14 +205,32 @@ class Factors:
         return self.x
 
 
-def tables_digest(obs, reward) -> bytes:
-    """What the POMDPX writer compares before it writes a file's own sections back."""
+def _digest(parts) -> bytes:
     import hashlib
     h = hashlib.blake2b(digest_size=16)
-    for arr in (reward, obs.key if isinstance(obs, SparseObs) else obs, obs.p if isinstance(obs, SparseObs) else None):
-        if arr is not None:
-            h.update(np.ascontiguousarray(arr).tobytes())
+    for part in parts:
+        h.update(part if isinstance(part, bytes) else np.ascontiguousarray(part).data)  # (a view: no copy)
     return h.digest()
+
+
+def _obs_parts(obs) -> list:
+    return [] if obs is None else [obs.key, obs.p] if isinstance(obs, SparseObs) else [obs]
+
+
+def tables_digest(obs, reward) -> bytes:
+    """What the POMDPX writer compares before it writes a file's own sections back."""
+    return _digest([reward, *_obs_parts(obs)])
+
+
+def model_digest(m: "Model") -> bytes:
+    """Every name and table of a model: what the POMDPX writer compares before it writes a
+    POMDPX's own sections back whole (`Model.meta["pomdpx"]`)."""
+    shapes = [m.initial.shape, m.reward.shape, getattr(m.obs, "shape", None), [len(t.p) for t in m.transitions]]
+    parts = [repr((m.x_vars, m.y_vars, m.action_vars, m.obs_vars, m.reward_names, shapes)).encode(),
+             m.initial, m.reward, *_obs_parts(m.obs)]
+    for t in m.transitions:
+        parts += [t.x, t.y, t.x2, t.y2, t.p]
+    return _digest(parts)
 
 
 def joint_names(variables: tuple[Var, ...]) -> list[str]:
@@ -192,8 +257,10 @@ class Model:
     `task` is the task behind a generated model (the generator sets it, and so does
     `load_model` for a file momdp-gen wrote), else None; `description` a POMDPX file's
     <Description> text as read (None for other sources); `factors` the factored
-    transition when the source had one. `meta` holds provenance only (`source`, and
-    `reset` when a .pomdp wrote rows as `T: a : s reset`, which its writer then keeps).
+    transition when the source had one. `meta` holds provenance only (`source`;
+    `reset` when a .pomdp wrote rows as `T: a : s reset`, which its writer then keeps;
+    `pomdpx`, a POMDPX's own sections with the `model_digest` they gave, which the POMDPX
+    writer writes back whole while the model still matches).
     """
 
     x_vars: tuple[Var, ...]

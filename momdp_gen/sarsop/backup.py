@@ -17,8 +17,11 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
     All children at once: their vectors are carried back through every branch by one
     bincount (Block.back)."""
     beliefs = children(tree, lower, None if lower_only else upper, n)
-    m, x, b, g = tree.m, n.x, n.b, tree.m.discount
+    m, x, g = tree.m, n.x, tree.m.discount
     kids, block, t = n.kids, tree.dyn.block(n.x), tree.slots
+    if block.large:
+        vecs = m.reward[:, x, :] + g * large_back(tree, lower, block, kids)
+        return _improve(tree, lower, upper, n, vecs, beliefs, lower_only)
     alphas = np.empty((block.n_br, m.n_y))
     for x2, lo, hi in kids.runs.tolist():
         alphas[kids.k[lo:hi]] = lower.at[x2].vectors[t.l_idx[kids.slot[lo:hi]]]
@@ -30,6 +33,14 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
         unseen, slots, runs = kids.unseen
         alphas[unseen] = unseen_vectors(tree, lower, x, unseen, slots, runs)
     vecs = m.reward[:, x, :] + g * block.back(alphas)
+    return _improve(tree, lower, upper, n, vecs, beliefs, lower_only)
+
+
+def _improve(tree: Tree, lower: Lower, upper: Upper, n: Node, vecs: np.ndarray, beliefs: np.ndarray,
+             lower_only: bool) -> float:
+    """The backup's new vector and upper value at n, each kept if it improves the bound there."""
+    m, x, b, g = tree.m, n.x, n.b, tree.m.discount
+    kids, block, t = n.kids, tree.dyn.block(n.x), tree.slots
     vals = vecs @ b
     best_a = int(np.flatnonzero(vals >= vals.max() - 1e-12)[0])  # ties: the first action
     gain = 0.0
@@ -52,6 +63,34 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
         gain = max(gain, old_u - new_u)
         upper.add(x, b, new_u)
     return gain
+
+
+def large_back(tree: Tree, lower: Lower, block: Block, kids) -> np.ndarray:
+    """Block.back for a large Block, without its (branches, nY) array of vectors: each child
+    follows its own best vector, and a branch without a belief the vector best at the
+    uniform belief at its x' (any vector of the pool keeps the backup valid; a best one
+    per branch, as unseen_vectors finds, would take the (branches, nY) rows it avoids).
+    Every branch's share at those defaults is kept (`Tree.large_base`) until one changes,
+    so a backup carries back only its children's differences from them."""
+    t = tree.slots
+    pools = [vs.vectors for vs in lower.at]
+    xs = sorted(set(block.x2.tolist()))
+    default = {}
+    for x2 in xs:
+        s = tree.uniform_slot(x2)
+        lower.update(t, x2, np.array([s]), np.full((1, block.n_y), 1.0 / block.n_y))
+        default[x2] = pools[x2][t.l_idx[s]]
+    got = tree.large_base.get(id(block))
+    if got is None or got[0] is not block or any(not np.array_equal(got[1][x2], default[x2]) for x2 in xs):
+        vidx = np.zeros(block.n_br, dtype=np.int64)
+        for x2 in xs:
+            vidx[block.x2 == x2] = t.l_idx[tree.uniform_slot(x2)]
+        got = tree.large_base[id(block)] = (block, {x2: v.copy() for x2, v in default.items()},
+                                            block.back_at(pools, vidx))
+    diffs = np.empty((len(kids.k), block.n_y))
+    for x2, lo, hi in kids.runs.tolist():
+        diffs[lo:hi] = pools[x2][t.l_idx[kids.slot[lo:hi]]] - default[x2]
+    return got[2] + block.back_rows(kids.k.astype(np.int64), diffs)
 
 
 def unseen_branches(tree: Tree, x: int, seen: np.ndarray) -> tuple:

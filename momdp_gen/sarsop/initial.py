@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from ..model import Model, wide
+from ..model import Model, SparseObs, observed, wide
 
 DENSE_SOLVE = 600  # up to this many states, a stochastic blind policy is evaluated by one linear solve
 FIB_SOLVE = 1000  # up to this many (action, state) pairs, the fast informed bound by policy iteration
@@ -185,6 +185,28 @@ def _horizon(g: float, tol: float, span: float) -> int:
     return max(1, min(iters, 5000))
 
 
+def _sparse_groups(m: Model, a: int, t, src_all, dst_all, single: list, multi: list) -> None:
+    """fib_upper's groups of action a for a table at its non-zeros (SparseObs): each entry
+    with the observations it can have, all at once (a flat model's 13,824 observations one
+    by one took 49 s), grouped by (o, x, y, x') as the dense loop groups them."""
+    e, o, q = observed(m.obs, a, t.x2, t.y2)  # by o, and in entry order within one
+    w = t.p[e] * q
+    keep = np.flatnonzero(w > 0)
+    e, o, w = e[keep], o[keep], w[keep]
+    src, x2, dst = src_all[e], t.x2[e], dst_all[e]
+    new_key = np.ones(len(e), dtype=bool)  # a new (o, x, y, x') begins here
+    new_key[1:] = (src[1:] != src[:-1]) | (x2[1:] != x2[:-1]) | (o[1:] != o[:-1])
+    last = np.ones(len(e), dtype=bool)
+    last[:-1] = new_key[1:]
+    alone = new_key & last
+    if alone.any():
+        single.append((a, w[alone], dst[alone], src[alone]))
+    many = ~alone
+    if many.any():
+        starts = new_key[many]
+        multi.append((a, w[many], dst[many], np.cumsum(starts) - 1, src[many][starts], int(starts.sum())))
+
+
 def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=lambda: False,
               budget: float = 2e8) -> np.ndarray:
     """(n,): the fast informed bound, started from a valid MDP upper bound: every
@@ -199,6 +221,9 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
     single, multi = [], []
     for a, t in enumerate(m.transitions):
         src_all, dst_all = fd.src[a], fd.dst[a]  # sorted by (x, y, x2, y2)
+        if isinstance(m.obs, SparseObs):
+            _sparse_groups(m, a, t, src_all, dst_all, single, multi)
+            continue
         for o in range(m.n_o):
             w = t.p if m.obs is None else t.p * m.obs[a, t.x2, t.y2, o]
             nz = np.flatnonzero(w > 0)

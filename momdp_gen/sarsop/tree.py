@@ -108,6 +108,7 @@ class Tree:
         self.root_slots = {n.slot for _, n in self.roots}  # their children's beliefs are kept for good
         self.root_reach: dict[int, list[int]] = {}  # root slot -> the x its branches reach (backup_roots)
         self.root_sig: dict[int, tuple] = {}  # root slot -> the vectors added at those x at its last backup
+        self.large_base: dict[int, tuple] = {}  # a large Block's backup at its default vectors (backup.large_back)
 
     def slot(self, x: int, b: np.ndarray, rounded: np.ndarray | None = None) -> int:
         """The slot of (x, b), new or met before (beliefs equal to 12 decimals are one,
@@ -148,16 +149,25 @@ class Tree:
         if got is not None:
             return got
         block = self.dyn.block(n.x)
+        if block.large:  # only the branches b's support reaches
+            ks, f = block.forward_support(n.b)
+            p = f.sum(axis=1)
+            if n.kids is None:
+                keep = np.flatnonzero(p > TINY)
+                order = np.argsort(block.x2[ks[keep]], kind="stable")
+                k, f, p = ks[keep][order], f[keep][order], p[keep][order]
+                beliefs = f / p[:, None]
+                n.kids = Kids(k, p, self.slots_of(block.x2[k], beliefs), block)
+                return beliefs
+            pos = np.searchsorted(ks, n.kids.k)
+            return f[pos] / p[pos, None]
         f = block.forward(n.b)
         p = f.sum(axis=1)
         if n.kids is None:
             k = np.flatnonzero(p > TINY)
             k = k[np.argsort(block.x2[k], kind="stable")]
             beliefs = f[k] / p[k, None]
-            rounded = np.round(beliefs, 12)  # at once, not row by row
-            slot = np.array([self.slot(x2, b, r) for x2, b, r in zip(block.x2[k].tolist(), beliefs, rounded)],
-                            dtype=np.int64)
-            n.kids = Kids(k, p[k], slot, block)
+            n.kids = Kids(k, p[k], self.slots_of(block.x2[k], beliefs), block)
         else:
             k = n.kids.k
             beliefs = f[k] / p[k, None]
@@ -171,6 +181,19 @@ class Tree:
         (the roots' are kept: their lower bounds are backed up after every trial)."""
         self.recent = {s: b for s, b in self.recent.items() if s in self.root_slots}
         self.recent_cells = sum(b.size for b in self.recent.values())
+
+    def slots_of(self, xs: np.ndarray, beliefs: np.ndarray) -> np.ndarray:
+        """A slot per (x, belief) row."""
+        rounded = np.round(beliefs, 12)  # at once, not row by row
+        return np.array([self.slot(x2, b, r) for x2, b, r in zip(xs.tolist(), beliefs, rounded)], dtype=np.int64)
+
+    def uniform_slot(self, x: int) -> int:
+        """A slot for the uniform belief at x: its cached best vector is what a backup at a
+        large Block follows where a branch has no belief (backup.py)."""
+        s = self.reach.get((x, -1))
+        if s is None:
+            s = self.reach[(x, -1)] = self.slots.new(x)
+        return s
 
     def child(self, n: Node, i: int, beliefs: np.ndarray) -> Node:
         """Child i of n as a node of its own (a trial goes there)."""
