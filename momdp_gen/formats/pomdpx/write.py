@@ -167,9 +167,11 @@ class _Writer:
             elif secs and tag == "ObsFunction":
                 self.seen_tables(secs[0])
         etree.cleanup_namespaces(root)  # the file root's xmlns:xsi, which each section carried
-        root.text = "\n"
+        root.text = "\n  "  # laid out as pretty_print lays out a file we write: the same bytes again
         for e in root:
-            e.tail = "\n"
+            e.tail = "\n  "
+        if len(root):
+            root[-1].tail = "\n"
         return root
 
     def seen_vars(self, var) -> None:
