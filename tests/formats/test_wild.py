@@ -108,13 +108,15 @@ def test_pomdp_export_is_sparse_and_exact(tmp_path):
     text = f.read_text()
     lines = text.splitlines()
     S = m.n_states
-    assert "T: check identity" in lines and "T: wait identity" in lines
-    assert sum(line.startswith("T: move : ") for line in lines) == S  # one entry per row, none for the identities
-    assert "start include: " + " ".join(str(i) for i in range(8)) in lines  # numbers beyond 256 states
+    # beyond 256 states, actions, states and observations by number, no blanks around ':'
+    assert "T:1 identity" in lines and "T:2 identity" in lines  # check, wait
+    assert sum(line.startswith("T:0:") for line in lines) == S  # one entry per row, none for the identities
+    assert "start include: " + " ".join(str(i) for i in range(8)) in lines
     # the row every action but check shares is written once, check's row over it
-    assert sum(line.startswith("O: * : ") for line in lines) == S
-    assert sum(line.startswith("O: check : ") for line in lines) == 2 * S
-    assert "R: check : * : * : * -1" in lines and sum(line.startswith("R: ") for line in lines) == 1 + 8
+    assert sum(line.startswith("O:*:") for line in lines) == S
+    assert sum(line.startswith("O:1:") for line in lines) == 2 * S
+    assert "R:1:*:*:* -1" in lines and sum(line.startswith("R:") for line in lines) == 1 + 8
+    assert not any(" : " in line for line in lines)
     back = pomdp_read.read(f)
     assert isinstance(back.obs, SparseObs)  # 3 x 2400 x 600 cells dense: kept at its 12,000 non-zeros
     assert back.obs.nnz == 4 * S
@@ -140,7 +142,7 @@ def test_sparse_read_within_a_small_cap(tmp_path, monkeypatch):
     monkeypatch.setenv("MOMDP_MAX_STATES", "20000")  # a memory cap of 20 MB
     back = pomdp_read.read(f)
     pomdpx_write.write(back, tmp_path / "rocks.pomdpx")
-    assert (tmp_path / "rocks.pomdpx").stat().st_size < 10 * f.stat().st_size  # dense, 4.3M numbers: 8.6 MB
+    assert (tmp_path / "rocks.pomdpx").stat().st_size < 4_300_000  # dense, 4.3M numbers: 8.6 MB
     monkeypatch.delenv("MOMDP_MAX_STATES")
     again = pomdpx_read.read(tmp_path / "rocks.pomdpx")
     assert np.array_equal(np.asarray(again.obs).reshape(-1)[back.obs.key], back.obs.p)

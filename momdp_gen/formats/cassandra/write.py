@@ -8,9 +8,14 @@ where most of an action's rows stay put (the other rows then written over it),
 `T: a : s reset` for a row that the source wrote so, one `O: * : s' ...` row shared
 by the actions that agree on it (the others written over it), and a reward per
 action, then the states that differ. Beyond NAMED states the statements name
-states and observations by number, as the format allows: the names, 40 characters in
-a flat RockSample, are in the `states:` line once."""
+actions, states and observations by number and leave out the blanks around `:`, as the
+format allows (APPL's, pomdp-solve's and ZMDP's parsers, Cassandra's lexer all, read
+`T:0:12:268 1` as `T: amn : s12 : s268 : 1`): the names, 40 characters in a flat
+RockSample, are in the `states:` line once. Numbers are the shortest text that reads
+back as the same double (`1e-5`, not `1e-05` or `0.00001`)."""
 from __future__ import annotations
+
+from decimal import Decimal
 
 import numpy as np
 
@@ -58,17 +63,50 @@ def _checked(kind: str, names: list[str]) -> list[str]:
     return names
 
 
+class _Spelling:
+    """How the statements spell what they name: names and ` : ` up to NAMED states (a file
+    to read), numbers and a bare `:` beyond (a file for programs, where they are most of
+    its bytes)."""
+
+    def __init__(self, states: list[str], actions: list[str], obs: list[str]):
+        numbered = len(states) > NAMED
+        self.st, self.at, self.ot = (_tokens(n, numbered) for n in (states, actions, obs))
+        self.k = ":" if numbered else ": "  # after T, O, R
+        self.c = ":" if numbered else " : "  # between two slots
+
+
 def _tokens(names: list[str], numbered: bool) -> np.ndarray:
-    """What the statements call each state (observation): its name, or its number."""
+    """What the statements call each state (action, observation): its name, or its number."""
     return np.array([str(i) for i in range(len(names))] if numbered else names, dtype=object)
 
 
+def num(p: float) -> str:
+    """The shortest text that reads back as the same double, in C's syntax with a digit
+    first (as pomdp-solve's lexer wants): `fmt`'s digits, as `1e-5` rather than `1e-05`
+    or `0.00001`, `0.0012` rather than `1.2e-3`."""
+    if p == 0:
+        return "0"
+    sign, digits, exp = Decimal(fmt(p)).as_tuple()
+    written = "".join(map(str, digits))
+    digits = written.rstrip("0")
+    exp += len(written) - len(digits)  # the trailing zeros taken off
+    e = exp + len(digits) - 1  # of the first digit
+    sci = digits[0] + ("." + digits[1:] if len(digits) > 1 else "") + (f"e{e}" if e else "")
+    if exp >= 0:
+        fixed = digits + "0" * exp
+    elif -exp < len(digits):
+        fixed = digits[:exp] + "." + digits[exp:]
+    else:
+        fixed = "0." + "0" * (-exp - len(digits)) + digits
+    return ("-" if sign else "") + (fixed if len(fixed) <= len(sci) else sci)
+
+
 def _words(values: np.ndarray) -> np.ndarray:
-    """`fmt` of each number, computed once per distinct value."""
+    """`num` of each number, computed once per distinct value."""
     if not len(values):
         return np.zeros(0, dtype=object)
     uniq, inv = np.unique(values, return_inverse=True)
-    return np.array([fmt(u) for u in uniq], dtype=object)[inv.ravel()]
+    return np.array([num(u) for u in uniq], dtype=object)[inv.ravel()]
 
 
 def _lines(*columns) -> str:
@@ -84,17 +122,18 @@ def _start(m: Model, st: np.ndarray) -> str:
     nz = np.flatnonzero(b)
     if len(nz) < len(b) and np.all(b[nz] == 1.0 / len(nz)):  # uniform over a few states: read back exactly
         return "start include: " + " ".join(st[nz].tolist())
-    return "start:\n" + " ".join(fmt(p) for p in b)
+    return "start:\n" + " ".join(_words(b).tolist())
 
 
-def _transitions(m: Model, actions, st) -> list[str]:
+def _transitions(m: Model, sp: _Spelling) -> list[str]:
     n_y = m.n_y
     b = m.initial.ravel()
     support = np.flatnonzero(b)
     out = []
     for a, t in enumerate(m.transitions):
         s, s2, p = t.x * n_y + t.y, t.x2 * n_y + t.y2, t.p  # sorted by (s, s2), as a Transition is
-        head = f"T: {actions[a]} : "
+        st, k, c = sp.st, sp.k, sp.c
+        head = f"T{k}{sp.at[a]}{c}"
         rows, first, length = np.unique(s, return_index=True, return_counts=True)
         keep = np.ones(len(s), dtype=bool)
         reset = np.zeros(0, dtype=np.int64)
@@ -111,12 +150,12 @@ def _transitions(m: Model, actions, st) -> list[str]:
         no_diag = np.setdiff1d(moved, s[keep & (s == s2)])
         identity = stay.sum() > 1 + len(no_diag)
         if identity:  # first: every later statement writes over it (a reset row too, zeros and all)
-            out.append(f"T: {actions[a]} identity\n")
+            out.append(f"T{k}{sp.at[a]} identity\n")
             keep &= ~stay
         out.append(_lines(np.full(len(reset), head, dtype=object), st[reset], " reset"))
         if identity:
-            out.append(_lines(np.full(len(no_diag), head, dtype=object), st[no_diag], " : ", st[no_diag], " 0"))
-        out.append(_lines(np.full(int(keep.sum()), head, dtype=object), st[s[keep]], " : ", st[s2[keep]], " ",
+            out.append(_lines(np.full(len(no_diag), head, dtype=object), st[no_diag], c, st[no_diag], " 0"))
+        out.append(_lines(np.full(int(keep.sum()), head, dtype=object), st[s[keep]], c, st[s2[keep]], " ",
                           _words(p[keep])))
     return out
 
@@ -138,18 +177,19 @@ def _obs_entries(m: Model):
     return a, s2, (s2 // n_y) * n_o + o, p
 
 
-def _observations(m: Model, actions, st, ot) -> list[str]:
+def _observations(m: Model, sp: _Spelling) -> list[str]:
     """Per next state, the row most actions share written once for all (`*`), and each
     other action's row over it (with a 0 where the shared row has mass and it has none),
     when that is shorter than every action's row; one `O: * : * ...` row when all agree."""
     A, S = m.n_a, m.n_states
+    st, ot, k, c = sp.st, sp.ot, sp.k, sp.c
     a, s2, o, p = _obs_entries(m)
     row = a * S + s2
     length = np.bincount(row, minlength=A * S)
     if len(o) and np.all(length == length[0]):  # every row alike? then one row for all
         L = int(length[0])
         if np.all(o.reshape(-1, L) == o[:L]) and np.all(p.reshape(-1, L) == p[:L]):
-            return [_lines(np.full(L, "O: * : * : ", dtype=object), ot[o[:L]], " ", _words(p[:L]))]
+            return [_lines(np.full(L, f"O{k}*{c}*{c}", dtype=object), ot[o[:L]], " ", _words(p[:L]))]
     length = length.reshape(A, S)
     # a row's signature (two independent sums of its entries' hashes, and its length), to find equal rows
     pk = p.view(np.uint64)
@@ -175,15 +215,15 @@ def _observations(m: Model, actions, st, ot) -> list[str]:
     differ = np.where(agree, 0, length).sum(axis=0) + np.bincount(zs, minlength=S)
     shared = (length[default, np.arange(S)] + differ < length.sum(axis=0)) if A > 1 else np.zeros(S, dtype=bool)
     wild = shared[s2] & (a == default[s2])  # the shared rows, written for all actions
-    out = [_lines(np.full(int(wild.sum()), "O: * : ", dtype=object), st[s2[wild]], " : ", ot[o[wild]], " ",
+    out = [_lines(np.full(int(wild.sum()), f"O{k}*{c}", dtype=object), st[s2[wild]], c, ot[o[wild]], " ",
                   _words(p[wild]))]
     mine = ~shared[s2] | ~agree[a, s2]
     zkeep = shared[zs]
     la, ls, lo = (np.concatenate([u[mine], z[zkeep]]) for u, z in ((a, za), (s2, zs), (o, zo)))
     lw = np.concatenate([_words(p[mine]), np.full(int(zkeep.sum()), "0", dtype=object)])
     order = np.lexsort((lo, ls, la))
-    names = np.array([f"O: {n} : " for n in actions], dtype=object)
-    out.append(_lines(names[la[order]], st[ls[order]], " : ", ot[lo[order]], " ", lw[order]))
+    names = np.array([f"O{k}{n}{c}" for n in sp.at], dtype=object)
+    out.append(_lines(names[la[order]], st[ls[order]], c, ot[lo[order]], " ", lw[order]))
     return out
 
 
@@ -219,25 +259,26 @@ def _zeros(a, s2, o, default, agree, S, n_flat):
     return np.concatenate(za), np.concatenate(zs), np.concatenate(zo)
 
 
-def _rewards(m: Model, actions, st) -> list[str]:
+def _rewards(m: Model, sp: _Spelling) -> list[str]:
     """A reward per action (its most common), or one for all; then the states that differ,
     for all actions at once where they agree."""
     r = m.reward.reshape(m.n_a, -1)
+    st, k, c = sp.st, sp.k, sp.c
     base = np.array([_mode(row) for row in r])
     out = []
     if np.all(base == base[0]):
         if base[0] != 0:
-            out.append(f"R: * : * : * : * {fmt(base[0])}\n")
+            out.append(f"R{k}*{c}*{c}*{c}* {num(base[0])}\n")
     else:
-        out.extend(f"R: {actions[k]} : * : * : * {fmt(v)}\n" for k, v in enumerate(base) if v != 0)
+        out.extend(f"R{k}{sp.at[i]}{c}*{c}*{c}* {num(v)}\n" for i, v in enumerate(base) if v != 0)
     differ = r != base[:, None]
     cols = np.flatnonzero(differ.any(axis=0))
     same = np.all(r[:, cols] == r[:1, cols], axis=0) & differ[:, cols].all(axis=0)
     js = cols[same]
-    out.append(_lines(np.full(len(js), "R: * : ", dtype=object), st[js], " : * : * ", _words(r[0, js])))
+    out.append(_lines(np.full(len(js), f"R{k}*{c}", dtype=object), st[js], f"{c}*{c}* ", _words(r[0, js])))
     a, j = np.nonzero(differ & ~np.isin(np.arange(r.shape[1]), js)[None, :])
-    names = np.array([f"R: {n} : " for n in actions], dtype=object)
-    out.append(_lines(names[a], st[j], " : * : * ", _words(r[a, j])))
+    names = np.array([f"R{k}{n}{c}" for n in sp.at], dtype=object)
+    out.append(_lines(names[a], st[j], f"{c}*{c}* ", _words(r[a, j])))
     return out
 
 
@@ -249,18 +290,17 @@ def _mode(row: np.ndarray) -> float:
 def to_text(m: Model) -> str:
     states, obs = _checked("state", flat_state_names(m)), _checked("observation", flat_obs_names(m))
     actions = _checked("action", m.action_names)
-    numbered = len(states) > NAMED  # a large model's statements name states and observations by number
-    st, ot = _tokens(states, numbered), _tokens(obs, numbered)
+    sp = _Spelling(states, actions, obs)
     name = "".join(c if c.isprintable() else "?" for c in m.name)  # a comment stays one line
     out = [f"# {name}: written by momdp-gen (flat export of a MOMDP)\n"
-           f"discount: {fmt(m.discount)}\nvalues: reward\n"
+           f"discount: {num(m.discount)}\nvalues: reward\n"
            "states: " + " ".join(states) + "\nactions: " + " ".join(actions) + "\n"
-           "observations: " + " ".join(obs) + "\n" + _start(m, st) + "\n\n"]
-    out.extend(_transitions(m, actions, st))
+           "observations: " + " ".join(obs) + "\n" + _start(m, sp.st) + "\n\n"]
+    out.extend(_transitions(m, sp))
     out.append("\n")
-    out.extend(_observations(m, actions, st, ot))
+    out.extend(_observations(m, sp))
     out.append("\n")
-    out.extend(_rewards(m, actions, st))
+    out.extend(_rewards(m, sp))
     return "".join(out)
 
 
