@@ -12,7 +12,7 @@ actions, states and observations by number and leave out the blanks around `:`, 
 format allows (APPL's, pomdp-solve's and ZMDP's parsers, Cassandra's lexer all, read
 `T:0:12:268 1` as `T: amn : s12 : s268 : 1`): the names, 40 characters in a flat
 RockSample, are in the `states:` line once. Numbers are the shortest text that reads
-back as the same double (`1e-5`, not `1e-05` or `0.00001`)."""
+back as the same double (`num`)."""
 from __future__ import annotations
 
 from decimal import Decimal
@@ -82,23 +82,24 @@ def _tokens(names: list[str], numbered: bool) -> np.ndarray:
 
 def num(p: float) -> str:
     """The shortest text that reads back as the same double, in C's syntax with a digit
-    first (as pomdp-solve's lexer wants): `fmt`'s digits, as `1e-5` rather than `1e-05`
-    or `0.00001`, `0.0012` rather than `1.2e-3`."""
+    first (as pomdp-solve's lexer wants): `fmt`'s digits, with the point where it makes
+    the text shortest (`1e-5`, not `1e-05` or `0.00001`; `15e-8`, not `1.5e-07`; `0.25`;
+    `12e4`, not `120000`)."""
     if p == 0:
         return "0"
     sign, digits, exp = Decimal(fmt(p)).as_tuple()
     written = "".join(map(str, digits))
     digits = written.rstrip("0")
-    exp += len(written) - len(digits)  # the trailing zeros taken off
-    e = exp + len(digits) - 1  # of the first digit
-    sci = digits[0] + ("." + digits[1:] if len(digits) > 1 else "") + (f"e{e}" if e else "")
+    exp += len(written) - len(digits)  # the value is digits x 10^exp
+    n = len(digits)
     if exp >= 0:
         fixed = digits + "0" * exp
-    elif -exp < len(digits):
+    elif -exp < n:
         fixed = digits[:exp] + "." + digits[exp:]
     else:
-        fixed = "0." + "0" * (-exp - len(digits)) + digits
-    return ("-" if sign else "") + (fixed if len(fixed) <= len(sci) else sci)
+        fixed = "0." + "0" * (-exp - n) + digits
+    texts = [fixed] + [digits[:k] + ("." + digits[k:] if k < n else "") + f"e{exp + n - k}" for k in range(1, n + 1)]
+    return ("-" if sign else "") + min(texts, key=len)  # the first of the shortest: fixed on a tie
 
 
 def _words(values: np.ndarray) -> np.ndarray:
@@ -125,25 +126,30 @@ def _start(m: Model, st: np.ndarray) -> str:
     return "start:\n" + " ".join(_words(b).tolist())
 
 
+def start_rows(s, s2, p, b) -> np.ndarray:
+    """The rows s of a transition table (entries s, s2, p sorted by (s, s2)) that are the
+    start distribution b, which `T: a : s reset` writes."""
+    support = np.flatnonzero(b)
+    rows, first, length = np.unique(s, return_index=True, return_counts=True)
+    cand = rows[length == len(support)]
+    if not len(cand):
+        return cand
+    at = first[length == len(support)][:, None] + np.arange(len(support))[None, :]
+    return cand[np.all((s2[at] == support[None, :]) & (p[at] == b[support][None, :]), axis=1)]
+
+
 def _transitions(m: Model, sp: _Spelling) -> list[str]:
     n_y = m.n_y
     b = m.initial.ravel()
-    support = np.flatnonzero(b)
     out = []
     for a, t in enumerate(m.transitions):
         s, s2, p = t.x * n_y + t.y, t.x2 * n_y + t.y2, t.p  # sorted by (s, s2), as a Transition is
         st, k, c = sp.st, sp.k, sp.c
         head = f"T{k}{sp.at[a]}{c}"
-        rows, first, length = np.unique(s, return_index=True, return_counts=True)
         keep = np.ones(len(s), dtype=bool)
         reset = np.zeros(0, dtype=np.int64)
         if m.meta.get("reset"):  # rows the source wrote as `reset`: kept so
-            cand = rows[length == len(support)]
-            same = np.zeros(len(cand), dtype=bool)
-            if len(cand):
-                at = first[length == len(support)][:, None] + np.arange(len(support))[None, :]
-                same = np.all((s2[at] == support[None, :]) & (p[at] == b[support][None, :]), axis=1)
-            reset = cand[same]
+            reset = start_rows(s, s2, p, b)
             keep &= ~np.isin(s, reset)
         stay = keep & (s == s2) & (p == 1.0)  # rows that `identity` covers
         moved = np.unique(s[keep & ~stay])
@@ -160,7 +166,7 @@ def _transitions(m: Model, sp: _Spelling) -> list[str]:
     return out
 
 
-def _obs_entries(m: Model):
+def obs_entries(m: Model):
     """Every non-zero of the flat observation table: (a, s', flat o, p), sorted."""
     n_y, n_o = m.n_y, m.n_o
     if m.obs is None:
@@ -183,7 +189,7 @@ def _observations(m: Model, sp: _Spelling) -> list[str]:
     when that is shorter than every action's row; one `O: * : * ...` row when all agree."""
     A, S = m.n_a, m.n_states
     st, ot, k, c = sp.st, sp.ot, sp.k, sp.c
-    a, s2, o, p = _obs_entries(m)
+    a, s2, o, p = obs_entries(m)
     row = a * S + s2
     length = np.bincount(row, minlength=A * S)
     if len(o) and np.all(length == length[0]):  # every row alike? then one row for all
