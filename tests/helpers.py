@@ -42,6 +42,19 @@ needs_appl = pytest.mark.skipif(real_pomdpsol() is None,
                                 reason="no real APPL pomdpsol (set MOMDP_POMDPSOL or put it on PATH)")
 
 
+def real_tool(env: str, name: str):
+    """Another solver built by hand outside the repository (ZMDP, pomdp-solve), found as
+    pomdpsol is: its variable, then PATH."""
+    cand = os.environ.get(env) or shutil.which(name)
+    return cand if cand and os.access(cand, os.X_OK) else None
+
+
+needs_zmdp = pytest.mark.skipif(real_tool("MOMDP_ZMDP", "zmdp") is None,
+                                reason="no real ZMDP (set MOMDP_ZMDP or put zmdp on PATH)")
+needs_pomdp_solve = pytest.mark.skipif(real_tool("MOMDP_POMDP_SOLVE", "pomdp-solve") is None,
+                                       reason="no real pomdp-solve (set MOMDP_POMDP_SOLVE or put it on PATH)")
+
+
 def text_file(tmp_path_factory, name: str, text: str) -> Path:
     """`text` written to a file `name` in a folder of its own, for a module's fixture."""
     path = tmp_path_factory.mktemp(Path(name).stem) / name
