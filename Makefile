@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT := out
 VARIANTS := baseline compliance state_conveying full
 
-.PHONY: demo test bench bench-appl bench-sweep bench-verify bench-readers policies check-policies clean
+.PHONY: demo test bench bench-appl bench-sweep bench-verify bench-readers bench-export policies check-policies clean
 
 $(STAMP): pyproject.toml setup.py
 	$(PY) -m venv $(VENV)
@@ -32,6 +32,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/verify.py
 	$(BIN)/python benchmarks/evaluate_compare.py
 	$(BIN)/python benchmarks/readers.py
+	$(BIN)/python benchmarks/pomdp_export.py
 
 ## bench-appl: the embedded solver against APPL on ../shared/corpus and APPL's examples (MOMDP_POMDPSOL, MOMDP_APPL_EXAMPLES)
 bench-appl: $(STAMP)
@@ -44,6 +45,10 @@ bench-sweep: $(STAMP)
 ## bench-verify: verify's steps (graph, closed loop, Storm) on the full variant at history 1 to 4
 bench-verify: $(STAMP)
 	$(BIN)/python benchmarks/verify.py
+
+## bench-export: .pomdp exports beside their POMDPX and the format's lower bound, and reading them back (MOMDP_APPL_EXAMPLES)
+bench-export: $(STAMP)
+	$(BIN)/python benchmarks/pomdp_export.py
 
 ## bench-readers: each file reader on large inputs (RockSample_7_8 as POMDPX and flat, APPL .policy, .alpha)
 bench-readers: $(STAMP)
