@@ -17,12 +17,12 @@ unless every action holding v at (s, j) gets it from such a wildcard. Counted he
   it spares at most the pairs of one value for which that action is the first holding
   it (a pair is spared only if its first action, too, takes it from a wildcard);
 - no statement writing many entries of a row at once is cheaper per pair than the
-  least of: a row of numbers (2 x columns - 1 bytes, one value per column, for at most
-  k pairs, k the most columns any state's rows hold non-zeros in), a constant row
-  (`T:*:s:* v`, `uniform`: every other column of the row written again, 9 bytes at
-  least each), a whole matrix (2 x states x columns - 1 bytes, one value per cell, for
-  at most the cells some action holds a non-zero in), `T:*:s reset` (10 bytes and the
-  state for at most k pairs, those that are the start's). Each pair is counted at that
+  least of: a row of numbers (`T:*:s` and 2 bytes a column, one value per column, for
+  at most k pairs, k the most columns any state's rows hold non-zeros in), a constant
+  row (`T:*:s:* v`, `uniform`: every other column of the row written again, 9 bytes at
+  least each), a whole matrix (`T:*` and 2 bytes a cell, one value per cell, for at
+  most the cells some action holds a non-zero in), `T:*:s reset` (10 bytes and the
+  state, for at most k pairs, those that are the start's). Each pair is counted at that
   least, where it is below its own statement.
 
 Rewards are left out (a bound without them is a bound). The names (`states:`,

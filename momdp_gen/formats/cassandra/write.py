@@ -10,7 +10,7 @@ by the actions that agree on it (the others written over it), and a reward per
 action, then the states that differ. Beyond NAMED states the statements name
 actions, states and observations by number and leave out the blanks around `:`, as the
 format allows (APPL's, pomdp-solve's and ZMDP's parsers, Cassandra's lexer all, read
-`T:0:12:268 1` as `T: amn : s12 : s268 : 1`): the names, 40 characters in a flat
+`T:0:12:268 1` as `T: amn : <state 12> : <state 268> 1`): the names, 40 characters in a flat
 RockSample, are in the `states:` line once. Numbers are the shortest text that reads
 back as the same double (`num`)."""
 from __future__ import annotations
@@ -141,10 +141,10 @@ def start_rows(s, s2, p, b) -> np.ndarray:
 def _transitions(m: Model, sp: _Spelling) -> list[str]:
     n_y = m.n_y
     b = m.initial.ravel()
+    st, k, c = sp.st, sp.k, sp.c
     out = []
     for a, t in enumerate(m.transitions):
         s, s2, p = t.x * n_y + t.y, t.x2 * n_y + t.y2, t.p  # sorted by (s, s2), as a Transition is
-        st, k, c = sp.st, sp.k, sp.c
         head = f"T{k}{sp.at[a]}{c}"
         keep = np.ones(len(s), dtype=bool)
         reset = np.zeros(0, dtype=np.int64)
