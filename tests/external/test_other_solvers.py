@@ -51,12 +51,12 @@ def alphas(text: str) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def spellings(tmp_path_factory):
-    """One model of 320 states (beyond NAMED: numbered, compact) in both spellings, the
+    """One model of 264 states (beyond NAMED: numbered, compact) in both spellings, the
     second with Python's repr of each number; the place of the reward pays only for some
     y, so that checking pays (pomdp-solve's horizon 3: 17 vectors), and numbers whose
     shortest text has an exponent (`25e-5`, `15e-8`)."""
     d = tmp_path_factory.mktemp("spell")
-    m = _rocks(n_x=40, n_y=8)
+    m = _rocks(n_x=33, n_y=8)
     m.reward[0, 7] = np.where(np.arange(8) % 2 == 0, 10, -10)
     m.reward[2] = 1.5e-7
     m.obs[1, :, ::2] = [0.99975, 0.00025]
