@@ -28,10 +28,10 @@ ROW = re.compile(r"(\d+) calls to solver, bounds \[\s*(\S+) \.\.\s+(\S+)\]")
 
 def zmdp(path, tmp_path, *extra) -> list[tuple[str, str, str]]:
     """ZMDP's progress rows (calls, lower, upper); it takes a model by its `.pomdp` name."""
-    link = tmp_path / f"{path.stem}-z.pomdp"
-    link.write_bytes(path.read_bytes())
+    copy = tmp_path / f"{path.stem}-z.pomdp"
+    copy.write_bytes(path.read_bytes())
     r = subprocess.run([real_tool("MOMDP_ZMDP", "zmdp"), "solve", *extra, "-o", str(tmp_path / "z.policy"),
-                        link.name], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+                        copy.name], capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert r.returncode == 0, r.stdout[-500:] + r.stderr[-500:]
     return ROW.findall(r.stdout)
 
@@ -53,7 +53,7 @@ def alphas(text: str) -> np.ndarray:
 def spellings(tmp_path_factory):
     """One model of 264 states (beyond NAMED: numbered, compact) in both spellings, the
     second with Python's repr of each number; the place of the reward pays only for some
-    y, so that checking pays (pomdp-solve's horizon 3: 17 vectors), and numbers whose
+    y, so that checking pays (pomdp-solve at horizon 3: 18 vectors), and numbers whose
     shortest text has an exponent (`25e-5`, `15e-8`)."""
     d = tmp_path_factory.mktemp("spell")
     m = _rocks(n_x=33, n_y=8)
