@@ -159,21 +159,6 @@ def test_state_names_in_comment_lines(tmp_path):
     assert pomdp_read.read(g).y_names[:2] == ["s0", "s1"]
 
 
-def test_no_identity_beyond_its_states(tmp_path, monkeypatch):
-    """Cassandra's parser enters `T: a identity` cell by cell (states x states): beyond
-    IDENTITY_STATES the rows that stay are written one by one, the same model."""
-    m = _rocks()
-    monkeypatch.setattr(pomdp_write, "IDENTITY_STATES", 1000)
-    text = pomdp_write.to_text(m)
-    assert "identity" not in text and sum(line.startswith("T:1:") for line in text.splitlines()) == m.n_states
-    f = tmp_path / "r.pomdp"
-    f.write_text(text)
-    assert pomdp_write.to_text(pomdp_read.read(f)).split("\n", 1)[1] == text.split("\n", 1)[1]
-    monkeypatch.undo()
-    back = pomdp_write.to_text(pomdp_read.read(f))
-    assert "T:1 identity" in back and back.split("\n", 1)[1] == pomdp_write.to_text(m).split("\n", 1)[1]
-
-
 def test_sparse_read_within_a_small_cap(tmp_path, monkeypatch):
     """The caps count non-zeros: under a cap that the dense observation table (35 MB) would
     pass, the export reads; POMDPX written from it keeps the non-zeros too."""

@@ -4,8 +4,7 @@ observation, `x__o`, when it has one).
 
 The file holds the non-zeros only, in the format's sparse forms, so that its size
 follows them rather than states x states or states x observations: `T: a identity`
-where most of an action's rows stay put (the other rows then written over it; up to
-IDENTITY_STATES states),
+where most of an action's rows stay put (the other rows then written over it),
 `T: a : s reset` for a row that the source wrote so, one `O: * : s' ...` row shared
 by the actions that agree on it (the others written over it), and a reward per
 action, then the states that differ. Beyond NAMED states the statements name
@@ -28,10 +27,6 @@ from .read import NAME, STATE_NAMES
 
 SEP = "__"
 NAMED = 256  # up to this many states, the statements name states and observations
-# Up to this many states, `T: a identity`; beyond, the rows that stay are written one by
-# one: Cassandra's parser (APPL, pomdp-solve, ZMDP) enters an identity cell by cell,
-# states x states of them (RockSample_11_11: 6e10 a statement, hours).
-IDENTITY_STATES = 1 << 15
 
 
 def flat_state_names(m: Model) -> list[str]:
@@ -169,7 +164,7 @@ def _transitions(m: Model, sp: _Spelling) -> list[str]:
         stay = keep & (s == s2) & (p == 1.0)  # rows that `identity` covers
         moved = np.unique(s[keep & ~stay])
         no_diag = np.setdiff1d(moved, s[keep & (s == s2)])
-        identity = stay.sum() > 1 + len(no_diag) and m.n_states <= IDENTITY_STATES
+        identity = stay.sum() > 1 + len(no_diag)
         if identity:  # first: every later statement writes over it (a reset row too, zeros and all)
             out.append(f"T{k}{sp.at[a]} identity\n")
             keep &= ~stay
