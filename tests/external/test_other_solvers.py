@@ -69,11 +69,9 @@ def spellings(tmp_path_factory):
     finally:
         pomdp_write.NAMED, pomdp_write.num = saved
     c, n = compact.read_text(), named.read_text()
-    assert "T:0:" in c and " 25e-5\n" in c and " 15e-8\n" in c and "\nstates: 264\n" in c  # the names in #states lines
+    assert "T:0:" in c and " 25e-5\n" in c and " 15e-8\n" in c
     assert "T: move : p0__r0 : " in n and " 0.00025\n" in n and " 1.5e-07\n" in n
-    a, b = pomdp_read.read(compact), pomdp_read.read(named)
-    assert a.y_names == b.y_names and a.y_names[1] == "p0__r1"
-    assert_same_flat(a, b)
+    assert_same_flat(pomdp_read.read(compact), pomdp_read.read(named))
     return compact, named
 
 

@@ -6,7 +6,6 @@ import subprocess
 import numpy as np
 import pytest
 
-from momdp_gen.errors import MomdpError
 from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
 from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
 from momdp_gen.model import Model, SparseObs, Transition, Var
@@ -133,30 +132,6 @@ def test_pomdp_export_is_sparse_and_exact(tmp_path):
     back.check()
     # and the same numbers again, from the table at its non-zeros
     assert pomdp_write.to_text(back).split("\n", 1)[1] == text.split("\n", 1)[1]
-
-
-def test_state_names_in_comment_lines(tmp_path):
-    """Beyond 256 states `states:` is a count (Cassandra's parsers hash a name by four of its
-    characters: RockSample_11_11's 249,856 names kept APPL and ZMDP parsing for over 25
-    minutes), the names in `#states` lines that other readers skip and ours reads; lines
-    that do not fit the count are refused at their line."""
-    m = _rocks(n_x=40)
-    f = tmp_path / "r.pomdp"
-    pomdp_write.write(m, f)
-    text = f.read_text()
-    assert "\nstates: 320\n" in text and text.count("\n#states ") == 1
-    assert pomdp_read.read(f).y_names == [f"{x}__{y}" for x in m.x_names for y in m.y_names]
-    lines = text.splitlines()
-    at = next(i for i, line in enumerate(lines) if line.startswith("#states "))
-    for bad, msg in ((lines[at].rsplit(" ", 1)[0], "the #states lines name 319 states, but line"),
-                     (lines[at].replace("p0__r1 ", "p0__r0 "), "#states: a name appears twice"),
-                     (lines[at].replace("p0__r1 ", "1p "), "'1p' is not a valid name")):
-        g = tmp_path / "bad.pomdp"
-        g.write_text("\n".join(lines[:at] + [bad] + lines[at + 1:]) + "\n")
-        with pytest.raises(MomdpError, match=f"bad.pomdp:{at + 1}: .*{re.escape(msg)}"):
-            pomdp_read.read(g)
-    g.write_text("\n".join(lines[:at] + lines[at + 1:]) + "\n")  # without them: s0, s1, ...
-    assert pomdp_read.read(g).y_names[:2] == ["s0", "s1"]
 
 
 def test_sparse_read_within_a_small_cap(tmp_path, monkeypatch):

@@ -25,11 +25,6 @@ ONE_LINE = re.compile(r"[ \t]*([TOR])[ \t]*:" + _SLOT + ":" + _SLOT + ":" + _SLO
                       r"[ \t](" + numtext.NUMBER + r")[ \t]*$")
 DENSE_OBS = 1 << 22  # observation cells held dense up to this many (32 MB); beyond, at the non-zeros
 RUN = "\x00run"  # the token that stands for a run of such lines
-# Comment lines `#states NAME ...` before `states: N`: the names of the N states, which
-# momdp-gen's writer keeps there beyond NAMED states (Cassandra's parsers, in APPL,
-# pomdp-solve and ZMDP, hash a name by four of its characters, so 250,000 names of one
-# shape in `states:` take them hours; a count they read at once).
-STATE_NAMES = "#states "
 SLOTS = {"T": ["action", "state", "state"], "O": ["action", "state", "observation"],
          "R": ["action", "state", "state", "observation"]}  # what each slot of a statement names
 
@@ -58,11 +53,7 @@ class _Reader:
         one kind is a single RUN token, its first and last lines kept in `self.runs` (the
         lines are matched again, a part at a time, when the run is read)."""
         out, self.runs, run = [], [], None
-        self.named = []  # (line, names) of the `#states` comment lines
         for ln, line in enumerate(lines, 1):
-            if line.startswith(STATE_NAMES):
-                self.named.append((ln, line.split()[1:]))
-                continue
             m = ONE_LINE.match(line) if line[:1] in "TOR \t" else None
             if m and (m.group(1) == "R") == (m.group(5) is not None):
                 if run is None or run[0] != m.group(1):
@@ -202,8 +193,6 @@ class _Reader:
             if n < 1:
                 raise self.err(ln, f"{what}: count must be positive")
             limits.check_states(self.path, n, ln, f"{what}: ", unit=what)  # before any name is made
-            if what == "states" and self.named:
-                return self.comment_names(n, ln)
             return [f"{what[0]}{i}" for i in range(n)]  # s0.., a0.., o0.. as POMDPX names them
         if not names:
             raise self.err(ln, f"{what}: no names given")
@@ -212,20 +201,6 @@ class _Reader:
                 raise self.err(ln, f"{what}: {nm!r} is not a valid name ([A-Za-z][A-Za-z0-9_-]*)")
         if len(set(names)) != len(names):
             raise self.err(ln, f"{what}: a name appears twice")
-        return names
-
-    def comment_names(self, n, ln):
-        """The names that `#states` comment lines give the `states: N` of line ln."""
-        names = [nm for _, part in self.named for nm in part]
-        first = self.named[0][0]
-        if len(names) != n:
-            raise self.err(first, f"the #states lines name {len(names):,} states, but line {ln} declares {n:,}")
-        for k, part in self.named:
-            for nm in part:
-                if not NAME.fullmatch(nm):
-                    raise self.err(k, f"#states: {nm[:40]!r} is not a valid name ([A-Za-z][A-Za-z0-9_-]*)")
-        if len(set(names)) != n:
-            raise self.err(first, "#states: a name appears twice")
         return names
 
     def need_preamble(self, ln):

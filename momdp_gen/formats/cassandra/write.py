@@ -23,7 +23,7 @@ from ...errors import ModelError
 from ...model import Model, SparseObs
 from ...runtime.atomic import write_text
 from ..numtext import fmt
-from .read import NAME, STATE_NAMES
+from .read import NAME
 
 SEP = "__"
 NAMED = 256  # up to this many states, the statements name states and observations
@@ -69,7 +69,7 @@ class _Spelling:
     its bytes)."""
 
     def __init__(self, states: list[str], actions: list[str], obs: list[str]):
-        self.numbered = numbered = len(states) > NAMED
+        numbered = len(states) > NAMED
         self.st, self.at, self.ot = (_tokens(n, numbered) for n in (states, actions, obs))
         self.k = ":" if numbered else ": "  # after T, O, R
         self.c = ":" if numbered else " : "  # between two slots
@@ -108,16 +108,6 @@ def _words(values: np.ndarray) -> np.ndarray:
         return np.zeros(0, dtype=object)
     uniq, inv = np.unique(values, return_inverse=True)
     return np.array([num(u) for u in uniq], dtype=object)[inv.ravel()]
-
-
-def _states_line(states: list[str], sp: "_Spelling") -> str:
-    """`states:` with the names, or beyond NAMED states a count, the names in `#states`
-    comment lines before it (read.STATE_NAMES: APPL's, pomdp-solve's and ZMDP's parsers
-    read a count at once, and 250,000 names of one shape in hours)."""
-    if not sp.numbered:
-        return "states: " + " ".join(states) + "\n"
-    return "".join(STATE_NAMES + " ".join(states[i:i + 1000]) + "\n"
-                   for i in range(0, len(states), 1000)) + f"states: {len(states)}\n"
 
 
 def _lines(*columns) -> str:
@@ -310,7 +300,7 @@ def to_text(m: Model) -> str:
     name = "".join(c if c.isprintable() else "?" for c in m.name)  # a comment stays one line
     out = [f"# {name}: written by momdp-gen (flat export of a MOMDP)\n"
            f"discount: {num(m.discount)}\nvalues: reward\n"
-           + _states_line(states, sp) + "actions: " + " ".join(actions) + "\n"
+           "states: " + " ".join(states) + "\nactions: " + " ".join(actions) + "\n"
            "observations: " + " ".join(obs) + "\n" + _start(m, sp.st) + "\n\n"]
     out.extend(_transitions(m, sp))
     out.append("\n")
