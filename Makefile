@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT := out
 VARIANTS := baseline compliance state_conveying full
 
-.PHONY: demo test bytecode bench bench-appl bench-sweep bench-verify bench-readers bench-scale policies check-policies clean
+.PHONY: demo test bytecode bench bench-appl bench-sweep bench-verify bench-readers bench-scale bench-export policies check-policies clean
 
 $(STAMP): pyproject.toml setup.py
 	$(PY) -m venv $(VENV)
@@ -37,6 +37,7 @@ bench: bytecode
 	$(BIN)/python benchmarks/verify.py
 	$(BIN)/python benchmarks/evaluate_compare.py
 	$(BIN)/python benchmarks/readers.py
+	$(BIN)/python benchmarks/pomdp_export.py
 
 ## bench-appl: the embedded solver against APPL on ../shared/corpus, APPL's examples and other public models (MOMDP_POMDPSOL, MOMDP_APPL_EXAMPLES, MOMDP_BENCH_EXTRA; MOMDP_BENCH_QUICK=1 for 5 s only)
 bench-appl: bytecode
@@ -49,6 +50,10 @@ bench-sweep: bytecode
 ## bench-verify: verify's steps (graph, closed loop, Storm) on the full variant at history 1 to 4
 bench-verify: bytecode
 	$(BIN)/python benchmarks/verify.py
+
+## bench-export: .pomdp exports beside their POMDPX and the format's lower bound, and reading them back (MOMDP_APPL_EXAMPLES)
+bench-export: bytecode
+	$(BIN)/python benchmarks/pomdp_export.py
 
 ## bench-readers: each file reader on large inputs (RockSample_7_8 as POMDPX and flat, APPL .policy, .alpha)
 bench-readers: bytecode
