@@ -91,6 +91,13 @@ def unique_inverse(key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.unique(key, return_inverse=True)
 
 
+def distinct(a: np.ndarray) -> np.ndarray:
+    """np.unique(a) of a 1-D array, without loading numpy.ma as np.unique does (10 ms of
+    a start-up)."""
+    a = np.sort(a)
+    return a[np.concatenate(([True], a[1:] != a[:-1]))] if len(a) else a
+
+
 class SparseObs:
     """P(o | a, x', y') kept at its non-zeros: sorted keys ((a nX + x') nY + y') nO + o and
     their values, for a flat model whose states x observations table would not fit dense

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..belief import TINY, Branch, Dynamics, roots
 from ..errors import InputError
-from ..model import Model, wide
+from ..model import Model, distinct, wide
 from ..policy import Policy
 from ..runtime.limits import memory_cap
 
@@ -34,13 +34,6 @@ def stream(seed: int, chunk: int):
     (seed, chunk). Each step takes (the chunk's episodes) x 2 uniforms (transition, observation),
     whether or not an episode is still running, so every policy sees the same ones."""
     return np.random.default_rng([int(seed), int(chunk)])
-
-
-def distinct(a: np.ndarray) -> np.ndarray:
-    """np.unique(a) of a 1-D array, without loading numpy.ma as np.unique does (10 ms of a
-    start-up that pomdpeval's whole run is measured against)."""
-    a = np.sort(a)
-    return a[np.concatenate(([True], a[1:] != a[:-1]))] if len(a) else a
 
 
 def forward_many(br: Branch, B: np.ndarray) -> np.ndarray:
@@ -103,9 +96,11 @@ class TrueModel:
             dense = obs if isinstance(obs, np.ndarray) else obs.dense()
             c = np.cumsum(dense.reshape(-1, model.n_o), axis=1)
             self.cobs = c[:, :-1] / c[:, -1:]  # the cumulative distribution, its last column (1) left out
-            self.obs_row = (self.keys // S) * S + self.s2  # per entry: its (a, s') row of cobs
+            row = (self.keys // S) * S + self.s2  # per entry: its (a, s') row of cobs
             if model.n_o == 2:  # two observations: per entry the one number a uniform is compared with
-                self.ob0 = self.cobs[self.obs_row, 0]
+                self.ob0 = self.cobs[row, 0]
+            else:
+                self.obs_row = row
 
     def _bounds(self, keys):
         if self.indptr is not None:

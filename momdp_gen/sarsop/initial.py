@@ -196,15 +196,28 @@ def _sparse_groups(m: Model, a: int, t, src_all, dst_all, single: list, multi: l
     src, x2, dst = src_all[e], t.x2[e], dst_all[e]
     new_key = np.ones(len(e), dtype=bool)  # a new (o, x, y, x') begins here
     new_key[1:] = (src[1:] != src[:-1]) | (x2[1:] != x2[:-1]) | (o[1:] != o[:-1])
-    last = np.ones(len(e), dtype=bool)
+    _add_groups(a, w, dst, src, None, new_key, single, multi)
+
+
+def _add_groups(a: int, w, dst, src, sel, new_key, single: list, multi: list) -> None:
+    """Entries in group order (sel: their indices in w, dst and src; None: all of them),
+    groups beginning where new_key is true: those of one entry join `single` as (a, w,
+    dst, src), the others `multi` as (a, w, dst, group of each entry, src of each group,
+    groups). Copies only what a part needs (the set-up's peak at history 7)."""
+    def pick(v, mask):
+        return v[mask] if sel is None else v[sel[mask]]
+    last = np.ones(len(new_key), dtype=bool)
     last[:-1] = new_key[1:]
     alone = new_key & last
+    if alone.all():
+        single.append((a, w, dst, src) if sel is None else (a, w[sel], dst[sel], src[sel]))
+        return
     if alone.any():
-        single.append((a, w[alone], dst[alone], src[alone]))
+        single.append((a, pick(w, alone), pick(dst, alone), pick(src, alone)))
     many = ~alone
-    if many.any():
-        starts = new_key[many]
-        multi.append((a, w[many], dst[many], np.cumsum(starts) - 1, src[many][starts], int(starts.sum())))
+    starts = new_key[many]
+    ws, ds = (w, dst) if sel is None and many.all() else (pick(w, many), pick(dst, many))
+    multi.append((a, ws, ds, np.cumsum(starts) - 1, pick(src, many)[starts], int(starts.sum())))
 
 
 def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=lambda: False,
@@ -230,23 +243,10 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
             src, x2 = src_all[nz], t.x2[nz]
             new_key = np.ones(len(nz), dtype=bool)  # a new (x, y, x') begins here
             new_key[1:] = (src[1:] != src[:-1]) | (x2[1:] != x2[:-1])
-            del x2
-            last = np.ones(len(nz), dtype=bool)
-            last[:-1] = new_key[1:]
-            alone = new_key & last
-            every = len(nz) == len(w)  # then an all-True mask takes the arrays themselves, not copies
-            if alone.all():
-                single.append((a, w, dst_all, src_all) if every else (a, w[nz], dst_all[nz], src))
-            elif alone.any():
-                one = nz[alone]
-                single.append((a, w[one], dst_all[one], src[alone]))
-            many = ~alone
-            if many.any():
-                starts = new_key[many]
-                group = np.cumsum(starts) - 1
-                ws, ds = (w, dst_all) if every and many.all() else (w[nz[many]], dst_all[nz[many]])
-                multi.append((a, ws, ds, group, src[many][starts], int(starts.sum())))
-            del nz, src, new_key, last, alone, many
+            del x2, src
+            # every entry kept: the arrays themselves, not copies
+            _add_groups(a, w, dst_all, src_all, None if len(nz) == len(w) else nz, new_key, single, multi)
+            del nz, new_key
         if stop():
             return q.max(axis=0)
     if n_a * r.shape[1] <= FIB_SOLVE:
