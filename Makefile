@@ -20,9 +20,9 @@ demo: $(STAMP)
 	$(BIN)/momdp-gen solve $(OUT)/compliance.pomdpx --solver native -o $(OUT)/compliance.policy
 	$(BIN)/momdp-run simulate $(OUT)/compliance.pomdpx $(OUT)/compliance.policy --hidden alpha=0,compliance=1 --human-script ccw
 
-## test: the whole test suite
+## test: the whole test suite, on every core (pytest-xdist; under 5 minutes on 2 cores)
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -rs tests
+	$(BIN)/python -m pytest -q -rs -n auto tests
 
 # the bytecode a wheel's install compiles: benchmarks time start-up as a user's install has it,
 # also where PYTHONDONTWRITEBYTECODE is set (the interpreter then compiles every module on every start)
