@@ -1,9 +1,9 @@
 """What every command shares, below the model (pypa/build's _util and _ctx):
 
 - `atomic`: whole-or-nothing writes (a temporary file beside the target, renamed when
-  complete; links written through; several outputs all or none);
-- `outputs`: the checks before any work (an output is never an input, a device or a
-  folder; its format from --format or the extension);
+  complete; several outputs all or none);
+- `outputs`: the checks before any work (an output is never an input, a link, a device
+  or a folder; its format from --format or the extension);
 - `limits`: the caps on what a file may declare (states, bytes, memory), from
   MOMDP_MAX_STATES;
 - `signals`: SIGTERM and SIGHUP as Ctrl-C, and the stop requests the solver polls;

@@ -1,10 +1,10 @@
 """Write files whole or not at all, and never replace what an output name points at.
 
-Each output goes to a temporary file in the folder of the file it finally names (a
-symlink is written through to its target, which stays a link), and is renamed
-over it only when every output of the command is ready. An output that exists
-and is not a regular file (a device, a fifo, a folder) is refused; `-` is
-standard output. Errors name the path the user gave, never the temporary file.
+Each output goes to a temporary file in the folder of the file it names, and is
+renamed over it only when every output of the command is ready. An output that
+exists and is not a regular file (a link, a device, a fifo, a folder) is refused:
+a link is refused because writing through it replaces a file the user may not know
+it points at (folders on the way may be links); `-` is standard output. Errors name the path the user gave, never the temporary file.
 """
 from __future__ import annotations
 
@@ -33,19 +33,23 @@ def kind_of(mode: int) -> str:
 
 
 def check_target(path) -> None:
-    """Refuse an output that exists (through any links) and is not a regular file."""
+    """Refuse an output that is a link (even a dangling one), or that exists and is not
+    a regular file."""
     if is_stdout(path):
         return
     try:
         st = os.stat(path)
     except FileNotFoundError:
-        return  # absent, or a link to a file still to be made
+        st = None  # absent, or a dangling link
     except OSError as e:
         raise MomdpError(f"{path}: cannot write: {e.strerror}") from None
-    if not stat.S_ISREG(st.st_mode):
+    if st is not None and not stat.S_ISREG(st.st_mode):
         hint = " (use - for standard output)" if not stat.S_ISDIR(st.st_mode) else ""
         raise MomdpError(f"{path}: exists and is {kind_of(st.st_mode)}; an output replaces only "
                          f"a regular file{hint}")
+    if os.path.islink(path):
+        raise MomdpError(f"{path}: is a link to {os.readlink(path)}; an output never replaces a link "
+                         f"(give {resolve(path)} itself to write there)")
 
 
 def resolve(path) -> Path:

@@ -34,10 +34,10 @@ def check(outputs, inputs=(), owned=()) -> None:
                 raise MomdpError("-: only one output can go to standard output")
             seen.append(STDOUT_TAKEN)
             continue
-        check_target(out)
         for inp in ins:
             if same_file(out, inp):
                 raise MomdpError(f"{out}: is the input {inp}; an output never replaces an input")
+        check_target(out)
         for own in owned:
             if same_file(out, own):
                 raise MomdpError(f"{out}: is {own}, a file an input keeps beside it; an output never replaces it")

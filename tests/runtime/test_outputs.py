@@ -1,5 +1,5 @@
-"""Outputs never replace what they name: links are written through, devices, fifos,
-folders and the command's own inputs are refused before any work, errors name the
+"""Outputs never replace what they name: links, devices, fifos, folders and the
+command's own inputs are refused before any work, errors name the
 user's path, several outputs are written all or none, `-` is standard output."""
 import os
 import shutil
@@ -35,23 +35,33 @@ def unwritable_folder():
     pytest.skip("no folder that refuses new files here")
 
 
-def test_symlink_is_written_through_atomically(tmp_path):
+def test_a_link_is_refused_and_its_target_kept(tmp_path):
+    """Writing through a link replaced a file the user did not name (a model kept
+    elsewhere was lost that way): a link, even a dangling one, is refused in one line,
+    and the path it points at is written as any file."""
     (tmp_path / "real").mkdir()
     target = tmp_path / "real" / "m.pomdpx"
     target.write_text("old")
     os.chmod(target, 0o640)
     link = tmp_path / "link.pomdpx"
     link.symlink_to(target)
-    code, out, err = call(gen, "generate", "--variant", "baseline", "-o", link)
-    assert code == 0, err
-    assert link.is_symlink() and os.readlink(link) == str(target)
-    assert target.read_bytes().startswith(b"<?xml")
-    assert oct(os.stat(target).st_mode & 0o777) == oct(0o640)  # the replaced file keeps its mode
-    assert sorted(p.name for p in (tmp_path / "real").iterdir()) == ["m.pomdpx"]  # no temporary left
     dangling = tmp_path / "dangling.pomdp"
     dangling.symlink_to(tmp_path / "real" / "new.pomdp")
-    assert call(gen, "generate", "--variant", "baseline", "-o", dangling)[0] == 0
-    assert dangling.is_symlink() and (tmp_path / "real" / "new.pomdp").read_text().startswith("# table_baseline")
+    for out in (link, dangling):
+        code, _, err = call(gen, "generate", "--variant", "baseline", "-o", out)
+        assert code == 2 and f"{out}: is a link to " in err and "never replaces a link" in err, err
+        assert len(err.strip().splitlines()) == 1
+    assert target.read_text() == "old" and not (tmp_path / "real" / "new.pomdp").exists()
+    assert link.is_symlink() and dangling.is_symlink()
+    assert sorted(p.name for p in (tmp_path / "real").iterdir()) == ["m.pomdpx"]  # no temporary left
+    code, _, err = call(gen, "generate", "--variant", "baseline", "-o", target)
+    assert code == 0, err
+    assert target.read_bytes().startswith(b"<?xml")
+    assert oct(os.stat(target).st_mode & 0o777) == oct(0o640)  # the replaced file keeps its mode
+    linked = tmp_path / "linked"
+    linked.symlink_to(tmp_path / "real", target_is_directory=True)
+    assert call(gen, "generate", "--variant", "baseline", "-o", linked / "n.pomdp")[0] == 0  # a folder link is a folder
+    assert (tmp_path / "real" / "n.pomdp").read_text().startswith("# table_baseline")
 
 
 @pytest.mark.parametrize("device", ["/dev/null", "/dev/full", "/dev/zero"])
@@ -100,7 +110,9 @@ def test_the_input_itself_is_refused_before_any_work(tmp_path):
                       (gen, ["learn", p, "-o", p]),
                       (gen, ["polgraph-import", p, "-o", tmp_path / "alias.json"])):
         code, _, err = call(cli, *args)
-        assert code == 2 and "is the input" in err and "never replaces an input" in err, (args, err)
+        assert code == 2 and len(err.strip().splitlines()) == 1, (args, err)
+        assert ("is the input" in err and "never replaces an input" in err
+                or "is a link to" in err and "never replaces a link" in err), (args, err)
     assert (m.read_bytes(), p.read_bytes()) == before
 
 
