@@ -7,11 +7,11 @@ import sys
 from pathlib import Path
 
 import click
-import numpy as np
 
 from momdp_gen.errors import MomdpError
 from momdp_gen.load import load_model
 from momdp_gen.runtime import outputs
+from momdp_gen.runtime.threads import one_blas_thread
 
 from .common import Commands, done, friendly, quiet_option, version_option
 
@@ -71,6 +71,9 @@ def main():
 def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, lookahead, jsonl):
     """Simulate one episode: on a task model with a human of fixed true alpha and
     compliance; on any other model from a start drawn from its initial belief."""
+    one_blas_thread()
+    import numpy as np
+
     from momdp_gen.online.simulate import episode_table, first_moves, model_table, parse_hidden, run_episode, run_model
     m, p = _load(model, policy)
     task = m.task
@@ -105,6 +108,7 @@ def simulate(model, policy, hidden, after_say_state, human_script, seed, steps, 
 @friendly
 def evaluate(model, policies, episodes, steps, seed, workers, scheduler, lookahead, csv_path, as_json):
     """Run policies on the true model: mean returns, 95% intervals, paired differences."""
+    one_blas_thread()  # before numpy: the simulation's products run on one thread anyway
     from momdp_gen.online import evaluate as ev
     from momdp_gen.runtime.progress import bar, working
     from momdp_gen.runtime.signals import stop_requests
@@ -288,6 +292,8 @@ def collect(users, population, steps, conditions, task_file, state_commands, see
 @friendly
 def figure(model, policy, hidden, after_say_state, human_script, seed, output):
     """The paper's figure of a sample run: beliefs over alpha and c and the moves (PNG)."""
+    import numpy as np
+
     from momdp_gen.online.simulate import first_moves, human_type, parse_hidden, run_episode, task_of
     from momdp_gen.online.study import sample_run_figure
     fmt = outputs.format_for(output, None, FIGURE_EXTENSIONS, text=("svg",), default="svg", option=None)

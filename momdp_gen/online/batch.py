@@ -113,9 +113,9 @@ class TrueModel:
         s2[entry]."""
         cum = self.cum
         if self.longest <= SCAN:  # by steps: a row's last entry is 1 > u, so no step leaves it
-            lo = self.indptr[key] if self.indptr is not None else np.searchsorted(self.keys, key, side="left")
+            lo = self.indptr.take(key) if self.indptr is not None else np.searchsorted(self.keys, key, side="left")
             for _ in range(self.longest - 1):
-                lo += cum[lo] <= u
+                lo += cum.take(lo) <= u
             return lo
         lo, hi = self._bounds(key)
         for _ in range(int(np.ceil(np.log2(self.longest)))):  # by halves
@@ -132,7 +132,7 @@ class TrueModel:
             return np.zeros(len(e), dtype=np.int64)
         if self.cobs is not None:
             if m.n_o == 2:
-                return (u >= self.ob0[e]).astype(np.int64)
+                return (u >= self.ob0.take(e)).astype(np.int64)
             return (self.cobs[self.obs_row[e]] <= u[:, None]).sum(axis=1)
         a, s2 = self.keys[e] // self.S, self.s2[e]
         rows = m.obs[a, s2 // m.n_y, s2 % m.n_y]  # (n, nO), from either form
@@ -277,7 +277,7 @@ class Beliefs:
     def next_of(self, rows: np.ndarray, j: np.ndarray) -> np.ndarray:
         """next_rows by the flat observations j = x' * nO + o."""
         if self.dense:
-            nxt = self.children.ravel()[rows * self.k_children + j]  # a flat gather: faster than a 2-D one
+            nxt = self.children.ravel().take(rows * self.k_children + j)  # a flat gather: faster than a 2-D one
             if len(nxt) and nxt.min() < 0:
                 miss = np.flatnonzero(nxt < 0)
                 keys = distinct(rows[miss] * self.k_children + j[miss])
@@ -436,19 +436,19 @@ def _run(model: Model, beliefs: Beliefs, truth: TrueModel, episodes: int, steps:
             rows = beliefs.compact(rows)
         if len(idx) < episodes:
             u = u[:, idx]
-        a = beliefs.act[rows]
+        a = beliefs.act.take(rows)
         key = a * S + s
-        r = truth.reward[key]
+        r = truth.reward.take(key)
         disc += weight * r
-        bel += weight * beliefs.rb[rows]
+        bel += weight * beliefs.rb.take(rows)
         tot += r
         here = stop[s // n_y] if stop_x is not None else None
         if counting:  # an action at a stop state changes nothing: not counted
             cnt += counted_a[a] if here is None else counted_a[a] & ~here
         e = truth.entry(key, u[0])
-        s2 = truth.s2[e]
+        s2 = truth.s2.take(e)
         o = truth.observe(e, u[1])
-        nxt = beliefs.next_of(rows, truth.x2o[e] + o)
+        nxt = beliefs.next_of(rows, truth.x2o.take(e) + o)
         if record is not None:
             record(t, idx, s, rows, a, s2, o, r, nxt)
         done = truth.absorbing[s2] if truth.any_absorbing else None

@@ -16,6 +16,8 @@ import sys
 import time
 from pathlib import Path
 
+from ..runtime.threads import ONE_THREAD
+
 
 def kill_after(timeout: float) -> float:
     """Seconds after which a point's process is killed: generation and evaluation come on
@@ -67,7 +69,7 @@ def run_point(job: dict) -> dict:
     of the point is in the record; only the loss of this worker escapes (Dask retries)."""
     settings = job["settings"]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT)] + [p for p in [os.environ.get("PYTHONPATH")] if p]),
-               OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+               **ONE_THREAD)
     timeout = settings.get("timeout")
     limit = kill_after(timeout) if timeout else None
     from ..external.appl import die_with
