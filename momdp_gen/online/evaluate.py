@@ -22,6 +22,7 @@ from .batch import Beliefs, TrueModel, absorbing, check_size, run
 
 CHUNK = 10_000  # episodes per chunk: a chunk is the unit of work, of the stream and of progress
 EXACT_ROWS = 2000  # reachable beliefs up to this are evaluated exactly (RockSample_7_8: 740)
+DENSE_EXACT = 600  # (belief, y) pairs up to this are solved as one dense system (Tiger: a few dozen)
 Z = 1.96
 
 
@@ -202,14 +203,23 @@ def exact_values(model, policy, lookahead: bool, steps: int, stop_x=None, max_ro
         keep = ~np.repeat(ends, model.n_y)[rows]
         rows, cols, ws = rows[keep], cols[keep], ws[keep]
 
-    def backup(V):
-        return R + g * np.bincount(rows, weights=ws * V[cols], minlength=n)
+    if n <= DENSE_EXACT:  # small: one dense solve instead of hundreds of sweeps
+        P = np.zeros((n, n))
+        np.add.at(P, (rows, cols), ws)
+
+        def backup(V):
+            return R + g * (P @ V)
+    else:
+        def backup(V):
+            return R + g * np.bincount(rows, weights=ws * V[cols], minlength=n)
     V = np.zeros(n)
     for _ in range(steps):
         V = backup(V)
     at_steps = _at_start(model, beliefs, V)
     value = None
-    if g < 1:
+    if g < 1 and n <= DENSE_EXACT:
+        value = _at_start(model, beliefs, np.linalg.solve(np.eye(n) - g * P, R))
+    elif g < 1:
         W = np.zeros(n)
         for _ in range(int(np.log(1e-13) / np.log(g)) + 10 if g > 0 else 1):
             W2 = backup(W)
