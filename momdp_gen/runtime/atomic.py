@@ -178,6 +178,18 @@ def write_lines(target, lines) -> None:
             fh.write(line + "\n")
 
 
+def write_chunks(target, chunks) -> None:
+    """Bytes (an iterable of pieces) written whole or not at all, streamed: the file is
+    never held whole."""
+    with atomic_path(target) as tmp:
+        try:
+            with open(tmp, "wb") as fh:
+                for chunk in chunks:
+                    fh.write(chunk)
+        except OSError as e:
+            raise MomdpError(f"{target}: cannot write: {e.strerror}") from None
+
+
 def install(source, target) -> None:
     """Copy a finished file (a solver's output) to the target, atomically."""
     with atomic_path(target) as tmp:

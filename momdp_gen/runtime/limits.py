@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import os
 import stat
+from pathlib import Path
 
-from ..errors import ConfigError, ParseError
+from ..errors import ConfigError, MomdpError, ParseError
 
 STATE_BYTES = 1000  # peak bytes a state of a generated model costs to generate and solve (measured 0.7-1.0 kB)
 MAX_STATES = 8_000_000  # the default cap: 8 GB at STATE_BYTES
@@ -98,6 +99,35 @@ def check_input(path) -> int:
         raise ParseError(path, None, f"is {size(st.st_size)}, beyond the input size cap of "
                                      f"{size(input_cap())} ({_raise_hint()})")
     return st.st_size
+
+
+def output_cap() -> int:
+    """The largest file a writer writes: the memory cap (7.63 GiB by default)."""
+    return memory_cap()
+
+
+def check_output(path, nbytes: int, what: str) -> None:
+    """Refuse, before a byte is written, an output of `nbytes` beyond the output cap or
+    beyond the free space of the disk it is written on (its temporary's folder)."""
+    from .atomic import is_stdout, resolve
+    if nbytes > output_cap():
+        raise MomdpError(f"{path}: the {what} would be {size(nbytes)}, beyond the output cap of "
+                         f"{size(output_cap())} ({_raise_hint()})")
+    if is_stdout(path):
+        import tempfile
+        folder = Path(tempfile.gettempdir())
+    else:
+        folder = resolve(path).parent
+        while not folder.exists() and folder != folder.parent:
+            folder = folder.parent
+    import shutil  # here, not at start-up (it loads the compressors)
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        return  # the write itself says what is wrong with the folder
+    if nbytes > free:
+        raise MomdpError(f"{path}: the {what} would be {size(nbytes)}, more than the {size(free)} free "
+                         f"on its disk")
 
 
 def graph_node_cap(n_y: int) -> int:

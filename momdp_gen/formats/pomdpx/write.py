@@ -7,9 +7,17 @@ digest) is written with the file's own sections, factored and sparse as they wer
 model that carries factors (`Model.factors`: P(x'|a,x,y) as COO and, per hidden
 variable, P(v'|a,[x,]v)) is written one CondProb per variable, keeping its names.
 Otherwise the hidden part is written as one variable from the joint transition.
+
+The file is written in pieces, never held whole: lxml lays out the skeleton (the
+variables, each table's head) with a placeholder per <Parameter>, whose entries are
+spelled here as its pretty printing spells them, the ones a table has per non-zero
+(a flat model's transitions and observations) a block at a time from the model's
+arrays. The bytes are the same as one tree's; the size is known before a byte is
+written, and refused past the output cap or the disk's free space.
 """
 from __future__ import annotations
 
+import re
 import warnings
 from collections import defaultdict
 
@@ -18,7 +26,8 @@ from lxml import etree
 
 from ...errors import ModelError
 from ...model import Model, SparseObs, Var, joint_names, model_digest, tables_digest, wide
-from ...runtime.atomic import write_bytes
+from ...runtime.atomic import write_chunks
+from ...runtime.limits import check_output
 from .. import sums
 from ..numtext import fmt
 from ..xmltext import NOT_XML
@@ -65,6 +74,111 @@ def _words(arr: np.ndarray) -> np.ndarray:
     return out
 
 
+# A <Parameter>'s entries are at depth 4: each as lxml's pretty printing lays it out there
+_HEAD, _TAIL = "        <Entry>\n          <Instance>", "</{kind}>\n        </Entry>\n"
+_MARK = "momdp-gen-entries"  # the placeholder element a <Parameter> holds until its entries are written
+_PLACEHOLDER = f"        <{_MARK}/>\n".encode()
+CHUNK = 1 << 15  # entries spelled at once from a block: a few MB of text whatever the model's size
+_PLAIN = re.compile(r"[!-%'-;=?-~]*")  # printable ASCII that XML text holds as it is (not &, <, >)
+
+
+def _text(token: str) -> str:
+    """A token as lxml writes it in an ISO-8859-1 file's text: `&`, `<`, `>` and `\\r`
+    escaped, a character beyond Latin-1 as a character reference (the file's bytes are
+    the Latin-1 encoding of what this returns)."""
+    if _PLAIN.fullmatch(token):
+        return token
+    e = etree.Element("t")
+    e.text = token
+    return etree.tostring(e, encoding="ISO-8859-1", xml_declaration=False)[3:-4].decode("latin-1")
+
+
+def _texts(values) -> np.ndarray:
+    """`_text` of each of a variable's values, as an object array to index."""
+    return np.array([_text(v) for v in values], dtype=object)
+
+
+def _entry(instance: str, table: str, kind: str = "ProbTable") -> str:
+    return f"{_HEAD}{instance}</Instance>\n          <{kind}>{table}{_TAIL.format(kind=kind)}"
+
+
+class _Block:
+    """Entries, one per non-zero of a table, spelled a CHUNK at a time: `columns` are the
+    instance's tokens, each a constant or (texts, index per entry); `tables` the table of
+    each entry (object array)."""
+
+    def __init__(self, columns, tables: np.ndarray, kind: str = "ProbTable"):
+        self.columns, self.tables, self.kind = columns, tables, kind
+        self.n = len(tables)
+        self._size = None
+
+    def size(self) -> int:
+        if self._size is None:
+            self._size = self._count()
+        return self._size
+
+    def _count(self) -> int:
+        n = self.n
+        fixed = len(_entry("", "", self.kind)) + len(self.columns) - 1
+        total = n * fixed + int(np.fromiter(map(len, self.tables), dtype=np.int64, count=n).sum())
+        for c in self.columns:
+            if isinstance(c, str):
+                total += n * len(c)
+            else:
+                texts, idx = c
+                lengths = np.fromiter(map(len, texts), dtype=np.int64, count=len(texts))
+                total += int(lengths[idx].sum())
+        return total
+
+    def chunks(self):
+        head, mid = _HEAD, f"</Instance>\n          <{self.kind}>"
+        tail = _TAIL.format(kind=self.kind)
+        for lo in range(0, self.n, CHUNK):
+            hi = min(lo + CHUNK, self.n)
+            text = None
+            for c in self.columns:
+                col = c if isinstance(c, str) else c[0][c[1][lo:hi]]
+                text = (head + col) if text is None else (text + " " + col)
+            text = text + mid + self.tables[lo:hi] + tail
+            yield "".join(text.tolist()).encode("latin-1")
+
+
+class _Entries:
+    """What one <Parameter> holds, in order: entries spelled at once (their text, as
+    small as the file's) and blocks spelled when written."""
+
+    def __init__(self):
+        self.parts: list = []
+        self.text: list[str] = []
+
+    def add(self, instance, table: str, kind: str = "ProbTable") -> None:
+        self.text.append(_entry(" ".join(_text(t) for t in instance), table, kind))
+
+    def block(self, block: _Block) -> None:
+        self.flush()
+        if block.n:
+            self.parts.append(block)
+
+    def flush(self) -> None:
+        if self.text:
+            self.parts.append("".join(self.text).encode("latin-1"))
+            self.text = []
+
+    def size(self) -> int:
+        self.flush()
+        return sum(len(p) if isinstance(p, bytes) else p.size() for p in self.parts)
+
+
+class _Tree:
+    """Entries made as elements of `param` (among a file's own sections, laid out as they are)."""
+
+    def __init__(self, param):
+        self.param = param
+
+    def add(self, instance, table: str, kind: str = "ProbTable") -> None:
+        _Writer.entry(self.param, instance, table, kind)
+
+
 class _Writer:
     def __init__(self, model: Model, observe_x: bool = False):
         self.m = model
@@ -94,6 +208,7 @@ class _Writer:
         shown = (model.x_vars if self.whole else [self.x_var] if self.x_var else []) if observe_x else []
         self.x_seen = [(_free_name(model, "x_seen" if len(shown) == 1 else f"{v.name}_seen"), v) for v in shown
                        if not any(o.values == v.values for o in model.obs_vars)]
+        self.streams: list = []  # each <Parameter>'s entries and its placeholder, in the file's order
 
     # names ---------------------------------------------------------------
     @staticmethod
@@ -103,6 +218,24 @@ class _Writer:
     @staticmethod
     def curr(v: Var) -> str:
         return v.curr or f"{v.name}_1"
+
+    def pieces(self) -> list:
+        """The file in order: bytes, and blocks that spell theirs when written."""
+        root = self.build()
+        streams = []
+        for ent, mark in self.streams:
+            if ent.size():
+                streams.append(ent)
+            else:  # a <Parameter> with no entries, as lxml writes one
+                mark.getparent().remove(mark)
+        data = etree.tostring(root, xml_declaration=True, encoding="ISO-8859-1", pretty_print=True)
+        between = data.split(_PLACEHOLDER)
+        assert len(between) == len(streams) + 1, "a placeholder is not where the writer put it"
+        out = [between[0]]
+        for ent, after in zip(streams, between[1:]):
+            out += ent.parts
+            out.append(after)
+        return out
 
     def build(self) -> etree._Element:
         m = self.m
@@ -129,6 +262,8 @@ class _Writer:
         etree.SubElement(e, "ValueEnum").text = " ".join(self.a_var.values)
         for name in (m.reward_names if self.sections else m.reward_names[:1]):
             etree.SubElement(var, "RewardVar", vname=name)
+        if self.sections and any(_MARK.encode() in b for secs in self.sections.values() for b in secs):
+            raise ModelError(f"the file's own sections hold an element named {_MARK}")  # (only a file made to)
         self.initial(etree.SubElement(root, "InitialStateBelief"))
         trans = etree.SubElement(root, "StateTransitionFunction")
         if self.x_var:
@@ -147,7 +282,7 @@ class _Writer:
                 obs = etree.SubElement(root, "ObsFunction")
                 if self.o_var:
                     self.observations(obs)
-            self.seen_tables(obs)
+            self.seen_tables(obs, own=bool(kept.get("ObsFunction")))
         if kept.get("RewardFunction"):
             root.extend(kept["RewardFunction"])
         else:
@@ -165,7 +300,7 @@ class _Writer:
             if secs and tag == "Variable":
                 self.seen_vars(secs[0])
             elif secs and tag == "ObsFunction":
-                self.seen_tables(secs[0])
+                self.seen_tables(secs[0], own=True)
         etree.cleanup_namespaces(root)  # the file root's xmlns:xsi, which each section carried
         root.text = "\n  "  # laid out as pretty_print lays out a file we write: the same bytes again
         for e in root:
@@ -180,12 +315,14 @@ class _Writer:
             etree.SubElement(e, "ValueEnum").text = " ".join(v.values)
             _laid_out(e, self.whole)
 
-    def seen_tables(self, obs) -> None:
-        """P(seen | x') = 1 where they agree (APPL takes `identity` for states only)."""
+    def seen_tables(self, obs, own: bool) -> None:
+        """P(seen | x') = 1 where they agree (APPL takes `identity` for states only); as
+        elements in a file's own section (`own`: its layout, not lxml's)."""
         for name, v in self.x_seen:
             param = self.cond(obs, "CondProb", name, [self.curr(v)])
+            ent = _Tree(param) if own else self.stream(param)
             for value in v.values:
-                self.entry(param, [value, value], "1")
+                ent.add([value, value], "1")
             _laid_out(param.getparent(), self.whole)
 
     # helpers ---------------------------------------------------------------
@@ -195,6 +332,11 @@ class _Writer:
         etree.SubElement(cp, "Var").text = var
         etree.SubElement(cp, "Parent").text = " ".join(parents) if parents else "null"
         return etree.SubElement(cp, "Parameter", type="TBL")
+
+    def stream(self, param) -> _Entries:
+        """The entries of `param`, written in its place: the tree holds a placeholder."""
+        self.streams.append((_Entries(), etree.SubElement(param, _MARK)))
+        return self.streams[-1][0]
 
     @staticmethod
     def entry(param, instance, table, kind="ProbTable"):
@@ -254,22 +396,21 @@ class _Writer:
         if self.x_var and not np.allclose(init, np.outer(px, py), atol=1e-12):
             raise ModelError("the initial belief is not a product over x and y: POMDPX cannot hold it")
         if self.x_var:
-            param = self.cond(parent, "CondProb", self.prev(self.x_var), None)
+            ent = self.stream(self.cond(parent, "CondProb", self.prev(self.x_var), None))
             nz = np.flatnonzero(px)
             if len(nz) == 1:
-                self.entry(param, [self.x_var.values[nz[0]]], "1")
+                ent.add([self.x_var.values[nz[0]]], "1")
             else:
-                self.entry(param, ["-"], _join(px))
+                ent.add(["-"], _join(px))
         marginals = ([m.hidden_marginals(py)[v.name] for v in m.y_vars] if self.factored
                      else [py] if self.y_vars else [])
         for v, marg in zip(self.y_vars, marginals):
-            param = self.cond(parent, "CondProb", self.prev(v), None)
-            self.entry(param, ["-"], _join(marg))
+            self.stream(self.cond(parent, "CondProb", self.prev(v), None)).add(["-"], _join(marg))
 
     def x_transition(self, parent):
         m, fx = self.m, self.fx
         parents = [self.a_var.name, self.prev(self.x_var)] + [self.prev(v) for v in self.y_vars]
-        param = self.cond(parent, "CondProb", self.curr(self.x_var), parents)
+        ent = self.stream(self.cond(parent, "CondProb", self.curr(self.x_var), parents))
         n_x, n_y = m.n_x, m.n_y
         key = (wide(fx["a"]) * n_x + fx["x"]) * n_x + fx["x2"]
         order = np.lexsort((fx["y"], key))
@@ -289,22 +430,22 @@ class _Writer:
             same = len(items) == m.n_a and all(np.array_equal(items[0][1], v) for _, v in items)
             for a, vec in (items[:1] if same else items):
                 tokens, table = self.compress_y(vec) if self.y_vars else ([], _num(vec[0]))
-                self.entry(param, ["*" if same else actions[a], names[x], *tokens, names[x2]], table)
+                ent.add(["*" if same else actions[a], names[x], *tokens, names[x2]], table)
 
     def y_factor(self, parent, v: Var, mat: np.ndarray):
         """P(v' | a, v), shape (nA, n, n), or P(v' | a, x, v), shape (nA, nX, n, n)."""
         by_x = mat.ndim == 4
         parents = [self.a_var.name] + ([self.prev(self.x_var)] if by_x else []) + [self.prev(v)]
-        param = self.cond(parent, "CondProb", self.curr(v), parents)
+        ent = self.stream(self.cond(parent, "CondProb", self.curr(v), parents))
         eye = np.eye(v.size)
         mats = mat if by_x else mat[:, None]
         xtok = ["*"] if by_x else []
-        self.entry(param, ["*"] + xtok + ["-", "-"], "identity")
+        ent.add(["*"] + xtok + ["-", "-"], "identity")
         for a, name in enumerate(self.a_var.values):
             for xi in range(mats.shape[1]):
                 if not np.array_equal(mats[a, xi], eye):
                     inst = [name] + ([self.x_var.values[xi]] if by_x else []) + ["-", "-"]
-                    self.entry(param, inst, _join(mats[a, xi].ravel()))
+                    ent.add(inst, _join(mats[a, xi].ravel()))
 
     def y_joint(self, parent):
         """The hidden part as one variable: P(y' | a, x, x', y) = T / P(x' | a, x, y).
@@ -314,43 +455,37 @@ class _Writer:
         v = self.y_vars[0]
         xs = [self.prev(self.x_var), self.curr(self.x_var)] if self.x_var else []
         parents = [self.a_var.name] + xs + [self.prev(v)]
-        param = self.cond(parent, "CondProb", self.curr(v), parents)
+        ent = self.stream(self.cond(parent, "CondProb", self.curr(v), parents))
         actions, ynames = self.a_var.values, v.values
         xnames = self.x_var.values if self.x_var else None
         if xnames:
-            self.entry(param, ["*", "*", "*", "-", "-"], "identity")
-        yarr = np.array(ynames, dtype=object)
-        xarr = np.array(xnames, dtype=object) if xnames else None
+            ent.add(["*", "*", "*", "-", "-"], "identity")
+        ytext = _texts(ynames)
+        xtext = _texts(xnames) if xnames else None
         for a, t in enumerate(m.transitions):
-            if xnames:
-                px = np.zeros((m.n_x, m.n_y, m.n_x))
-                np.add.at(px, (t.x, t.y, t.x2), t.p)
-                cond = t.p / px[t.x, t.y, t.x2]
+            if xnames:  # P(x' | a, x, y) at each non-zero: its (x, y, x') group's sum
+                _, group = np.unique((wide(t.x) * m.n_y + t.y) * m.n_x + t.x2, return_inverse=True)
+                group = group.ravel()
+                cond = t.p / np.bincount(group, weights=t.p)[group]
             else:  # a flat model: its rows exactly as read (not renormalised)
                 cond = t.p
-            # the instance texts and numbers of every nonzero at once; one Entry each
-            inst = yarr[t.y] + " " + yarr[t.y2]
-            if xnames:
-                inst = xarr[t.x] + " " + xarr[t.x2] + " " + inst
-            inst = (actions[a] + " ") + inst
-            for text, p in zip(inst.tolist(), _words(cond).tolist() if len(cond) else []):
-                e = etree.SubElement(param, "Entry")
-                etree.SubElement(e, "Instance").text = text
-                etree.SubElement(e, "ProbTable").text = p
+            # one Entry per non-zero, spelled a block at a time when written
+            xs = [(xtext, t.x), (xtext, t.x2)] if xnames else []
+            ent.block(_Block([_text(actions[a])] + xs + [(ytext, t.y), (ytext, t.y2)], _words(cond)))
             same = t.y == t.y2
             diagonal = set(zip(t.x[same].tolist(), t.x2[same].tolist(), t.y[same].tolist()))
             if xnames:  # clear the default's 1 where the row has no mass on y' = y
                 for x, x2, y in sorted(set(zip(t.x.tolist(), t.x2.tolist(), t.y.tolist())) - diagonal):
-                    self.entry(param, [actions[a], xnames[x], xnames[x2], ynames[y], ynames[y]], "0")
+                    ent.add([actions[a], xnames[x], xnames[x2], ynames[y], ynames[y]], "0")
 
     def observations(self, parent):
         m = self.m
         xc = [self.curr(self.x_var)] if self.x_var else []
         yc = [self.curr(v) for v in self.y_vars]
-        param = self.cond(parent, "CondProb", self.o_var.name, [self.a_var.name] + xc + yc)
+        ent = self.stream(self.cond(parent, "CondProb", self.o_var.name, [self.a_var.name] + xc + yc))
         actions = self.a_var.values
         if isinstance(m.obs, SparseObs):
-            return self.sparse_observations(param)
+            return self.sparse_observations(ent)
         xs = range(m.n_x) if self.x_var else [0]
         for x in xs:
             tables = [m.obs[a, x] for a in range(m.n_a)]  # (nY, nO)
@@ -359,11 +494,11 @@ class _Writer:
                 t = tables[a]
                 head = ["*" if same else actions[a]] + ([self.x_var.values[x]] if self.x_var else [])
                 if np.all(t == t[:1]):
-                    self.entry(param, head + ["*"] * len(yc) + ["-"], _join(t[0]))
+                    ent.add(head + ["*"] * len(yc) + ["-"], _join(t[0]))
                 else:
-                    self.entry(param, head + ["-"] * len(yc) + ["-"], _join(t.ravel()))
+                    ent.add(head + ["-"] * len(yc) + ["-"], _join(t.ravel()))
 
-    def sparse_observations(self, param):
+    def sparse_observations(self, ent: _Entries):
         """A table kept at its non-zeros (a flat model read from a large .pomdp): one Entry per
         non-zero, for all actions (`*`) at the next states where every action's row is the same."""
         m = self.m
@@ -377,18 +512,14 @@ class _Writer:
         np.logical_and.at(alike, s2, counts[inv.ravel()] == n_a)
         alike &= np.bincount(s2, minlength=n_x * n_y) == n_a * np.bincount(s2[a == 0], minlength=n_x * n_y)
         keep = ~alike[s2] | (a == 0)
-        acts = np.array(self.a_var.values, dtype=object)[a[keep]]
-        acts[alike[s2[keep]]] = "*"
-        inst = acts + " "
+        acts = np.where(alike[s2[keep]], self.a_var.size, a[keep])  # an action's number, or the one past them: `*`
+        columns = [(np.append(_texts(self.a_var.values), "*"), acts)]
         if self.x_var:
-            inst = inst + np.array(self.x_var.values, dtype=object)[x2[keep]] + " "
+            columns.append((_texts(self.x_var.values), x2[keep]))
         if self.y_vars:
-            inst = inst + np.array(self.y_vars[0].values, dtype=object)[y2[keep]] + " "
-        inst = inst + np.array(self.o_var.values, dtype=object)[o[keep]]
-        for text, p in zip(inst.tolist(), _words(m.obs.p[keep]).tolist()):
-            e = etree.SubElement(param, "Entry")
-            etree.SubElement(e, "Instance").text = text
-            etree.SubElement(e, "ProbTable").text = p
+            columns.append((_texts(self.y_vars[0].values), y2[keep]))
+        columns.append((_texts(self.o_var.values), o[keep]))
+        ent.block(_Block(columns, _words(m.obs.p[keep])))
 
     def rewards(self, parent):
         m = self.m
@@ -399,7 +530,7 @@ class _Writer:
         cp = etree.SubElement(parent, "Func")
         etree.SubElement(cp, "Var").text = m.reward_names[0]
         etree.SubElement(cp, "Parent").text = " ".join([self.a_var.name] + xp + yp)
-        param = etree.SubElement(cp, "Parameter", type="TBL")
+        ent = self.stream(etree.SubElement(cp, "Parameter", type="TBL"))
         actions = self.a_var.values
         ystar = ["*"] * len(yp)
         xstar = ["*"] if xp else []
@@ -413,28 +544,28 @@ class _Writer:
                 default.append(0.0)
         if len(set(default)) == 1:
             if default[0] != 0:
-                self.entry(param, ["*"] + xstar + ystar, _num(default[0]), "ValueTable")
+                ent.add(["*"] + xstar + ystar, _num(default[0]), "ValueTable")
         else:
             for a in range(m.n_a):
                 if default[a] != 0:
-                    self.entry(param, [actions[a]] + xstar + ystar, _num(default[a]), "ValueTable")
+                    ent.add([actions[a]] + xstar + ystar, _num(default[a]), "ValueTable")
         for x in range(m.n_x):
             block = r[:, x, :]
             if all(np.all(block[a] == default[a]) for a in range(m.n_a)):
                 continue
             xname = [self.x_var.values[x]] if self.x_var else []
             if np.all(block == block[0, 0]):
-                self.entry(param, ["*"] + xname + ystar, _num(block[0, 0]), "ValueTable")
+                ent.add(["*"] + xname + ystar, _num(block[0, 0]), "ValueTable")
                 continue
             for a in range(m.n_a):
                 if np.all(block[a] == default[a]):
                     continue
                 if np.all(block[a] == block[a, 0]):
-                    self.entry(param, [actions[a]] + xname + ystar, _num(block[a, 0]), "ValueTable")
+                    ent.add([actions[a]] + xname + ystar, _num(block[a, 0]), "ValueTable")
                 else:
-                    self.entry(param, [actions[a]] + xname + ["-"] * len(yp), _join(block[a]), "ValueTable")
-        if not len(param):  # rewards all 0: one entry says so (a Parameter with none is refused)
-            self.entry(param, ["*"] + xstar + ystar, "0", "ValueTable")
+                    ent.add([actions[a]] + xname + ["-"] * len(yp), _join(block[a]), "ValueTable")
+        if not ent.size():  # rewards all 0: one entry says so (a Parameter with none is refused)
+            ent.add(["*"] + xstar + ystar, "0", "ValueTable")
 
 
 def _laid_out(e, among_own) -> None:
@@ -507,19 +638,42 @@ def _free_name(m: Model, name: str) -> str:
     return out
 
 
-def to_bytes(model: Model, observe_x: bool = False) -> bytes:
-    """`observe_x`: also an <ObsVar> that reports the next x (`--for despot`): DESPOT and
-    other planners read observations only from <ObsVar> and ignore fullyObs."""
+def _pieces(model: Model, observe_x: bool) -> list:
     w = _Writer(model, observe_x)
     if not w.whole:  # (the file's own names were read whole by our reader)
         check_names(w)
-    root = w.build()
-    return etree.tostring(root, xml_declaration=True, encoding="ISO-8859-1", pretty_print=True)
+    return w.pieces()
+
+
+def _size(pieces) -> int:
+    return sum(len(p) if isinstance(p, bytes) else p.size() for p in pieces)
+
+
+def _chunks(pieces):
+    for p in pieces:
+        if isinstance(p, bytes):
+            yield p
+        else:
+            yield from p.chunks()
+
+
+def size(model: Model, observe_x: bool = False) -> int:
+    """The bytes of the POMDPX `write` writes, without spelling its entries."""
+    return _size(_pieces(model, observe_x))
+
+
+def to_bytes(model: Model, observe_x: bool = False) -> bytes:
+    """`observe_x`: also an <ObsVar> that reports the next x (`--for despot`): DESPOT and
+    other planners read observations only from <ObsVar> and ignore fullyObs."""
+    return b"".join(_chunks(_pieces(model, observe_x)))
 
 
 def write(model: Model, path, observe_x: bool = False) -> None:
+    """The file streamed to its temporary, a block of entries at a time, after its size
+    is checked against the output cap and the disk's free space."""
     try:
-        data = to_bytes(model, observe_x)
+        pieces = _pieces(model, observe_x)
     except ModelError as err:
         raise ModelError(f"{path}: {err}") from None
-    write_bytes(path, data)
+    check_output(path, _size(pieces), "POMDPX")
+    write_chunks(path, _chunks(pieces))
