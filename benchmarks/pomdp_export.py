@@ -4,7 +4,12 @@ the export back takes (issue 28): printed, never asserted. `make bench-export` r
 this on the models named, else on $MOMDP_APPL_EXAMPLES/*.pomdpx (APPL's examples, kept
 outside the repository), else on ../shared/appl/models. Each read is a child process of
 its own, so its peak memory is its own; times are CPU seconds (the machine is often
-shared)."""
+shared).
+
+Then the writers' own memory (`make bench-export` too): RockSample_7_8 (or
+$MOMDP_BENCH_FLAT) exported flat and written back as POMDPX, and the factored model
+written as .pomdp, each in a child that resets its peak (clear_refs) once the model is
+read: the write's CPU time, what it adds to the peak, the whole peak and the file."""
 from __future__ import annotations
 
 import os
@@ -25,6 +30,52 @@ try:
 except OSError:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 print(time.process_time() - t, peak)"""
+
+
+# a child that reads a model, resets its peak, writes it: CPU s, bytes the write adds, whole peak
+WRITE = """import re, sys, time
+from momdp_gen import load_model
+from momdp_gen.formats import write_model
+
+def status(key):
+    return int(re.search(key + r":\\s*(\\d+)", open("/proc/self/status").read()).group(1)) * 1024
+
+m = load_model(sys.argv[1])
+whole = status("VmHWM")
+open("/proc/self/clear_refs", "w").write("5")
+before = status("VmRSS")
+t = time.process_time()
+write_model(m, sys.argv[2])
+print(time.process_time() - t, status("VmHWM") - before, max(whole, status("VmHWM")))"""
+
+
+def write_figures(source: Path, tmp: str) -> None:
+    """Writing `source` flat as POMDPX (through its .pomdp export) and as .pomdp."""
+    from momdp_gen import load_model
+    from momdp_gen.formats.cassandra import write
+    flat = Path(tmp) / (source.stem + ".flat.pomdp")
+    write.write(load_model(source), flat)
+    print(f"== writing (load {os.getloadavg()[0]:.2f})")
+    print(f"{'model':34} {'written':>10} {'write':>7} {'adds':>9} {'peak':>8}")
+    for src, out in ((flat, Path(tmp) / "back.pomdpx"), (source, Path(tmp) / "out.pomdp")):
+        r = subprocess.run([sys.executable, "-c", WRITE, str(src), str(out)], capture_output=True, text=True,
+                           cwd=ROOT, check=True)
+        cpu, grown, peak = r.stdout.split()
+        print(f"{src.name + ' -> ' + out.suffix:34} {mb(out.stat().st_size):>10} {float(cpu):>6.1f}s "
+              f"{int(grown) / 1e6:>6.0f} MB {int(peak) / 1e9:>6.2f}GB", flush=True)
+        out.unlink()
+
+
+def flat_source() -> Path | None:
+    named = os.environ.get("MOMDP_BENCH_FLAT")
+    if named:
+        return Path(named)
+    folder = os.environ.get("MOMDP_APPL_EXAMPLES")
+    for cand in ([Path(folder) / "RockSample_7_8.pomdpx"] if folder else []) + [SHARED / "appl" / "models" /
+                                                                                 "RockSample_7_8.pomdpx"]:
+        if cand.exists():
+            return cand
+    return None
 
 
 def models(argv) -> list[Path]:
@@ -60,6 +111,9 @@ def main(argv):
                   f"{mb(b.names):>10} {b.total / src:>11.1f}x {float(cpu):>6.1f}s {int(peak_kb) / 1e6:>6.2f}GB",
                   flush=True)
             out.unlink()
+        source = flat_source()
+        if source is not None:
+            write_figures(source, tmp)
 
 
 if __name__ == "__main__":

@@ -64,7 +64,7 @@ def info(model, configs, variant, overrides):
     where = f"{model}" if size is not None else "as POMDPX"
     if size is None:
         from momdp_gen.formats.pomdpx import write as pomdpx_write
-        size = len(pomdpx_write.to_bytes(m))
+        size = pomdpx_write.size(m)  # counted, not spelled
     click.echo(f"name: {m.name}")
     if m.task is not None:
         t = m.task

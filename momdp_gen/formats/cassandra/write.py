@@ -12,7 +12,10 @@ actions, states and observations by number and leave out the blanks around `:`, 
 format allows (APPL's, pomdp-solve's and ZMDP's parsers, Cassandra's lexer all, read
 `T:0:12:268 1` as `T: amn : <state 12> : <state 268> 1`): the names, 40 characters in a flat
 RockSample, are in the `states:` line once. Numbers are the shortest text that reads
-back as the same double (`num`)."""
+back as the same double (`num`).
+
+The text is written as it is made, a CHUNK of lines at a time (`chunks`): a large
+export is never held whole, and its memory stays near the model's arrays."""
 from __future__ import annotations
 
 from decimal import Decimal
@@ -21,12 +24,13 @@ import numpy as np
 
 from ...errors import ModelError
 from ...model import Model, SparseObs
-from ...runtime.atomic import write_text
+from ...runtime.atomic import write_chunks
 from ..numtext import fmt
 from .read import NAME
 
 SEP = "__"
 NAMED = 256  # up to this many states, the statements name states and observations
+CHUNK = 1 << 16  # lines joined at once: a few MB of text whatever the model's size
 
 
 def flat_state_names(m: Model) -> list[str]:
@@ -110,12 +114,16 @@ def _words(values: np.ndarray) -> np.ndarray:
     return np.array([num(u) for u in uniq], dtype=object)[inv.ravel()]
 
 
-def _lines(*columns) -> str:
-    """Lines joined from columns of text (object arrays, or one string for all)."""
-    out = columns[0]
-    for c in columns[1:]:
-        out = out + c
-    return "\n".join(out.tolist()) + "\n" if len(out) else ""
+def _lines(*columns):
+    """Lines joined from columns of text (object arrays, or one string for all), a
+    CHUNK at a time."""
+    n = next(len(c) for c in columns if not isinstance(c, str))
+    for lo in range(0, n, CHUNK):
+        out = None
+        for c in columns:
+            c = c if isinstance(c, str) else c[lo:lo + CHUNK]
+            out = c if out is None else out + c
+        yield "\n".join(out.tolist()) + "\n"
 
 
 def _start(m: Model, st: np.ndarray) -> str:
@@ -138,11 +146,10 @@ def start_rows(s, s2, p, b) -> np.ndarray:
     return cand[np.all((s2[at] == support[None, :]) & (p[at] == b[support][None, :]), axis=1)]
 
 
-def _transitions(m: Model, sp: _Spelling) -> list[str]:
+def _transitions(m: Model, sp: _Spelling):
     n_y = m.n_y
     b = m.initial.ravel()
     st, k, c = sp.st, sp.k, sp.c
-    out = []
     for a, t in enumerate(m.transitions):
         s, s2, p = t.x * n_y + t.y, t.x2 * n_y + t.y2, t.p  # sorted by (s, s2), as a Transition is
         head = f"T{k}{sp.at[a]}{c}"
@@ -156,14 +163,13 @@ def _transitions(m: Model, sp: _Spelling) -> list[str]:
         no_diag = np.setdiff1d(moved, s[keep & (s == s2)])
         identity = stay.sum() > 1 + len(no_diag)
         if identity:  # first: every later statement writes over it (a reset row too, zeros and all)
-            out.append(f"T{k}{sp.at[a]} identity\n")
+            yield f"T{k}{sp.at[a]} identity\n"
             keep &= ~stay
-        out.append(_lines(np.full(len(reset), head, dtype=object), st[reset], " reset"))
+        yield from _lines(np.full(len(reset), head, dtype=object), st[reset], " reset")
         if identity:
-            out.append(_lines(np.full(len(no_diag), head, dtype=object), st[no_diag], c, st[no_diag], " 0"))
-        out.append(_lines(np.full(int(keep.sum()), head, dtype=object), st[s[keep]], c, st[s2[keep]], " ",
-                          _words(p[keep])))
-    return out
+            yield from _lines(np.full(len(no_diag), head, dtype=object), st[no_diag], c, st[no_diag], " 0")
+        yield from _lines(np.full(int(keep.sum()), head, dtype=object), st[s[keep]], c, st[s2[keep]], " ",
+                          _words(p[keep]))
 
 
 def obs_entries(m: Model):
@@ -183,7 +189,7 @@ def obs_entries(m: Model):
     return a, s2, (s2 // n_y) * n_o + o, p
 
 
-def _observations(m: Model, sp: _Spelling) -> list[str]:
+def _observations(m: Model, sp: _Spelling):
     """Per next state, the row most actions share written once for all (`*`), and each
     other action's row over it (with a 0 where the shared row has mass and it has none),
     when that is shorter than every action's row; one `O: * : * ...` row when all agree."""
@@ -195,7 +201,8 @@ def _observations(m: Model, sp: _Spelling) -> list[str]:
     if len(o) and np.all(length == length[0]):  # every row alike? then one row for all
         L = int(length[0])
         if np.all(o.reshape(-1, L) == o[:L]) and np.all(p.reshape(-1, L) == p[:L]):
-            return [_lines(np.full(L, f"O{k}*{c}*{c}", dtype=object), ot[o[:L]], " ", _words(p[:L]))]
+            yield from _lines(np.full(L, f"O{k}*{c}*{c}", dtype=object), ot[o[:L]], " ", _words(p[:L]))
+            return
     length = length.reshape(A, S)
     # a row's signature (two independent sums of its entries' hashes, and its length), to find equal rows
     pk = p.view(np.uint64)
@@ -221,16 +228,15 @@ def _observations(m: Model, sp: _Spelling) -> list[str]:
     differ = np.where(agree, 0, length).sum(axis=0) + np.bincount(zs, minlength=S)
     shared = (length[default, np.arange(S)] + differ < length.sum(axis=0)) if A > 1 else np.zeros(S, dtype=bool)
     wild = shared[s2] & (a == default[s2])  # the shared rows, written for all actions
-    out = [_lines(np.full(int(wild.sum()), f"O{k}*{c}", dtype=object), st[s2[wild]], c, ot[o[wild]], " ",
-                  _words(p[wild]))]
+    yield from _lines(np.full(int(wild.sum()), f"O{k}*{c}", dtype=object), st[s2[wild]], c, ot[o[wild]], " ",
+                      _words(p[wild]))
     mine = ~shared[s2] | ~agree[a, s2]
     zkeep = shared[zs]
     la, ls, lo = (np.concatenate([u[mine], z[zkeep]]) for u, z in ((a, za), (s2, zs), (o, zo)))
     lw = np.concatenate([_words(p[mine]), np.full(int(zkeep.sum()), "0", dtype=object)])
     order = np.lexsort((lo, ls, la))
     names = np.array([f"O{k}{n}{c}" for n in sp.at], dtype=object)
-    out.append(_lines(names[la[order]], st[ls[order]], c, ot[lo[order]], " ", lw[order]))
-    return out
+    yield from _lines(names[la[order]], st[ls[order]], c, ot[lo[order]], " ", lw[order])
 
 
 def _sum_u64(row, h, n) -> np.ndarray:
@@ -265,27 +271,25 @@ def _zeros(a, s2, o, default, agree, S, n_flat):
     return np.concatenate(za), np.concatenate(zs), np.concatenate(zo)
 
 
-def _rewards(m: Model, sp: _Spelling) -> list[str]:
+def _rewards(m: Model, sp: _Spelling):
     """A reward per action (its most common), or one for all; then the states that differ,
     for all actions at once where they agree."""
     r = m.reward.reshape(m.n_a, -1)
     st, k, c = sp.st, sp.k, sp.c
     base = np.array([_mode(row) for row in r])
-    out = []
     if np.all(base == base[0]):
         if base[0] != 0:
-            out.append(f"R{k}*{c}*{c}*{c}* {num(base[0])}\n")
+            yield f"R{k}*{c}*{c}*{c}* {num(base[0])}\n"
     else:
-        out.extend(f"R{k}{sp.at[i]}{c}*{c}*{c}* {num(v)}\n" for i, v in enumerate(base) if v != 0)
+        yield from (f"R{k}{sp.at[i]}{c}*{c}*{c}* {num(v)}\n" for i, v in enumerate(base) if v != 0)
     differ = r != base[:, None]
     cols = np.flatnonzero(differ.any(axis=0))
     same = np.all(r[:, cols] == r[:1, cols], axis=0) & differ[:, cols].all(axis=0)
     js = cols[same]
-    out.append(_lines(np.full(len(js), f"R{k}*{c}", dtype=object), st[js], f"{c}*{c}* ", _words(r[0, js])))
+    yield from _lines(np.full(len(js), f"R{k}*{c}", dtype=object), st[js], f"{c}*{c}* ", _words(r[0, js]))
     a, j = np.nonzero(differ & ~np.isin(np.arange(r.shape[1]), js)[None, :])
     names = np.array([f"R{k}{n}{c}" for n in sp.at], dtype=object)
-    out.append(_lines(names[a], st[j], f"{c}*{c}* ", _words(r[a, j])))
-    return out
+    yield from _lines(names[a], st[j], f"{c}*{c}* ", _words(r[a, j]))
 
 
 def _mode(row: np.ndarray) -> float:
@@ -293,26 +297,34 @@ def _mode(row: np.ndarray) -> float:
     return float(vals[np.argmax(counts)])
 
 
-def to_text(m: Model) -> str:
+def chunks(m: Model):
+    """The file's text in pieces, after its names are checked (a refusal comes before any)."""
     states, obs = _checked("state", flat_state_names(m)), _checked("observation", flat_obs_names(m))
     actions = _checked("action", m.action_names)
     sp = _Spelling(states, actions, obs)
     name = "".join(c if c.isprintable() else "?" for c in m.name)  # a comment stays one line
-    out = [f"# {name}: written by momdp-gen (flat export of a MOMDP)\n"
-           f"discount: {num(m.discount)}\nvalues: reward\n"
-           "states: " + " ".join(states) + "\nactions: " + " ".join(actions) + "\n"
-           "observations: " + " ".join(obs) + "\n" + _start(m, sp.st) + "\n\n"]
-    out.extend(_transitions(m, sp))
-    out.append("\n")
-    out.extend(_observations(m, sp))
-    out.append("\n")
-    out.extend(_rewards(m, sp))
-    return "".join(out)
+    head = (f"# {name}: written by momdp-gen (flat export of a MOMDP)\n"
+            f"discount: {num(m.discount)}\nvalues: reward\n"
+            "states: " + " ".join(states) + "\nactions: " + " ".join(actions) + "\n"
+            "observations: " + " ".join(obs) + "\n" + _start(m, sp.st) + "\n\n")
+
+    def text():
+        yield head
+        yield from _transitions(m, sp)
+        yield "\n"
+        yield from _observations(m, sp)
+        yield "\n"
+        yield from _rewards(m, sp)
+    return text()
+
+
+def to_text(m: Model) -> str:
+    return "".join(chunks(m))
 
 
 def write(m: Model, path) -> None:
     try:
-        text = to_text(m)
+        text = chunks(m)
     except ModelError as err:
         raise ModelError(f"{path}: {err}") from None
-    write_text(path, text)
+    write_chunks(path, (t.encode("utf-8") for t in text))

@@ -25,7 +25,7 @@ import numpy as np
 from lxml import etree
 
 from ...errors import ModelError
-from ...model import Model, SparseObs, Var, joint_names, model_digest, tables_digest, wide
+from ...model import Model, SparseObs, Var, index_dtype, joint_names, model_digest, tables_digest, wide
 from ...runtime.atomic import write_chunks
 from ...runtime.limits import check_output
 from .. import sums
@@ -78,7 +78,7 @@ def _words(arr: np.ndarray) -> np.ndarray:
 _HEAD, _TAIL = "        <Entry>\n          <Instance>", "</{kind}>\n        </Entry>\n"
 _MARK = "momdp-gen-entries"  # the placeholder element a <Parameter> holds until its entries are written
 _PLACEHOLDER = f"        <{_MARK}/>\n".encode()
-CHUNK = 1 << 15  # entries spelled at once from a block: a few MB of text whatever the model's size
+CHUNK = 1 << 12  # entries spelled at once from a block: under 1 MB of text whatever the model's size
 _PLAIN = re.compile(r"[!-%'-;=?-~]*")  # printable ASCII that XML text holds as it is (not &, <, >)
 
 
@@ -503,21 +503,33 @@ class _Writer:
         non-zero, for all actions (`*`) at the next states where every action's row is the same."""
         m = self.m
         n_a, n_x, n_y, n_o = m.obs.shape
-        row, o = np.divmod(m.obs.key, n_o)
-        a, s2 = np.divmod(row, n_x * n_y)
-        x2, y2 = np.divmod(s2, n_y)
+        n_s = n_x * n_y
+        small = index_dtype(max(n_a * n_s, n_o) + 1)  # (int32: the block keeps these till it is written)
+        row, o = (u.astype(small) for u in np.divmod(m.obs.key, n_o))
+        a, s2 = np.divmod(row, n_s)
+        del row
+        # next states where some (s', o, value) is not in every action's row: sorted, then grouped
         bits = m.obs.p.view(np.int64)
-        _, inv, counts = np.unique(np.stack([s2, o, bits]), axis=1, return_inverse=True, return_counts=True)
-        alike = np.ones(n_x * n_y, dtype=bool)
-        np.logical_and.at(alike, s2, counts[inv.ravel()] == n_a)
-        alike &= np.bincount(s2, minlength=n_x * n_y) == n_a * np.bincount(s2[a == 0], minlength=n_x * n_y)
+        order = np.lexsort((bits, o, s2))
+        ss, oo, bb = s2[order], o[order], bits[order]
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = (ss[1:] != ss[:-1]) | (oo[1:] != oo[:-1]) | (bb[1:] != bb[:-1])
+        del ss, oo, bb
+        group = np.cumsum(first) - 1
+        short = np.flatnonzero(np.bincount(group) != n_a)
+        del first
+        apart = order[np.isin(group, short)]
+        del order, group
+        alike = np.bincount(s2[apart], minlength=n_s) == 0
+        alike &= np.bincount(s2, minlength=n_s) == n_a * np.bincount(s2[a == 0], minlength=n_s)
         keep = ~alike[s2] | (a == 0)
-        acts = np.where(alike[s2[keep]], self.a_var.size, a[keep])  # an action's number, or the one past them: `*`
+        acts = np.where(alike[s2[keep]], self.a_var.size, a[keep]).astype(small)  # `*`: the one past the actions
+        x2, y2 = np.divmod(s2[keep], n_y)
         columns = [(np.append(_texts(self.a_var.values), "*"), acts)]
         if self.x_var:
-            columns.append((_texts(self.x_var.values), x2[keep]))
+            columns.append((_texts(self.x_var.values), x2))
         if self.y_vars:
-            columns.append((_texts(self.y_vars[0].values), y2[keep]))
+            columns.append((_texts(self.y_vars[0].values), y2))
         columns.append((_texts(self.o_var.values), o[keep]))
         ent.block(_Block(columns, _words(m.obs.p[keep])))
 
