@@ -51,7 +51,7 @@ bench-sweep: bytecode
 bench-verify: bytecode
 	$(BIN)/python benchmarks/verify.py
 
-## bench-export: .pomdp exports beside their POMDPX and the format's lower bound, and reading them back (MOMDP_APPL_EXAMPLES)
+## bench-export: .pomdp exports beside their POMDPX and the format's lower bound, and reading them back (MOMDP_APPL_EXAMPLES); the writers' memory on RockSample_7_8 flat (MOMDP_BENCH_FLAT)
 bench-export: bytecode
 	$(BIN)/python benchmarks/pomdp_export.py
 

@@ -370,7 +370,7 @@ class _Writer:
             warnings.warn(sums.SumWarning(
                 f"{m.meta.get('source', m.name)}: {tiny} numbers of magnitude below {APPL_ZERO:g}: APPL's POMDPX "
                 "reader drops them (its Cassandra reader keeps them), so APPL solves a slightly different "
-                "model from this file; written as read"), stacklevel=4)
+                "model from this file; written as read"), stacklevel=6)  # (the caller of write or to_bytes)
 
     # sections --------------------------------------------------------------
     def initial(self, parent):
@@ -385,7 +385,7 @@ class _Writer:
                 f"{m.meta.get('source', m.name)}: the start belief sums to {total:.9g}, and APPL's POMDPX "
                 f"reader refuses an initial belief off 1 by more than {sums.POMDPX_INITIAL:g}: written "
                 f"divided by its sum (values at the start belief change by {abs(1 - 1 / total):.1g} "
-                "relative); every other number is written as read"), stacklevel=3)
+                "relative); every other number is written as read"), stacklevel=6)
         # the marginals whose product is the joint. A known x is written as 1, and y as it
         # is; otherwise x's sums to the total and y's to 1 (two sums that each carried the
         # total would scale the start by it at every round trip)
