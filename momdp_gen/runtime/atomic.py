@@ -173,9 +173,7 @@ def write_text(target, text: str) -> None:
 def write_lines(target, lines) -> None:
     """Lines (an iterable of str, each without its newline) written whole or not at all,
     streamed: a large export is never held as one string."""
-    with atomic_path(target) as tmp, open(tmp, "w", encoding="utf-8") as fh:
-        for line in lines:
-            fh.write(line + "\n")
+    write_chunks(target, ((line + "\n").encode("utf-8") for line in lines))
 
 
 def write_chunks(target, chunks) -> None:
