@@ -210,6 +210,7 @@ def _observations(m: Model, sp: _Spelling):
     h2 = (o.astype(np.uint64) + np.uint64(0x165667B19E3779F9)) * (pk | np.uint64(1))
     sig = np.stack([length.ravel().astype(np.uint64)]
                    + [_sum_u64(row, h, A * S) for h in (h1, h2)]).reshape(3, A, S)
+    del pk, h1, h2, row  # (their memory, a model's non-zeros' worth each, for what follows)
     shares = np.stack([np.all(sig == sig[:, b:b + 1], axis=0).sum(axis=0) for b in range(A)])  # (A, S)
     default = np.argmax(shares, axis=0)  # the action whose row most actions share, per s'
     agree = np.all(sig == sig[:, default, np.arange(S)][:, None, :], axis=0)  # (A, S)
