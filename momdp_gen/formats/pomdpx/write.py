@@ -221,6 +221,8 @@ class _Writer:
 
     def pieces(self) -> list:
         """The file in order: bytes, and blocks that spell theirs when written."""
+        if self.whole:
+            return self.whole_pieces()
         root = self.build()
         streams = []
         for ent, mark in self.streams:
@@ -237,7 +239,8 @@ class _Writer:
             out.append(after)
         return out
 
-    def build(self) -> etree._Element:
+    def head(self) -> etree._Element:
+        """The root with our Description and Discount."""
         m = self.m
         self.warn_dropped()
         name = NOT_XML.sub("\ufffd", m.name)  # a name only says whence: what XML cannot carry is U+FFFD
@@ -246,8 +249,11 @@ class _Writer:
             m.task.description() if m.task is not None else m.description if self.whole and m.description
             else f"{name}: written by momdp-gen")
         etree.SubElement(root, "Discount").text = fmt(m.discount)
-        if self.whole:
-            return self.build_whole(root)
+        return root
+
+    def build(self) -> etree._Element:
+        m = self.m
+        root = self.head()
         var = etree.SubElement(root, "Variable")
         state_vars = ([(self.x_var, True)] if self.x_var else []) + [(v, False) for v in self.y_vars]
         for v, obs in state_vars:
@@ -289,25 +295,34 @@ class _Writer:
             self.rewards(etree.SubElement(root, "RewardFunction"))
         return root
 
-    def build_whole(self, root) -> etree._Element:
+    def whole_pieces(self) -> list:
         """The file's own sections after our Description and Discount (and the observations
-        of x that `observe_x` asks for)."""
+        of x that `observe_x` asks for), laid out as they were: one section's tree at a time.
+        In one tree, the root's text would turn lxml's layout off below it (the bytes of
+        each section as it is), so each is the same bytes alone."""
+        secs = []
         for tag in SECTIONS:
-            secs = [etree.fromstring(b) for b in self.whole[tag]]
-            if tag == "ObsFunction" and self.x_seen and not secs:
-                secs = [etree.Element(tag)]
-            root.extend(secs)
-            if secs and tag == "Variable":
-                self.seen_vars(secs[0])
-            elif secs and tag == "ObsFunction":
-                self.seen_tables(secs[0], own=True)
-        etree.cleanup_namespaces(root)  # the file root's xmlns:xsi, which each section carried
-        root.text = "\n  "  # laid out as pretty_print lays out a file we write: the same bytes again
+            for k, b in enumerate(self.whole[tag] or ([None] if tag == "ObsFunction" and self.x_seen else [])):
+                sec = etree.Element(tag) if b is None else etree.fromstring(b)
+                if k == 0 and tag == "Variable":
+                    self.seen_vars(sec)
+                elif k == 0 and tag == "ObsFunction":
+                    self.seen_tables(sec, own=True)
+                etree.cleanup_namespaces(sec)  # the file root's xmlns:xsi, which each section carried
+                sec.tail = "\n  "
+                secs.append(etree.tostring(sec, encoding="ISO-8859-1", xml_declaration=False))
+        root = self.head()
+        mark = etree.SubElement(root, _MARK)  # where the sections go
+        root.text = "\n  "
         for e in root:
             e.tail = "\n  "
-        if len(root):
-            root[-1].tail = "\n"
-        return root
+        mark.tail = "\n"
+        before, after = etree.tostring(root, xml_declaration=True, encoding="ISO-8859-1",
+                                       pretty_print=True).split(f"<{_MARK}/>\n".encode())
+        if not secs:
+            return [before[:-2] + after]  # (no section: the Discount's tail is the last)
+        secs[-1] = secs[-1][:-2]  # the last section's tail is "\n"
+        return [before, *secs, after]
 
     def seen_vars(self, var) -> None:
         for name, v in self.x_seen:
