@@ -48,6 +48,19 @@ def flat(n: int = 300, actions: int = 3, name: str = "s") -> Model:
                  transitions=moves[:actions], reward=reward, obs=SparseObs((actions, 1, n, 2), key, p), name="flat")
 
 
+def branching(n: int = 300, actions: int = 8) -> Model:
+    """A flat POMDP whose .pomdp is nearly all transitions: three successors a state and
+    action, at probabilities of 16 digits, one observation."""
+    s = np.repeat(np.arange(n), 3)
+    p = np.tile([0.6180339887498949, 0.2360679774997897, 0.1458980337503154], n)
+    moves = [Transition.from_arrays(np.zeros(3 * n, int), s, np.zeros(3 * n, int),
+                                    (s + np.tile([0, 1 + a, 2 + 2 * a], n)) % n, p, n, 1) for a in range(actions)]
+    return Model(x_vars=(), y_vars=(Var("state", tuple(f"s{i}" for i in range(n))),),
+                 action_vars=(Var("action", tuple(f"a{i}" for i in range(actions))),), obs_vars=(Var("obs", ("o",)),),
+                 discount=0.95, initial=np.full((1, n), 1.0 / n), transitions=moves, reward=np.zeros((actions, 1, n)),
+                 obs=SparseObs((actions, 1, n, 1), np.arange(actions * n), np.ones(actions * n)), name="branching")
+
+
 def hostile() -> Model:
     """The hand-written model whose names XML must escape, written from its arrays (a
     hidden part by x, one variable) rather than from the file's own sections."""
@@ -106,14 +119,14 @@ def test_bytes_as_before(case):
 # a child's peak memory from the model built on: VmHWM reset (clear_refs 5) before the write
 PEAK = """import re, sys
 sys.path.insert(0, {root!r})
-from tests.formats.test_write_memory import flat, model_bytes
+from tests.formats.test_write_memory import {make} as make, model_bytes
 from momdp_gen.formats.pomdpx import write as px
 from momdp_gen.formats.cassandra import write as cw
 
 def status(key):
     return int(re.search(key + r":\\s*(\\d+)", open("/proc/self/status").read()).group(1)) * 1024
 
-m = flat({n})
+m = make({n})
 open("/proc/self/clear_refs", "w").write("5")
 before = status("VmRSS")
 (px if sys.argv[1] == "pomdpx" else cw).write(m, sys.argv[2])
@@ -121,14 +134,14 @@ print(status("VmHWM") - before, model_bytes(m))"""
 
 
 def model_bytes(m: Model) -> int:
-    """The bytes of a flat model's arrays (its transitions, sparse observations, rewards)."""
+    """The bytes of a flat model's arrays (its transitions, sparse observations, rewards, start)."""
     return (sum(a.nbytes for t in m.transitions for a in (t.x, t.y, t.x2, t.y2, t.p)) + m.obs.key.nbytes
             + m.obs.p.nbytes + m.reward.nbytes + m.initial.nbytes)
 
 
-def peak(fmt: str, n: int, out) -> tuple[int, int]:
-    """The memory a child process's write of `flat(n)` adds to its peak, and the model's bytes."""
-    r = subprocess.run([sys.executable, "-c", PEAK.format(root=str(ROOT), n=n), fmt, str(out)],
+def peak(fmt: str, make: str, n: int, out) -> tuple[int, int]:
+    """The memory a child process's write of `make(n)` adds to its peak, and the model's bytes."""
+    r = subprocess.run([sys.executable, "-c", PEAK.format(root=str(ROOT), make=make, n=n), fmt, str(out)],
                        capture_output=True, text=True, check=True)
     grown, arrays = map(int, r.stdout.split())
     return grown, arrays
@@ -143,9 +156,23 @@ def test_pomdpx_memory_follows_the_model_not_the_file(tmp_path):
     except OSError:
         pytest.skip("no /proc/self/clear_refs to reset the peak memory with")
     out = tmp_path / "m.pomdpx"
-    grown, arrays = peak("pomdpx", 15_000, out)
+    grown, arrays = peak("pomdpx", "flat", 15_000, out)
     assert out.stat().st_size > 5 * arrays  # the file is far larger than the model
     assert grown < 8 * arrays, (grown, arrays)
+
+
+def test_pomdp_memory_follows_the_model_not_the_file(tmp_path):
+    """A .pomdp of 20,000 states x 8 actions x 3 successors (15.5 MB of arrays, a 16.5 MB
+    file) adds less than 2x the model's arrays to the peak (0.9x measured; the whole text
+    and its lines' objects took 3.3x): the lines are joined a chunk at a time."""
+    try:
+        open("/proc/self/clear_refs", "w").write("5")
+    except OSError:
+        pytest.skip("no /proc/self/clear_refs to reset the peak memory with")
+    out = tmp_path / "m.pomdp"
+    grown, arrays = peak("pomdp", "branching", 20_000, out)
+    assert out.stat().st_size > arrays  # the file is larger than the model
+    assert grown < 2 * arrays, (grown, arrays)
 
 
 def test_output_beyond_the_cap_is_refused_before_writing(tmp_path, monkeypatch):

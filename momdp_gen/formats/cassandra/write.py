@@ -30,7 +30,7 @@ from .read import NAME
 
 SEP = "__"
 NAMED = 256  # up to this many states, the statements name states and observations
-CHUNK = 1 << 16  # lines joined at once: a few MB of text whatever the model's size
+CHUNK = 1 << 13  # lines joined at once: under 1 MB of text whatever the model's size
 
 
 def flat_state_names(m: Model) -> list[str]:
