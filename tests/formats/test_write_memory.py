@@ -14,7 +14,7 @@ import pytest
 from lxml import etree
 
 from momdp_gen.errors import MomdpError
-from momdp_gen.formats.cassandra import read as pomdp_read, write as pomdp_write
+from momdp_gen.formats.cassandra import write as pomdp_write
 from momdp_gen.formats.pomdpx import read as pomdpx_read, write as pomdpx_write
 from momdp_gen.model import Model, SparseObs, Transition, Var
 from momdp_gen.tasks import build_model
@@ -141,6 +141,10 @@ def model_bytes(m: Model) -> int:
 
 def peak(fmt: str, make: str, n: int, out) -> tuple[int, int]:
     """The memory a child process's write of `make(n)` adds to its peak, and the model's bytes."""
+    try:
+        open("/proc/self/clear_refs", "w").write("5")
+    except OSError:
+        pytest.skip("no /proc/self/clear_refs to reset the peak memory with")
     r = subprocess.run([sys.executable, "-c", PEAK.format(root=str(ROOT), make=make, n=n), fmt, str(out)],
                        capture_output=True, text=True, check=True)
     grown, arrays = map(int, r.stdout.split())
@@ -151,10 +155,6 @@ def test_pomdpx_memory_follows_the_model_not_the_file(tmp_path):
     """Writing a flat model of 15,000 states (3.4 MB of arrays, an 18.5 MB POMDPX) adds
     less than 8x the model's arrays to the peak (4x measured; a whole tree added 46x,
     155 MB): one Entry per non-zero is spelled a block at a time."""
-    try:
-        open("/proc/self/clear_refs", "w").write("5")
-    except OSError:
-        pytest.skip("no /proc/self/clear_refs to reset the peak memory with")
     out = tmp_path / "m.pomdpx"
     grown, arrays = peak("pomdpx", "flat", 15_000, out)
     assert out.stat().st_size > 5 * arrays  # the file is far larger than the model
@@ -165,10 +165,6 @@ def test_pomdp_memory_follows_the_model_not_the_file(tmp_path):
     """A .pomdp of 20,000 states x 8 actions x 3 successors (15.5 MB of arrays, a 16.5 MB
     file) adds less than 2x the model's arrays to the peak (0.9x measured; the whole text
     and its lines' objects took 3.3x): the lines are joined a chunk at a time."""
-    try:
-        open("/proc/self/clear_refs", "w").write("5")
-    except OSError:
-        pytest.skip("no /proc/self/clear_refs to reset the peak memory with")
     out = tmp_path / "m.pomdp"
     grown, arrays = peak("pomdp", "branching", 20_000, out)
     assert out.stat().st_size > arrays  # the file is larger than the model
