@@ -12,8 +12,9 @@ The file is written in pieces, never held whole: lxml lays out the skeleton (the
 variables, each table's head) with a placeholder per <Parameter>, whose entries are
 spelled here as its pretty printing spells them, the ones a table has per non-zero
 (a flat model's transitions and observations) a block at a time from the model's
-arrays. The bytes are the same as one tree's; the size is known before a byte is
-written, and refused past the output cap or the disk's free space.
+arrays; a file's own sections go back one section's tree at a time. The bytes are the
+same as one tree's; the size is known before a byte is written, and refused past the
+output cap or the disk's free space.
 """
 from __future__ import annotations
 
