@@ -177,9 +177,19 @@ def write_text(target, text: str) -> None:
 def write_lines(target, lines) -> None:
     """Lines (an iterable of str, each without its newline) written whole or not at all,
     streamed: a large export is never held as one string."""
-    with atomic_path(target) as tmp, open(tmp, "w", encoding="utf-8") as fh:
-        for line in lines:
-            fh.write(line + "\n")
+    write_chunks(target, ((line + "\n").encode("utf-8") for line in lines))
+
+
+def write_chunks(target, chunks) -> None:
+    """Bytes (an iterable of pieces) written whole or not at all, streamed: the file is
+    never held whole."""
+    with atomic_path(target) as tmp:
+        try:
+            with open(tmp, "wb") as fh:
+                for chunk in chunks:
+                    fh.write(chunk)
+        except OSError as e:
+            raise MomdpError(f"{target}: cannot write: {e.strerror}") from None
 
 
 def install(source, target) -> None:
