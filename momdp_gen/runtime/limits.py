@@ -23,7 +23,8 @@ MAX_STATES = 8_000_000  # the default cap: 8 GB at STATE_BYTES
 MEMORY_PER_STATE = 1024  # bytes of a read model's tables allowed per state of the cap
 INPUT_PER_STATE = 64  # bytes of input file allowed per state of the cap
 CELL_BYTES = 64  # what one expanded table cell costs while a reader builds the model
-PARSE_BYTES = {"pomdp": 12, "pomdpx": 40}  # memory per byte of file while it is parsed (measured)
+PARSE_BYTES = {"pomdp": 12}  # memory per byte of file while it is parsed (measured)
+XML_NODE_BYTES = 240  # what lxml's tree costs per element or attribute, its text included (measured 116-231)
 
 
 def max_states() -> int:
@@ -141,6 +142,15 @@ def check_states(path, n_states: int, line=None, what="", unit="states") -> None
     if n_states > max_states():
         raise ParseError(path, line, f"{what}{n_states:,} {unit}, beyond the cap of {max_states():,} "
                                      f"(raise MOMDP_MAX_STATES to allow more)")
+
+
+def xml_tree_bytes(raw: bytes) -> int:
+    """What lxml's tree of `raw` costs, counted before it is made: by its elements and
+    attributes (each `<` and `=`; measured 116-231 bytes each, text included) and one
+    copy of its text. Per byte of file alone it ranges from 1 (long number lists: a
+    generated model's 100 MB file, 0.54 GB) to 47 (empty attributes), so a per-byte
+    figure either refused our own files or let a flood through."""
+    return XML_NODE_BYTES * (raw.count(b"<") + raw.count(b"=")) + len(raw)
 
 
 class Budget:

@@ -62,16 +62,20 @@ def read(path) -> Policy:
     from ...runtime import limits
     path = Path(path)
     budget = limits.Budget(path)
-    budget.take(limits.check_input(path) * limits.PARSE_BYTES["pomdpx"], "parsing the XML")
+    budget.take(limits.check_input(path), "reading the file")
     try:
-        tree = etree.parse(str(path), etree.XMLParser(huge_tree=True, remove_comments=True))
+        raw = path.read_bytes()
     except OSError:
         raise ParseError(path, None, "cannot read the file") from None
+    budget.take(limits.xml_tree_bytes(raw), "parsing the XML")
+    try:
+        root = etree.fromstring(raw, etree.XMLParser(huge_tree=True, remove_comments=True))
     except etree.XMLSyntaxError as err:
         raise ParseError(path, err.lineno, f"not well-formed XML: {err.msg}") from None
-    av = tree.getroot().find("AlphaVector")
+    del raw
+    av = root.find("AlphaVector")
     if av is None:
-        raise ParseError(path, tree.getroot().sourceline, "no <AlphaVector> element: not an APPL policy")
+        raise ParseError(path, root.sourceline, "no <AlphaVector> element: not an APPL policy")
     try:
         n_y = numtext.c_int(av.get("vectorLength"))
         n_x = numtext.c_int(av.get("numObsValue", "1"))
@@ -133,4 +137,4 @@ def read(path) -> Policy:
     declared = av.get("numVectors")
     if declared is not None and numtext.integer(declared, path, av.sourceline, "numVectors") != len(vecs):
         raise ParseError(path, av.sourceline, f"numVectors is {declared} but {len(vecs)} vectors follow")
-    return Policy(vectors, np.array(acts), np.array(xs), n_x, tree.getroot().get("model", "model"))
+    return Policy(vectors, np.array(acts), np.array(xs), n_x, root.get("model", "model"))

@@ -227,12 +227,13 @@ class _Reader:
 
     def read(self) -> Model:
         self.budget = limits.Budget(self.path)
-        self.budget.take(limits.check_input(self.path) * limits.PARSE_BYTES["pomdpx"], "parsing the XML")
+        self.budget.take(limits.check_input(self.path), "reading the file")
         try:
             raw = self.path.read_bytes()
         except OSError as e:
             raise ParseError(self.path, None, f"cannot read: {e.strerror}") from None
         raw = self.appl_caveats(raw)
+        self.budget.take(limits.xml_tree_bytes(raw), "parsing the XML")
         try:
             root = etree.fromstring(raw, etree.XMLParser(huge_tree=True, remove_comments=True))
         except etree.XMLSyntaxError as e:
