@@ -31,7 +31,7 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
         if kids.unseen is None:
             kids.unseen = unseen_branches(tree, x, kids.k)
         unseen, slots, runs = kids.unseen
-        alphas[unseen] = unseen_vectors(tree, lower, x, unseen, slots, runs)
+        unseen_vectors(tree, lower, x, unseen, slots, runs, alphas)
     vecs = m.reward[:, x, :] + g * block.back(alphas)
     return _improve(tree, lower, upper, n, vecs, beliefs, lower_only)
 
@@ -42,7 +42,7 @@ def _improve(tree: Tree, lower: Lower, upper: Upper, n: Node, vecs: np.ndarray, 
     m, x, b, g = tree.m, n.x, n.b, tree.m.discount
     kids, block, t = n.kids, tree.dyn.block(n.x), tree.slots
     vals = vecs @ b
-    best_a = int(np.flatnonzero(vals >= vals.max() - 1e-12)[0])  # ties: the first action
+    best_a = int((vals >= vals[vals.argmax()] - 1e-12).argmax())  # ties: the first action
     gain = 0.0
     old_l = lower.value(n)
     if vals[best_a] > old_l + 1e-10:
@@ -56,8 +56,8 @@ def _improve(tree: Tree, lower: Lower, upper: Upper, n: Node, vecs: np.ndarray, 
     # what the trial's next step reads, kept as APPL keeps a node's Q values: from the
     # children's bounds before this backup's own additions (recomputing them cost a
     # third of a step)
-    tree.last_q = (n, (qu, r + g * np.bincount(act, weights=kids.p * lo, minlength=m.n_a), r, u, lo, act, beliefs))
-    new_u = float(qu.max())
+    tree.last_q = (n, qu, r, u, lo, act, beliefs)  # (the lower Q made from them if read: sample.q_values)
+    new_u = float(qu[qu.argmax()])  # (argmax: a reduction costs 2 us, even on 4 numbers)
     old_u = upper.value(n)
     if new_u < old_u - 1e-10:
         gain = max(gain, old_u - new_u)
@@ -113,20 +113,20 @@ def unseen_branches(tree: Tree, x: int, seen: np.ndarray) -> tuple:
     return got
 
 
-def unseen_vectors(tree: Tree, lower: Lower, x: int, ks: np.ndarray, slots: np.ndarray, runs: list) -> np.ndarray:
+def unseen_vectors(tree: Tree, lower: Lower, x: int, ks: np.ndarray, slots: np.ndarray, runs: list,
+                   out: np.ndarray) -> None:
     """Vectors to follow successors (branches ks of x's Block, with their slots and runs
     from unseen_branches) that have no belief in the tree: any vector of the pool keeps
     the backup valid; each is the one best for what arrives through its branch from all
     y. That row has a slot of its own (Tree.reach_slots), so its best vector is cached and
     brought up to date with the new vectors only, as a belief's is: on TagAvoid, 130 such
-    branches a backup against the whole pool each time took 60% of the solve."""
+    branches a backup against the whole pool each time took 60% of the solve. Written
+    into `out`, the backup's (branches, nY) array, at rows ks."""
     block, t = tree.dyn.block(x), tree.slots
-    out = np.empty((len(ks), block.n_y))
     for x_, lo, hi in runs:
         s = slots[lo:hi]
         lower.update(t, x_, s, block.reach_rows(ks[lo:hi]))
-        out[lo:hi] = lower.at[x_].vectors[t.l_idx[s]]
-    return out
+        out[ks[lo:hi]] = lower.at[x_].vectors[t.l_idx[s]]
 
 
 def backup_path(tree: Tree, lower: Lower, upper: Upper, path: list[Node], halted=lambda: False,

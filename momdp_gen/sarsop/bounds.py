@@ -26,6 +26,15 @@ BIT_VALUES = np.int64(1) << np.arange(32, dtype=np.int64)  # a slot's support bi
 TOPS = 4  # a point's largest entries, whose ratios bound its sawtooth ratio from above
 
 
+def row_min(a: np.ndarray) -> np.ndarray:
+    """a.min(axis=-1), the same numbers: many short rows (points x hidden states, on small
+    models) are reduced as columns of the transpose, which numpy does in a tenth of the time."""
+    if a.shape[-1] <= 16 and a.size >= 64 * a.shape[-1]:
+        flat = a.reshape(-1, a.shape[-1])
+        return np.ascontiguousarray(flat.T).min(axis=0).reshape(a.shape[:-1])
+    return a.min(axis=-1)
+
+
 class Rows:
     """An array grown along its first axis in place (capacity x1.5 when full), so that
     adding a vector or a point costs O(1) amortised, not a copy of the whole set."""
@@ -53,21 +62,20 @@ class Grown:
     FIELDS: tuple[str, ...] = ()
 
     def replace(self, **arrays) -> None:
+        """Every field anew."""
+        self._rows = {}
         for name, a in arrays.items():
-            setattr(self, "_" + name, Rows(a))
-        self._views()
+            self._rows[name] = r = Rows(a)
+            setattr(self, name, r.view)
 
     def append(self, **rows) -> None:
         for name, row in rows.items():
-            getattr(self, "_" + name).append(row)
-        self._views()
+            r = self._rows[name]
+            r.append(row)
+            setattr(self, name, r.buf[:r.n])
 
     def keep(self, mask: np.ndarray) -> None:
         self.replace(**{name: getattr(self, name)[mask] for name in self.FIELDS})
-
-    def _views(self) -> None:
-        for name in self.FIELDS:
-            setattr(self, name, getattr(self, "_" + name).view)
 
 
 class VectorSet(Grown):
@@ -77,7 +85,6 @@ class VectorSet(Grown):
 
     def __init__(self, vectors: np.ndarray, actions: np.ndarray):
         self.replace(vectors=vectors, actions=actions)
-        self.version = 0  # bumped when vectors are pruned: the cached argmax is void
         self.next_prune = 0  # prune again when there are more vectors than this
         # vectors added so far: a backup whose children's x have had none since the last
         # one gives the same vector (a prune keeps every cached argmax), so it is skipped
@@ -120,17 +127,26 @@ class PointSet(Grown):
     def stale(self, t: Slots, slot) -> np.ndarray:
         """Which of the slots' cached sawtooths are void (never computed, or a corner in
         their support has fallen since)."""
-        ver = t.u_ver[slot]
+        return self.stale_of(t.u_ver[slot], t.u_mask[slot])
+
+    def stale_of(self, ver: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """stale() of slots cached as of events `ver`, with support bits `mask` (a fresh
+        slot's, -1 and every bit, are always)."""
+        return (self.fallen_since(ver) & mask) != 0
+
+    def fallen_since(self, ver):
+        """The bits (an OR) that have had an event since event `ver` (an array, or one)."""
         if self._fallen is None:
             # the bits by their last event, latest first, and the OR (a sum of distinct
             # powers) of the first so many: the bits fallen since an event, by a search
             order = np.argsort(-self.last, kind="stable")
             self._fallen = (-self.last[order], np.concatenate([[0], np.cumsum(BIT_VALUES[order])]))
         keys, fallen = self._fallen
-        since = fallen[np.searchsorted(keys, -ver, side="right")]
-        return (ver < 0) | ((since & t.u_mask[slot]) != 0)
+        return fallen[keys.searchsorted(-ver, side="right")]
 
     def support_bits(self, beliefs: np.ndarray) -> np.ndarray:
+        if len(self.bits) <= 32:  # distinct bits: their sum is their OR, a product (half the time)
+            return (beliefs > 0) @ self.bits
         return np.bitwise_or.reduce(np.where(beliefs > 0, self.bits, np.uint32(0)), axis=-1)
 
     @property
@@ -141,13 +157,13 @@ class PointSet(Grown):
     def improvement(self, rows, b: np.ndarray) -> np.ndarray:
         """gap * ratio of the points `rows` at b (one belief, or one per row): what each
         takes off corner . b; below 0 only where the point's support lies in b's."""
-        return self.gaps[rows] * (self.inv[rows] * b + self.off[rows]).min(axis=1)
+        return self.gaps[rows] * row_min(self.inv[rows] * b + self.off[rows])
 
     def add(self, b: np.ndarray, supp: np.ndarray, value: float) -> None:
         inv, off = np.zeros(len(b)), np.full(len(b), np.inf)
         inv[supp], off[supp] = 1.0 / np.maximum(b[supp], 1e-300), 0.0
         self.append(inv=inv, off=off, values=value, gaps=value - float(b @ self.corner),
-                    top=np.argsort(-b, kind="stable")[:self.top.shape[1]])
+                    top=(-b).argsort(kind="stable")[:self.top.shape[1]])
 
 
 class Lower:
@@ -160,40 +176,42 @@ class Lower:
 
     def update(self, t: Slots, x: int, slot: np.ndarray, beliefs: np.ndarray) -> None:
         """Bring the slots' cached values (and argmax vectors) up to date with the vectors
-        added at x since each last looked; `beliefs` are theirs, one row each."""
-        vs = self.at[x]
-        pool = vs.vectors
+        added at x since each last looked; `beliefs` are theirs, one row each. (A prune
+        renumbers the cached argmax, never voids it: a fresh slot's -inf, 0, 0 is the only
+        start.)"""
+        pool = self.at[x].vectors
         if len(slot) <= SMALL_RUN:  # a node, or a few children at an x: one by one is cheaper
-            n_v = len(pool)
             for r, s in enumerate(slot.tolist()):
-                if t.l_ver[s] != vs.version:
-                    t.l_val[s], t.l_idx[s], t.l_seen[s], t.l_ver[s] = -np.inf, 0, 0, vs.version
-                s0 = int(t.l_seen[s])
-                if s0 < n_v:
-                    vals = pool[s0:] @ beliefs[r]
-                    k = int(vals.argmax())
-                    if vals[k] > t.l_val[s]:
-                        t.l_val[s], t.l_idx[s] = vals[k], k + s0
-                    t.l_seen[s] = n_v
+                self.one(t, pool, s, beliefs[r])
             return
-        stale = t.l_ver[slot] != vs.version
-        if stale.any():
-            s = slot[stale]
-            t.l_val[s], t.l_idx[s], t.l_seen[s], t.l_ver[s] = -np.inf, 0, 0, vs.version
-        s0 = int(t.l_seen[slot].min())
+        seen = t.l_seen[slot]
+        s0 = int(seen[seen.argmin()])
         if s0 < len(pool):
             # from the earliest: a vector seen before gives the value already cached
             vals = beliefs @ pool[s0:].T
             k = vals.argmax(axis=1)
             best = vals[np.arange(len(k)), k]
             better = best > t.l_val[slot]
-            t.l_val[slot[better]], t.l_idx[slot[better]] = best[better], k[better] + s0
+            s = slot[better]
+            t.l_val[s], t.l_idx[s] = best[better], k[better] + s0
             t.l_seen[slot] = len(pool)
+
+    @staticmethod
+    def one(t: Slots, pool: np.ndarray, s: int, b: np.ndarray) -> None:
+        """update() for one slot s, of belief b, at the x of the vectors `pool`."""
+        s0, n_v = int(t.l_seen[s]), len(pool)
+        if s0 < n_v:
+            vals = pool[s0:] @ b
+            k = int(vals.argmax())
+            if vals[k] > t.l_val[s]:
+                t.l_val[s], t.l_idx[s] = vals[k], k + s0
+            t.l_seen[s] = n_v
 
     def value(self, n: Node) -> float:
         """The bound at n, brought up to date."""
-        self.update(n.tab, n.x, np.array([n.slot]), n.b[None])
-        return float(n.tab.l_val[n.slot])
+        t = n.tab
+        self.one(t, self.at[n.x].vectors, n.slot, n.b)
+        return float(t.l_val[n.slot])
 
     def add(self, x: int, vector: np.ndarray, action: int) -> None:
         vs = self.at[x]
@@ -218,35 +236,19 @@ class Upper:
         last looked (all of them after a corner changed); `beliefs` are theirs."""
         ps = self.at[x]
         if len(slot) <= SMALL_RUN:  # one by one
-            k = len(ps.values)
             for r, s in enumerate(slot.tolist()):
-                ver = int(t.u_ver[s])
-                if ver != ps.version:
-                    if ver < 0 or int(t.u_mask[s]) & int(BIT_VALUES[ps.last >= ver].sum()):  # stale(), for one
-                        t.u_val[s], t.u_seen[s], t.u_mask[s] = beliefs[r] @ ps.corner, 0, ps.support_bits(beliefs[r])
-                    t.u_ver[s] = ps.version
-                s0 = int(t.u_seen[s])
-                if s0 < k:
-                    b = beliefs[r]
-                    if (k - s0) * len(b) <= SAWTOOTH_DIRECT:  # the formula, for one belief
-                        best = float(ps.improvement(slice(s0, None), b).min())
-                        if best < 0:
-                            t.u_val[s] = min(t.u_val[s], float(b @ ps.corner) + best)
-                    else:
-                        self.sawtooth(t, ps, slot[r:r + 1], beliefs[r:r + 1], s0)
-                    t.u_seen[s] = k
+                self.one(t, ps, s, beliefs[r])
             return
-        old = t.u_ver[slot] != ps.version
-        if old.any():
-            stale = np.zeros(len(slot), dtype=bool)
-            stale[old] = ps.stale(t, slot[old])
-            if stale.any():
-                s = slot[stale]
-                t.u_val[s], t.u_seen[s], t.u_mask[s] = beliefs[stale] @ ps.corner, 0, ps.support_bits(beliefs[stale])
+        ver = t.u_ver[slot]
+        if np.count_nonzero(ver != ps.version):
+            stale = ps.stale_of(ver, t.u_mask[slot])  # (False where ver is the version)
+            if np.count_nonzero(stale):
+                s, bs = slot[stale], beliefs[stale]
+                t.u_val[s], t.u_seen[s], t.u_mask[s] = bs @ ps.corner, 0, ps.support_bits(bs)
             t.u_ver[slot] = ps.version
         k = len(ps.values)
         seen = t.u_seen[slot]
-        s0, s1 = int(seen.min()), int(seen.max())
+        s0, s1 = int(seen[seen.argmin()]), int(seen[seen.argmax()])
         if s0 >= k:
             return
         if s0 == s1 or (k - s0) * beliefs.size <= SAWTOOTH_DIRECT:
@@ -274,18 +276,19 @@ class Upper:
         # b(top) / point(top), so gap * that bounds what a point can give: the exact ratio
         # (the costly part, nY products) is computed first for each belief's most promising
         # point, then only for the points whose bound beats the best found.
-        if (len(ps.values) - s0) * beliefs.size <= SAWTOOTH_DIRECT:
+        cells = (len(ps.values) - s0) * beliefs.size
+        if cells <= SAWTOOTH_DIRECT:
             # the exact ratio for the (point, belief) pairs where the point counts only (on
             # 4x3.95 a fifth of them): cheaper than for all pairs, even small ones
-            if (len(ps.values) - s0) * beliefs.size >= SAWTOOTH_PAIRS:
-                pi, bj = np.nonzero(ps.inv[s0:] @ (beliefs == 0).T.astype(np.float64) == 0)
-                vals = np.zeros((len(ps.values) - s0, len(beliefs)))
+            if cells >= SAWTOOTH_PAIRS:
+                pi, bj = (ps.inv[s0:] @ (beliefs == 0).T.astype(np.float64) == 0).nonzero()
+                best = np.zeros(len(beliefs))
                 if len(pi):
-                    vals[pi, bj] = ps.improvement(pi + s0, beliefs[bj])
+                    np.minimum.at(best, bj, ps.improvement(pi + s0, beliefs[bj]))
             else:
-                pts = slice(s0, None)
-                vals = ps.gaps[pts, None] * (ps.inv[pts, None, :] * beliefs[None] + ps.off[pts, None, :]).min(axis=2)
-            t.u_val[slot] = np.minimum(t.u_val[slot], beliefs @ ps.corner + np.minimum(vals.min(axis=0), 0.0))
+                vals = ps.gaps[s0:, None] * row_min(ps.inv[s0:, None, :] * beliefs[None] + ps.off[s0:, None, :])
+                best = np.minimum(vals.min(axis=0), 0.0)
+            t.u_val[slot] = np.minimum(t.u_val[slot], beliefs @ ps.corner + best)
             return
         zero = (beliefs == 0).T.astype(np.float64)
         cols = np.arange(len(beliefs))
@@ -322,15 +325,33 @@ class Upper:
             out[c:c + step] = ps.improvement(ii, beliefs[jj])
         return out
 
+    def one(self, t: Slots, ps: PointSet, s: int, b: np.ndarray) -> None:
+        """update() for one slot s, of belief b, at the x of `ps`."""
+        ver = int(t.u_ver[s])
+        if ver != ps.version:
+            if ver < 0 or int(t.u_mask[s]) & int(ps.fallen_since(ver)):  # stale(), for one
+                t.u_val[s], t.u_seen[s], t.u_mask[s] = b @ ps.corner, 0, ps.support_bits(b)
+            t.u_ver[s] = ps.version
+        k, s0 = len(ps.values), int(t.u_seen[s])
+        if s0 < k:
+            if (k - s0) * len(b) <= SAWTOOTH_DIRECT:  # the formula, for one belief
+                imp = ps.improvement(slice(s0, None), b)
+                best = float(imp[imp.argmin()])
+                if best < 0:
+                    t.u_val[s] = min(t.u_val[s], float(b @ ps.corner) + best)
+            else:
+                self.sawtooth(t, ps, np.array([s]), b[None], s0)
+            t.u_seen[s] = k
+
     def value(self, n: Node) -> float:
         """The bound at n, brought up to date with the points added since it last looked."""
-        self.update(n.tab, n.x, np.array([n.slot]), n.b[None])
+        self.one(n.tab, self.at[n.x], n.slot, n.b)
         return float(n.tab.u_val[n.slot])
 
     def add(self, x: int, b: np.ndarray, value: float) -> None:
         """A new upper-bound value at b: a corner value when b is a corner, else a point."""
         ps = self.at[x]
-        supp = np.flatnonzero(b > 0)
+        supp = (b > 0).nonzero()[0]
         if len(supp) == 1:
             y = int(supp[0])
             if value < ps.corner[y]:

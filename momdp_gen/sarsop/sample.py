@@ -18,14 +18,16 @@ def q_values(tree: Tree, lower: Lower, upper: Upper, n: Node):
     immediate rewards and the children's beliefs; those of n's backup if it was the last
     (backup.py)."""
     last = tree.last_q
-    if last is not None and last[0] is n:
-        return last[1]
-    beliefs = children(tree, lower, upper, n)
     m, kids, t = tree.m, n.kids, tree.slots
     g = m.discount
-    r = m.reward[:, n.x, :] @ n.b
-    u, lo, act = t.u_val[kids.slot], t.l_val[kids.slot], tree.dyn.block(n.x).act[kids.k]
-    qu = r + g * np.bincount(act, weights=kids.p * u, minlength=m.n_a)
+    if last is not None and last[0] is n:
+        _, qu, r, u, lo, act, beliefs = last
+    else:
+        beliefs = children(tree, lower, upper, n)
+        kids = n.kids
+        r = m.reward[:, n.x, :] @ n.b
+        u, lo, act = t.u_val[kids.slot], t.l_val[kids.slot], tree.dyn.block(n.x).act[kids.k]
+        qu = r + g * np.bincount(act, weights=kids.p * u, minlength=m.n_a)
     ql = r + g * np.bincount(act, weights=kids.p * lo, minlength=m.n_a)
     return qu, ql, r, u, lo, act, beliefs
 
@@ -76,21 +78,24 @@ def sample(tree: Tree, lower: Lower, upper: Upper, bins: Bins, improvement: floa
         if u_n - l_n <= max(0.5 * thresh, 1e-12):
             break  # this far down, the node's gap is a fraction of the trial's target
         qu, ql, r, u, lo, act, beliefs = q_values(tree, lower, upper, n)
-        qlmax = float(ql.max())
+        qlmax = float(ql[ql.argmax()])
         L2 = max(L, qlmax)
         U2 = max(U, qlmax + thresh)
-        a = int(np.argmax(qu))
+        a = int(qu.argmax())
         kids = n.kids
-        idx = np.flatnonzero(act == a)
+        idx = (act == a).nonzero()[0]
         if not len(idx):
             break
         pa, lv, uv = kids.p[idx], lo[idx], u[idx]
         next_thresh = thresh * grow
-        scores = pa * (uv - lv - next_thresh)
-        ties = np.flatnonzero(scores >= scores.max() - 1e-12)
-        k = int(ties[0] if len(ties) == 1 else rng.choice(ties.tolist()))
+        # (a few children each: as Python floats, the same numbers in a fifth of the time)
+        scores = [p * (hi - lw - next_thresh) for p, lw, hi in zip(pa.tolist(), lv.tolist(), uv.tolist())]
+        top = max(scores) - 1e-12
+        ties = [i for i, sc in enumerate(scores) if sc >= top]
+        k = ties[0] if len(ties) == 1 else rng.choice(ties)
         pk = float(pa[k])
-        others = np.arange(len(idx)) != k
+        others = np.ones(len(idx), dtype=bool)
+        others[k] = False
         sl = float(pa[others] @ lv[others])
         su = float(pa[others] @ uv[others])
         c = int(idx[k])

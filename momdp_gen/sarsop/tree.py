@@ -34,14 +34,14 @@ def grown(buf: np.ndarray, n: int, fill=None) -> np.ndarray:
 
 class Slots:
     """Cached bounds per belief, as columns: the lower value `l_val` is the best of the
-    first `l_seen` vectors at its x (of version `l_ver`), `l_idx` being that vector; the
-    upper value `u_val` the sawtooth over the first `u_seen` points, as of corner event
-    `u_ver`, `u_mask` the bits of its belief's support (bounds.PointSet)."""
+    first `l_seen` vectors at its x, `l_idx` being that vector; the upper value `u_val`
+    the sawtooth over the first `u_seen` points, as of corner event `u_ver`, `u_mask` the
+    bits of its belief's support (bounds.PointSet)."""
 
     FIELDS = (("x", np.int32), ("l_val", np.float64), ("l_idx", np.int32), ("l_seen", np.int32),
-              ("l_ver", np.int32), ("u_val", np.float64), ("u_seen", np.int32), ("u_ver", np.int32),
+              ("u_val", np.float64), ("u_seen", np.int32), ("u_ver", np.int32),
               ("u_mask", np.uint32))
-    FRESH = {"l_val": -np.inf, "u_val": np.inf, "l_ver": -1, "u_ver": -1}
+    FRESH = {"l_val": -np.inf, "u_val": np.inf, "u_ver": -1, "u_mask": 0xFFFFFFFF}  # (every bit: stale)
 
     def __init__(self, capacity: int = 1024):
         self.n = 0
@@ -98,7 +98,7 @@ class Tree:
         self.nodes: dict[int, Node] = {}  # by slot
         self.nodes_at: dict[int, list[Node]] = {}
         self.roots = [(p, self.node(x, b)) for p, x, b in roots(model)]
-        self.last_q = None  # (node, its Q values and children) from the last full backup
+        self.last_q = None  # (node, its upper Q values and children's bounds) from the last full backup
         self.reach: dict[tuple[int, int], int] = {}  # (x, branch) -> the slot of what arrives through it
         # the children's beliefs of the nodes the trial under way has expanded, so that
         # backing up its path does not compute them again (forget_recent at each trial)
