@@ -246,7 +246,7 @@ class Block:
         if self._reach is None:
             self._reach = np.bincount(self.cols, weights=self.w,
                                       minlength=self.n_br * self.n_y).reshape(self.n_br, self.n_y)
-        return self._reach[ks]
+        return self._reach.take(ks, axis=0)
 
 def roots(model: Model) -> list[tuple[float, int, np.ndarray]]:
     """The initial belief as (P(x), x, b over y at x) for every x of positive probability:

@@ -60,11 +60,11 @@ def check_options(precision: float, timeout: float | None) -> None:
 
 def pick(solver: str, pomdpsol: str | None = None) -> str | None:
     """The pomdpsol binary to run, or None for the embedded solver."""
-    from momdp_gen.external import appl
     if solver not in SOLVERS:
         raise InputError(f"solver {solver!r}: one of {', '.join(SOLVERS)}")
     if solver == "native":
         return None
+    from momdp_gen.external import appl  # (after: the native solver's start-up skips its 10-20 ms)
     binary = appl.find_pomdpsol(pomdpsol)
     if binary is None and solver == "appl":
         raise SolverError(f"pomdpsol not found (give --pomdpsol PATH or a sweep's [solve] pomdpsol, "

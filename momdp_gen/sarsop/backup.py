@@ -24,7 +24,7 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
         return _improve(tree, lower, upper, n, vecs, beliefs, lower_only)
     alphas = np.empty((block.n_br, m.n_y))
     for x2, lo, hi in kids.runs.tolist():
-        alphas[kids.k[lo:hi]] = lower.at[x2].vectors[t.l_idx[kids.slot[lo:hi]]]
+        alphas[kids.k[lo:hi]] = lower.at[x2].vectors.take(t.l_idx[kids.slot[lo:hi]], axis=0)
     if len(kids.k) < block.n_br:
         # Successors impossible at b still count at the hidden values outside its
         # support: without them the vector would not bound the value there.
@@ -126,7 +126,7 @@ def unseen_vectors(tree: Tree, lower: Lower, x: int, ks: np.ndarray, slots: np.n
     for x_, lo, hi in runs:
         s = slots[lo:hi]
         lower.update(t, x_, s, block.reach_rows(ks[lo:hi]))
-        out[ks[lo:hi]] = lower.at[x_].vectors[t.l_idx[s]]
+        out[ks[lo:hi]] = lower.at[x_].vectors.take(t.l_idx[s], axis=0)
 
 
 def backup_path(tree: Tree, lower: Lower, upper: Upper, path: list[Node], halted=lambda: False,

@@ -157,7 +157,9 @@ class PointSet(Grown):
     def improvement(self, rows, b: np.ndarray) -> np.ndarray:
         """gap * ratio of the points `rows` at b (one belief, or one per row): what each
         takes off corner . b; below 0 only where the point's support lies in b's."""
-        return self.gaps[rows] * row_min(self.inv[rows] * b + self.off[rows])
+        if isinstance(rows, slice):
+            return self.gaps[rows] * row_min(self.inv[rows] * b + self.off[rows])
+        return self.gaps[rows] * row_min(self.inv.take(rows, axis=0) * b + self.off.take(rows, axis=0))
 
     def add(self, b: np.ndarray, supp: np.ndarray, value: float) -> None:
         inv, off = np.zeros(len(b)), np.full(len(b), np.inf)
@@ -284,7 +286,7 @@ class Upper:
                 pi, bj = (ps.inv[s0:] @ (beliefs == 0).T.astype(np.float64) == 0).nonzero()
                 best = np.zeros(len(beliefs))
                 if len(pi):
-                    np.minimum.at(best, bj, ps.improvement(pi + s0, beliefs[bj]))
+                    np.minimum.at(best, bj, ps.improvement(pi + s0, beliefs.take(bj, axis=0)))
             else:
                 vals = ps.gaps[s0:, None] * row_min(ps.inv[s0:, None, :] * beliefs[None] + ps.off[s0:, None, :])
                 best = np.minimum(vals.min(axis=0), 0.0)

@@ -11,8 +11,7 @@ from .bounds import Lower, Upper
 from .params import Params
 from .tree import Tree
 
-PRUNE_CHUNK = 2048  # beliefs per product when pruning: bounds the transient memory
-PRUNE_CELLS = 1 << 18  # point pairs x nY at once when pruning points (2 MB an array)
+PRUNE_CHUNK = 2048  # beliefs (or points) per product when pruning: bounds the transient memory
 
 
 class SlotsByX:
@@ -81,22 +80,18 @@ def prune_points(tree: Tree, upper: Upper, x: int, params: Params, by_x: SlotsBy
     it stays an upper bound; beliefs keep their cached values, which are no looser."""
     ps = upper.at[x]
     pts, inv, c = ps.points, ps.inv, ps.corner
-    n = len(pts)
-    keep = np.ones(n, dtype=bool)
+    keep = np.ones(len(pts), dtype=bool)
     zero = (inv == 0).astype(np.float64)
-    step = max(1, PRUNE_CELLS // max(1, n * len(c)))  # points (x every point x nY) at once
-    for lo in range(0, n, step):
-        hi = min(lo + step, n)
-        # the pairs (i, j) where point j's support lies in point i's (only those count at
-        # i), by i, and what each j takes off at i: the loop below only picks those kept
-        pi, pj = (zero[lo:hi] @ inv.T == 0).nonzero()
-        vals = ps.improvement(pj, pts[pi + lo])
-        ends = np.searchsorted(pi, np.arange(hi - lo + 1)).tolist()
-        for i in range(lo, hi):
+    step = max(1, PRUNE_CHUNK * PRUNE_CHUNK // max(1, len(pts)))  # points x step products at once
+    for lo in range(0, len(pts), step):
+        # inside[i - lo, j]: point j's support lies in point i's (only those count at it)
+        inside = zero[lo:lo + step] @ inv.T == 0
+        for i in range(lo, min(lo + step, len(pts))):
             keep[i] = False
-            a, z = ends[i - lo], ends[i - lo + 1]
-            others = vals[a:z][keep[pj[a:z]]]
-            below = float(c @ pts[i]) + min(0.0, float(others[others.argmin()]) if len(others) else 0.0)
+            b = pts[i]
+            j = (keep & inside[i - lo]).nonzero()[0]
+            others = ps.improvement(j, b)
+            below = float(c @ b) + min(0.0, float(others[others.argmin()]) if len(j) else 0.0)
             keep[i] = ps.values[i] < below - 1e-10
     if not keep.all():
         # a belief that had seen the first s points has now seen the kept ones among them

@@ -61,12 +61,13 @@ class Kids:
     """The children of an expanded node, sorted by x: branch k of the node's Block (its
     action is block.act[k]), probability p and slot of each, and `runs`, one row
     (x, lo, hi) per run of equal x. Small arrays, not objects: a node keeps its children
-    in about 16 bytes each."""
+    in about 24 bytes each (the indices as intp: numpy's gathers and scatters with int32
+    indices take 4-8x longer, a cast each time)."""
 
     __slots__ = ("k", "p", "slot", "runs", "nodes", "unseen")
 
     def __init__(self, k: np.ndarray, p: np.ndarray, slot: np.ndarray, block: Block):
-        self.k, self.p, self.slot = k.astype(np.int32), p, slot.astype(np.int32)
+        self.k, self.p, self.slot = k.astype(np.intp), p, slot.astype(np.intp)
         xs = block.x2[k]
         cuts = [0, *(np.flatnonzero(np.diff(xs)) + 1).tolist(), len(k)]
         self.runs = np.array([(xs[lo], lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi > lo],
@@ -166,11 +167,11 @@ class Tree:
         if n.kids is None:
             k = np.flatnonzero(p > TINY)
             k = k[np.argsort(block.x2[k], kind="stable")]
-            beliefs = f[k] / p[k, None]
+            beliefs = f.take(k, axis=0) / p[k, None]
             n.kids = Kids(k, p[k], self.slots_of(block.x2[k], beliefs), block)
         else:
             k = n.kids.k
-            beliefs = f[k] / p[k, None]
+            beliefs = f.take(k, axis=0) / p[k, None]  # (take: a fancy index of rows costs 3x)
         if self.recent_cells + beliefs.size <= RECENT_CELLS:
             self.recent[n.slot] = beliefs
             self.recent_cells += beliefs.size
