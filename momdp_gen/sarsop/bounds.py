@@ -192,7 +192,7 @@ class Lower:
             # from the earliest: a vector seen before gives the value already cached
             vals = beliefs @ pool[s0:].T
             k = vals.argmax(axis=1)
-            best = vals[np.arange(len(k)), k]
+            best = vals.take(k + np.arange(0, vals.size, vals.shape[1]))  # (a 2-D fancy index costs 3x)
             better = best > t.l_val[slot]
             s = slot[better]
             t.l_val[s], t.l_idx[s] = best[better], k[better] + s0
