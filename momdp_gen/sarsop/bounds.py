@@ -31,8 +31,8 @@ def row_min(a: np.ndarray) -> np.ndarray:
     models) are reduced as columns of the transpose, which numpy does in a tenth of the time."""
     if a.shape[-1] <= 16 and a.size >= 64 * a.shape[-1]:
         flat = a.reshape(-1, a.shape[-1])
-        return np.ascontiguousarray(flat.T).min(axis=0).reshape(a.shape[:-1])
-    return a.min(axis=-1)
+        return np.minimum.reduce(np.ascontiguousarray(flat.T), axis=0).reshape(a.shape[:-1])
+    return np.minimum.reduce(a, axis=-1)
 
 
 class Rows:
@@ -158,8 +158,12 @@ class PointSet(Grown):
         """gap * ratio of the points `rows` at b (one belief, or one per row): what each
         takes off corner . b; below 0 only where the point's support lies in b's."""
         if isinstance(rows, slice):
-            return self.gaps[rows] * row_min(self.inv[rows] * b + self.off[rows])
-        return self.gaps[rows] * row_min(self.inv.take(rows, axis=0) * b + self.off.take(rows, axis=0))
+            ratio, off = self.inv[rows] * b, self.off[rows]
+        else:  # (take: a fancy index of rows costs 3x)
+            ratio, off = self.inv.take(rows, axis=0), self.off.take(rows, axis=0)
+            ratio *= b
+        ratio += off
+        return self.gaps[rows] * row_min(ratio)
 
     def add(self, b: np.ndarray, supp: np.ndarray, value: float) -> None:
         inv, off = np.zeros(len(b)), np.full(len(b), np.inf)
@@ -288,8 +292,9 @@ class Upper:
                 if len(pi):
                     np.minimum.at(best, bj, ps.improvement(pi + s0, beliefs.take(bj, axis=0)))
             else:
-                vals = ps.gaps[s0:, None] * row_min(ps.inv[s0:, None, :] * beliefs[None] + ps.off[s0:, None, :])
-                best = np.minimum(vals.min(axis=0), 0.0)
+                ratio = ps.inv[s0:, None, :] * beliefs[None]
+                ratio += ps.off[s0:, None, :]
+                best = np.minimum(np.minimum.reduce(ps.gaps[s0:, None] * row_min(ratio), axis=0), 0.0)
             t.u_val[slot] = np.minimum(t.u_val[slot], beliefs @ ps.corner + best)
             return
         zero = (beliefs == 0).T.astype(np.float64)

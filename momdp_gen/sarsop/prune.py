@@ -12,6 +12,8 @@ from .params import Params
 from .tree import Tree
 
 PRUNE_CHUNK = 2048  # beliefs (or points) per product when pruning: bounds the transient memory
+PRUNE_BLOCK = 32  # points whose candidate dominators are evaluated at once (a loop per point cost 2x)
+PRUNE_CELLS = 1 << 19  # ... at most this many (pairs x nY) at once: 4 MB an array
 
 
 class SlotsByX:
@@ -80,19 +82,27 @@ def prune_points(tree: Tree, upper: Upper, x: int, params: Params, by_x: SlotsBy
     it stays an upper bound; beliefs keep their cached values, which are no looser."""
     ps = upper.at[x]
     pts, inv, c = ps.points, ps.inv, ps.corner
-    keep = np.ones(len(pts), dtype=bool)
+    n = len(pts)
+    keep = np.ones(n, dtype=bool)
     zero = (inv == 0).astype(np.float64)
-    step = max(1, PRUNE_CHUNK * PRUNE_CHUNK // max(1, len(pts)))  # points x step products at once
-    for lo in range(0, len(pts), step):
+    step = max(1, PRUNE_CHUNK * PRUNE_CHUNK // max(1, n))  # points x step products at once
+    block = max(1, min(PRUNE_BLOCK, PRUNE_CELLS // max(1, n * len(c))))
+    for lo in range(0, n, step):
         # inside[i - lo, j]: point j's support lies in point i's (only those count at it)
         inside = zero[lo:lo + step] @ inv.T == 0
-        for i in range(lo, min(lo + step, len(pts))):
-            keep[i] = False
-            b = pts[i]
-            j = (keep & inside[i - lo]).nonzero()[0]
-            others = ps.improvement(j, b)
-            below = float(c @ b) + min(0.0, float(others[others.argmin()]) if len(j) else 0.0)
-            keep[i] = ps.values[i] < below - 1e-10
+        for i0 in range(lo, min(lo + step, n), block):
+            # what each j still kept takes off at each i of the block, at once; the loop
+            # over i picks those still kept when it gets there
+            i1 = min(i0 + block, lo + step, n)
+            pi, pj = (inside[i0 - lo:i1 - lo] & keep).nonzero()
+            vals = ps.improvement(pj, pts.take(pi + i0, axis=0))
+            ends = np.searchsorted(pi, np.arange(i1 - i0 + 1)).tolist()
+            for i in range(i0, i1):
+                keep[i] = False
+                a, z = ends[i - i0], ends[i - i0 + 1]
+                others = vals[a:z][keep[pj[a:z]]]
+                below = float(c @ pts[i]) + min(0.0, float(others[others.argmin()]) if len(others) else 0.0)
+                keep[i] = ps.values[i] < below - 1e-10
     if not keep.all():
         # a belief that had seen the first s points has now seen the kept ones among them
         seen_map = np.concatenate([[0], np.cumsum(keep)])
