@@ -199,7 +199,8 @@ class Lower:
             best = vals.take(k + np.arange(0, vals.size, vals.shape[1]))  # (a 2-D fancy index costs 3x)
             better = best > t.l_val[slot]
             s = slot[better]
-            t.l_val[s], t.l_idx[s] = best[better], k[better] + s0
+            if len(s):
+                t.l_val[s], t.l_idx[s] = best[better], k[better] + s0
             t.l_seen[slot] = len(pool)
 
     @staticmethod
