@@ -34,14 +34,14 @@ def grown(buf: np.ndarray, n: int, fill=None) -> np.ndarray:
 
 class Slots:
     """Cached bounds per belief, as columns: the lower value `l_val` is the best of the
-    first `l_seen` vectors at its x (of version `l_ver`), `l_idx` being that vector; the
-    upper value `u_val` the sawtooth over the first `u_seen` points, as of corner event
-    `u_ver`, `u_mask` the bits of its belief's support (bounds.PointSet)."""
+    first `l_seen` vectors at its x, `l_idx` being that vector; the upper value `u_val`
+    the sawtooth over the first `u_seen` points, as of corner event `u_ver`, `u_mask` the
+    bits of its belief's support (bounds.PointSet)."""
 
     FIELDS = (("x", np.int32), ("l_val", np.float64), ("l_idx", np.int32), ("l_seen", np.int32),
-              ("l_ver", np.int32), ("u_val", np.float64), ("u_seen", np.int32), ("u_ver", np.int32),
+              ("u_val", np.float64), ("u_seen", np.int32), ("u_ver", np.int32),
               ("u_mask", np.uint32))
-    FRESH = {"l_val": -np.inf, "u_val": np.inf, "l_ver": -1, "u_ver": -1}
+    FRESH = {"l_val": -np.inf, "u_val": np.inf, "u_ver": -1, "u_mask": 0xFFFFFFFF}  # (every bit: stale)
 
     def __init__(self, capacity: int = 1024):
         self.n = 0
@@ -61,12 +61,13 @@ class Kids:
     """The children of an expanded node, sorted by x: branch k of the node's Block (its
     action is block.act[k]), probability p and slot of each, and `runs`, one row
     (x, lo, hi) per run of equal x. Small arrays, not objects: a node keeps its children
-    in about 16 bytes each."""
+    in about 24 bytes each (the indices as intp: numpy's gathers and scatters with int32
+    indices take 4-8x longer, a cast each time)."""
 
     __slots__ = ("k", "p", "slot", "runs", "nodes", "unseen")
 
     def __init__(self, k: np.ndarray, p: np.ndarray, slot: np.ndarray, block: Block):
-        self.k, self.p, self.slot = k.astype(np.int32), p, slot.astype(np.int32)
+        self.k, self.p, self.slot = k.astype(np.intp), p, slot.astype(np.intp)
         xs = block.x2[k]
         cuts = [0, *(np.flatnonzero(np.diff(xs)) + 1).tolist(), len(k)]
         self.runs = np.array([(xs[lo], lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi > lo],
@@ -98,7 +99,7 @@ class Tree:
         self.nodes: dict[int, Node] = {}  # by slot
         self.nodes_at: dict[int, list[Node]] = {}
         self.roots = [(p, self.node(x, b)) for p, x, b in roots(model)]
-        self.last_q = None  # (node, its Q values and children) from the last full backup
+        self.last_q = None  # (node, its upper Q values and children's bounds) from the last full backup
         self.reach: dict[tuple[int, int], int] = {}  # (x, branch) -> the slot of what arrives through it
         # the children's beliefs of the nodes the trial under way has expanded, so that
         # backing up its path does not compute them again (forget_recent at each trial)
@@ -166,11 +167,11 @@ class Tree:
         if n.kids is None:
             k = np.flatnonzero(p > TINY)
             k = k[np.argsort(block.x2[k], kind="stable")]
-            beliefs = f[k] / p[k, None]
+            beliefs = f.take(k, axis=0) / p[k, None]
             n.kids = Kids(k, p[k], self.slots_of(block.x2[k], beliefs), block)
         else:
             k = n.kids.k
-            beliefs = f[k] / p[k, None]
+            beliefs = f.take(k, axis=0) / p[k, None]  # (take: a fancy index of rows costs 3x)
         if self.recent_cells + beliefs.size <= RECENT_CELLS:
             self.recent[n.slot] = beliefs
             self.recent_cells += beliefs.size
