@@ -94,8 +94,7 @@ def sample(tree: Tree, lower: Lower, upper: Upper, bins: Bins, improvement: floa
         sl = float(pa[others] @ lv[others])
         su = float(pa[others] @ uv[others])
         c = int(idx[k])
-        predicted = float(r[a]) + g * (sl + pk * bins.predict(int(kids.slot[c]), int(tree.dyn.block(n.x).x2[kids.k[c]]),
-                                                                beliefs[c], float(lv[k]), float(uv[k])))
+        predicted = float(r[a]) + g * (sl + pk * bins.predict(int(kids.slot[c]), float(lv[k]), float(uv[k])))
         # The paper's test: stop when V^(b) <= L and V-(b) <= max(U, V_(b) + eps g^-t),
         # V^ from the bins, here taken through the chosen child as the paper does.
         if predicted <= L2 and u_n <= max(U, l_n + thresh):

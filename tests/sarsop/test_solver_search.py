@@ -18,9 +18,19 @@ CORNERS = [np.array([0.0, 10.0])]  # the upper-bound axis at x = 0 spans [0, 10]
 def test_a_belief_alone_in_its_bins_is_predicted_at_its_upper_bound():
     bins = Bins(CORNERS)
     b = np.array([0.5, 0.5])
-    assert bins.predict(7, 0, b, 1.0, 6.0) == 6.0  # nothing binned yet
     bins.visit(7, 0, b, 1.0, 6.0)
-    assert bins.predict(7, 0, b, 1.0, 6.0) == 6.0  # only itself
+    assert bins.predict(7, 1.0, 6.0) == 6.0  # only itself
+
+
+def test_a_belief_not_yet_visited_is_predicted_at_its_lower_bound():
+    """It is in no bin: however high its neighbours' lower bounds, the prediction gives a
+    trial no reason to go on into it."""
+    bins = Bins(CORNERS)
+    b = np.array([0.5, 0.5])
+    assert bins.predict(7, 1.0, 6.0) == 1.0  # nothing binned yet
+    bins.visit(1, 0, b, 5.0, 6.0)
+    bins.visit(2, 0, b, 5.5, 6.0)
+    assert bins.predict(7, 1.0, 6.0) == 1.0  # the same bins, but not a member
 
 
 def test_the_prediction_is_the_mean_lower_bound_of_the_bin_within_the_bounds():
@@ -28,16 +38,16 @@ def test_the_prediction_is_the_mean_lower_bound_of_the_bin_within_the_bounds():
     b = np.array([0.5, 0.5])
     bins.visit(1, 0, b, 2.0, 6.0)
     bins.visit(2, 0, b, 4.0, 6.0)
-    # a third belief in the same bins (same upper bound and entropy), not yet visited
-    assert bins.predict(3, 0, b, 0.0, 6.0) == 3.0
-    assert bins.predict(3, 0, b, 3.5, 6.0) == 3.5  # not below its own lower bound
-    assert bins.predict(3, 0, b, 0.0, 2.5) == 2.5  # nor above its upper bound
-    bins.visit(2, 0, b, 5.0, 6.0)  # a member's lower bound rose: the mean follows
-    assert bins.predict(3, 0, b, 0.0, 6.0) == 3.5
+    bins.visit(3, 0, b, 0.0, 6.0)  # a third belief in the same bins (same upper bound and entropy)
+    assert bins.predict(3, 0.0, 6.0) == 2.0
+    assert bins.predict(3, 2.5, 6.0) == 2.5  # not below its own lower bound
+    assert bins.predict(3, 0.0, 1.5) == 1.5  # nor above its upper bound
+    bins.visit(2, 0, b, 7.0, 8.0)  # a member's lower bound rose: the mean follows
+    assert bins.predict(3, 0.0, 6.0) == 3.0
 
 
 def test_the_finer_bins_are_used_where_they_predicted_better():
-    """Two beliefs with upper bounds 6.1 and 6.9 share a coarse bin (width 2) but not a
+    """Two beliefs with upper bounds 6.1 and 7.9 share a coarse bin (width 2) but not a
     fine one (width 1): their lower bounds differ, so the coarse bin's mean was a poor
     guess for them, and a third belief beside the second is predicted by the fine bin."""
     bins = Bins(CORNERS)
@@ -45,10 +55,12 @@ def test_the_finer_bins_are_used_where_they_predicted_better():
     bins.visit(1, 0, b, 0.0, 6.1)
     bins.visit(2, 0, b, 5.0, 7.9)
     bins.visit(1, 0, b, 0.0, 6.1)  # its error is now measured against the two-member bin
-    assert bins.predict(3, 0, b, -10.0, 7.8) == 5.0  # the fine bin: the second alone
+    bins.visit(3, 0, b, 5.0, 7.8)  # beside the second
+    assert bins.predict(3, -10.0, 7.8) == 5.0  # the fine bin: the second and itself
     # and where the fine bin predicted worse (the first belief alone, guessed at its upper
     # bound), the coarse one predicts
-    assert bins.predict(4, 0, b, -10.0, 6.2) == 2.5
+    bins.visit(4, 0, b, 0.0, 6.2)
+    assert bins.predict(4, -10.0, 6.2) == 2.5
 
 
 def test_roots_take_trials_in_turn_and_all_lower_bounds_rise(monkeypatch):
