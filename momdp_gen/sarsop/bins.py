@@ -61,9 +61,9 @@ class Bins:
         in no bin and is predicted at its lower bound: the trial goes there for its upper
         bound alone (APPL's bins, too, hold a belief only from its first visit). Predicting
         it by the bins its bounds would fall in sent trials on into new beliefs on the
-        strength of other beliefs' lower bounds: at equal trials, TagAvoid's lower bound
-        at the 500th was -6.16 instead of -6.05, RockSample_7_8's at the 160th 20.59
-        instead of 20.95."""
+        strength of other beliefs' lower bounds: at equal trials (the mean over trial
+        improvements 0.42-0.58), TagAvoid's lower bound at the 800th was -6.061 instead
+        of -6.042, RockSample_7_8's at the 160th 20.51 instead of 20.72."""
         mem = self.members.get(slot)
         if mem is None:
             return lower
