@@ -4,7 +4,8 @@ Each output goes to a temporary file in the folder of the file it names, and is
 renamed over it only when every output of the command is ready. An output that
 exists and is not a regular file (a link, a device, a fifo, a folder) is refused:
 a link is refused because writing through it replaces a file the user may not know
-it points at (folders on the way may be links); `-` is standard output. Errors name the path the user gave, never the temporary file.
+it points at (folders on the way may be links); `-` is standard output. Errors name
+the path the user gave, never the temporary file.
 """
 from __future__ import annotations
 
