@@ -10,5 +10,6 @@
 - `progress`: progress on stderr, on a terminal only, never with --quiet;
 - `plots`: matplotlib without a display, figures saved through `atomic`;
 - `strictjson`: JSON that refuses repeated keys and NaN (the study's API, `serve`);
-- `csvsafe`: CSV cells a spreadsheet could run, guarded on writing and undone on reading.
+- `csvsafe`: CSV cells a spreadsheet could run, guarded on writing and undone on reading;
+- `threads`: BLAS on one thread, set before numpy loads (simulation, a sweep's points).
 """
