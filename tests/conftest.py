@@ -12,8 +12,14 @@ if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
 
 
 def pytest_collection_modifyitems(config, items):
-    """A clone of the repository alone, without ../shared: the tests marked `shared` skip
-    with the reason (that reason first, also where another skip applies), the rest run."""
+    """The tests marked `long` (10 s and more) first: on the cores pytest-xdist gives,
+    the wheel's 60-80 s run beside the rest instead of at the end. A clone of the
+    repository alone, without ../shared: the tests marked `shared` skip with the reason
+    (that reason first, also where another skip applies), the rest run."""
+    def seconds(item):  # `long(75)`: about so many seconds; `long`: 10
+        mark = item.get_closest_marker("long")
+        return 0 if mark is None else mark.args[0] if mark.args else 10
+    items.sort(key=lambda item: -seconds(item))  # stable: the rest in their order
     if SHARED.is_dir():
         return
     skip = pytest.mark.skipif(True, reason=f"needs the shared data folder {SHARED} "

@@ -52,12 +52,15 @@ def test_the_wheel_holds_every_module_and_template_of_the_tree(wheel):
     assert "momdp-gen = momdp_gen.cli.gen:main" in entry and "momdp-run = momdp_gen.cli.run:main" in entry
 
 
+@pytest.mark.long(75)  # a fresh venv, its dependencies installed from the index
 def test_the_wheel_installed_in_a_fresh_venv_solves_and_serves(wheel, tmp_path):
     env_dir = tmp_path / "venv"
     venv.create(env_dir, with_pip=True)
     bin_ = env_dir / "bin"
     clean = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    r = subprocess.run([str(bin_ / "python"), "-m", "pip", "install", "-q", str(wheel)],
+    # --no-compile: the dependencies' bytecode (pandas, numpy) is most of the install's CPU
+    # and no part of what is checked
+    r = subprocess.run([str(bin_ / "python"), "-m", "pip", "install", "-q", "--no-compile", str(wheel)],
                        capture_output=True, text=True, timeout=900, env=clean)
     assert r.returncode == 0, r.stderr[-2000:]
     work = tmp_path / "elsewhere"  # outside the tree: nothing of it on the path

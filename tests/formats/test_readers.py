@@ -51,13 +51,18 @@ APPL_FILES = [APPL_MODELS / "Tiger.pomdpx", APPL_MODELS / "Tiger.pomdp", APPL_MO
 @pytest.mark.shared
 @pytest.mark.parametrize("path", APPL_FILES, ids=lambda p: p.name)
 def test_round_trip_through_both_formats(tmp_path, path):
+    """POMDPX -> .pomdp -> POMDPX. RockSample_7_8's .pomdp is read back, and its POMDPX
+    round trip is the next test: its flat POMDPX (73 MB, one entry per non-zero) takes
+    10 s to read, and the readers' speed on it is `make bench-readers`' figure."""
     m = load_model(path)
     m.check()
     pomdp_write.write(m, tmp_path / "a.pomdp")
     m2 = pomdp_read.read(tmp_path / "a.pomdp")
+    assert_same_flat(m, m2)
+    if m.n_states > 5000:
+        return
     pomdpx_write.write(m2, tmp_path / "b.pomdpx")
     m3 = pomdpx_read.read(tmp_path / "b.pomdpx")
-    assert_same_flat(m, m2)
     assert_same_flat(m, m3)
 
 

@@ -84,6 +84,7 @@ def _node_points(browser) -> int:
         return n;""")
 
 
+@pytest.mark.long
 def test_report_in_chromium(tmp_path, browser, compliance_report):
     out = tmp_path / "report.html"
     write_text(out, compliance_report)

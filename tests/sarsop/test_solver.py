@@ -123,6 +123,7 @@ def test_timeout_stops():
     assert r.lower < r.upper and r.lower > records[0].lower  # the trials raised the lower bound
 
 
+@pytest.mark.long
 def test_policy_evaluates_to_its_bound(paper_models, paper_policies):
     """Monte Carlo return of the argmax policy agrees with the lower bound (compliance model)."""
     m, p = paper_models["compliance"], paper_policies["compliance"].policy

@@ -22,6 +22,7 @@ def _sawtooth(ps, b):
     return best
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("name", [pytest.param("Hallway.pomdp", marks=pytest.mark.shared),
                                   pytest.param("RockSample_7_8.pomdpx", marks=pytest.mark.shared), "paper"])
 def test_cached_child_bounds_are_the_bounds_at_the_recomputed_beliefs(name, monkeypatch):

@@ -74,6 +74,7 @@ def twelve(cluster, tmp_path_factory):
     return plan, tmp / "out", sweep.run(plan, tmp / "out", scheduler=cluster[0].scheduler_address)
 
 
+@pytest.mark.long
 def test_twelve_points_equal_single_solve_runs(twelve, tmp_path):
     plan, out, records = twelve
     assert len(plan.points) == 12
@@ -314,7 +315,8 @@ def test_bad_sweep_files_get_one_line_errors(tmp_path, text, message):
     (["--timeout", "-1"], "error: --timeout -1.0: not a positive number"),
     (["--memory", "nan"], "error: Invalid value for '--memory': 'nan' is not a finite number"),
     (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "error: --workers and --scheduler: give one"),
-    (["--scheduler", "tcp://127.0.0.1:1"], "error: --scheduler tcp://127.0.0.1:1: cannot connect")])
+    pytest.param(["--scheduler", "tcp://127.0.0.1:1"], "error: --scheduler tcp://127.0.0.1:1: cannot connect",
+                 marks=pytest.mark.long)])  # (the connection's 10 s timeout)
 def test_bad_options_get_one_line_errors(tmp_path, args, message):
     f = write(tmp_path, "[grid]\nhistory = [1]\n")
     r = CliRunner().invoke(main, ["sweep", str(f), "-o", str(tmp_path / "out"), *args])

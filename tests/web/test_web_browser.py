@@ -90,6 +90,7 @@ def click_and_wait(driver, element):
     wait_stale(driver, element)
 
 
+@pytest.mark.long
 def test_a_participant_plays_a_whole_session_by_clicking(selenium_mod, tmp_path):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
