@@ -23,7 +23,7 @@ MAX_STATES = 8_000_000  # the default cap: 8 GB at STATE_BYTES
 MEMORY_PER_STATE = 1024  # bytes of a read model's tables allowed per state of the cap
 INPUT_PER_STATE = 64  # bytes of input file allowed per state of the cap
 CELL_BYTES = 64  # what one expanded table cell costs while a reader builds the model
-PARSE_BYTES = {"pomdp": 12}  # memory per byte of file while it is parsed (measured)
+POMDP_PARSE_BYTES = 12  # memory per byte of a .pomdp while it is parsed (measured)
 XML_NODE_BYTES = 240  # what lxml's tree costs per element or attribute, its text included (measured 116-231)
 
 
@@ -110,7 +110,7 @@ def output_cap() -> int:
 def check_output(path, nbytes: int, what: str) -> None:
     """Refuse, before a byte is written, an output of `nbytes` beyond the output cap or
     beyond the free space of the disk it is written on (its temporary's folder)."""
-    from .atomic import is_stdout, resolve
+    from .atomic import is_stdout, missing_folders, resolve
     if nbytes > output_cap():
         raise MomdpError(f"{path}: the {what} would be {size(nbytes)}, beyond the output cap of "
                          f"{size(output_cap())} ({_raise_hint()})")
@@ -119,8 +119,8 @@ def check_output(path, nbytes: int, what: str) -> None:
         folder = Path(tempfile.gettempdir())
     else:
         folder = resolve(path).parent
-        while not folder.exists() and folder != folder.parent:
-            folder = folder.parent
+        missing = missing_folders(folder)
+        folder = missing[0].parent if missing else folder
     import shutil  # here, not at start-up (it loads the compressors)
     try:
         free = shutil.disk_usage(folder).free

@@ -98,7 +98,7 @@ class _Reader:
 
     def read(self) -> Model:
         self.budget = limits.Budget(self.path)
-        self.budget.take(limits.check_input(self.path) * limits.PARSE_BYTES["pomdp"], "reading the file")
+        self.budget.take(limits.check_input(self.path) * limits.POMDP_PARSE_BYTES, "reading the file")
         self.sized = False
         try:
             text = self.path.read_text(encoding="utf-8-sig", errors="replace")
