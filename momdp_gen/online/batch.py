@@ -23,6 +23,7 @@ from ..errors import InputError
 from ..model import Model, distinct, wide
 from ..policy import Policy
 from ..runtime.limits import memory_cap
+from ..runtime.threads import pinned
 
 TIE = 1e-12  # the lookahead's margin for a better action, as the Executor's
 DENSE_CHILDREN = 4096  # (x', o) pairs up to this get a dense child table per row
@@ -138,6 +139,16 @@ class TrueModel:
         rows = m.obs[a, s2 // m.n_y, s2 % m.n_y]  # (n, nO), from either form
         cum = np.cumsum(rows, axis=1)
         return np.minimum((cum <= (u * cum[:, -1])[:, None]).sum(axis=1), m.n_o - 1)
+
+    def flat_observe(self, e: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """x' * nO + o after the transition entries e, by the uniforms u: `observe` with
+        its x', two observations summed in place (the commonest case, one gather less)."""
+        j = self.x2o.take(e)
+        if self.cobs is not None and self.m.n_o == 2:
+            j += u >= self.ob0.take(e)
+        else:
+            j += self.observe(e, u)
+        return j
 
     def start(self, dist: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Flat start states drawn from dist (nX * nY) by the uniforms u."""
@@ -277,7 +288,9 @@ class Beliefs:
     def next_of(self, rows: np.ndarray, j: np.ndarray) -> np.ndarray:
         """next_rows by the flat observations j = x' * nO + o."""
         if self.dense:
-            nxt = self.children.ravel().take(rows * self.k_children + j)  # a flat gather: faster than a 2-D one
+            at = rows * self.k_children
+            at += j
+            nxt = self.children.ravel().take(at)  # a flat gather: faster than a 2-D one
             if len(nxt) and nxt.min() < 0:
                 miss = np.flatnonzero(nxt < 0)
                 keys = distinct(rows[miss] * self.k_children + j[miss])
@@ -374,6 +387,8 @@ def run(model: Model, beliefs: Beliefs, truth: TrueModel, episodes: int, steps: 
     """`_run` with BLAS on one thread: its products are small, and a second thread waiting
     on each one took Hallway's lookahead from seconds to minutes on a loaded machine."""
     global _threads
+    if pinned():
+        return _run(model, beliefs, truth, episodes, steps, seed, **kw)
     if _threads is None:  # found once: a search of the loaded libraries per chunk took 0.7 ms
         from threadpoolctl import ThreadpoolController
         _threads = ThreadpoolController()
@@ -437,20 +452,23 @@ def _run(model: Model, beliefs: Beliefs, truth: TrueModel, episodes: int, steps:
         if len(idx) < episodes:
             u = u[:, idx]
         a = beliefs.act.take(rows)
-        key = a * S + s
+        key = a * S
+        key += s
         r = truth.reward.take(key)
-        disc += weight * r
-        bel += weight * beliefs.rb.take(rows)
+        disc += r * weight
+        rb = beliefs.rb.take(rows)
+        rb *= weight
+        bel += rb
         tot += r
         here = stop[s // n_y] if stop_x is not None else None
         if counting:  # an action at a stop state changes nothing: not counted
             cnt += counted_a[a] if here is None else counted_a[a] & ~here
         e = truth.entry(key, u[0])
         s2 = truth.s2.take(e)
-        o = truth.observe(e, u[1])
-        nxt = beliefs.next_of(rows, truth.x2o.take(e) + o)
+        j = truth.flat_observe(e, u[1])
+        nxt = beliefs.next_of(rows, j)
         if record is not None:
-            record(t, idx, s, rows, a, s2, o, r, nxt)
+            record(t, idx, s, rows, a, s2, j % m.n_o, r, nxt)
         done = truth.absorbing[s2] if truth.any_absorbing else None
         if here is not None:
             s2 = np.where(here, s, s2)
