@@ -22,7 +22,7 @@ demo: $(STAMP)
 
 ## test: the whole test suite, on every core (pytest-xdist; 4.3-5.5 minutes on this 2-core machine, as fast as its hour)
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -rs -n auto tests
+	$(BIN)/python -m pytest -q -rs -n auto --dist loadgroup tests
 
 # the bytecode a wheel's install compiles: benchmarks time start-up as a user's install has it,
 # also where PYTHONDONTWRITEBYTECODE is set (the interpreter then compiles every module on every start)

@@ -37,6 +37,9 @@ class Progress:
         return self.elapsed / finished * self.remaining if finished else None
 
 
+CONNECT_TIMEOUT = "10s"  # how long --scheduler tries an address before it gives up
+
+
 def _ctrl_c_is_the_sweeps():
     """A plugin for local workers: Ctrl-C at the terminal goes to the sweep, which
     closes the cluster, instead of each worker printing its own traceback. It is set
@@ -64,7 +67,7 @@ class _cluster:
         from distributed import Client, LocalCluster
         if self.scheduler:
             try:
-                self.client = Client(self.scheduler, timeout="10s")
+                self.client = Client(self.scheduler, timeout=CONNECT_TIMEOUT)
             except (OSError, TimeoutError, ValueError) as err:
                 raise MomdpError(f"--scheduler {self.scheduler}: cannot connect ({one_line(err, 300)})") from None
             self._check_workers()

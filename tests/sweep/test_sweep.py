@@ -315,9 +315,9 @@ def test_bad_sweep_files_get_one_line_errors(tmp_path, text, message):
     (["--timeout", "-1"], "error: --timeout -1.0: not a positive number"),
     (["--memory", "nan"], "error: Invalid value for '--memory': 'nan' is not a finite number"),
     (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "error: --workers and --scheduler: give one"),
-    pytest.param(["--scheduler", "tcp://127.0.0.1:1"], "error: --scheduler tcp://127.0.0.1:1: cannot connect",
-                 marks=pytest.mark.long)])  # (the connection's 10 s timeout)
-def test_bad_options_get_one_line_errors(tmp_path, args, message):
+    (["--scheduler", "tcp://127.0.0.1:1"], "error: --scheduler tcp://127.0.0.1:1: cannot connect")])
+def test_bad_options_get_one_line_errors(tmp_path, monkeypatch, args, message):
+    monkeypatch.setattr(sys.modules["momdp_gen.sweep.run"], "CONNECT_TIMEOUT", "1s")  # (10 s for a user)
     f = write(tmp_path, "[grid]\nhistory = [1]\n")
     r = CliRunner().invoke(main, ["sweep", str(f), "-o", str(tmp_path / "out"), *args])
     assert r.exit_code == 2 and r.output.startswith(message) and len(r.output.strip().splitlines()) == 1, r.output
