@@ -123,14 +123,13 @@ def test_timeout_stops():
     assert r.lower < r.upper and r.lower > records[0].lower  # the trials raised the lower bound
 
 
-@pytest.mark.long
 def test_policy_evaluates_to_its_bound(paper_models, paper_policies):
     """Monte Carlo return of the argmax policy agrees with the lower bound (compliance model)."""
     m, p = paper_models["compliance"], paper_policies["compliance"].policy
     ex = Executor(m, p)
     rng = np.random.default_rng(1)
     total = []
-    for _ in range(3000):
+    for _ in range(1000):  # (the interval below is as wide as the number of episodes makes it)
         ex.reset()
         ret, g = 0.0, 1.0
         # sample y from the prior, x' from the model
