@@ -58,6 +58,14 @@ def ours(model, policy, episodes, steps):
     return wall, cpu, row
 
 
+def start_up():
+    """Wall seconds of the interpreter importing what `evaluate` cannot do without (numpy
+    with BLAS on one thread, as `evaluate` loads it, and click): a floor under any run."""
+    code = ("import os; os.environ.update(OPENBLAS_NUM_THREADS='1', OMP_NUM_THREADS='1', MKL_NUM_THREADS='1'); "
+            "import numpy, click")
+    return run_timed([sys.executable, "-c", code])[1]
+
+
 def appl(binary, model, policy, episodes, steps, tmp):
     cmd = [binary, str(model), "--policy-file", str(policy), "--simLen", str(steps), "--simNum", str(episodes),
            "--srand", str(SEED)]
@@ -76,13 +84,20 @@ def main():
     binary = pomdpeval()
     print(f"evaluate vs pomdpeval (seed {SEED}, one-step lookahead; fastest of {args.runs}; load "
           f"{os.getloadavg()[0]:.1f}){'' if binary else ': pomdpeval not found, ours only'}")
-    print(f"{'model':<16} {'episodes x steps':>17}  {'ours: wall/cpu s':>16} {'mean (95% interval) at the belief':>36}"
+    bare = min(start_up() for _ in range(args.runs))
+    print(f"the interpreter with numpy and click: {bare:.2f} s (fastest of {args.runs}); 'one episode': the same "
+          "command on 1 episode (start-up, reading, set-up); 'simulation': the CPU seconds evaluate reports")
+    print(f"{'model':<16} {'episodes x steps':>17}  {'ours: wall/cpu s':>16} {'one episode / simulation':>24} "
+          f"{'mean (95% interval) at the belief':>36}"
           + (f"  {'pomdpeval: wall/cpu s':>21} {'mean (95% interval)':>30}" if binary else ""))
     for model, policy, episodes, steps in CASES:
         mp, pp = SHARED / "appl" / "models" / model, SHARED / "appl" / "outputs" / policy
-        best = min((ours(mp, pp, episodes, steps) for _ in range(args.runs)), key=lambda r: r[0])
-        wall, cpu, row = best
+        runs = [ours(mp, pp, episodes, steps) for _ in range(args.runs)]
+        wall, cpu, row = min(runs, key=lambda r: r[0])
+        one = min(ours(mp, pp, 1, steps)[0] for _ in range(args.runs))
+        sim = min(r[2]["seconds"] for r in runs)
         line = (f"{model.split('.')[0]:<16} {f'{episodes:,} x {steps}':>17}  {f'{wall:.2f}/{cpu:.2f}':>16} "
+                f"{f'{one:.2f} / {sim:.2f}':>24} "
                 f"{'%.4f (%.4f, %.4f)' % (row['belief_mean'], row['belief_ci_low'], row['belief_ci_high']):>36}")
         if binary:
             with tempfile.TemporaryDirectory() as tmp:

@@ -18,7 +18,8 @@ import numpy as np
 
 from ..belief import TINY
 from ..fsc import evaluate as fsc_evaluate
-from .batch import Beliefs, TrueModel, absorbing, check_size, run
+from ..model import distinct
+from .batch import Beliefs, TrueModel, absorbing, check_size, forward_many, run
 
 CHUNK = 10_000  # episodes per chunk: a chunk is the unit of work, of the stream and of progress
 EXACT_ROWS = 2000  # reachable beliefs up to this are evaluated exactly (RockSample_7_8: 740)
@@ -238,32 +239,52 @@ def _at_start(model, beliefs, V) -> float:
 
 def _close(model, beliefs: Beliefs, max_rows: int):
     """Every belief row reachable from the start: R(a, x, .) per row, and the links
-    (row, y) -> (child, y') with their weights T O, as flat indices; None beyond max_rows."""
-    n_y = model.n_y
-    px = model.initial.sum(axis=1)
-    for x in np.flatnonzero(px > 0):
+    (row, y) -> (child, y') with their weights T O, as flat indices; None beyond max_rows.
+    Level by level: the rows of a level that share (a, x) are moved through each branch
+    at once, and all their children found in one call, as the simulation finds them."""
+    n_y, n_x = model.n_y, model.n_x
+    for x in np.flatnonzero(model.initial.sum(axis=1) > 0):
         beliefs.root(int(x))
-    R, rows, cols, ws = [], [], [], []
-    r = 0
-    while r < beliefs.n:
+    rows, cols, ws = [], [], []
+    done = 0
+    while done < beliefs.n:
         if beliefs.n > max_rows:
             return None
-        a, x = int(beliefs.act[r]), int(beliefs.xs[r])
-        b = beliefs.B[r]
-        R.append(model.reward[a, x].copy())
-        for br in beliefs.dyn.branches(a, x):
-            if float(br.forward(b).sum()) <= TINY:
-                continue
-            c = int(beliefs.next_rows(np.array([r]), np.array([br.x2]), np.array([br.o]))[0])
+        level = np.arange(done, beliefs.n)
+        done = beliefs.n
+        keys = beliefs.act[level] * n_x + beliefs.xs[level]
+        links = []  # (the level's rows that reach the branch, the branch)
+        for key in distinct(keys):
+            grp = level[keys == key]
+            for br in beliefs.dyn.branches(*divmod(int(key), n_x)):
+                live = grp[forward_many(br, beliefs.B[grp]).sum(axis=1) > TINY]
+                if len(live):
+                    links.append((live, br))
+        if not links:
+            continue
+        live = np.concatenate([lv for lv, _ in links])
+        x2s = np.concatenate([np.full(len(lv), br.x2) for lv, br in links])
+        os_ = np.concatenate([np.full(len(lv), br.o) for lv, br in links])
+        kids = np.empty(len(live), dtype=np.int64)
+        for k in range(0, len(live), max_rows):  # in pieces: the new rows stay within the bound
+            kids[k:k + max_rows] = beliefs.next_rows(live[k:k + max_rows], x2s[k:k + max_rows], os_[k:k + max_rows])
+            if beliefs.n > max_rows:
+                return None
+        at = 0
+        for lv, br in links:
+            c = kids[at:at + len(lv)]
+            at += len(lv)
             if br.m is not None:
                 ys, y2s = np.nonzero(br.m)
                 w = br.m[ys, y2s]
             else:
                 ys, y2s, w = br.ys, br.y2s, br.w
-            rows.append(r * n_y + ys), cols.append(c * n_y + y2s), ws.append(w)
-        r += 1
+            rows.append((lv[:, None] * n_y + ys).ravel()), cols.append((c[:, None] * n_y + y2s).ravel())
+            ws.append(np.tile(w, len(lv)))
+    n = beliefs.n
     cat = (lambda v, dt: np.concatenate(v).astype(dt) if v else np.zeros(0, dt))  # noqa: E731
-    return np.array(R), cat(rows, np.int64), cat(cols, np.int64), cat(ws, np.float64)
+    R = model.reward[beliefs.act[:n], beliefs.xs[:n]]
+    return R, cat(rows, np.int64), cat(cols, np.int64), cat(ws, np.float64)
 
 
 def labels(paths) -> list[str]:

@@ -29,18 +29,22 @@ def write(p: Policy, path) -> None:
     write_text(path, to_text(p))
 
 
+PANDAS_FROM = 16 << 20  # characters of vectors from which pandas' parser (2.3x numpy's) pays for its import (0.3-0.5 s)
+
+
 def _parse_rows(texts: list[str], n: int) -> np.ndarray | None:
-    """All vectors in one pass of pandas' C float parser; None when any row is off, or
-    holds anything but C's syntax (numpy reads `1_0`, pandas `"1"`: the slow path names it)."""
+    """All vectors in one pass of a C float parser (numpy's, or pandas' for the largest);
+    None when any row is off, or holds anything but C's syntax (numpy reads `1_0`, pandas
+    `"1"`: the slow path names it)."""
     text = "\n".join(texts)
     if not texts or any(not t for t in texts) or not numtext.plain(text):
         return None
-    if len(text) < 1 << 18:  # a small policy: numpy, without pandas' import (0.3 s)
+    if len(text) < PANDAS_FROM:
         try:
-            rows = np.array(text.split(), dtype=float)
+            rows = np.fromstring(text, sep=" ")  # any whitespace between; a text it cannot read to its end raises
         except ValueError:
             return None
-        if len(rows) != len(texts) * n or np.isnan(rows).any() or any(len(t.split()) != n for t in texts):
+        if len(rows) != len(texts) * n or any(len(t.split()) != n for t in texts):
             return None
         return rows
     import io
