@@ -291,7 +291,13 @@ def test_pomdpx_reader(tmp_path):
 
 
 @pytest.mark.shared
-def test_appl_policy_reader(tmp_path):
+@pytest.mark.parametrize("parser", ["numpy", "pandas"])  # (pandas for the largest policies only)
+def test_appl_policy_reader(tmp_path, monkeypatch, parser):
+    if parser == "pandas":
+        numpy_read = appl_policy.read(APPL_OUT / "rocksample_7_8.eval10000.policy")
+        monkeypatch.setattr(appl_policy, "PANDAS_FROM", 0)
+        pandas_read = appl_policy.read(APPL_OUT / "rocksample_7_8.eval10000.policy")
+        assert np.array_equal(numpy_read.vectors, pandas_read.vectors) and numpy_read.vectors.shape == (3124, 256)
     text = (APPL_OUT / "tiger.policy").read_text()
     ln = text[:text.index("19.3711")].count("\n") + 1
     for bad, what in (("1_9.3711", "'1_9.3711' is not a number as APPL"), ('"19.3711"', "is not a number"),
