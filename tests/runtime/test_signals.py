@@ -125,7 +125,8 @@ def test_cli_sigterm_while_loading_writes_nothing(tmp_path):
             break
     proc.send_signal(signal.SIGTERM)
     stdout, stderr = proc.communicate(timeout=120)
-    assert proc.returncode == 130 and stderr.strip().endswith("interrupted") and "Traceback" not in stderr
+    assert proc.returncode == 130 and stderr.strip().endswith("interrupted") and "Traceback" not in stderr, \
+        (proc.returncode, stderr[-3000:])
     assert list(tmp_path.iterdir()) == [big]
 
 
