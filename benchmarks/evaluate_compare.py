@@ -84,20 +84,23 @@ def main():
     binary = pomdpeval()
     print(f"evaluate vs pomdpeval (seed {SEED}, one-step lookahead; fastest of {args.runs}; load "
           f"{os.getloadavg()[0]:.1f}){'' if binary else ': pomdpeval not found, ours only'}")
-    bare = min(start_up() for _ in range(args.runs))
-    print(f"the interpreter with numpy and click: {bare:.2f} s (fastest of {args.runs}); 'one episode': the same "
-          "command on 1 episode (start-up, reading, set-up); 'simulation': the CPU seconds evaluate reports")
-    print(f"{'model':<16} {'episodes x steps':>17}  {'ours: wall/cpu s':>16} {'one episode / simulation':>24} "
+    print("'start-up': the interpreter importing numpy and click alone; 'one episode': the same command on 1 "
+          "episode (start-up, reading, set-up, the exact value); 'simulation': the CPU seconds evaluate reports")
+    print(f"{'model':<16} {'episodes x steps':>17}  {'ours: wall/cpu s':>16} {'start-up / one episode / simulation':>36} "
           f"{'mean (95% interval) at the belief':>36}"
           + (f"  {'pomdpeval: wall/cpu s':>21} {'mean (95% interval)':>30}" if binary else ""))
     for model, policy, episodes, steps in CASES:
         mp, pp = SHARED / "appl" / "models" / model, SHARED / "appl" / "outputs" / policy
-        runs = [ours(mp, pp, episodes, steps) for _ in range(args.runs)]
+        runs, ones, bares = [], [], []
+        for _ in range(args.runs):  # interleaved, so that the host's speed weighs on each alike
+            runs.append(ours(mp, pp, episodes, steps))
+            ones.append(ours(mp, pp, 1, steps)[0])
+            bares.append(start_up())
         wall, cpu, row = min(runs, key=lambda r: r[0])
-        one = min(ours(mp, pp, 1, steps)[0] for _ in range(args.runs))
+        one, bare = min(ones), min(bares)
         sim = min(r[2]["seconds"] for r in runs)
         line = (f"{model.split('.')[0]:<16} {f'{episodes:,} x {steps}':>17}  {f'{wall:.2f}/{cpu:.2f}':>16} "
-                f"{f'{one:.2f} / {sim:.2f}':>24} "
+                f"{f'{bare:.2f} / {one:.2f} / {sim:.2f}':>36} "
                 f"{'%.4f (%.4f, %.4f)' % (row['belief_mean'], row['belief_ci_low'], row['belief_ci_high']):>36}")
         if binary:
             with tempfile.TemporaryDirectory() as tmp:
