@@ -33,8 +33,20 @@ def q_values(tree: Tree, lower: Lower, upper: Upper, n: Node):
 
 
 def root_values(tree: Tree, lower: Lower, upper: Upper) -> np.ndarray:
-    """(P(x), lower, upper) per root, one row each: each root's bounds looked up once."""
-    return np.array([(p, lower.value(n), upper.value(n)) for p, n in tree.roots]).reshape(-1, 3)
+    """(P(x), lower, upper) per root, one row each: each root's bounds looked up once,
+    brought up to date only where vectors or points were added at its x (or a corner
+    fell) since: the others' cached values are theirs (on TagAvoid, 29 roots twice a
+    trial, a lookup each cost 4% of the solve)."""
+    t, (p, slot, xs, nodes) = tree.slots, tree.root_table
+    pools, sets = [lower.at[x].vectors for x in xs], [upper.at[x] for x in xs]
+    n_v = np.array([len(v) for v in pools], dtype=np.int64)
+    n_p = np.array([len(ps.values) for ps in sets], dtype=np.int64)
+    ver = np.array([ps.version for ps in sets], dtype=np.int64)
+    for i in np.flatnonzero(t.l_seen[slot] < n_v).tolist():
+        lower.value(nodes[i])
+    for i in np.flatnonzero((t.u_seen[slot] < n_p) | (t.u_ver[slot] != ver)).tolist():
+        upper.value(nodes[i])
+    return np.column_stack([p, t.l_val[slot], t.u_val[slot]])
 
 
 def root_bounds(tree: Tree, lower: Lower, upper: Upper) -> tuple[float, float]:
@@ -94,10 +106,13 @@ def sample(tree: Tree, lower: Lower, upper: Upper, bins: Bins, improvement: floa
         ties = [i for i, sc in enumerate(scores) if sc >= top]
         k = ties[0] if len(ties) == 1 else rng.choice(ties)
         pk = float(pa[k])
-        others = np.ones(len(idx), dtype=bool)
-        others[k] = False
-        sl = float(pa[others] @ lv[others])
-        su = float(pa[others] @ uv[others])
+        if len(idx) == 1:  # (the empty products below: 0)
+            sl = su = 0.0
+        else:
+            others = np.ones(len(idx), dtype=bool)
+            others[k] = False
+            sl = float(pa[others] @ lv[others])
+            su = float(pa[others] @ uv[others])
         c = int(idx[k])
         predicted = float(r[a]) + g * (sl + pk * bins.predict(int(kids.slot[c]), float(lv[k]), float(uv[k])))
         # The paper's test: stop when V^(b) <= L and V-(b) <= max(U, V_(b) + eps g^-t),

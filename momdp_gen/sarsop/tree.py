@@ -107,6 +107,10 @@ class Tree:
         self.recent_cells = 0
         self.unseen: dict[tuple, tuple] = {}  # (x, digest of a node's children) -> backup.unseen_branches
         self.root_slots = {n.slot for _, n in self.roots}  # their children's beliefs are kept for good
+        # the roots as arrays, (P(x), slot, x, node) (sample.root_values)
+        self.root_table = (np.array([p for p, _ in self.roots], dtype=np.float64),
+                           np.array([n.slot for _, n in self.roots], dtype=np.intp),
+                           [n.x for _, n in self.roots], [n for _, n in self.roots])
         self.root_reach: dict[int, list[int]] = {}  # root slot -> the x its branches reach (backup_roots)
         self.root_sig: dict[int, tuple] = {}  # root slot -> the vectors added at those x at its last backup
         self.large_base: dict[int, tuple] = {}  # a large Block's backup at its default vectors (backup.large_back)
