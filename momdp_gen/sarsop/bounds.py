@@ -335,10 +335,11 @@ class Upper:
 
     def one(self, t: Slots, ps: PointSet, s: int, b: np.ndarray) -> None:
         """update() for one slot s, of belief b, at the x of `ps`."""
-        ver = int(t.u_ver[s])
+        ver, c = int(t.u_ver[s]), None
         if ver != ps.version:
             if ver < 0 or int(t.u_mask[s]) & int(ps.fallen_since(ver)):  # stale(), for one
-                t.u_val[s], t.u_seen[s], t.u_mask[s] = b @ ps.corner, 0, ps.support_bits(b)
+                c = float(b @ ps.corner)
+                t.u_val[s], t.u_seen[s], t.u_mask[s] = c, 0, ps.support_bits(b)
             t.u_ver[s] = ps.version
         k, s0 = len(ps.values), int(t.u_seen[s])
         if s0 < k:
@@ -346,7 +347,7 @@ class Upper:
                 imp = ps.improvement(slice(s0, None), b)
                 best = float(imp[imp.argmin()])
                 if best < 0:
-                    t.u_val[s] = min(t.u_val[s], float(b @ ps.corner) + best)
+                    t.u_val[s] = min(t.u_val[s], (float(b @ ps.corner) if c is None else c) + best)
             else:
                 self.sawtooth(t, ps, np.array([s]), b[None], s0)
             t.u_seen[s] = k

@@ -68,10 +68,13 @@ class Kids:
 
     def __init__(self, k: np.ndarray, p: np.ndarray, slot: np.ndarray, block: Block):
         self.k, self.p, self.slot = k.astype(np.intp), p, slot.astype(np.intp)
-        xs = block.x2[k]
-        cuts = [0, *(np.flatnonzero(np.diff(xs)) + 1).tolist(), len(k)]
-        self.runs = np.array([(xs[lo], lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi > lo],
-                             dtype=np.int64).reshape(-1, 3)
+        runs, lo = [], 0  # (a few children: in Python, a tenth of the numpy calls' time)
+        xs = block.x2[k].tolist()
+        for i in range(1, len(xs) + 1):
+            if i == len(xs) or xs[i] != xs[lo]:
+                runs.append((xs[lo], lo, i))
+                lo = i
+        self.runs = np.array(runs, dtype=np.int64).reshape(-1, 3)
         self.nodes: dict[int, Node] | None = None  # child index -> its Node, once a trial went there
         self.unseen = None  # the branches impossible at the node, once backed up (backup.unseen_branches, shared)
 
@@ -115,12 +118,15 @@ class Tree:
         self.root_sig: dict[int, tuple] = {}  # root slot -> the vectors added at those x at its last backup
         self.large_base: dict[int, tuple] = {}  # a large Block's backup at its default vectors (backup.large_back)
 
-    def slot(self, x: int, b: np.ndarray, rounded: np.ndarray | None = None) -> int:
+    def slot(self, x: int, b: np.ndarray) -> int:
         """The slot of (x, b), new or met before (beliefs equal to 12 decimals are one,
         keyed by a 16-byte digest of x and their bytes rather than the bytes: a key per
-        belief would weigh as much as the belief). `rounded` is b rounded, if the caller has it."""
-        r = np.round(b, 12) if rounded is None else rounded
-        key = hashlib.blake2b(r.tobytes(), digest_size=16, salt=x.to_bytes(8, "little")).digest()
+        belief would weigh as much as the belief)."""
+        return self.slot_of_bytes(x, np.round(b, 12).tobytes())
+
+    def slot_of_bytes(self, x: int, raw: bytes) -> int:
+        """slot() of a belief given as the bytes of its rounded values (slots_of: a row of many)."""
+        key = hashlib.blake2b(raw, digest_size=16, salt=x.to_bytes(8, "little")).digest()
         s = self.keys.get(key)
         if s is None:
             s = self.keys[key] = self.slots.new(x)
@@ -189,8 +195,10 @@ class Tree:
 
     def slots_of(self, xs: np.ndarray, beliefs: np.ndarray) -> np.ndarray:
         """A slot per (x, belief) row."""
-        rounded = np.round(beliefs, 12)  # at once, not row by row
-        return np.array([self.slot(x2, b, r) for x2, b, r in zip(xs.tolist(), beliefs, rounded)], dtype=np.int64)
+        rounded = np.ascontiguousarray(np.round(beliefs, 12))  # at once, not row by row
+        raw, w = rounded.tobytes(), rounded.shape[1] * rounded.itemsize  # (row i: slot()'s bytes)
+        return np.array([self.slot_of_bytes(x2, raw[i * w:i * w + w]) for i, x2 in enumerate(xs.tolist())],
+                        dtype=np.int64)
 
     def uniform_slot(self, x: int) -> int:
         """A slot for the uniform belief at x: its cached best vector is what a backup at a
