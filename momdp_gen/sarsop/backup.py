@@ -23,8 +23,9 @@ def backup(tree: Tree, lower: Lower, upper: Upper, n: Node, lower_only: bool = F
         vecs = m.reward[:, x, :] + g * large_back(tree, lower, block, kids)
         return _improve(tree, lower, upper, n, vecs, beliefs, lower_only)
     alphas = np.empty((block.n_br, m.n_y))
+    at = t.l_idx[kids.slot]  # each child's best vector
     for x2, lo, hi in kids.runs.tolist():
-        alphas[kids.k[lo:hi]] = lower.at[x2].vectors.take(t.l_idx[kids.slot[lo:hi]], axis=0)
+        alphas[kids.k[lo:hi]] = lower.at[x2].vectors.take(at[lo:hi], axis=0)
     if len(kids.k) < block.n_br:
         # Successors impossible at b still count at the hidden values outside its
         # support: without them the vector would not bound the value there.
@@ -40,7 +41,7 @@ def _improve(tree: Tree, lower: Lower, upper: Upper, n: Node, vecs: np.ndarray, 
              lower_only: bool) -> float:
     """The backup's new vector and upper value at n, each kept if it improves the bound there."""
     m, x, b, g = tree.m, n.x, n.b, tree.m.discount
-    kids, block, t = n.kids, tree.dyn.block(n.x), tree.slots
+    kids, t = n.kids, tree.slots
     vals = vecs @ b
     best_a = int((vals >= vals[vals.argmax()] - 1e-12).argmax())  # ties: the first action
     gain = 0.0
@@ -50,8 +51,8 @@ def _improve(tree: Tree, lower: Lower, upper: Upper, n: Node, vecs: np.ndarray, 
         lower.add(x, vecs[best_a], best_a)
     if lower_only:
         return gain
-    r = m.reward[:, x, :] @ b
-    act, u, lo = block.act[kids.k], t.u_val[kids.slot], t.l_val[kids.slot]
+    r = tree.rewards(n)
+    act, u, lo = kids.act, t.u_val[kids.slot], t.l_val[kids.slot]
     qu = r + g * np.bincount(act, weights=kids.p * u, minlength=m.n_a)
     # what the trial's next step reads, kept as APPL keeps a node's Q values: from the
     # children's bounds before this backup's own additions (recomputing them cost a

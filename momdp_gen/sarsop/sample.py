@@ -25,8 +25,8 @@ def q_values(tree: Tree, lower: Lower, upper: Upper, n: Node):
     else:
         beliefs = children(tree, lower, upper, n)
         kids = n.kids
-        r = m.reward[:, n.x, :] @ n.b
-        u, lo, act = t.u_val[kids.slot], t.l_val[kids.slot], tree.dyn.block(n.x).act[kids.k]
+        r = tree.rewards(n)
+        u, lo, act = t.u_val[kids.slot], t.l_val[kids.slot], kids.act
         qu = r + g * np.bincount(act, weights=kids.p * u, minlength=m.n_a)
     ql = r + g * np.bincount(act, weights=kids.p * lo, minlength=m.n_a)
     return qu, ql, r, u, lo, act, beliefs
@@ -95,10 +95,10 @@ def sample(tree: Tree, lower: Lower, upper: Upper, bins: Bins, improvement: floa
         U2 = max(U, qlmax + thresh)
         a = int(qu.argmax())
         kids = n.kids
-        idx = (act == a).nonzero()[0]
+        idx, pa = kids.action(a)
         if not len(idx):
             break
-        pa, lv, uv = kids.p[idx], lo[idx], u[idx]
+        lv, uv = lo[idx], u[idx]
         next_thresh = thresh * grow
         # (a few children each: as Python floats, the same numbers in a fifth of the time)
         scores = [p * (hi - lw - next_thresh) for p, lw, hi in zip(pa.tolist(), lv.tolist(), uv.tolist())]

@@ -64,10 +64,12 @@ class Kids:
     in about 24 bytes each (the indices as intp: numpy's gathers and scatters with int32
     indices take 4-8x longer, a cast each time)."""
 
-    __slots__ = ("k", "p", "slot", "runs", "nodes", "unseen")
+    __slots__ = ("k", "p", "slot", "act", "of_action", "runs", "nodes", "unseen")
 
     def __init__(self, k: np.ndarray, p: np.ndarray, slot: np.ndarray, block: Block):
         self.k, self.p, self.slot = k.astype(np.intp), p, slot.astype(np.intp)
+        self.act = block.act[self.k]  # each child's action
+        self.of_action: dict[int, tuple] = {}  # a -> its children and their probabilities (action())
         runs, lo = [], 0  # (a few children: in Python, a tenth of the numpy calls' time)
         xs = block.x2[k].tolist()
         for i in range(1, len(xs) + 1):
@@ -79,6 +81,15 @@ class Kids:
         self.unseen = None  # the branches impossible at the node, once backed up (backup.unseen_branches, shared)
 
 
+    def action(self, a: int) -> tuple[np.ndarray, np.ndarray]:
+        """The children of action a (their indices) and their probabilities, found once."""
+        got = self.of_action.get(a)
+        if got is None:
+            idx = (self.act == a).nonzero()[0]
+            got = self.of_action[a] = (idx, self.p[idx])
+        return got
+
+
 @dataclass(eq=False, slots=True)
 class Node:
     """A belief b over Y at x with its slot and, once expanded, its Kids."""
@@ -88,6 +99,7 @@ class Node:
     tab: Slots  # the tree's table, where slot's bounds are
     slot: int
     kids: Kids | None = None
+    r: np.ndarray | None = None  # the expected reward of each action at b, once asked (Tree.rewards)
 
 
 class Tree:
@@ -186,6 +198,13 @@ class Tree:
             self.recent[n.slot] = beliefs
             self.recent_cells += beliefs.size
         return beliefs
+
+    def rewards(self, n: Node) -> np.ndarray:
+        """The expected immediate reward of each action at n, computed once (each backup
+        and each step of a trial through n asked for it)."""
+        if n.r is None:
+            n.r = self.m.reward[:, n.x, :] @ n.b
+        return n.r
 
     def forget_recent(self) -> None:
         """A trial begins: the children's beliefs kept for the last one's path are dropped
