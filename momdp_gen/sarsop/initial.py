@@ -25,6 +25,10 @@ from ..model import Model, SparseObs, observed, wide
 DENSE_SOLVE = 600  # up to this many states, a stochastic blind policy is evaluated by one linear solve
 FIB_SOLVE = 1000  # up to this many (action, state) pairs, the fast informed bound by policy iteration
 FIB_ROUNDS = 50  # rounds of that policy iteration at most (it settles in a few)
+FIB_LIFTED = 1 << 10  # an (a, o) of at most this many (entries x actions) is summed for all next actions at once,
+FIB_LIFTED_RUN = 1 << 16  # ... with the next ones of the same a, this many cells together at most,
+FIB_ROWS = 1 << 20  # ... and as many as keep their sums per (part, state) to this many (8 MB),
+FIB_RUN_STATES = 1 << 15  # on models of at most this many states
 EVAL_SWEEPS = 20  # policy-evaluation sweeps per round of policy iteration (stochastic actions)
 MAX_ROUNDS = 200  # rounds of policy iteration at most (it usually settles in under 20)
 
@@ -256,17 +260,80 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
     max_iter = int(min(_horizon(g, tol, span), max(5, budget // max(work, 1))))
     n = r.shape[1]
     new = np.empty_like(q)
+    # Small (a, o)'s successor groups, one run of them per a, for every next action at
+    # once: one bincount over (part, group, next action), a max, one bincount over (part,
+    # x), then each part added in turn (the same sums, each in its entries' order). On
+    # TagAvoid, 150 (a, o) of a few entries each, a bincount per next action and (a, o)
+    # was most of set-up. A large one (nA times its entries' memory) alone, as before.
+    runs, cells = [], 0
+    # a run's sums per (part, state) at most FIB_ROWS; on large models none (their parts are
+    # large, and a run's copies of their entries would add to set-up's peak)
+    max_parts = FIB_ROWS // n if n <= FIB_RUN_STATES else 1
+    for part in multi:
+        a, w, dst, group, src, k = part
+        if len(w) * n_a > FIB_LIFTED:
+            runs.append((a, None, part))
+        elif (runs and runs[-1][1] is not None and runs[-1][0] == a and cells + len(w) * n_a <= FIB_LIFTED_RUN
+              and len(runs[-1][1]) < max_parts):
+            runs[-1][1].append(part)
+            cells += len(w) * n_a
+        else:
+            runs.append((a, [part], None))
+            cells = len(w) * n_a
+    singles, parts, cells = [], [], 0  # the same for the groups of one successor
+    for part in [*single, None]:
+        if parts and (part is None or part[0] != parts[0][0] or len(part[1]) > FIB_LIFTED
+                      or cells + len(part[1]) > FIB_LIFTED_RUN or len(parts) == max_parts):
+            if len(parts) == 1:
+                singles.append(parts[0])
+            else:
+                at = np.concatenate([i * n + src for i, (*_, src) in enumerate(parts)])
+                singles.append((parts[0][0], None, (np.concatenate([p[2] for p in parts]),
+                                                    np.concatenate([p[1] for p in parts]), at, len(parts)), None))
+            parts, cells = [], 0
+        if part is None:
+            break
+        if len(part[1]) > FIB_LIFTED:
+            singles.append(part)
+        else:
+            parts.append(part)
+            cells += len(part[1])
+    batches = []
+    for a, parts, big in runs:
+        if parts is None or len(parts) == 1:
+            batches.append((a, None, big or parts[0]))
+            continue
+        offs = np.cumsum([0] + [k for *_, k in parts])
+        up = np.concatenate([((offs[i] + group) * n_a)[None, :] + np.arange(n_a)[:, None]
+                             for i, (_, w, dst, group, src, k) in enumerate(parts)], axis=1).ravel()
+        at = np.concatenate([i * n + src for i, (*_, src, k) in enumerate(parts)])
+        batches.append((a, (np.concatenate([p[2] for p in parts]), np.concatenate([p[1] for p in parts]), up,
+                            int(offs[-1]), at, len(parts)), None))
     for _ in range(max_iter):
         if stop():
             break
         new[:] = r
         qmax = q.max(axis=0)
-        for a, w, dst, src in single:
+        for a, w, dst, src in singles:
+            if w is None:  # a run of small ones (dst, w, src as (part, x) bins, parts)
+                dst, w, at, n_parts = dst
+                for row in g * np.bincount(at, weights=qmax[dst] * w, minlength=n_parts * n).reshape(n_parts, n):
+                    new[a] += row
+                continue
             wq = fd.gather(qmax, dst)
             wq *= w
             new[a] += g * np.bincount(src, weights=wq, minlength=n)
         del qmax
-        for a, w, dst, group, src, k in multi:
+        for a, run, big in batches:
+            if run is not None:
+                dst, w, up, k, at, n_parts = run
+                wq = q[:, dst]
+                wq *= w
+                best = np.bincount(up, weights=wq.ravel(), minlength=n_a * k).reshape(k, n_a).max(axis=1)
+                for row in g * np.bincount(at, weights=best, minlength=n_parts * n).reshape(n_parts, n):
+                    new[a] += row
+                continue
+            a, w, dst, group, src, k = big
             # the best next action per group: one bincount per action, not one over (action,
             # entry) pairs (nA times the entries' memory); the same sums, in the same order
             best = None
