@@ -260,62 +260,14 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
     max_iter = int(min(_horizon(g, tol, span), max(5, budget // max(work, 1))))
     n = r.shape[1]
     new = np.empty_like(q)
-    # Small (a, o)'s successor groups, one run of them per a, for every next action at
-    # once: one bincount over (part, group, next action), a max, one bincount over (part,
-    # x), then each part added in turn (the same sums, each in its entries' order). On
-    # TagAvoid, 150 (a, o) of a few entries each, a bincount per next action and (a, o)
-    # was most of set-up. A large one (nA times its entries' memory) alone, as before.
-    runs, cells = [], 0
-    # a run's sums per (part, state) at most FIB_ROWS; on large models none (their parts are
-    # large, and a run's copies of their entries would add to set-up's peak)
-    max_parts = FIB_ROWS // n if n <= FIB_RUN_STATES else 1
-    for part in multi:
-        a, w, dst, group, src, k = part
-        if len(w) * n_a > FIB_LIFTED:
-            runs.append((a, None, part))
-        elif (runs and runs[-1][1] is not None and runs[-1][0] == a and cells + len(w) * n_a <= FIB_LIFTED_RUN
-              and len(runs[-1][1]) < max_parts):
-            runs[-1][1].append(part)
-            cells += len(w) * n_a
-        else:
-            runs.append((a, [part], None))
-            cells = len(w) * n_a
-    singles, parts, cells = [], [], 0  # the same for the groups of one successor
-    for part in [*single, None]:
-        if parts and (part is None or part[0] != parts[0][0] or len(part[1]) > FIB_LIFTED
-                      or cells + len(part[1]) > FIB_LIFTED_RUN or len(parts) == max_parts):
-            if len(parts) == 1:
-                singles.append(parts[0])
-            else:
-                at = np.concatenate([i * n + src for i, (*_, src) in enumerate(parts)])
-                singles.append((parts[0][0], None, (np.concatenate([p[2] for p in parts]),
-                                                    np.concatenate([p[1] for p in parts]), at, len(parts)), None))
-            parts, cells = [], 0
-        if part is None:
-            break
-        if len(part[1]) > FIB_LIFTED:
-            singles.append(part)
-        else:
-            parts.append(part)
-            cells += len(part[1])
-    batches = []
-    for a, parts, big in runs:
-        if parts is None or len(parts) == 1:
-            batches.append((a, None, big or parts[0]))
-            continue
-        offs = np.cumsum([0] + [k for *_, k in parts])
-        up = np.concatenate([((offs[i] + group) * n_a)[None, :] + np.arange(n_a)[:, None]
-                             for i, (_, w, dst, group, src, k) in enumerate(parts)], axis=1).ravel()
-        at = np.concatenate([i * n + src for i, (*_, src, k) in enumerate(parts)])
-        batches.append((a, (np.concatenate([p[2] for p in parts]), np.concatenate([p[1] for p in parts]), up,
-                            int(offs[-1]), at, len(parts)), None))
+    singles, batches = _fib_runs(single, multi, n, n_a)
     for _ in range(max_iter):
         if stop():
             break
         new[:] = r
         qmax = q.max(axis=0)
         for a, w, dst, src in singles:
-            if w is None:  # a run of small ones (dst, w, src as (part, x) bins, parts)
+            if w is None:  # a run of small ones (_fib_runs)
                 dst, w, at, n_parts = dst
                 for row in g * np.bincount(at, weights=qmax[dst] * w, minlength=n_parts * n).reshape(n_parts, n):
                     new[a] += row
@@ -325,7 +277,7 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
             new[a] += g * np.bincount(src, weights=wq, minlength=n)
         del qmax
         for a, run, big in batches:
-            if run is not None:
+            if run is not None:  # a run of small ones (_fib_runs)
                 dst, w, up, k, at, n_parts = run
                 wq = q[:, dst]
                 wq *= w
@@ -349,6 +301,55 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
         if done:
             break
     return q.max(axis=0)
+
+
+def _fib_runs(single, multi, n: int, n_a: int) -> tuple[list, list]:
+    """fib_upper's groups with the small ones of one a, in a row, as runs summed at once:
+    one bincount over (part, group, next action), a max, one over (part, state), then each
+    part added in turn (the same sums, each in its entries' order). On TagAvoid, 150 (a, o)
+    of a few entries each, the numpy calls per next action and (a, o) were most of set-up.
+    A large part (nA times its entries' memory) stays alone, as do all parts of a large
+    model (a run's copies of their entries would add to set-up's peak). A run is a part
+    with None where its weights are: (a, None, (dst, w, bins, parts), None) of the single
+    ones, (a, (dst, w, group bins, groups, bins, parts), None) of the others."""
+    max_parts = FIB_ROWS // n if n <= FIB_RUN_STATES else 1  # a run's sums per (part, state)
+
+    def cut(parts, size):
+        """The parts in runs of one a and at most FIB_LIFTED_RUN cells; a large one alone."""
+        out, cells = [], 0
+        for part in parts:
+            c = size(part)
+            if c > FIB_LIFTED:
+                out.append([part, None])  # (None: never joined)
+            elif out and out[-1][-1] is not None and out[-1][0][0] == part[0] and cells + c <= FIB_LIFTED_RUN \
+                    and len(out[-1]) - 1 < max_parts:
+                out[-1].insert(-1, part)
+                cells += c
+            else:
+                out.append([part, 0])
+                cells = c
+        return [run[:-1] for run in out]
+
+    singles = []
+    for run in cut(single, lambda part: len(part[1])):
+        if len(run) == 1:
+            singles.append(run[0])
+        else:
+            bins = np.concatenate([i * n + src for i, (*_, src) in enumerate(run)])
+            singles.append((run[0][0], None, (np.concatenate([p[2] for p in run]),
+                                              np.concatenate([p[1] for p in run]), bins, len(run)), None))
+    batches = []
+    for run in cut(multi, lambda part: len(part[1]) * n_a):
+        if len(run) == 1:
+            batches.append((run[0][0], None, run[0]))
+            continue
+        offs = np.cumsum([0] + [k for *_, k in run])
+        up = np.concatenate([((offs[i] + group) * n_a)[None, :] + np.arange(n_a)[:, None]
+                             for i, (_, w, dst, group, src, k) in enumerate(run)], axis=1).ravel()
+        bins = np.concatenate([i * n + src for i, (*_, src, k) in enumerate(run)])
+        batches.append((run[0][0], (np.concatenate([p[2] for p in run]), np.concatenate([p[1] for p in run]), up,
+                                    int(offs[-1]), bins, len(run)), None))
+    return singles, batches
 
 
 def _fib_by_policy_iteration(fd: FlatDynamics, q0: np.ndarray, single, multi, stop) -> np.ndarray:
