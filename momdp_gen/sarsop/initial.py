@@ -25,6 +25,10 @@ from ..model import Model, SparseObs, observed, wide
 DENSE_SOLVE = 600  # up to this many states, a stochastic blind policy is evaluated by one linear solve
 FIB_SOLVE = 1000  # up to this many (action, state) pairs, the fast informed bound by policy iteration
 FIB_ROUNDS = 50  # rounds of that policy iteration at most (it settles in a few)
+FIB_LIFTED = 1 << 10  # an (a, o) of at most this many (entries x actions) is summed for all next actions at once,
+FIB_LIFTED_RUN = 1 << 16  # ... with the next ones of the same a, this many cells together at most,
+FIB_ROWS = 1 << 20  # ... and as many as keep their sums per (part, state) to this many (8 MB),
+FIB_RUN_STATES = 1 << 15  # on models of at most this many states
 EVAL_SWEEPS = 20  # policy-evaluation sweeps per round of policy iteration (stochastic actions)
 MAX_ROUNDS = 200  # rounds of policy iteration at most (it usually settles in under 20)
 
@@ -256,17 +260,32 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
     max_iter = int(min(_horizon(g, tol, span), max(5, budget // max(work, 1))))
     n = r.shape[1]
     new = np.empty_like(q)
+    singles, batches = _fib_runs(single, multi, n, n_a)
     for _ in range(max_iter):
         if stop():
             break
         new[:] = r
         qmax = q.max(axis=0)
-        for a, w, dst, src in single:
+        for a, w, dst, src in singles:
+            if w is None:  # a run of small ones (_fib_runs)
+                dst, w, at, n_parts = dst
+                for row in g * np.bincount(at, weights=qmax[dst] * w, minlength=n_parts * n).reshape(n_parts, n):
+                    new[a] += row
+                continue
             wq = fd.gather(qmax, dst)
             wq *= w
             new[a] += g * np.bincount(src, weights=wq, minlength=n)
         del qmax
-        for a, w, dst, group, src, k in multi:
+        for a, run, big in batches:
+            if run is not None:  # a run of small ones (_fib_runs)
+                dst, w, up, k, at, n_parts = run
+                wq = q[:, dst]
+                wq *= w
+                best = np.bincount(up, weights=wq.ravel(), minlength=n_a * k).reshape(k, n_a).max(axis=1)
+                for row in g * np.bincount(at, weights=best, minlength=n_parts * n).reshape(n_parts, n):
+                    new[a] += row
+                continue
+            a, w, dst, group, src, k = big
             # the best next action per group: one bincount per action, not one over (action,
             # entry) pairs (nA times the entries' memory); the same sums, in the same order
             best = None
@@ -282,6 +301,55 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
         if done:
             break
     return q.max(axis=0)
+
+
+def _fib_runs(single, multi, n: int, n_a: int) -> tuple[list, list]:
+    """fib_upper's groups with the small ones of one a, in a row, as runs summed at once:
+    one bincount over (part, group, next action), a max, one over (part, state), then each
+    part added in turn (the same sums, each in its entries' order). On TagAvoid, 150 (a, o)
+    of a few entries each, the numpy calls per next action and (a, o) were most of set-up.
+    A large part (nA times its entries' memory) stays alone, as do all parts of a large
+    model (a run's copies of their entries would add to set-up's peak). A run is a part
+    with None where its weights are: (a, None, (dst, w, bins, parts), None) of the single
+    ones, (a, (dst, w, group bins, groups, bins, parts), None) of the others."""
+    max_parts = FIB_ROWS // n if n <= FIB_RUN_STATES else 1  # a run's sums per (part, state)
+
+    def cut(parts, size):
+        """The parts in runs of one a and at most FIB_LIFTED_RUN cells; a large one alone."""
+        out, cells = [], 0
+        for part in parts:
+            c = size(part)
+            if c > FIB_LIFTED:
+                out.append([part, None])  # (None: never joined)
+            elif out and out[-1][-1] is not None and out[-1][0][0] == part[0] and cells + c <= FIB_LIFTED_RUN \
+                    and len(out[-1]) - 1 < max_parts:
+                out[-1].insert(-1, part)
+                cells += c
+            else:
+                out.append([part, 0])
+                cells = c
+        return [run[:-1] for run in out]
+
+    singles = []
+    for run in cut(single, lambda part: len(part[1])):
+        if len(run) == 1:
+            singles.append(run[0])
+        else:
+            bins = np.concatenate([i * n + src for i, (*_, src) in enumerate(run)])
+            singles.append((run[0][0], None, (np.concatenate([p[2] for p in run]),
+                                              np.concatenate([p[1] for p in run]), bins, len(run)), None))
+    batches = []
+    for run in cut(multi, lambda part: len(part[1]) * n_a):
+        if len(run) == 1:
+            batches.append((run[0][0], None, run[0]))
+            continue
+        offs = np.cumsum([0] + [k for *_, k in run])
+        up = np.concatenate([((offs[i] + group) * n_a)[None, :] + np.arange(n_a)[:, None]
+                             for i, (_, w, dst, group, src, k) in enumerate(run)], axis=1).ravel()
+        bins = np.concatenate([i * n + src for i, (*_, src, k) in enumerate(run)])
+        batches.append((run[0][0], (np.concatenate([p[2] for p in run]), np.concatenate([p[1] for p in run]), up,
+                                    int(offs[-1]), bins, len(run)), None))
+    return singles, batches
 
 
 def _fib_by_policy_iteration(fd: FlatDynamics, q0: np.ndarray, single, multi, stop) -> np.ndarray:

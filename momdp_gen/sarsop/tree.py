@@ -64,16 +64,30 @@ class Kids:
     in about 24 bytes each (the indices as intp: numpy's gathers and scatters with int32
     indices take 4-8x longer, a cast each time)."""
 
-    __slots__ = ("k", "p", "slot", "runs", "nodes", "unseen")
+    __slots__ = ("k", "p", "slot", "act", "of_action", "runs", "nodes", "unseen")
 
     def __init__(self, k: np.ndarray, p: np.ndarray, slot: np.ndarray, block: Block):
         self.k, self.p, self.slot = k.astype(np.intp), p, slot.astype(np.intp)
-        xs = block.x2[k]
-        cuts = [0, *(np.flatnonzero(np.diff(xs)) + 1).tolist(), len(k)]
-        self.runs = np.array([(xs[lo], lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:]) if hi > lo],
-                             dtype=np.int64).reshape(-1, 3)
+        self.act = block.act[self.k]  # each child's action
+        self.of_action: dict[int, tuple] = {}  # a -> its children and their probabilities (action())
+        runs, lo = [], 0  # (a few children: in Python, a tenth of the numpy calls' time)
+        xs = block.x2[k].tolist()
+        for i in range(1, len(xs) + 1):
+            if i == len(xs) or xs[i] != xs[lo]:
+                runs.append((xs[lo], lo, i))
+                lo = i
+        self.runs = np.array(runs, dtype=np.int64).reshape(-1, 3)
         self.nodes: dict[int, Node] | None = None  # child index -> its Node, once a trial went there
         self.unseen = None  # the branches impossible at the node, once backed up (backup.unseen_branches, shared)
+
+
+    def action(self, a: int) -> tuple[np.ndarray, np.ndarray]:
+        """The children of action a (their indices) and their probabilities, found once."""
+        got = self.of_action.get(a)
+        if got is None:
+            idx = (self.act == a).nonzero()[0]
+            got = self.of_action[a] = (idx, self.p[idx])
+        return got
 
 
 @dataclass(eq=False, slots=True)
@@ -85,6 +99,7 @@ class Node:
     tab: Slots  # the tree's table, where slot's bounds are
     slot: int
     kids: Kids | None = None
+    r: np.ndarray | None = None  # the expected reward of each action at b, once asked (Tree.rewards)
 
 
 class Tree:
@@ -107,16 +122,23 @@ class Tree:
         self.recent_cells = 0
         self.unseen: dict[tuple, tuple] = {}  # (x, digest of a node's children) -> backup.unseen_branches
         self.root_slots = {n.slot for _, n in self.roots}  # their children's beliefs are kept for good
+        # the roots as arrays, (P(x), slot, x, node) (sample.root_values)
+        self.root_table = (np.array([p for p, _ in self.roots], dtype=np.float64),
+                           np.array([n.slot for _, n in self.roots], dtype=np.intp),
+                           [n.x for _, n in self.roots], [n for _, n in self.roots])
         self.root_reach: dict[int, list[int]] = {}  # root slot -> the x its branches reach (backup_roots)
         self.root_sig: dict[int, tuple] = {}  # root slot -> the vectors added at those x at its last backup
         self.large_base: dict[int, tuple] = {}  # a large Block's backup at its default vectors (backup.large_back)
 
-    def slot(self, x: int, b: np.ndarray, rounded: np.ndarray | None = None) -> int:
+    def slot(self, x: int, b: np.ndarray) -> int:
         """The slot of (x, b), new or met before (beliefs equal to 12 decimals are one,
         keyed by a 16-byte digest of x and their bytes rather than the bytes: a key per
-        belief would weigh as much as the belief). `rounded` is b rounded, if the caller has it."""
-        r = np.round(b, 12) if rounded is None else rounded
-        key = hashlib.blake2b(r.tobytes(), digest_size=16, salt=x.to_bytes(8, "little")).digest()
+        belief would weigh as much as the belief)."""
+        return self.slot_of_bytes(x, np.round(b, 12).tobytes())
+
+    def slot_of_bytes(self, x: int, raw: bytes) -> int:
+        """slot() of a belief given as the bytes of its rounded values (slots_of: a row of many)."""
+        key = hashlib.blake2b(raw, digest_size=16, salt=x.to_bytes(8, "little")).digest()
         s = self.keys.get(key)
         if s is None:
             s = self.keys[key] = self.slots.new(x)
@@ -177,6 +199,13 @@ class Tree:
             self.recent_cells += beliefs.size
         return beliefs
 
+    def rewards(self, n: Node) -> np.ndarray:
+        """The expected immediate reward of each action at n, computed once (each backup
+        and each step of a trial through n asked for it)."""
+        if n.r is None:
+            n.r = self.m.reward[:, n.x, :] @ n.b
+        return n.r
+
     def forget_recent(self) -> None:
         """A trial begins: the children's beliefs kept for the last one's path are dropped
         (the roots' are kept: their lower bounds are backed up after every trial)."""
@@ -185,8 +214,10 @@ class Tree:
 
     def slots_of(self, xs: np.ndarray, beliefs: np.ndarray) -> np.ndarray:
         """A slot per (x, belief) row."""
-        rounded = np.round(beliefs, 12)  # at once, not row by row
-        return np.array([self.slot(x2, b, r) for x2, b, r in zip(xs.tolist(), beliefs, rounded)], dtype=np.int64)
+        rounded = np.ascontiguousarray(np.round(beliefs, 12))  # at once, not row by row
+        raw, w = rounded.tobytes(), rounded.shape[1] * rounded.itemsize  # (row i: slot()'s bytes)
+        return np.array([self.slot_of_bytes(x2, raw[i * w:i * w + w]) for i, x2 in enumerate(xs.tolist())],
+                        dtype=np.int64)
 
     def uniform_slot(self, x: int) -> int:
         """A slot for the uniform belief at x: its cached best vector is what a backup at a
