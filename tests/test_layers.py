@@ -12,6 +12,10 @@ import pytest
 
 from tests.helpers import ROOT
 
+# pip builds from the tree in its build/ folder: two builds at once (this module's and
+# test_packaging's, on two workers) trip over each other's files, so both run on one worker
+pytestmark = pytest.mark.xdist_group("wheel")
+
 FOLDERS = {"momdp_gen": "momdp_gen", "cli": "momdp_gen.cli", "external": "momdp_gen.external"}
 
 

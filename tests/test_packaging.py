@@ -15,7 +15,7 @@ from tests.helpers import ROOT
 # folders of the repository -> where they install (pyproject.toml and setup.py)
 INSTALLED_AS = {"momdp_gen": "momdp_gen", "cli": "momdp_gen/cli", "external": "momdp_gen/external"}
 DATA = ("*.py", "templates/*.html", "static/*")
-pytestmark = pytest.mark.xdist_group("wheel")  # one worker, one build of the wheel (`--dist loadgroup`)
+pytestmark = pytest.mark.xdist_group("wheel")  # one worker: one build of the wheel, and none beside test_layers' (`--dist loadgroup`)
 
 
 def tree_files() -> set[str]:
