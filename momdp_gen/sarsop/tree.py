@@ -60,9 +60,9 @@ class Slots:
 class Kids:
     """The children of an expanded node, sorted by x: branch k of the node's Block (its
     action is block.act[k]), probability p and slot of each, and `runs`, one row
-    (x, lo, hi) per run of equal x. Small arrays, not objects: a node keeps its children
-    in about 24 bytes each (the indices as intp: numpy's gathers and scatters with int32
-    indices take 4-8x longer, a cast each time)."""
+    (x, lo, hi) per run of equal x, and each child's action. Small arrays, not objects: a
+    node keeps its children in about 32 bytes each (the indices as intp: numpy's gathers
+    and scatters with int32 indices take 4-8x longer, a cast each time)."""
 
     __slots__ = ("k", "p", "slot", "act", "of_action", "runs", "nodes", "unseen")
 
@@ -79,7 +79,6 @@ class Kids:
         self.runs = np.array(runs, dtype=np.int64).reshape(-1, 3)
         self.nodes: dict[int, Node] | None = None  # child index -> its Node, once a trial went there
         self.unseen = None  # the branches impossible at the node, once backed up (backup.unseen_branches, shared)
-
 
     def action(self, a: int) -> tuple[np.ndarray, np.ndarray]:
         """The children of action a (their indices) and their probabilities, found once."""
