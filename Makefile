@@ -20,7 +20,7 @@ demo: $(STAMP)
 	$(BIN)/momdp-gen solve $(OUT)/compliance.pomdpx --solver native -o $(OUT)/compliance.policy
 	$(BIN)/momdp-run simulate $(OUT)/compliance.pomdpx $(OUT)/compliance.policy --hidden alpha=0,compliance=1 --human-script ccw
 
-## test: the whole test suite, on every core (pytest-xdist; 4.3-5.5 minutes on this 2-core machine, as fast as its hour)
+## test: the whole test suite, on every core (pytest-xdist; 4.2-4.6 minutes on this 2-core machine on 17 December, up to 5.5 in its slow hours)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -rs -n auto --dist loadgroup tests
 
