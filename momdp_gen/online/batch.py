@@ -141,13 +141,10 @@ class TrueModel:
         return np.minimum((cum <= (u * cum[:, -1])[:, None]).sum(axis=1), m.n_o - 1)
 
     def flat_observe(self, e: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """x' * nO + o after the transition entries e, by the uniforms u: `observe` with
-        its x', two observations summed in place (the commonest case, one gather less)."""
+        """x' * nO + o after the transition entries e, by the uniforms u: what the belief
+        table's children are keyed by."""
         j = self.x2o.take(e)
-        if self.cobs is not None and self.m.n_o == 2:
-            j += u >= self.ob0.take(e)
-        else:
-            j += self.observe(e, u)
+        j += self.observe(e, u)
         return j
 
     def start(self, dist: np.ndarray, u: np.ndarray) -> np.ndarray:

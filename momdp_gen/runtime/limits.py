@@ -102,18 +102,14 @@ def check_input(path) -> int:
     return st.st_size
 
 
-def output_cap() -> int:
-    """The largest file a writer writes: the memory cap (7.63 GiB by default)."""
-    return memory_cap()
-
-
 def check_output(path, nbytes: int, what: str) -> None:
-    """Refuse, before a byte is written, an output of `nbytes` beyond the output cap or
-    beyond the free space of the disk it is written on (its temporary's folder)."""
+    """Refuse, before a byte is written, an output of `nbytes` beyond the memory cap
+    (the largest file a writer writes: 7.63 GiB by default) or beyond the free space of
+    the disk it is written on (its temporary's folder)."""
     from .atomic import is_stdout, missing_folders, resolve
-    if nbytes > output_cap():
+    if nbytes > memory_cap():
         raise MomdpError(f"{path}: the {what} would be {size(nbytes)}, beyond the output cap of "
-                         f"{size(output_cap())} ({_raise_hint()})")
+                         f"{size(memory_cap())} ({_raise_hint()})")
     if is_stdout(path):
         import tempfile
         folder = Path(tempfile.gettempdir())

@@ -11,6 +11,7 @@ from ...policy import Policy
 from ...runtime.atomic import write_text
 from .. import numtext
 from ..numtext import fmt
+from .. import xmltext
 from ..xmltext import attribute
 
 
@@ -61,8 +62,6 @@ def _parse_rows(texts: list[str], n: int) -> np.ndarray | None:
 
 def read(path) -> Policy:
     """Read `Vector` and `SparseVector` entries; errors name the file and line."""
-    from lxml import etree  # only here: writing a policy needs no XML library
-
     from ...runtime import limits
     path = Path(path)
     budget = limits.Budget(path)
@@ -71,11 +70,7 @@ def read(path) -> Policy:
         raw = path.read_bytes()
     except OSError:
         raise ParseError(path, None, "cannot read the file") from None
-    budget.take(limits.xml_tree_bytes(raw), "parsing the XML")
-    try:
-        root = etree.fromstring(raw, etree.XMLParser(huge_tree=True, remove_comments=True))
-    except etree.XMLSyntaxError as err:
-        raise ParseError(path, err.lineno, f"not well-formed XML: {err.msg}") from None
+    root = xmltext.parse(path, raw, budget)
     del raw
     av = root.find("AlphaVector")
     if av is None:

@@ -19,6 +19,7 @@ from ...model import Factors, Model, Transition, Var, model_digest, tables_diges
 from ...runtime import limits
 from .. import numtext
 from .. import sums as sums_
+from .. import xmltext
 from ..sniff import BOM
 
 FACTOR_CELLS = 5e6  # largest dense P(v' | a[, x], v) kept for the writer
@@ -232,12 +233,7 @@ class _Reader:
             raw = self.path.read_bytes()
         except OSError as e:
             raise ParseError(self.path, None, f"cannot read: {e.strerror}") from None
-        raw = self.appl_caveats(raw)
-        self.budget.take(limits.xml_tree_bytes(raw), "parsing the XML")
-        try:
-            root = etree.fromstring(raw, etree.XMLParser(huge_tree=True, remove_comments=True))
-        except etree.XMLSyntaxError as e:
-            raise self.err(e.lineno, f"not well-formed XML: {e.msg}") from None
+        root = xmltext.parse(self.path, self.appl_caveats(raw), self.budget)
         if root.tag != "pomdpx":
             raise self.err(root.sourceline, f"root element is <{root.tag}>, expected <pomdpx>")
         disc = root.find("Discount")
