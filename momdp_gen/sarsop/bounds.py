@@ -23,7 +23,7 @@ SAWTOOTH_DIRECT = 1 << 16  # below this many points x beliefs x nY, the sawtooth
 SAWTOOTH_PAIRS = 1 << 12  # from this many points x beliefs x nY, the direct sawtooth on the pairs that count only
 SMALL_RUN = 4  # runs of at most this many beliefs are brought up to date one by one
 BIT_VALUES = np.int64(1) << np.arange(32, dtype=np.int64)  # a slot's support bits (PointSet)
-TOPS = 4  # a point's largest entries, whose ratios bound its sawtooth ratio from above
+TOPS = 2  # a point's largest entries, whose ratios bound its sawtooth ratio from above
 
 
 def row_min(a: np.ndarray) -> np.ndarray:
@@ -280,7 +280,9 @@ class Upper:
         min over points of gap * ratio, ratio = min over the point's support of b / point."""
         # A point counts at b only if its support lies in b's: its mass off b's support (a
         # sum of non-negative terms, so exactly 0 only then) is 0. The ratio is at most
-        # b(top) / point(top), so gap * that bounds what a point can give: the exact ratio
+        # b(s) / point(s) at any s, so gap * that bounds what a point can give, taken at the
+        # point's two largest entries and at the belief's least (Hallway's points cover 52
+        # of its 60 states: the least entry of b halved the pairs left): the exact ratio
         # (the costly part, nY products) is computed first for each belief's most promising
         # point, then only for the points whose bound beats the best found.
         cells = (len(ps.values) - s0) * beliefs.size
@@ -301,6 +303,8 @@ class Upper:
         zero = (beliefs == 0).T.astype(np.float64)
         cols = np.arange(len(beliefs))
         best = np.zeros(len(beliefs))
+        low = np.where(beliefs > 0, beliefs, np.inf).argmin(axis=1)  # each belief's least non-zero entry
+        b_low = beliefs[cols, low]
         step = max(1, SAWTOOTH_CHUNK // len(beliefs))  # points at a time: bounded memory
         for lo in range(s0, len(ps.values), step):
             pts = slice(lo, lo + step)
@@ -312,6 +316,8 @@ class Upper:
             # (a top entry off the support, when the point has fewer, is inf through `off`)
             ratio = np.min([beliefs[:, top[:, c]].T * inv[rows, top[:, c], None] + off[rows, top[:, c], None]
                             for c in range(top.shape[1])], axis=0)
+            # and the ratio at the belief's least entry (inf where the point is 0 there)
+            np.minimum(ratio, inv[:, low] * b_low + off[:, low], out=ratio)
             bound = np.where(inside, ps.gaps[pts, None] * ratio, 0.0)
             first = bound.argmin(axis=0)
             best = np.minimum(best, Upper.exact(ps, first + lo, beliefs, cols))
