@@ -17,6 +17,7 @@ a super-solution); if T_a V >= V - d, then V - d / (1 - g) is below the value of
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -260,32 +261,29 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
     max_iter = int(min(_horizon(g, tol, span), max(5, budget // max(work, 1))))
     n = r.shape[1]
     new = np.empty_like(q)
-    singles, batches = _fib_runs(single, multi, n, n_a)
+    singles, multis = _fib_runs(single, multi, n, n_a)
     for _ in range(max_iter):
         if stop():
             break
         new[:] = r
         qmax = q.max(axis=0)
-        for a, w, dst, src in singles:
-            if w is None:  # a run of small ones (_fib_runs)
-                dst, w, at, n_parts = dst
-                for row in g * np.bincount(at, weights=qmax[dst] * w, minlength=n_parts * n).reshape(n_parts, n):
-                    new[a] += row
+        for part in singles:
+            if isinstance(part, _Run):
+                part.add(new, qmax[part.dst] * part.w, g, n)
                 continue
+            a, w, dst, src = part
             wq = fd.gather(qmax, dst)
             wq *= w
             new[a] += g * np.bincount(src, weights=wq, minlength=n)
         del qmax
-        for a, run, big in batches:
-            if run is not None:  # a run of small ones (_fib_runs)
-                dst, w, up, k, at, n_parts = run
-                wq = q[:, dst]
-                wq *= w
-                best = np.bincount(up, weights=wq.ravel(), minlength=n_a * k).reshape(k, n_a).max(axis=1)
-                for row in g * np.bincount(at, weights=best, minlength=n_parts * n).reshape(n_parts, n):
-                    new[a] += row
+        for part in multis:
+            if isinstance(part, _Run):
+                wq = q[:, part.dst]
+                wq *= part.w
+                part.add(new, np.bincount(part.up, weights=wq.ravel(), minlength=n_a * part.k)
+                         .reshape(part.k, n_a).max(axis=1), g, n)
                 continue
-            a, w, dst, group, src, k = big
+            a, w, dst, group, src, k = part
             # the best next action per group: one bincount per action, not one over (action,
             # entry) pairs (nA times the entries' memory); the same sums, in the same order
             best = None
@@ -303,53 +301,70 @@ def fib_upper(m: Model, fd: FlatDynamics, v_mdp: np.ndarray, tol: float, stop=la
     return q.max(axis=0)
 
 
+class _Run(NamedTuple):
+    """Small parts of fib_upper's groups, all of one a, summed at once (_fib_runs): their
+    entries' `dst` and `w` end to end, `at` each entry's (part, state) bin, and for parts
+    with several successors `up`, each (next action, entry)'s (group, next action) bin
+    over the run's `k` groups."""
+    a: int
+    dst: np.ndarray
+    w: np.ndarray
+    at: np.ndarray
+    n_parts: int
+    up: np.ndarray | None = None
+    k: int = 0
+
+    def add(self, new: np.ndarray, weights: np.ndarray, g: float, n: int) -> None:
+        """g * each part's sums by state into new[a], part by part (each sum in its
+        entries' order, as the part alone gives it)."""
+        for row in g * np.bincount(self.at, weights=weights, minlength=self.n_parts * n).reshape(self.n_parts, n):
+            new[self.a] += row
+
+
 def _fib_runs(single, multi, n: int, n_a: int) -> tuple[list, list]:
-    """fib_upper's groups with the small ones of one a, in a row, as runs summed at once:
+    """fib_upper's groups with the small ones of one a, in a row, as _Runs summed at once:
     one bincount over (part, group, next action), a max, one over (part, state), then each
     part added in turn (the same sums, each in its entries' order). On TagAvoid, 150 (a, o)
     of a few entries each, the numpy calls per next action and (a, o) were most of set-up.
     A large part (nA times its entries' memory) stays alone, as do all parts of a large
-    model (a run's copies of their entries would add to set-up's peak). A run is a part
-    with None where its weights are: (a, None, (dst, w, bins, parts), None) of the single
-    ones, (a, (dst, w, group bins, groups, bins, parts), None) of the others."""
+    model (a run's copies of their entries would add to set-up's peak)."""
     max_parts = FIB_ROWS // n if n <= FIB_RUN_STATES else 1  # a run's sums per (part, state)
 
     def cut(parts, size):
         """The parts in runs of one a and at most FIB_LIFTED_RUN cells; a large one alone."""
-        out, cells = [], 0
+        runs, cells, open_ = [], 0, False  # open_: the last run takes more
         for part in parts:
             c = size(part)
-            if c > FIB_LIFTED:
-                out.append([part, None])  # (None: never joined)
-            elif out and out[-1][-1] is not None and out[-1][0][0] == part[0] and cells + c <= FIB_LIFTED_RUN \
-                    and len(out[-1]) - 1 < max_parts:
-                out[-1].insert(-1, part)
+            if open_ and c <= FIB_LIFTED and runs[-1][0][0] == part[0] and cells + c <= FIB_LIFTED_RUN \
+                    and len(runs[-1]) < max_parts:
+                runs[-1].append(part)
                 cells += c
             else:
-                out.append([part, 0])
-                cells = c
-        return [run[:-1] for run in out]
+                runs.append([part])
+                cells, open_ = c, c <= FIB_LIFTED
+        return runs
+
+    def joined(run, i):
+        return np.concatenate([p[i] for p in run])
 
     singles = []
     for run in cut(single, lambda part: len(part[1])):
         if len(run) == 1:
             singles.append(run[0])
         else:
-            bins = np.concatenate([i * n + src for i, (*_, src) in enumerate(run)])
-            singles.append((run[0][0], None, (np.concatenate([p[2] for p in run]),
-                                              np.concatenate([p[1] for p in run]), bins, len(run)), None))
-    batches = []
+            at = np.concatenate([i * n + src for i, (*_, src) in enumerate(run)])
+            singles.append(_Run(run[0][0], joined(run, 2), joined(run, 1), at, len(run)))
+    multis = []
     for run in cut(multi, lambda part: len(part[1]) * n_a):
         if len(run) == 1:
-            batches.append((run[0][0], None, run[0]))
+            multis.append(run[0])
             continue
         offs = np.cumsum([0] + [k for *_, k in run])
         up = np.concatenate([((offs[i] + group) * n_a)[None, :] + np.arange(n_a)[:, None]
                              for i, (_, w, dst, group, src, k) in enumerate(run)], axis=1).ravel()
-        bins = np.concatenate([i * n + src for i, (*_, src, k) in enumerate(run)])
-        batches.append((run[0][0], (np.concatenate([p[2] for p in run]), np.concatenate([p[1] for p in run]), up,
-                                    int(offs[-1]), bins, len(run)), None))
-    return singles, batches
+        at = np.concatenate([i * n + src for i, (*_, src, k) in enumerate(run)])
+        multis.append(_Run(run[0][0], joined(run, 2), joined(run, 1), at, len(run), up, int(offs[-1])))
+    return singles, multis
 
 
 def _fib_by_policy_iteration(fd: FlatDynamics, q0: np.ndarray, single, multi, stop) -> np.ndarray:

@@ -111,3 +111,22 @@ def test_a_stop_at_once_leaves_valid_bounds(deterministic):
     up = initial.mdp_upper(fd, low.max(axis=0), 1e-6, stop)
     assert np.all(up >= v - 1e-9)
     assert np.all(initial.fib_upper(m, fd, up, 1e-6, stop) >= blind.max(axis=0) - 1e-9)
+
+
+@pytest.mark.parametrize("deterministic", [True, False])
+def test_fib_summed_in_runs_is_fib_summed_part_by_part(deterministic, monkeypatch):
+    """The small (a, o) parts of one a are summed as runs (initial._fib_runs): the same
+    numbers, bit for bit, as each part summed alone."""
+    monkeypatch.setattr(initial, "FIB_SOLVE", 0)
+    m = random_model(11, 3, 6, 3, deterministic)
+    fd = initial.FlatDynamics(m)
+    up = initial.mdp_upper(fd, initial.blind_lower(fd, 1e-7).max(axis=0), 1e-7)
+    made = []
+    runs_of = initial._fib_runs
+    monkeypatch.setattr(initial, "_fib_runs", lambda *a: made.append(runs_of(*a)) or made[-1])
+    in_runs = initial.fib_upper(m, fd, up, 1e-7)
+    assert any(isinstance(p, initial._Run) for parts in made[0] for p in parts)
+    monkeypatch.setattr(initial, "FIB_LIFTED", -1)  # every part alone
+    alone = initial.fib_upper(m, fd, up, 1e-7)
+    assert not any(isinstance(p, initial._Run) for parts in made[1] for p in parts)
+    assert np.array_equal(in_runs, alone)
